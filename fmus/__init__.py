@@ -1,0 +1,16 @@
+"""The three cranking subsystems as FMI 2.0 Co-Simulation slaves.
+
+Layout (see docs/architecture.md):
+
+* ``fmus.physics``  -- the equations of MODEL.md, one small module per subsystem, pure Python
+  (``math`` only) so that an FMU needs nothing but a Python 3 interpreter on the importing side;
+* ``fmus.integrator`` -- the embedded Runge-Kutta method every slave uses inside ``doStep``;
+* ``fmus.spec``     -- one table per FMU: every variable with causality, unit, range, description;
+* ``fmus.slaves``   -- the pythonfmu classes; all FMI plumbing lives once in ``slaves/base.py``;
+* ``fmus.parameters`` -- the parameter files (physical defaults, thesis preset) and their loader;
+* ``fmus.packaging`` -- build-time only: modelDescription post-processing, status shim, staging.
+
+Nothing in this package may import numpy or other third-party code at module level except
+``fmus.slaves`` (pythonfmu) and ``fmus.packaging`` (build tools): the physics is copied into
+every FMU.
+"""

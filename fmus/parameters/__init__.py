@@ -1,0 +1,120 @@
+"""Parameter files: one JSON format everywhere in the package.
+
+Format (MODEL.md §A)::
+
+    {"_comment": "optional free text",
+     "Battery": {"K_E": 0.0072, "R_00": 0.006},
+     "Engine2": {"J": 5.1}}
+
+Top-level keys are FMU names (``fmus.spec.SPECS``), inner keys are parameter names of that FMU,
+values are numbers in the variable's SI unit (booleans for Boolean parameters).  Partial files
+are allowed; unknown FMUs or names, non-parameters and out-of-range values are errors that name
+the file, the FMU, the parameter and the value.
+
+Two sets ship with the package: ``physical_defaults.json`` (complete; the start values of the
+built FMUs) and ``thesis_preset.json`` (Tables 4.2/4.4 as printed, not physically
+interpretable, see its ``_comment``).
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+from ..spec import SPECS
+
+HERE = Path(__file__).resolve().parent
+PHYSICAL_DEFAULTS = HERE / "physical_defaults.json"
+THESIS_PRESET = HERE / "thesis_preset.json"
+
+ParameterSet = dict[str, dict[str, Any]]
+
+
+class ParameterError(ValueError):
+    """A parameter file or parameter value is not acceptable; the message says where and why."""
+
+
+def validate(params: ParameterSet, source: str = "<parameters>") -> ParameterSet:
+    """Check a nested {FMU: {name: value}} mapping against the FMU specs and return it.
+
+    ``source`` names the origin (usually the file path) in every message.
+    """
+    if not isinstance(params, dict):
+        raise ParameterError(f"{source}: top level must be a JSON object keyed by FMU name")
+    out: ParameterSet = {}
+    for fmu, values in params.items():
+        if fmu == "_comment":
+            continue
+        spec = SPECS.get(fmu)
+        if spec is None:
+            raise ParameterError(
+                f"{source}: unknown FMU {fmu!r}; expected one of {', '.join(sorted(SPECS))}"
+            )
+        if not isinstance(values, dict):
+            raise ParameterError(f"{source}: {fmu} must map parameter names to values")
+        checked: dict[str, Any] = {}
+        for name, value in values.items():
+            var = spec.by_name.get(name)
+            if var is None or var.kind != "parameter":
+                known = ", ".join(v.name for v in spec.of_kind("parameter"))
+                what = "is not a parameter" if var is not None else "is unknown"
+                raise ParameterError(f"{source}: {fmu}.{name} {what}; parameters of {fmu}: {known}")
+            if var.type == "Boolean":
+                if not isinstance(value, bool):
+                    raise ParameterError(f"{source}: {fmu}.{name} = {value!r} must be true/false")
+            elif isinstance(value, bool) or not isinstance(value, (int, float)):
+                raise ParameterError(f"{source}: {fmu}.{name} = {value!r} is not a number")
+            else:
+                problem = var.check(float(value))
+                if problem:
+                    raise ParameterError(
+                        f"{source}: {fmu}.{name} = {value!r} [{var.unit}] {problem} "
+                        f"({var.description})"
+                    )
+            checked[name] = value
+        out[fmu] = checked
+    return out
+
+
+def load(path: str | Path) -> ParameterSet:
+    """Read and validate a parameter file; errors name the file."""
+    path = Path(path)
+    try:
+        raw = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ParameterError(f"{path}: parameter file not found") from None
+    except json.JSONDecodeError as e:
+        raise ParameterError(f"{path}: not valid JSON: {e}") from None
+    return validate(raw, str(path))
+
+
+def save(params: ParameterSet, path: str | Path, comment: str | None = None) -> None:
+    """Write a parameter set in the package format (validated first, so files stay loadable)."""
+    validate(params, str(path))
+    doc: dict[str, Any] = {"_comment": comment} if comment else {}
+    doc.update(params)
+    Path(path).write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+
+
+_DEFAULTS_TEXT = PHYSICAL_DEFAULTS.read_text(encoding="utf-8")
+"""Read at import: inside an FMU the extraction folder may be gone when a later instance starts."""
+
+
+def physical_defaults() -> ParameterSet:
+    """The complete physical default set (a fresh copy each call)."""
+    return validate(json.loads(_DEFAULTS_TEXT), str(PHYSICAL_DEFAULTS))
+
+
+def thesis_preset() -> ParameterSet:
+    """Thesis Tables 4.2/4.4 as printed (partial; combine with ``merge``)."""
+    return load(THESIS_PRESET)
+
+
+def merge(base: ParameterSet, *overrides: ParameterSet) -> ParameterSet:
+    """Later sets win, name by name; the inputs are not modified."""
+    out = {fmu: dict(values) for fmu, values in base.items()}
+    for override in overrides:
+        for fmu, values in override.items():
+            out.setdefault(fmu, {}).update(values)
+    return out
