@@ -1,0 +1,44 @@
+"""Build, complete and validate the five cranking FMUs (and the SSP systems of Models 1 and 2).
+
+    python build_fmus.py [--out build] [--only Battery,Engine2]
+
+Writes ``build/fmus/<Name>.fmu`` for Battery, StarterMotor1, StarterMotor2, Engine1 and
+Engine2, validates each with fmpy's validation and exits with status 1 naming every problem.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from fmus.packaging.build import build_all, validate
+from fmus.spec import SPECS
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path("build"), help="output folder")
+    parser.add_argument("--only", default="", help="comma-separated FMU names (default: all)")
+    args = parser.parse_args(argv)
+    names = [n for n in args.only.split(",") if n] or list(SPECS)
+    unknown = sorted(set(names) - set(SPECS))
+    if unknown:
+        parser.error(f"--only: unknown FMU(s) {unknown}; known: {', '.join(SPECS)}")
+    t0 = time.perf_counter()
+    fmus = build_all(args.out / "fmus", names)
+    failed = False
+    for fmu in fmus:
+        problems = validate(fmu)
+        status = "ok" if not problems else f"{len(problems)} problem(s)"
+        print(f"{fmu}: fmpy validation {status}")
+        for problem in problems:
+            print(f"  - {problem}")
+        failed |= bool(problems)
+    print(f"built {len(fmus)} FMU(s) in {time.perf_counter() - t0:.1f} s")
+    return 1 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,80 @@
+"""Engine FMUs of Model 1 and Model 2 (thesis §3.3-3.4, MODEL.md §3)."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterator
+
+from ..physics import engine as phys
+from ..spec import ENGINE1, ENGINE2
+from .base import CrankSlave
+
+RAD_PER_S_TO_RPM = 60.0 / (2.0 * math.pi)
+
+
+class _Engine(CrankSlave):
+    """Crank dynamics θ̈ = f(θ, θ̇, T_em); the two models differ in J and the friction set."""
+
+    states = ("theta", "omega")
+    atol = (1e-8, 1e-6)
+    friction_set = phys.FRICTION_MODEL2
+
+    def inertia(self) -> float:
+        raise NotImplementedError
+
+    def cross_checks(self) -> Iterator[str]:
+        if self.l <= 0.5 * self.S:
+            yield f"parameter l = {self.l!r} m must exceed the crank radius S/2 = {self.S / 2:g} m"
+        if self.theta_ivc >= self.theta_evo:
+            yield (
+                f"parameters theta_ivc = {self.theta_ivc!r} rad and theta_evo = "
+                f"{self.theta_evo!r} rad: the inlet must close before the exhaust opens"
+            )
+        if self.thesis_literal:
+            # Denominator J - C_r·M_r·Σ H of eq. 3.42/3.44 must stay positive at every angle.
+            worst = self.n_cyl * 0.5 * self.S * (1.0 + 0.5 * self.S / self.l)
+            if self.inertia() - abs(self.C_r) * self.M_r * worst <= 0.0:
+                yield "thesis_literal: J - C_r·M_r·ΣH can reach 0 with these parameters"
+
+    def prepare(self) -> None:
+        self._const = phys.EngineConstants(self)
+        self.mu = self._const.mu
+
+    def initial_state(self) -> tuple[float, ...]:
+        return (self.theta_0, self.omega_0)
+
+    def derivatives(self, x: list[float]) -> list[float]:
+        terms = phys.EngineTerms(x[0], x[1], self._const, self, self.friction_set)
+        return [x[1], phys.acceleration(terms, x[1], self.T_em, self.inertia(), self)]
+
+    def max_step(self, x: list[float]) -> float:
+        # A few degrees of crank angle per substep resolve the compression pulses of five
+        # cylinders and keep the friction windows from being stepped over (MODEL.md §A).
+        w = abs(x[1])
+        return min(self.h_max, self.dtheta_max / w) if w > 0.0 else self.h_max
+
+    def compute_outputs(self) -> None:
+        terms = phys.EngineTerms(self.theta, self.omega, self._const, self, self.friction_set)
+        self.rpm = self.omega * RAD_PER_S_TO_RPM
+        self.T_p = terms.T_p
+        self.T_f = terms.T_f * math.tanh(self.omega / self.omega_s)
+
+
+class Engine1(_Engine):
+    """Model 1: J_e with the starter armature lumped in, friction set (3.41)."""
+
+    spec = ENGINE1
+    friction_set = phys.FRICTION_MODEL1
+
+    def inertia(self) -> float:
+        return self.J_e
+
+
+class Engine2(_Engine):
+    """Model 2: aggregated J (eq. 3.21), friction set (3.43)."""
+
+    spec = ENGINE2
+    friction_set = phys.FRICTION_MODEL2
+
+    def inertia(self) -> float:
+        return self.J
