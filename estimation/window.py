@@ -1,0 +1,284 @@
+"""Isolation of the cranking window in a test-cell record (thesis §2.4).
+
+The thesis's records "begin just before each cranking and end just after", so the part that
+contains the cranking has to be cut out before estimation: from the moment the starter draws
+current to ignition (or to the end of a failed attempt). This module finds that window
+deterministically from the battery current and the engine speed.
+
+Method (every constant is a field of :class:`WindowOptions`):
+
+1. **Spike removal.** Current and speed are median-filtered over ``median_width`` (5 ms, at
+   least 3 samples). A median filter keeps steps (the inrush, a collapse) where they are but
+   removes spikes shorter than half its width, unlike a linear low-pass that smears both.
+2. **Baseline.** The pre-crank current level is the median of the filtered current before the
+   inrush reaches half its peak, less a ``baseline_guard`` for the rising edge. A record with
+   less than that before the inrush (the crank starts at the first sample) has no baseline to
+   measure; 0 A is assumed, which only matters for the collapse threshold.
+3. **Start.** The crank is the first stretch of at least ``min_crank`` where the current exceeds
+   ``baseline + start_fraction · (peak − baseline)`` (hysteresis against noise: the onset level
+   below is much lower). The start is refined back to the last sample at or below the *onset
+   level* ``baseline + max(onset_fraction · (peak − baseline), noise_factor · σ)`` (σ: robust
+   noise of the raw current), so the window opens on the last sample before the rise.
+4. **End.** Two events end a cranking, and the earlier one wins:
+   *ignition* — the speed exceeds ``max(ignition_ratio · ω_c, ω_c + ignition_margin)`` for at
+   least ``min_event``, where ω_c is the median speed while the starter draws current (the
+   cranking band), and no later than ``ignition_grace`` after a collapse; *current collapse* —
+   the current falls below ``baseline + collapse_fraction · (peak − baseline)`` for at least
+   ``min_event``. Each threshold crossing is refined back to the onset of the change: from the
+   steepest slope of the event (within ``event_lookback`` before the crossing) back to the first
+   sample whose local slope (a linear least-squares fit over ``slope_width``) still exceeds
+   ``slope_fraction`` of it. The steepness test, rather than a level test, is what separates the
+   event from the compression ripple, whose amplitude is comparable to the first tens of
+   milliseconds of the event but whose slope is not. If neither event occurs, the record ended
+   while cranking (reason ``"end of record"``).
+
+On realistic synthetic records (``tests/cranking_synth.py``) the start and the end come out
+within about a millisecond of the truth at 5 kHz (see ``tests/test_window.py``). Limits: the
+speed criterion alone (a starter that keeps drawing full current after ignition) places the end
+well only while the first acceleration of ignition is steeper than about twice the steepest
+compression ripple; otherwise it can be late by up to half a ripple period. In a real ignition
+the current falls at once as the engine takes over, and the earlier of the two events is used.
+Only the first cranking of a record is found, and its inrush must reach ``start_fraction`` of
+the record's largest current.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from .checks import DataError, num
+from .record import RPM_PER_RAD_S, CrankingRecord
+
+Reason = Literal["ignition", "current collapse", "end of record"]
+
+
+@dataclass(frozen=True)
+class WindowOptions:
+    """Tuning of :func:`find_cranking_window`; see the module docstring for the method."""
+
+    median_width: float = 0.005
+    """Median-filter width [s] (odd number of samples, at least 3)."""
+    baseline_guard: float = 0.02
+    """Time [s] before the inrush's half-peak crossing excluded from the baseline."""
+    start_fraction: float = 0.25
+    """Detection level of the inrush, as a fraction of peak − baseline."""
+    onset_fraction: float = 0.02
+    """Level the start is refined back to, as a fraction of peak − baseline."""
+    noise_factor: float = 5.0
+    """The onset level is at least this many robust standard deviations of the current noise."""
+    min_crank: float = 0.02
+    """Shortest current rise [s] that counts as a crank."""
+    collapse_fraction: float = 0.1
+    """Current collapse level, as a fraction of peak − baseline (below any cranking plateau)."""
+    ignition_ratio: float = 1.6
+    """Ignition level relative to the cranking band ω_c (above its compression ripple)."""
+    ignition_margin: float = 100.0 / RPM_PER_RAD_S
+    """Least rise above the cranking band [rad/s] (100 rpm) that counts as ignition."""
+    ignition_grace: float = 0.5
+    """A speed jump counts as this cranking's ignition only if it crosses the ignition level
+    within this time [s] after the current collapse (an engine catching as the starter lets go);
+    a later one belongs to another attempt."""
+    min_event: float = 0.02
+    """Shortest time [s] beyond an end threshold that counts as ignition or collapse."""
+    slope_width: float = 0.004
+    """Width [s] of the moving linear fit that gives the local slope."""
+    slope_fraction: float = 0.5
+    """An event starts where its slope falls below this fraction of its steepest slope."""
+    event_lookback: float = 0.25
+    """How far [s] before an end threshold crossing the event's steepest slope is sought."""
+
+
+@dataclass(frozen=True)
+class CrankingWindow:
+    """Where the cranking is in a record and why it ends there (times in s, indices inclusive)."""
+
+    t_start: float
+    """Window start: the onset less the pre-roll (not before the first sample)."""
+    t_end: float
+    """First sample of the ending event (or the last sample of the record)."""
+    reason: Reason
+    """``"ignition"`` if the speed jumped (even when the current collapsed first), else
+    ``"current collapse"``, else ``"end of record"``."""
+    i_start: int
+    """First sample at or after ``t_start``."""
+    i_end: int
+    """Last sample at or before ``t_end``; the window is ``record.t[i_start : i_end + 1]``."""
+    t_onset: float
+    """Detected start of the current rise: the last sample before it."""
+    clipped: bool
+    """The current was already above the onset level at the first sample: the true start lies
+    before the record."""
+    I_baseline: float
+    """Pre-crank current [A] (0 when the record has no pre-crank part)."""
+    I_peak: float
+    """Inrush peak of the median-filtered current [A]."""
+    omega_crank: float
+    """Median speed while the starter drew current [rad/s] (the cranking band)."""
+
+
+def _odd_samples(width: float, fs: float, n: int, minimum: int = 3) -> int:
+    k = max(minimum, round(width * fs))
+    k += 1 - k % 2
+    return max(1, min(k, n - 1 + n % 2))
+
+
+def _first_run(mask: np.ndarray, start: int, min_len: int) -> int | None:
+    """First index >= start of a run of True at least ``min_len`` long (or reaching the end)."""
+    m = mask[start:]
+    if not m.any():
+        return None
+    edges = np.diff(np.concatenate(([0], m.astype(np.int8), [0])))
+    for s, e in zip(np.flatnonzero(edges == 1), np.flatnonzero(edges == -1), strict=True):
+        if e - s >= min_len or e == m.size:
+            return start + int(s)
+    return None
+
+
+def _robust_sigma(x: np.ndarray) -> float:
+    return float(1.4826 * np.median(np.abs(x - np.median(x)))) if x.size else 0.0
+
+
+def _event_onset(
+    x: np.ndarray, k_cross: int, direction: int, fs: float, lo: int, opts: WindowOptions
+) -> int:
+    """Walk back from a threshold crossing to where the steep change (rise if ``direction`` is
+    +1, fall if −1) began: from the steepest slope within ``event_lookback`` before the
+    crossing back to the first sample whose slope still exceeds ``slope_fraction`` of it."""
+    from scipy.signal import savgol_filter
+
+    k_d = _odd_samples(opts.slope_width, fs, x.size)
+    if k_d < 3:
+        return k_cross
+    slope = direction * savgol_filter(x, k_d, 1, deriv=1, delta=1.0 / fs, mode="interp")
+    first = max(lo, k_cross - round(opts.event_lookback * fs))
+    k = first + int(np.argmax(slope[first : k_cross + 1]))
+    steepest = float(slope[k])
+    while k > first and slope[k - 1] > opts.slope_fraction * steepest:
+        k -= 1
+    return k
+
+
+def find_cranking_window(
+    record: CrankingRecord, *, pre_roll: float = 0.0, options: WindowOptions | None = None
+) -> CrankingWindow:
+    """Find the first cranking in ``record``: current-rise onset to ignition or collapse.
+
+    ``pre_roll`` [s] moves the window start that much before the onset (e.g. to give an
+    estimator the resting voltage). Raises :class:`~estimation.checks.DataError` when the
+    record holds no cranking.
+    """
+    from scipy.ndimage import median_filter
+
+    opts = options or WindowOptions()
+    t, n = record.t, len(record)
+    where = record.meta.source or "<record>"
+    if n < 3:
+        raise DataError(f"{where}: {n} samples are too few to find a cranking", file=where)
+    fs = record.sample_rate
+    k_med = _odd_samples(opts.median_width, fs, n)
+    I_f = median_filter(record.I, size=k_med, mode="nearest")
+    w_f = median_filter(record.omega, size=k_med, mode="nearest")
+
+    I_peak = float(np.max(I_f))
+    low = float(np.quantile(I_f, 0.01))
+    k_half = int(np.argmax(I_f >= 0.5 * (low + I_peak)))
+    k_quiet = k_half - round(opts.baseline_guard * fs)
+    if k_quiet >= k_med:
+        baseline = float(np.median(I_f[:k_quiet]))
+        sigma = _robust_sigma(record.I[:k_quiet] - I_f[:k_quiet])
+    else:
+        baseline = 0.0
+        sigma = _robust_sigma(record.I - I_f)
+    span = I_peak - baseline
+    if span <= opts.noise_factor * sigma:
+        raise DataError(
+            f"{where}: no cranking found: the current never rises above its baseline "
+            f"{num(baseline)} A (peak {num(I_peak)} A)",
+            file=where,
+            value=I_peak,
+        )
+
+    def samples(duration: float) -> int:
+        return max(1, round(duration * fs))
+
+    k_on = _first_run(I_f >= baseline + opts.start_fraction * span, 0, samples(opts.min_crank))
+    if k_on is None:
+        raise DataError(
+            f"{where}: no cranking found: the current exceeds "
+            f"{num(baseline + opts.start_fraction * span)} A for less than "
+            f"{num(opts.min_crank)} s",
+            file=where,
+            value=I_peak,
+        )
+    onset_level = baseline + max(opts.onset_fraction * span, opts.noise_factor * sigma)
+    quiet = np.flatnonzero(I_f[: k_on + 1] <= onset_level)
+    clipped = quiet.size == 0
+    t_onset = float(t[0] if clipped else t[quiet[-1]])
+    inrush_end = _first_run(I_f < baseline + opts.start_fraction * span, k_on, 1) or n
+    k_peak = k_on + int(np.argmax(I_f[k_on:inrush_end]))
+
+    k_off = _first_run(
+        I_f < baseline + opts.collapse_fraction * span, k_peak, samples(opts.min_event)
+    )
+    cranking = slice(k_peak, n if k_off is None else max(k_off, k_peak + 1))
+    omega_crank = float(np.median(w_f[cranking]))
+    ignition_level = max(opts.ignition_ratio * omega_crank, omega_crank + opts.ignition_margin)
+    k_ign = _first_run(w_f >= ignition_level, k_peak, samples(opts.min_event))
+    if k_ign is not None and k_off is not None and k_ign > k_off + round(opts.ignition_grace * fs):
+        k_ign = None
+
+    ends: list[tuple[float, Reason]] = []
+    if k_off is not None:
+        k = _event_onset(I_f, k_off, -1, fs, k_peak, opts)
+        ends.append((float(t[k]), "current collapse"))
+    if k_ign is not None:
+        k = _event_onset(w_f, k_ign, +1, fs, k_peak, opts)
+        ends.append((float(t[k]), "ignition"))
+    if ends:
+        t_end = min(end for end, _ in ends)
+        reason: Reason = "ignition" if k_ign is not None else "current collapse"
+    else:
+        t_end, reason = float(t[-1]), "end of record"
+
+    t_start = max(float(t[0]), t_onset - pre_roll)
+    return CrankingWindow(
+        t_start=t_start,
+        t_end=t_end,
+        reason=reason,
+        i_start=int(np.searchsorted(t, t_start, side="left")),
+        i_end=int(np.searchsorted(t, t_end, side="right")) - 1,
+        t_onset=t_onset,
+        clipped=clipped,
+        I_baseline=baseline,
+        I_peak=I_peak,
+        omega_crank=omega_crank,
+    )
+
+
+def cut_cranking(
+    record: CrankingRecord,
+    window: CrankingWindow | None = None,
+    *,
+    pre_roll: float = 0.0,
+    options: WindowOptions | None = None,
+) -> CrankingRecord:
+    """The part of ``record`` inside ``window`` (found with :func:`find_cranking_window` if not
+    given). Times are kept, and the window is noted in ``meta.extra`` (``window_t_start``,
+    ``window_t_end``, ``window_reason``) so that a saved cut says where it came from."""
+    if window is None:
+        window = find_cranking_window(record, pre_roll=pre_roll, options=options)
+    cut = record.slice(window.t_start, window.t_end)
+    cut.meta = dataclasses.replace(
+        cut.meta,
+        extra={
+            **cut.meta.extra,
+            "window_t_start": repr(window.t_start),
+            "window_t_end": repr(window.t_end),
+            "window_reason": window.reason,
+        },
+    )
+    return cut
