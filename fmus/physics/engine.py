@@ -26,6 +26,10 @@ FRICTION_MODEL1 = 1
 """Eq. 3.41: rings, skirt, bearings, valve train and auxiliaries."""
 FRICTION_MODEL2 = 2
 """Eq. 3.43: rings, skirt and bearings only (valve train and auxiliaries dropped)."""
+FRICTION_SET = {1: FRICTION_MODEL1, 2: FRICTION_MODEL2}
+"""Friction set of each model."""
+INERTIA = {1: "J_e", 2: "J"}
+"""Name of the inertia parameter of each model: J_e (eq. 3.40) or the aggregate J (eq. 3.21)."""
 
 
 def oil_viscosity(T_oil: float) -> float:

@@ -17,10 +17,14 @@ class _Engine(CrankSlave):
 
     states = ("theta", "omega")
     atol = (1e-8, 1e-6)
-    friction_set = phys.FRICTION_MODEL2
+    model: int
+
+    @property
+    def friction_set(self) -> int:
+        return phys.FRICTION_SET[self.model]
 
     def inertia(self) -> float:
-        raise NotImplementedError
+        return getattr(self, phys.INERTIA[self.model])
 
     def cross_checks(self) -> Iterator[str]:
         if self.l <= 0.5 * self.S:
@@ -64,17 +68,11 @@ class Engine1(_Engine):
     """Model 1: J_e with the starter armature lumped in, friction set (3.41)."""
 
     spec = ENGINE1
-    friction_set = phys.FRICTION_MODEL1
-
-    def inertia(self) -> float:
-        return self.J_e
+    model = 1
 
 
 class Engine2(_Engine):
     """Model 2: aggregated J (eq. 3.21), friction set (3.43)."""
 
     spec = ENGINE2
-    friction_set = phys.FRICTION_MODEL2
-
-    def inertia(self) -> float:
-        return self.J
+    model = 2

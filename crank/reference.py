@@ -1,0 +1,157 @@
+"""Monolithic reference: the same physics functions as the FMUs, integrated as one ODE.
+
+The yardstick for coupling error (issue "master"): no co-simulation, no communication step,
+no held inputs — the battery, starter and engine equations of ``fmus.physics`` evaluated
+together in one right-hand side and integrated by ``scipy.integrate.solve_ivp`` at tight
+tolerance.  There is no second copy of any equation here; only the wiring of MODEL.md §A:
+
+* Model 1 (states Q_e, I_avg, V_c, T_bat, I, θ, ω): U_b = E_m − I·R_0 − V_c (B10) drives
+  L_em·dI/dt (S3); T_em = κ₁·I² (S2);
+* Model 2 (states Q_e, I_avg, V_c, T_bat, θ, ω): the battery–starter loop is solved exactly,
+  I = (E_m − V_c)/(R_0 + R_em + κ·K_g·ω) (MODEL.md §2.1), since E_m, R_0 and V_c depend on
+  states only (charge form: V_c = R_1·I_avg; thesis form: V_c is a state).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from types import SimpleNamespace
+
+import numpy as np
+from scipy.integrate import solve_ivp
+
+from fmus.parameters import ParameterSet
+from fmus.physics import battery, engine, starter
+from fmus.slaves.engine import RAD_PER_S_TO_RPM
+
+from .systems import system
+
+SIGNALS = ("U_b", "I", "T_em", "omega", "rpm", "theta", "SOC", "DOC", "T_p", "T_f", "T_bat")
+
+
+@dataclass
+class ReferenceResult:
+    """Signals on the requested time grid (SI; ``rpm`` for convenience) and solver facts."""
+
+    time: np.ndarray
+    signals: dict[str, np.ndarray]
+    summary: dict[str, float] = field(default_factory=dict)
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.time if name == "time" else self.signals[name]
+
+
+class ReferenceModel:
+    """Right-hand side of Model 1 or 2 with one parameter set."""
+
+    def __init__(self, model: int, parameters: ParameterSet) -> None:
+        s = system(model)
+        self.model = model
+        self.pb = SimpleNamespace(**parameters[s.battery])
+        self.ps = SimpleNamespace(**parameters[s.starter])
+        self.pe = SimpleNamespace(**parameters[s.engine])
+        self.const = engine.EngineConstants(self.pe)
+        self.friction_set = engine.FRICTION_SET[model]
+        self.J = getattr(self.pe, engine.INERTIA[model])
+
+    def initial_state(self) -> list[float]:
+        x = [battery.initial_charge(self.pb), 0.0, 0.0, self.pb.T_amb]
+        if self.model == 1:
+            x.append(self.ps.I_0)
+        return [*x, self.pe.theta_0, self.pe.omega_0]
+
+    def algebraic(self, x: list[float]) -> dict[str, float]:
+        """Current, voltage and torques at state ``x`` (the coupling, solved exactly)."""
+        Q_e, I_avg, V_c, T_bat = x[0], x[1], x[2], x[3]
+        theta, omega = x[-2], x[-1]
+        if self.model == 1:
+            I = x[4]
+            bat = battery.BatteryState(Q_e, I_avg, V_c, T_bat, I, self.pb)
+            T_em = starter.torque_model1(I, self.ps)
+        else:
+            open_circuit = battery.BatteryState(Q_e, I_avg, V_c, T_bat, 0.0, self.pb)
+            R_total = open_circuit.R_0 + starter.circuit_resistance_model2(omega, self.ps)
+            I = (open_circuit.E_m - open_circuit.V_c) / R_total
+            bat = battery.BatteryState(Q_e, I_avg, V_c, T_bat, I, self.pb)
+            T_em = starter.torque_model2(I, omega, self.ps)
+        terms = engine.EngineTerms(theta, omega, self.const, self.pe, self.friction_set)
+        return {
+            "I": I,
+            "U_b": bat.U_b,
+            "SOC": bat.SOC,
+            "DOC": bat.DOC,
+            "T_em": T_em,
+            "terms": terms,
+        }
+
+    def rhs(self, t: float, x: np.ndarray) -> list[float]:
+        x = x.tolist()  # plain floats: the physics is scalar Python, numpy scalars are slow
+        a = self.algebraic(x)
+        I, terms = a["I"], a["terms"]
+        dbat = battery.derivatives(x[0], x[1], x[2], x[3], I, self.pb)
+        omega = x[-1]
+        domega = engine.acceleration(terms, omega, a["T_em"], self.J, self.pe)
+        out = list(dbat)
+        if self.model == 1:
+            out.append(starter.current_derivative_model1(I, a["U_b"], omega, self.ps))
+        return [*out, omega, domega]
+
+
+def simulate_reference(
+    model: int,
+    parameters: ParameterSet,
+    duration: float,
+    step: float = 1e-3,
+    rtol: float = 1e-10,
+    max_step: float = np.inf,
+) -> ReferenceResult:
+    """Integrate Model ``model`` for ``duration`` s; outputs every ``step`` s.
+
+    DOP853 at rtol 1e-10 is converged: against max_step = 2e-4 s (MODEL.md §3.8) or
+    rtol = 1e-9 the crank of 3 s differs by < 1e-3 rpm and < 6e-3 A (measured at −20 °C,
+    both models), at a fifth of the cost.  Raises RuntimeError if the solver fails or the
+    battery runs empty.
+    """
+    m = ReferenceModel(model, parameters)
+    n = round(duration / step)
+    t_eval = np.linspace(0.0, n * step, n + 1)
+    atol = [1e-3, 1e-7, 1e-9, 1e-9, *([1e-5] if model == 1 else []), 1e-9, 1e-7]
+    t0 = time.perf_counter()
+    sol = solve_ivp(
+        m.rhs,
+        (0.0, t_eval[-1]),
+        m.initial_state(),
+        method="DOP853",
+        t_eval=t_eval,
+        rtol=rtol,
+        atol=atol,
+        max_step=max_step,
+    )
+    wall = time.perf_counter() - t0
+    if not sol.success:
+        raise RuntimeError(f"reference solver failed: {sol.message}")
+    signals: dict[str, list[float]] = {k: [] for k in SIGNALS}
+    for x in sol.y.T.tolist():
+        a = m.algebraic(x)
+        terms = a["terms"]
+        values = {
+            "U_b": a["U_b"],
+            "I": a["I"],
+            "T_em": a["T_em"],
+            "omega": x[-1],
+            "rpm": x[-1] * RAD_PER_S_TO_RPM,
+            "theta": x[-2],
+            "SOC": a["SOC"],
+            "DOC": a["DOC"],
+            "T_p": terms.T_p,
+            "T_f": terms.T_f * np.tanh(x[-1] / m.pe.omega_s),
+            "T_bat": x[3],
+        }
+        for k in SIGNALS:
+            signals[k].append(values[k])
+    arrays = {k: np.asarray(v) for k, v in signals.items()}
+    if np.any(arrays["DOC"] <= battery.DOC_MIN):
+        k = int(np.argmax(arrays["DOC"] <= battery.DOC_MIN))
+        raise RuntimeError(f"battery empty at t = {t_eval[k]:g} s (DOC = {arrays['DOC'][k]:.3g})")
+    return ReferenceResult(t_eval, arrays, {"wall_time": wall, "rhs_evaluations": float(sol.nfev)})

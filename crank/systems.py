@@ -1,0 +1,77 @@
+"""The two coupled cranking systems of the thesis (Figure 3.1, MODEL.md §A).
+
+Model N = Battery + StarterMotorN + EngineN, wired as::
+
+    Battery.U_b ──► StarterMotorN.U_b        StarterMotorN.I ──► Battery.I
+    StarterMotorN.T_em ──► EngineN.T_em      EngineN.omega ──► StarterMotorN.omega
+
+This module only says *which* FMUs and connections; the SSP files written by
+``build_fmus.py`` carry the same description for other tools and for the master.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from fmus.parameters import ParameterSet, merge, physical_defaults
+
+T_ZERO_CELSIUS = 273.15
+
+
+@dataclass(frozen=True)
+class CrankSystem:
+    """Component names and connections (src, src_var, dst, dst_var) of one model."""
+
+    model: int
+    battery: str
+    starter: str
+    engine: str
+
+    @property
+    def components(self) -> tuple[str, str, str]:
+        return (self.battery, self.starter, self.engine)
+
+    @property
+    def connections(self) -> tuple[tuple[str, str, str, str], ...]:
+        b, s, e = self.components
+        return (
+            (b, "U_b", s, "U_b"),
+            (s, "I", b, "I"),
+            (s, "T_em", e, "T_em"),
+            (e, "omega", s, "omega"),
+        )
+
+
+SYSTEMS: dict[int, CrankSystem] = {
+    n: CrankSystem(n, "Battery", f"StarterMotor{n}", f"Engine{n}") for n in (1, 2)
+}
+
+
+def system(model: int) -> CrankSystem:
+    """The system of Model 1 or Model 2 (ValueError otherwise)."""
+    try:
+        return SYSTEMS[model]
+    except KeyError:
+        raise ValueError(f"model must be 1 or 2, got {model!r}") from None
+
+
+def operating_point(model: int, temperature_C: float, SOC_0: float) -> ParameterSet:
+    """Parameters fixing ambient temperature (all temperature-dependent FMUs) and start SOC.
+
+    °C is accepted here because this is the user edge; inside, T_amb is in kelvin.
+    """
+    s = system(model)
+    T_amb = temperature_C + T_ZERO_CELSIUS
+    return {s.battery: {"T_amb": T_amb, "SOC_0": SOC_0}, s.engine: {"T_amb": T_amb}}
+
+
+def full_parameters(model: int, *overrides: ParameterSet) -> ParameterSet:
+    """Physical defaults of the model's three FMUs with ``overrides`` applied in order."""
+    s = system(model)
+    defaults = physical_defaults()
+    base = {name: defaults[name] for name in s.components}
+    merged = merge(base, *overrides)
+    extra = sorted(set(merged) - set(s.components))
+    if extra:
+        raise ValueError(f"parameters for FMUs not in Model {model}: {', '.join(extra)}")
+    return merged
