@@ -1,0 +1,47 @@
+"""FMI 2.0 Co-Simulation master for systems of FMUs (general: it knows nothing about engines).
+
+Modules: `system` (what is coupled), `ssp` (SSP 1.0 files), `slave` (one FMU instance),
+`graph` (dependencies, loops, orders), `loops` (loop solvers), `master` (stepping),
+`results`, `checkpoint`, `options`, `errors`.
+"""
+
+from .checkpoint import Checkpoint
+from .errors import (
+    ConfigurationError,
+    ConvergenceError,
+    ConvergenceWarning,
+    FMUError,
+    LogRecord,
+    MasterError,
+)
+from .graph import AlgebraicLoop, ComponentInterface, CouplingGraph
+from .master import Master
+from .options import MasterOptions
+from .results import Result
+from .slave import Slave, abandoned_instances, live_instances
+from .ssp import read_ssp, write_ssp
+from .system import Component, Connection, System
+
+__all__ = [
+    "AlgebraicLoop",
+    "Checkpoint",
+    "Component",
+    "ComponentInterface",
+    "ConfigurationError",
+    "Connection",
+    "ConvergenceError",
+    "ConvergenceWarning",
+    "CouplingGraph",
+    "FMUError",
+    "LogRecord",
+    "Master",
+    "MasterError",
+    "MasterOptions",
+    "Result",
+    "Slave",
+    "System",
+    "abandoned_instances",
+    "live_instances",
+    "read_ssp",
+    "write_ssp",
+]

@@ -1,0 +1,89 @@
+"""Exceptions and warnings raised by the master.
+
+Every error names what a user needs to act on: the component and variable, the simulation time
+and, for FMU failures, the messages the FMU logged before it failed. All derive from
+`MasterError`, so a caller (e.g. an estimator that must survive a bad parameter set) can catch
+one class.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+STATUS_LABELS = ("ok", "warning", "discard", "error", "fatal", "pending")
+
+
+def status_label(status: int) -> str:
+    """The FMI 2.0 name of a status code (fmi2OK = 0 ... fmi2Pending = 5)."""
+    return STATUS_LABELS[status] if 0 <= status < len(STATUS_LABELS) else f"illegal({status})"
+
+
+@dataclass(frozen=True)
+class LogRecord:
+    """One message an FMU passed to the logger callback."""
+
+    instance: str
+    status: int
+    category: str
+    message: str
+
+    def __str__(self) -> str:
+        return f"[{status_label(self.status)}] {self.category}: {self.message}"
+
+
+class MasterError(Exception):
+    """Base class of everything the orchestrator raises on purpose."""
+
+
+class ConfigurationError(MasterError, ValueError):
+    """The system, the options or the parameters are inconsistent (raised before any step)."""
+
+
+class FMUError(MasterError):
+    """An FMI call returned fmi2Discard, fmi2Error or fmi2Fatal.
+
+    `status` is the FMI status code (2 discard, 3 error, 4 fatal); `log` holds the messages the
+    instance logged since its last reset, so the cause is visible without a debugger.
+    """
+
+    def __init__(
+        self,
+        component: str,
+        function: str,
+        status: int,
+        time: float | None,
+        log: Sequence[LogRecord] = (),
+    ) -> None:
+        self.component = component
+        self.function = function
+        self.status = status
+        self.time = time
+        self.log = tuple(log)
+        when = "" if time is None else f" at t = {time:.9g} s"
+        text = f"FMU {component!r}: {function} returned {status_label(status)}{when}"
+        if self.log:
+            shown = self.log[-20:]
+            text += "\nFMU log" + (" (last 20 messages)" if len(self.log) > 20 else "") + ":"
+            text += "".join(f"\n  {record}" for record in shown)
+        else:
+            text += " (the FMU logged nothing)"
+        super().__init__(text)
+
+
+class ConvergenceError(MasterError):
+    """An algebraic loop, the strong-coupling iteration or the step control missed its tolerance.
+
+    `error` is the scaled residual (max over signals of |r| / (atol + rtol·|x|)); 1 would have
+    been accepted.
+    """
+
+    def __init__(self, message: str, time: float, error: float, iterations: int) -> None:
+        self.time = time
+        self.error = error
+        self.iterations = iterations
+        super().__init__(message)
+
+
+class ConvergenceWarning(UserWarning):
+    """Issued instead of `ConvergenceError` when the options say to continue."""

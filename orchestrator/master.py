@@ -1,0 +1,821 @@
+"""The co-simulation master: stepping algorithms, loop solving, step control, checkpoints.
+
+A communication step from t to t + h has two parts.
+
+1. The pass. Every component gets its connected inputs, held constant over the step, and does
+   fmi2DoStep(t, h). Jacobi steps all components with predicted inputs (extrapolated from
+   the communication points t and before); Gauss-Seidel steps them one after the other in
+   `order`, and a component stepped later uses the end-of-step outputs of those already
+   stepped. With `extrapolation=1` every held value represents the step midpoint t + h/2
+   (linear extrapolation of the last two points, or for Gauss-Seidel the mean of the start and
+   end values of a component already stepped); with 0 it is the start value (extrapolated)
+   or the end value (already stepped). With strong coupling the step is then repeated from
+   the saved FMU states until the held values agree with the ones the resolved end-of-step
+   values imply (Newton with a reused finite-difference Jacobian, or Aitken-accelerated fixed
+   point; see `_couple`).
+2. The communication point. Outputs with direct feedthrough are re-evaluated with inputs at
+   t + h, in the topological order of the dependency graph; algebraic loops are solved there
+   (and at initialization) by iterating their torn connection values with setReal/getReal.
+   Afterwards every connected input equals its source output at t + h.
+
+Step control by step doubling compares one step h with two steps h/2 from the same saved
+state (FMU states and the master's own state) and keeps the two half steps if the scaled
+difference on the coupling signals is <= 1.
+
+Instances are created once per `Master` and reused: `start` resets them (fmi2Reset) and applies
+the run's parameters. Restoring an FMU state saved right after instantiation would be faster
+(measured per FMU, reset + initialization vs. restore + initialization: 30 vs 11 µs for a
+minimal pythonfmu FMU, 0.12-0.33 ms vs 0.015-0.05 ms for the cranking FMUs), but the difference
+is below 0.1 % of a cranking run, and only fmi2Reset also resets what pythonfmu does not
+register as a variable (and is defined by FMI 2.0 to return to the instantiated state), so it
+is what `start` uses.
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+import tempfile
+import warnings
+from collections.abc import Callable, Iterator, Mapping
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from time import perf_counter
+from typing import Any
+
+import numpy as np
+from fmpy import extract
+
+from .checkpoint import Checkpoint
+from .errors import ConfigurationError, ConvergenceError, ConvergenceWarning, FMUError
+from .graph import CouplingGraph, GetOutputs, Operation, SetInputs
+from .loops import Tolerance, fixed_point, newton, single_pass
+from .options import MasterOptions
+from .results import Recorder, Result
+from .slave import Slave
+from .system import ParameterValue, System
+
+Progress = Callable[[float, float], None]
+Parameters = Mapping[str, Mapping[str, ParameterValue]]
+
+_SET, _GET, _LOOP = 0, 1, 2
+# Key of the strong-coupling iteration's inverse Jacobian next to the loops' (0, 1, ...).
+COUPLING = -1
+
+
+@dataclass(frozen=True)
+class _Wiring:
+    """A component's coupled ports as value references and indices into the source vector."""
+
+    slave: Slave
+    in_vrs: tuple[int, ...]
+    in_conn: np.ndarray  # connection index of each coupled input
+    in_src: np.ndarray  # source index feeding each coupled input
+    out_vrs: tuple[int, ...]
+    out_src: np.ndarray  # source index of each coupled output
+
+
+@dataclass(frozen=True)
+class _LoopPlan:
+    tear_sets: tuple[tuple[Slave, tuple[int, ...], np.ndarray], ...]  # torn inputs <- x[pos]
+    operations: tuple[tuple[int, Any, Any, Any], ...]
+    tear_src: np.ndarray  # source index of each torn connection
+
+
+@dataclass
+class _Snapshot:
+    """What a rejected step is rolled back to: FMU state handles plus the master's state."""
+
+    states: dict[str, Any]
+    t: float
+    y: np.ndarray
+    t_prev: float | None
+    y_prev: np.ndarray | None
+
+
+def _zero_counters() -> dict[str, int]:
+    return {
+        "steps": 0,
+        "rejected_steps": 0,
+        "loop_solves": 0,
+        "loop_iterations": 0,
+        "loop_evaluations": 0,
+        "max_loop_iterations": 0,
+        "coupling_iterations": 0,
+    }
+
+
+class Master:
+    """Runs a `System` of FMI 2.0 Co-Simulation FMUs; see the module docstring.
+
+    Use as a context manager (or call `close`): the FMU instances are freed on exit, also
+    when a run raises. Typical use::
+
+        with Master(read_ssp("Model2.ssp"), MasterOptions(step=1e-3)) as m:
+            res = m.run(3.0, parameters={"Battery": {"SOC_0": 0.9}})
+            res["Engine2.omega"], res.summary
+
+    `run` is `start` + `advance_to` + `result`; the three are public for checkpointing.
+    """
+
+    def __init__(self, system: System, options: MasterOptions | None = None) -> None:
+        self.system = system
+        self.options = options or MasterOptions()
+        self.slaves: dict[str, Slave] = {}
+        self._closed = False
+        self._started = False
+        self._workdir = Path(tempfile.mkdtemp(prefix="orchestrator-"))
+        try:
+            self._instantiate()
+            self.graph = CouplingGraph(
+                {name: s.interface for name, s in self.slaves.items()}, system.connections
+            )
+            self._compile()
+        except BaseException:
+            self.close()
+            raise
+        self._counters = _zero_counters()
+        self._events: list[dict[str, Any]] = []
+        self._jacobians: dict[int, np.ndarray] = {}
+        self._parameters: dict[str, dict[str, ParameterValue]] = {}
+        self._start_time = 0.0
+        self._t = 0.0
+        self._k = 0
+        self._h = self.options.step
+        self._y = np.zeros(len(self.graph.sources))
+        self._t_prev: float | None = None
+        self._y_prev: np.ndarray | None = None
+        self._wall = 0.0
+        self._wall_origin = 0.0
+
+    # -- construction ------------------------------------------------------------------------
+
+    def _instantiate(self) -> None:
+        """Extract each distinct FMU file once and instantiate one slave per component."""
+        unzipped: dict[Path, Path] = {}
+        for component in self.system.components:
+            fmu = component.fmu.resolve()
+            if not fmu.is_file():
+                raise ConfigurationError(f"component {component.name!r}: no FMU file {fmu}")
+            if fmu not in unzipped:
+                target = self._workdir / f"{len(unzipped)}_{fmu.stem}"
+                unzipped[fmu] = Path(extract(str(fmu), unzipdir=str(target)))
+            self.slaves[component.name] = Slave(
+                component.name, unzipped[fmu], logging_on=self.options.logging
+            )
+        if self.options.needs_states:
+            lacking = [n for n, s in self.slaves.items() if not s.can_get_and_set_state]
+            if lacking:
+                raise ConfigurationError(
+                    "strong coupling and adaptive steps need canGetAndSetFMUstate, which "
+                    f"{', '.join(lacking)} do(es) not provide"
+                )
+        if self.options.adaptive:
+            lacking = [n for n, s in self.slaves.items() if not s.can_vary_step]
+            if lacking:
+                raise ConfigurationError(
+                    "adaptive steps need canHandleVariableCommunicationStepSize, which "
+                    f"{', '.join(lacking)} do(es) not provide"
+                )
+        for component in self.system.components:
+            slave = self.slaves[component.name]
+            for name, value in component.parameters.items():
+                slave.start_value(name, value)
+
+    def _compile(self) -> None:
+        """Turn the graph into value references and index arrays for the hot loop."""
+        g, opts = self.graph, self.options
+        self._src_of = np.array(g.source_of, dtype=int)
+        wiring = {}
+        for name, slave in self.slaves.items():
+            conns = [i for i, c in enumerate(g.connections) if c.dst == name]
+            srcs = [s for s, (c, _) in enumerate(g.sources) if c == name]
+            wiring[name] = _Wiring(
+                slave,
+                tuple(slave.real_vr(g.connections[i].dst_var) for i in conns),
+                np.array(conns, dtype=int),
+                self._src_of[conns] if conns else np.zeros(0, dtype=int),
+                tuple(slave.real_vr(g.sources[s][1]) for s in srcs),
+                np.array(srcs, dtype=int),
+            )
+        self._wiring = wiring
+
+        order = opts.order if opts.order is not None else g.gauss_seidel_order()
+        if sorted(order) != sorted(self.slaves):
+            raise ConfigurationError(
+                f"MasterOptions.order {list(order)} must list every component once: "
+                f"{list(self.slaves)}"
+            )
+        self.order = tuple(order)
+        self._jacobi_stages = (tuple(wiring[n] for n in self.slaves),)
+        if opts.algorithm == "gauss-seidel":
+            self._stages = tuple((wiring[n],) for n in self.order)
+        else:
+            self._stages = self._jacobi_stages
+
+        self._operations = self._compile_operations(g.schedule)
+        plans = []
+        for loop in g.loops:
+            by_component: dict[str, list[int]] = {}
+            for position, i in enumerate(loop.tears):
+                by_component.setdefault(g.connections[i].dst, []).append(position)
+            tear_sets = tuple(
+                (
+                    self.slaves[c],
+                    tuple(self.slaves[c].real_vr(g.connections[loop.tears[p]].dst_var) for p in ps),
+                    np.array(ps, dtype=int),
+                )
+                for c, ps in by_component.items()
+            )
+            plans.append(
+                _LoopPlan(
+                    tear_sets,
+                    self._compile_operations(loop.schedule),
+                    self._src_of[list(loop.tears)],
+                )
+            )
+        self._loop_plans = tuple(plans)
+
+        names = opts.record
+        if names is None:
+            names = tuple(
+                f"{c}.{v}"
+                for c, s in self.slaves.items()
+                for v in s.outputs
+                if s.variables[v].type == "Real"
+            )
+        grouped: dict[str, list[str]] = {}
+        for full in names:
+            component, _, variable = full.partition(".")
+            if component not in self.slaves or not variable:
+                raise ConfigurationError(
+                    f"record entry {full!r}: expected 'component.variable' with a component "
+                    f"of {list(self.slaves)}"
+                )
+            grouped.setdefault(component, []).append(variable)
+        self._record_plan = tuple(
+            (self.slaves[c], tuple(self.slaves[c].real_vr(v) for v in vs))
+            for c, vs in grouped.items()
+        )
+        self._recorder = Recorder(tuple(f"{c}.{v}" for c, vs in grouped.items() for v in vs))
+
+    def _compile_operations(
+        self, ops: tuple[Operation, ...]
+    ) -> tuple[tuple[int, Any, Any, Any], ...]:
+        g = self.graph
+        compiled = []
+        for op in ops:
+            if isinstance(op, SetInputs):
+                slave = self.slaves[op.component]
+                vrs = tuple(slave.real_vr(g.connections[i].dst_var) for i in op.connections)
+                compiled.append((_SET, slave, vrs, self._src_of[list(op.connections)]))
+            elif isinstance(op, GetOutputs):
+                slave = self.slaves[op.component]
+                vrs = tuple(slave.real_vr(g.sources[s][1]) for s in op.sources)
+                compiled.append((_GET, slave, vrs, np.array(op.sources, dtype=int)))
+            else:
+                compiled.append((_LOOP, None, None, op.loop))
+        return tuple(compiled)
+
+    # -- life cycle --------------------------------------------------------------------------
+
+    def __enter__(self) -> Master:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Free every FMU instance and delete the extracted FMUs. Idempotent."""
+        if self._closed:
+            return
+        self._closed = True
+        self._started = False
+        for slave in self.slaves.values():
+            slave.close()
+        shutil.rmtree(self._workdir, ignore_errors=True)
+
+    @contextmanager
+    def _session(self) -> Iterator[None]:
+        """Account wall time; after fmi2Fatal release every instance (the master is unusable)."""
+        if self._closed:
+            raise ConfigurationError("the master is closed")
+        start = perf_counter()
+        try:
+            yield
+        except BaseException as e:
+            self._started = False  # the FMUs are mid-step: only start/restore may follow
+            if isinstance(e, FMUError) and any(s.failed_fatally for s in self.slaves.values()):
+                self.close()
+            raise
+        finally:
+            self._wall += perf_counter() - start
+
+    @property
+    def time(self) -> float:
+        """The current communication point."""
+        return self._t
+
+    # -- running -----------------------------------------------------------------------------
+
+    def run(
+        self,
+        stop_time: float,
+        parameters: Parameters | None = None,
+        start_time: float = 0.0,
+        progress: Progress | None = None,
+    ) -> Result:
+        """Reset, initialize with `parameters` ({component: {variable: value}}), run, return."""
+        self.start(parameters, start_time)
+        self.advance_to(stop_time, progress)
+        return self.result()
+
+    def start(self, parameters: Parameters | None = None, start_time: float = 0.0) -> None:
+        """Reset the instances, apply parameters, initialize and solve the loops at start_time.
+
+        Parameters override the system's (SSP) values for this run only; unknown components or
+        variables raise `ConfigurationError` before any FMU is touched.
+        """
+        merged = self._merge_parameters(parameters or {})
+        self._counters = _zero_counters()
+        self._events = []
+        self._jacobians = {}
+        self._wall = 0.0
+        with self._session():
+            self._initialize_instances(merged, start_time, solve=True)
+            self._t_prev = self._y_prev = None
+            self._k = 1
+            self._h = self.options.step
+            self._recorder.clear()
+            self._record()
+            self._started = True
+
+    def _merge_parameters(self, parameters: Parameters) -> dict[str, dict[str, ParameterValue]]:
+        unknown = [c for c in parameters if c not in self.slaves]
+        if unknown:
+            raise ConfigurationError(
+                f"parameters for unknown component(s) {', '.join(map(repr, unknown))}; "
+                f"components: {', '.join(self.slaves)}"
+            )
+        merged = {}
+        for component in self.system.components:
+            values = dict(component.parameters) | dict(parameters.get(component.name, {}))
+            slave = self.slaves[component.name]
+            merged[component.name] = {n: slave.start_value(n, v) for n, v in values.items()}
+        return merged
+
+    def _initialize_instances(
+        self, parameters: dict[str, dict[str, ParameterValue]], start_time: float, solve: bool
+    ) -> None:
+        """Reset (if used), set up, parameterize and initialize every instance.
+
+        With `solve` the loops are solved in initialization mode, and again after
+        fmi2ExitInitializationMode, because FMUs may compute their initial state only on exit.
+        """
+        for slave in self.slaves.values():
+            slave.reset_stats()
+            if slave.used:
+                slave.reset()
+        self._parameters = parameters
+        self._start_time = self._t = self._wall_origin = start_time
+        for slave in self.slaves.values():
+            slave.setup_experiment(start_time)
+        for name, values in parameters.items():
+            if values:
+                self.slaves[name].set_start_values(values)
+        for slave in self.slaves.values():
+            slave.enter_initialization_mode()
+        if solve:
+            self._read_sources()
+            self._resolve()
+        for slave in self.slaves.values():
+            slave.exit_initialization_mode()
+        if solve:
+            self._read_sources()
+            self._resolve()
+
+    def advance_to(self, stop_time: float, progress: Progress | None = None) -> None:
+        """Step from the current time to exactly `stop_time`, recording every accepted point.
+
+        `progress(t, stop_time)` is called after each accepted communication point.
+        """
+        if not self._started:
+            raise ConfigurationError("call start() or restore() before advance_to()")
+        if stop_time < self._t:
+            raise ConfigurationError(
+                f"stop_time {stop_time} lies before the current time {self._t}"
+            )
+        with self._session():
+            if self.options.adaptive:
+                self._advance_adaptive(stop_time, progress)
+            else:
+                self._advance_fixed(stop_time, progress)
+
+    def _advance_fixed(self, stop_time: float, progress: Progress | None) -> None:
+        """Steps land on the grid start_time + k·h; an off-grid stop time adds a short step."""
+        h = self.options.step
+        snap = 1e-9 * h
+        while stop_time - self._t > snap:
+            grid = self._start_time + self._k * h
+            on_grid = grid - stop_time <= snap
+            t_new = stop_time if abs(grid - stop_time) <= snap or not on_grid else grid
+            self._step(self._t, t_new)
+            if on_grid:
+                self._k += 1
+            self._accept(stop_time, progress)
+
+    def _advance_adaptive(self, stop_time: float, progress: Progress | None) -> None:
+        opts = self.options
+        tol = opts.step_tolerance
+        exponent = -1.0 / (opts.coupling_order + 1)
+        while stop_time - self._t > 1e-3 * opts.h_min:
+            t = self._t
+            remaining = stop_time - t
+            h = min(self._h, opts.h_max)
+            if h >= remaining or remaining - h < opts.h_min:
+                h = remaining if remaining <= opts.h_max else 0.5 * remaining
+            t_new = stop_time if h == remaining else t + h
+            shortened = h < min(self._h, opts.h_max)
+            snapshot = self._snapshot()
+            try:
+                self._step(t, t_new)
+                y_big = self._y.copy()
+                self._rollback(snapshot)
+                t_mid = t + 0.5 * (t_new - t)
+                self._step(t, t_mid)
+                row_mid = self._read_record()
+                self._step(t_mid, t_new)
+                scale = np.maximum(np.abs(self._y), np.abs(y_big))
+                error = tol.error(self._y - y_big, scale)
+                factor = (
+                    opts.max_factor
+                    if error == 0.0
+                    else min(opts.max_factor, max(opts.min_factor, opts.safety * error**exponent))
+                )
+                if error <= 1.0 or h <= opts.h_min:
+                    if error > 1.0:
+                        self._not_converged(
+                            "step size control",
+                            error,
+                            0,
+                            f"h = h_min = {h:.3g} s; "
+                            + self._worst_source(self._y - y_big, scale, tol),
+                        )
+                    self._recorder.append(t_mid, row_mid)
+                    self._counters["steps"] += 1
+                    if progress is not None:
+                        progress(t_mid, stop_time)
+                    self._accept(stop_time, progress)
+                    if not (shortened and factor >= 1.0):
+                        self._h = min(opts.h_max, max(opts.h_min, h * factor))
+                else:
+                    self._rollback(snapshot)
+                    self._counters["rejected_steps"] += 1
+                    self._h = max(opts.h_min, h * factor)
+            finally:
+                self._free_states(snapshot.states)
+
+    def _accept(self, stop_time: float, progress: Progress | None) -> None:
+        self._counters["steps"] += 1
+        self._record()
+        if progress is not None:
+            progress(self._t, stop_time)
+
+    # -- one communication step --------------------------------------------------------------
+
+    def _step(self, t: float, t_new: float) -> None:
+        """Pass (plus strong coupling) from t to t_new, resolving the point t_new."""
+        h = t_new - t
+        y0 = self._y.copy()
+        held = self._predict(h)
+        saved = self._save_states() if self.options.strong_coupling else None
+        try:
+            y_end, used = self._pass(t, h, y0, held, self._stages)
+            self._t = t_new
+            self._y = y_end  # fresh end-of-step values; the resolution re-reads what feeds through
+            self._resolve()
+            if saved is not None:
+                self._couple(t, t_new, y0, used, saved)
+        finally:
+            if saved is not None:
+                self._free_states(saved)
+        self._t_prev, self._y_prev = t, y0
+
+    def _predict(self, h: float) -> np.ndarray:
+        """Held value of every source for components not yet stepped (see module docstring)."""
+        if self.options.extrapolation == 0 or self._y_prev is None:
+            return self._y.copy()
+        slope = (self._y - self._y_prev) / (self._t - self._t_prev)
+        return self._y + slope * (0.5 * h)
+
+    def _hold(self, y0: np.ndarray, y_end: np.ndarray) -> np.ndarray:
+        """Held value implied by a source already stepped: end value, or step midpoint."""
+        return y_end if self.options.extrapolation == 0 else 0.5 * (y0 + y_end)
+
+    def _pass(
+        self,
+        t: float,
+        h: float,
+        y0: np.ndarray,
+        held: np.ndarray,
+        stages: tuple[tuple[_Wiring, ...], ...],
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Step every component once; returns end-of-step sources and the inputs each used."""
+        held = held.copy()
+        y_end = np.empty_like(y0)
+        used = np.empty(len(self.graph.connections))
+        for stage in stages:
+            for w in stage:
+                if w.in_vrs:
+                    u = held[w.in_src]
+                    used[w.in_conn] = u
+                    w.slave.set_real(w.in_vrs, u)
+            for w in stage:
+                w.slave.do_step(t, h)
+                if w.out_vrs:
+                    y_end[w.out_src] = w.slave.get_real(w.out_vrs)
+            if len(stages) > 1:
+                for w in stage:
+                    held[w.out_src] = self._hold(y0[w.out_src], y_end[w.out_src])
+        return y_end, used
+
+    def _couple(
+        self, t: float, t_new: float, y0: np.ndarray, used: np.ndarray, saved: dict[str, Any]
+    ) -> None:
+        """Strong coupling: iterate the held inputs of the step to self-consistency.
+
+        The fixed point is held = hold(y0, y(t_new)), where y(t_new) are the *resolved*
+        coupling values at the end of the step (feedthrough outputs re-evaluated with the end
+        inputs, loops solved), not the raw end-of-step outputs, which a feedthrough FMU
+        computes from its held input. So order 0 converges to implicit-Euler coupling and
+        order 1 to trapezoidal coupling (second order). The last evaluation leaves the FMUs
+        resolved at t_new.
+        """
+        tol = self.options.coupling_tolerance
+        target = self._hold(y0, self._y)
+        if tol.error(target[self._src_of] - used, target[self._src_of]) <= 1.0:
+            return
+        h = t_new - t
+
+        def redo(held: np.ndarray) -> np.ndarray:
+            self._load_states(saved)
+            self._t = t
+            self._y = self._pass(t, h, y0, held, self._jacobi_stages)[0]
+            self._t = t_new
+            self._resolve()
+            return self._hold(y0, self._y)
+
+        limit = self.options.coupling_max_iterations
+        if self.options.coupling_solver == "newton":
+            solution, inverse = newton(redo, target, tol, limit, self._jacobians.get(COUPLING))
+            if inverse is None:
+                self._jacobians.pop(COUPLING, None)
+            else:
+                self._jacobians[COUPLING] = inverse
+        else:
+            solution = fixed_point(redo, target, tol, limit)
+        self._counters["coupling_iterations"] += solution.evaluations
+        if not solution.converged:
+            self._not_converged(
+                f"strong coupling of the step from t = {t:.9g} s",
+                solution.error,
+                solution.iterations,
+                self._worst_source(solution.fx - solution.x, solution.x, tol),
+            )
+
+    # -- communication points ----------------------------------------------------------------
+
+    def _read_sources(self) -> None:
+        for w in self._wiring.values():
+            if w.out_vrs:
+                self._y[w.out_src] = w.slave.get_real(w.out_vrs)
+
+    def _resolve(self) -> None:
+        """Make every coupled input consistent with its source at the current time.
+
+        Expects the sources without feedthrough to be current in `self._y` (read after the
+        step or by `_read_sources`).
+        """
+        self._execute(self._operations)
+
+    def _execute(self, operations: tuple[tuple[int, Any, Any, Any], ...]) -> None:
+        y = self._y
+        for kind, slave, vrs, index in operations:
+            if kind == _SET:
+                slave.set_real(vrs, y[index])
+            elif kind == _GET:
+                y[index] = slave.get_real(vrs)
+            else:
+                self._solve_loop(index)
+
+    def _solve_loop(self, k: int) -> None:
+        plan = self._loop_plans[k]
+        y = self._y
+
+        def evaluate(x: np.ndarray) -> np.ndarray:
+            for slave, vrs, positions in plan.tear_sets:
+                slave.set_real(vrs, x[positions])
+            self._execute(plan.operations)
+            return y[plan.tear_src]
+
+        opts = self.options
+        tol = opts.loop_tolerance
+        x0 = y[plan.tear_src]
+        if opts.loop_solver == "newton":
+            solution, inverse = newton(
+                evaluate, x0, tol, opts.loop_max_iterations, self._jacobians.get(k)
+            )
+            if inverse is None:
+                self._jacobians.pop(k, None)
+            else:
+                self._jacobians[k] = inverse
+        elif opts.loop_solver == "fixed-point":
+            solution = fixed_point(evaluate, x0, tol, opts.loop_max_iterations)
+        else:
+            solution = single_pass(evaluate, x0, tol)
+        c = self._counters
+        c["loop_solves"] += 1
+        c["loop_iterations"] += solution.iterations
+        c["loop_evaluations"] += solution.evaluations
+        c["max_loop_iterations"] = max(c["max_loop_iterations"], solution.iterations)
+        if opts.loop_solver != "none" and not solution.converged:
+            loop = self.graph.loops[k]
+            tears = [str(self.graph.connections[i]) for i in loop.tears]
+            detail = "; ".join(
+                f"{name}: x = {x:.9g}, F(x) = {fx:.9g}"
+                for name, x, fx in zip(tears, solution.x, solution.fx, strict=True)
+            )
+            self._not_converged(
+                f"algebraic loop {loop.label}", solution.error, solution.iterations, detail
+            )
+
+    def _worst_source(self, residual: np.ndarray, x: np.ndarray, tol: Tolerance) -> str:
+        """Name the coupling signal with the largest scaled residual (vectors over sources)."""
+        s = int(np.argmax([tol.error(residual[k : k + 1], x[k : k + 1]) for k in range(x.size)]))
+        return f"largest on {'.'.join(self.graph.sources[s])}"
+
+    def _not_converged(self, what: str, error: float, iterations: int, detail: str) -> None:
+        message = (
+            f"{what} did not converge at t = {self._t:.9g} s: scaled residual {error:.3g} "
+            f"(<= 1 passes) after {iterations} iteration(s); {detail}"
+        )
+        if self.options.on_nonconvergence == "raise":
+            raise ConvergenceError(message, self._t, error, iterations)
+        warnings.warn(message, ConvergenceWarning, stacklevel=2)
+        self._events.append(
+            {
+                "time": self._t,
+                "what": what,
+                "error": error,
+                "iterations": iterations,
+                "detail": detail,
+            }
+        )
+
+    # -- states ------------------------------------------------------------------------------
+
+    def _save_states(self) -> dict[str, Any]:
+        return {name: s.get_state() for name, s in self.slaves.items()}
+
+    def _load_states(self, states: dict[str, Any]) -> None:
+        for name, state in states.items():
+            self.slaves[name].set_state(state)
+
+    def _free_states(self, states: dict[str, Any]) -> None:
+        for name, state in states.items():
+            self.slaves[name].free_state(state)
+
+    def _snapshot(self) -> _Snapshot:
+        return _Snapshot(
+            self._save_states(),
+            self._t,
+            self._y.copy(),
+            self._t_prev,
+            None if self._y_prev is None else self._y_prev.copy(),
+        )
+
+    def _rollback(self, snapshot: _Snapshot) -> None:
+        self._load_states(snapshot.states)
+        self._t = snapshot.t
+        self._y = snapshot.y.copy()
+        self._t_prev = snapshot.t_prev
+        self._y_prev = None if snapshot.y_prev is None else snapshot.y_prev.copy()
+
+    def checkpoint(self) -> Checkpoint:
+        """Everything needed to continue from this communication point (see checkpoint.py)."""
+        if not self._started:
+            raise ConfigurationError("nothing to checkpoint: call start() first")
+        lacking = [n for n, s in self.slaves.items() if not s.can_serialize_state]
+        if lacking:
+            raise ConfigurationError(
+                f"checkpoints need canSerializeFMUstate, which {', '.join(lacking)} lack(s)"
+            )
+        with self._session():
+            states = {name: s.serialize_state() for name, s in self.slaves.items()}
+        result_time, result_values = self._recorder.arrays()
+        return Checkpoint(
+            time=self._t,
+            start_time=self._start_time,
+            step=self._h,
+            grid_index=self._k,
+            coupling=self._y.copy(),
+            history_time=self._t_prev,
+            history_coupling=np.empty(0) if self._y_prev is None else self._y_prev.copy(),
+            counters=dict(self._counters),
+            parameters={c: dict(v) for c, v in self._parameters.items()},
+            events=tuple(dict(e) for e in self._events),
+            jacobians={k: j.copy() for k, j in self._jacobians.items()},
+            fmu_states=states,
+            result_names=self._recorder.names,
+            result_time=result_time,
+            result_values=result_values,
+        )
+
+    def restore(self, checkpoint: Checkpoint) -> None:
+        """Continue from `checkpoint`, taken by this master or another one of the same system.
+
+        The instances are re-initialized with the checkpoint's parameters (so even state an
+        FMU derives at initialization matches), then get their serialized states back.
+        Call-timing statistics restart; counters and recorded results come from the checkpoint.
+        """
+        cp = checkpoint
+        if set(cp.fmu_states) != set(self.slaves) or cp.coupling.size != self._y.size:
+            raise ConfigurationError(
+                f"checkpoint of components {sorted(cp.fmu_states)} with {cp.coupling.size} "
+                f"coupling signals does not fit this system ({sorted(self.slaves)}, "
+                f"{self._y.size} signals)"
+            )
+        if cp.result_names != self._recorder.names:
+            raise ConfigurationError("checkpoint records other signals than MasterOptions.record")
+        self._wall = 0.0
+        with self._session():
+            self._initialize_instances(cp.parameters, cp.start_time, solve=False)
+            for name, slave in self.slaves.items():
+                slave.deserialize_state(cp.fmu_states[name])
+            self._t = self._wall_origin = cp.time
+            self._h = cp.step
+            self._k = cp.grid_index
+            self._y = cp.coupling.copy()
+            self._t_prev = cp.history_time
+            self._y_prev = cp.history_coupling.copy() if cp.history_time is not None else None
+            self._counters = _zero_counters() | dict(cp.counters)
+            self._events = [dict(e) for e in cp.events]
+            self._jacobians = {int(k): j.copy() for k, j in cp.jacobians.items()}
+            self._recorder.load(cp.result_time, cp.result_values)
+            self._started = True
+
+    # -- results -----------------------------------------------------------------------------
+
+    def _read_record(self) -> np.ndarray:
+        if not self._record_plan:
+            return np.empty(0)
+        return np.concatenate([slave.get_real(vrs) for slave, vrs in self._record_plan])
+
+    def _record(self) -> None:
+        self._recorder.append(self._t, self._read_record())
+
+    def result(self) -> Result:
+        """The signals recorded so far and the run summary."""
+        time, values = self._recorder.arrays()
+        return Result(time, self._recorder.names, values, self.summary())
+
+    def summary(self) -> dict[str, Any]:
+        """Counts, loop statistics and per-FMU timing of the current run.
+
+        Times are wall-clock seconds since `start` (or `restore`); `master_time` is the wall
+        time not spent inside FMI calls; `real_time_factor` is simulated time / wall time
+        (> 1: faster than real time).
+        """
+        opts = self.options
+        fmus = {}
+        fmu_time = 0.0
+        for name, slave in self.slaves.items():
+            stats = slave.stats
+            fmus[name] = {"calls": stats.calls, "time": stats.time, "total_time": stats.total_time}
+            fmu_time += stats.total_time
+        wall = self._wall
+        simulated = self._t - self._wall_origin
+        master_time = wall - fmu_time
+        steps = self._counters["steps"]
+        return {
+            "system": self.system.name,
+            "algorithm": opts.algorithm,
+            "order": list(self.order) if opts.algorithm == "gauss-seidel" else None,
+            "extrapolation": opts.extrapolation,
+            "loop_solver": opts.loop_solver,
+            "strong_coupling": opts.strong_coupling,
+            "adaptive": opts.adaptive,
+            "loops": [loop.label for loop in self.graph.loops],
+            "start_time": self._start_time,
+            "time": self._t,
+            **self._counters,
+            "events": [dict(e) for e in self._events],
+            "wall_time": wall,
+            "fmu_time": fmu_time,
+            "master_time": master_time,
+            "master_share": master_time / wall if wall > 0 else math.nan,
+            "master_time_per_step": master_time / steps if steps else math.nan,
+            "real_time_factor": simulated / wall if wall > 0 else math.nan,
+            "fmus": fmus,
+        }

@@ -1,0 +1,363 @@
+"""One FMI 2.0 Co-Simulation instance, wrapped for a master that calls it many thousand times.
+
+`Slave` sits on `fmpy.fmi2.FMU2Slave` and adds what a master needs and fmpy leaves out:
+
+* name -> value-reference maps and the direct feedthrough of each output, read once from
+  `fmpy.read_model_description`;
+* reusable ctypes buffers for getReal/setReal, so a call costs what the FMU costs;
+* wall time and count of every FMI call (`stats`), for the run summary;
+* the FMU's log messages, captured through a per-instance logger callback, attached to the
+  `FMUError` that any status above fmi2Warning turns into;
+* a registry of live instances (`live_instances`), so tests and callers can prove that no
+  instance leaks when a run fails (instances that returned fmi2Fatal are abandoned, not
+  freed: see `Slave.close`).
+
+The master owns extraction (one unpacked directory per FMU file, shared by its instances).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import ctypes
+from collections import defaultdict, deque
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from time import perf_counter
+from typing import Any, TypeVar
+
+import numpy as np
+from fmpy import calloc, free, read_model_description
+from fmpy.fmi1 import FMICallException
+from fmpy.fmi2 import (
+    FMU2Slave,
+    fmi2CallbackAllocateMemoryTYPE,
+    fmi2CallbackFreeMemoryTYPE,
+    fmi2CallbackFunctions,
+    fmi2CallbackLoggerTYPE,
+    fmi2Error,
+    fmi2Fatal,
+    fmi2FMUstate,
+    fmi2Real,
+    fmi2ValueReference,
+)
+from fmpy.logging import addLoggerProxy
+
+from .errors import ConfigurationError, FMUError, LogRecord
+from .graph import ComponentInterface
+from .system import ParameterValue
+
+T = TypeVar("T")
+
+# id(slave) -> instance name of every instantiated, not yet released instance in this process.
+_LIVE: dict[int, str] = {}
+# Names of instances released without fmi2FreeInstance because they returned fmi2Fatal.
+_ABANDONED: list[str] = []
+
+
+def live_instances() -> list[str]:
+    """Names of the FMU instances instantiated in this process and not released yet."""
+    return sorted(_LIVE.values())
+
+
+def abandoned_instances() -> list[str]:
+    """Names of the instances released after fmi2Fatal without being freed (see `Slave.close`)."""
+    return list(_ABANDONED)
+
+
+@dataclass
+class CallStats:
+    """Number of calls and accumulated wall time [s] per FMI function name."""
+
+    calls: dict[str, int]
+    time: dict[str, float]
+
+    @property
+    def total_time(self) -> float:
+        return sum(self.time.values())
+
+
+class Slave:
+    """An instantiated FMU; see the module docstring for what it adds to fmpy."""
+
+    def __init__(self, name: str, unzip_dir: Path, logging_on: bool = True, max_log: int = 1000):
+        self.name = name
+        self.unzip_dir = Path(unzip_dir)
+        md = read_model_description(str(self.unzip_dir))
+        if md.fmiVersion != "2.0" or md.coSimulation is None:
+            raise ConfigurationError(
+                f"component {name!r}: {md.modelName} is not an FMI 2.0 Co-Simulation FMU"
+            )
+        self.model_description = md
+        self.variables = {v.name: v for v in md.modelVariables}
+        self.inputs = tuple(v.name for v in md.modelVariables if v.causality == "input")
+        self.outputs = tuple(v.name for v in md.modelVariables if v.causality == "output")
+        self.can_get_and_set_state = bool(md.coSimulation.canGetAndSetFMUstate)
+        self.can_vary_step = bool(md.coSimulation.canHandleVariableCommunicationStepSize)
+        self.can_serialize_state = bool(md.coSimulation.canSerializeFMUstate)
+        self.interface = ComponentInterface(self.inputs, self.outputs, self._feedthrough(md))
+
+        self.time: float | None = None  # last communication point, for error messages
+        self.used = False  # set up since instantiation or the last reset
+        self.initialized = False
+        self._worst_status = 0
+        self._log: deque[LogRecord] = deque(maxlen=max_log)
+        self._calls: defaultdict[str, int] = defaultdict(int)
+        self._time: defaultdict[str, float] = defaultdict(float)
+        self._buffers: dict[tuple[int, ...], tuple[Any, Any, np.ndarray]] = {}
+
+        self._callbacks = fmi2CallbackFunctions()
+        self._callbacks.logger = fmi2CallbackLoggerTYPE(self._on_log)
+        self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+        self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+        # The proxy formats printf-style varargs in C, which ctypes cannot pass to Python.
+        addLoggerProxy(ctypes.byref(self._callbacks))
+
+        fmu = FMU2Slave(
+            guid=md.guid,
+            unzipDirectory=str(self.unzip_dir),
+            modelIdentifier=md.coSimulation.modelIdentifier,
+            instanceName=name,
+        )
+        try:
+            fmu.instantiate(callbacks=self._callbacks, loggingOn=logging_on)
+        except Exception as e:  # fmpy raises a bare Exception when fmi2Instantiate gives NULL
+            fmu.freeLibrary()
+            raise FMUError(name, "fmi2Instantiate", fmi2Error, None, self._log) from e
+        self._fmu: FMU2Slave | None = fmu
+        _LIVE[id(self)] = name
+
+    # -- model description -------------------------------------------------------------------
+
+    def _feedthrough(self, md: Any) -> dict[str, frozenset[str]]:
+        """Output -> inputs it depends on directly, from ModelStructure/Outputs.
+
+        FMI 2.0 (section 2.2.8): an output without a `dependencies` attribute depends on all
+        knowns, so it is taken to depend on every input. Only inputs matter to the master;
+        other listed knowns (there are none in CS) are ignored.
+        """
+        result: dict[str, frozenset[str]] = {}
+        for unknown in md.outputs:
+            if unknown.dependencies is None:
+                result[unknown.variable.name] = frozenset(self.inputs)
+            else:
+                result[unknown.variable.name] = frozenset(
+                    v.name for v in unknown.dependencies if v.causality == "input"
+                )
+        return result
+
+    def variable(self, name: str) -> Any:
+        """The fmpy `ScalarVariable` called `name`; the error names component and variable."""
+        try:
+            return self.variables[name]
+        except KeyError:
+            raise ConfigurationError(f"component {self.name!r} has no variable {name!r}") from None
+
+    def real_vr(self, name: str) -> int:
+        """Value reference of the Real variable `name`."""
+        variable = self.variable(name)
+        if variable.type != "Real":
+            raise ConfigurationError(
+                f"{self.name}.{name} is {variable.type}; only Real variables can be coupled or "
+                "recorded"
+            )
+        return int(variable.valueReference)
+
+    # -- logging and bookkeeping -------------------------------------------------------------
+
+    def _on_log(
+        self, _env: Any, instance: bytes | None, status: int, category: bytes | None, msg: bytes
+    ) -> None:
+        def text(raw: bytes | None) -> str:
+            return "" if raw is None else raw.decode("utf-8", errors="replace")
+
+        self._log.append(LogRecord(text(instance) or self.name, status, text(category), text(msg)))
+
+    @property
+    def stats(self) -> CallStats:
+        return CallStats(dict(self._calls), dict(self._time))
+
+    def reset_stats(self) -> None:
+        self._calls.clear()
+        self._time.clear()
+
+    def _call(self, function: str, call: Callable[..., T], *args: Any) -> T:
+        """Run one FMI call, timed and counted; FMI failures become `FMUError`."""
+        start = perf_counter()
+        try:
+            return call(*args)
+        except FMICallException as e:
+            self._worst_status = max(self._worst_status, e.status)
+            raise FMUError(self.name, function, e.status, self.time, self._log) from e
+        finally:
+            self._time[function] += perf_counter() - start
+            self._calls[function] += 1
+
+    @property
+    def failed_fatally(self) -> bool:
+        return self._worst_status >= fmi2Fatal
+
+    # -- life cycle --------------------------------------------------------------------------
+
+    def setup_experiment(self, start_time: float) -> None:
+        """fmi2SetupExperiment without stop time, so a run can always be continued."""
+        self.time = start_time
+        self.used = True
+        self._call("fmi2SetupExperiment", self._fmu.setupExperiment, None, start_time, None)
+
+    def enter_initialization_mode(self) -> None:
+        self._call("fmi2EnterInitializationMode", self._fmu.enterInitializationMode)
+
+    def exit_initialization_mode(self) -> None:
+        self._call("fmi2ExitInitializationMode", self._fmu.exitInitializationMode)
+        self.initialized = True
+
+    def reset(self) -> None:
+        """fmi2Reset: back to the instantiated state with default start values, log cleared."""
+        self._log.clear()
+        self._call("fmi2Reset", self._fmu.reset)
+        self._worst_status = 0
+        self.used = False
+        self.initialized = False
+
+    def do_step(self, t: float, h: float) -> None:
+        self.time = t
+        self._call("fmi2DoStep", self._fmu.doStep, t, h)
+        self.time = t + h
+
+    def close(self) -> None:
+        """Release the instance: terminate if its state allows it, then free it. Idempotent.
+
+        After fmi2Error only fmi2FreeInstance is called. After fmi2Fatal nothing is called:
+        FMI 2.0 forbids any further call, and with pythonfmu 0.7.0 it would be harmful, since
+        the wrapper already released the Python slave object when the exception escaped and
+        fmi2FreeInstance releases it a second time (the heap corruption crashes the interpreter
+        at a later garbage collection). Such an instance is listed by
+        `abandoned_instances` instead of being freed.
+        """
+        fmu, self._fmu = self._fmu, None
+        if fmu is None:
+            return
+        _LIVE.pop(id(self), None)
+        if self.failed_fatally:
+            _ABANDONED.append(self.name)
+            return
+        try:
+            if self.initialized and self._worst_status < fmi2Error:
+                # Freeing below is what matters; a failing terminate shows in the FMU's log.
+                with contextlib.suppress(FMICallException):
+                    fmu.terminate()
+        finally:
+            fmu.freeInstance()  # also unloads the shared library
+
+    # -- values ------------------------------------------------------------------------------
+
+    def _buffer(self, vrs: tuple[int, ...]) -> tuple[Any, Any, np.ndarray]:
+        buffer = self._buffers.get(vrs)
+        if buffer is None:
+            vr_array = (fmi2ValueReference * len(vrs))(*vrs)
+            values = (fmi2Real * len(vrs))()
+            buffer = (vr_array, values, np.frombuffer(values, dtype=np.float64))
+            self._buffers[vrs] = buffer
+        return buffer
+
+    def get_real(self, vrs: tuple[int, ...]) -> np.ndarray:
+        """Values of the Real variables `vrs` (a fresh array)."""
+        vr_array, values, view = self._buffer(vrs)
+        fmu = self._fmu
+        self._call("fmi2GetReal", fmu.fmi2GetReal, fmu.component, vr_array, len(vrs), values)
+        return view.copy()
+
+    def set_real(self, vrs: tuple[int, ...], values: np.ndarray | Sequence[float]) -> None:
+        vr_array, buffer, view = self._buffer(vrs)
+        view[:] = values
+        fmu = self._fmu
+        self._call("fmi2SetReal", fmu.fmi2SetReal, fmu.component, vr_array, len(vrs), buffer)
+
+    def start_value(self, name: str, value: ParameterValue) -> ParameterValue:
+        """`value` converted to the variable's FMI type, after checking it may be set.
+
+        SSP's rule decides what may be set before initialization: any variable that is not
+        constant and is a parameter, an input, or has initial = exact/approx.
+        """
+        variable = self.variable(name)
+        settable = variable.variability != "constant" and (
+            variable.causality in ("parameter", "input") or variable.initial in ("exact", "approx")
+        )
+        if not settable:
+            raise ConfigurationError(
+                f"{self.name}.{name} (causality {variable.causality}, variability "
+                f"{variable.variability}) cannot be set before initialization"
+            )
+        return _convert(self.name, name, variable.type, value)
+
+    def set_start_values(self, values: Mapping[str, ParameterValue]) -> None:
+        """Set parameters / start values by name, each with the setter of its declared type."""
+        grouped: dict[str, tuple[list[int], list[Any]]] = {}
+        for name, value in values.items():
+            converted = self.start_value(name, value)
+            vrs, vals = grouped.setdefault(self.variables[name].type, ([], []))
+            vrs.append(int(self.variables[name].valueReference))
+            vals.append(converted)
+        setters = {
+            "Real": ("fmi2SetReal", self._fmu.setReal),
+            "Integer": ("fmi2SetInteger", self._fmu.setInteger),
+            "Enumeration": ("fmi2SetInteger", self._fmu.setInteger),
+            "Boolean": ("fmi2SetBoolean", self._fmu.setBoolean),
+            "String": ("fmi2SetString", self._fmu.setString),
+        }
+        for kind, (vrs, vals) in grouped.items():
+            function, setter = setters[kind]
+            self._call(function, setter, vrs, vals)
+
+    # -- FMU state ---------------------------------------------------------------------------
+
+    def get_state(self) -> fmi2FMUstate:
+        """A new FMU state handle (free it with `free_state`)."""
+        return self._call("fmi2GetFMUstate", self._fmu.getFMUstate)
+
+    def set_state(self, state: fmi2FMUstate) -> None:
+        self._call("fmi2SetFMUstate", self._fmu.setFMUstate, state)
+
+    def free_state(self, state: fmi2FMUstate) -> None:
+        """Free a state handle; skipped after fmi2Error/fmi2Fatal, when freeInstance follows."""
+        if self._fmu is not None and self._worst_status < fmi2Error:
+            self._call("fmi2FreeFMUstate", self._fmu.freeFMUstate, state)
+
+    def serialize_state(self) -> bytes:
+        """The current FMU state as bytes (fmi2SerializeFMUstate)."""
+        state = self.get_state()
+        try:
+            return self._call("fmi2SerializeFMUstate", self._fmu.serializeFMUstate, state)
+        finally:
+            self.free_state(state)
+
+    def deserialize_state(self, data: bytes) -> None:
+        """Make the bytes from `serialize_state` the current FMU state."""
+        state = self._call("fmi2DeSerializeFMUstate", self._fmu.deSerializeFMUstate, data)
+        try:
+            self.set_state(state)
+        finally:
+            self.free_state(state)
+
+
+def _convert(component: str, name: str, kind: str, value: ParameterValue) -> Any:
+    """Coerce a user value to the FMI type, rejecting lossy conversions with a clear message."""
+    try:
+        if kind == "Real":
+            if isinstance(value, str):
+                raise TypeError
+            return float(value)
+        if kind in ("Integer", "Enumeration"):
+            if isinstance(value, float) and not value.is_integer():
+                raise TypeError
+            return int(value)
+        if kind == "Boolean":
+            if not isinstance(value, bool | int | np.bool_):
+                raise TypeError
+            return bool(value)
+        return str(value)
+    except (TypeError, ValueError):
+        raise ConfigurationError(
+            f"{component}.{name} is {kind}; cannot set it to {value!r}"
+        ) from None
