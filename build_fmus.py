@@ -3,7 +3,8 @@
     python build_fmus.py [--out build] [--only Battery,Engine2]
 
 Writes ``build/fmus/<Name>.fmu`` for Battery, StarterMotor1, StarterMotor2, Engine1 and
-Engine2, validates each with fmpy's validation and exits with status 1 naming every problem.
+Engine2 and the coupled systems ``build/Model1.ssp`` and ``build/Model2.ssp``, validates each
+FMU with fmpy's validation and exits with status 1 naming every problem.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ import sys
 import time
 from pathlib import Path
 
+from crank.artifacts import build
 from fmus.packaging.build import build_all, validate
 from fmus.spec import SPECS
 
@@ -27,7 +29,12 @@ def main(argv: list[str] | None = None) -> int:
     if unknown:
         parser.error(f"--only: unknown FMU(s) {unknown}; known: {', '.join(SPECS)}")
     t0 = time.perf_counter()
-    fmus = build_all(args.out / "fmus", names)
+    if names == list(SPECS):
+        fmus, systems = build(args.out)
+        for path in systems:
+            print(f"{path}: written")
+    else:
+        fmus = build_all(args.out / "fmus", names)
     failed = False
     for fmu in fmus:
         problems = validate(fmu)

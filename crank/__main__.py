@@ -1,0 +1,7 @@
+"""python -m crank"""
+
+import sys
+
+from .cli import main
+
+sys.exit(main())

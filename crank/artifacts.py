@@ -1,0 +1,68 @@
+"""Where the built FMUs and SSP systems live, and how to (re)build them.
+
+``python build_fmus.py`` writes ``build/fmus/*.fmu`` and ``build/Model{1,2}.ssp``.  Commands
+that need them take ``--ssp`` or look in ``build/`` and, failing that, build once into a
+per-user cache keyed by the hash of the FMU sources, so an installed ``crank`` works from any
+folder and never runs FMUs built from other sources than its own.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+from fmus.packaging.build import build_all, source_hash
+from fmus.parameters import physical_defaults
+from orchestrator import Component, Connection, System, write_ssp
+
+from .systems import SYSTEMS
+
+
+def write_systems(out_dir: Path, fmu_dir: Path) -> list[Path]:
+    """Write ``Model1.ssp`` and ``Model2.ssp`` (SSP 1.0) from FMUs in ``fmu_dir``.
+
+    Each component carries the complete physical default parameter set as parameter values, so
+    another tool that reads the SSP gets the same system as the ``crank`` commands.
+    """
+    defaults = physical_defaults()
+    paths = []
+    for n, s in SYSTEMS.items():
+        system = System(
+            name=f"Model{n}",
+            components=[
+                Component(name, fmu_dir / f"{name}.fmu", dict(defaults[name]))
+                for name in s.components
+            ],
+            connections=[Connection(*c) for c in s.connections],
+        )
+        paths.append(write_ssp(out_dir / f"Model{n}.ssp", system))
+    return paths
+
+
+def cache_root() -> Path:
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "crank-cosim"
+
+
+def ssp_path(model: int, ssp: Path | None = None, build_dir: Path = Path("build")) -> Path:
+    """The SSP file of ``model``: the given one, ``build/``'s if current, else a cached build."""
+    if ssp is not None:
+        if not ssp.is_file():
+            raise FileNotFoundError(f"--ssp {ssp}: no such file")
+        return ssp
+    local = build_dir / f"Model{model}.ssp"
+    stamp = build_dir / "fmus" / "SOURCES"
+    if local.is_file() and stamp.is_file() and stamp.read_text().strip() == source_hash():
+        return local
+    cached = cache_root() / source_hash()
+    target = cached / f"Model{model}.ssp"
+    if not target.is_file():
+        build(cached)
+    return target
+
+
+def build(out_dir: Path) -> tuple[list[Path], list[Path]]:
+    """Build the five FMUs into ``out_dir/fmus`` and both SSP files into ``out_dir``."""
+    fmus = build_all(out_dir / "fmus")
+    (out_dir / "fmus" / "SOURCES").write_text(source_hash() + "\n")
+    return fmus, write_systems(out_dir, out_dir / "fmus")

@@ -1,0 +1,153 @@
+"""``crank simulate``: one crank of Model 1 or 2, by co-simulation or the monolithic reference.
+
+Data → numbers → files: ``simulate`` returns a ``CrankRun`` (arrays and a summary, nothing on
+disk); ``write_run`` writes ``result.csv``, ``result.png``, ``summary.json`` and the complete
+``parameters.json`` that produced it (same format as every parameter file of the package).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fmus.parameters import ParameterSet, save
+from orchestrator import Master, MasterOptions, read_ssp
+
+from . import artifacts, plots
+from .reference import simulate_reference
+from .systems import full_parameters, operating_point, system
+
+COLUMNS = ("time", "U_b", "I", "T_em", "omega", "rpm", "SOC", "DOC", "theta")
+UNITS = {
+    "time": "s",
+    "U_b": "V",
+    "I": "A",
+    "T_em": "N.m",
+    "omega": "rad/s",
+    "rpm": "rpm",
+    "SOC": "1",
+    "DOC": "1",
+    "theta": "rad",
+}
+MASTERS = ("gauss-seidel", "jacobi", "reference")
+
+
+@dataclass
+class CrankRun:
+    """One simulated crank: signals on the communication grid plus a summary."""
+
+    model: int
+    master: str
+    parameters: ParameterSet
+    columns: dict[str, np.ndarray]
+    summary: dict[str, Any] = field(default_factory=dict)
+
+
+def signal_names(model: int) -> dict[str, str]:
+    """Column name -> ``component.variable`` of the master's result for ``model``."""
+    s = system(model)
+    return {
+        "U_b": f"{s.battery}.U_b",
+        "I": f"{s.starter}.I",
+        "T_em": f"{s.starter}.T_em",
+        "omega": f"{s.engine}.omega",
+        "rpm": f"{s.engine}.rpm",
+        "SOC": f"{s.battery}.SOC",
+        "DOC": f"{s.battery}.DOC",
+        "theta": f"{s.engine}.theta",
+    }
+
+
+def crank_summary(columns: dict[str, np.ndarray]) -> dict[str, float]:
+    """Figures an engineer reads first; means over the second half (the quasi-steady crank)."""
+    t = columns["time"]
+    late = t >= 0.5 * t[-1]
+    return {
+        "peak_current_A": float(np.max(columns["I"])),
+        "mean_current_A": float(np.mean(columns["I"][late])),
+        "mean_cranking_rpm": float(np.mean(columns["rpm"][late])),
+        "min_U_b_V": float(np.min(columns["U_b"])),
+        "final_SOC": float(columns["SOC"][-1]),
+    }
+
+
+def select_parameters(
+    model: int,
+    file_parameters: ParameterSet | None,
+    temperature_C: float | None,
+    soc: float | None,
+) -> tuple[ParameterSet, list[str]]:
+    """Defaults < parameter file < command-line operating point.  Returns (set, ignored FMUs).
+
+    A parameter file may cover both models (the thesis preset does); FMUs of the other model
+    are ignored and reported rather than rejected.
+    """
+    s = system(model)
+    overrides = dict(file_parameters or {})
+    ignored = sorted(name for name in overrides if name not in s.components)
+    for name in ignored:
+        overrides.pop(name)
+    merged = full_parameters(model, overrides)
+    T = merged[s.battery]["T_amb"] - 273.15 if temperature_C is None else temperature_C
+    SOC_0 = merged[s.battery]["SOC_0"] if soc is None else soc
+    return full_parameters(model, overrides, operating_point(model, T, SOC_0)), ignored
+
+
+def simulate(
+    model: int,
+    parameters: ParameterSet,
+    duration: float,
+    step: float = 1e-3,
+    master: str = "gauss-seidel",
+    loop_solver: str = "newton",
+    ssp: Path | None = None,
+    progress=None,
+) -> CrankRun:
+    """Run one crank; ``master`` is gauss-seidel, jacobi or reference (monolithic ODE)."""
+    if master == "reference":
+        t0 = time.perf_counter()
+        ref = simulate_reference(model, parameters, duration, step)
+        wall = time.perf_counter() - t0
+        columns = {"time": ref.time, **{k: ref[k] for k in COLUMNS[1:]}}
+        summary: dict[str, Any] = {"wall_time_s": wall, "real_time_factor": duration / wall}
+    else:
+        names = signal_names(model)
+        options = MasterOptions(
+            algorithm=master, step=step, loop_solver=loop_solver, record=tuple(names.values())
+        )
+        with Master(read_ssp(artifacts.ssp_path(model, ssp)), options) as m:
+            res = m.run(duration, parameters=parameters, progress=progress)
+        columns = {"time": res.time, **{k: res[v] for k, v in names.items()}}
+        s = res.summary
+        summary = {
+            "wall_time_s": s["wall_time"],
+            "real_time_factor": s["real_time_factor"],
+            "steps": s["steps"],
+            "loop_solves": s["loop_solves"],
+            "loop_iterations": s["loop_iterations"],
+            "max_loop_iterations": s["max_loop_iterations"],
+            "master_share": s["master_share"],
+            "fmu_time_s": {k: v["total_time"] for k, v in s["fmus"].items()},
+        }
+    summary = {"model": model, "master": master, **crank_summary(columns), **summary}
+    return CrankRun(model, master, parameters, columns, summary)
+
+
+def write_run(run: CrankRun, out_dir: Path, title: str) -> list[Path]:
+    """Write result.csv (SI columns + rpm), result.png, summary.json and parameters.json."""
+    out_dir.mkdir(parents=True, exist_ok=True)
+    csv = out_dir / "result.csv"
+    header = ",".join(f"{c} [{UNITS[c]}]" for c in COLUMNS)
+    table = np.column_stack([run.columns[c] for c in COLUMNS])
+    np.savetxt(csv, table, delimiter=",", header=header, comments="", fmt="%.10g")
+    png = plots.cranking_figure(out_dir / "result.png", run.columns["time"], run.columns, title)
+    summary = out_dir / "summary.json"
+    summary.write_text(json.dumps(run.summary, indent=2) + "\n")
+    params = out_dir / "parameters.json"
+    save(run.parameters, params, comment=f"parameters of {title}")
+    return [csv, png, summary, params]
