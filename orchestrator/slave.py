@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import ctypes
+import itertools
 from collections import defaultdict, deque
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
@@ -53,6 +54,25 @@ T = TypeVar("T")
 _LIVE: dict[int, str] = {}
 # Names of instances released without fmi2FreeInstance because they returned fmi2Fatal.
 _ABANDONED: list[str] = []
+
+
+# Log routing.  fmpy's native logger proxy (which formats the printf-style varargs that ctypes
+# cannot pass to Python) keeps ONE target callback for the whole process: the last one
+# registered.  So every instance registers the same dispatcher and is told apart by the
+# componentEnvironment pointer, which the FMU passes back with each message.
+_LOG_TARGETS: dict[int, Slave] = {}
+_LOG_IDS = itertools.count(1)
+
+
+def _dispatch_log(
+    env: Any, instance: bytes | None, status: int, category: bytes | None, msg: bytes
+) -> None:
+    slave = _LOG_TARGETS.get(env or 0)
+    if slave is not None:
+        slave._on_log(env, instance, status, category, msg)
+
+
+_DISPATCH_LOG = fmi2CallbackLoggerTYPE(_dispatch_log)  # lives as long as the module
 
 
 def live_instances() -> list[str]:
@@ -106,12 +126,14 @@ class Slave:
         self._time: defaultdict[str, float] = defaultdict(float)
         self._buffers: dict[tuple[int, ...], tuple[Any, Any, np.ndarray]] = {}
 
+        self._log_id = next(_LOG_IDS)
         self._callbacks = fmi2CallbackFunctions()
-        self._callbacks.logger = fmi2CallbackLoggerTYPE(self._on_log)
+        self._callbacks.logger = _DISPATCH_LOG
+        self._callbacks.componentEnvironment = self._log_id
         self._callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
         self._callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-        # The proxy formats printf-style varargs in C, which ctypes cannot pass to Python.
-        addLoggerProxy(ctypes.byref(self._callbacks))
+        addLoggerProxy(ctypes.byref(self._callbacks))  # see _dispatch_log
+        _LOG_TARGETS[self._log_id] = self
 
         fmu = FMU2Slave(
             guid=md.guid,
@@ -122,6 +144,7 @@ class Slave:
         try:
             fmu.instantiate(callbacks=self._callbacks, loggingOn=logging_on)
         except Exception as e:  # fmpy raises a bare Exception when fmi2Instantiate gives NULL
+            _LOG_TARGETS.pop(self._log_id, None)
             fmu.freeLibrary()
             raise FMUError(name, "fmi2Instantiate", fmi2Error, None, self._log) from e
         self._fmu: FMU2Slave | None = fmu
@@ -241,6 +264,7 @@ class Slave:
         _LIVE.pop(id(self), None)
         if self.failed_fatally:
             _ABANDONED.append(self.name)
+            _LOG_TARGETS.pop(self._log_id, None)
             return
         try:
             if self.initialized and self._worst_status < fmi2Error:
@@ -249,6 +273,7 @@ class Slave:
                     fmu.terminate()
         finally:
             fmu.freeInstance()  # also unloads the shared library
+            _LOG_TARGETS.pop(self._log_id, None)
 
     # -- values ------------------------------------------------------------------------------
 
