@@ -19,39 +19,29 @@ from orchestrator import MasterError
 from .progress import Progress
 
 
-def _positive(name: str):
+def _number(option: str, ok, requirement: str):
+    """An argparse type for a float option that must satisfy ``ok``; messages name the option."""
+
     def parse(text: str) -> float:
         try:
             value = float(text)
         except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be a number, got {text!r}") from None
-        if not math.isfinite(value) or value <= 0:
-            raise argparse.ArgumentTypeError(f"{name} must be > 0, got {text!r}")
+            raise argparse.ArgumentTypeError(f"{option} must be a number, got {text!r}") from None
+        if not (math.isfinite(value) and ok(value)):
+            raise argparse.ArgumentTypeError(f"{option} must be {requirement}, got {text!r}")
         return value
 
     return parse
 
 
-def _soc(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--soc must be a number, got {text!r}") from None
-    if not 0.0 < value <= 1.0:
-        raise argparse.ArgumentTypeError(f"--soc must be in (0, 1], got {text!r}")
-    return value
+def _positive(option: str):
+    return _number(option, lambda v: v > 0, "> 0")
 
 
-def _temperature(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--temperature must be in °C, got {text!r}") from None
-    if not -40.0 < value < 80.0:
-        raise argparse.ArgumentTypeError(
-            f"--temperature {text!r} °C is outside the model's range (-40, 80) °C"
-        )
-    return value
+_soc = _number("--soc", lambda v: 0.0 < v <= 1.0, "in (0, 1]")
+_temperature = _number(
+    "--temperature", lambda v: -40.0 < v < 80.0, "in °C within the model's range (-40, 80)"
+)
 
 
 def _add_simulate(sub) -> None:
