@@ -93,10 +93,12 @@ def integrate(
             )
             scale = atol[i] + rtol * max(abs(x[i]), abs(x_new[i]))
             r = abs(e) / scale
-            if r > err:
+            if not r <= err:  # also takes a NaN, which then fails the step below
                 err = r
         if err != err:  # NaN: the right-hand side blew up inside this substep
-            raise IntegrationError(f"non-finite error estimate at substep {n} (h = {h:.3g} s)")
+            raise IntegrationError(
+                f"the state diverged: non-finite error estimate at substep {n} (h = {h:.3g} s)"
+            )
         factor = 5.0 if err == 0.0 else min(5.0, max(0.2, 0.9 * err**-0.2))
         if err <= 1.0:
             t = duration if last else t + h

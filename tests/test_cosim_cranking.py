@@ -11,9 +11,10 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from scipy.integrate import solve_ivp
 
 from crank import artifacts
-from crank.reference import simulate_reference
+from crank.reference import ReferenceModel, simulate_reference
 from crank.simulate import signal_names, simulate
 from crank.systems import full_parameters, operating_point
 from orchestrator import FMUError, Master, MasterOptions, live_instances, read_ssp
@@ -93,21 +94,17 @@ def test_model2_reproduces_model_md_check_with_full_friction_set(runs: dict) -> 
     engine cranks faster.  Check both: the reference with Engine1's friction and the
     StarterMotor2 circuit reproduces MODEL.md's numbers within 1 %.
     """
-    gs, ref, _ = runs[2, -20]
+    _, ref, _ = runs[2, -20]
     late = ref.time >= 1.5
     assert abs(ref["I"].max() - 1777) < 0.01 * 1777
     assert abs(ref["U_b"].min() - 14.2) < 0.1
     assert np.mean(ref["rpm"][late]) > 163  # set 3.43 has less friction than 3.41
-
-    from crank.reference import ReferenceModel
 
     p = full_parameters(2, operating_point(2, -20, 0.9))
     m = ReferenceModel(2, p)
     m.friction_set = 1  # the Model 1 set, with Engine1's valve-train/auxiliary constants
     for name in ("C_6", "C_7", "c_3"):
         setattr(m.pe, name, full_parameters(1)["Engine1"][name])
-    from scipy.integrate import solve_ivp
-
     t = np.linspace(0, 3, 3001)
     sol = solve_ivp(m.rhs, (0, 3), m.initial_state(), "DOP853", t_eval=t, rtol=1e-9)
     currents = np.array([m.algebraic(x)["I"] for x in sol.y.T.tolist()])

@@ -6,11 +6,8 @@ low-level ``FMU2Slave``.  Every slave script has its own module name: the Python
 interpreter is shared by all FMUs of the process, so two slaves with the same module
 name would silently share one module.
 
-Log capture: fmpy passes the FMU's (printf-style, variadic) log call through a small
-native proxy (``fmpy.logging.addLoggerProxy``) that formats the message.  That proxy
-keeps its target in a single process-wide variable, so all tests share one long-lived
-ctypes callback (``_LOG``) and re-install it before each instantiation; a callback that
-was garbage-collected while still registered would crash the process.
+Log capture (one process-wide fmpy logger proxy, one long-lived ctypes callback) is in
+``fmi_support``; the ``log`` fixture is in ``conftest``.
 """
 
 from __future__ import annotations
@@ -18,90 +15,33 @@ from __future__ import annotations
 import shutil
 import textwrap
 import zipfile
-from collections.abc import Iterator
 from ctypes import byref, c_int
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import pytest
+from fmi_support import (
+    CALLBACKS,
+    FMI2_DISCARD,
+    FMI2_ERROR,
+    FMI2_FATAL,
+    FMI2_OK,
+    LogCapture,
+    install_log_proxy,
+)
 from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException  # not re-exported by fmpy.fmi2 in fmpy 0.3.32
-from fmpy.fmi2 import (
-    FMU2Slave,
-    calloc,
-    fmi2CallbackAllocateMemoryTYPE,
-    fmi2CallbackFreeMemoryTYPE,
-    fmi2CallbackFunctions,
-    fmi2CallbackLoggerTYPE,
-    free,
-)
-from fmpy.logging import addLoggerProxy
+from fmpy.fmi2 import FMU2Slave
 from pythonfmu import FmuBuilder
 
 from fmus.packaging.shim import compile_shim, install_shim
 
-FMI2_OK, FMI2_DISCARD, FMI2_ERROR, FMI2_FATAL = 0, 2, 3, 4
 ERROR_STATE_TEXT = "instance is in error state; call fmi2Reset or fmi2SetFMUstate"
 
 pytestmark = pytest.mark.skipif(
     shutil.which("cc") is None and shutil.which("gcc") is None,
     reason="the status shim needs a C compiler",
 )
-
-
-# --------------------------------------------------------------------------------------
-# log capture
-# --------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class LogRecord:
-    instance: str
-    status: int
-    category: str
-    message: str
-
-
-@dataclass
-class LogCapture:
-    records: list[LogRecord] = field(default_factory=list)
-
-    def __call__(self, env, instance_name, status, category, message) -> None:
-        self.records.append(
-            LogRecord(
-                (instance_name or b"").decode(),
-                int(status),
-                (category or b"").decode(),
-                (message or b"").decode(),
-            )
-        )
-
-    def with_status(self, status: int) -> list[LogRecord]:
-        return [r for r in self.records if r.status == status]
-
-    def messages(self, instance: str | None = None) -> list[str]:
-        return [r.message for r in self.records if instance is None or r.instance == instance]
-
-
-_LOG = LogCapture()
-_LOGGER_THUNK = fmi2CallbackLoggerTYPE(_LOG)  # module lifetime: see module docstring
-_CALLBACKS = fmi2CallbackFunctions()
-_CALLBACKS.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-_CALLBACKS.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-
-
-def _install_log_proxy() -> None:
-    """(Re)point fmpy's process-wide formatting proxy at ``_LOG``."""
-    _CALLBACKS.logger = _LOGGER_THUNK
-    addLoggerProxy(byref(_CALLBACKS))
-
-
-@pytest.fixture
-def log() -> Iterator[LogCapture]:
-    _LOG.records.clear()
-    _install_log_proxy()
-    yield _LOG
-    _LOG.records.clear()
 
 
 # --------------------------------------------------------------------------------------
@@ -256,8 +196,8 @@ def normal_fmu(tmp_path_factory: pytest.TempPathFactory, shim_so: Path) -> Shimm
 
 
 def _start(fmu: FMU2Slave, logging_on: bool = False) -> None:
-    _install_log_proxy()
-    fmu.instantiate(loggingOn=logging_on, callbacks=_CALLBACKS)
+    install_log_proxy()
+    fmu.instantiate(loggingOn=logging_on, callbacks=CALLBACKS)
 
 
 def _initialize(fmu: FMU2Slave) -> None:
@@ -403,7 +343,7 @@ def test_normal_slave_with_simulate_fmu(normal_fmu: ShimmedFmu, log: LogCapture)
             debug_logging=logging_on,
             logger=captured,
         )
-        _install_log_proxy()  # simulate_fmu re-pointed the process-wide proxy
+        install_log_proxy()  # simulate_fmu re-pointed the process-wide proxy
         assert result["y"][-1] == pytest.approx(2.0)
         assert result["time"][-1] == pytest.approx(1.0)
         assert all(r.status == FMI2_OK for r in captured.records), captured.records
@@ -485,9 +425,9 @@ def test_missing_pythonfmu_library_is_fatal_with_message(
         modelIdentifier=normal_fmu.model_identifier,
         instanceName="broken1",
     )
-    _install_log_proxy()
+    install_log_proxy()
     with pytest.raises(Exception, match="Failed to instantiate"):
-        fmu.instantiate(loggingOn=False, callbacks=_CALLBACKS)
+        fmu.instantiate(loggingOn=False, callbacks=CALLBACKS)
     fatal = log.with_status(FMI2_FATAL)
     assert len(fatal) == 1
     assert str(core) in fatal[0].message

@@ -6,6 +6,8 @@ algebraic loop of Model 2.  This module adds, per FMI 2.0:
 
 * ``<UnitDefinitions>`` with SI base-unit exponents and display units (degC, rpm, deg);
 * ``unit``, ``min``, ``max`` (and ``displayUnit``) on every variable that has them;
+* ``start`` of every Real parameter written with ``repr`` (pythonfmu's ``%.16g`` is not
+  round-trip safe: 13.166666666666666 became 13.16666666666667);
 * ``<Outputs>`` with the true direct-feedthrough ``dependencies`` (MODEL.md §A);
 * ``<InitialUnknowns>``: every output, depending on its feedthrough inputs and the parameters.
 """
@@ -16,6 +18,7 @@ import math
 import xml.etree.ElementTree as ET
 from xml.dom import minidom
 
+from ..parameters import physical_defaults
 from ..spec import FmuSpec
 
 # name: (base-unit exponents, factor to SI base units or None).  N.m/Pa0.5 has non-integer
@@ -86,6 +89,7 @@ def complete(xml_text: bytes, spec: FmuSpec) -> bytes:
         raise ValueError(f"{spec.name}: modelDescription.xml has no ModelVariables")
     index: dict[str, int] = {}
     used_units: set[str] = set()
+    defaults = physical_defaults()[spec.name]
     for i, sv in enumerate(variables.findall("ScalarVariable"), start=1):
         name = sv.get("name", "")
         var = spec.by_name.get(name)
@@ -94,6 +98,8 @@ def complete(xml_text: bytes, spec: FmuSpec) -> bytes:
         index[name] = i
         typed = sv[0]
         if var.type == "Real":
+            if var.kind == "parameter":
+                typed.set("start", _fmt(defaults[var.name]))
             typed.set("unit", var.unit)
             used_units.add(var.unit)
             if var.unit in DISPLAY_UNITS:

@@ -240,10 +240,11 @@ class CrankSlave(Fmi2Slave):
                 self.derivatives, x, h, self.h_sub, self.rtol, self.atol, self.max_step
             )
             for name, value in zip(self.states, x_new, strict=True):
-                if not math.isfinite(value):
+                if not math.isfinite(value):  # before any state is overwritten
                     raise SlaveError(
                         f"state {name} diverged to {value!r} in the step [{t:g}, {t + h:g}] s"
                     )
+            for name, value in zip(self.states, x_new, strict=True):
                 setattr(self, name, value)
         self.compute_outputs()
         self._outputs_dirty = False

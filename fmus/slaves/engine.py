@@ -7,9 +7,11 @@ from collections.abc import Iterator
 
 from ..physics import engine as phys
 from ..spec import ENGINE1, ENGINE2
-from .base import CrankSlave
+from .base import CrankSlave, SlaveError
 
 RAD_PER_S_TO_RPM = 60.0 / (2.0 * math.pi)
+OMEGA_LIMIT = 2000.0
+"""|ω| [rad/s] (≈ 19 000 rpm) beyond which the crank state has diverged, not cranked."""
 
 
 class _Engine(CrankSlave):
@@ -55,6 +57,12 @@ class _Engine(CrankSlave):
         # A few degrees of crank angle per substep resolve the compression pulses of five
         # cylinders and keep the friction windows from being stepped over (MODEL.md §A).
         w = abs(x[1])
+        if not w <= OMEGA_LIMIT:
+            # Fail fast: the angle bound would otherwise shrink the substeps without end.
+            raise SlaveError(
+                f"crank speed omega = {x[1]:.4g} rad/s exceeds {OMEGA_LIMIT:g} rad/s: "
+                f"the state diverged (input T_em = {self.T_em:.4g} N.m)"
+            )
         return min(self.h_max, self.dtheta_max / w) if w > 0.0 else self.h_max
 
     def compute_outputs(self) -> None:

@@ -1,0 +1,254 @@
+"""Battery physics (MODEL.md §1, equations (B1)-(B11)) against hand-computed numbers.
+
+The §1.5 string defaults are typed in below (K_c = 1.2, C_0* = 6.03e5 A·s, I* = 67.5 A,
+δ = 0.73, E_m0 = 25.6 V, K_E = 7.2 mV/K, R_00 = 6 mΩ, A_0 = 0.5, R_10 = 10 mΩ, τ_1 = 25 s,
+K_t table [-40, -20, -10, 0, 25, 40] °C -> [0, 0.74, 0.88, 1, 1.18, 1.24]).
+"""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import pytest
+
+from fmus.parameters import ParameterSet
+from fmus.physics import battery
+from fmus.slaves import SLAVES
+
+K_C, C_0, I_STAR, DELTA = 1.2, 603000.0, 67.5, 0.73
+E_M0, K_E, R_00, A_0, R_10, TAU_1 = 25.6, 0.0072, 0.006, 0.5, 0.01, 25.0
+C_THETA, R_THETA = 1.0e5, 0.1
+FULL_25 = K_C * C_0 * 1.18  # C(0, 25 °C) = 853848 A·s
+
+
+def K(t_celsius: float) -> float:
+    return t_celsius + 273.15
+
+
+@pytest.fixture
+def p(defaults: ParameterSet) -> SimpleNamespace:
+    return SimpleNamespace(**defaults["Battery"])
+
+
+def battery_slave(name: str = "b", **params) -> object:
+    s = SLAVES["Battery"](instance_name=name)
+    for k, v in params.items():
+        setattr(s, k, v)
+    s.enter_initialization_mode()
+    s.exit_initialization_mode()
+    assert not s.log_queue, [m.msg for m in s.log_queue]
+    return s
+
+
+def run(s, I: float, duration: float, h: float) -> None:
+    s.I = I
+    for i in range(round(duration / h)):
+        assert s.do_step(i * h, h), [m.msg for m in s.log_queue]
+
+
+def test_defaults_are_the_numbers_typed_in_here(p: SimpleNamespace) -> None:
+    assert (p.K_c, p.C_0, p.I_star, p.delta) == (K_C, C_0, I_STAR, DELTA)
+    assert (p.E_m0, p.K_E, p.R_00, p.A_0, p.R_10, p.tau_1) == (E_M0, K_E, R_00, A_0, R_10, TAU_1)
+    assert (p.C_theta, p.R_theta) == (C_THETA, R_THETA)
+
+
+# --------------------------------------------------------------------------------------
+# (B2) capacity
+# --------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    ("t_c", "expected"),
+    [
+        (-40.0, 0.0),  # breakpoints
+        (-10.0, 0.88),
+        (0.0, 1.0),
+        (25.0, 1.18),
+        (40.0, 1.24),
+        (-15.0, 0.81),  # midway -20..-10
+        (-30.0, 0.37),  # midway -40..-20
+        (20.0, 1.144),  # 1 + 0.18·20/25
+        (30.0, 1.20),  # 1.18 + 0.06·5/15
+        (50.0, 1.28),  # extrapolated: 1.24 + 0.004·10
+        (-45.0, -0.185),  # extrapolated below freezing: 0.037·(-5)
+    ],
+)
+def test_K_t_interpolation_and_extrapolation(p: SimpleNamespace, t_c: float, expected: float):
+    assert battery.K_t(K(t_c), p) == pytest.approx(expected, abs=1e-12)
+
+
+def test_capacity_at_zero_nominal_and_500A(p: SimpleNamespace) -> None:
+    T = K(25.0)
+    assert battery.capacity(0.0, T, p) == pytest.approx(853848.0, rel=1e-14)  # K_c·C_0·K_t
+    assert battery.capacity(-100.0, T, p) == pytest.approx(853848.0, rel=1e-14)  # charge: full
+    assert battery.capacity(I_STAR, T, p) == pytest.approx(C_0 * 1.18, rel=1e-14)  # 711540 A·s
+    # 500 A: (500/67.5)^0.73 = 4.3137, denominator 1 + 0.2·4.3137 = 1.86275.
+    expected = 853848.0 / (1.0 + 0.2 * (500.0 / 67.5) ** 0.73)
+    assert expected == pytest.approx(458380.0, abs=1.0)
+    assert battery.capacity(500.0, T, p) == pytest.approx(expected, rel=1e-14)
+
+
+def test_capacity_C20_is_225Ah(p: SimpleNamespace) -> None:
+    """MODEL.md §1.5: C0* was solved from C(I_20, 25 °C) = C_20 = 225 Ah, I_20 = C_20/20 h."""
+    I_20 = 225.0 / 20.0
+    assert battery.capacity(I_20, K(25.0), p) / 3600.0 == pytest.approx(225.0, rel=1e-4)
+    c0_exact = 225.0 * 3600.0 * (1.0 + 0.2 * (I_20 / 67.5) ** 0.73) / (1.2 * 1.18)
+    assert c0_exact == pytest.approx(p.C_0, rel=1e-4)  # 6.0297e5 vs 6.03e5
+    assert p.I_star == pytest.approx(0.3 * 225.0)
+
+
+# --------------------------------------------------------------------------------------
+# (B1), (B5)-(B10) algebraic quantities
+# --------------------------------------------------------------------------------------
+
+
+def test_soc_and_doc(p: SimpleNamespace) -> None:
+    T = K(25.0)
+    assert battery.state_of_charge(1e5, T, p) == pytest.approx(1 - 1e5 / 853848.0, rel=1e-15)
+    assert battery.depth_of_charge(1e5, I_STAR, T, p) == pytest.approx(
+        1 - 1e5 / 711540.0, rel=1e-15
+    )
+    assert battery.depth_of_charge(1e5, 0.0, T, p) == battery.state_of_charge(1e5, T, p)
+    # DOC <= SOC on discharge (the capacity shrinks with I_avg).
+    assert battery.depth_of_charge(1e5, 300.0, T, p) < battery.state_of_charge(1e5, T, p)
+    assert battery.state_of_charge(0.0, T, p) == 1.0
+
+
+def test_initial_charge_from_soc0(p: SimpleNamespace) -> None:
+    # SOC_0 = 0.9 at T_amb = 20 °C: (1 - 0.9)·1.2·603000·1.144 = 82779.84 A·s.
+    assert battery.initial_charge(p) == pytest.approx(82779.84, rel=1e-13)
+    s = battery_slave()
+    assert (s.Q_e, s.I_avg, s.V_c, s.T_bat) == (pytest.approx(82779.84, rel=1e-13), 0, 0, K(20))
+    soc = s.SOC
+    assert soc == pytest.approx(0.9, rel=1e-14)
+
+
+def test_emf_and_resistances(p: SimpleNamespace) -> None:
+    # (B1) with T in kelvin: 25.6 - 0.0072·253.15·0.2 = 25.235464 V.
+    assert battery.emf(0.8, K(-20.0), p) == pytest.approx(25.235464, rel=1e-14)
+    assert battery.emf(1.0, K(-20.0), p) == E_M0
+    # (B7): 0.006·(1 + 0.5·0.4) = 7.2 mΩ.
+    assert battery.R_0(0.6, p) == pytest.approx(0.0072, rel=1e-14)
+    assert battery.R_0(1.0, p) == R_00
+    # (B8) natural log.
+    assert battery.R_1(0.5, p) == pytest.approx(0.01 * math.log(2.0), rel=1e-14)
+
+
+def test_R1_mathworks_doc_clamps(p: SimpleNamespace) -> None:
+    r_full = 0.01 * -math.log(0.99999)  # 1.0000050e-7 Ω
+    assert r_full == pytest.approx(1.000005e-7, rel=1e-6)
+    for doc in (0.99999, 0.999995, 1.0, 1.2):  # DOC > 0.99999 uses 0.99999
+        assert battery.R_1(doc, p) == pytest.approx(r_full, rel=1e-12)
+    ln_min = math.log(1e-6)  # -13.8155
+    assert battery.R_1(1e-6, p) == pytest.approx(-0.01 * ln_min, rel=1e-14)  # continuous at DOC_MIN
+    # Below DOC_MIN the log is continued by its tangent (slope -R_10/DOC_MIN).
+    assert battery.R_1(0.0, p) == pytest.approx(0.01 * (13.815510557964274 + 1.0), rel=1e-14)
+    assert battery.R_1(-1e-6, p) == pytest.approx(0.01 * (13.815510557964274 + 2.0), rel=1e-14)
+    assert math.isfinite(battery.R_1(-0.5, p))
+
+
+def test_terminal_voltage_charge_form(p: SimpleNamespace) -> None:
+    Q_e, I_avg, I, T = 1e5, 200.0, 400.0, K(25.0)
+    s = battery.BatteryState(Q_e, I_avg, 123.0, T, I, p)  # the V_c state is ignored in this form
+    soc = 1 - Q_e / 853848.0
+    doc = 1 - Q_e / (853848.0 / (1 + 0.2 * (200.0 / 67.5) ** 0.73))
+    e_m = 25.6 - 0.0072 * 298.15 * (1 - soc)
+    r_0 = 0.006 * (1 + 0.5 * (1 - soc))
+    v_c = -0.01 * math.log(doc) * I_avg  # V_c = R_1·I_avg (MathWorks C1.ssc)
+    got = (s.SOC, s.DOC, s.E_m, s.R_0)
+    assert got == pytest.approx((soc, doc, e_m, r_0), rel=1e-15)
+    assert s.V_c == pytest.approx(v_c, rel=1e-13)
+    assert s.U_b == pytest.approx(e_m - I * r_0 - v_c, rel=1e-14)
+    assert s.U_b == pytest.approx(22.438, abs=1e-3)  # 25.3486 - 2.5405 - 0.3700 V
+
+
+def test_terminal_voltage_thesis_form(p: SimpleNamespace) -> None:
+    p.rc_form = battery.RC_THESIS
+    s = battery.BatteryState(1e5, 200.0, 0.5, K(25.0), 400.0, p)
+    assert s.V_c == 0.5
+    assert s.U_b == pytest.approx(s.E_m - 400.0 * s.R_0 - 0.5, rel=1e-15)
+
+
+# --------------------------------------------------------------------------------------
+# (B3), (B4), (B11) derivatives
+# --------------------------------------------------------------------------------------
+
+
+def test_derivative_signs_and_values(p: SimpleNamespace) -> None:
+    T = p.T_amb
+    dQ, dI, dV, dT = battery.derivatives(1e5, 100.0, 0.0, T, 300.0, p)
+    assert dQ == 300.0  # discharge increases the extracted charge
+    assert dI == pytest.approx((300.0 - 100.0) / 25.0)
+    assert dV == 0.0  # charge form: V_c is algebraic
+    assert dT > 0  # Joule heating at T_bat = T_amb
+    dQ, dI, _, _ = battery.derivatives(1e5, 100.0, 0.0, T, -50.0, p)
+    assert dQ == -50.0 and dI < 0  # charging
+    p.rc_form = battery.RC_THESIS
+    _, _, dV, _ = battery.derivatives(1e5, 100.0, 0.01, T, 300.0, p)
+    r_1 = battery.R_1(battery.depth_of_charge(1e5, 100.0, T, p), p)
+    assert dV == pytest.approx((r_1 * 300.0 - 0.01) / 25.0, rel=1e-14)
+
+
+def test_thermal_balance(p: SimpleNamespace) -> None:
+    T = p.T_amb + 2.0
+    soc = 1 - 1e5 / (K_C * C_0 * battery.K_t(T, p))
+    r_0 = 0.006 * (1 + 0.5 * (1 - soc))
+    _, _, _, dT = battery.derivatives(1e5, 0.0, 0.0, T, 300.0, p)
+    # C_θ dT/dt = R_0 I² - (T - T_amb)/R_θ = R_0·9e4 - 20 W.
+    assert dT == pytest.approx((r_0 * 9e4 - 2.0 / R_THETA) / C_THETA, rel=1e-13)
+    _, _, _, dT0 = battery.derivatives(1e5, 0.0, 0.0, T, 0.0, p)
+    assert dT0 == pytest.approx(-2.0 / R_THETA / C_THETA, rel=1e-13)  # cools towards ambient
+
+
+def test_slave_heating_over_10s_at_500A() -> None:
+    s = battery_slave()
+    run(s, 500.0, 10.0, 0.5)
+    # ΔT ≈ ∫R_0 I² dt / C_θ with R_0 = R_00(1 + A_0(1 - SOC(t))), SOC falling linearly by
+    # I·t/C(0, 20 °C); the loss to ambient (< 8 J of 15.8 kJ) is below the tolerance.
+    full_20 = K_C * C_0 * 1.144
+    mean_1_minus_soc = 0.1 + 500.0 * 5.0 / full_20
+    heat = R_00 * (1 + A_0 * mean_1_minus_soc) * 500.0**2 * 10.0
+    assert s.T_bat - K(20.0) == pytest.approx(heat / C_THETA, rel=1e-3)  # ≈ 0.1577 K
+
+
+# --------------------------------------------------------------------------------------
+# the slave: charge conservation and the two RC forms
+# --------------------------------------------------------------------------------------
+
+
+def test_charge_conservation_constant_current() -> None:
+    s = battery_slave()
+    q0 = s.Q_e
+    run(s, 400.0, 10.0, 0.1)
+    assert s.Q_e - q0 == pytest.approx(400.0 * 10.0, rel=1e-9)
+
+
+def test_rc_forms_agree_when_doc_is_constant() -> None:
+    """DOC stays above the 0.99999 clamp (huge C_0, full battery), so R_1 is constant.
+
+    Then d(R_1·I_avg)/dt = (R_1·I - R_1·I_avg)/τ_1 is the thesis form's ODE, and both give
+    V_c = R_1·I·(1 - exp(-t/τ_1)).
+    """
+    common = {"C_0": 1e9, "SOC_0": 1.0, "R_10": 100.0, "rtol": 1e-10}
+    forms = {}
+    for rc in (battery.RC_CHARGE, battery.RC_THESIS):
+        s = battery_slave(f"rc{rc}", rc_form=rc, **common)
+        run(s, 200.0, 20.0, 0.5)
+        assert s.DOC > 0.99999
+        forms[rc] = (s.V_c, s.U_b)
+    expected = 100.0 * -math.log(0.99999) * 200.0 * (1 - math.exp(-20.0 / 25.0))  # 0.110135 V
+    assert forms[battery.RC_CHARGE][0] == pytest.approx(expected, rel=1e-9)
+    assert forms[battery.RC_THESIS][0] == pytest.approx(expected, rel=1e-9)
+    assert forms[battery.RC_THESIS][1] == pytest.approx(forms[battery.RC_CHARGE][1], rel=1e-12)
+
+
+def test_rc_forms_differ_while_doc_changes() -> None:
+    """With the defaults DOC falls (0.9 -> 0.853 in 10 s at 500 A) and R_1 rises, which the
+    charge form follows instantly and the thesis form only with the lag τ_1."""
+    v_c = {}
+    for rc in (battery.RC_CHARGE, battery.RC_THESIS):
+        s = battery_slave(f"rcd{rc}", rc_form=rc)
+        run(s, 500.0, 10.0, 0.5)
+        v_c[rc] = s.V_c
+    assert v_c[battery.RC_CHARGE] - v_c[battery.RC_THESIS] > 0.02  # 0.261 V vs 0.227 V
