@@ -4,7 +4,8 @@
 
 Writes ``build/fmus/<Name>.fmu`` for Battery, StarterMotor1, StarterMotor2, Engine1 and
 Engine2 and the coupled systems ``build/Model1.ssp`` and ``build/Model2.ssp``, validates each
-FMU with fmpy's validation and exits with status 1 naming every problem.
+FMU with fmpy's validation (exit status 1 naming every problem) and writes the FMI cross-check
+files (``build/crosscheck/<Name>/<Name>_{ref.csv,ref.opt,in.csv}``).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from pathlib import Path
 
 from crank.artifacts import build
 from fmus.packaging.build import build_all, validate
+from fmus.packaging.crosscheck import write_crosscheck
 from fmus.spec import SPECS
 
 
@@ -43,6 +45,9 @@ def main(argv: list[str] | None = None) -> int:
         for problem in problems:
             print(f"  - {problem}")
         failed |= bool(problems)
+    for fmu in fmus:
+        files = write_crosscheck(fmu, args.out / "crosscheck")
+        print(f"{fmu.stem}: cross-check files {', '.join(str(f) for f in files)}")
     print(f"built {len(fmus)} FMU(s) in {time.perf_counter() - t0:.1f} s")
     return 1 if failed else 0
 

@@ -142,7 +142,7 @@ class CrankingRecord:
 
     t: np.ndarray
     """Time [s]."""
-    I: np.ndarray  # noqa: E741 (the thesis's symbol)
+    I: np.ndarray
     """Battery current [A], discharge positive."""
     U_b: np.ndarray
     """Battery terminal voltage [V]."""
