@@ -27,6 +27,9 @@ from fmus.slaves.engine import RAD_PER_S_TO_RPM
 
 from .systems import system
 
+EMPTY_DOC = 1e-3
+"""DOC at which the reference stops: the battery counts as empty (the FMU's limit is 1e-6)."""
+
 SIGNALS = ("U_b", "I", "T_em", "omega", "rpm", "theta", "SOC", "DOC", "T_p", "T_f", "T_bat")
 
 
@@ -117,6 +120,13 @@ def simulate_reference(
     n = round(duration / step)
     t_eval = np.linspace(0.0, n * step, n + 1)
     atol = [1e-3, 1e-7, 1e-9, 1e-9, *([1e-5] if model == 1 else []), 1e-9, 1e-7]
+
+    def empty(t: float, x: np.ndarray) -> float:
+        # Terminal event: near DOC -> 0 the RC branch's ln(DOC) makes the ODE so stiff that the
+        # explicit solver would crawl instead of failing.
+        return m.algebraic(np.asarray(x, dtype=float).tolist())["DOC"] - EMPTY_DOC
+
+    empty.terminal = True  # type: ignore[attr-defined]
     t0 = time.perf_counter()
     sol = solve_ivp(
         m.rhs,
@@ -127,8 +137,13 @@ def simulate_reference(
         rtol=rtol,
         atol=atol,
         max_step=max_step,
+        events=empty,
     )
     wall = time.perf_counter() - t0
+    if sol.status == 1:
+        raise RuntimeError(
+            f"battery empty at t = {sol.t_events[0][0]:.6g} s (DOC fell to {EMPTY_DOC:g})"
+        )
     if not sol.success:
         raise RuntimeError(f"reference solver failed: {sol.message}")
     signals: dict[str, list[float]] = {k: [] for k in SIGNALS}
@@ -151,7 +166,4 @@ def simulate_reference(
         for k in SIGNALS:
             signals[k].append(values[k])
     arrays = {k: np.asarray(v) for k, v in signals.items()}
-    if np.any(arrays["DOC"] <= battery.DOC_MIN):
-        k = int(np.argmax(arrays["DOC"] <= battery.DOC_MIN))
-        raise RuntimeError(f"battery empty at t = {t_eval[k]:g} s (DOC = {arrays['DOC'][k]:.3g})")
     return ReferenceResult(t_eval, arrays, {"wall_time": wall, "rhs_evaluations": float(sol.nfev)})
