@@ -1,6 +1,7 @@
 """The ``crank`` command: one console script with subcommands.
 
     crank simulate --model 2 --temperature -20 --soc 0.9 --duration 3 --out out/run
+    crank campaign --out out/campaign --seed 1 --temperatures=-20,0,20
 
 Bad options and bad files end with a one-line message naming the option or file, field and
 value (exit status 2), never a traceback.
@@ -10,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import sys
 from pathlib import Path
 
@@ -42,6 +44,43 @@ _soc = _number("--soc", lambda v: 0.0 < v <= 1.0, "in (0, 1]")
 _temperature = _number(
     "--temperature", lambda v: -40.0 < v < 80.0, "in °C within the model's range (-40, 80)"
 )
+
+
+def _count(name: str, minimum: int = 1):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
+        if value < minimum:
+            raise argparse.ArgumentTypeError(f"{name} must be >= {minimum}, got {text!r}")
+        return value
+
+    return parse
+
+
+def _non_negative(option: str):
+    return _number(option, lambda v: v >= 0, ">= 0")
+
+
+def _temperatures(text: str) -> tuple[float, ...]:
+    values = []
+    for item in text.split(","):
+        try:
+            value = float(item)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"--temperatures must be comma-separated °C values (e.g. --temperatures=-20,0,20), "
+                f"got {item.strip()!r} in {text!r}"
+            ) from None
+        if not -40.0 < value < 80.0:
+            raise argparse.ArgumentTypeError(
+                f"--temperatures: {item.strip()!r} °C is outside the model's range (-40, 80) °C"
+            )
+        if value in values:
+            raise argparse.ArgumentTypeError(f"--temperatures: {item.strip()!r} °C is repeated")
+        values.append(value)
+    return tuple(values)
 
 
 def _add_simulate(sub) -> None:
@@ -106,12 +145,136 @@ def _run_simulate(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_campaign(sub) -> None:
+    from estimation.testcell import THESIS_TEMPERATURES_C
+
+    p = sub.add_parser(
+        "campaign",
+        help="virtual test cell: series of cold starts at several temperatures",
+        description="Simulate the thesis's measurement campaign: at each temperature a series of "
+        "cold starts from a full battery, drained between starts, until a start fails. A rerun "
+        "with the same options resumes.",
+    )
+    thesis = ",".join(f"{t:+g}" for t in THESIS_TEMPERATURES_C)
+    p.add_argument("--model", type=int, choices=(1, 2), default=2, help="thesis model")
+    p.add_argument(
+        "--simulator",
+        choices=("reference", "cosim"),
+        default="reference",
+        help="cranking physics: monolithic reference ODE (truth) or FMU co-simulation",
+    )
+    p.add_argument("--truth", type=Path, help="true parameters (default: physical defaults)")
+    p.add_argument(
+        "--temperatures",
+        type=_temperatures,
+        default=THESIS_TEMPERATURES_C,
+        help=f"comma-separated [°C], write with '=' for negative values (default: {thesis})",
+    )
+    p.add_argument(
+        "--max-per-temperature",
+        type=_count("--max-per-temperature"),
+        default=40,
+        help="most starts per series (a series normally ends with its failed start)",
+    )
+    p.add_argument("--sample-rate", type=_positive("--sample-rate"), default=5000.0, help="[Hz]")
+    p.add_argument("--seed", type=_count("--seed", 0), default=0, help="random seed (>= 0)")
+    p.add_argument(
+        "--drain",
+        type=_non_negative("--drain"),
+        default=20.0,
+        help="charge drained between starts [A·h] (default 20)",
+    )
+    p.add_argument(
+        "--noise",
+        type=_non_negative("--noise"),
+        default=1.0,
+        help="scale of sensor noise and offsets (0: ideal sensors; default 1)",
+    )
+    p.add_argument(
+        "--adc-bits", type=_count("--adc-bits", 0), default=12, help="quantiser bits (0: none)"
+    )
+    p.add_argument(
+        "--dwell",
+        type=_positive("--dwell"),
+        default=1.0,
+        help="time the start speed must be held for ignition [s]",
+    )
+    p.add_argument(
+        "--max-crank", type=_positive("--max-crank"), default=3.0, help="give up after [s]"
+    )
+    p.add_argument(
+        "--cosim-step",
+        type=_positive("--cosim-step"),
+        default=1e-3,
+        help="communication step of --simulator cosim [s]",
+    )
+    p.add_argument(
+        "--jobs",
+        type=_count("--jobs"),
+        default=os.cpu_count() or 1,
+        help="worker processes (default: number of CPUs)",
+    )
+    p.add_argument("--out", type=Path, required=True, help="output folder (resumed if it exists)")
+    p.set_defaults(func=_run_campaign)
+
+
+def _run_campaign(args: argparse.Namespace) -> int:
+    from estimation.campaign import CampaignOptions, run_campaign
+    from estimation.testcell import CellSettings
+
+    if args.sample_rate < 10 or args.sample_rate > 100_000:
+        raise SystemExit(f"crank campaign: --sample-rate {args.sample_rate:g} Hz: use 10 … 100000")
+    if args.adc_bits > 24:
+        raise SystemExit(f"crank campaign: --adc-bits {args.adc_bits}: use 0 … 24")
+    if args.dwell >= args.max_crank:
+        raise SystemExit(
+            f"crank campaign: --dwell {args.dwell:g} s must be shorter than "
+            f"--max-crank {args.max_crank:g} s"
+        )
+    if args.seed >= 2**63:
+        raise SystemExit(f"crank campaign: --seed {args.seed}: use 0 … 2**63 - 1")
+    cell = CellSettings(
+        model=args.model,
+        sample_rate=args.sample_rate,
+        simulator=args.simulator,
+        cosim_step=args.cosim_step,
+        dwell=args.dwell,
+        max_crank=args.max_crank,
+        noise=args.noise,
+        adc_bits=args.adc_bits,
+    )
+    options = CampaignOptions(
+        cell=cell,
+        temperatures_C=args.temperatures,
+        max_per_temperature=args.max_per_temperature,
+        drain_Ah=args.drain,
+        seed=args.seed,
+        jobs=args.jobs,
+    )
+    truth = load(args.truth) if args.truth else None
+    result = run_campaign(args.out, options, truth)
+    print(f"campaign: {len(result.entries)} records in {args.out}")
+    print("  T [°C]  starts  ignitions  SOC first … last   mean cranking rpm, ignitions")
+    for s in result.series:
+        rpm = s["mean_cranking_rpm"][: s["ignitions"]] or s["mean_cranking_rpm"]
+        if not rpm:
+            continue
+        print(
+            f"  {s['temperature_C']:+6g}  {s['starts']:6d}  {s['ignitions']:9d}  "
+            f"{s['SOC_first']:8.3f} … {s['SOC_last']:5.3f}   {rpm[0]:8.1f} … {rpm[-1]:6.1f}"
+            f"   ({s['ended_by']})"
+        )
+    print(f"  wrote {args.out / 'manifest.json'}, manifest.csv, truth.json")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="crank", description="Heavy-duty truck engine cranking as an FMI 2.0 co-simulation."
     )
     sub = parser.add_subparsers(dest="command", required=True)
     _add_simulate(sub)
+    _add_campaign(sub)
     return parser
 
 

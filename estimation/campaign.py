@@ -1,0 +1,540 @@
+"""Virtual measurement campaign: the thesis's series of cold starts, simulated (thesis §2.4, §4.1).
+
+At each test-cell temperature (the thesis's +35, +10, 0, −10, −15, −20 and −25 °C by default) one
+*series* starts from a fully charged battery (SOC_0 = 1) and repeats cold starts while the battery
+runs down, until a start fails; the failed start is recorded too (no ignition) and ends the series
+(thesis §2.4: "a number of cold starts at each temperature have been made until the battery is no
+longer able to crank the engine enough to achieve ignition"). Between two starts the SOC falls by
+the charge the crank took plus a *drain* (thesis §4.1: "between the engine starts the battery is
+drained to a lower SOC"), given in A·h: the same charge is a larger share of the smaller capacity
+of a cold battery (K_t of MODEL.md §1.5), so cold series are shorter. The drain never takes the
+battery below ``SOC_FLOOR``. Each start is one record made by
+:func:`estimation.testcell.make_cranking`.
+
+Files in the output folder (``docs/data-format.md``, section "Virtual campaign"):
+
+* ``crank_<T>C_<lapse>.csv`` — one record per start (``estimation.formats`` CSV, speed in rpm);
+  its metadata repeat the record's manifest entry (``campaign`` key, one JSON line) and the
+  campaign key (a digest of every setting that shapes the records);
+* ``manifest.json`` / ``manifest.csv`` — one entry per record (file, temperature, SOC at start
+  and end, duration, ignition, series, lapse, the true window start and end, …, the file's
+  SHA-256), plus the settings and a per-series summary in the JSON;
+* ``truth.json`` — the complete true parameter set (``fmus.parameters`` format; T_amb and SOC_0
+  are set per record from the manifest).
+
+Determinism and resumption: every record draws its randomness from a generator seeded by
+(seed, temperature, lapse), and its SOC follows from the previous record of its series only, so a
+record is the same file whatever the order, the parallelism or the subset of temperatures. Each
+record is written (atomically) as soon as it is made and the manifest is rewritten after every
+record; a rerun with the same settings keeps every record whose file exists, carries the campaign
+key, starts at the expected SOC and matches its manifest entry (if the manifest is readable),
+and makes only the rest.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import hashlib
+import io
+import json
+import math
+import os
+import sys
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+
+from .record import RPM_PER_RAD_S, RecordMeta
+from .testcell import THESIS_TEMPERATURES_C, CellSettings, make_cranking, start_speed
+
+FORMAT = "crank-campaign 1"
+"""Version of the campaign layout; part of the campaign key."""
+
+SOC_FLOOR = 0.05
+"""The drain stops here: a start is never attempted below this SOC."""
+
+MANIFEST_FIELDS = (
+    "file",
+    "temperature_C",
+    "series",
+    "lapse",
+    "SOC_start",
+    "SOC_end",
+    "charge_Ah",
+    "duration_s",
+    "ignition",
+    "outcome",
+    "t_start_s",
+    "t_end_s",
+    "crank_time_s",
+    "start_speed_rpm",
+    "mean_cranking_rpm",
+    "peak_current_A",
+    "mean_current_A",
+    "min_U_b_V",
+    "samples",
+    "sha256",
+)
+"""Columns of ``manifest.csv`` (and keys of each entry of ``manifest.json``). Times are record
+times [s]; ``t_start_s``/``t_end_s`` are the true cranking window (first sample with the starter
+engaged; first sample of ignition or release); SOCs refer to the capacity at the test
+temperature; ``mean_cranking_rpm`` and ``mean_current_A`` are true (noise-free) means over the
+second half of the crank, ``peak_current_A`` and ``min_U_b_V`` true extremes."""
+
+
+class CampaignError(ValueError):
+    """The campaign cannot run as asked (the message names the option, value or file)."""
+
+
+@dataclass(frozen=True)
+class CampaignOptions:
+    """A campaign: test-cell settings, the series procedure and what to run."""
+
+    cell: CellSettings = field(default_factory=CellSettings)
+    temperatures_C: tuple[float, ...] = THESIS_TEMPERATURES_C
+    max_per_temperature: int = 40
+    """Upper bound of starts per series (a series normally ends with its failed start)."""
+    drain_Ah: float = 20.0
+    """Charge drained from the battery between two starts [A·h]."""
+    seed: int = 0
+    jobs: int = 1
+    """Worker processes (1: in this process)."""
+
+    def check(self) -> None:
+        """CampaignError naming the option if one is out of range."""
+        try:
+            self.cell.check()
+        except ValueError as e:
+            raise CampaignError(str(e)) from None
+        if not self.temperatures_C:
+            raise CampaignError("temperatures: at least one temperature is needed")
+        if len(set(self.temperatures_C)) != len(self.temperatures_C):
+            raise CampaignError(f"temperatures: repeated value in {list(self.temperatures_C)}")
+        for T in self.temperatures_C:
+            if not -40.0 < T < 80.0:
+                raise CampaignError(f"temperature {T:g} °C is outside the model's range (-40, 80)")
+        if not (isinstance(self.max_per_temperature, int) and self.max_per_temperature >= 1):
+            raise CampaignError(
+                f"max_per_temperature must be >= 1, got {self.max_per_temperature!r}"
+            )
+        if not (math.isfinite(self.drain_Ah) and self.drain_Ah >= 0):
+            raise CampaignError(f"drain must be >= 0 A·h, got {self.drain_Ah!r}")
+        if not (isinstance(self.seed, int) and 0 <= self.seed < 2**63):
+            raise CampaignError(f"seed must be an integer >= 0, got {self.seed!r}")
+        if not (isinstance(self.jobs, int) and self.jobs >= 1):
+            raise CampaignError(f"jobs must be >= 1, got {self.jobs!r}")
+
+
+@dataclass
+class CampaignResult:
+    """What a run produced: the manifest entries and how many records were made or kept."""
+
+    out_dir: Path
+    entries: list[dict[str, Any]]
+    series: list[dict[str, Any]]
+    made: int
+    reused: int
+    wall_time: float
+
+
+def record_name(temperature_C: float, lapse: int) -> str:
+    """File name of start ``lapse`` at ``temperature_C``: ``crank_-20C_03.csv``."""
+    return f"crank_{temperature_C:+g}C_{lapse:02d}.csv"
+
+
+def series_name(temperature_C: float) -> str:
+    return f"{temperature_C:+g}C"
+
+
+def record_seed(seed: int, temperature_C: float, lapse: int) -> np.random.SeedSequence:
+    """The per-record seed: (seed, temperature in mK above absolute zero, lapse)."""
+    return np.random.SeedSequence([seed, round((temperature_C + 273.15) * 1000), lapse])
+
+
+def _canonical(obj: Any) -> str:
+    return json.dumps(obj, sort_keys=True, separators=(",", ":"))
+
+
+def generation(options: CampaignOptions, truth: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """Every setting that shapes the records (not which temperatures or how many, nor jobs)."""
+    cell = dataclasses.asdict(options.cell)
+    if options.cell.simulator != "cosim":
+        cell.pop("cosim_step")
+    return {
+        "format": FORMAT,
+        **cell,
+        "drain_Ah": options.drain_Ah,
+        "seed": options.seed,
+        "truth_sha256": hashlib.sha256(_canonical(truth).encode()).hexdigest(),
+    }
+
+
+def campaign_key(gen: dict[str, Any]) -> str:
+    return hashlib.sha256(_canonical(gen).encode()).hexdigest()[:16]
+
+
+def truth_parameters(model: int, overrides: dict[str, dict[str, Any]] | None) -> tuple[dict, list]:
+    """Physical defaults of Model ``model`` with ``overrides``; FMUs of the other model are
+    ignored and returned (a parameter file may cover both models)."""
+    from crank.systems import full_parameters, system
+
+    s = system(model)
+    given = dict(overrides or {})
+    ignored = sorted(k for k in given if k not in s.components)
+    for k in ignored:
+        given.pop(k)
+    return full_parameters(model, given), ignored
+
+
+def _capacity_As(truth: dict, model: int, temperature_C: float) -> float:
+    from types import SimpleNamespace
+
+    from crank.systems import system
+    from fmus.physics import battery
+
+    pb = SimpleNamespace(**truth[system(model).battery])
+    return battery.capacity(0.0, temperature_C + 273.15, pb)
+
+
+def next_soc(truth: dict, options: CampaignOptions, temperature_C: float, soc_end: float) -> float:
+    """SOC at the next start: the end of this record less the drain, not below ``SOC_FLOOR``."""
+    C = _capacity_As(truth, options.cell.model, temperature_C)
+    return max(soc_end - options.drain_Ah * 3600.0 / C, SOC_FLOOR)
+
+
+# --------------------------------------------------------------------------------------------
+# Files
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    tmp = path.with_name(f".{path.name}.partial")
+    tmp.write_text(text, encoding="utf-8")
+    os.replace(tmp, path)
+
+
+def _read_header(path: Path) -> dict[str, str]:
+    """The ``# key: value`` lines at the top of a record file (cheap: stops at the header)."""
+    out: dict[str, str] = {}
+    with path.open(encoding="utf-8") as fh:
+        for line in fh:
+            if not line.startswith("#"):
+                break
+            key, sep, value = line[1:].strip().partition(": ")
+            if sep:
+                out[key] = value
+    return out
+
+
+def _existing_entry(path: Path, key: str) -> dict[str, Any] | None:
+    """The entry stored in a record file of campaign ``key`` (None if absent or unreadable).
+
+    CampaignError if the file belongs to a campaign with other settings.
+    """
+    if not path.is_file():
+        return None
+    try:
+        header = _read_header(path)
+        entry = json.loads(header["campaign"])
+    except (OSError, UnicodeDecodeError, KeyError, json.JSONDecodeError):
+        return None
+    if header.get("campaign_key") != key:
+        raise CampaignError(
+            f"{path} belongs to a campaign with other settings (key "
+            f"{header.get('campaign_key')!r}, this run {key!r}); use another --out or remove it"
+        )
+    entry["sha256"] = _sha256(path)
+    return entry
+
+
+def _read_manifest(out_dir: Path) -> dict[str, Any] | None:
+    try:
+        doc = json.loads((out_dir / "manifest.json").read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+    return doc if isinstance(doc, dict) and isinstance(doc.get("records"), list) else None
+
+
+def _series_summary(entries: list[dict[str, Any]], T: float, complete: str) -> dict[str, Any]:
+    mine = [e for e in entries if e["temperature_C"] == T]
+    return {
+        "series": series_name(T),
+        "temperature_C": T,
+        "starts": len(mine),
+        "ignitions": sum(e["ignition"] for e in mine),
+        "SOC_first": mine[0]["SOC_start"] if mine else None,
+        "SOC_last": mine[-1]["SOC_start"] if mine else None,
+        "mean_cranking_rpm": [e["mean_cranking_rpm"] for e in mine],
+        "ended_by": complete,
+    }
+
+
+def _write_manifest(
+    out_dir: Path,
+    options: CampaignOptions,
+    gen: dict[str, Any],
+    entries: list[dict[str, Any]],
+    series: list[dict[str, Any]],
+) -> None:
+    doc = {
+        "format": FORMAT,
+        "campaign_key": campaign_key(gen),
+        "generation": gen,
+        "temperatures_C": sorted(options.temperatures_C, reverse=True),
+        "max_per_temperature": options.max_per_temperature,
+        "truth": "truth.json",
+        "series": series,
+        "records": entries,
+    }
+    _atomic_write(out_dir / "manifest.json", json.dumps(doc, indent=1) + "\n")
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(MANIFEST_FIELDS)
+    for e in entries:
+        writer.writerow([repr(e[k]) if isinstance(e[k], float) else e[k] for k in MANIFEST_FIELDS])
+    _atomic_write(out_dir / "manifest.csv", buf.getvalue())
+
+
+# --------------------------------------------------------------------------------------------
+# One record (runs in a worker process)
+
+
+def make_record(
+    out_dir: str,
+    options: CampaignOptions,
+    truth: dict[str, dict[str, Any]],
+    key: str,
+    temperature_C: float,
+    lapse: int,
+    SOC_0: float,
+) -> dict[str, Any]:
+    """Simulate start ``lapse`` of the series at ``temperature_C`` from ``SOC_0``, write its file
+    (atomically) and return its manifest entry."""
+    from .formats import save_record
+
+    cell = options.cell
+    rng = np.random.default_rng(record_seed(options.seed, temperature_C, lapse))
+    meta = RecordMeta(
+        engine=f"virtual test cell, Model {cell.model} ({cell.simulator}), 5-cyl 9.3 L diesel",
+        series=series_name(temperature_C),
+        lapse=lapse,
+        notes="synthetic record (estimation.campaign); true parameters in truth.json",
+    )
+    name = record_name(temperature_C, lapse)
+    try:
+        c = make_cranking(cell, truth, temperature_C, SOC_0, rng, meta)
+    except RuntimeError as e:  # solver failure or an empty battery: name the record
+        raise CampaignError(f"{name} (SOC_0 {SOC_0:.4g}): simulation failed: {e}") from None
+    rec, t = c.record, c.record.t
+    crank = (t >= c.t_start) & (t <= c.t_end)
+    late = crank & (t >= 0.5 * (c.t_start + c.t_end))
+    entry = {
+        "file": name,
+        "temperature_C": temperature_C,
+        "series": meta.series,
+        "lapse": lapse,
+        "SOC_start": c.SOC_start,
+        "SOC_end": c.SOC_end,
+        "charge_Ah": c.charge / 3600.0,
+        "duration_s": rec.duration,
+        "ignition": c.ignition,
+        "outcome": c.outcome,
+        "t_start_s": c.t_start,
+        "t_end_s": c.t_end,
+        "crank_time_s": c.t_end - c.t_start,
+        "start_speed_rpm": start_speed(temperature_C) * RPM_PER_RAD_S,
+        "mean_cranking_rpm": float(np.mean(c.truth["omega"][late])) * RPM_PER_RAD_S,
+        "peak_current_A": float(np.max(c.truth["I"])),
+        "mean_current_A": float(np.mean(c.truth["I"][late])),
+        "min_U_b_V": float(np.min(c.truth["U_b"])),
+        "samples": len(rec),
+    }
+    rec.meta.extra = {"campaign_key": key, "campaign": json.dumps(entry)}
+    path = Path(out_dir) / name
+    partial = Path(out_dir) / ".partial"
+    partial.mkdir(exist_ok=True)
+    tmp = partial / name
+    save_record(rec, tmp, units={"omega": "rpm"})
+    os.replace(tmp, path)
+    entry["sha256"] = _sha256(path)
+    return entry
+
+
+# --------------------------------------------------------------------------------------------
+# The campaign
+
+
+@dataclass
+class _Series:
+    T: float
+    lapse: int = 1
+    SOC: float = 1.0
+    entries: list[dict[str, Any]] = field(default_factory=list)
+    ended_by: str = ""
+    busy: bool = False
+
+
+def _progress_line(stream: TextIO) -> Callable[[str], None]:
+    def say(text: str) -> None:
+        stream.write(text + "\n")
+        stream.flush()
+
+    return say
+
+
+def run_campaign(
+    out_dir: str | Path,
+    options: CampaignOptions,
+    truth_overrides: dict[str, dict[str, Any]] | None = None,
+    *,
+    stream: TextIO | None = None,
+) -> CampaignResult:
+    """Make (or complete) the campaign in ``out_dir``; progress lines go to ``stream`` (stderr)."""
+    from fmus.parameters import save
+
+    options.check()
+    say = _progress_line(stream or sys.stderr)
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    truth, ignored = truth_parameters(options.cell.model, truth_overrides)
+    if ignored:
+        say(f"campaign: note: truth FMUs not in Model {options.cell.model} ignored: {ignored}")
+    gen = generation(options, truth)
+    key = campaign_key(gen)
+    old = _read_manifest(out)
+    if old is not None and old.get("campaign_key") not in (None, key):
+        diff = [
+            f"{k} {old['generation'].get(k)!r} -> {v!r}"
+            for k, v in gen.items()
+            if isinstance(old.get("generation"), dict) and old["generation"].get(k) != v
+        ]
+        raise CampaignError(
+            f"{out}: holds a campaign with other settings ({', '.join(diff) or 'different key'}); "
+            "use another --out or empty the folder"
+        )
+    if old is None and (out / "manifest.json").exists():
+        say(f"campaign: {out / 'manifest.json'} is unreadable; rebuilding it from the records")
+    listed = {e.get("file"): e for e in (old or {}).get("records", []) if isinstance(e, dict)}
+    partial = out / ".partial"
+    for stale in partial.glob("*") if partial.is_dir() else ():
+        stale.unlink()  # half-written records of an interrupted run
+    t0 = time.perf_counter()
+    # Warm to cold as in the thesis, whatever order the temperatures were given in.
+    series = [_Series(T) for T in sorted(options.temperatures_C, reverse=True)]
+    counts = {"made": 0, "reused": 0}
+
+    def accept(s: _Series, entry: dict[str, Any]) -> None:
+        s.entries.append(entry)
+        if not entry["ignition"]:
+            s.ended_by = "failed start"
+        elif s.lapse >= options.max_per_temperature:
+            s.ended_by = "max_per_temperature"
+        else:
+            s.lapse += 1
+            s.SOC = next_soc(truth, options, s.T, entry["SOC_end"])
+
+    def skip_existing(s: _Series) -> None:
+        """Take over the valid records of ``s`` that are already on disk."""
+        while not s.ended_by:
+            name = record_name(s.T, s.lapse)
+            entry = _existing_entry(out / name, key)
+            if entry is None or entry["SOC_start"] != s.SOC:
+                return
+            if name in listed and listed[name].get("sha256") != entry["sha256"]:
+                return
+            counts["reused"] += 1
+            accept(s, entry)
+
+    def report(s: _Series, entry: dict[str, Any]) -> None:
+        e = entry
+        say(
+            f"campaign: {s.T:+g} °C start {e['lapse']}: SOC {e['SOC_start']:.3f}, "
+            f"{e['outcome']} after {e['crank_time_s']:.2f} s at {e['mean_cranking_rpm']:.0f} rpm "
+            f"[{counts['made']} made, {counts['reused']} kept, "
+            f"{time.perf_counter() - t0:.1f} s]"
+        )
+
+    def write() -> None:
+        entries = [e for s in series for e in s.entries]
+        summary = [_series_summary(entries, s.T, s.ended_by or "incomplete") for s in series]
+        _write_manifest(out, options, gen, entries, summary)
+
+    for s in series:
+        skip_existing(s)
+    save(
+        truth,
+        out / "truth.json",
+        comment=(
+            f"true parameters of the virtual campaign (Model {options.cell.model}); T_amb and "
+            "SOC_0 are set per record (manifest.json: temperature_C, SOC_start)"
+        ),
+    )
+    if counts["reused"]:
+        say(f"campaign: resuming in {out}: {counts['reused']} record(s) already made")
+        write()
+
+    def finish(s: _Series, entry: dict[str, Any]) -> None:
+        s.busy = False
+        counts["made"] += 1
+        accept(s, entry)
+        report(s, entry)
+        skip_existing(s)
+        write()
+
+    todo = [s for s in series if not s.ended_by]
+    if options.jobs == 1 or len(todo) <= 1:
+        for s in todo:
+            while not s.ended_by:
+                finish(s, make_record(str(out), options, truth, key, s.T, s.lapse, s.SOC))
+    else:
+        _run_parallel(out, options, truth, key, series, finish)
+    write()
+    entries = [e for s in series for e in s.entries]
+    if partial.is_dir() and not any(partial.iterdir()):
+        partial.rmdir()
+    wall = time.perf_counter() - t0
+    say(
+        f"campaign: {len(entries)} records in {out} ({counts['made']} made, "
+        f"{counts['reused']} kept) in {wall:.1f} s"
+    )
+    summary = [_series_summary(entries, s.T, s.ended_by) for s in series]
+    return CampaignResult(out, entries, summary, counts["made"], counts["reused"], wall)
+
+
+def _run_parallel(out: Path, options, truth, key, series: list[_Series], finish) -> None:
+    """One record in flight per series, ``options.jobs`` processes (FMUs need processes)."""
+    import multiprocessing
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+
+    workers = min(options.jobs, sum(not s.ended_by for s in series))
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+        pending: dict[Any, _Series] = {}
+        while True:
+            for s in series:
+                if not s.ended_by and not s.busy:
+                    s.busy = True
+                    future = pool.submit(
+                        make_record, str(out), options, truth, key, s.T, s.lapse, s.SOC
+                    )
+                    pending[future] = s
+            if not pending:
+                return
+            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+            for future in done:
+                s = pending.pop(future)
+                try:
+                    entry = future.result()
+                except BaseException:
+                    for other in pending:
+                        other.cancel()  # records already made stay on disk for a rerun
+                    raise
+                finish(s, entry)
