@@ -88,7 +88,9 @@ def _add_simulate(sub) -> None:
     p.add_argument("--model", type=int, choices=(1, 2), default=2, help="thesis model")
     p.add_argument("--temperature", type=_temperature, help="ambient temperature [°C]")
     p.add_argument("--soc", type=_soc, help="state of charge at the start (0, 1]")
-    p.add_argument("--duration", type=_positive("--duration"), default=3.0, help="[s]")
+    p.add_argument(
+        "--duration", type=_positive("--duration"), help="[s] (default 3, or the record's window)"
+    )
     p.add_argument("--step", type=_positive("--step"), default=1e-3, help="communication step [s]")
     p.add_argument(
         "--master", choices=("gauss-seidel", "jacobi", "reference"), default="gauss-seidel"
@@ -101,13 +103,36 @@ def _add_simulate(sub) -> None:
     )
     p.add_argument("--params", type=Path, help="parameter file (JSON keyed by FMU)")
     p.add_argument("--ssp", type=Path, help="system file (default: build/ModelN.ssp)")
+    p.add_argument(
+        "--compare",
+        type=Path,
+        metavar="RECORD",
+        help="a measured cranking record (CSV/.mat): simulate its cranking window, with its "
+        "temperature and SOC unless given, and report the fit",
+    )
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.set_defaults(func=_run_simulate)
 
 
 def _run_simulate(args: argparse.Namespace) -> int:
-    from .simulate import select_parameters, simulate, write_run
+    from .simulate import select_parameters, simulate, switch_on_time, write_run
 
+    duration_given = args.duration is not None
+    if not duration_given:
+        args.duration = 3.0
+    record = window = None
+    if args.compare is not None:
+        from estimation import find_cranking_window, load_record
+
+        record = load_record(args.compare)
+        window = find_cranking_window(record)
+        t_switch = switch_on_time(record, window)
+        if args.temperature is None and record.meta.T_amb is not None:
+            args.temperature = record.meta.T_amb - 273.15
+        if args.soc is None and record.meta.SOC_0 is not None:
+            args.soc = record.meta.SOC_0
+        if not duration_given:
+            args.duration = window.t_end - t_switch
     if args.step > args.duration:
         raise SystemExit(
             f"crank simulate: --step {args.step} s exceeds --duration {args.duration} s"
@@ -130,6 +155,24 @@ def _run_simulate(args: argparse.Namespace) -> int:
         args.ssp,
         Progress(f"simulate {s_name}"),
     )
+    if record is not None:
+        from .simulate import compare_with_record
+
+        run.summary["comparison"] = {
+            "record": str(args.compare),
+            "window_s": [window.t_start, window.t_end],
+            "window_end": window.reason,
+            "switch_on_s": t_switch,
+            **compare_with_record(run, record, t_switch),
+        }
+        shown = (record.t >= t_switch) & (record.t <= t_switch + args.duration)
+        run.measured = {
+            "time": record.t[shown] - t_switch,
+            "U_b": record.U_b[shown],
+            "I": record.I[shown],
+            "rpm": record.rpm[shown],
+        }
+        title += f" vs {args.compare.name}"
     files = write_run(run, args.out, title)
     s = run.summary
     print(f"{title}")
@@ -140,6 +183,15 @@ def _run_simulate(args: argparse.Namespace) -> int:
     print(f"  real-time factor    {s['real_time_factor']:8.2f}   (> 1: faster than real time)")
     if "loop_iterations" in s:
         print(f"  loop iterations     {s['loop_iterations']:8d}   in {s['loop_solves']} solves")
+    if "comparison" in s:
+        c = s["comparison"]
+        print(f"  against {c['record']} (window {c['window_s'][0]:.3f}-{c['window_s'][1]:.3f} s):")
+        for key in ("U_b", "I", "rpm"):
+            m = c[key]
+            print(
+                f"    {key:4s} fit {m['fit_percent']:6.1f} %   RMS error "
+                f"{m['rms_error']:8.3g} {m['unit']}   bias {m['mean_error']:+8.3g} {m['unit']}"
+            )
     for path in files:
         print(f"  wrote {path}")
     return 0

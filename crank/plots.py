@@ -23,11 +23,12 @@ def cranking_figure(
     signals: Mapping[str, np.ndarray],
     title: str,
     reference: Mapping[str, np.ndarray] | None = None,
+    reference_label: str = "measured",
 ) -> Path:
     """Battery voltage, current and engine speed against time, like thesis Fig. 2.8.
 
     ``signals`` needs ``U_b`` [V], ``I`` [A] and ``rpm``; an optional ``reference`` with the
-    same keys (and ``time``) is drawn dashed for comparison.
+    same keys (and ``time``) is drawn behind it for comparison.
     """
     plt = _pyplot()
     fig, axes = plt.subplots(3, 1, sharex=True, figsize=(8, 7), constrained_layout=True)
@@ -37,9 +38,9 @@ def cranking_figure(
         ("rpm", "engine speed [rpm]"),
     )
     for ax, (key, label) in zip(axes, rows, strict=True):
-        ax.plot(time, signals[key], lw=1.0, label="co-simulation" if reference else None)
         if reference is not None:
-            ax.plot(reference["time"], reference[key], "--", lw=1.0, label="monolithic reference")
+            ax.plot(reference["time"], reference[key], lw=0.8, color="0.6", label=reference_label)
+        ax.plot(time, signals[key], lw=1.0, label="simulated" if reference else None)
         ax.set_ylabel(label)
         ax.grid(True, alpha=0.3)
     if reference is not None:

@@ -46,6 +46,8 @@ class CrankRun:
     parameters: ParameterSet
     columns: dict[str, np.ndarray]
     summary: dict[str, Any] = field(default_factory=dict)
+    measured: dict[str, np.ndarray] | None = None
+    """A measured record on the simulation's time axis, drawn for comparison (``--compare``)."""
 
 
 def signal_names(model: int) -> dict[str, str]:
@@ -138,6 +140,48 @@ def simulate(
     return CrankRun(model, master, parameters, columns, summary)
 
 
+def fit_percent(measured: np.ndarray, simulated: np.ndarray) -> float:
+    """Normalised fit 100·(1 − ‖y − ŷ‖/‖y − ȳ‖), the thesis's (System Identification) measure."""
+    spread = np.linalg.norm(measured - np.mean(measured))
+    return float(100.0 * (1.0 - np.linalg.norm(measured - simulated) / spread))
+
+
+def switch_on_time(record, window) -> float:
+    """Time of the first sample on the current's rising edge (half-way to the inrush peak).
+
+    The simulation's t = 0 is the instant the starter circuit closes, and its inrush is
+    immediate (Model 2) or within milliseconds (Model 1); the window's onset may be one sample
+    before the rise.  Aligning at the edge keeps one misplaced inrush sample from dominating
+    the fit of U_b and I.
+    """
+    level = window.I_baseline + 0.5 * (window.I_peak - window.I_baseline)
+    inside = (record.t >= window.t_start) & (record.t <= window.t_end) & (level <= record.I)
+    return float(record.t[np.argmax(inside)]) if inside.any() else window.t_start
+
+
+def compare_with_record(run: CrankRun, record, t_switch: float) -> dict[str, dict[str, float]]:
+    """Simulated vs measured on the record's samples from ``t_switch`` to the simulation's end.
+
+    The simulation, started at ``t_switch`` (see ``switch_on_time``), is interpolated linearly
+    onto the measured time stamps.  Returns, per signal, RMS error, mean error (bias) and Fit %.
+    """
+    t_sim = run.columns["time"] + t_switch
+    inside = (record.t >= t_sim[0]) & (record.t <= t_sim[-1])
+    measured = {"U_b": record.U_b, "I": record.I, "rpm": record.rpm}
+    out = {}
+    for key, unit in (("U_b", "V"), ("I", "A"), ("rpm", "rpm")):
+        y = measured[key][inside]
+        y_hat = np.interp(record.t[inside], t_sim, run.columns[key])
+        out[key] = {
+            "unit": unit,
+            "rms_error": float(np.sqrt(np.mean((y - y_hat) ** 2))),
+            "mean_error": float(np.mean(y_hat - y)),
+            "fit_percent": fit_percent(y, y_hat),
+            "samples": int(inside.sum()),
+        }
+    return out
+
+
 def write_run(run: CrankRun, out_dir: Path, title: str) -> list[Path]:
     """Write result.csv (SI columns + rpm), result.png, summary.json and parameters.json."""
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -145,7 +189,9 @@ def write_run(run: CrankRun, out_dir: Path, title: str) -> list[Path]:
     header = ",".join(f"{c} [{UNITS[c]}]" for c in COLUMNS)
     table = np.column_stack([run.columns[c] for c in COLUMNS])
     np.savetxt(csv, table, delimiter=",", header=header, comments="", fmt="%.10g")
-    png = plots.cranking_figure(out_dir / "result.png", run.columns["time"], run.columns, title)
+    png = plots.cranking_figure(
+        out_dir / "result.png", run.columns["time"], run.columns, title, run.measured
+    )
     summary = out_dir / "summary.json"
     summary.write_text(json.dumps(run.summary, indent=2) + "\n")
     params = out_dir / "parameters.json"
