@@ -1,0 +1,171 @@
+"""Shared helpers of the benchmark scripts: interleaved timing, progress, machine facts, output.
+
+Benchmarks on a shared, noisy machine compare alternatives measured side by side in one
+process: every repetition runs every alternative once (in a rotated order, so that no
+alternative always runs first or last), and the reported number is the median over the
+repetitions, together with the ratio of medians.  Nothing here asserts a time.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import os
+import platform
+import statistics
+import sys
+import time
+from collections.abc import Callable, Iterable, Sequence
+from importlib import metadata
+from pathlib import Path
+from typing import Any
+
+REPO = Path(__file__).resolve().parent.parent
+"""The repository root (benchmarks/ lives directly below it)."""
+
+DEFAULT_OUT = Path("out/benchmarks")
+
+
+def log(message: str) -> None:
+    """A progress line on stderr (stdout carries the results)."""
+    sys.stderr.write(message + "\n")
+    sys.stderr.flush()
+
+
+def median(values: Iterable[float]) -> float:
+    finite = [v for v in values if v is not None and math.isfinite(v)]
+    return statistics.median(finite) if finite else math.nan
+
+
+def ratio(a: float, b: float) -> float:
+    return a / b if b and math.isfinite(a) and math.isfinite(b) else math.nan
+
+
+def interleaved(
+    tasks: dict[str, Callable[[], Any]],
+    repetitions: int,
+    label: str = "",
+) -> dict[str, list[Any]]:
+    """Run every task once per repetition, rotating the order; collect the return values.
+
+    A task returns whatever it measured (a wall time, a dict ...).  Order rotation: in
+    repetition r the task list starts at position r, so every task runs first, middle and
+    last equally often when ``repetitions`` is a multiple of the number of tasks.
+    """
+    names = list(tasks)
+    out: dict[str, list[Any]] = {n: [] for n in names}
+    for r in range(repetitions):
+        k = r % len(names) if names else 0
+        for name in names[k:] + names[:k]:
+            log(f"{label}repetition {r + 1}/{repetitions}: {name}")
+            out[name].append(tasks[name]())
+    return out
+
+
+class Stopwatch:
+    """``with Stopwatch() as sw: ...``; then ``sw.elapsed`` in seconds (perf_counter)."""
+
+    def __enter__(self) -> Stopwatch:
+        self._t0 = time.perf_counter()
+        self.elapsed = math.nan
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.elapsed = time.perf_counter() - self._t0
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown"
+
+
+def _version(package: str) -> str | None:
+    try:
+        return metadata.version(package)
+    except metadata.PackageNotFoundError:
+        return None
+
+
+def machine_info() -> dict[str, Any]:
+    """What the numbers were measured on (they are one machine's, on one day)."""
+    return {
+        "date": _dt.datetime.now().astimezone().isoformat(timespec="seconds"),
+        "host": platform.node(),
+        "cpu": _cpu_model(),
+        "cpus_available": len(os.sched_getaffinity(0))
+        if hasattr(os, "sched_getaffinity")
+        else os.cpu_count(),
+        "load_average_1_5_15": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+        "python": sys.version.split()[0],
+        "platform": platform.platform(),
+        "packages": {
+            p: _version(p)
+            for p in ("fmpy", "pythonfmu", "numpy", "scipy", "ecospy", "libcosimpy", "crank-cosim")
+        },
+    }
+
+
+def load_note(machine: dict[str, Any]) -> str:
+    """One line on how busy the machine was (the numbers are only as quiet as it was)."""
+    start = machine.get("load_average_1_5_15") or [math.nan]
+    end = os.getloadavg()[0] if hasattr(os, "getloadavg") else math.nan
+    return (
+        f"load average (1 min) {start[0]:.2f} at start, {end:.2f} at end, "
+        f"on {machine.get('cpus_available')} CPUs"
+    )
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if hasattr(obj, "tolist"):  # numpy arrays and scalars
+        return _jsonable(obj.tolist())
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return None  # JSON has no NaN/inf
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def write_json(path: Path, data: Any) -> Path:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(json.dumps(_jsonable(data), indent=2) + "\n")
+    return path
+
+
+def pyplot():
+    """matplotlib.pyplot on the Agg backend (files only; CI has no display)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def table(headers: Sequence[str], rows: Iterable[Sequence[Any]], floatfmt: str = ".4g") -> str:
+    """A plain-text table with right-aligned columns (numbers formatted with ``floatfmt``)."""
+
+    def cell(v: Any) -> str:
+        if v is None:
+            return "-"
+        if isinstance(v, float):
+            return "-" if not math.isfinite(v) else format(v, floatfmt)
+        return str(v)
+
+    body = [[cell(v) for v in row] for row in rows]
+    widths = [
+        max(len(h), *(len(r[i]) for r in body)) if body else len(h) for i, h in enumerate(headers)
+    ]
+    lines = ["  ".join(h.rjust(w) for h, w in zip(headers, widths, strict=True))]
+    lines.append("  ".join("-" * w for w in widths))
+    lines += ["  ".join(c.rjust(w) for c, w in zip(r, widths, strict=True)) for r in body]
+    return "\n".join(lines)
