@@ -96,6 +96,14 @@ def _add_simulate(sub) -> None:
         "--master", choices=("gauss-seidel", "jacobi", "reference"), default="gauss-seidel"
     )
     p.add_argument(
+        "--extrapolation",
+        type=int,
+        choices=(0, 1),
+        default=1,
+        help="input extrapolation of the master: 0 holds the step's start value, 1 the "
+        "extrapolated mid-step value (second order; default)",
+    )
+    p.add_argument(
         "--loop-solver",
         choices=("newton", "fixed-point", "none"),
         default="newton",
@@ -145,6 +153,8 @@ def _run_simulate(args: argparse.Namespace) -> int:
     T = parameters["Battery"]["T_amb"] - 273.15
     soc = parameters["Battery"]["SOC_0"]
     title = f"{s_name}, {T:+.0f} °C, SOC {soc:.2f}, {args.master}, h = {args.step:g} s"
+    if args.master != "reference":
+        title += f", extrapolation {args.extrapolation}"
     run = simulate(
         args.model,
         parameters,
@@ -154,6 +164,7 @@ def _run_simulate(args: argparse.Namespace) -> int:
         args.loop_solver,
         args.ssp,
         Progress(f"simulate {s_name}"),
+        args.extrapolation,
     )
     if record is not None:
         from .simulate import compare_with_record

@@ -52,6 +52,7 @@ class ReferenceModel:
         s = system(model)
         self.model = model
         self.pb = SimpleNamespace(**parameters[s.battery])
+        self.pb.Kt_table = battery.kt_table(self.pb)
         self.ps = SimpleNamespace(**parameters[s.starter])
         self.pe = SimpleNamespace(**parameters[s.engine])
         self.const = engine.EngineConstants(self.pe)

@@ -109,8 +109,14 @@ def simulate(
     loop_solver: str = "newton",
     ssp: Path | None = None,
     progress=None,
+    extrapolation: int = 1,
 ) -> CrankRun:
-    """Run one crank; ``master`` is gauss-seidel, jacobi or reference (monolithic ODE)."""
+    """Run one crank; ``master`` is gauss-seidel, jacobi or reference (monolithic ODE).
+
+    ``extrapolation=1`` (inputs held at their linearly extrapolated mid-step value) is the
+    default here: on the cranking models it is 8-30x more accurate in rpm than holding the
+    start value at the same cost (benchmarks/cosim.py).
+    """
     if master == "reference":
         t0 = time.perf_counter()
         ref = simulate_reference(model, parameters, duration, step)
@@ -120,7 +126,11 @@ def simulate(
     else:
         names = signal_names(model)
         options = MasterOptions(
-            algorithm=master, step=step, loop_solver=loop_solver, record=tuple(names.values())
+            algorithm=master,
+            step=step,
+            extrapolation=extrapolation,
+            loop_solver=loop_solver,
+            record=tuple(names.values()),
         )
         with Master(read_ssp(artifacts.ssp_path(model, ssp)), options) as m:
             res = m.run(duration, parameters=parameters, progress=progress)
@@ -129,6 +139,7 @@ def simulate(
         summary = {
             "wall_time_s": s["wall_time"],
             "real_time_factor": s["real_time_factor"],
+            "extrapolation": extrapolation,
             "steps": s["steps"],
             "loop_solves": s["loop_solves"],
             "loop_iterations": s["loop_iterations"],

@@ -100,6 +100,13 @@ _NUMERICS = (
     _par("rtol", "1", "Relative tolerance of the embedded RK5(4) substeps in doStep", 0, 0.1, True),
     _par("h_max", "s", "Largest substep of the internal integrator", 0, 10, True),
     _loc("h_sub", "s", "Next internal substep (integrator state; kept so restores are exact)"),
+    Var(
+        "n_sub",
+        "local",
+        "1",
+        "Internal substeps taken (incl. rejected) in the last doStep",
+        type="Integer",
+    ),
 )
 
 _T_AMB = "Ambient temperature; also the initial electrolyte/oil temperature (thesis §3.4)"

@@ -57,7 +57,8 @@ def test_cosimulation_matches_reference(runs: dict, model: int, T: int) -> None:
     np.testing.assert_allclose(c["time"], ref.time, atol=1e-12)
     rpm_error = rms_error(c["rpm"], ref["rpm"]) / np.mean(ref["rpm"])
     current_error = rms_error(c["I"], ref["I"]) / np.sqrt(np.mean(ref["I"] ** 2))
-    # Measured: rpm 0.22-0.55 %, current 0.33-0.58 % (first-order coupling error at h = 1 ms).
+    # Measured with extrapolation 0: rpm 0.22-0.55 %, current 0.33-0.58 % at h = 1 ms;
+    # extrapolation 1 (the default of crank.simulate) is several times better.
     assert rpm_error < 0.01, f"rpm RMS error {rpm_error:.2%} of mean rpm"
     assert current_error < 0.02, f"current RMS error {current_error:.2%}"
 
@@ -113,18 +114,33 @@ def test_model2_reproduces_model_md_check_with_full_friction_set(runs: dict) -> 
     assert abs(np.mean(currents[t > 1.5]) - 531) < 0.01 * 531
 
 
-def test_error_falls_with_the_step(systems_dir: Path) -> None:
-    """First-order coupling (inputs held over the step): halving h halves the error."""
+@pytest.mark.parametrize(("extrapolation", "lowest", "highest"), [(0, 0.8, 1.5), (1, 1.6, 3.0)])
+def test_error_falls_with_the_step(
+    systems_dir: Path, extrapolation: int, lowest: float, highest: float
+) -> None:
+    """Inputs held at the step's start value: first order; at the extrapolated midpoint: second.
+
+    Measured on Model 2 at 0 °C over 1 s: orders 1.1 and 2.1 from h = 4, 2, 1 ms.
+    """
     p = full_parameters(2, operating_point(2, 0, 0.9))
     ref = simulate_reference(2, p, 1.0, 1e-3)
     errors = []
     steps = (4e-3, 2e-3, 1e-3)
     for h in steps:
-        run = simulate(2, p, 1.0, h, "gauss-seidel", "newton", systems_dir / "Model2.ssp")
+        run = simulate(
+            2,
+            p,
+            1.0,
+            h,
+            "gauss-seidel",
+            "newton",
+            systems_dir / "Model2.ssp",
+            extrapolation=extrapolation,
+        )
         k = round(h / 1e-3)
         errors.append(rms_error(run.columns["rpm"], ref["rpm"][::k]))
     order = np.polyfit(np.log(steps), np.log(errors), 1)[0]
-    assert 0.8 < order < 1.5, f"observed order {order:.2f}, errors {errors}"
+    assert lowest < order < highest, f"observed order {order:.2f}, errors {errors}"
 
 
 def test_checkpoint_restore_continues_identically(systems_dir: Path) -> None:

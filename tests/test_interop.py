@@ -99,8 +99,16 @@ class Runs:
         return plain_jacobi(self.ssp(model), model, DURATION, STEP, tool, evaluate_at_points)
 
     def _master(self, model: int, master: str, loop_solver: str) -> dict[str, np.ndarray]:
+        # Held inputs = values at the start of the step, as in both tools (extrapolation 0).
         run = simulate(
-            model, self.parameters(model), DURATION, STEP, master, loop_solver, self.ssp(model)
+            model,
+            self.parameters(model),
+            DURATION,
+            STEP,
+            master,
+            loop_solver,
+            self.ssp(model),
+            extrapolation=0,
         )
         return run.columns
 

@@ -75,6 +75,7 @@ class CrankSlave(Fmi2Slave):
         self._outputs_dirty = True
         self._in_init = False
         self.h_sub = 1e-4
+        self.n_sub = 0
         for var in self.spec.variables:
             if var.kind == "parameter":
                 setattr(self, var.name, defaults[var.name])
@@ -116,7 +117,10 @@ class CrankSlave(Fmi2Slave):
             kwargs["causality"] = (
                 Fmi2Causality.output if var.kind == "output" else Fmi2Causality.local
             )
-            kwargs["variability"] = Fmi2Variability.continuous
+            # FMI 2.0: only Real variables may be continuous.
+            kwargs["variability"] = (
+                Fmi2Variability.continuous if var.type == "Real" else Fmi2Variability.discrete
+            )
             kwargs["initial"] = Fmi2Initial.calculated
             setter = self._state_setter(name)
             getter = self._output_getter(name)
@@ -134,9 +138,16 @@ class CrankSlave(Fmi2Slave):
         return set_parameter
 
     def _input_setter(self, name: str):
+        # Only an output with direct feedthrough from this input can change before the next
+        # doStep; other outputs are functions of the states.  Skipping the refresh otherwise
+        # matters: a master writes every input once or twice per step.
+        feeds_through = any(name in v.depends_on for v in self.spec.of_kind("output"))
+
         def set_input(value: float) -> None:
-            setattr(self, name, value)
-            self._outputs_dirty = True
+            if value != getattr(self, name) or value != value:  # (a NaN is always "new")
+                setattr(self, name, value)
+                if feeds_through or self._in_init:
+                    self._outputs_dirty = True
 
         return set_input
 
@@ -236,7 +247,7 @@ class CrankSlave(Fmi2Slave):
         self._check_inputs()
         if self.states:
             x = [getattr(self, name) for name in self.states]
-            x_new, self.h_sub, _ = integrate(
+            x_new, self.h_sub, self.n_sub = integrate(
                 self.derivatives, x, h, self.h_sub, self.rtol, self.atol, self.max_step
             )
             for name, value in zip(self.states, x_new, strict=True):

@@ -18,6 +18,7 @@ class Battery(CrankSlave):
     atol = (1e-3, 1e-6, 1e-9, 1e-9)
 
     def cross_checks(self) -> Iterator[str]:
+        self.Kt_table = None  # judge the new parameters, not the table of the old ones
         temps = [getattr(self, f"T_Kt_{i}") for i in range(1, phys.KT_POINTS + 1)]
         if any(b <= a for a, b in pairwise(temps)):
             yield f"parameters T_Kt_1..6 = {temps} K must be strictly ascending"
@@ -27,6 +28,9 @@ class Battery(CrankSlave):
                 f"parameter T_amb = {self.T_amb!r} K gives K_t = {K_amb:.3g} <= 0: "
                 "the electrolyte is frozen / the battery has no capacity at this temperature"
             )
+
+    def prepare(self) -> None:
+        self.Kt_table = phys.kt_table(self)
 
     def initial_state(self) -> tuple[float, ...]:
         return (phys.initial_charge(self), 0.0, 0.0, self.T_amb)
