@@ -320,3 +320,30 @@ def test_thesis_literal_acceleration_by_hand(defaults: ParameterSet) -> None:
     p.thesis_literal = True
     assert engine.acceleration(terms, w, T_em, p.J, p) == pytest.approx(literal, rel=1e-13)
     assert abs(literal - fixed) > 1e-3 * abs(fixed)  # the flag matters at this point
+
+
+@pytest.mark.parametrize("name", ["Engine1", "Engine2"])
+def test_too_little_torque_stalls_at_compression_and_rocks_back(name: str) -> None:
+    """MODEL.md §3.6: with the tanh regularisation standstill and rock-back are well posed.
+
+    300 N·m cannot push the crank over the first compression (gas torque peaks ≈ 760 N·m; with
+    φ_k = k·144° the first firing TDC after θ = 0 is cylinder k = 3's at 72°): the crank turns,
+    stops short of that TDC, swings back (ω < 0) and settles where the starter torque balances
+    the compression torque, with bounded, decaying motion.
+    """
+    s = SLAVES[name](instance_name="stall")
+    s.T_amb = 273.15
+    s.enter_initialization_mode()
+    s.exit_initialization_mode()
+    s.T_em = 300.0
+    omegas, thetas = [], []
+    t, h = 0.0, 1e-3
+    for _ in range(3000):
+        assert s.do_step(t, h), [m.msg for m in s.log_queue]
+        t += h
+        omegas.append(s.omega)
+        thetas.append(s.theta)
+    assert min(omegas) < -0.1  # it swings back
+    assert max(thetas) < math.radians(72)  # never reaches the first firing TDC
+    assert abs(omegas[-1]) < 0.05 and abs(s.T_p + s.T_em) < 5.0  # at rest, torques balance
+    assert all(math.isfinite(w) for w in omegas)
