@@ -83,7 +83,7 @@ def write_ssp(path: str | Path, system: System) -> Path:
             while f"resources/{name}" in sources.values():
                 name = f"{fmu.stem}_{len(sources)}{fmu.suffix}"
             sources[fmu] = f"resources/{name}"
-        _write_component(elements, component, sources[fmu])
+        _write_component(elements, component, sources[fmu], system.name)
     if system.connections:
         connections = ET.SubElement(xsystem, _q("ssd", "Connections"))
         for c in system.connections:
@@ -105,7 +105,9 @@ def write_ssp(path: str | Path, system: System) -> Path:
     return path
 
 
-def _write_component(elements: ET.Element, component: Component, source: str) -> None:
+def _write_component(
+    elements: ET.Element, component: Component, source: str, set_name: str
+) -> None:
     md = read_model_description(str(component.fmu))
     variables = {v.name: v for v in md.modelVariables}
     xcomponent = ET.SubElement(
@@ -123,7 +125,9 @@ def _write_component(elements: ET.Element, component: Component, source: str) ->
     bindings = ET.SubElement(xcomponent, _q("ssd", "ParameterBindings"))
     binding = ET.SubElement(bindings, _q("ssd", "ParameterBinding"))
     values = ET.SubElement(binding, _q("ssd", "ParameterValues"))
-    pset = ET.SubElement(values, _q("ssv", "ParameterSet"), version="1.0", name=component.name)
+    # All components' sets share the system's name: tools that apply bindings only by set name
+    # (ecospy: init(parameter_set=...)) then apply every component's values with one name.
+    pset = ET.SubElement(values, _q("ssv", "ParameterSet"), version="1.0", name=set_name)
     parameters = ET.SubElement(pset, _q("ssv", "Parameters"))
     for name, value in component.parameters.items():
         variable = variables.get(name)

@@ -21,9 +21,10 @@ below redoes it on fmpy and matches ecospy bit for bit, libcosim to 5e-15):
   battery's state, so libcosim's value of it is simply the one at the end of the step.
 * Parameters: libcosim applies the SSP's ParameterBindings. ecos groups bindings into
   parameter sets by ParameterSet name and applies none unless `init(parameter_set=name)`
-  names one; ours are named after their component, so at most one component's set would be
-  applied. `run_ecospy` therefore sets every SSP parameter through `set_real`/`set_integer`/
-  `set_bool` before `init` (they are written in initialization mode, as ecos does for sets).
+  names one; `write_ssp` names every component's set after the system, so
+  `init(parameter_set="Model1")` applies them all. `run_ecospy` sets every SSP parameter
+  through `set_real`/`set_integer`/`set_bool` before `init` instead (they are written in
+  initialization mode, as ecos does for sets), which does not depend on the set names.
 """
 
 from __future__ import annotations
@@ -181,13 +182,16 @@ def run_ecospy(
 
 
 def ecospy_values_after_init(
-    ssp: Path, identifiers: list[str], scratch: Path | None = None
+    ssp: Path, identifiers: list[str], scratch: Path | None = None, parameter_set: str = ""
 ) -> dict[str, float]:
-    """Values ecos reads after a plain `init()` of `ssp` (no parameter set, no API sets)."""
+    """Values ecos reads after `init()` of `ssp`: plain, or naming one `parameter_set`."""
     from ecospy import EcosSimulation
 
     with _tmpdir(scratch), EcosSimulation(ssp_path=str(ssp), step_size=1e-3) as sim:
-        sim.init()
+        if parameter_set:
+            sim.init(parameter_set=parameter_set)
+        else:
+            sim.init()
         values = {i: sim.get_real(i) for i in identifiers}
         sim.terminate()
     return values

@@ -296,9 +296,15 @@ def test_ssp_parameter_bindings_reach_the_fmus(runs: Runs, cold_model1: Path, to
             cold_model1, ["Battery::T_amb", "Battery::SOC_0", "Engine1::T_amb"], runs.scratch
         )
         print(f"ecospy after init() of a -20 °C / SOC 0.8 SSP: {after_init}")
-        # ecos ignores ParameterBindings unless init(parameter_set=name) names one set
+        # ecos ignores ParameterBindings unless init(parameter_set=name) names one set; all
+        # of ours carry the system's name, so naming it applies every component's values.
         assert after_init == {"Battery::T_amb": 293.15, "Battery::SOC_0": 0.9,
                               "Engine1::T_amb": 293.15}  # fmt: skip
+        named = ecospy_values_after_init(
+            cold_model1, list(after_init), runs.scratch, parameter_set="Model1"
+        )
+        assert named == pytest.approx({"Battery::T_amb": 253.15, "Battery::SOC_0": 0.8,
+                                       "Engine1::T_amb": 253.15}, rel=1e-15)  # fmt: skip
         ignored = run_ecospy(cold_model1, 1, duration, STEP, False, runs.scratch)
         assert rel_max(ignored["U_b"], default["U_b"]) < 1e-12
         run = run_ecospy(cold_model1, 1, duration, STEP, True, runs.scratch)
