@@ -171,3 +171,32 @@ def test_empty_battery_stops_the_run_naming_battery_and_time(systems_dir: Path) 
     assert 0.0 < err.time < 3.0
     assert any("empty" in record.message for record in err.log)
     assert len(live_instances()) == before
+
+
+def test_repeated_runs_reuse_instances_and_equal_fresh_masters(systems_dir: Path) -> None:
+    """The estimator's pattern: one Master, many runs with new parameters (no re-instantiation).
+
+    Also keeps Model 1's and Model 2's masters alive together: pythonfmu FMUs of both models,
+    and two instances of Battery.fmu, in one process.
+    """
+    names = signal_names(2)
+    options = MasterOptions(step=1e-3, extrapolation=1, record=tuple(names.values()))
+    sets = [
+        full_parameters(2, operating_point(2, T, soc), {"Engine2": {"J": J}})
+        for T, soc, J in ((-20, 0.9, 5.0), (10, 0.6, 6.0), (-20, 0.9, 5.0))
+    ]
+    with (
+        Master(read_ssp(systems_dir / "Model2.ssp"), options) as reused,
+        Master(read_ssp(systems_dir / "Model1.ssp")) as other,
+    ):
+        alive = len(live_instances())
+        runs = [reused.run(0.3, parameters=p) for p in sets]
+        other.run(0.1)
+        assert len(live_instances()) == alive  # nothing instantiated again
+    for p, run in zip(sets, runs, strict=True):
+        with Master(read_ssp(systems_dir / "Model2.ssp"), options) as fresh:
+            expected = fresh.run(0.3, parameters=p)
+        for name in names.values():
+            np.testing.assert_array_equal(run[name], expected[name])
+    assert not np.array_equal(runs[0][names["rpm"]], runs[1][names["rpm"]])
+    np.testing.assert_array_equal(runs[0][names["rpm"]], runs[2][names["rpm"]])
