@@ -33,20 +33,14 @@ from fmpy.fmi2 import (
 )
 from fmpy.logging import addLoggerProxy
 
+from orchestrator.errors import LogRecord  # the same record the master keeps
+
 FMI2_OK, FMI2_WARNING, FMI2_DISCARD, FMI2_ERROR, FMI2_FATAL = 0, 1, 2, 3, 4
 
 
 # --------------------------------------------------------------------------------------
 # log capture
 # --------------------------------------------------------------------------------------
-
-
-@dataclass(frozen=True)
-class LogRecord:
-    instance: str
-    status: int
-    category: str
-    message: str
 
 
 @dataclass
