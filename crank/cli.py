@@ -16,6 +16,7 @@ import sys
 from pathlib import Path
 
 from fmus.parameters import ParameterError, load
+from fmus.physics.units import T_ZERO_CELSIUS
 from orchestrator import MasterError
 
 from .progress import Progress
@@ -136,7 +137,7 @@ def _run_simulate(args: argparse.Namespace) -> int:
         window = find_cranking_window(record)
         t_switch = switch_on_time(record, window)
         if args.temperature is None and record.meta.T_amb is not None:
-            args.temperature = record.meta.T_amb - 273.15
+            args.temperature = record.meta.T_amb - T_ZERO_CELSIUS
         if args.soc is None and record.meta.SOC_0 is not None:
             args.soc = record.meta.SOC_0
         if not duration_given:
@@ -150,7 +151,7 @@ def _run_simulate(args: argparse.Namespace) -> int:
     if ignored:
         print(f"note: {args.params}: ignored FMUs not in Model {args.model}: {', '.join(ignored)}")
     s_name = f"Model{args.model}"
-    T = parameters["Battery"]["T_amb"] - 273.15
+    T = parameters["Battery"]["T_amb"] - T_ZERO_CELSIUS
     soc = parameters["Battery"]["SOC_0"]
     title = f"{s_name}, {T:+.0f} °C, SOC {soc:.2f}, {args.master}, h = {args.step:g} s"
     if args.master != "reference":

@@ -23,7 +23,7 @@ from scipy.integrate import solve_ivp
 
 from fmus.parameters import ParameterSet
 from fmus.physics import battery, engine, starter
-from fmus.slaves.engine import RAD_PER_S_TO_RPM
+from fmus.physics.units import RPM_PER_RAD_S
 
 from .systems import system
 
@@ -156,7 +156,7 @@ def simulate_reference(
             "I": a["I"],
             "T_em": a["T_em"],
             "omega": x[-1],
-            "rpm": x[-1] * RAD_PER_S_TO_RPM,
+            "rpm": x[-1] * RPM_PER_RAD_S,
             "theta": x[-2],
             "SOC": a["SOC"],
             "DOC": a["DOC"],

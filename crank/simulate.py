@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from fmus.parameters import ParameterSet, save
+from fmus.physics.units import T_ZERO_CELSIUS
 from orchestrator import Master, MasterOptions, read_ssp
 
 from . import artifacts, plots
@@ -95,7 +96,7 @@ def select_parameters(
     for name in ignored:
         overrides.pop(name)
     merged = full_parameters(model, overrides)
-    T = merged[s.battery]["T_amb"] - 273.15 if temperature_C is None else temperature_C
+    T = merged[s.battery]["T_amb"] - T_ZERO_CELSIUS if temperature_C is None else temperature_C
     SOC_0 = merged[s.battery]["SOC_0"] if soc is None else soc
     return full_parameters(model, overrides, operating_point(model, T, SOC_0)), ignored
 

@@ -14,8 +14,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from fmus.parameters import ParameterSet, merge, physical_defaults
-
-T_ZERO_CELSIUS = 273.15
+from fmus.physics.units import T_ZERO_CELSIUS
 
 
 @dataclass(frozen=True)

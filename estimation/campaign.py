@@ -49,7 +49,7 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from .record import RPM_PER_RAD_S, RecordMeta
+from .record import RPM_PER_RAD_S, T_ZERO_CELSIUS, RecordMeta
 from .testcell import THESIS_TEMPERATURES_C, CellSettings, make_cranking, start_speed
 
 FORMAT = "crank-campaign 1"
@@ -153,7 +153,7 @@ def series_name(temperature_C: float) -> str:
 
 def record_seed(seed: int, temperature_C: float, lapse: int) -> np.random.SeedSequence:
     """The per-record seed: (seed, temperature in mK above absolute zero, lapse)."""
-    return np.random.SeedSequence([seed, round((temperature_C + 273.15) * 1000), lapse])
+    return np.random.SeedSequence([seed, round((temperature_C + T_ZERO_CELSIUS) * 1000), lapse])
 
 
 def _canonical(obj: Any) -> str:
@@ -198,7 +198,7 @@ def _capacity_As(truth: dict, model: int, temperature_C: float) -> float:
     from fmus.physics import battery
 
     pb = SimpleNamespace(**truth[system(model).battery])
-    return battery.capacity(0.0, temperature_C + 273.15, pb)
+    return battery.capacity(0.0, temperature_C + T_ZERO_CELSIUS, pb)
 
 
 def next_soc(truth: dict, options: CampaignOptions, temperature_C: float, soc_end: float) -> float:

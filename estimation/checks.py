@@ -15,7 +15,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .record import KELVIN_OFFSET, RPM_PER_RAD_S, CrankingRecord
+from .record import RPM_PER_RAD_S, T_ZERO_CELSIUS, CrankingRecord
 
 
 class DataError(ValueError):
@@ -380,8 +380,8 @@ def _warn_temperature(ctx: _Context, name: str) -> None:
         return
     median_k = float(np.median(ctx.record.channels[name]))
     in_file = col.from_si(median_k)
-    as_labelled = median_k - KELVIN_OFFSET
-    other, as_other = ("K", in_file - KELVIN_OFFSET) if col.unit == "degC" else ("°C", in_file)
+    as_labelled = median_k - T_ZERO_CELSIUS
+    other, as_other = ("K", in_file - T_ZERO_CELSIUS) if col.unit == "degC" else ("°C", in_file)
     if not _inside(as_labelled, _TEMP_OK_C) and _inside(as_other, _TEMP_OK_C):
         shown = "°C" if col.unit == "degC" else f"K ({num(as_labelled)} °C)"
         _warn(
@@ -393,15 +393,15 @@ def _warn_temperature(ctx: _Context, name: str) -> None:
 
 def _warn_meta_temperature(ctx: _Context) -> None:
     t_amb = ctx.record.meta.T_amb
-    if t_amb is None or _inside(t_amb - KELVIN_OFFSET, _TEMP_OK_C):
+    if t_amb is None or _inside(t_amb - T_ZERO_CELSIUS, _TEMP_OK_C):
         return
-    if _inside(t_amb - 2 * KELVIN_OFFSET, _TEMP_OK_C):
+    if _inside(t_amb - 2 * T_ZERO_CELSIUS, _TEMP_OK_C):
         hint = "; it looks like a kelvin value given as °C"
     elif _inside(t_amb, _TEMP_OK_C):
         hint = "; it looks like a °C value given as K"
     else:
         hint = ""
     _warn(
-        f"{ctx.file}: metadata T_amb = {num(t_amb)} K ({num(t_amb - KELVIN_OFFSET)} °C) is "
+        f"{ctx.file}: metadata T_amb = {num(t_amb)} K ({num(t_amb - T_ZERO_CELSIUS)} °C) is "
         f"implausible{hint}"
     )

@@ -26,9 +26,9 @@ import numpy as np
 from .checks import CheckOptions, ColumnSource, DataError, format_location, num, validate_record
 from .record import (
     CORE_FIELDS,
-    KELVIN_OFFSET,
     KNOWN_CHANNELS,
     RPM_PER_RAD_S,
+    T_ZERO_CELSIUS,
     CrankingRecord,
     RecordMeta,
     si_unit,
@@ -76,7 +76,7 @@ _UNIT_LIST = (
     (("K", "kelvin"), Unit("K", "temperature")),
     (
         ("°C", "degC", "deg C", "C", "celsius", "ºC"),
-        Unit("degC", "temperature", 1.0, KELVIN_OFFSET),
+        Unit("degC", "temperature", 1.0, T_ZERO_CELSIUS),
     ),
     (("Pa",), Unit("Pa", "pressure")),
     (("kPa",), Unit("kPa", "pressure", 1e3)),

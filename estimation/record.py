@@ -16,11 +16,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-RPM_PER_RAD_S = 60.0 / (2.0 * math.pi)
-"""rpm per rad/s: the one conversion every data edge needs."""
-
-KELVIN_OFFSET = 273.15
-"""0 °C in K."""
+from fmus.physics.units import RPM_PER_RAD_S, T_ZERO_CELSIUS
 
 CORE_FIELDS = ("t", "I", "U_b", "omega")
 """The channels every record has (thesis names): time, battery current, battery voltage, speed."""
@@ -111,7 +107,7 @@ class RecordSummary:
     SOC_0: float | None
 
     def __str__(self) -> str:
-        temp = "?" if self.T_amb is None else f"{self.T_amb - KELVIN_OFFSET:.1f} °C"
+        temp = "?" if self.T_amb is None else f"{self.T_amb - T_ZERO_CELSIUS:.1f} °C"
         soc = "?" if self.SOC_0 is None else f"{self.SOC_0:.2f}"
         extra = ", ".join(self.channels) or "none"
         return (

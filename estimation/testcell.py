@@ -52,7 +52,7 @@ from typing import Any, Literal
 import numpy as np
 
 from .formats import UNITS
-from .record import KELVIN_OFFSET, RPM_PER_RAD_S, CrankingRecord, RecordMeta
+from .record import RPM_PER_RAD_S, T_ZERO_CELSIUS, CrankingRecord, RecordMeta
 
 Outcome = Literal["ignition", "battery exhausted", "too slow"]
 
@@ -501,7 +501,7 @@ def make_cranking(
     )
     meta = dataclasses.replace(
         meta or RecordMeta(),
-        T_amb=temperature_C + KELVIN_OFFSET,
+        T_amb=temperature_C + T_ZERO_CELSIUS,
         SOC_0=SOC_0,
         fs=fs,
         U_nom=U_NOMINAL,

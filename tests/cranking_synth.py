@@ -17,7 +17,7 @@ from typing import Literal
 
 import numpy as np
 
-from estimation.record import KELVIN_OFFSET, RPM_PER_RAD_S, CrankingRecord, RecordMeta
+from estimation.record import RPM_PER_RAD_S, T_ZERO_CELSIUS, CrankingRecord, RecordMeta
 
 
 @dataclass(frozen=True)
@@ -130,9 +130,9 @@ def make_cranking(spec: SynthSpec | None = None) -> tuple[CrankingRecord, SynthT
         I=_quantise(current, s.q_I),
         U_b=_quantise(U_b, s.q_U),
         omega=_quantise(rpm, s.q_rpm) / RPM_PER_RAD_S,
-        channels={"T_amb": np.full(n, s.T_amb_C + KELVIN_OFFSET)},
+        channels={"T_amb": np.full(n, s.T_amb_C + T_ZERO_CELSIUS)},
         meta=RecordMeta(
-            T_amb=s.T_amb_C + KELVIN_OFFSET,
+            T_amb=s.T_amb_C + T_ZERO_CELSIUS,
             SOC_0=0.9,
             fs=s.fs,
             U_nom=24.0,

@@ -29,7 +29,7 @@ from estimation.campaign import (
     run_campaign,
     truth_parameters,
 )
-from estimation.record import KELVIN_OFFSET, RPM_PER_RAD_S
+from estimation.record import RPM_PER_RAD_S, T_ZERO_CELSIUS
 from estimation.testcell import THESIS_TEMPERATURES_C, CellSettings, start_speed
 from fmus.parameters import load
 
@@ -147,7 +147,7 @@ def test_window_isolation_finds_the_true_window(default_run: Path, small_run: Pa
 def test_records_carry_metadata_and_measurement_effects(default_run: Path) -> None:
     e = manifest(default_run)["records"][0]
     rec = load_record(default_run / e["file"])
-    assert rec.meta.T_amb == e["temperature_C"] + KELVIN_OFFSET
+    assert rec.meta.T_amb == e["temperature_C"] + T_ZERO_CELSIUS
     assert e["SOC_start"] == rec.meta.SOC_0
     assert rec.meta.series == e["series"] and rec.meta.lapse == e["lapse"]
     assert rec.sample_rate == pytest.approx(5000.0)

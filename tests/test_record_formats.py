@@ -15,7 +15,7 @@ from test_record_checks import mat73, no_h5py
 
 from estimation import CrankingRecord, RecordMeta, load_record, save_record
 from estimation.formats import UNITS, parse_unit
-from estimation.record import KELVIN_OFFSET, RPM_PER_RAD_S
+from estimation.record import RPM_PER_RAD_S, T_ZERO_CELSIUS
 
 
 def full_record() -> CrankingRecord:
@@ -139,7 +139,7 @@ def test_csv_scaled_units_semicolons_and_unitless_speed(tmp_path: Path) -> None:
         ("1/min", 30.0, math.pi),
         ("min^-1", 60.0, 2.0 * math.pi),
         ("rad/s", 2.0, 2.0),
-        ("°C", 0.0, KELVIN_OFFSET),
+        ("°C", 0.0, T_ZERO_CELSIUS),
         ("degC", -25.0, 248.15),
         ("C", 35.0, 308.15),
         ("K", 253.15, 253.15),

@@ -19,6 +19,7 @@ import xml.etree.ElementTree as ET
 from xml.dom import minidom
 
 from ..parameters import physical_defaults
+from ..physics.units import RPM_PER_RAD_S, T_ZERO_CELSIUS
 from ..spec import FmuSpec
 
 # name: (base-unit exponents, factor to SI base units or None).  N.m/Pa0.5 has non-integer
@@ -33,7 +34,7 @@ UNITS: dict[str, dict[str, float]] = {
     "N": {"kg": 1, "m": 1, "s": -2},
     "rad": {"rad": 1},
     "rad/s": {"rad": 1, "s": -1},
-    "rpm": {"rad": 1, "s": -1, "factor": 2.0 * math.pi / 60.0},
+    "rpm": {"rad": 1, "s": -1, "factor": 1.0 / RPM_PER_RAD_S},
     "K": {"K": 1},
     "s": {"s": 1},
     "s/rad": {"s": 1, "rad": -1},
@@ -51,8 +52,8 @@ UNITS: dict[str, dict[str, float]] = {
     "N.m/Pa0.5": {},
 }
 DISPLAY_UNITS: dict[str, tuple[str, float, float]] = {
-    "K": ("degC", 1.0, -273.15),
-    "rad/s": ("rpm", 60.0 / (2.0 * math.pi), 0.0),
+    "K": ("degC", 1.0, -T_ZERO_CELSIUS),
+    "rad/s": ("rpm", RPM_PER_RAD_S, 0.0),
     "rad": ("deg", 180.0 / math.pi, 0.0),
 }
 _BASE_ORDER = ("kg", "m", "s", "A", "K", "mol", "cd", "rad")

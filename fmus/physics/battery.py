@@ -19,9 +19,6 @@ from __future__ import annotations
 import math
 from typing import Any
 
-T_ZERO_CELSIUS = 273.15
-"""0 °C in kelvin: the K_t table and the thesis's temperatures are in °C at the edges only."""
-
 RC_CHARGE = 0
 RC_THESIS = 1
 

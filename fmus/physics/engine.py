@@ -20,6 +20,7 @@ import math
 from typing import Any
 
 from .geometry import CrankGeometry, kinematics, phi_dot
+from .units import T_ZERO_CELSIUS
 
 FOUR_PI = 4.0 * math.pi
 FRICTION_MODEL1 = 1
@@ -34,7 +35,7 @@ INERTIA = {1: "J_e", 2: "J"}
 
 def oil_viscosity(T_oil: float) -> float:
     """Dynamic oil viscosity μ [Pa·s] at T_oil [K], eq. 3.39 (correlation in °C, MODEL.md §3.7)."""
-    T = T_oil - 273.15
+    T = T_oil - T_ZERO_CELSIUS
     return 7.849e-5 * math.exp((-8.670e-3 * T * T - 1.153 * T + 1361.0) / (T + 133.0))
 
 

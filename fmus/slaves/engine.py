@@ -6,10 +6,10 @@ import math
 from collections.abc import Iterator
 
 from ..physics import engine as phys
+from ..physics.units import RPM_PER_RAD_S
 from ..spec import ENGINE1, ENGINE2
 from .base import CrankSlave, SlaveError
 
-RAD_PER_S_TO_RPM = 60.0 / (2.0 * math.pi)
 OMEGA_LIMIT = 2000.0
 """|ω| [rad/s] (≈ 19 000 rpm) beyond which the crank state has diverged, not cranked."""
 
@@ -67,7 +67,7 @@ class _Engine(CrankSlave):
 
     def compute_outputs(self) -> None:
         terms = phys.EngineTerms(self.theta, self.omega, self._const, self, self.friction_set)
-        self.rpm = self.omega * RAD_PER_S_TO_RPM
+        self.rpm = self.omega * RPM_PER_RAD_S
         self.T_p = terms.T_p
         self.T_f = terms.T_f * math.tanh(self.omega / self.omega_s)
 
