@@ -42,16 +42,13 @@ def kt_table(p: Any) -> tuple[tuple[float, ...], tuple[float, ...]]:
     )
 
 
-def K_t(T_bat: float, p: Any) -> float:
-    """Relative capacity K_t(T) of (B2): linear interpolation *and* extrapolation.
+def interpolate_kt(T_bat: float, table: tuple[tuple[float, ...], tuple[float, ...]]) -> float:
+    """K_t at ``T_bat`` from a ``kt_table``: linear interpolation *and* extrapolation.
 
-    The table is given by ``p.T_Kt_1..6`` [K] (ascending) and ``p.K_t_1..6`` [-]; MathWorks
-    extrapolates linearly, so cold temperatures below the first breakpoint give K_t < 0, which
-    the slave rejects (electrolyte frozen) rather than silently clamping.  A parameter object
-    may carry ``Kt_table = kt_table(p)``, computed when its parameters change: reading twelve
-    attributes by name on every call was 40 % of the battery's right-hand side.
+    MathWorks extrapolates linearly, so cold temperatures below the first breakpoint give
+    K_t < 0, which the slave rejects (electrolyte frozen) rather than silently clamping.
     """
-    xs, ys = getattr(p, "Kt_table", None) or kt_table(p)
+    xs, ys = table
     if T_bat <= xs[0]:
         j = 0
     elif T_bat >= xs[-1]:
@@ -61,6 +58,16 @@ def K_t(T_bat: float, p: Any) -> float:
         while T_bat > xs[j + 1]:
             j += 1
     return ys[j] + (ys[j + 1] - ys[j]) * (T_bat - xs[j]) / (xs[j + 1] - xs[j])
+
+
+def K_t(T_bat: float, p: Any) -> float:
+    """Relative capacity K_t(T) of (B2) from ``p.T_Kt_1..6`` [K] (ascending), ``p.K_t_1..6``.
+
+    A parameter object may carry ``Kt_table = kt_table(p)``, computed when its parameters
+    change: reading twelve attributes by name on every call was 40 % of the battery's
+    right-hand side.
+    """
+    return interpolate_kt(T_bat, getattr(p, "Kt_table", None) or kt_table(p))
 
 
 def capacity(I: float, T_bat: float, p: Any) -> float:

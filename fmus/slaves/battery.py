@@ -18,11 +18,11 @@ class Battery(CrankSlave):
     atol = (1e-3, 1e-6, 1e-9, 1e-9)
 
     def cross_checks(self) -> Iterator[str]:
-        self.Kt_table = None  # judge the new parameters, not the table of the old ones
-        temps = [getattr(self, f"T_Kt_{i}") for i in range(1, phys.KT_POINTS + 1)]
+        table = phys.kt_table(self)  # of the new parameters, not the cached one
+        temps = list(table[0])
         if any(b <= a for a, b in pairwise(temps)):
             yield f"parameters T_Kt_1..6 = {temps} K must be strictly ascending"
-        K_amb = phys.K_t(self.T_amb, self)
+        K_amb = phys.interpolate_kt(self.T_amb, table)
         if K_amb <= 0.0:
             yield (
                 f"parameter T_amb = {self.T_amb!r} K gives K_t = {K_amb:.3g} <= 0: "
