@@ -210,7 +210,7 @@ def _run_simulate(args: argparse.Namespace) -> int:
 
 
 def _add_campaign(sub) -> None:
-    from estimation.testcell import THESIS_TEMPERATURES_C
+    from testcell.cell import THESIS_TEMPERATURES_C
 
     p = sub.add_parser(
         "campaign",
@@ -283,8 +283,8 @@ def _add_campaign(sub) -> None:
 
 
 def _run_campaign(args: argparse.Namespace) -> int:
-    from estimation.campaign import CampaignOptions, run_campaign
-    from estimation.testcell import CellSettings
+    from testcell.campaign import CampaignOptions, run_campaign
+    from testcell.cell import CellSettings
 
     if args.sample_rate < 10 or args.sample_rate > 100_000:
         raise SystemExit(f"crank campaign: --sample-rate {args.sample_rate:g} Hz: use 10 … 100000")

@@ -19,7 +19,9 @@ import pytest
 
 from crank.cli import main
 from estimation import find_cranking_window, load_record
-from estimation.campaign import (
+from estimation.record import RPM_PER_RAD_S, T_ZERO_CELSIUS
+from fmus.parameters import load
+from testcell.campaign import (
     MANIFEST_FIELDS,
     SOC_FLOOR,
     CampaignError,
@@ -29,9 +31,7 @@ from estimation.campaign import (
     run_campaign,
     truth_parameters,
 )
-from estimation.record import RPM_PER_RAD_S, T_ZERO_CELSIUS
-from estimation.testcell import THESIS_TEMPERATURES_C, CellSettings, start_speed
-from fmus.parameters import load
+from testcell.cell import THESIS_TEMPERATURES_C, CellSettings, start_speed
 
 ROOT = Path(__file__).resolve().parents[1]
 BUNDLED = ROOT / "data" / "default_campaign"

@@ -51,8 +51,8 @@ from typing import Any, Literal
 
 import numpy as np
 
-from .formats import UNITS
-from .record import RPM_PER_RAD_S, T_ZERO_CELSIUS, CrankingRecord, RecordMeta
+from estimation.formats import UNITS
+from estimation.record import RPM_PER_RAD_S, T_ZERO_CELSIUS, CrankingRecord, RecordMeta
 
 Outcome = Literal["ignition", "battery exhausted", "too slow"]
 

@@ -9,7 +9,7 @@ the charge the crank took plus a *drain* (thesis §4.1: "between the engine star
 drained to a lower SOC"), given in A·h: the same charge is a larger share of the smaller capacity
 of a cold battery (K_t of MODEL.md §1.5), so cold series are shorter. The drain never takes the
 battery below ``SOC_FLOOR``. Each start is one record made by
-:func:`estimation.testcell.make_cranking`.
+:func:`testcell.cell.make_cranking`.
 
 Files in the output folder (``docs/data-format.md``, section "Virtual campaign"):
 
@@ -49,8 +49,9 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from .record import RPM_PER_RAD_S, T_ZERO_CELSIUS, RecordMeta
-from .testcell import THESIS_TEMPERATURES_C, CellSettings, make_cranking, start_speed
+from estimation.record import RPM_PER_RAD_S, T_ZERO_CELSIUS, RecordMeta
+
+from .cell import THESIS_TEMPERATURES_C, CellSettings, make_cranking, start_speed
 
 FORMAT = "crank-campaign 1"
 """Version of the campaign layout; part of the campaign key."""
@@ -318,7 +319,7 @@ def make_record(
 ) -> dict[str, Any]:
     """Simulate start ``lapse`` of the series at ``temperature_C`` from ``SOC_0``, write its file
     (atomically) and return its manifest entry."""
-    from .formats import save_record
+    from estimation.formats import save_record
 
     cell = options.cell
     rng = np.random.default_rng(record_seed(options.seed, temperature_C, lapse))
@@ -326,7 +327,7 @@ def make_record(
         engine=f"virtual test cell, Model {cell.model} ({cell.simulator}), 5-cyl 9.3 L diesel",
         series=series_name(temperature_C),
         lapse=lapse,
-        notes="synthetic record (estimation.campaign); true parameters in truth.json",
+        notes="synthetic record (testcell.campaign); true parameters in truth.json",
     )
     name = record_name(temperature_C, lapse)
     try:
