@@ -1,0 +1,474 @@
+"""The estimation report: tables, figures and ONE self-contained ``report.html`` per run.
+
+``write_report(out_dir)`` reads what a stage wrote (``estimates.json``, ``parameters.json``,
+``signals/*.csv``; see ``estimation.outputs``) and writes next to it the CSV tables
+(``estimation.tables``), the PNG figures (``estimation.figures``, in ``figures/``) and
+``report.html`` with every figure embedded as base64 PNG, so the page can be mailed or
+archived alone.  ``out_dir`` is one stage's folder, or a pipeline folder holding one folder per
+stage (``battery/``, ``cranking/``): then the one page covers every stage, battery first.
+
+The page reads top to bottom the way a reviewer asks: what was fitted, on which records, how
+well (Fit % at the start values and at the estimate, verification on held-out records), what
+the data cannot tell (undetermined parameters, in words, and the combinations that are
+determined), and where the optimiser went from its start values.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import math
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from . import figures, tables
+from .outputs import (
+    PARAMETERS,
+    OutputError,
+    load_estimates,
+    load_signals,
+    number,
+    signals_path,
+    stage_folders,
+)
+
+REPORT = "report.html"
+
+
+def write_report(out_dir: Path, truth: Mapping[str, float] | None = None) -> Path:
+    """Write tables, figures and ``report.html`` for the run in ``out_dir``; return the page.
+
+    ``truth`` (``{"Battery.K_E": value, ...}``), when the data were made from known parameters,
+    is drawn into the parameter figures and tabulated against the estimates.
+    """
+    out_dir = Path(out_dir)
+    folders = stage_folders(out_dir)
+    if not folders:
+        raise OutputError(
+            f"{out_dir}: no estimates.json in it or in its sub-folders "
+            "(not the --out folder of a crank estimate run?)"
+        )
+    stages = [(folder, load_estimates(folder)) for folder in folders]
+    sections = [_overview(stages)]
+    sections += [_stage_section(folder, est, out_dir, truth) for folder, est in stages]
+    page = out_dir / REPORT
+    title = "Parameter estimation report"
+    page.write_text(_page(title, out_dir, sections), encoding="utf-8")
+    return page
+
+
+def _overview(stages: list[tuple[Path, dict[str, Any]]]) -> str:
+    """The page's first lines: per stage, what is determined and how well it verifies."""
+    items = []
+    for folder, est in stages:
+        n_free = len(est["free"])
+        n_und = len(tables.undetermined(est))
+        outputs = est.get("outputs") or []
+        ver = [v[f"{outputs[0]} fit [%]"] for v in tables.verification_rows(est) if outputs]
+        ver = [f for f in ver if math.isfinite(f)]
+        held = (
+            f"held-out {outputs[0]} Fit {min(ver):.1f}–{max(ver):.1f} % on {len(ver)} records"
+            if ver
+            else "no held-out records"
+        )
+        failed = sum(1 for r in est["records"] if r.get("status", "ok") != "ok")
+        fail_txt = f', <span class="bad">{failed} record(s) failed</span>' if failed else ""
+        items.append(
+            f'<li><a href="#{html.escape(folder.name)}">{html.escape(_heading(est))}</a>: '
+            f"{n_free - n_und} of {n_free} free parameters determined; {held}{fail_txt}.</li>"
+        )
+    return "<p><b>In short.</b></p><ul>" + "".join(items) + "</ul>"
+
+
+# ---------------------------------------------------------------------------------- a stage
+
+
+def _stage_section(
+    folder: Path, est: dict[str, Any], root: Path, truth: Mapping[str, float] | None
+) -> str:
+    tables.write_tables(est, folder)
+    figs = folder / "figures"
+    parts = [
+        f'<section><h2 id="{html.escape(folder.name)}">{html.escape(_heading(est))}</h2>',
+        _what_was_fitted(est, folder, root),
+        _result_table(est, folder, truth),
+        _identifiability(est, folder),
+        _how_well(est),
+        _img(figures.parameter_values(est, figs / "parameters.png", truth), "parameters"),
+        _img(figures.start_versus_final(est, figs / "start_vs_final.png"), "start vs final"),
+        _img(figures.estimation_time(est, figs / "estimation_time.png"), "estimation time"),
+        _signals(est, folder, figs),
+        _settings(est),
+        "</section>",
+    ]
+    return "\n".join(p for p in parts if p)
+
+
+def _heading(est: dict[str, Any]) -> str:
+    if est["stage"] == "battery":
+        return "Battery stage (thesis §4.2, Table 4.2)"
+    return f"Cranking stage, Model {est.get('model')} (thesis §4.3, Table 4.4)"
+
+
+def _roles(est: dict[str, Any]) -> tuple[list[dict], list[dict], list[dict]]:
+    """Estimation records that finished, verification records, and failed records."""
+    records = tables.sorted_records(est["records"])
+    ok = [r for r in records if r.get("status", "ok") == "ok"]
+    fitted = [r for r in ok if r.get("role", "estimation") == "estimation"]
+    held = [r for r in records if r.get("role") == "verification"]
+    failed = [r for r in records if r.get("status", "ok") != "ok"]
+    return fitted, held, failed
+
+
+def _what_was_fitted(est: dict[str, Any], folder: Path, root: Path) -> str:
+    fitted, held, failed = _roles(est)
+    outputs = ", ".join(est.get("outputs") or []) or "?"
+    free = ", ".join(f"<code>{html.escape(n)}</code>" for n in est["free"])
+    temps = sorted({number(r.get("temperature_C")) for r in est["records"]}, reverse=True)
+    temps_txt = ", ".join(_celsius(t) for t in temps if math.isfinite(t))
+    n_est = sum(1 for r in est["records"] if r.get("role", "estimation") == "estimation")
+    what = (
+        "the battery model alone, driven by each record's measured current, so that its "
+        "simulated terminal voltage U_b matches the measured one"
+        if est["stage"] == "battery"
+        else f"the coupled Model {est.get('model')} co-simulation (battery fixed at the battery "
+        f"stage's result), so that its simulated {outputs} match the measured ones"
+    )
+    lines = [
+        f"<p><b>What was fitted.</b> {len(est['free'])} free parameters ({free}) of {what}. "
+        f"Each record is fitted on its own (prediction-error least squares, the thesis's "
+        f"method), and the per-record estimates are combined by inverse-variance weighting "
+        f"(4.1)/(4.2).</p>",
+        f"<p><b>On which records.</b> {n_est} estimation records ({len(fitted)} finished), "
+        f"{len(held)} held out for verification; temperatures {temps_txt}. "
+        f"Output folder: <code>{html.escape(str(folder))}</code>.</p>",
+    ]
+    if failed:
+        items = "".join(
+            f"<li><code>{html.escape(r['file'])}</code>: {html.escape(str(r.get('error')))}</li>"
+            for r in failed
+        )
+        lines.append(
+            f'<p class="warn"><b>{len(failed)} record(s) failed</b> and are not in the '
+            f"result:</p><ul>{items}</ul>"
+        )
+    params = folder / PARAMETERS
+    if params.is_file():
+        rel = params.relative_to(root) if params.is_relative_to(root) else params
+        lines.append(
+            f"<p>The weighted estimate is in <code>{html.escape(str(rel))}</code> (parameter-file "
+            "format: it feeds <code>crank simulate --params</code> and the next stage).</p>"
+        )
+    return "\n".join(lines)
+
+
+def _celsius(t: float) -> str:
+    return f"{t:+g} °C" if t else "0 °C"
+
+
+def _fmt(value: float, digits: int = 4) -> str:
+    if not math.isfinite(value):
+        return "–"
+    return f"{value:.{digits}g}"
+
+
+def _written_values(folder: Path) -> dict[str, float]:
+    """The values in the stage's parameters.json as ``{"FMU.name": value}``."""
+    path = folder / PARAMETERS
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
+    return {
+        f"{fmu}.{name}": number(v)
+        for fmu, group in data.items()
+        if isinstance(group, dict)
+        for name, v in group.items()
+    }
+
+
+def _result_table(est: dict[str, Any], folder: Path, truth: Mapping[str, float] | None) -> str:
+    rows = tables.weighted_rows(est)
+    written = _written_values(folder)
+    head = ["parameter", "unit", "start", "estimate (4.1)", "std (4.2)", "rel. std", "records"]
+    head += ["in parameters.json", "verdict"]
+    if truth:
+        head.insert(3, "truth")
+    body = []
+    for row in rows:
+        name = row["parameter"]
+        cells = [
+            f"<code>{html.escape(name)}</code>",
+            html.escape(row["unit"]),
+            _fmt(row["start"]),
+            _fmt(row["value"]),
+            _fmt(row["std"], 3),
+            f"{row['rel_std_percent']:.3g} %" if math.isfinite(row["rel_std_percent"]) else "–",
+            html.escape(str(row["records_used"])),
+            _fmt(written.get(name, math.nan)),
+            "determined"
+            if row["determined"] == "yes"
+            else f"<b>undetermined</b> {html.escape(row['reason'])}",
+        ]
+        if truth:
+            cells.insert(3, _fmt(number(truth.get(name))))
+        cls = "" if row["determined"] == "yes" else ' class="bad"'
+        body.append(f"<tr{cls}>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
+    table = _table(head, body, "result")
+    return (
+        "<h3>Result (like thesis Table "
+        + ("4.2" if est["stage"] == "battery" else "4.4")
+        + ")</h3>\n"
+        + table
+        + '<p class="note">Weighted estimate θ̂ = Σ(θ̂ᵢ/σᵢ²)/Σ(1/σᵢ²) over the records that '
+        "determine the parameter (4.1), its variance 1/Σ(1/σᵢ²) (4.2); σᵢ from the covariance "
+        "s²(JᵀJ)⁻¹ of each record's fit. Tables: <code>table_weighted.csv</code>, "
+        "<code>table_records.csv</code>, <code>table_verification.csv</code>.</p>"
+    )
+
+
+def _table(head: list[str], body: list[str], cls: str = "") -> str:
+    th = "".join(f"<th>{h}</th>" for h in head)
+    attr = f' class="{cls}"' if cls else ""
+    return f"<table{attr}><thead><tr>{th}</tr></thead><tbody>{''.join(body)}</tbody></table>"
+
+
+def _identifiability(est: dict[str, Any], folder: Path) -> str:
+    ident = est.get("identifiability") or {}
+    verdicts = tables.undetermined(est)
+    written = _written_values(folder)
+    start = est.get("start") or {}
+    n_free = len(est["free"])
+    out = ["<h3>What the data cannot tell</h3>"]
+    if not verdicts:
+        out.append(
+            f"<p>All {n_free} free parameters are determined by these records: no estimate "
+            "sits at a bound, none has a relative standard deviation above 100 %, and the "
+            "scaled Jacobian has full rank.</p>"
+        )
+    else:
+        out.append(
+            f"<p>The records determine {n_free - len(verdicts)} of the {n_free} free "
+            f"parameters. <b>{len(verdicts)} cannot be determined from these records</b>:</p><ul>"
+        )
+        fitted, _, _ = _roles(est)
+        for name, reason in verdicts.items():
+            flags = [tables.record_flag((r.get("parameters") or {}).get(name)) for r in fitted]
+            bits = []
+            if reason:
+                bits.append(reason)
+            at_bound = flags.count("at bound")
+            loose = flags.count("undetermined")
+            if at_bound:
+                bits.append(f"at a bound in {at_bound} of {len(flags)} records")
+            if loose:
+                bits.append(f"undetermined in {loose} of {len(flags)} records")
+            rel = number((ident.get("rel_std") or {}).get(name))
+            if math.isfinite(rel):
+                bits.append(
+                    f"relative std {100 * rel:.3g} %" if rel < 10 else "relative std ≫ 100 %"
+                )
+            kept = written.get(name, math.nan)
+            if math.isfinite(kept):
+                same = math.isclose(kept, number(start.get(name)), rel_tol=1e-12)
+                bits.append(
+                    f"parameters.json keeps its start value {_fmt(kept)}"
+                    if same
+                    else f"parameters.json holds {_fmt(kept)}, which the data do not confirm"
+                )
+            out.append(
+                f"<li><code>{html.escape(name)}</code>: {html.escape('; '.join(bits))}.</li>"
+            )
+        out.append("</ul>")
+    combos = ident.get("combinations") or []
+    if combos:
+        items = "".join(
+            f"<li><code>{html.escape(str(c.get('expression')))}</code> = "
+            f"{_fmt(number(c.get('value')))}"
+            + (
+                f" ± {100 * number(c.get('rel_std')):.2g} %"
+                if math.isfinite(number(c.get("rel_std")))
+                else ""
+            )
+            + "</li>"
+            for c in combos
+        )
+        out.append(
+            "<p>What the data <b>do</b> determine — combinations of parameters that are "
+            f"well fixed even where their members are not:</p><ul>{items}</ul>"
+        )
+    pairs = ident.get("high_correlations") or []
+    if pairs:
+        items = "".join(
+            f"<li><code>{html.escape(str(p[0]))}</code> and <code>{html.escape(str(p[1]))}</code>: "
+            f"correlation {number(p[2]):+.3f}</li>"
+            for p in pairs
+            if len(p) >= 3
+        )
+        out.append(
+            "<p>Strongly correlated pairs (|corr| > 0.95): the data move them together, "
+            f"so a change in one is compensated by the other.</p><ul>{items}</ul>"
+        )
+    sv = [number(v) for v in ident.get("singular_values") or []]
+    sv = [v for v in sv if math.isfinite(v)]
+    if sv:
+        cond = max(sv) / min(sv) if min(sv) > 0 else math.inf
+        values = ", ".join(_fmt(v, 3) for v in sv)
+        out.append(
+            f'<p class="note">Singular values of the scaled Jacobian: {values} '
+            f"(condition number {_fmt(cond, 3)}). A small singular value is a direction in "
+            "parameter space the data barely see.</p>"
+        )
+    return "\n".join(out)
+
+
+def _how_well(est: dict[str, Any]) -> str:
+    outputs = list(est.get("outputs") or [])
+    head = ["record", "role", "T [°C]", "SOC₀", "status", "samples", "fit time [s]", "nfev"]
+    head += [f"{o} Fit start → estimate" for o in outputs] + ["FPE"]
+    body = []
+    for r in tables.sorted_records(est["records"]):
+        fits = []
+        for o in outputs:
+            f0 = tables.fit_percent(r.get("start_fit"), o)
+            f1 = tables.fit_percent(tables.final_fit(est, r), o)
+            fits.append(f"{_pct(f0)} → <b>{_pct(f1)}</b>")
+        status = html.escape(str(r.get("status", "ok")))
+        if r.get("status", "ok") != "ok":
+            status = f'<span class="bad">{status}: {html.escape(str(r.get("error")))}</span>'
+        cells = [
+            f"<code>{html.escape(r['file'])}</code>",
+            html.escape(str(r.get("role", ""))),
+            _fmt(number(r.get("temperature_C")), 3),
+            _fmt(number(r.get("SOC_0")), 3),
+            status,
+            html.escape(str(r.get("samples", ""))),
+            _fmt(number(r.get("wall_time_s")), 3),
+            html.escape(str(r.get("nfev", ""))),
+            *fits,
+            _fmt(number(r.get("fpe")), 3),
+        ]
+        body.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
+    parts = [
+        "<h3>How well</h3>",
+        "<p>Fit = 100·(1 − ‖y − ŷ‖/‖y − ȳ‖) on the record's cranking window, at the start "
+        "values and at the record's own estimate; FPE = (SSR/N)·(1 + p/N)/(1 − p/N).</p>",
+        _table(head, body),
+    ]
+    ver = tables.verification_rows(est)
+    if ver:
+        vhead = ["held-out record", "T [°C]", "SOC₀", "status"] + [f"{o} Fit" for o in outputs]
+        vbody = []
+        for v in ver:
+            cells = [
+                f"<code>{html.escape(v['file'])}</code>",
+                _fmt(v["temperature_C"], 3),
+                _fmt(v["SOC_0"], 3),
+                html.escape(str(v["status"]) + (f": {v['error']}" if v["error"] else "")),
+                *[f"<b>{_pct(v[f'{o} fit [%]'])}</b>" for o in outputs],
+            ]
+            vbody.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
+        fits = [v[f"{outputs[0]} fit [%]"] for v in ver if outputs] if outputs else []
+        fits = [f for f in fits if math.isfinite(f)]
+        summary = f" {outputs[0]} Fit from {min(fits):.1f} % to {max(fits):.1f} %." if fits else ""
+        parts += [
+            "<h3>Verification on held-out records</h3>",
+            "<p>Simulated with the weighted estimate (parameters.json), on records that took "
+            f"no part in the fit (thesis §4.2.2, §4.3.2).{summary}</p>",
+            _table(vhead, vbody),
+        ]
+    joint = est.get("joint")
+    if isinstance(joint, dict) and joint.get("parameters"):
+        jbody = []
+        for name in est["free"]:
+            p = joint["parameters"].get(name) or {}
+            jbody.append(
+                f"<tr><td><code>{html.escape(name)}</code></td><td>{_fmt(number(p.get('value')))}"
+                f"</td><td>{_fmt(number(p.get('std')), 3)}</td>"
+                f"<td>{html.escape(tables.record_flag(p))}</td></tr>"
+            )
+        fit = ", ".join(f"{o} {_pct(tables.fit_percent(joint.get('fit'), o))}" for o in outputs)
+        parts += [
+            "<h3>Joint fit of all estimation records</h3>",
+            f"<p>One fit of all estimation records together with shared parameters ({fit}).</p>",
+            _table(["parameter", "value", "std", "flag"], jbody),
+        ]
+    return "\n".join(parts)
+
+
+def _pct(value: float) -> str:
+    return f"{value:.1f} %" if math.isfinite(value) else "–"
+
+
+def _signals(est: dict[str, Any], folder: Path, figs: Path) -> str:
+    """One figure per record with signals, estimation records first, then held-out ones."""
+    fitted, held, _ = _roles(est)
+    blocks = []
+    for title, group in (("estimation records", fitted), ("held-out records", held)):
+        imgs = []
+        for r in group:
+            path = signals_path(folder, r["file"])
+            if not path.is_file():
+                continue
+            signals = load_signals(path)
+            fit = tables.final_fit(est, r)
+            fits = {o: tables.fit_percent(fit, o) for o in signals.measured}
+            t = number(r.get("temperature_C"))
+            soc = number(r.get("SOC_0"))
+            caption = f"{r['file']} ({_celsius(t)}, SOC₀ {soc:.2f}, {r.get('role', '')})"
+            png = figures.signals_figure(
+                signals, figs / f"signals_{Path(r['file']).stem}.png", caption, fits
+            )
+            imgs.append(_img(png, caption))
+        if imgs:
+            blocks.append(f"<h3>Measured and simulated signals: {title}</h3>" + "".join(imgs))
+    return "\n".join(blocks)
+
+
+def _settings(est: dict[str, Any]) -> str:
+    settings = est.get("settings")
+    if not settings:
+        return ""
+    text = html.escape(json.dumps(settings, indent=2, default=str))
+    return f"<details><summary>Settings of this run</summary><pre>{text}</pre></details>"
+
+
+# ---------------------------------------------------------------------------------- the page
+
+
+def _img(path: Path, alt: str) -> str:
+    data = base64.b64encode(Path(path).read_bytes()).decode("ascii")
+    return (
+        f'<figure><img alt="{html.escape(alt)}" src="data:image/png;base64,{data}">'
+        f"<figcaption>{html.escape(alt)}</figcaption></figure>"
+    )
+
+
+_CSS = """
+body { font-family: system-ui, sans-serif; max-width: 1150px; margin: 2em auto; color: #222;
+       line-height: 1.45; padding: 0 1em; }
+h1 { border-bottom: 2px solid #444; } h2 { margin-top: 2.2em; border-bottom: 1px solid #aaa; }
+table { border-collapse: collapse; margin: 0.6em 0 1em; font-size: 0.88em; }
+th, td { border: 1px solid #ccc; padding: 3px 7px; text-align: right; }
+th { background: #f0f0f0; } td:first-child, th:first-child { text-align: left; }
+table.result td:last-child, table.result th:last-child { text-align: left; }
+tr.bad td { background: #fff1f0; } .bad { color: #b00; } .warn { color: #b00; }
+.note { color: #555; font-size: 0.9em; } code { font-size: 0.95em; }
+figure { margin: 1em 0; } img { max-width: 100%; border: 1px solid #ddd; }
+figcaption { color: #555; font-size: 0.85em; }
+"""
+
+
+def _page(title: str, root: Path, sections: list[str]) -> str:
+    body = "\n".join(sections)
+    return (
+        '<!DOCTYPE html>\n<html lang="en"><head><meta charset="utf-8">'
+        f"<title>{html.escape(title)}</title><style>{_CSS}</style></head><body>"
+        f"<h1>{html.escape(title)}</h1>"
+        f'<p class="note">Written by <code>crank estimate</code> from the files in '
+        f"<code>{html.escape(str(root))}</code>; every figure is embedded, the page needs "
+        "nothing else.</p>"
+        f"{body}</body></html>\n"
+    )

@@ -1,0 +1,149 @@
+"""The estimation report against the estimates it comes from (hand-made stage folders).
+
+The tables must read back to exactly the numbers of estimates.json, every record must appear,
+the HTML must need no other file and must name the parameters the data cannot determine.
+"""
+
+from __future__ import annotations
+
+import base64
+import csv
+import json
+import re
+from pathlib import Path
+
+import pytest
+from estimates_fixture import BATTERY_FREE, FAILED, battery_folder, cranking_folder
+
+from estimation.outputs import OutputError, load_signals
+from estimation.report import write_report
+
+
+def _csv(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+@pytest.fixture(scope="module")
+def battery_run(tmp_path_factory) -> tuple[Path, dict, str]:
+    out = tmp_path_factory.mktemp("battery")
+    estimates = battery_folder(out)
+    page = write_report(out)
+    return out, estimates, page.read_text()
+
+
+def test_weighted_table_equals_estimates(battery_run):
+    out, est, _ = battery_run
+    rows = {r["parameter"]: r for r in _csv(out / "table_weighted.csv")}
+    assert list(rows) == BATTERY_FREE
+    for name, w in est["weighted"].items():
+        assert float(rows[name]["value"]) == w["value"]
+        assert float(rows[name]["std"]) == w["std"]
+        assert int(rows[name]["records_used"]) == w["records_used"]
+        assert float(rows[name]["start"]) == est["start"][name]
+    # hand-checked: 100 * 1.6e-5 / 0.0071782
+    assert float(rows["Battery.K_E"]["rel_std_percent"]) == pytest.approx(0.22289711, rel=1e-6)
+    # tau_1 has no weighted value; it and R_10 are undetermined, the others determined
+    assert rows["Battery.tau_1"]["value"] == ""
+    assert {n for n, r in rows.items() if r["determined"] == "no"} == {
+        "Battery.tau_1",
+        "Battery.R_10",
+    }
+    assert "relative std > 100 %" in rows["Battery.tau_1"]["reason"]
+
+
+def test_records_table_has_every_record_with_its_values(battery_run):
+    out, est, _ = battery_run
+    rows = {r["file"]: r for r in _csv(out / "table_records.csv")}
+    assert set(rows) == {r["file"] for r in est["records"]}
+    temps = [float(r["temperature_C"]) for r in _csv(out / "table_records.csv")]
+    assert temps == sorted(temps, reverse=True)  # warm first, like the thesis's campaign
+    for r in est["records"]:
+        row = rows[r["file"]]
+        assert row["status"] == r["status"]
+        for name, p in (r.get("parameters") or {}).items():
+            assert float(row[f"{name} value"]) == p["value"]
+            assert float(row[f"{name} std"]) == p["std"]
+    assert rows["crank_-20C_01.csv"]["Battery.tau_1 flag"] == "at bound"
+    assert rows["crank_+10C_01.csv"]["Battery.tau_1 flag"] == "undetermined"
+    assert rows["crank_+10C_01.csv"]["Battery.K_E flag"] == "ok"
+    assert "battery empty" in rows[FAILED]["error"]
+    # a held-out record's fit at the estimate is the verification fit, not its own entry
+    assert float(rows["crank_+0C_01.csv"]["U_b fit [%]"]) == 96.4
+    ver = {r["file"]: r for r in _csv(out / "table_verification.csv")}
+    assert float(ver["crank_-25C_02.csv"]["U_b fit [%]"]) == 95.2
+    assert float(ver["crank_-25C_02.csv"]["SOC_0"]) == 0.28
+
+
+def test_html_is_self_contained(battery_run):
+    out, _, page = battery_run
+    assert not re.search(r"<(script|link|iframe)\b", page)
+    sources = re.findall(r'src="([^"]*)"', page)
+    assert len(sources) >= 3 + 5  # parameters, start vs final, time, one per record signals
+    for src in sources:
+        assert src.startswith("data:image/png;base64,")
+        assert base64.b64decode(src.split(",", 1)[1])[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not re.search(r'(href|url)\s*[=(]\s*"?(https?:|file:|/)', page)
+    # the figures exist as files as well
+    assert (out / "figures" / "parameters.png").is_file()
+
+
+def test_html_names_every_record_and_the_undetermined(battery_run):
+    _, est, page = battery_run
+    for r in est["records"]:
+        assert r["file"] in page
+    cannot = page.split("What the data cannot tell", 1)[1].split("<h3>", 1)[0]
+    assert "<code>Battery.tau_1</code>" in cannot
+    assert "<code>Battery.R_10</code>" in cannot
+    assert "<code>Battery.K_E</code>" not in cannot
+    assert "Battery.R_10/Battery.tau_1</code> = 0.00039 ± 1.8 %" in cannot
+    assert "2 cannot be determined" in cannot
+    # parameters.json holds the start values for the undetermined ones, and the page says so
+    assert "keeps its start value 24.99" in cannot
+    assert "battery empty at t = 0.8 s" in page
+
+
+def test_pipeline_folder_gives_one_page_for_both_stages(tmp_path):
+    battery_folder(tmp_path / "battery")
+    cranking_folder(tmp_path / "cranking")
+    page = write_report(tmp_path)
+    assert page == tmp_path / "report.html"
+    text = page.read_text()
+    assert text.index("Battery stage") < text.index("Cranking stage, Model 2")
+    assert "All 4 free parameters are determined" in text
+    assert "held-out rpm Fit 90.4–91.5 % on 2 records" in text
+    rows = _csv(tmp_path / "cranking" / "table_records.csv")
+    assert {"rpm fit [%]", "I fit [%]", "rpm fit start [%]"} <= set(rows[0])
+    assert (tmp_path / "battery" / "table_weighted.csv").is_file()
+
+
+def test_truth_is_tabulated_against_the_estimate(tmp_path):
+    battery_folder(tmp_path)
+    page = write_report(tmp_path, truth={"Battery.K_E": 0.0072}).read_text()
+    assert "<th>truth</th>" in page
+    assert "<td>0.0072</td>" in page
+
+
+def test_signals_round_trip(tmp_path):
+    battery_folder(tmp_path)
+    s = load_signals(tmp_path / "signals" / "crank_-20C_01.csv")
+    assert set(s.measured) == {"I", "U_b"}
+    assert set(s.simulated) == set(s.start) == {"U_b"}
+    assert s.units["U_b"] == "V"
+    assert s.time[1] - s.time[0] == pytest.approx(1e-3)
+
+
+def test_bad_folders_are_named(tmp_path):
+    with pytest.raises(OutputError, match=r"no estimates.json"):
+        write_report(tmp_path)
+    (tmp_path / "estimates.json").write_text("{not json")
+    with pytest.raises(OutputError, match=r"estimates.json: not readable as JSON"):
+        write_report(tmp_path)
+    (tmp_path / "estimates.json").write_text(json.dumps({"stage": "battery", "records": []}))
+    with pytest.raises(OutputError, match=r"field 'free' is missing"):
+        write_report(tmp_path)
+    (tmp_path / "estimates.json").write_text(
+        json.dumps({"stage": "engine", "free": ["a"], "records": []})
+    )
+    with pytest.raises(OutputError, match=r"'stage' = 'engine'"):
+        write_report(tmp_path)
