@@ -10,15 +10,17 @@ value (exit status 2), never a traceback.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 import os
 import sys
 from pathlib import Path
 
-from fmus.parameters import ParameterError, load
+from fmus.parameters import load
 from fmus.physics.units import T_ZERO_CELSIUS
-from orchestrator import MasterError
 
+from .cli_errors import Interrupted, InterruptGuard, run_command
+from .outputs import check_output_dir, summary_owned_by
 from .progress import Progress
 
 
@@ -124,8 +126,16 @@ def _add_simulate(sub) -> None:
 
 
 def _run_simulate(args: argparse.Namespace) -> int:
-    from .simulate import select_parameters, simulate, switch_on_time, write_run
+    from .simulate import (
+        OWNER,
+        RESULT_FILES,
+        select_parameters,
+        simulate,
+        switch_on_time,
+        write_run,
+    )
 
+    check_output_dir(args.out, RESULT_FILES, "--out", summary_owned_by(*OWNER))
     duration_given = args.duration is not None
     if not duration_given:
         args.duration = 3.0
@@ -156,17 +166,23 @@ def _run_simulate(args: argparse.Namespace) -> int:
     title = f"{s_name}, {T:+.0f} °C, SOC {soc:.2f}, {args.master}, h = {args.step:g} s"
     if args.master != "reference":
         title += f", extrapolation {args.extrapolation}"
-    run = simulate(
-        args.model,
-        parameters,
-        args.duration,
-        args.step,
-        args.master,
-        args.loop_solver,
-        args.ssp,
-        Progress(f"simulate {s_name}"),
-        args.extrapolation,
-    )
+    # Ctrl-C must not reach the FMUs (cli_errors); the reference has none and stops at once.
+    guard = InterruptGuard() if args.master != "reference" else contextlib.nullcontext()
+    with guard:
+        run = simulate(
+            args.model,
+            parameters,
+            args.duration,
+            args.step,
+            args.master,
+            args.loop_solver,
+            args.ssp,
+            Progress(f"simulate {s_name}", guard=guard if args.master != "reference" else None),
+            args.extrapolation,
+        )
+    interrupted = run.summary.get("interrupted_at_s")
+    if interrupted is not None:
+        title += f", interrupted at t = {interrupted:.4g} s"
     if record is not None:
         from .simulate import compare_with_record
 
@@ -186,6 +202,8 @@ def _run_simulate(args: argparse.Namespace) -> int:
         }
         title += f" vs {args.compare.name}"
     files = write_run(run, args.out, title)
+    if interrupted is not None:
+        raise Interrupted(interrupted, f"partial result (0 … {interrupted:.4g} s) in {args.out}")
     s = run.summary
     print(f"{title}")
     print(f"  peak current        {s['peak_current_A']:8.0f} A")
@@ -345,11 +363,7 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    try:
-        return args.func(args)
-    except (ParameterError, FileNotFoundError, MasterError, ValueError) as e:
-        print(f"crank {args.command}: error: {e}", file=sys.stderr)
-        return 2
+    return run_command(args.command, args.func, args)
 
 
 if __name__ == "__main__":

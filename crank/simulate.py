@@ -20,6 +20,8 @@ from fmus.physics.units import T_ZERO_CELSIUS
 from orchestrator import Master, MasterOptions, read_ssp
 
 from . import artifacts, plots
+from .cli_errors import Interrupted
+from .outputs import atomic_path, write_text_atomic
 from .reference import simulate_reference
 from .systems import full_parameters, operating_point, system
 
@@ -133,8 +135,12 @@ def simulate(
             loop_solver=loop_solver,
             record=tuple(names.values()),
         )
+        interrupted = None
         with Master(read_ssp(artifacts.ssp_path(model, ssp)), options) as m:
-            res = m.run(duration, parameters=parameters, progress=progress)
+            try:
+                res = m.run(duration, parameters=parameters, progress=progress)
+            except Interrupted as e:  # keep what was simulated up to the last full step
+                res, interrupted = m.result(), e.time
         columns = {"time": res.time, **{k: res[v] for k, v in names.items()}}
         s = res.summary
         summary = {
@@ -148,6 +154,8 @@ def simulate(
             "master_share": s["master_share"],
             "fmu_time_s": {k: v["total_time"] for k, v in s["fmus"].items()},
         }
+        if interrupted is not None:
+            summary["interrupted_at_s"] = interrupted
     summary = {"model": model, "master": master, **crank_summary(columns), **summary}
     return CrankRun(model, master, parameters, columns, summary)
 
@@ -194,18 +202,28 @@ def compare_with_record(run: CrankRun, record, t_switch: float) -> dict[str, dic
     return out
 
 
+RESULT_FILES = ("result.csv", "result.png", "summary.json", "parameters.json")
+"""What `write_run` writes into the output folder (checked beforehand by the CLI)."""
+
+OWNER = ("command", "crank simulate")
+"""The summary.json entry that marks a folder as an earlier ``crank simulate`` result."""
+
+
 def write_run(run: CrankRun, out_dir: Path, title: str) -> list[Path]:
-    """Write result.csv (SI columns + rpm), result.png, summary.json and parameters.json."""
+    """Write result.csv (SI columns + rpm), result.png, summary.json and parameters.json.
+
+    Each file is written under a temporary name and renamed into place, so an interrupted or
+    failed write never leaves a half-written result (crank.outputs).
+    """
     out_dir.mkdir(parents=True, exist_ok=True)
-    csv = out_dir / "result.csv"
+    csv, png, summary, params = (out_dir / name for name in RESULT_FILES)
     header = ",".join(f"{c} [{UNITS[c]}]" for c in COLUMNS)
     table = np.column_stack([run.columns[c] for c in COLUMNS])
-    np.savetxt(csv, table, delimiter=",", header=header, comments="", fmt="%.10g")
-    png = plots.cranking_figure(
-        out_dir / "result.png", run.columns["time"], run.columns, title, run.measured
-    )
-    summary = out_dir / "summary.json"
-    summary.write_text(json.dumps(run.summary, indent=2) + "\n")
-    params = out_dir / "parameters.json"
-    save(run.parameters, params, comment=f"parameters of {title}")
+    with atomic_path(csv) as tmp:
+        np.savetxt(tmp, table, delimiter=",", header=header, comments="", fmt="%.10g")
+    with atomic_path(png) as tmp:
+        plots.cranking_figure(tmp, run.columns["time"], run.columns, title, run.measured)
+    write_text_atomic(summary, json.dumps({OWNER[0]: OWNER[1], **run.summary}, indent=2) + "\n")
+    with atomic_path(params) as tmp:
+        save(run.parameters, tmp, comment=f"parameters of {title}")
     return [csv, png, summary, params]

@@ -70,6 +70,11 @@ class FMUError(MasterError):
             text += " (the FMU logged nothing)"
         super().__init__(text)
 
+    def __reduce__(self):
+        # Rebuilt from the fields, so it survives pickling (a worker process's error reaches
+        # the parent with its cause instead of as BrokenProcessPool).
+        return (type(self), (self.component, self.function, self.status, self.time, self.log))
+
 
 class ConvergenceError(MasterError):
     """An algebraic loop, the strong-coupling iteration or the step control missed its tolerance.
@@ -83,6 +88,9 @@ class ConvergenceError(MasterError):
         self.error = error
         self.iterations = iterations
         super().__init__(message)
+
+    def __reduce__(self):
+        return (type(self), (self.args[0], self.time, self.error, self.iterations))
 
 
 class ConvergenceWarning(UserWarning):

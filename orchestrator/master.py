@@ -47,6 +47,7 @@ from typing import Any
 import numpy as np
 from fmpy import extract
 
+from .archive import inspect_fmu
 from .checkpoint import Checkpoint
 from .errors import ConfigurationError, ConvergenceError, ConvergenceWarning, FMUError
 from .graph import CouplingGraph, GetOutputs, Operation, SetInputs
@@ -156,9 +157,8 @@ class Master:
         unzipped: dict[Path, Path] = {}
         for component in self.system.components:
             fmu = component.fmu.resolve()
-            if not fmu.is_file():
-                raise ConfigurationError(f"component {component.name!r}: no FMU file {fmu}")
             if fmu not in unzipped:
+                inspect_fmu(fmu, f"component {component.name!r}: FMU {fmu}")  # before fmpy
                 target = self._workdir / f"{len(unzipped)}_{fmu.stem}"
                 unzipped[fmu] = Path(extract(str(fmu), unzipdir=str(target)))
             self.slaves[component.name] = Slave(

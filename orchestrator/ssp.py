@@ -26,6 +26,7 @@ from pathlib import Path
 
 from fmpy import read_model_description
 
+from .archive import inspect_fmu
 from .errors import ConfigurationError
 from .system import Component, Connection, ParameterValue, System
 
@@ -147,14 +148,22 @@ def default_cache_dir() -> Path:
 def read_ssp(path: str | Path, cache_dir: str | Path | None = None) -> System:
     """Read an SSP archive; its FMUs are extracted to `cache_dir` (once per archive content)."""
     path = Path(path)
+    if not path.is_file():
+        raise ConfigurationError(f"SSP {path}: no such file")
     digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16]
     target = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     target = target / f"{path.stem}-{digest}"
-    with zipfile.ZipFile(path) as zf:
+    try:
+        zf = zipfile.ZipFile(path)
+    except (zipfile.BadZipFile, OSError) as e:
+        raise ConfigurationError(
+            f"SSP {path}: not a readable zip archive ({path.stat().st_size} bytes; {e})"
+        ) from None
+    with zf:
         names = set(zf.namelist())
         if "SystemStructure.ssd" not in names:
             raise ConfigurationError(f"{path}: no SystemStructure.ssd")
-        root = ET.fromstring(zf.read("SystemStructure.ssd"))
+        root = _parse_xml(path, "SystemStructure.ssd", zf)
         if not target.is_dir():
             _extract_atomically(zf, target)
         xsystem = root.find("ssd:System", NS)
@@ -187,11 +196,27 @@ def read_ssp(path: str | Path, cache_dir: str | Path | None = None) -> System:
     return System(root.get("name") or xsystem.get("name") or path.stem, components, connections)
 
 
+def _parse_xml(path: Path, member: str, zf: zipfile.ZipFile) -> ET.Element:
+    """Parse one XML member of the archive; damage becomes a one-line ConfigurationError."""
+    try:
+        return ET.fromstring(zf.read(member))
+    except ET.ParseError as e:
+        raise ConfigurationError(f"{path}: {member} is not well-formed XML ({e})") from None
+    except (zipfile.BadZipFile, OSError, EOFError) as e:
+        raise ConfigurationError(f"{path}: {member} cannot be read ({e})") from None
+
+
 def _extract_atomically(zf: zipfile.ZipFile, target: Path) -> None:
     """Extract to a private directory and rename it into place: safe with parallel readers."""
     target.parent.mkdir(parents=True, exist_ok=True)
     scratch = Path(tempfile.mkdtemp(prefix=target.name + ".", dir=target.parent))
-    zf.extractall(scratch)
+    try:
+        zf.extractall(scratch)
+    except Exception as e:  # zlib.error, BadZipFile, OSError on a damaged member
+        shutil.rmtree(scratch, ignore_errors=True)
+        raise ConfigurationError(
+            f"{zf.filename}: the archive cannot be extracted ({type(e).__name__}: {e})"
+        ) from None
     try:
         scratch.rename(target)
     except OSError:  # another process was faster
@@ -208,6 +233,7 @@ def _read_component(
     source = x.get("source", "")
     if source in names:
         fmu = target / source
+        inspect_fmu(fmu, f"{path}: component {name!r} ({source})")
     else:
         fmu = (path.parent / source).resolve()
         if not fmu.is_file():
@@ -219,7 +245,13 @@ def _read_component(
                 f"{path}: component {name!r}: parameter prefixes and mappings are not supported"
             )
         if binding.get("source"):
-            sets: Iterable[ET.Element] = [ET.fromstring(zf.read(binding.get("source")))]
+            source = binding.get("source")
+            if source not in names:
+                raise ConfigurationError(
+                    f"{path}: component {name!r}: parameter binding source {source!r} is not "
+                    "in the archive"
+                )
+            sets: Iterable[ET.Element] = [_parse_xml(path, source, zf)]
         else:
             sets = binding.findall("ssd:ParameterValues/ssv:ParameterSet", NS)
         for pset in sets:
@@ -228,6 +260,13 @@ def _read_component(
                 for kind_ in VALUE_TYPES:
                     value = p.find(f"ssv:{kind_}", NS)
                     if value is not None:
-                        parameters[pname] = _parse(kind_, value.get("value", ""))
+                        text = value.get("value", "")
+                        try:
+                            parameters[pname] = _parse(kind_, text)
+                        except ValueError:
+                            raise ConfigurationError(
+                                f"{path}: component {name!r}: parameter {pname!r} = {text!r} "
+                                f"is not a valid {kind_}"
+                            ) from None
                         break
     return Component(name, fmu, parameters)

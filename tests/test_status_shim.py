@@ -445,3 +445,40 @@ def test_compile_error_is_reported(tmp_path: Path, monkeypatch: pytest.MonkeyPat
         compile_shim(tmp_path / "bad.so")
     assert "bad.c" in str(exc.value)  # the compiler's diagnostics are included
     assert "-std=c99" in str(exc.value)  # ... and the command line
+
+
+@pytest.mark.parametrize(
+    ("damage", "named"),
+    [
+        ("resources", "slavemodule.txt is missing"),
+        ("slavemodule", "slavemodule.txt is missing"),
+        ("module", "(named in slavemodule.txt) is not in"),
+    ],
+)
+def test_slave_that_cannot_be_imported_is_an_error_not_a_crash(
+    normal_fmu: ShimmedFmu, tmp_path: Path, log: LogCapture, damage: str, named: str
+) -> None:
+    """pythonfmu's core segfaults when resources/ lacks slavemodule.txt or the module it
+    names; the shim checks both first and fails the instantiation with an fmi2Error log."""
+    unzip_dir = Path(extract(str(normal_fmu.path), unzipdir=str(tmp_path / "broken")))
+    resources = unzip_dir / "resources"
+    if damage == "resources":
+        shutil.rmtree(resources)
+    elif damage == "slavemodule":
+        (resources / "slavemodule.txt").unlink()
+    else:
+        (resources / "shim_test_normal_slave.py").unlink()
+    fmu = FMU2Slave(
+        guid=normal_fmu.guid,
+        unzipDirectory=str(unzip_dir),
+        modelIdentifier=normal_fmu.model_identifier,
+        instanceName="unimportable",
+    )
+    install_log_proxy()
+    with pytest.raises(Exception, match="Failed to instantiate"):
+        fmu.instantiate(loggingOn=False, callbacks=CALLBACKS)
+    errors = log.with_status(FMI2_ERROR)
+    assert len(errors) == 1, log.records
+    assert "cannot import the Python slave" in errors[0].message
+    assert named in errors[0].message
+    fmu.freeLibrary()

@@ -525,6 +525,111 @@ static int refuse_if_errored(const ShimInstance *inst, const char *function)
     return 1;
 }
 
+/*
+ * File-system path of fmuResourceLocation ("file:///dir", "file://localhost/dir",
+ * "file:/dir" or a plain path; %XX escapes decoded).  Returns 0 on success.
+ */
+static int resource_path(fmi2String location, char *out, size_t out_size)
+{
+    const char *s = location;
+    size_t n = 0;
+    if (s == NULL) {
+        return -1;
+    }
+    if (strncmp(s, "file://localhost/", 17) == 0) {
+        s += 16;
+    } else if (strncmp(s, "file://", 7) == 0) {
+        s += 7;
+    } else if (strncmp(s, "file:", 5) == 0) {
+        s += 5;
+    }
+    while (*s != '\0') {
+        char c = *s++;
+        if (c == '%' && s[0] != '\0' && s[1] != '\0') {
+            char hex[3] = {s[0], s[1], '\0'};
+            c = (char)strtol(hex, NULL, 16);
+            s += 2;
+        }
+        if (n + 1 >= out_size) {
+            return -1;
+        }
+        out[n++] = c;
+    }
+    while (n > 1 && out[n - 1] == '/') {
+        --n; /* "resources/" and "resources" name the same folder */
+    }
+    out[n] = '\0';
+    return 0;
+}
+
+static int is_readable_file(const char *path)
+{
+    FILE *f = fopen(path, "rb");
+    if (f == NULL) {
+        return 0;
+    }
+    fclose(f);
+    return 1;
+}
+
+/*
+ * pythonfmu's core reads the slave's module name from resources/slavemodule.txt and
+ * imports it from resources/.  If either file is missing, the core crashes the
+ * process (segmentation fault) instead of failing the instantiation, so the shim
+ * checks both first and reports fmi2Error with a message naming the missing file.
+ * Returns 0 if the slave can be imported as far as files go.
+ */
+static int check_slave_files(const ShimInstance *inst, fmi2String location)
+{
+    char dir[4096];
+    char path[4608];
+    char module[512];
+    FILE *f;
+    size_t len;
+
+    if (resource_path(location, dir, sizeof dir) != 0) {
+        shim_log(inst, fmi2Error,
+                 "fmi2_status_shim: cannot import the Python slave: fmuResourceLocation '%s' "
+                 "is not a usable file URI",
+                 location != NULL ? location : "(null)");
+        return -1;
+    }
+    snprintf(path, sizeof path, "%s/slavemodule.txt", dir);
+    f = fopen(path, "r");
+    if (f == NULL) {
+        shim_log(inst, fmi2Error,
+                 "fmi2_status_shim: cannot import the Python slave: %s is missing (is the "
+                 "FMU's resources/ folder complete?)",
+                 path);
+        return -1;
+    }
+    module[0] = '\0';
+    if (fgets(module, sizeof module, f) == NULL) {
+        module[0] = '\0';
+    }
+    fclose(f);
+    len = strcspn(module, "\r\n \t");
+    module[len] = '\0';
+    if (len == 0) {
+        shim_log(inst, fmi2Error, "fmi2_status_shim: cannot import the Python slave: %s is empty",
+                 path);
+        return -1;
+    }
+    snprintf(path, sizeof path, "%s/%s.py", dir, module);
+    if (is_readable_file(path)) {
+        return 0;
+    }
+    snprintf(path, sizeof path, "%s/%s/__init__.py", dir, module);
+    if (is_readable_file(path)) {
+        return 0;
+    }
+    shim_log(inst, fmi2Error,
+             "fmi2_status_shim: cannot import the Python slave: module '%s' (named in "
+             "slavemodule.txt) is not in %s",
+             module, dir);
+    return -1;
+}
+
 /* ------------------------------------------------------------------------- */
 /* FMI 2.0 API: inquiry, instantiation, logging                               */
 /* ------------------------------------------------------------------------- */
@@ -564,7 +669,7 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         return NULL;
     }
 
-    if (load_core(inst) != 0) {
+    if (check_slave_files(inst, fmuResourceLocation) != 0 || load_core(inst) != 0) {
         free_shim_instance(inst);
         return NULL;
     }

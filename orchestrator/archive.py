@@ -1,0 +1,101 @@
+"""Look inside an FMU file before anything loads it: a broken archive is a one-line error.
+
+Extracting a truncated zip, parsing a missing ``modelDescription.xml`` or dlopen()ing a
+missing shared library fails deep inside zipfile, lxml or ctypes with a traceback, and a
+pythonfmu FMU whose ``resources/`` is missing used to crash the process when its embedded
+interpreter could not find the slave module.  `inspect_fmu` reads the archive's directory
+and model description only (no extraction, no library loaded) and raises a
+`ConfigurationError` that names the file and what is wrong with it.
+
+Use it wherever an FMU file enters from outside (the master does, for every component)::
+
+    from orchestrator.archive import inspect_fmu
+    md = inspect_fmu(path, "component 'Engine2'")   # fmpy ModelDescription, or ConfigurationError
+"""
+
+from __future__ import annotations
+
+import zipfile
+from pathlib import Path
+from typing import Any
+
+from fmpy import platform, read_model_description, sharedLibraryExtension
+
+from .errors import ConfigurationError
+
+PYTHONFMU_MODULE_FILE = "resources/slavemodule.txt"
+
+
+def inspect_fmu(path: str | Path, what: str = "") -> Any:
+    """The model description of the FMI 2.0 Co-Simulation FMU at ``path``, after checking that
+    the archive is readable, complete (every member's CRC), has a ``modelDescription.xml``,
+    a binary for this platform and, for pythonfmu FMUs, the slave module under resources/.
+
+    ``what`` (e.g. ``"Model2.ssp: component 'Engine2' (resources/Engine2.fmu)"``) names the
+    file in the message where its path alone would not tell the user where it came from.
+    """
+    path = Path(path)
+    prefix = f"{what}: " if what else ""
+
+    def fail(problem: str) -> ConfigurationError:
+        return ConfigurationError(f"{prefix or f'FMU {path}: '}{problem}")
+
+    if not path.is_file():
+        raise fail("no such file")
+    size = path.stat().st_size
+    if size == 0:
+        raise fail("the file is empty")
+    try:
+        with zipfile.ZipFile(path) as zf:
+            names = set(zf.namelist())
+            damaged = zf.testzip()
+    except (zipfile.BadZipFile, zipfile.LargeZipFile, OSError, EOFError) as e:
+        raise fail(f"not a readable zip archive ({size} bytes; {e})") from None
+    except Exception as e:  # zlib.error and friends on corrupted members
+        raise fail(f"corrupted zip archive ({type(e).__name__}: {e})") from None
+    if damaged is not None:
+        raise fail(f"corrupted zip archive: member {damaged!r} fails its CRC check")
+    if "modelDescription.xml" not in names:
+        raise fail("no modelDescription.xml in the archive (not an FMU)")
+    try:
+        md = read_model_description(str(path), validate=False)
+    except Exception as e:  # lxml / fmpy raise many types for a bad XML file
+        first = str(e).splitlines()[0] if str(e) else type(e).__name__
+        raise fail(f"modelDescription.xml cannot be read: {first}") from None
+    if md.fmiVersion != "2.0" or md.coSimulation is None:
+        raise fail(
+            f"{md.modelName!r} is FMI {md.fmiVersion} without Co-Simulation; "
+            "an FMI 2.0 Co-Simulation FMU is needed"
+        )
+    identifier = md.coSimulation.modelIdentifier
+    binary = f"binaries/{platform}/{identifier}{sharedLibraryExtension}"
+    if binary not in names:
+        parts = [n.split("/") for n in names]
+        present = sorted({p[1] for p in parts if len(p) > 2 and p[0] == "binaries"})
+        raise fail(
+            f"no binary for this platform ({binary} missing; "
+            f"platforms in the archive: {', '.join(present) or 'none'})"
+        )
+    if (md.generationTool or "").startswith("PythonFMU"):
+        _check_pythonfmu_resources(path, names, fail)
+    return md
+
+
+def _check_pythonfmu_resources(path: Path, names: set[str], fail) -> None:
+    """pythonfmu imports the module named in resources/slavemodule.txt from resources/."""
+    if PYTHONFMU_MODULE_FILE not in names:
+        missing = (
+            "resources/ folder"
+            if not any(n.startswith("resources/") for n in names)
+            else (PYTHONFMU_MODULE_FILE)
+        )
+        raise fail(f"pythonfmu FMU without its {missing}: the slave cannot be imported")
+    with zipfile.ZipFile(path) as zf:
+        module = zf.read(PYTHONFMU_MODULE_FILE).decode("utf-8", "replace").strip()
+    if not module:
+        raise fail(f"{PYTHONFMU_MODULE_FILE} is empty: the slave cannot be imported")
+    if f"resources/{module}.py" not in names and f"resources/{module}/__init__.py" not in names:
+        raise fail(
+            f"pythonfmu slave module {module!r} (named in {PYTHONFMU_MODULE_FILE}) is not in "
+            "resources/: the slave cannot be imported"
+        )

@@ -1,0 +1,127 @@
+"""Issue #9 acceptance: every case of ``tests/error_cases.py`` through the real CLI.
+
+Each case runs ``python -m crank …`` in a subprocess inside an empty folder with its own
+TMPDIR and asserts: the exit status, exactly one ``crank <command>:`` line naming the cause,
+no traceback, every file the user had is unchanged, no temporary folder is left (the SSP
+extraction cache excepted: it is reused on purpose) and no process of the run survives.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import pytest
+from error_cases import CASES, Case, render_markdown
+
+from crank import artifacts
+
+ROOT = Path(__file__).resolve().parent.parent
+KEPT_TMP = {"orchestrator-ssp"}
+"""The SSP extraction cache (``orchestrator.ssp.default_cache_dir``), reused across runs."""
+
+
+@pytest.fixture(scope="module")
+def built(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    out = tmp_path_factory.mktemp("errors_built")
+    artifacts.build(out)
+    return out
+
+
+def snapshot(folder: Path) -> dict[str, str]:
+    return {
+        str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(folder.rglob("*"))
+        if p.is_file()
+    }
+
+
+def processes_tagged(tag: str) -> list[int]:
+    """PIDs whose environment carries ``tag`` (the run and anything it started)."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        if not entry.name.isdigit():
+            continue
+        try:
+            if tag.encode() in (entry / "environ").read_bytes():
+                found.append(int(entry.name))
+        except OSError:
+            continue
+    return found
+
+
+def run_cli(
+    argv: list[str], cwd: Path, tag: str, interrupt_after: float | None = None
+) -> subprocess.CompletedProcess:
+    env = dict(os.environ, TMPDIR=str(cwd / ".tmp"), CRANK_TEST_TAG=tag)
+    (cwd / ".tmp").mkdir(exist_ok=True)
+    cmd = [sys.executable, "-m", "crank", *argv]
+    if interrupt_after is None:
+        return subprocess.run(cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=300)
+    proc = subprocess.Popen(
+        cmd, cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+    )
+    time.sleep(interrupt_after)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
+
+
+def check_clean_failure(case: Case, result: subprocess.CompletedProcess, folder: Path, tag: str):
+    command = case.argv[0]
+    lines = [line for line in result.stderr.replace("\r", "\n").splitlines() if line.strip()]
+    assert "Traceback" not in result.stderr, result.stderr
+    assert result.returncode == case.exit_code, result.stderr
+    reports = [line for line in lines if line.startswith(f"crank {command}:")]
+    assert len(reports) == 1, result.stderr
+    assert case.message in reports[0], reports[0]
+    leftovers = {p.name for p in (folder / ".tmp").iterdir()} - KEPT_TMP
+    assert not leftovers, f"temporary files left: {leftovers}"
+    deadline = time.monotonic() + 10
+    while processes_tagged(tag) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not processes_tagged(tag), "processes of the run survive"
+
+
+@pytest.mark.parametrize("case", CASES, ids=[c.id for c in CASES])
+def test_error_case(case: Case, built: Path, tmp_path: Path) -> None:
+    if case.setup is not None:
+        case.setup(tmp_path, built)
+    before = snapshot(tmp_path)
+    argv = [a.replace("{built}", str(built)) for a in case.argv]
+    tag = uuid.uuid4().hex
+    result = run_cli(argv, tmp_path, tag, case.interrupt_after)
+    check_clean_failure(case, result, tmp_path, tag)
+    after = snapshot(tmp_path)
+    changed = [name for name, digest in before.items() if after.get(name) != digest]
+    assert not changed, f"user files changed: {changed}"
+    for name in case.kept:
+        assert (tmp_path / name).is_file(), f"{name} not kept"
+    partial = [p for p in tmp_path.rglob("*.partial*")]
+    assert not partial, f"half-written files left: {partial}"
+
+
+def test_docs_page_is_current() -> None:
+    page = ROOT / "docs" / "errors.md"
+    assert page.read_text(encoding="utf-8") == render_markdown(), (
+        "docs/errors.md is stale: python tests/error_cases.py > docs/errors.md"
+    )
+
+
+def test_master_errors_survive_pickling() -> None:
+    """A campaign worker's FMUError must reach the parent with its cause (issue #9, class 7)."""
+    import pickle
+
+    from orchestrator.errors import ConvergenceError, FMUError, LogRecord
+
+    error = FMUError("Engine2", "fmi2DoStep", 3, 0.25, [LogRecord("Engine2", 3, "e", "boom")])
+    copy = pickle.loads(pickle.dumps(error))
+    assert (copy.component, copy.status, copy.time, str(copy)) == ("Engine2", 3, 0.25, str(error))
+    loop = pickle.loads(pickle.dumps(ConvergenceError("loop 1 missed", 1.5, 3.2, 50)))
+    assert (str(loop), loop.time, loop.error, loop.iterations) == ("loop 1 missed", 1.5, 3.2, 50)
