@@ -15,8 +15,9 @@ and without pickle:
 
   meta                   0-d unicode array with JSON: format, time, start_time, step,
                          grid_index, history_time (null without history), counters,
-                         parameters, events, components, result_names, loops (indices with a
-                         stored Jacobian)
+                         parameters, events, components, result_names, result_strings
+                         (String signals: name -> values), loops (indices with a stored
+                         Jacobian)
   coupling               float64 (n_sources,)
   history_coupling       float64 (n_sources,), or (0,) without history
   result_time            float64 (n,)
@@ -29,7 +30,7 @@ and without pickle:
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -58,6 +59,7 @@ class Checkpoint:
     result_names: tuple[str, ...]
     result_time: np.ndarray
     result_values: np.ndarray
+    result_strings: dict[str, list[str]] = field(default_factory=dict)
 
     def save(self, path: str | Path) -> None:
         """Write the checkpoint as an .npz file (layout in the module docstring)."""
@@ -73,6 +75,7 @@ class Checkpoint:
             "events": list(self.events),
             "components": list(self.fmu_states),
             "result_names": list(self.result_names),
+            "result_strings": self.result_strings,
             "loops": sorted(self.jacobians),
         }
         arrays: dict[str, np.ndarray] = {
@@ -112,4 +115,5 @@ class Checkpoint:
                 result_names=tuple(meta["result_names"]),
                 result_time=data["result_time"].copy(),
                 result_values=data["result_values"].copy(),
+                result_strings=meta.get("result_strings", {}),
             )

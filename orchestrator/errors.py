@@ -44,7 +44,10 @@ class FMUError(MasterError):
     """An FMI call returned fmi2Discard, fmi2Error or fmi2Fatal.
 
     `status` is the FMI status code (2 discard, 3 error, 4 fatal); `log` holds the messages the
-    instance logged since its last reset, so the cause is visible without a debugger.
+    instance logged since its last reset, so the cause is visible without a debugger. A
+    discard from fmi2DoStep also carries the step (`time` .. `step_end`), whether the FMU
+    asked to terminate (`terminated`), whether it asks for the step to be retried with a
+    smaller one (`retryable`) and its `last_successful_time`.
     """
 
     def __init__(
@@ -54,13 +57,26 @@ class FMUError(MasterError):
         status: int,
         time: float | None,
         log: Sequence[LogRecord] = (),
+        *,
+        step_end: float | None = None,
+        terminated: bool = False,
+        retryable: bool = False,
+        last_successful_time: float | None = None,
     ) -> None:
         self.component = component
         self.function = function
         self.status = status
         self.time = time
         self.log = tuple(log)
+        self.step_end = step_end
+        self.terminated = terminated
+        self.retryable = retryable
+        self.last_successful_time = last_successful_time
         when = "" if time is None else f" at t = {time:.9g} s"
+        if time is not None and step_end is not None:
+            when = f" in the step t = {time:.9g} -> {step_end:.9g} s"
+            if terminated:
+                when += " (fmi2Terminated: the FMU asks to end the simulation)"
         text = f"FMU {component!r}: {function} returned {status_label(status)}{when}"
         if self.log:
             shown = self.log[-20:]

@@ -148,7 +148,7 @@ class CouplingGraph:
         self.connections = tuple(connections)
         sources: dict[tuple[str, str], int] = {}
         for c in self.connections:
-            self._check(interfaces, c)
+            self.check_connection(interfaces, c)
             sources.setdefault((c.src, c.src_var), len(sources))
         self.sources = tuple(sources)
         self.source_of = tuple(sources[(c.src, c.src_var)] for c in self.connections)
@@ -189,7 +189,8 @@ class CouplingGraph:
         self.schedule = tuple(schedule)
 
     @staticmethod
-    def _check(interfaces: Mapping[str, ComponentInterface], c: Connection) -> None:
+    def check_connection(interfaces: Mapping[str, ComponentInterface], c: Connection) -> None:
+        """Both ends exist, the start is an output and the end an input."""
         for component in (c.src, c.dst):
             if component not in interfaces:
                 raise ConfigurationError(f"connection {c}: unknown component {component!r}")

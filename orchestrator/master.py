@@ -51,14 +51,17 @@ from .archive import inspect_fmu
 from .checkpoint import Checkpoint
 from .errors import ConfigurationError, ConvergenceError, ConvergenceWarning, FMUError
 from .graph import CouplingGraph, GetOutputs, Operation, SetInputs
+from .inputs import InputTable
 from .loops import Tolerance, fixed_point, newton, single_pass
 from .options import MasterOptions
 from .results import Recorder, Result
 from .slave import Slave
-from .system import ParameterValue, System
+from .system import Connection, Experiment, ParameterValue, System
 
 Progress = Callable[[float, float], None]
 Parameters = Mapping[str, Mapping[str, ParameterValue]]
+Inputs = InputTable | np.ndarray | str | Path
+DEFAULT_STEP = 1e-3  # [s] when neither the options nor any FMU give a step
 
 _SET, _GET, _LOOP = 0, 1, 2
 # Key of the strong-coupling iteration's inverse Jacobian next to the loops' (0, 1, ...).
@@ -84,6 +87,29 @@ class _LoopPlan:
     tear_src: np.ndarray  # source index of each torn connection
 
 
+@dataclass(frozen=True)
+class _DiscreteLink:
+    """A connection outside the Real graph: Integer/Boolean/String, or Integer -> Real."""
+
+    src: Slave
+    src_kind: str
+    src_vr: int
+    dst: Slave
+    dst_kind: str
+    dst_vr: int
+
+
+@dataclass(frozen=True)
+class _InputPlan:
+    """Inputs of one component and kind driven by columns of an input table."""
+
+    slave: Slave
+    kind: str
+    vrs: tuple[int, ...]
+    columns: tuple[str, ...]
+    continuous: bool
+
+
 @dataclass
 class _Snapshot:
     """What a rejected step is rolled back to: FMU state handles plus the master's state."""
@@ -104,6 +130,7 @@ def _zero_counters() -> dict[str, int]:
         "loop_evaluations": 0,
         "max_loop_iterations": 0,
         "coupling_iterations": 0,
+        "discarded_steps": 0,
     }
 
 
@@ -129,13 +156,20 @@ class Master:
         self._workdir = Path(tempfile.mkdtemp(prefix="orchestrator-"))
         try:
             self._instantiate()
-            self.graph = CouplingGraph(
-                {name: s.interface for name, s in self.slaves.items()}, system.connections
-            )
+            real, self._discrete = self._split_connections()
+            self.graph = CouplingGraph({name: s.interface for name, s in self.slaves.items()}, real)
             self._compile()
+            self.experiment = self._default_experiment()
+            self.step_size = self._resolve_step()
         except BaseException:
             self.close()
             raise
+        self._fixed_grid = any(not s.can_vary_step for s in self.slaves.values())
+        self._discrete_last: list[Any] | None = None
+        self._inputs: tuple[_InputPlan, ...] = ()
+        self._table: InputTable | None = None
+        self._termination: dict[str, Any] | None = None
+        self._notes: list[str] = []
         self._counters = _zero_counters()
         self._events: list[dict[str, Any]] = []
         self._jacobians: dict[int, np.ndarray] = {}
@@ -143,7 +177,7 @@ class Master:
         self._start_time = 0.0
         self._t = 0.0
         self._k = 0
-        self._h = self.options.step
+        self._h = self.step_size
         self._y = np.zeros(len(self.graph.sources))
         self._t_prev: float | None = None
         self._y_prev: np.ndarray | None = None
@@ -176,7 +210,8 @@ class Master:
             if lacking:
                 raise ConfigurationError(
                     "adaptive steps need canHandleVariableCommunicationStepSize, which "
-                    f"{', '.join(lacking)} do(es) not provide"
+                    f"{', '.join(lacking)} do(es) not provide (fixed-step FMUs run only with "
+                    "a fixed step)"
                 )
         for component in self.system.components:
             slave = self.slaves[component.name]
@@ -237,15 +272,19 @@ class Master:
             )
         self._loop_plans = tuple(plans)
 
-        names = opts.record
+        self._compile_record(opts.record)
+
+    def _compile_record(self, record: tuple[str, ...] | None) -> None:
+        """Recording plan: Real signals batched per component (the hot path), then the rest.
+
+        Columns are ordered Real, then Integer/Boolean, then String, grouped per component in
+        the order asked for; None records every output of every type.
+        """
+        names = record
         if names is None:
-            names = tuple(
-                f"{c}.{v}"
-                for c, s in self.slaves.items()
-                for v in s.outputs
-                if s.variables[v].type == "Real"
-            )
-        grouped: dict[str, list[str]] = {}
+            names = tuple(f"{c}.{v}" for c, s in self.slaves.items() for v in s.outputs)
+        rank = {"Real": 0, "Integer": 1, "Boolean": 1, "String": 2}
+        groups: dict[tuple[int, str, str], list[str]] = {}  # (rank, component, kind) -> vars
         for full in names:
             component, _, variable = full.partition(".")
             if component not in self.slaves or not variable:
@@ -253,12 +292,95 @@ class Master:
                     f"record entry {full!r}: expected 'component.variable' with a component "
                     f"of {list(self.slaves)}"
                 )
-            grouped.setdefault(component, []).append(variable)
-        self._record_plan = tuple(
-            (self.slaves[c], tuple(self.slaves[c].real_vr(v) for v in vs))
-            for c, vs in grouped.items()
-        )
-        self._recorder = Recorder(tuple(f"{c}.{v}" for c, vs in grouped.items() for v in vs))
+            kind = self.slaves[component].kind(variable)
+            groups.setdefault((rank[kind], component, kind), []).append(variable)
+        ordered = sorted(groups.items(), key=lambda item: item[0][0])  # stable within a rank
+
+        def plan(r: int) -> list[tuple[Slave, str, tuple[int, ...]]]:
+            return [
+                (self.slaves[c], kind, tuple(self.slaves[c].vr(v) for v in vs))
+                for (rk, c, kind), vs in ordered
+                if rk == r
+            ]
+
+        self._record_plan = tuple((slave, vrs) for slave, _, vrs in plan(0))
+        self._record_discrete = tuple(plan(1))
+        self._record_strings = tuple((slave, vrs) for slave, _, vrs in plan(2))
+        self._record_types = tuple(kind for (_, _, kind), vs in ordered for _ in vs)
+        all_names = tuple(f"{c}.{v}" for (_, c, _), vs in ordered for v in vs)
+        string_names = tuple(f"{c}.{v}" for (r, c, _), vs in ordered if r == 2 for v in vs)
+        self._recorder = Recorder(all_names, string_names)
+
+    def _split_connections(self) -> tuple[list[Connection], tuple[_DiscreteLink, ...]]:
+        """Real connections (the graph's) and the typed rest, after the type rule.
+
+        Both ends must have the same type (Enumeration counts as Integer), except that an
+        Integer output may drive a Real input: every Integer is exactly a Real, as SSP 1.0
+        allows for connections between Integer and Real connectors.
+        """
+        interfaces = {name: s.interface for name, s in self.slaves.items()}
+        real, discrete = [], []
+        for c in self.system.connections:
+            CouplingGraph.check_connection(interfaces, c)
+            src, dst = self.slaves[c.src], self.slaves[c.dst]
+            src_kind, dst_kind = src.kind(c.src_var), dst.kind(c.dst_var)
+            if src_kind == dst_kind == "Real":
+                real.append(c)
+            elif src_kind == dst_kind or (src_kind, dst_kind) == ("Integer", "Real"):
+                link = _DiscreteLink(
+                    src, src_kind, src.vr(c.src_var), dst, dst_kind, dst.vr(c.dst_var)
+                )
+                discrete.append(link)
+            else:
+                raise ConfigurationError(
+                    f"connection {c}: {c.src}.{c.src_var} is {src.variable(c.src_var).type} but "
+                    f"{c.dst}.{c.dst_var} is {dst.variable(c.dst_var).type}; connect equal types "
+                    "(or Integer to Real)"
+                )
+        return real, tuple(discrete)
+
+    def _default_experiment(self) -> Experiment:
+        """The system's default experiment, completed from the FMUs' DefaultExperiments.
+
+        Start and stop come from the SSP, else from the FMUs (start: the latest any declares;
+        stop: the earliest); the step from the options, else from the FMUs (see
+        `_resolve_step`); the tolerance is per FMU (see `_tolerance`).
+        """
+        own = self.system.experiment
+        declared = [s.experiment for s in self.slaves.values() if s.experiment is not None]
+
+        def values(attribute: str) -> list[float]:
+            return [float(v) for d in declared if (v := getattr(d, attribute)) is not None]
+
+        starts, stops, steps = values("startTime"), values("stopTime"), values("stepSize")
+        start = own.start if own.start is not None else max(starts, default=None)
+        stop = own.stop if own.stop is not None else min(stops, default=None)
+        if start is not None and stop is not None and stop < start:
+            stop = None  # inconsistent declarations: no default stop rather than a wrong one
+        return Experiment(start, stop, min(steps, default=None), own.tolerance)
+
+    def _resolve_step(self) -> float:
+        """The communication step; fixed-step FMUs get their number of substeps per step."""
+        fixed = {n: s.fixed_step for n, s in self.slaves.items() if s.fixed_step is not None}
+        h = self.options.step
+        if h is None:
+            h = max(fixed.values()) if fixed else self.experiment.step or DEFAULT_STEP
+        for name, grid in fixed.items():
+            k = round(h / grid)
+            if k < 1 or abs(k * grid - h) > 1e-9 * h:
+                raise ConfigurationError(
+                    f"step {h:g} s is not a whole multiple of the fixed step {grid:g} s of "
+                    f"{name} (canHandleVariableCommunicationStepSize = false)"
+                )
+            self.slaves[name].substeps = k
+        return float(h)
+
+    def _tolerance(self, slave: Slave) -> float | None:
+        if self.options.tolerance is not None:
+            return self.options.tolerance
+        if slave.experiment is not None and slave.experiment.tolerance is not None:
+            return float(slave.experiment.tolerance)
+        return None
 
     def _compile_operations(
         self, ops: tuple[Operation, ...]
@@ -321,35 +443,116 @@ class Master:
 
     def run(
         self,
-        stop_time: float,
+        stop_time: float | None = None,
         parameters: Parameters | None = None,
-        start_time: float = 0.0,
+        start_time: float | None = None,
         progress: Progress | None = None,
+        inputs: Inputs | None = None,
     ) -> Result:
-        """Reset, initialize with `parameters` ({component: {variable: value}}), run, return."""
-        self.start(parameters, start_time)
-        self.advance_to(stop_time, progress)
+        """Reset, initialize with `parameters` ({component: {variable: value}}), run, return.
+
+        `stop_time` and `start_time` default to the default experiment (`self.experiment`);
+        `inputs` drives unconnected inputs from a table (see `orchestrator.inputs`). If an FMU
+        ends the simulation early, the result ends there (`summary["termination"]`).
+        """
+        stop = self.experiment.stop if stop_time is None else stop_time
+        if stop is None:
+            raise ConfigurationError(
+                "no stop time given, and neither the SSP nor the FMUs declare a DefaultExperiment "
+                "stopTime"
+            )
+        self.start(parameters, start_time, inputs)
+        self.advance_to(stop, progress)
         return self.result()
 
-    def start(self, parameters: Parameters | None = None, start_time: float = 0.0) -> None:
+    def start(
+        self,
+        parameters: Parameters | None = None,
+        start_time: float | None = None,
+        inputs: Inputs | None = None,
+    ) -> None:
         """Reset the instances, apply parameters, initialize and solve the loops at start_time.
 
         Parameters override the system's (SSP) values for this run only; unknown components or
-        variables raise `ConfigurationError` before any FMU is touched.
+        variables raise `ConfigurationError` before any FMU is touched, as do input-table
+        columns that name no unconnected input.
         """
+        if start_time is None:
+            start_time = self.experiment.start if self.experiment.start is not None else 0.0
         merged = self._merge_parameters(parameters or {})
+        self._bind_inputs(inputs)
         self._counters = _zero_counters()
         self._events = []
+        self._notes = []
+        self._termination = None
         self._jacobians = {}
         self._wall = 0.0
         with self._session():
             self._initialize_instances(merged, start_time, solve=True)
             self._t_prev = self._y_prev = None
             self._k = 1
-            self._h = self.options.step
+            self._h = self.step_size
             self._recorder.clear()
             self._record()
             self._started = True
+
+    def _bind_inputs(self, inputs: Inputs | None) -> None:
+        """Check an input table against the system and group its columns per FMU and kind."""
+        if inputs is None:
+            self._inputs, self._table = (), None
+            return
+        table = InputTable.load(inputs)
+        connected = {(c.dst, c.dst_var) for c in self.system.connections}
+        grouped: dict[tuple[str, str, bool], list[tuple[int, str]]] = {}
+        for column in table.columns:
+            component, _, variable = column.rpartition(".")
+            if not component and len(self.slaves) == 1:
+                component = next(iter(self.slaves))
+            where = f"{table.origin}: column {column!r}"
+            if component not in self.slaves:
+                raise ConfigurationError(
+                    f"{where}: expected 'component.variable' with a component of "
+                    f"{', '.join(self.slaves)}"
+                )
+            slave = self.slaves[component]
+            if variable not in slave.variables:
+                raise ConfigurationError(f"{where}: {component} has no variable {variable!r}")
+            if variable not in slave.inputs:
+                raise ConfigurationError(
+                    f"{where}: {component}.{variable} is not an input "
+                    f"(inputs: {', '.join(slave.inputs) or 'none'})"
+                )
+            if (component, variable) in connected:
+                raise ConfigurationError(f"{where}: {component}.{variable} is already connected")
+            kind = slave.kind(variable)
+            if kind == "String":
+                raise ConfigurationError(f"{where}: String inputs cannot come from a table")
+            values = table.columns[column]
+            if kind != "Real" and not np.all(values == np.round(values)):
+                raise ConfigurationError(f"{where}: {kind} input with non-integer values")
+            if kind == "Boolean" and not np.all((values == 0) | (values == 1)):
+                raise ConfigurationError(f"{where}: Boolean input with values other than 0/1")
+            continuous = kind == "Real" and slave.variables[variable].variability == "continuous"
+            key = (component, kind, continuous)
+            grouped.setdefault(key, []).append((slave.vr(variable), column))
+        self._inputs = tuple(
+            _InputPlan(self.slaves[c], kind, *map(tuple, zip(*cols, strict=True)), continuous)
+            for (c, kind, continuous), cols in grouped.items()
+        )
+        self._table = table
+
+    def _apply_inputs(self, t: float, midpoint: bool = False) -> None:
+        """Set the table-driven inputs to their values at t (with `midpoint`: continuous only)."""
+        table = self._table
+        for plan in self._inputs:
+            if midpoint and not plan.continuous:
+                continue
+            values = [table.sample(c, t, plan.continuous) for c in plan.columns]
+            if plan.kind == "Real":
+                plan.slave.set_real(plan.vrs, values)
+            else:
+                cast = bool if plan.kind == "Boolean" else int
+                plan.slave.set_values(plan.kind, plan.vrs, [cast(round(v)) for v in values])
 
     def _merge_parameters(self, parameters: Parameters) -> dict[str, dict[str, ParameterValue]]:
         unknown = [c for c in parameters if c not in self.slaves]
@@ -379,27 +582,36 @@ class Master:
                 slave.reset()
         self._parameters = parameters
         self._start_time = self._t = self._wall_origin = start_time
+        self._discrete_last = None
         for slave in self.slaves.values():
-            slave.setup_experiment(start_time)
+            slave.setup_experiment(start_time, self._tolerance(slave))
         for name, values in parameters.items():
             if values:
                 self.slaves[name].set_start_values(values)
+        if self._inputs:
+            self._apply_inputs(start_time)
         for slave in self.slaves.values():
             slave.enter_initialization_mode()
         if solve:
             self._read_sources()
-            self._resolve()
+            self._communication_point()
         for slave in self.slaves.values():
             slave.exit_initialization_mode()
         if solve:
             self._read_sources()
-            self._resolve()
+            self._communication_point()
 
     def advance_to(self, stop_time: float, progress: Progress | None = None) -> None:
         """Step from the current time to exactly `stop_time`, recording every accepted point.
 
         `progress(t, stop_time)` is called after each accepted communication point.
         """
+        if self._termination is not None:
+            end = self._termination
+            raise ConfigurationError(
+                f"the run ended at t = {end['time']:.9g} s ({end['component']} asked to "
+                "terminate); call start() for a new run"
+            )
         if not self._started:
             raise ConfigurationError("call start() or restore() before advance_to()")
         if stop_time < self._t:
@@ -407,23 +619,76 @@ class Master:
                 f"stop_time {stop_time} lies before the current time {self._t}"
             )
         with self._session():
-            if self.options.adaptive:
-                self._advance_adaptive(stop_time, progress)
-            else:
-                self._advance_fixed(stop_time, progress)
+            try:
+                if self.options.adaptive:
+                    self._advance_adaptive(stop_time, progress)
+                else:
+                    self._advance_fixed(stop_time, progress)
+            except FMUError as e:
+                if not e.terminated:
+                    raise
+                self._end_run(e)
+
+    def _end_run(self, e: FMUError) -> None:
+        """An FMU asked to terminate: the run ends at the last communication point.
+
+        That point is the start of the step the FMU discarded; the FMUs that stepped before it
+        in the pass are past it, so the run cannot be continued (only restarted).
+        """
+        reasons = [r.message for r in e.log if r.message]
+        self._termination = {
+            "component": e.component,
+            "time": self._t,
+            "last_successful_time": e.last_successful_time,
+            "step": [e.time, e.step_end],
+            "reason": reasons[-1] if reasons else "fmi2Terminated (no message)",
+        }
+        self._started = False
 
     def _advance_fixed(self, stop_time: float, progress: Progress | None) -> None:
-        """Steps land on the grid start_time + k·h; an off-grid stop time adds a short step."""
-        h = self.options.step
+        """Steps land on the grid start_time + k·h; an off-grid stop time adds a short step.
+
+        Not so with a fixed-step FMU: the run ends on the last grid point before stop_time.
+        """
+        h = self.step_size
         snap = 1e-9 * h
         while stop_time - self._t > snap:
             grid = self._start_time + self._k * h
             on_grid = grid - stop_time <= snap
+            if not on_grid and self._fixed_grid:
+                self._notes.append(
+                    f"stop time {stop_time:.9g} s is off the fixed-step grid (h = {h:g} s): "
+                    f"ended at {self._t:.9g} s, without a short last step"
+                )
+                break
             t_new = stop_time if abs(grid - stop_time) <= snap or not on_grid else grid
-            self._step(self._t, t_new)
+            self._step_retrying(self._t, t_new)
             if on_grid:
                 self._k += 1
             self._accept(stop_time, progress)
+
+    def _step_retrying(self, t: float, t_new: float) -> None:
+        """`_step`, redone as two half steps after a discard if `retry_discards` allows it."""
+        if not self.options.retry_discards:
+            self._step(t, t_new)
+            return
+        snapshot = self._snapshot()
+        try:
+            try:
+                self._step(t, t_new)
+                return
+            except FMUError as e:
+                if not (e.retryable or e.terminated):
+                    raise
+                self._rollback(snapshot)  # also a termination leaves a consistent system
+                if e.terminated or self._fixed_grid or 0.5 * (t_new - t) < self.options.h_min:
+                    raise
+            self._counters["discarded_steps"] += 1
+        finally:
+            self._free_states(snapshot.states)
+        t_mid = t + 0.5 * (t_new - t)
+        self._step_retrying(t, t_mid)
+        self._step_retrying(t_mid, t_new)
 
     def _advance_adaptive(self, stop_time: float, progress: Progress | None) -> None:
         opts = self.options
@@ -439,15 +704,29 @@ class Master:
             shortened = h < min(self._h, opts.h_max)
             snapshot = self._snapshot()
             try:
-                self._step(t, t_new)
-                y_big = self._y.copy()
-                self._rollback(snapshot)
-                t_mid = t + 0.5 * (t_new - t)
-                self._step(t, t_mid)
-                row_mid = self._read_record()
-                self._step(t_mid, t_new)
+                try:
+                    self._step(t, t_new)
+                    y_big, r_big = self._y.copy(), self._read_record()
+                    self._rollback(snapshot)
+                    t_mid = t + 0.5 * (t_new - t)
+                    self._step(t, t_mid)
+                    row_mid = self._read_row()
+                    self._step(t_mid, t_new)
+                except FMUError as e:
+                    if not (e.retryable or e.terminated):
+                        raise
+                    self._rollback(snapshot)
+                    if e.terminated or h <= opts.h_min:
+                        raise
+                    self._counters["discarded_steps"] += 1
+                    self._counters["rejected_steps"] += 1
+                    self._h = max(opts.h_min, 0.5 * h)
+                    continue
                 scale = np.maximum(np.abs(self._y), np.abs(y_big))
                 error = tol.error(self._y - y_big, scale)
+                r = self._read_record()
+                if r.size:  # the recorded Real outputs, too (issue 11)
+                    error = max(error, tol.error(r - r_big, np.maximum(np.abs(r), np.abs(r_big))))
                 factor = (
                     opts.max_factor
                     if error == 0.0
@@ -462,7 +741,7 @@ class Master:
                             f"h = h_min = {h:.3g} s; "
                             + self._worst_source(self._y - y_big, scale, tol),
                         )
-                    self._recorder.append(t_mid, row_mid)
+                    self._recorder.append(t_mid, *row_mid)
                     self._counters["steps"] += 1
                     if progress is not None:
                         progress(t_mid, stop_time)
@@ -494,7 +773,10 @@ class Master:
             y_end, used = self._pass(t, h, y0, held, self._stages)
             self._t = t_new
             self._y = y_end  # fresh end-of-step values; the resolution re-reads what feeds through
-            self._resolve()
+            if self._inputs:
+                self._apply_inputs(t_new)
+                self._read_sources()
+            self._communication_point()
             if saved is not None:
                 self._couple(t, t_new, y0, used, saved)
         finally:
@@ -525,6 +807,8 @@ class Master:
         held = held.copy()
         y_end = np.empty_like(y0)
         used = np.empty(len(self.graph.connections))
+        if self._inputs and self.options.extrapolation == 1:
+            self._apply_inputs(t + 0.5 * h, midpoint=True)
         for stage in stages:
             for w in stage:
                 if w.in_vrs:
@@ -563,7 +847,10 @@ class Master:
             self._t = t
             self._y = self._pass(t, h, y0, held, self._jacobi_stages)[0]
             self._t = t_new
-            self._resolve()
+            if self._inputs:
+                self._apply_inputs(t_new)
+                self._read_sources()
+            self._communication_point()
             return self._hold(y0, self._y)
 
         limit = self.options.coupling_max_iterations
@@ -591,13 +878,50 @@ class Master:
             if w.out_vrs:
                 self._y[w.out_src] = w.slave.get_real(w.out_vrs)
 
-    def _resolve(self) -> None:
+    def _communication_point(self) -> None:
         """Make every coupled input consistent with its source at the current time.
 
-        Expects the sources without feedthrough to be current in `self._y` (read after the
-        step or by `_read_sources`).
+        The Real graph first, then the typed connections (and the Real graph again if they
+        changed an input). Expects the sources without feedthrough to be current in `self._y`
+        (read after the step or by `_read_sources`).
         """
         self._execute(self._operations)
+        if self._discrete and self._propagate_discrete():
+            self._read_sources()
+            self._execute(self._operations)
+
+    def _propagate_discrete(self) -> bool:
+        """Copy Integer/Boolean/String outputs to their inputs; True if any input changed.
+
+        Repeated while values change (a discrete output may feed through from a discrete
+        input), at most once per component plus one: a longer chain is a discrete loop.
+        Values are only set when they differ from the last ones set (the memory is dropped
+        whenever FMU states are loaded).
+        """
+        links = self._discrete
+        last = self._discrete_last or [None] * len(links)
+        changed_any = False
+        for _ in range(len(self.slaves) + 1):
+            changed = False
+            for k, link in enumerate(links):
+                value = link.src.get_values(link.src_kind, (link.src_vr,))[0]
+                if link.dst_kind == "Real":
+                    value = float(value)
+                if self._discrete_last is None or last[k] != value:
+                    link.dst.set_values(link.dst_kind, (link.dst_vr,), (value,))
+                    last[k] = value
+                    changed = True
+            self._discrete_last = last
+            if not changed:
+                return changed_any
+            changed_any = True
+        raise ConvergenceError(
+            f"typed (Integer/Boolean/String) connections still change after {len(self.slaves) + 1}"
+            f" passes at t = {self._t:.9g} s: a loop of discrete feedthrough",
+            self._t,
+            math.inf,
+            len(self.slaves) + 1,
+        )
 
     def _execute(self, operations: tuple[tuple[int, Any, Any, Any], ...]) -> None:
         y = self._y
@@ -679,6 +1003,7 @@ class Master:
         return {name: s.get_state() for name, s in self.slaves.items()}
 
     def _load_states(self, states: dict[str, Any]) -> None:
+        self._discrete_last = None
         for name, state in states.items():
             self.slaves[name].set_state(state)
 
@@ -730,9 +1055,10 @@ class Master:
             result_names=self._recorder.names,
             result_time=result_time,
             result_values=result_values,
+            result_strings={k: v.tolist() for k, v in self._recorder.strings().items()},
         )
 
-    def restore(self, checkpoint: Checkpoint) -> None:
+    def restore(self, checkpoint: Checkpoint, inputs: Inputs | None = None) -> None:
         """Continue from `checkpoint`, taken by this master or another one of the same system.
 
         The instances are re-initialized with the checkpoint's parameters (so even state an
@@ -748,6 +1074,9 @@ class Master:
             )
         if cp.result_names != self._recorder.names:
             raise ConfigurationError("checkpoint records other signals than MasterOptions.record")
+        self._bind_inputs(inputs)
+        self._termination = None
+        self._notes = []
         self._wall = 0.0
         with self._session():
             self._initialize_instances(cp.parameters, cp.start_time, solve=False)
@@ -762,23 +1091,40 @@ class Master:
             self._counters = _zero_counters() | dict(cp.counters)
             self._events = [dict(e) for e in cp.events]
             self._jacobians = {int(k): j.copy() for k, j in cp.jacobians.items()}
-            self._recorder.load(cp.result_time, cp.result_values)
+            self._recorder.load(cp.result_time, cp.result_values, cp.result_strings)
             self._started = True
 
     # -- results -----------------------------------------------------------------------------
 
     def _read_record(self) -> np.ndarray:
+        """The recorded Real signals (batched per component)."""
         if not self._record_plan:
             return np.empty(0)
         return np.concatenate([slave.get_real(vrs) for slave, vrs in self._record_plan])
 
+    def _read_row(self) -> tuple[np.ndarray, tuple[str, ...]]:
+        """A whole row: Real, then Integer/Boolean (as floats), and the String values."""
+        row = self._read_record()
+        if self._record_discrete:
+            extra = [v for s, kind, vrs in self._record_discrete for v in s.get_values(kind, vrs)]
+            row = np.concatenate([row, np.array(extra, dtype=float)])
+        strings = tuple(v for s, vrs in self._record_strings for v in s.get_values("String", vrs))
+        return row, strings
+
     def _record(self) -> None:
-        self._recorder.append(self._t, self._read_record())
+        self._recorder.append(self._t, *self._read_row())
 
     def result(self) -> Result:
         """The signals recorded so far and the run summary."""
         time, values = self._recorder.arrays()
-        return Result(time, self._recorder.names, values, self.summary())
+        return Result(
+            time,
+            self._recorder.names,
+            values,
+            self.summary(),
+            self._record_types,
+            self._recorder.strings(),
+        )
 
     def summary(self) -> dict[str, Any]:
         """Counts, loop statistics and per-FMU timing of the current run.
@@ -807,8 +1153,11 @@ class Master:
             "strong_coupling": opts.strong_coupling,
             "adaptive": opts.adaptive,
             "loops": [loop.label for loop in self.graph.loops],
+            "step": self.step_size,
             "start_time": self._start_time,
             "time": self._t,
+            "termination": None if self._termination is None else dict(self._termination),
+            "notes": list(self._notes),
             **self._counters,
             "events": [dict(e) for e in self._events],
             "wall_time": wall,

@@ -18,7 +18,13 @@ class MasterOptions:
       algorithm: "jacobi" (all components step from the same communication point) or
         "gauss-seidel" (components step in `order`, each using the end-of-step outputs of
         those already stepped).
-      step: the communication step [s]; with `adaptive` the initial step.
+      step: the communication step [s]; with `adaptive` the initial step. None takes the
+        default experiment's (the smallest stepSize the FMUs declare, else 1 ms). A fixed-step
+        FMU (canHandleVariableCommunicationStepSize = false) is stepped on the grid of its
+        DefaultExperiment stepSize, so the step must be a whole multiple of that; such
+        systems end at the last grid point at or before the stop time (no short last step).
+      tolerance: relative tolerance passed to fmi2SetupExperiment; None passes each FMU the
+        tolerance of its own DefaultExperiment (or none).
       extrapolation: 0 or 1, how inputs from components not yet stepped are predicted. Inputs
         are held constant over a step (pythonfmu FMUs cannot interpolate inputs); order 0 holds
         the value at the start of the step, order 1 the linear extrapolant's value at the
@@ -29,7 +35,9 @@ class MasterOptions:
     Algebraic loops (solved at initialization and at every communication point)
       loop_solver: "newton" (finite-difference Jacobian, reused while it converges),
         "fixed-point" (Aitken-accelerated) or "none" (one pass with the previous values, i.e.
-        the loop is closed with a delay).
+        the loop is closed with a delay). Loops are made of Real connections; Integer,
+        Boolean and String connections are propagated at each communication point (repeated
+        while values change, for chains of discrete feedthrough) and held over the step.
       loop_rtol, loop_atol, loop_max_iterations: convergence test and limit.
 
     Strong coupling (needs canGetAndSetFMUstate)
@@ -43,12 +51,21 @@ class MasterOptions:
 
     Step control (needs canGetAndSetFMUstate)
       adaptive: step doubling. One step h and two steps h/2 from the same saved state; the
-        difference on the coupling signals, scaled by atol + rtol·|y|, is the error estimate.
-        The two half steps are kept when the scaled error is <= 1, else the step is rejected.
+        difference on the Real coupling signals and the recorded Real signals, scaled by
+        atol + rtol·|y|, is the error estimate. The two half steps are kept when the scaled
+        error is <= 1, else the step is rejected. Where nothing is estimated (no coupling,
+        nothing Real recorded) the step grows to h_max. Not possible with fixed-step FMUs
+        (refused with a ConfigurationError).
       rtol, atol, h_min, h_max: error scaling and step bounds; safety, min_factor, max_factor:
         the usual step-size controller constants.
 
     Failure handling
+      An FMU that ends the simulation (fmi2Discard with fmi2Terminated) ends the run at the
+        last communication point: the result up to there is returned, `summary["termination"]`
+        says who and why. A discard that is no termination is a step to retry: adaptive runs
+        reject the step; fixed-step runs retry it as two half steps (recursively, down to
+        h_min) when `retry_discards` is set, which saves every FMU state before each step
+        (one get/free state per FMU and step); otherwise it raises `FMUError`.
       on_nonconvergence: "raise" a `ConvergenceError`, or "warn", record the event in the
         summary and continue with the last iterate (or, for the step control, accept h_min).
       logging: pass loggingOn to the FMUs (their messages end up in `FMUError`).
@@ -58,7 +75,8 @@ class MasterOptions:
     """
 
     algorithm: Literal["jacobi", "gauss-seidel"] = "gauss-seidel"
-    step: float = 1e-3
+    step: float | None = None
+    tolerance: float | None = None
     extrapolation: Literal[0, 1] = 0
     order: tuple[str, ...] | None = None
     loop_solver: Literal["newton", "fixed-point", "none"] = "newton"
@@ -79,6 +97,7 @@ class MasterOptions:
     min_factor: float = 0.2
     max_factor: float = 4.0
     on_nonconvergence: Literal["raise", "warn"] = "raise"
+    retry_discards: bool = False
     logging: bool = True
     record: tuple[str, ...] | None = None
 
@@ -95,10 +114,14 @@ class MasterOptions:
                 raise ConfigurationError(
                     f"MasterOptions.{name} = {getattr(self, name)!r}; choose one of {allowed}"
                 )
-        positive = ("step", "loop_rtol", "coupling_rtol", "rtol", "h_min", "h_max", "safety")
+        positive = ("loop_rtol", "coupling_rtol", "rtol", "h_min", "h_max", "safety")
         for name in positive:
             if not getattr(self, name) > 0:
                 raise ConfigurationError(f"MasterOptions.{name} must be > 0")
+        for name in ("step", "tolerance"):
+            value = getattr(self, name)
+            if value is not None and not (value > 0 and math.isfinite(value)):
+                raise ConfigurationError(f"MasterOptions.{name} = {value!r} must be > 0")
         for name in ("loop_atol", "coupling_atol", "atol"):
             if getattr(self, name) < 0:
                 raise ConfigurationError(f"MasterOptions.{name} must be >= 0")
@@ -129,4 +152,4 @@ class MasterOptions:
 
     @property
     def needs_states(self) -> bool:
-        return self.strong_coupling or self.adaptive
+        return self.strong_coupling or self.adaptive or self.retry_discards

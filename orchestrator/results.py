@@ -2,65 +2,115 @@
 
 Writing CSV/HDF5/plots is the caller's business; a `Result` only holds the recorded signals at
 every accepted communication point (`time`, `values`, indexed by "component.variable") and the
-run's `summary` (counts, loop iterations, per-FMU call timing, warnings).
+run's `summary` (counts, loop iterations, per-FMU call timing, warnings, termination).
+
+Signals keep their FMI type: `values` is one float matrix (Integer values are exact in a
+float64 up to 2**53, Booleans are 0/1, String columns are NaN there), and `result[name]` gives
+an int64, bool or str (object) array for Integer/Enumeration, Boolean and String signals.
 """
 
 from __future__ import annotations
 
 import difflib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
+_DTYPES = {"Real": float, "Integer": np.int64, "Boolean": bool}
 
 
 @dataclass(frozen=True)
 class Result:
     time: np.ndarray  # shape (n,)
     names: tuple[str, ...]  # "component.variable", one per column of `values`
-    values: np.ndarray  # shape (n, len(names))
+    values: np.ndarray  # shape (n, len(names)), float64
     summary: dict[str, Any]
+    types: tuple[str, ...] = ()  # FMI type per name (Real/Integer/Boolean/String); () = all Real
+    strings: dict[str, np.ndarray] = field(default_factory=dict)  # String signals (object)
 
     def __getitem__(self, name: str) -> np.ndarray:
-        """The recorded signal `name` ("component.variable"); "time" gives the time axis."""
+        """The recorded signal `name` ("component.variable") in its type; "time" gives time."""
         if name == "time":
             return self.time
         try:
-            return self.values[:, self.names.index(name)]
+            k = self.names.index(name)
         except ValueError:
             close = difflib.get_close_matches(name, self.names, n=3)
             hint = f"; did you mean {', '.join(close)}?" if close else ""
             raise KeyError(f"no recorded signal {name!r}{hint}") from None
+        kind = self.types[k] if self.types else "Real"
+        if kind == "String":
+            return self.strings[name]
+        column = self.values[:, k]
+        return column if kind == "Real" else column.astype(_DTYPES[kind])
+
+    def type_of(self, name: str) -> str:
+        """FMI type of the recorded signal `name`."""
+        return self.types[self.names.index(name)] if self.types else "Real"
 
     def __contains__(self, name: object) -> bool:
         return name == "time" or name in self.names
 
     def as_dict(self) -> dict[str, np.ndarray]:
         """Columns by name, "time" first (e.g. for `np.savez(path, **result.as_dict())`)."""
-        return {"time": self.time} | {n: self.values[:, k] for k, n in enumerate(self.names)}
+        return {"time": self.time} | {n: self[n] for n in self.names}
 
 
 class Recorder:
-    """Accumulates rows during a run; rows are copies, so later FMU calls cannot alter them."""
+    """Accumulates rows during a run; rows are copies, so later FMU calls cannot alter them.
 
-    def __init__(self, names: tuple[str, ...]) -> None:
+    A row holds the numeric signals (the first len(names) - len(string_names) names); the
+    String signals, always last, are kept as tuples beside it.
+    """
+
+    def __init__(self, names: tuple[str, ...], string_names: tuple[str, ...] = ()) -> None:
         self.names = names
+        self.string_names = string_names
         self._time: list[float] = []
         self._rows: list[np.ndarray] = []
+        self._strings: list[tuple[str, ...]] = []
 
     def clear(self) -> None:
         self._time.clear()
         self._rows.clear()
+        self._strings.clear()
 
-    def append(self, t: float, row: np.ndarray) -> None:
+    def append(self, t: float, row: np.ndarray, strings: tuple[str, ...] = ()) -> None:
         self._time.append(t)
         self._rows.append(row)
+        if self.string_names:
+            self._strings.append(strings)
+
+    def drop_last(self) -> None:
+        """Forget the last row (a point that turned out not to be reached)."""
+        self._time.pop()
+        self._rows.pop()
+        if self.string_names:
+            self._strings.pop()
+
+    def strings(self) -> dict[str, np.ndarray]:
+        """String signals by name, one object array each."""
+        columns = list(zip(*self._strings, strict=True)) or [()] * len(self.string_names)
+        return {
+            n: np.array(c, dtype=object) for n, c in zip(self.string_names, columns, strict=True)
+        }
 
     def arrays(self) -> tuple[np.ndarray, np.ndarray]:
+        """Time and the float matrix of all names (NaN columns for the String signals)."""
         time = np.array(self._time, dtype=float)
-        values = np.vstack(self._rows) if self._rows else np.empty((0, len(self.names)))
+        width = len(self.names)
+        numeric = width - len(self.string_names)
+        values = np.vstack(self._rows) if self._rows else np.empty((0, numeric))
+        if self.string_names:
+            values = np.hstack([values, np.full((values.shape[0], width - numeric), np.nan)])
         return time, values
 
-    def load(self, time: np.ndarray, values: np.ndarray) -> None:
+    def load(
+        self, time: np.ndarray, values: np.ndarray, strings: dict[str, Any] | None = None
+    ) -> None:
+        numeric = len(self.names) - len(self.string_names)
         self._time = [float(t) for t in time]
-        self._rows = [np.array(row, dtype=float) for row in values]
+        self._rows = [np.array(row[:numeric], dtype=float) for row in values]
+        columns = [list((strings or {}).get(n, [])) for n in self.string_names]
+        self._strings = list(zip(*columns, strict=True)) if self.string_names else []

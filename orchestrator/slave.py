@@ -36,10 +36,13 @@ from fmpy.fmi2 import (
     fmi2CallbackFreeMemoryTYPE,
     fmi2CallbackFunctions,
     fmi2CallbackLoggerTYPE,
+    fmi2Discard,
     fmi2Error,
     fmi2Fatal,
     fmi2FMUstate,
+    fmi2LastSuccessfulTime,
     fmi2Real,
+    fmi2Terminated,
     fmi2ValueReference,
 )
 from fmpy.logging import addLoggerProxy
@@ -49,6 +52,15 @@ from .graph import ComponentInterface
 from .system import ParameterValue
 
 T = TypeVar("T")
+
+# FMI 2.0 variable types as the master handles them: Enumeration values are Integers.
+KINDS = {
+    "Real": "Real",
+    "Integer": "Integer",
+    "Enumeration": "Integer",
+    "Boolean": "Boolean",
+    "String": "String",
+}
 
 # id(slave) -> instance name of every instantiated, not yet released instance in this process.
 _LIVE: dict[int, str] = {}
@@ -115,6 +127,13 @@ class Slave:
         self.can_get_and_set_state = bool(md.coSimulation.canGetAndSetFMUstate)
         self.can_vary_step = bool(md.coSimulation.canHandleVariableCommunicationStepSize)
         self.can_serialize_state = bool(md.coSimulation.canSerializeFMUstate)
+        self.experiment = md.defaultExperiment  # fmpy's DefaultExperiment or None
+        # Steps of a fixed-step FMU (canHandleVariableCommunicationStepSize = false) are
+        # taken on the grid of its DefaultExperiment stepSize: `substeps` per master step.
+        self.fixed_step: float | None = None
+        if not self.can_vary_step and self.experiment and self.experiment.stepSize:
+            self.fixed_step = float(self.experiment.stepSize)
+        self.substeps = 1
         self.interface = ComponentInterface(self.inputs, self.outputs, self._feedthrough(md))
 
         self.time: float | None = None  # last communication point, for error messages
@@ -122,6 +141,7 @@ class Slave:
         self.initialized = False
         self._worst_status = 0
         self._log: deque[LogRecord] = deque(maxlen=max_log)
+        self._errors_logged = 0  # messages with status >= fmi2Error since instantiation
         self._calls: defaultdict[str, int] = defaultdict(int)
         self._time: defaultdict[str, float] = defaultdict(float)
         self._buffers: dict[tuple[int, ...], tuple[Any, Any, np.ndarray]] = {}
@@ -180,11 +200,15 @@ class Slave:
         """Value reference of the Real variable `name`."""
         variable = self.variable(name)
         if variable.type != "Real":
-            raise ConfigurationError(
-                f"{self.name}.{name} is {variable.type}; only Real variables can be coupled or "
-                "recorded"
-            )
+            raise ConfigurationError(f"{self.name}.{name} is {variable.type}, not Real")
         return int(variable.valueReference)
+
+    def kind(self, name: str) -> str:
+        """FMI type of `name` as the master handles it: Real, Integer, Boolean or String."""
+        return KINDS[self.variable(name).type]
+
+    def vr(self, name: str) -> int:
+        return int(self.variable(name).valueReference)
 
     # -- logging and bookkeeping -------------------------------------------------------------
 
@@ -195,6 +219,8 @@ class Slave:
             return "" if raw is None else raw.decode("utf-8", errors="replace")
 
         self._log.append(LogRecord(text(instance) or self.name, status, text(category), text(msg)))
+        if status >= fmi2Error:
+            self._errors_logged += 1
 
     @property
     def stats(self) -> CallStats:
@@ -222,11 +248,11 @@ class Slave:
 
     # -- life cycle --------------------------------------------------------------------------
 
-    def setup_experiment(self, start_time: float) -> None:
+    def setup_experiment(self, start_time: float, tolerance: float | None = None) -> None:
         """fmi2SetupExperiment without stop time, so a run can always be continued."""
         self.time = start_time
         self.used = True
-        self._call("fmi2SetupExperiment", self._fmu.setupExperiment, None, start_time, None)
+        self._call("fmi2SetupExperiment", self._fmu.setupExperiment, tolerance, start_time, None)
 
     def enter_initialization_mode(self) -> None:
         self._call("fmi2EnterInitializationMode", self._fmu.enterInitializationMode)
@@ -245,8 +271,52 @@ class Slave:
 
     def do_step(self, t: float, h: float) -> None:
         self.time = t
-        self._call("fmi2DoStep", self._fmu.doStep, t, h)
+        errors = self._errors_logged
+        try:
+            if self.substeps == 1:
+                self._call("fmi2DoStep", self._fmu.doStep, t, h)
+            else:
+                self._substep(t, h)
+        except FMUError as e:
+            if e.status != fmi2Discard:
+                raise
+            raise self._discarded(e, t, t + h, self._errors_logged > errors) from e
         self.time = t + h
+
+    def _substep(self, t: float, h: float) -> None:
+        """A master step of a fixed-step FMU: `substeps` steps of its own size."""
+        for k in range(self.substeps):
+            self.time = t + k * self.fixed_step
+            self._call("fmi2DoStep", self._fmu.doStep, self.time, self.fixed_step)
+
+    def _discarded(self, error: FMUError, start: float, end: float, failed: bool) -> FMUError:
+        """The FMUError for an fmi2Discard from doStep: a termination, a retry or a failure.
+
+        FMI 2.0 (4.2.3): after fmi2Discard, fmi2Terminated says whether the slave wants to
+        end the simulation and fmi2LastSuccessfulTime up to where it computed. An FMU that
+        cannot answer is taken to ask for a retry. A discard that comes with an error message
+        (`failed`) is neither: unshimmed pythonfmu FMUs (Windows) report errors that way.
+        """
+        fmu = self._fmu
+        terminated = False
+        if not failed:
+            with contextlib.suppress(FMICallException):
+                terminated = bool(fmu.getBooleanStatus(fmi2Terminated))
+        try:
+            last = float(fmu.getRealStatus(fmi2LastSuccessfulTime))
+        except FMICallException:
+            last = start
+        return FMUError(
+            self.name,
+            "fmi2DoStep",
+            fmi2Discard,
+            start,
+            self._log,
+            step_end=end,
+            terminated=terminated,
+            retryable=not (terminated or failed),
+            last_successful_time=last,
+        )
 
     def close(self) -> None:
         """Release the instance: terminate if its state allows it, then free it. Idempotent.
@@ -293,6 +363,30 @@ class Slave:
         self._call("fmi2GetReal", fmu.fmi2GetReal, fmu.component, vr_array, len(vrs), values)
         return view.copy()
 
+    def get_values(self, kind: str, vrs: Sequence[int]) -> list[Any]:
+        """Values of variables of one non-Real kind (the rarely taken path; lists)."""
+        getter = {
+            "Integer": self._fmu.getInteger,
+            "Boolean": self._fmu.getBoolean,
+            "String": self._fmu.getString,
+        }[kind]
+        values = self._call(f"fmi2Get{kind}", getter, list(vrs))
+        if kind == "Boolean":
+            return [bool(v) for v in values]
+        if kind == "String":
+            return [v.decode("utf-8", errors="replace") if v is not None else "" for v in values]
+        return [int(v) for v in values]
+
+    def set_values(self, kind: str, vrs: Sequence[int], values: Sequence[Any]) -> None:
+        """Set variables of one kind by value reference (Real included; not the hot path)."""
+        setter = {
+            "Real": self._fmu.setReal,
+            "Integer": self._fmu.setInteger,
+            "Boolean": self._fmu.setBoolean,
+            "String": self._fmu.setString,
+        }[kind]
+        self._call(f"fmi2Set{kind}", setter, list(vrs), list(values))
+
     def set_real(self, vrs: tuple[int, ...], values: np.ndarray | Sequence[float]) -> None:
         vr_array, buffer, view = self._buffer(vrs)
         view[:] = values
@@ -321,19 +415,11 @@ class Slave:
         grouped: dict[str, tuple[list[int], list[Any]]] = {}
         for name, value in values.items():
             converted = self.start_value(name, value)
-            vrs, vals = grouped.setdefault(self.variables[name].type, ([], []))
-            vrs.append(int(self.variables[name].valueReference))
+            vrs, vals = grouped.setdefault(self.kind(name), ([], []))
+            vrs.append(self.vr(name))
             vals.append(converted)
-        setters = {
-            "Real": ("fmi2SetReal", self._fmu.setReal),
-            "Integer": ("fmi2SetInteger", self._fmu.setInteger),
-            "Enumeration": ("fmi2SetInteger", self._fmu.setInteger),
-            "Boolean": ("fmi2SetBoolean", self._fmu.setBoolean),
-            "String": ("fmi2SetString", self._fmu.setString),
-        }
         for kind, (vrs, vals) in grouped.items():
-            function, setter = setters[kind]
-            self._call(function, setter, vrs, vals)
+            self.set_values(kind, vrs, vals)
 
     # -- FMU state ---------------------------------------------------------------------------
 

@@ -11,7 +11,8 @@ variable's declared type, so they read back as the same Python values. fmpy's
 hash and returns a `System` whose components point at the extracted FMUs. It reads inline and
 referenced (.ssv) parameter bindings; it rejects, rather than silently
 ignores, what the master cannot honour (nested systems, connection transformations,
-connections to system-level connectors, parameter prefixes and mappings).
+connections to system-level connectors, parameter prefixes and mappings). The DefaultExperiment
+(startTime, stopTime) is read and written as `System.experiment`.
 """
 
 from __future__ import annotations
@@ -28,7 +29,7 @@ from fmpy import read_model_description
 
 from .archive import inspect_fmu
 from .errors import ConfigurationError
-from .system import Component, Connection, ParameterValue, System
+from .system import Component, Connection, Experiment, ParameterValue, System
 
 SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 SSC = "http://ssp-standard.org/SSP1/SystemStructureCommon"
@@ -96,6 +97,13 @@ def write_ssp(path: str | Path, system: System) -> Path:
                 endElement=c.dst,
                 endConnector=c.dst_var,
             )
+    times = {"startTime": system.experiment.start, "stopTime": system.experiment.stop}
+    if any(v is not None for v in times.values()):
+        ET.SubElement(
+            root,
+            _q("ssd", "DefaultExperiment"),
+            {k: repr(float(v)) for k, v in times.items() if v is not None},
+        )
     ET.indent(root)
     with zipfile.ZipFile(path, "w", zipfile.ZIP_DEFLATED) as zf:
         zf.writestr(
@@ -193,7 +201,28 @@ def read_ssp(path: str | Path, cache_dir: str | Path | None = None) -> System:
                 x.get("endConnector"),
             )
         )
-    return System(root.get("name") or xsystem.get("name") or path.stem, components, connections)
+    name = root.get("name") or xsystem.get("name") or path.stem
+    return System(name, components, connections, _read_experiment(path, root))
+
+
+def _read_experiment(path: Path, root: ET.Element) -> Experiment:
+    """startTime/stopTime of the SSD's DefaultExperiment (SSP 1.0 has no step or tolerance)."""
+    x = root.find("ssd:DefaultExperiment", NS)
+    if x is None:
+        return Experiment()
+    times = {}
+    for attribute in ("startTime", "stopTime"):
+        text = x.get(attribute)
+        try:
+            times[attribute] = None if text is None else float(text)
+        except ValueError:
+            raise ConfigurationError(
+                f"{path}: DefaultExperiment {attribute}={text!r} is not a number"
+            ) from None
+    try:
+        return Experiment(times["startTime"], times["stopTime"])
+    except ConfigurationError as e:
+        raise ConfigurationError(f"{path}: {e}") from None
 
 
 def _parse_xml(path: Path, member: str, zf: zipfile.ZipFile) -> ET.Element:

@@ -7,6 +7,7 @@ model descriptions (does the variable exist, is it an output) happen in the mast
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -48,13 +49,45 @@ class Connection:
         return f"{self.src}.{self.src_var} -> {self.dst}.{self.dst_var}"
 
 
+@dataclass(frozen=True)
+class Experiment:
+    """A default experiment (SSP DefaultExperiment / FMI DefaultExperiment); None = not given.
+
+    What the master uses when a run names no start or stop time, step or tolerance.
+    """
+
+    start: float | None = None
+    stop: float | None = None
+    step: float | None = None
+    tolerance: float | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("start", "stop", "step", "tolerance"):
+            value = getattr(self, name)
+            if value is not None and not math.isfinite(value):
+                raise ConfigurationError(f"default experiment: {name} = {value!r}")
+        for name in ("step", "tolerance"):
+            value = getattr(self, name)
+            if value is not None and value <= 0:
+                raise ConfigurationError(f"default experiment: {name} = {value!r} must be > 0")
+        if self.start is not None and self.stop is not None and self.stop < self.start:
+            raise ConfigurationError(
+                f"default experiment: stop {self.stop!r} lies before start {self.start!r}"
+            )
+
+
 @dataclass
 class System:
-    """Components plus connections; validated for the structural rules that need no FMU."""
+    """Components plus connections; validated for the structural rules that need no FMU.
+
+    `experiment` is the system's default experiment (an SSP's DefaultExperiment); the master
+    completes it from the FMUs' own DefaultExperiments.
+    """
 
     name: str
     components: list[Component]
     connections: list[Connection] = field(default_factory=list)
+    experiment: Experiment = field(default_factory=Experiment)
 
     def __post_init__(self) -> None:
         names = [c.name for c in self.components]

@@ -63,7 +63,8 @@ def test_discard_names_component_time_and_log(master_fmus, freed, options):
     else:
         assert error.time == pytest.approx(0.5)
     assert any("giving up at t = " in record.message for record in error.log)
-    assert "FMU 'Faulty': fmi2DoStep returned discard at t = " in str(error)
+    assert "FMU 'Faulty': fmi2DoStep returned discard in the step t = " in str(error)
+    assert not error.terminated and not error.retryable  # it logged an error: a failure
     assert "giving up at t = " in str(error)
     assert live_instances() == before
     assert sorted(freed) == ["Faulty", "Lag"]

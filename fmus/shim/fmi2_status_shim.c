@@ -31,6 +31,13 @@
  *   - After an fmi2Error the instance is "errored": fmi2DoStep and
  *     fmi2ExitInitializationMode refuse to run (return fmi2Error without
  *     calling the core) until fmi2Reset or fmi2SetFMUstate succeeds.
+ *   - pythonfmu reports a do_step() returning False as fmi2Discard *and*
+ *     fmi2Terminated = true: "stop", never "retry with a smaller step".  A
+ *     slave that wants the step retried logs a message with status discard
+ *     (category "logStatusDiscard") and returns False; the shim then answers
+ *     fmi2GetBooleanStatus(fmi2Terminated) with false itself (and
+ *     fmi2LastSuccessfulTime with the step's start), so the importer may roll
+ *     back and retry.
  *
  * Design notes
  * ------------
@@ -259,6 +266,9 @@ typedef struct {
     char **categories;
 
     int error_logged; /* a status >= fmi2Error message arrived during the current call */
+    int discard_logged; /* a status fmi2Discard message arrived during the current call */
+    int retry_discard;  /* the last fmi2DoStep was a retryable discard (see header) */
+    fmi2Real step_start; /* currentCommunicationPoint of the last fmi2DoStep */
     int errored;      /* a call ended in fmi2Error/fmi2Fatal; cleared by Reset/SetFMUstate */
 } ShimInstance;
 
@@ -322,6 +332,9 @@ static void shim_logger(fmi2ComponentEnvironment env, fmi2String instanceName, f
     }
     if (status >= fmi2Error && status != fmi2Pending) {
         inst->error_logged = 1;
+    }
+    if (status == fmi2Discard) {
+        inst->discard_logged = 1;
     }
     if (should_forward(inst, status, category)) {
         forward_message(inst, instanceName, status, category, message);
@@ -474,7 +487,8 @@ static int load_core(ShimInstance *inst)
     if (inst == NULL || inst->core == NULL) {                                                   \
         return fmi2Error;                                                                       \
     }                                                                                           \
-    inst->error_logged = 0
+    inst->error_logged = 0;                                                                     \
+    inst->discard_logged = 0
 
 /*
  * End of every forwarded call: a status-error message turns a "successful"
@@ -935,10 +949,14 @@ fmi2Status fmi2DoStep(fmi2Component c, fmi2Real currentCommunicationPoint,
         return fmi2Error;
     }
     /* do_step() returning False makes the core answer fmi2Discard; together
-     * with a logged status error that becomes fmi2Error in shim_result(). */
-    return shim_result(inst, inst->core_api.fmi2DoStep(inst->core, currentCommunicationPoint,
-                                                       communicationStepSize,
-                                                       noSetFMUStatePriorToCurrentPoint));
+     * with a logged status error that becomes fmi2Error in shim_result(), with
+     * a logged status discard it is a discard to retry (not a termination). */
+    fmi2Status status = shim_result(
+        inst, inst->core_api.fmi2DoStep(inst->core, currentCommunicationPoint,
+                                        communicationStepSize, noSetFMUStatePriorToCurrentPoint));
+    inst->retry_discard = status == fmi2Discard && inst->discard_logged;
+    inst->step_start = currentCommunicationPoint;
+    return status;
 }
 
 fmi2Status fmi2CancelStep(fmi2Component c)
@@ -956,6 +974,10 @@ fmi2Status fmi2GetStatus(fmi2Component c, const fmi2StatusKind s, fmi2Status *va
 fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value)
 {
     SHIM_ENTER(c);
+    if (inst->retry_discard && s == fmi2LastSuccessfulTime && value != NULL) {
+        *value = inst->step_start;
+        return fmi2OK;
+    }
     return shim_inquiry_result(inst, inst->core_api.fmi2GetRealStatus(inst->core, s, value));
 }
 
@@ -968,6 +990,10 @@ fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Int
 fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value)
 {
     SHIM_ENTER(c);
+    if (inst->retry_discard && s == fmi2Terminated && value != NULL) {
+        *value = fmi2False;
+        return fmi2OK;
+    }
     return shim_inquiry_result(inst, inst->core_api.fmi2GetBooleanStatus(inst->core, s, value));
 }
 
