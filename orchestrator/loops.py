@@ -9,17 +9,23 @@ Convergence is measured on the residual r = F(x) - x with the scaled max norm
 max_i |r_i| / (atol + rtol·|x_i|) <= 1. Every solver returns the point it evaluated last, so the
 FMUs are left exactly in the state that belongs to the returned x (their inputs hold x, their
 outputs F(x)); nothing has to be re-evaluated after convergence.
+
+Vectors are Python lists of floats: they hold a few coupling values, and on such short vectors
+numpy's per-operation overhead (about 1 µs) would cost more than the iteration's arithmetic,
+at every communication point. Only the Jacobian's inversion uses numpy.
 """
 
 from __future__ import annotations
 
 import math
+import operator
 from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
 
-Function = Callable[[np.ndarray], np.ndarray]
+Vector = list[float]
+Function = Callable[[Vector], Vector]
 
 # Relative finite-difference step: sqrt(machine epsilon), the optimum for forward differences.
 FD_STEP = float(np.sqrt(np.finfo(float).eps))
@@ -30,17 +36,15 @@ class Tolerance:
     rtol: float
     atol: float
 
-    def error(self, residual: np.ndarray, x: np.ndarray) -> float:
+    def error(self, residual: Vector, x: Vector) -> float:
         """Scaled max norm of `residual`; <= 1 is converged.
 
         An exact zero residual counts as 0 even where atol + rtol·|x| is 0; NaN counts as
         infinitely wrong, so an FMU returning NaN can never look converged.
         """
-        # A plain loop: coupling vectors are short, and numpy's per-call overhead would
-        # dominate (this runs several times per communication step).
         atol, rtol = self.atol, self.rtol
         worst = 0.0
-        for r, v in zip(residual.tolist(), x.tolist(), strict=True):
+        for r, v in zip(residual, x, strict=True):
             magnitude = abs(r)
             if magnitude == 0.0:
                 continue
@@ -54,41 +58,45 @@ class Tolerance:
 
 @dataclass
 class Solution:
-    x: np.ndarray  # the point evaluated last
-    fx: np.ndarray  # F(x)
+    x: Vector  # the point evaluated last
+    fx: Vector  # F(x)
     iterations: int  # updates of x (0: the initial guess was good enough)
     evaluations: int  # calls of F, including finite differences
     error: float  # scaled residual at x
     converged: bool
 
+    @property
+    def residual(self) -> Vector:
+        return _sub(self.fx, self.x)
 
-def single_pass(function: Function, x0: np.ndarray, tol: Tolerance) -> Solution:
+
+def single_pass(function: Function, x0: Vector, tol: Tolerance) -> Solution:
     """One evaluation, no iteration: the loop is closed with the previous values (lagged).
 
     `converged` reports honestly whether the lagged values happen to satisfy the loop; the
     master does not treat a miss as a failure, since not iterating was asked for.
     """
     fx = function(x0)
-    error = tol.error(fx - x0, x0)
+    error = tol.error(_sub(fx, x0), x0)
     return Solution(x0, fx, 0, 1, error, error <= 1.0)
 
 
-def finite_difference_jacobian(function: Function, x: np.ndarray, fx: np.ndarray) -> np.ndarray:
+def finite_difference_jacobian(function: Function, x: Vector, fx: Vector) -> np.ndarray:
     """Forward-difference Jacobian of the residual F(x) - x (n extra evaluations)."""
-    n = x.size
+    n = len(x)
     jacobian = np.empty((n, n))
     for j in range(n):
         delta = FD_STEP * max(abs(x[j]), 1.0)
-        xj = x.copy()
+        xj = list(x)
         xj[j] += delta
-        jacobian[:, j] = (function(xj) - fx) / delta
+        jacobian[:, j] = [(a - b) / delta for a, b in zip(function(xj), fx, strict=True)]
     jacobian -= np.eye(n)
     return jacobian
 
 
 def newton(
     function: Function,
-    x0: np.ndarray,
+    x0: Vector,
     tol: Tolerance,
     max_iterations: int,
     inverse: np.ndarray | None = None,
@@ -106,38 +114,43 @@ def newton(
     x = x0
     fx = function(x)
     evaluations = 1
-    r = fx - x
+    r = _sub(fx, x)
     error = tol.error(r, x)
     iterations = 0
+    H = None if inverse is None else inverse.tolist()
     while error > 1.0 and iterations < max_iterations:
-        if inverse is None:
+        if H is None:
             jacobian = finite_difference_jacobian(function, x, fx)
-            evaluations += x.size
+            evaluations += len(x)
             try:
-                inverse = np.linalg.inv(jacobian)
+                H = np.linalg.inv(jacobian).tolist()
             except np.linalg.LinAlgError:
-                inverse = np.linalg.pinv(jacobian)
-        x_new = x - inverse @ r
+                H = np.linalg.pinv(jacobian).tolist()
+        x_new = _sub(x, _matvec(H, r))
         fx = function(x_new)
         evaluations += 1
         iterations += 1
-        r_new = fx - x_new
+        r_new = _sub(fx, x_new)
         error_new = tol.error(r_new, x_new)
         if error_new > 0.5 * error:
-            inverse = None
-        else:
-            step, change = x_new - x, r_new - r
-            h_change = inverse @ change
-            denominator = float(step @ h_change)
+            H = None
+        else:  # H += (s - H·Δr)(sᵀ·H) / (sᵀ·H·Δr) with the step s and Δr = r_new - r
+            step = _sub(x_new, x)
+            h_change = _matvec(H, _sub(r_new, r))
+            denominator = _dot(step, h_change)
             if denominator != 0.0:
-                inverse = inverse + np.outer(step - h_change, step @ inverse) / denominator
+                step_h = [_dot(step, column) for column in zip(*H, strict=True)]
+                H = [
+                    [h + (si - hci) / denominator * shj for h, shj in zip(row, step_h, strict=True)]
+                    for row, si, hci in zip(H, step, h_change, strict=True)
+                ]
         x, r, error = x_new, r_new, error_new
-    return Solution(x, fx, iterations, evaluations, error, error <= 1.0), inverse
+    return Solution(x, fx, iterations, evaluations, error, error <= 1.0), (
+        None if H is None else np.array(H)
+    )
 
 
-def fixed_point(
-    function: Function, x0: np.ndarray, tol: Tolerance, max_iterations: int
-) -> Solution:
+def fixed_point(function: Function, x0: Vector, tol: Tolerance, max_iterations: int) -> Solution:
     """Fixed-point iteration with Aitken's dynamic relaxation (Irons-Tuck form).
 
     x_{k+1} = x_k + w_k r_k, with w_0 = 1 and w_k = -w_{k-1} (r_{k-1}·Δr) / (Δr·Δr),
@@ -148,20 +161,32 @@ def fixed_point(
     x = x0
     fx = function(x)
     evaluations = 1
-    r = fx - x
+    r = _sub(fx, x)
     error = tol.error(r, x)
     iterations = 0
     omega = 1.0
     while error > 1.0 and iterations < max_iterations:
-        x_new = x + omega * r
+        x_new = [xi + omega * ri for xi, ri in zip(x, r, strict=True)]
         fx = function(x_new)
         evaluations += 1
         iterations += 1
-        r_new = fx - x_new
-        dr = r_new - r
-        denominator = float(dr @ dr)
+        r_new = _sub(fx, x_new)
+        dr = _sub(r_new, r)
+        denominator = _dot(dr, dr)
         if denominator > 0.0:
-            omega = -omega * float(r @ dr) / denominator
+            omega = -omega * _dot(r, dr) / denominator
         x, r = x_new, r_new
         error = tol.error(r, x)
     return Solution(x, fx, iterations, evaluations, error, error <= 1.0)
+
+
+def _sub(a: Vector, b: Vector) -> Vector:
+    return list(map(operator.sub, a, b))
+
+
+def _dot(a: Vector, b: Vector) -> float:
+    return sum(map(operator.mul, a, b))
+
+
+def _matvec(matrix: list[Vector], v: Vector) -> Vector:
+    return [_dot(row, v) for row in matrix]

@@ -18,6 +18,12 @@ A communication step from t to t + h has two parts.
    (and at initialization) by iterating their torn connection values with setReal/getReal.
    Afterwards every connected input equals its source output at t + h.
 
+The hot path (pass, resolution, loop solving) keeps coupling values in Python lists and index
+tuples compiled once: the vectors are a few values long, where numpy's per-operation overhead
+(about 1 µs) would cost more than the arithmetic. Each FMU's coupled outputs and recorded Real
+variables are read in one getReal, which the slave answers from its cache while they are
+current. numpy appears at the edges (results, checkpoints, the step-size error).
+
 Step control by step doubling compares one step h with two steps h/2 from the same saved
 state (FMU states and the master's own state) and keeps the two half steps if the scaled
 difference on the coupling signals is <= 1.
@@ -37,7 +43,7 @@ import math
 import shutil
 import tempfile
 import warnings
-from collections.abc import Callable, Iterator, Mapping
+from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
@@ -74,17 +80,18 @@ class _Wiring:
 
     slave: Slave
     in_vrs: tuple[int, ...]
-    in_conn: np.ndarray  # connection index of each coupled input
-    in_src: np.ndarray  # source index feeding each coupled input
+    in_conn: tuple[int, ...]  # connection index of each coupled input
+    in_src: tuple[int, ...]  # source index feeding each coupled input
     out_vrs: tuple[int, ...]
-    out_src: np.ndarray  # source index of each coupled output
+    out_src: tuple[int, ...]  # source index of each coupled output
+    reads: tuple[int, ...]  # out_vrs first, then the other recorded Real variables: one getReal
 
 
 @dataclass(frozen=True)
 class _LoopPlan:
-    tear_sets: tuple[tuple[Slave, tuple[int, ...], np.ndarray], ...]  # torn inputs <- x[pos]
+    tear_sets: tuple[tuple[Slave, tuple[int, ...], tuple[int, ...]], ...]  # torn inputs <- x[pos]
     operations: tuple[tuple[int, Any, Any, Any], ...]
-    tear_src: np.ndarray  # source index of each torn connection
+    tear_src: tuple[int, ...]  # source index of each torn connection
 
 
 @dataclass(frozen=True)
@@ -116,9 +123,9 @@ class _Snapshot:
 
     states: dict[str, Any]
     t: float
-    y: np.ndarray
+    y: list[float]
     t_prev: float | None
-    y_prev: np.ndarray | None
+    y_prev: list[float] | None
 
 
 def _zero_counters() -> dict[str, int]:
@@ -178,9 +185,9 @@ class Master:
         self._t = 0.0
         self._k = 0
         self._h = self.step_size
-        self._y = np.zeros(len(self.graph.sources))
+        self._y = [0.0] * len(self.graph.sources)
         self._t_prev: float | None = None
-        self._y_prev: np.ndarray | None = None
+        self._y_prev: list[float] | None = None
         self._wall = 0.0
         self._wall_origin = 0.0
 
@@ -221,20 +228,28 @@ class Master:
     def _compile(self) -> None:
         """Turn the graph into value references and index arrays for the hot loop."""
         g, opts = self.graph, self.options
-        self._src_of = np.array(g.source_of, dtype=int)
+        self._src_of = tuple(g.source_of)
+        recorded = self._compile_record(opts.record)
         wiring = {}
         for name, slave in self.slaves.items():
             conns = [i for i, c in enumerate(g.connections) if c.dst == name]
             srcs = [s for s, (c, _) in enumerate(g.sources) if c == name]
+            out_vrs = tuple(slave.real_vr(g.sources[s][1]) for s in srcs)
+            extra = (vr for vr in recorded.get(name, ()) if vr not in out_vrs)
             wiring[name] = _Wiring(
                 slave,
                 tuple(slave.real_vr(g.connections[i].dst_var) for i in conns),
-                np.array(conns, dtype=int),
-                self._src_of[conns] if conns else np.zeros(0, dtype=int),
-                tuple(slave.real_vr(g.sources[s][1]) for s in srcs),
-                np.array(srcs, dtype=int),
+                tuple(conns),
+                tuple(self._src_of[i] for i in conns),
+                out_vrs,
+                tuple(srcs),
+                out_vrs + tuple(dict.fromkeys(extra)),
             )
         self._wiring = wiring
+        self._record_plan = tuple(
+            (wiring[c].slave, wiring[c].reads, tuple(wiring[c].reads.index(vr) for vr in vrs))
+            for c, vrs in recorded.items()
+        )
 
         order = opts.order if opts.order is not None else g.gauss_seidel_order()
         if sorted(order) != sorted(self.slaves):
@@ -259,7 +274,7 @@ class Master:
                 (
                     self.slaves[c],
                     tuple(self.slaves[c].real_vr(g.connections[loop.tears[p]].dst_var) for p in ps),
-                    np.array(ps, dtype=int),
+                    tuple(ps),
                 )
                 for c, ps in by_component.items()
             )
@@ -267,18 +282,17 @@ class Master:
                 _LoopPlan(
                     tear_sets,
                     self._compile_operations(loop.schedule),
-                    self._src_of[list(loop.tears)],
+                    tuple(self._src_of[i] for i in loop.tears),
                 )
             )
         self._loop_plans = tuple(plans)
 
-        self._compile_record(opts.record)
-
-    def _compile_record(self, record: tuple[str, ...] | None) -> None:
+    def _compile_record(self, record: tuple[str, ...] | None) -> dict[str, tuple[int, ...]]:
         """Recording plan: Real signals batched per component (the hot path), then the rest.
 
         Columns are ordered Real, then Integer/Boolean, then String, grouped per component in
-        the order asked for; None records every output of every type.
+        the order asked for; None records every output of every type. Returns the recorded
+        Real value references per component, which `_compile` merges into its reads.
         """
         names = record
         if names is None:
@@ -303,13 +317,14 @@ class Master:
                 if rk == r
             ]
 
-        self._record_plan = tuple((slave, vrs) for slave, _, vrs in plan(0))
+        recorded = {slave.name: vrs for slave, _, vrs in plan(0)}
         self._record_discrete = tuple(plan(1))
         self._record_strings = tuple((slave, vrs) for slave, _, vrs in plan(2))
         self._record_types = tuple(kind for (_, _, kind), vs in ordered for _ in vs)
         all_names = tuple(f"{c}.{v}" for (_, c, _), vs in ordered for v in vs)
         string_names = tuple(f"{c}.{v}" for (r, c, _), vs in ordered if r == 2 for v in vs)
         self._recorder = Recorder(all_names, string_names)
+        return recorded
 
     def _split_connections(self) -> tuple[list[Connection], tuple[_DiscreteLink, ...]]:
         """Real connections (the graph's) and the typed rest, after the type rule.
@@ -391,11 +406,12 @@ class Master:
             if isinstance(op, SetInputs):
                 slave = self.slaves[op.component]
                 vrs = tuple(slave.real_vr(g.connections[i].dst_var) for i in op.connections)
-                compiled.append((_SET, slave, vrs, self._src_of[list(op.connections)]))
+                compiled.append((_SET, slave, vrs, tuple(self._src_of[i] for i in op.connections)))
             elif isinstance(op, GetOutputs):
-                slave = self.slaves[op.component]
-                vrs = tuple(slave.real_vr(g.sources[s][1]) for s in op.sources)
-                compiled.append((_GET, slave, vrs, np.array(op.sources, dtype=int)))
+                # All coupled outputs of the component in its one read (current values, also
+                # of those the schedule reads later again, which the slave then serves cached).
+                w = self._wiring[op.component]
+                compiled.append((_GET, w.slave, w.reads, tuple(enumerate(w.out_src))))
             else:
                 compiled.append((_LOOP, None, None, op.loop))
         return tuple(compiled)
@@ -706,7 +722,7 @@ class Master:
             try:
                 try:
                     self._step(t, t_new)
-                    y_big, r_big = self._y.copy(), self._read_record()
+                    y_big, r_big = np.array(self._y), np.array(self._read_record())
                     self._rollback(snapshot)
                     t_mid = t + 0.5 * (t_new - t)
                     self._step(t, t_mid)
@@ -722,11 +738,13 @@ class Master:
                     self._counters["rejected_steps"] += 1
                     self._h = max(opts.h_min, 0.5 * h)
                     continue
-                scale = np.maximum(np.abs(self._y), np.abs(y_big))
-                error = tol.error(self._y - y_big, scale)
-                r = self._read_record()
+                y_small = np.array(self._y)
+                scale = np.maximum(np.abs(y_small), np.abs(y_big))
+                error = tol.error((y_small - y_big).tolist(), scale.tolist())
+                r = np.array(self._read_record())
                 if r.size:  # the recorded Real outputs, too (issue 11)
-                    error = max(error, tol.error(r - r_big, np.maximum(np.abs(r), np.abs(r_big))))
+                    r_scale = np.maximum(np.abs(r), np.abs(r_big))
+                    error = max(error, tol.error((r - r_big).tolist(), r_scale.tolist()))
                 factor = (
                     opts.max_factor
                     if error == 0.0
@@ -739,7 +757,7 @@ class Master:
                             error,
                             0,
                             f"h = h_min = {h:.3g} s; "
-                            + self._worst_source(self._y - y_big, scale, tol),
+                            + self._worst_source(y_small - y_big, scale, tol),
                         )
                     self._recorder.append(t_mid, *row_mid)
                     self._counters["steps"] += 1
@@ -766,7 +784,7 @@ class Master:
     def _step(self, t: float, t_new: float) -> None:
         """Pass (plus strong coupling) from t to t_new, resolving the point t_new."""
         h = t_new - t
-        y0 = self._y.copy()
+        y0 = self._y  # not modified below: the pass makes a new list
         held = self._predict(h)
         saved = self._save_states() if self.options.strong_coupling else None
         try:
@@ -784,48 +802,57 @@ class Master:
                 self._free_states(saved)
         self._t_prev, self._y_prev = t, y0
 
-    def _predict(self, h: float) -> np.ndarray:
+    def _predict(self, h: float) -> list[float]:
         """Held value of every source for components not yet stepped (see module docstring)."""
         if self.options.extrapolation == 0 or self._y_prev is None:
-            return self._y.copy()
-        slope = (self._y - self._y_prev) / (self._t - self._t_prev)
-        return self._y + slope * (0.5 * h)
+            return list(self._y)
+        factor = 0.5 * h / (self._t - self._t_prev)
+        return [y + (y - y_prev) * factor for y, y_prev in zip(self._y, self._y_prev, strict=True)]
 
-    def _hold(self, y0: np.ndarray, y_end: np.ndarray) -> np.ndarray:
+    def _hold(self, y0: list[float], y_end: list[float]) -> list[float]:
         """Held value implied by a source already stepped: end value, or step midpoint."""
-        return y_end if self.options.extrapolation == 0 else 0.5 * (y0 + y_end)
+        if self.options.extrapolation == 0:
+            return y_end
+        return [0.5 * (a + b) for a, b in zip(y0, y_end, strict=True)]
 
     def _pass(
         self,
         t: float,
         h: float,
-        y0: np.ndarray,
-        held: np.ndarray,
+        y0: list[float],
+        held: list[float],
         stages: tuple[tuple[_Wiring, ...], ...],
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Step every component once; returns end-of-step sources and the inputs each used."""
-        held = held.copy()
-        y_end = np.empty_like(y0)
-        used = np.empty(len(self.graph.connections))
+    ) -> tuple[list[float], list[float]]:
+        """Step every component once; returns end-of-step sources and the inputs each used.
+
+        `held` is updated in place with the held values of the sources already stepped.
+        """
+        y_end = list(y0)  # every source is overwritten below
+        used = [0.0] * len(self.graph.connections)
+        midpoint = self.options.extrapolation == 1
         if self._inputs and self.options.extrapolation == 1:
             self._apply_inputs(t + 0.5 * h, midpoint=True)
         for stage in stages:
             for w in stage:
                 if w.in_vrs:
-                    u = held[w.in_src]
-                    used[w.in_conn] = u
+                    u = [held[i] for i in w.in_src]
+                    for c, v in zip(w.in_conn, u, strict=True):
+                        used[c] = v
                     w.slave.set_real(w.in_vrs, u)
             for w in stage:
                 w.slave.do_step(t, h)
                 if w.out_vrs:
-                    y_end[w.out_src] = w.slave.get_real(w.out_vrs)
+                    values = w.slave.get_real(w.reads)
+                    for i, v in zip(w.out_src, values, strict=False):  # reads: outputs first
+                        y_end[i] = v
             if len(stages) > 1:
                 for w in stage:
-                    held[w.out_src] = self._hold(y0[w.out_src], y_end[w.out_src])
+                    for i in w.out_src:
+                        held[i] = 0.5 * (y0[i] + y_end[i]) if midpoint else y_end[i]
         return y_end, used
 
     def _couple(
-        self, t: float, t_new: float, y0: np.ndarray, used: np.ndarray, saved: dict[str, Any]
+        self, t: float, t_new: float, y0: list[float], used: list[float], saved: dict[str, Any]
     ) -> None:
         """Strong coupling: iterate the held inputs of the step to self-consistency.
 
@@ -838,14 +865,15 @@ class Master:
         """
         tol = self.options.coupling_tolerance
         target = self._hold(y0, self._y)
-        if tol.error(target[self._src_of] - used, target[self._src_of]) <= 1.0:
+        expected = [target[i] for i in self._src_of]
+        if tol.error([e - u for e, u in zip(expected, used, strict=True)], expected) <= 1.0:
             return
         h = t_new - t
 
-        def redo(held: np.ndarray) -> np.ndarray:
+        def redo(held: list[float]) -> list[float]:
             self._load_states(saved)
             self._t = t
-            self._y = self._pass(t, h, y0, held, self._jacobi_stages)[0]
+            self._y = self._pass(t, h, y0, list(held), self._jacobi_stages)[0]
             self._t = t_new
             if self._inputs:
                 self._apply_inputs(t_new)
@@ -868,7 +896,7 @@ class Master:
                 f"strong coupling of the step from t = {t:.9g} s",
                 solution.error,
                 solution.iterations,
-                self._worst_source(solution.fx - solution.x, solution.x, tol),
+                self._worst_source(solution.residual, solution.x, tol),
             )
 
     # -- communication points ----------------------------------------------------------------
@@ -876,7 +904,8 @@ class Master:
     def _read_sources(self) -> None:
         for w in self._wiring.values():
             if w.out_vrs:
-                self._y[w.out_src] = w.slave.get_real(w.out_vrs)
+                for i, v in zip(w.out_src, w.slave.get_real(w.reads), strict=False):
+                    self._y[i] = v
 
     def _communication_point(self) -> None:
         """Make every coupled input consistent with its source at the current time.
@@ -927,9 +956,11 @@ class Master:
         y = self._y
         for kind, slave, vrs, index in operations:
             if kind == _SET:
-                slave.set_real(vrs, y[index])
+                slave.set_real(vrs, [y[i] for i in index])
             elif kind == _GET:
-                y[index] = slave.get_real(vrs)
+                values = slave.get_real(vrs)
+                for position, i in index:
+                    y[i] = values[position]
             else:
                 self._solve_loop(index)
 
@@ -937,15 +968,15 @@ class Master:
         plan = self._loop_plans[k]
         y = self._y
 
-        def evaluate(x: np.ndarray) -> np.ndarray:
+        def evaluate(x: list[float]) -> list[float]:
             for slave, vrs, positions in plan.tear_sets:
-                slave.set_real(vrs, x[positions])
+                slave.set_real(vrs, [x[p] for p in positions])
             self._execute(plan.operations)
-            return y[plan.tear_src]
+            return [y[i] for i in plan.tear_src]
 
         opts = self.options
         tol = opts.loop_tolerance
-        x0 = y[plan.tear_src]
+        x0 = [y[i] for i in plan.tear_src]
         if opts.loop_solver == "newton":
             solution, inverse = newton(
                 evaluate, x0, tol, opts.loop_max_iterations, self._jacobians.get(k)
@@ -974,9 +1005,9 @@ class Master:
                 f"algebraic loop {loop.label}", solution.error, solution.iterations, detail
             )
 
-    def _worst_source(self, residual: np.ndarray, x: np.ndarray, tol: Tolerance) -> str:
+    def _worst_source(self, residual: Sequence[float], x: Sequence[float], tol: Tolerance) -> str:
         """Name the coupling signal with the largest scaled residual (vectors over sources)."""
-        s = int(np.argmax([tol.error(residual[k : k + 1], x[k : k + 1]) for k in range(x.size)]))
+        s = int(np.argmax([tol.error([r], [v]) for r, v in zip(residual, x, strict=True)]))
         return f"largest on {'.'.join(self.graph.sources[s])}"
 
     def _not_converged(self, what: str, error: float, iterations: int, detail: str) -> None:
@@ -1015,17 +1046,17 @@ class Master:
         return _Snapshot(
             self._save_states(),
             self._t,
-            self._y.copy(),
+            list(self._y),
             self._t_prev,
-            None if self._y_prev is None else self._y_prev.copy(),
+            None if self._y_prev is None else list(self._y_prev),
         )
 
     def _rollback(self, snapshot: _Snapshot) -> None:
         self._load_states(snapshot.states)
         self._t = snapshot.t
-        self._y = snapshot.y.copy()
+        self._y = list(snapshot.y)
         self._t_prev = snapshot.t_prev
-        self._y_prev = None if snapshot.y_prev is None else snapshot.y_prev.copy()
+        self._y_prev = None if snapshot.y_prev is None else list(snapshot.y_prev)
 
     def checkpoint(self) -> Checkpoint:
         """Everything needed to continue from this communication point (see checkpoint.py)."""
@@ -1044,9 +1075,9 @@ class Master:
             start_time=self._start_time,
             step=self._h,
             grid_index=self._k,
-            coupling=self._y.copy(),
+            coupling=np.array(self._y, dtype=float),
             history_time=self._t_prev,
-            history_coupling=np.empty(0) if self._y_prev is None else self._y_prev.copy(),
+            history_coupling=np.array(self._y_prev or [], dtype=float),
             counters=dict(self._counters),
             parameters={c: dict(v) for c, v in self._parameters.items()},
             events=tuple(dict(e) for e in self._events),
@@ -1066,11 +1097,11 @@ class Master:
         Call-timing statistics restart; counters and recorded results come from the checkpoint.
         """
         cp = checkpoint
-        if set(cp.fmu_states) != set(self.slaves) or cp.coupling.size != self._y.size:
+        if set(cp.fmu_states) != set(self.slaves) or cp.coupling.size != len(self._y):
             raise ConfigurationError(
                 f"checkpoint of components {sorted(cp.fmu_states)} with {cp.coupling.size} "
                 f"coupling signals does not fit this system ({sorted(self.slaves)}, "
-                f"{self._y.size} signals)"
+                f"{len(self._y)} signals)"
             )
         if cp.result_names != self._recorder.names:
             raise ConfigurationError("checkpoint records other signals than MasterOptions.record")
@@ -1085,9 +1116,9 @@ class Master:
             self._t = self._wall_origin = cp.time
             self._h = cp.step
             self._k = cp.grid_index
-            self._y = cp.coupling.copy()
+            self._y = cp.coupling.tolist()
             self._t_prev = cp.history_time
-            self._y_prev = cp.history_coupling.copy() if cp.history_time is not None else None
+            self._y_prev = cp.history_coupling.tolist() if cp.history_time is not None else None
             self._counters = _zero_counters() | dict(cp.counters)
             self._events = [dict(e) for e in cp.events]
             self._jacobians = {int(k): j.copy() for k, j in cp.jacobians.items()}
@@ -1096,18 +1127,19 @@ class Master:
 
     # -- results -----------------------------------------------------------------------------
 
-    def _read_record(self) -> np.ndarray:
-        """The recorded Real signals (batched per component)."""
-        if not self._record_plan:
-            return np.empty(0)
-        return np.concatenate([slave.get_real(vrs) for slave, vrs in self._record_plan])
+    def _read_record(self) -> list[float]:
+        """The recorded Real signals (one read per component, shared with the coupling)."""
+        row: list[float] = []
+        for slave, vrs, positions in self._record_plan:
+            values = slave.get_real(vrs)
+            row.extend(values[p] for p in positions)
+        return row
 
-    def _read_row(self) -> tuple[np.ndarray, tuple[str, ...]]:
+    def _read_row(self) -> tuple[list[float], tuple[str, ...]]:
         """A whole row: Real, then Integer/Boolean (as floats), and the String values."""
         row = self._read_record()
-        if self._record_discrete:
-            extra = [v for s, kind, vrs in self._record_discrete for v in s.get_values(kind, vrs)]
-            row = np.concatenate([row, np.array(extra, dtype=float)])
+        for s, kind, vrs in self._record_discrete:
+            row.extend(float(v) for v in s.get_values(kind, vrs))
         strings = tuple(v for s, vrs in self._record_strings for v in s.get_values("String", vrs))
         return row, strings
 

@@ -68,7 +68,7 @@ class Recorder:
         self.names = names
         self.string_names = string_names
         self._time: list[float] = []
-        self._rows: list[np.ndarray] = []
+        self._rows: list[list[float]] = []
         self._strings: list[tuple[str, ...]] = []
 
     def clear(self) -> None:
@@ -76,7 +76,7 @@ class Recorder:
         self._rows.clear()
         self._strings.clear()
 
-    def append(self, t: float, row: np.ndarray, strings: tuple[str, ...] = ()) -> None:
+    def append(self, t: float, row: list[float], strings: tuple[str, ...] = ()) -> None:
         self._time.append(t)
         self._rows.append(row)
         if self.string_names:
@@ -101,7 +101,7 @@ class Recorder:
         time = np.array(self._time, dtype=float)
         width = len(self.names)
         numeric = width - len(self.string_names)
-        values = np.vstack(self._rows) if self._rows else np.empty((0, numeric))
+        values = np.array(self._rows, dtype=float).reshape(len(self._rows), numeric)
         if self.string_names:
             values = np.hstack([values, np.full((values.shape[0], width - numeric), np.nan)])
         return time, values
@@ -111,6 +111,6 @@ class Recorder:
     ) -> None:
         numeric = len(self.names) - len(self.string_names)
         self._time = [float(t) for t in time]
-        self._rows = [np.array(row[:numeric], dtype=float) for row in values]
+        self._rows = np.asarray(values, dtype=float)[:, :numeric].tolist()
         columns = [list((strings or {}).get(n, [])) for n in self.string_names]
         self._strings = list(zip(*columns, strict=True)) if self.string_names else []

@@ -4,7 +4,12 @@
 
 * name -> value-reference maps and the direct feedthrough of each output, read once from
   `fmpy.read_model_description`;
-* reusable ctypes buffers for getReal/setReal, so a call costs what the FMU costs;
+* the hot path of a master (`set_real`, `get_real`, `do_step`): value-reference and value
+  arrays built once per group of variables, the FMI functions called through their ctypes
+  pointers (fmpy's per-call wrapper is bypassed), a cache of the last Real value set on every
+  input (a value the FMU already holds is not sent again) and of every group of values read
+  (answered from the cache while nothing it depends on has changed: no doStep, no changed
+  input it depends on according to ModelStructure, no reset or state restore);
 * wall time and count of every FMI call (`stats`), for the run summary;
 * the FMU's log messages, captured through a per-instance logger callback, attached to the
   `FMUError` that any status above fmi2Warning turns into;
@@ -44,6 +49,7 @@ from fmpy.fmi2 import (
     fmi2Real,
     fmi2Terminated,
     fmi2ValueReference,
+    fmi2Warning,
 )
 from fmpy.logging import addLoggerProxy
 
@@ -144,7 +150,17 @@ class Slave:
         self._errors_logged = 0  # messages with status >= fmi2Error since instantiation
         self._calls: defaultdict[str, int] = defaultdict(int)
         self._time: defaultdict[str, float] = defaultdict(float)
-        self._buffers: dict[tuple[int, ...], tuple[Any, Any, np.ndarray]] = {}
+        self._buffers: dict[tuple[int, ...], _Buffer] = {}
+        self._last_input: dict[int, float] = {}  # input vr -> the Real value the FMU holds
+        self._stale_after_set: dict[tuple[int, ...], list[_Buffer]] = {}
+        self._input_vrs = frozenset(int(self.variables[n].valueReference) for n in self.inputs)
+        # output vr -> input vrs it depends on directly; other variables depend on everything
+        self._depends_on = {
+            int(self.variables[o].valueReference): frozenset(
+                int(self.variables[i].valueReference) for i in inputs
+            )
+            for o, inputs in self.interface.feedthrough.items()
+        }
 
         self._log_id = next(_LOG_IDS)
         self._callbacks = fmi2CallbackFunctions()
@@ -169,6 +185,11 @@ class Slave:
             raise FMUError(name, "fmi2Instantiate", fmi2Error, None, self._log) from e
         self._fmu: FMU2Slave | None = fmu
         _LIVE[id(self)] = name
+        # The hot path calls the ctypes function pointers directly (argtypes are set by fmpy).
+        self._component = fmu.component
+        self._c_get_real = fmu._functions["fmi2GetReal"]
+        self._c_set_real = fmu._functions["fmi2SetReal"]
+        self._c_do_step = fmu._functions["fmi2DoStep"]
 
     # -- model description -------------------------------------------------------------------
 
@@ -242,6 +263,18 @@ class Slave:
             self._time[function] += perf_counter() - start
             self._calls[function] += 1
 
+    def _raise_status(self, function: str, status: int) -> None:
+        """Turn a status above fmi2Warning from a hot-path call into `FMUError`."""
+        self._forget_values()
+        self._worst_status = max(self._worst_status, status)
+        raise FMUError(self.name, function, status, self.time, self._log)
+
+    def _forget_values(self) -> None:
+        """Drop the input and output caches: the FMU's values may have changed behind them."""
+        self._last_input.clear()
+        for buffer in self._buffers.values():
+            buffer.fresh = False
+
     @property
     def failed_fatally(self) -> bool:
         return self._worst_status >= fmi2Fatal
@@ -252,18 +285,22 @@ class Slave:
         """fmi2SetupExperiment without stop time, so a run can always be continued."""
         self.time = start_time
         self.used = True
+        self._forget_values()
         self._call("fmi2SetupExperiment", self._fmu.setupExperiment, tolerance, start_time, None)
 
     def enter_initialization_mode(self) -> None:
+        self._forget_values()
         self._call("fmi2EnterInitializationMode", self._fmu.enterInitializationMode)
 
     def exit_initialization_mode(self) -> None:
+        self._forget_values()  # outputs may be computed (only) on exit
         self._call("fmi2ExitInitializationMode", self._fmu.exitInitializationMode)
         self.initialized = True
 
     def reset(self) -> None:
         """fmi2Reset: back to the instantiated state with default start values, log cleared."""
         self._log.clear()
+        self._forget_values()
         self._call("fmi2Reset", self._fmu.reset)
         self._worst_status = 0
         self.used = False
@@ -271,10 +308,12 @@ class Slave:
 
     def do_step(self, t: float, h: float) -> None:
         self.time = t
+        for buffer in self._buffers.values():
+            buffer.fresh = False
         errors = self._errors_logged
         try:
             if self.substeps == 1:
-                self._call("fmi2DoStep", self._fmu.doStep, t, h)
+                self._do_step(t, h)
             else:
                 self._substep(t, h)
         except FMUError as e:
@@ -287,7 +326,15 @@ class Slave:
         """A master step of a fixed-step FMU: `substeps` steps of its own size."""
         for k in range(self.substeps):
             self.time = t + k * self.fixed_step
-            self._call("fmi2DoStep", self._fmu.doStep, self.time, self.fixed_step)
+            self._do_step(self.time, self.fixed_step)
+
+    def _do_step(self, t: float, h: float) -> None:
+        start = perf_counter()
+        status = self._c_do_step(self._component, t, h, 1)  # noSetFMUStatePriorToCurrentPoint
+        self._time["fmi2DoStep"] += perf_counter() - start
+        self._calls["fmi2DoStep"] += 1
+        if status > fmi2Warning:
+            self._raise_status("fmi2DoStep", status)
 
     def _discarded(self, error: FMUError, start: float, end: float, failed: bool) -> FMUError:
         """The FMUError for an fmi2Discard from doStep: a termination, a retry or a failure.
@@ -347,21 +394,35 @@ class Slave:
 
     # -- values ------------------------------------------------------------------------------
 
-    def _buffer(self, vrs: tuple[int, ...]) -> tuple[Any, Any, np.ndarray]:
+    def _buffer(self, vrs: tuple[int, ...]) -> _Buffer:
         buffer = self._buffers.get(vrs)
         if buffer is None:
-            vr_array = (fmi2ValueReference * len(vrs))(*vrs)
-            values = (fmi2Real * len(vrs))()
-            buffer = (vr_array, values, np.frombuffer(values, dtype=np.float64))
-            self._buffers[vrs] = buffer
+            if all(vr in self._depends_on for vr in vrs):
+                depends_on = frozenset().union(*(self._depends_on[vr] for vr in vrs))
+            else:
+                depends_on = self._input_vrs  # not all outputs: FMI declares no dependencies
+            buffer = self._buffers[vrs] = _Buffer(vrs, depends_on)
+            self._stale_after_set.clear()  # to be recomputed with the new buffer
         return buffer
 
-    def get_real(self, vrs: tuple[int, ...]) -> np.ndarray:
-        """Values of the Real variables `vrs` (a fresh array)."""
-        vr_array, values, view = self._buffer(vrs)
-        fmu = self._fmu
-        self._call("fmi2GetReal", fmu.fmi2GetReal, fmu.component, vr_array, len(vrs), values)
-        return view.copy()
+    def get_real(self, vrs: tuple[int, ...]) -> list[float]:
+        """Values of the Real variables `vrs` (a list the caller must not modify).
+
+        Without a doStep, a changed input the values depend on, a reset or a state restore
+        since the last read of the same `vrs`, the last values are returned without an FMI call.
+        """
+        buffer = self._buffers.get(vrs) or self._buffer(vrs)
+        if buffer.fresh:
+            return buffer.values
+        start = perf_counter()
+        status = self._c_get_real(self._component, buffer.c_vrs, buffer.size, buffer.c_values)
+        self._time["fmi2GetReal"] += perf_counter() - start
+        self._calls["fmi2GetReal"] += 1
+        if status > fmi2Warning:
+            self._raise_status("fmi2GetReal", status)
+        buffer.values = buffer.c_values[:]
+        buffer.fresh = True
+        return buffer.values
 
     def get_values(self, kind: str, vrs: Sequence[int]) -> list[Any]:
         """Values of variables of one non-Real kind (the rarely taken path; lists)."""
@@ -385,13 +446,46 @@ class Slave:
             "Boolean": self._fmu.setBoolean,
             "String": self._fmu.setString,
         }[kind]
-        self._call(f"fmi2Set{kind}", setter, list(vrs), list(values))
+        try:
+            self._call(f"fmi2Set{kind}", setter, list(vrs), list(values))
+        except FMUError:
+            self._forget_values()
+            raise
+        if kind == "Real":
+            self._last_input.update(zip(vrs, (float(v) for v in values), strict=True))
+        for stale in self._stale_after(tuple(vrs)):
+            stale.fresh = False
 
-    def set_real(self, vrs: tuple[int, ...], values: np.ndarray | Sequence[float]) -> None:
-        vr_array, buffer, view = self._buffer(vrs)
-        view[:] = values
-        fmu = self._fmu
-        self._call("fmi2SetReal", fmu.fmi2SetReal, fmu.component, vr_array, len(vrs), buffer)
+    def set_real(self, vrs: tuple[int, ...], values: Sequence[float]) -> None:
+        """Set Real inputs (or parameters) `vrs`; one FMI call, none if the FMU holds them.
+
+        A NaN is always sent (NaN != NaN), so the FMU can reject it.
+        """
+        last = self._last_input
+        for vr, v in zip(vrs, values, strict=True):
+            if last.get(vr) != v:
+                break
+        else:
+            return
+        buffer = self._buffers.get(vrs) or self._buffer(vrs)
+        buffer.c_values[:] = values
+        start = perf_counter()
+        status = self._c_set_real(self._component, buffer.c_vrs, buffer.size, buffer.c_values)
+        self._time["fmi2SetReal"] += perf_counter() - start
+        self._calls["fmi2SetReal"] += 1
+        if status > fmi2Warning:
+            self._raise_status("fmi2SetReal", status)
+        last.update(zip(vrs, buffer.c_values, strict=True))
+        for stale in self._stale_after_set.get(vrs) or self._stale_after(vrs):  # never empty
+            stale.fresh = False
+
+    def _stale_after(self, vrs: tuple[int, ...]) -> list[_Buffer]:
+        """The buffers a set of `vrs` makes stale (its own, whose c_values it overwrote, too)."""
+        stale = [
+            b for b in self._buffers.values() if b.vrs == vrs or not b.depends_on.isdisjoint(vrs)
+        ]
+        self._stale_after_set[vrs] = stale
+        return stale
 
     def start_value(self, name: str, value: ParameterValue) -> ParameterValue:
         """`value` converted to the variable's FMI type, after checking it may be set.
@@ -418,6 +512,7 @@ class Slave:
             vrs, vals = grouped.setdefault(self.kind(name), ([], []))
             vrs.append(self.vr(name))
             vals.append(converted)
+        self._forget_values()
         for kind, (vrs, vals) in grouped.items():
             self.set_values(kind, vrs, vals)
 
@@ -428,6 +523,7 @@ class Slave:
         return self._call("fmi2GetFMUstate", self._fmu.getFMUstate)
 
     def set_state(self, state: fmi2FMUstate) -> None:
+        self._forget_values()
         self._call("fmi2SetFMUstate", self._fmu.setFMUstate, state)
 
     def free_state(self, state: fmi2FMUstate) -> None:
@@ -450,6 +546,25 @@ class Slave:
             self.set_state(state)
         finally:
             self.free_state(state)
+
+
+class _Buffer:
+    """ctypes value-reference and value arrays of one group of Real variables, built once.
+
+    `values` are the values last read; `fresh` says that they are what the FMU would return
+    now; `depends_on` are the input value references whose change makes them stale.
+    """
+
+    __slots__ = ("c_values", "c_vrs", "depends_on", "fresh", "size", "values", "vrs")
+
+    def __init__(self, vrs: tuple[int, ...], depends_on: frozenset[int]) -> None:
+        self.vrs = vrs
+        self.size = len(vrs)
+        self.c_vrs = (fmi2ValueReference * self.size)(*vrs)
+        self.c_values = (fmi2Real * self.size)()
+        self.values: list[float] = []
+        self.depends_on = depends_on
+        self.fresh = False
 
 
 def _convert(component: str, name: str, kind: str, value: ParameterValue) -> Any:
