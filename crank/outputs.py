@@ -18,13 +18,13 @@ line, exit status 2) and never creates or changes anything.
 
 from __future__ import annotations
 
-import contextlib
 import json
 import os
-import secrets
 import tempfile
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Callable, Iterable
 from pathlib import Path
+
+from orchestrator.console import atomic_path
 
 
 class OutputError(ValueError):
@@ -101,24 +101,6 @@ def summary_owned_by(key: str, value: str) -> Callable[[Path], bool]:
         return isinstance(doc, dict) and doc.get(key) == value
 
     return owned
-
-
-@contextlib.contextmanager
-def atomic_path(path: Path) -> Iterator[Path]:
-    """A temporary path next to ``path`` (same suffix, so writers pick the right format) that
-    replaces ``path`` when the block succeeds and is removed when it fails.
-
-    The rename is atomic on POSIX, so readers see the old file or the complete new one, never
-    a half-written one.
-    """
-    path = Path(path)
-    tmp = path.with_name(f".{path.stem}.{secrets.token_hex(4)}.partial{path.suffix}")
-    try:
-        yield tmp
-        os.replace(tmp, path)
-    finally:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
 
 
 def write_text_atomic(path: Path, text: str) -> None:

@@ -89,7 +89,22 @@ class FMUError(MasterError):
     def __reduce__(self):
         # Rebuilt from the fields, so it survives pickling (a worker process's error reaches
         # the parent with its cause instead of as BrokenProcessPool).
-        return (type(self), (self.component, self.function, self.status, self.time, self.log))
+        fields = (self.component, self.function, self.status, self.time, self.log)
+        extra = (self.step_end, self.terminated, self.retryable, self.last_successful_time)
+        return (_rebuild_fmu_error, (type(self), fields, extra))
+
+
+def _rebuild_fmu_error(
+    cls: type[FMUError], fields: tuple, extra: tuple[float | None, bool, bool, float | None]
+) -> FMUError:
+    step_end, terminated, retryable, last = extra
+    return cls(
+        *fields,
+        step_end=step_end,
+        terminated=terminated,
+        retryable=retryable,
+        last_successful_time=last,
+    )
 
 
 class ConvergenceError(MasterError):

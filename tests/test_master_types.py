@@ -372,3 +372,15 @@ def test_input_table_sampling_by_hand():
     assert t.sample("u", 9.0, True) == 7.0
     with pytest.raises(ConfigurationError, match=r"time decreases in row 3 \(1.0 -> 0.5\)"):
         InputTable.from_array(table((0.0, 0.0), (1.0, 1.0), (0.5, 1.0)))
+
+
+def test_discard_error_survives_pickling(typed_fmus):
+    import pickle
+
+    with (
+        Master(single(typed_fmus, "hiccup"), MasterOptions(step=0.1)) as m,
+        pytest.raises(FMUError) as info,
+    ):
+        m.run(1.0)
+    copy = pickle.loads(pickle.dumps(info.value))
+    assert str(copy) == str(info.value) and copy.retryable and copy.step_end == 0.5

@@ -1,0 +1,301 @@
+"""``python -m orchestrator run``: any FMU or SSP system, simulated by this master.
+
+    python -m orchestrator run build/Model2.ssp --stop 3 --out r.csv --plot r.png
+    python -m orchestrator run Controller.fmu --input u.csv --param Kp=2.5 --out r.csv
+
+What fmpy's ``simulate`` does for one FMU, for whole systems too: algebraic loops are solved,
+steps can be adaptive, every FMI type is recorded. Without ``--stop``/``--step`` the default
+experiment of the SSP or the FMUs is used. Progress goes to stderr, a summary to stdout, the
+result to a CSV file (``time`` plus one column per recorded signal; Booleans as 0/1) and,
+with ``--plot``, a PNG. Bad options and files end with one line naming them (exit status 2),
+Ctrl-C with "interrupted at t = … s" (exit status 130), and no existing file is replaced
+unless ``--overwrite`` says so.
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import math
+import sys
+from pathlib import Path
+from typing import Any, NoReturn
+
+import numpy as np
+
+from .console import InterruptGuard, Progress, atomic_path, run_command
+from .errors import ConfigurationError
+from .master import Master
+from .options import MasterOptions
+from .results import Result
+from .ssp import read_ssp
+from .system import Component, System
+
+PROG = "python -m orchestrator"
+
+
+def _positive(option: str):
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{option} must be a number, got {text!r}") from None
+        if not (math.isfinite(value) and value > 0):
+            raise argparse.ArgumentTypeError(f"{option} must be > 0, got {text!r}")
+        return value
+
+    return parse
+
+
+def _non_negative(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"--start must be a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"--start must be finite, got {text!r}")
+    return value
+
+
+def _assignment(text: str) -> tuple[str, str, str]:
+    """'comp.var=value' (or 'var=value' for a single FMU) -> (comp, var, value text)."""
+    name, equals, value = text.partition("=")
+    if not equals or not name.strip():
+        raise argparse.ArgumentTypeError(f"--param expects component.variable=value, got {text!r}")
+    component, _, variable = name.strip().rpartition(".")
+    return component, variable, value.strip()
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with a one-line error (no usage block): the bad-input standard of the CLI."""
+
+    def error(self, message: str) -> NoReturn:
+        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(
+        prog=PROG, description="Co-simulate FMI 2.0 FMUs and SSP systems with this master."
+    )
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+    p = sub.add_parser("run", help="simulate an SSP system or a single FMU")
+    p.add_argument("model", type=Path, metavar="SYSTEM.ssp|MODEL.fmu")
+    p.add_argument("--start", type=_non_negative, help="start time [s] (default experiment)")
+    p.add_argument("--stop", type=_positive("--stop"), help="stop time [s] (default experiment)")
+    p.add_argument(
+        "--step", type=_positive("--step"), help="communication step [s] (default experiment)"
+    )
+    p.add_argument("--algorithm", choices=("gauss-seidel", "jacobi"), default="gauss-seidel")
+    p.add_argument(
+        "--extrapolation",
+        type=int,
+        choices=(0, 1),
+        default=1,
+        help="inputs held at the step's start value (0) or the extrapolated midpoint (1)",
+    )
+    p.add_argument("--loop-solver", choices=("newton", "fixed-point", "none"), default="newton")
+    p.add_argument("--adaptive", action="store_true", help="step-doubling step control")
+    p.add_argument("--tolerance", type=_positive("--tolerance"), help="for fmi2SetupExperiment")
+    p.add_argument(
+        "--retry-discards",
+        action="store_true",
+        help="redo a step an FMU discards as two half steps (saves FMU states every step)",
+    )
+    p.add_argument("--input", type=Path, metavar="CSV", help="input signals (time, comp.var …)")
+    p.add_argument(
+        "--param",
+        type=_assignment,
+        action="append",
+        default=[],
+        metavar="comp.var=value",
+        help="parameter or start value (repeatable)",
+    )
+    p.add_argument("--record", nargs="+", metavar="comp.var", help="signals (default: outputs)")
+    p.add_argument("--out", type=Path, metavar="result.csv", help="write the result as CSV")
+    p.add_argument("--plot", type=Path, metavar="PNG", help="plot the recorded signals")
+    p.add_argument("--overwrite", action="store_true", help="replace existing --out/--plot")
+    p.set_defaults(func=_run)
+    return parser
+
+
+def load_system(path: Path) -> System:
+    """An SSP archive, or a single FMU as a one-component system named after the file."""
+    if not path.is_file():
+        raise ConfigurationError(f"{path}: no such file")
+    suffix = path.suffix.lower()
+    if suffix == ".ssp":
+        return read_ssp(path)
+    if suffix == ".fmu":
+        name = "".join(ch if ch.isalnum() or ch == "_" else "_" for ch in path.stem) or "FMU"
+        return System(path.stem, [Component(name, path)])
+    raise ConfigurationError(f"{path}: expected an .ssp or .fmu file")
+
+
+def _parameters(master: Master, assignments: list[tuple[str, str, str]]) -> dict[str, dict]:
+    """--param values converted to each variable's type; errors name the option."""
+    parameters: dict[str, dict[str, Any]] = {}
+    for component, variable, text in assignments:
+        if not component and len(master.slaves) == 1:
+            component = next(iter(master.slaves))
+        where = f"--param {component + '.' if component else ''}{variable}={text}"
+        if component not in master.slaves:
+            raise ConfigurationError(
+                f"{where}: no component {component!r} (components: {', '.join(master.slaves)})"
+            )
+        slave = master.slaves[component]
+        if variable not in slave.variables:
+            raise ConfigurationError(f"{where}: {component} has no variable {variable!r}")
+        kind = slave.kind(variable)
+        try:
+            if kind == "Real":
+                value: Any = float(text)
+            elif kind == "Integer":
+                value = int(text)
+            elif kind == "Boolean":
+                value = {"true": True, "1": True, "false": False, "0": False}[text.lower()]
+            else:
+                value = text
+        except (ValueError, KeyError):
+            raise ConfigurationError(f"{where}: not a valid {kind} value") from None
+        parameters.setdefault(component, {})[variable] = value
+    return parameters
+
+
+def _check_target(path: Path | None, option: str, overwrite: bool, suffix: str) -> None:
+    if path is None:
+        return
+    if path.suffix.lower() != suffix:
+        raise ConfigurationError(f"{option} {path}: the file name must end in {suffix}")
+    if path.is_dir():
+        raise ConfigurationError(f"{option} {path}: is a folder")
+    if not path.parent.is_dir():
+        raise ConfigurationError(f"{option} {path}: folder {path.parent} does not exist")
+    if path.exists() and not overwrite:
+        raise ConfigurationError(f"{option} {path}: exists; pass --overwrite to replace it")
+
+
+def write_csv(path: Path, result: Result) -> None:
+    """time plus every signal; Integer/Boolean as integers, Strings as text."""
+    columns = [result["time"], *(result[n] for n in result.names)]
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["time", *result.names])
+        kinds = ["Real", *(result.type_of(n) for n in result.names)]
+        for row in zip(*columns, strict=True):
+            writer.writerow(
+                repr(float(v)) if k == "Real" else int(v) if k != "String" else v
+                for k, v in zip(kinds, row, strict=True)
+            )
+
+
+def units(master: Master, result: Result) -> dict[str, str]:
+    """Unit of every recorded signal that declares one (its own or its declared type's)."""
+    found = {}
+    for name in result.names:
+        component, _, variable = name.partition(".")
+        v = master.slaves[component].variables[variable]
+        unit = v.unit or (v.declaredType.unit if v.declaredType is not None else None)
+        if unit:
+            found[name] = unit
+    return found
+
+
+def write_plot(path: Path, result: Result, title: str, unit: dict[str, str]) -> None:
+    """One panel per numeric signal (at most 12), discrete ones as steps."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    names = [n for n in result.names if result.type_of(n) != "String"][:12]
+    if not names:
+        raise ConfigurationError(f"--plot {path}: no numeric signal recorded")
+    fig, axes = plt.subplots(len(names), 1, sharex=True, figsize=(8, 1.8 * len(names) + 0.8))
+    axes = np.atleast_1d(axes)
+    for ax, name in zip(axes, names, strict=True):
+        values = result[name].astype(float)
+        if result.type_of(name) == "Real":
+            ax.plot(result.time, values, lw=1.2)
+        else:
+            ax.step(result.time, values, where="post", lw=1.2)
+        label = f"{name}\n[{unit[name]}]" if name in unit else name
+        ax.set_ylabel(label, rotation=0, ha="right", va="center", fontsize=8)
+        ax.grid(alpha=0.3)
+    axes[-1].set_xlabel("time [s]")
+    fig.suptitle(title, fontsize=10)
+    fig.tight_layout(rect=(0, 0, 1, 0.98))
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, dpi=110)
+    plt.close(fig)
+
+
+def _summary_lines(result: Result) -> list[str]:
+    s = result.summary
+    lines = [
+        f"{s['system']}: {s['start_time']:g} -> {s['time']:.9g} s, {s['steps']} steps "
+        f"(h = {s['step']:g} s, {s['algorithm']}), {len(result.names)} signals, "
+        f"wall {s['wall_time']:.3g} s (real-time factor {s['real_time_factor']:.3g})"
+    ]
+    if s["loops"]:
+        lines.append(
+            f"  loops: {len(s['loops'])} solved {s['loop_solves']} times, "
+            f"{s['loop_iterations']} iterations (max {s['max_loop_iterations']})"
+        )
+    if s["rejected_steps"] or s["discarded_steps"]:
+        lines.append(
+            f"  rejected steps: {s['rejected_steps']}, discarded by an FMU: {s['discarded_steps']}"
+        )
+    end = s["termination"]
+    if end is not None:
+        lines.append(f"  ended at t = {end['time']:.9g} s by {end['component']}: {end['reason']}")
+    lines.extend(f"  note: {note}" for note in s["notes"])
+    return lines
+
+
+def _run(args: argparse.Namespace) -> int:
+    _check_target(args.out, "--out", args.overwrite, ".csv")
+    _check_target(args.plot, "--plot", args.overwrite, ".png")
+    if args.input is not None and not args.input.is_file():
+        raise ConfigurationError(f"--input {args.input}: no such file")
+    system = load_system(args.model)
+    options = MasterOptions(
+        algorithm=args.algorithm,
+        step=args.step,
+        tolerance=args.tolerance,
+        extrapolation=args.extrapolation,
+        loop_solver=args.loop_solver,
+        adaptive=args.adaptive,
+        retry_discards=args.retry_discards,
+        record=tuple(args.record) if args.record else None,
+    )
+    with Master(system, options) as master:
+        parameters = _parameters(master, args.param)
+        stop = args.stop if args.stop is not None else master.experiment.stop
+        start = args.start if args.start is not None else master.experiment.start or 0.0
+        if stop is None:
+            raise ConfigurationError(
+                f"{args.model}: no --stop given and no DefaultExperiment stopTime declared"
+            )
+        if stop <= start:
+            raise ConfigurationError(f"--stop {stop:g} s must lie after the start {start:g} s")
+        with InterruptGuard() as guard:
+            progress = Progress(f"run {system.name}", guard=guard)
+            result = master.run(stop, parameters, start, progress, inputs=args.input)
+        unit = units(master, result)
+    print("\n".join(_summary_lines(result)))
+    if args.out is not None:
+        write_csv(args.out, result)
+        print(f"  wrote {args.out}")
+    if args.plot is not None:
+        write_plot(args.plot, result, f"{system.name} ({args.model.name})", unit)
+        print(f"  wrote {args.plot}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    return run_command(f"{PROG} {args.command}", args.func, args, "ORCHESTRATOR_DEBUG")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

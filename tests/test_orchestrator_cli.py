@@ -1,0 +1,144 @@
+"""`python -m orchestrator run` through the real command line, in a subprocess.
+
+Good runs are checked against independent paths: the `crank` application's own simulation
+of Model 2 (its parameters from `crank.systems`, not from the SSP's bindings) and
+`fmpy.simulate_fmu` on single test FMUs. Bad input must end with exit status 2 and one line
+on stderr, without traceback, leaving existing files alone.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import fmpy
+import numpy as np
+import pytest
+from typed_fmus import typed_fmus_fixture  # noqa: F401  (pytest fixture)
+
+from crank.artifacts import ssp_path
+from crank.simulate import select_parameters, signal_names, simulate
+
+ROOT = Path(__file__).resolve().parent.parent
+
+
+def orchestrator(*args: str | Path, cwd: Path) -> subprocess.CompletedProcess:
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    return subprocess.run(
+        [sys.executable, "-m", "orchestrator", *map(str, args)],
+        cwd=cwd,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+
+
+def read_csv(path: Path) -> np.ndarray:
+    return np.genfromtxt(path, delimiter=",", names=True, deletechars="", dtype=None)
+
+
+def test_model2_ssp_reproduces_crank_simulate(tmp_path):
+    ssp = ssp_path(2, None).resolve()
+    done = orchestrator("run", ssp, "--stop", "3", "--out", "r.csv", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert "Model2: 0 -> 3 s, 3000 steps (h = 0.001 s, gauss-seidel)" in done.stdout
+    table = read_csv(tmp_path / "r.csv")
+    # crank simulate --model 2 at its default operating point (+20 °C, SOC 0.9), which the
+    # SSP's parameter bindings hold.
+    parameters, _ = select_parameters(2, None, None, None)
+    crank = simulate(2, parameters, 3.0)
+    np.testing.assert_allclose(table["time"], crank.columns["time"], rtol=0, atol=1e-12)
+    for column, signal in signal_names(2).items():
+        np.testing.assert_allclose(
+            table[signal], crank.columns[column], rtol=1e-12, atol=1e-12, err_msg=column
+        )
+
+
+def test_single_fmu_with_default_experiment_like_fmpy(typed_fmus, tmp_path):
+    done = orchestrator(
+        "run", typed_fmus["counter"], "--out", "r.csv", "--plot", "r.png", cwd=tmp_path
+    )
+    assert done.returncode == 0, done.stderr
+    assert "ended at t = 0.5 s by TCounter: limit 5 reached: n = 5" in done.stdout
+    table = read_csv(tmp_path / "r.csv")
+    reference = fmpy.simulate_fmu(str(typed_fmus["counter"]))[:-1]  # its repeated last row
+    np.testing.assert_allclose(table["time"], reference["time"], atol=1e-12)
+    np.testing.assert_array_equal(table["TCounter.n"], reference["n"])
+    assert (tmp_path / "r.png").stat().st_size > 10_000
+    assert "run TCounter: 100.0 %" in done.stderr or "run TCounter:" in done.stderr
+
+
+def test_input_csv_and_params_like_fmpy(typed_fmus, tmp_path):
+    (tmp_path / "u.csv").write_text("time,u\n0,0\n0.5,1\n1,1\n")
+    done = orchestrator(
+        "run", typed_fmus["hiccup"], "--stop", "1", "--step", "0.05", "--extrapolation", "0",
+        "--input", "u.csv", "--param", "t_event=-1", "--param", "THiccup.tau=0.25",
+        "--out", "r.csv", cwd=tmp_path,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    u = np.array([(0.0, 0.0), (0.5, 1.0), (1.0, 1.0)], dtype=[("time", float), ("u", float)])
+    reference = fmpy.simulate_fmu(
+        str(typed_fmus["hiccup"]),
+        stop_time=1.0,
+        output_interval=0.05,
+        input=u,
+        start_values={"t_event": -1.0, "tau": 0.25},
+    )
+    table = read_csv(tmp_path / "r.csv")
+    np.testing.assert_allclose(table["THiccup.x"], reference["x"], rtol=1e-13, atol=1e-16)
+
+
+def test_discard_retried_from_the_command_line(typed_fmus, tmp_path):
+    args = ("run", typed_fmus["hiccup"], "--stop", "1", "--step", "0.1", "--param", "u=1")
+    failed = orchestrator(*args, cwd=tmp_path)
+    assert failed.returncode == 2
+    assert failed.stderr.strip().endswith("crosses t_event: retry smaller")
+    assert "in the step t = 0.4 -> 0.5 s" in failed.stderr
+    retried = orchestrator(*args, "--retry-discards", cwd=tmp_path)
+    assert retried.returncode == 0, retried.stderr
+    assert "discarded by an FMU: 1" in retried.stdout
+
+
+BAD = [
+    (("run", "missing.ssp"), "missing.ssp: no such file"),
+    (("run", "notes.txt"), "notes.txt: expected an .ssp or .fmu file"),
+    (("run", "{counter}", "--stop", "-1"), "--stop must be > 0, got '-1'"),
+    (("run", "{counter}", "--stop", "abc"), "--stop must be a number, got 'abc'"),
+    (("run", "{counter}", "--param", "limit"), "--param expects component.variable=value"),
+    (("run", "{counter}", "--param", "limit=abc"), "TCounter.limit=abc: not a valid Integer"),
+    (("run", "{counter}", "--param", "nope=1"), "TCounter has no variable 'nope'"),
+    (("run", "{counter}", "--param", "Other.limit=1"), "no component 'Other'"),
+    (("run", "{counter}", "--input", "none.csv"), "--input none.csv: no such file"),
+    (("run", "{counter}", "--input", "bad.csv"), "bad.csv: row 3, column 'inc': 'x' is not"),
+    (("run", "{counter}", "--input", "col.csv"), "column 'n': TCounter.n is not an input"),
+    (("run", "{counter}", "--record", "TCounter.m"), "component 'TCounter' has no variable 'm'"),
+    (("run", "{counter}", "--out", "taken.csv"), "--out taken.csv: exists; pass --overwrite"),
+    (("run", "{counter}", "--out", "no/r.csv"), "--out no/r.csv: folder no does not exist"),
+    (("run", "{sampler}", "--step", "0.15"), "not a whole multiple of the fixed step 0.1 s"),
+    (("run", "{sampler}", "--adaptive"), "adaptive steps need canHandleVariableCommunication"),
+    (("run", "{tank}", "--param", "unit=km", "--stop", "1"), "unit must be 'm' or 'mm'"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("args", "message"), BAD, ids=[m for _, m in BAD])
+def test_bad_input_is_one_line_exit_2(typed_fmus, tmp_path, args, message):
+    (tmp_path / "notes.txt").write_text("not a model\n")
+    (tmp_path / "bad.csv").write_text("time,inc\n0,1\n1,x\n")
+    (tmp_path / "col.csv").write_text("time,n\n0,1\n")
+    (tmp_path / "taken.csv").write_text("my own data\n")
+    argv = [a.format(**{k: str(v) for k, v in typed_fmus.items()}) for a in args]
+    done = orchestrator(*argv, cwd=tmp_path)
+    assert done.returncode == 2, (done.stdout, done.stderr)
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and message in lines[0], done.stderr
+    assert "Traceback" not in done.stderr
+    assert (tmp_path / "taken.csv").read_text() == "my own data\n"
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "bad.csv",
+        "col.csv",
+        "notes.txt",
+        "taken.csv",
+    ]
