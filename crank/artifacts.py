@@ -61,6 +61,11 @@ def ssp_path(model: int, ssp: Path | None = None, build_dir: Path = Path("build"
     return target
 
 
+def fmu_path(name: str, build_dir: Path = Path("build")) -> Path:
+    """The built FMU ``name`` (e.g. "Battery") next to the SSP files ``ssp_path`` finds."""
+    return ssp_path(2, build_dir=build_dir).parent / "fmus" / f"{name}.fmu"
+
+
 def build(out_dir: Path) -> tuple[list[Path], list[Path]]:
     """Build the five FMUs into ``out_dir/fmus`` and both SSP files into ``out_dir``."""
     fmus = build_all(out_dir / "fmus")

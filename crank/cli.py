@@ -357,6 +357,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     _add_simulate(sub)
     _add_campaign(sub)
+    from .estimate_cli import add_parser as add_estimate
+
+    add_estimate(sub)
     return parser
 
 

@@ -1,0 +1,293 @@
+"""``crank estimate battery|cranking``: fit the FMUs to cranking records (thesis ch. 4).
+
+    crank estimate battery --data data/default_campaign --out out/battery
+    crank estimate cranking --model 2 --data data/default_campaign \\
+        --battery out/battery/parameters.json --out out/cranking
+
+Every input is checked before any simulation (one-line errors, exit status 2); a rerun with
+the same ``--out`` and the same inputs resumes from the checkpoints there; another run's
+folder, or a folder of other files, is refused rather than overwritten.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import os
+from pathlib import Path
+from typing import Any
+
+from fmus.parameters import ParameterError, load
+
+from .cli import _count, _number
+
+RUN_FILE = "run.json"
+
+
+def _share(text: str) -> float:
+    return _number("--verify-share", lambda v: 0.0 <= v < 1.0, "in [0, 1)")(text)
+
+
+def _names(text: str) -> tuple[str, ...]:
+    names = tuple(n.strip() for n in text.split(",") if n.strip())
+    if not names:
+        raise argparse.ArgumentTypeError(f"expected comma-separated FMU.name values, got {text!r}")
+    return names
+
+
+def _outputs(text: str) -> tuple[str, ...]:
+    names = _names(text)
+    bad = [n for n in names if n not in ("rpm", "I", "U_b")]
+    if bad or "rpm" not in names:
+        raise argparse.ArgumentTypeError(
+            f"--outputs must be rpm optionally with I and U_b (e.g. rpm,I), got {text!r}"
+        )
+    return names
+
+
+def add_parser(sub) -> None:
+    p = sub.add_parser(
+        "estimate",
+        help="fit FMU parameters to cranking records (battery, then cranking stage)",
+        description="Prediction-error fits per record with standard deviations, thesis "
+        "(4.1)/(4.2) weighting, identifiability report and verification on held-out records.",
+    )
+    stages = p.add_subparsers(dest="stage", required=True)
+    for stage in ("battery", "cranking"):
+        s = stages.add_parser(
+            stage, help=f"the {stage} stage (thesis §4.{2 if stage == 'battery' else 3})"
+        )
+        if stage == "cranking":
+            s.add_argument("--model", type=int, choices=(1, 2), default=2, help="thesis model")
+            s.add_argument(
+                "--battery",
+                type=Path,
+                required=True,
+                help="battery parameters (the battery stage's parameters.json)",
+            )
+            s.add_argument(
+                "--outputs",
+                type=_outputs,
+                default=("rpm",),
+                help="fitted outputs: rpm, optionally with I and U_b (default rpm)",
+            )
+        s.add_argument(
+            "--data", type=Path, nargs="+", required=True, help="record files and/or folders"
+        )
+        s.add_argument("--out", type=Path, required=True, help="output folder (resumed)")
+        s.add_argument("--free", type=_names, help="comma-separated FMU.name (default: thesis set)")
+        s.add_argument(
+            "--start", help="start values: a parameter file, or 'thesis' (Tables 4.2/4.4)"
+        )
+        s.add_argument(
+            "--verify-share",
+            type=_share,
+            default=1.0 / 3.0,
+            help="share of records per temperature held out for verification (default 1/3)",
+        )
+        s.add_argument(
+            "--max-nfev",
+            type=_count("--max-nfev"),
+            default=30 if stage == "battery" else 25,
+            help="most least-squares iterations (function evaluations) per fit",
+        )
+        s.add_argument(
+            "--global-starts",
+            type=_count("--global-starts", 0),
+            default=0 if stage == "battery" else 12,
+            help="Latin-hypercube start points of the global phase (0: local fit only)",
+        )
+        s.add_argument("--joint", action="store_true", help="also fit all records jointly")
+        s.add_argument(
+            "--fix-undetermined",
+            action="store_true",
+            help="refit each record with its undetermined parameters fixed at the start values",
+        )
+        s.add_argument("--seed", type=_count("--seed", 0), default=0, help="global-phase seed")
+        s.add_argument(
+            "--workers",
+            type=_count("--workers"),
+            default=os.cpu_count() or 1,
+            help="worker processes (default: number of CPUs)",
+        )
+        s.add_argument(
+            "--scheduler",
+            help="Dask scheduler address, or 'local' for a LocalCluster of --workers processes",
+        )
+        s.add_argument(
+            "--no-report", action="store_true", help="do not write report.html at the end"
+        )
+        s.set_defaults(func=run)
+
+
+class EstimateError(ValueError):
+    """A bad option or input file; ``crank``'s main prints it as one line, exit status 2."""
+
+
+def _fail(text: str) -> EstimateError:
+    return EstimateError(text)
+
+
+def _check_out(out: Path, key: str) -> None:
+    """--out must be new, empty, or a folder of the same run (then it is resumed)."""
+    run_file = out / "checkpoints" / RUN_FILE
+    if out.exists() and not out.is_dir():
+        raise _fail(f"--out {out}: exists and is not a folder")
+    if out.is_dir() and any(out.iterdir()):
+        if not run_file.is_file():
+            raise _fail(f"--out {out}: folder is not empty and holds no estimation run")
+        try:
+            old = json.loads(run_file.read_text())["key"]
+        except (OSError, ValueError, KeyError):
+            raise _fail(f"--out {out}: unreadable {run_file}") from None
+        if old != key:
+            raise _fail(
+                f"--out {out}: holds a run with other data or options; "
+                "choose another folder (nothing was changed)"
+            )
+    try:
+        (out / "checkpoints").mkdir(parents=True, exist_ok=True)
+        probe = out / "checkpoints" / ".write-test"
+        probe.write_text("")
+        probe.unlink()
+    except OSError as e:
+        raise _fail(f"--out {out}: not writable: {e.strerror or e}") from None
+
+
+def _run_key(args: argparse.Namespace, files: list[Path], settings: dict[str, Any]) -> str:
+    h = hashlib.sha256()
+    h.update(json.dumps(settings, sort_keys=True, default=str).encode())
+    for f in files:
+        h.update(f.name.encode())
+        h.update(hashlib.sha256(f.read_bytes()).digest())
+    return h.hexdigest()[:16]
+
+
+def _battery_file(path: Path):
+    params = load(path)
+    others = sorted(k for k in params if k != "Battery")
+    if others or "Battery" not in params:
+        held = ", ".join(others) or "no Battery section"
+        raise _fail(
+            f"--battery {path}: expected the battery stage's parameters (Battery only), "
+            f"found {held}"
+        )
+    return params
+
+
+def run(args: argparse.Namespace) -> int:
+    from estimation import execution, stages
+    from estimation.space import ParameterSpace
+
+    from . import artifacts
+
+    try:
+        start, start_label = stages.start_set(args.start)
+    except ParameterError as e:
+        raise _fail(f"--start: {e}") from None
+    model = getattr(args, "model", None)
+    stage = args.stage
+    battery = _battery_file(args.battery) if stage == "cranking" else None
+    free = args.free or (stages.BATTERY_FREE if stage == "battery" else stages.CRANKING_FREE[model])
+    options = stages.StageOptions(
+        stage=stage,
+        model=model if stage == "cranking" else None,
+        free=tuple(free),
+        start=start,
+        start_label=start_label,
+        battery=battery,
+        outputs=tuple(args.outputs) if stage == "cranking" else ("U_b",),
+        verify_share=args.verify_share,
+        max_nfev=args.max_nfev,
+        global_starts=args.global_starts,
+        seed=args.seed,
+        fd_step=1e-4 if stage == "battery" else 1e-3,
+        joint=args.joint,
+        fix_undetermined=args.fix_undetermined,
+    )
+    components = stages._components(options) if stage == "cranking" else ("Battery",)
+    for key in options.free:
+        fmu = key.partition(".")[0]
+        if fmu not in components:
+            raise _fail(
+                f"--free {key}: not a parameter of the {stage} stage "
+                f"(its FMUs: {', '.join(components)})"
+            )
+    try:
+        files = stages.collect_files(args.data)
+        inputs = stages.prepare(files, stage, args.verify_share)
+        space_check = stages.base_parameters(options, inputs[0])
+        ParameterSpace.from_keys(options.free, space_check)
+    except (stages.StageError, ParameterError) as e:
+        raise _fail(str(e)) from None
+    settings = {
+        **options.settings(),
+        "stage": stage,
+        "model": options.model,
+        "free": list(options.free),
+        "start": start,
+        "battery": battery,
+        "outputs": list(options.outputs),
+    }
+    key = _run_key(args, files, settings)
+    _check_out(args.out, key)
+    (args.out / "checkpoints" / RUN_FILE).write_text(json.dumps({"key": key}) + "\n")
+    if stage == "battery":
+        paths = {"fmu": artifacts.fmu_path("Battery").resolve()}
+    else:
+        paths = {"ssp": artifacts.ssp_path(model).resolve()}
+    n_est = sum(i.role == "estimation" for i in inputs)
+    reporter = stages.Reporter(
+        f"estimate {stage}" + (f" (Model {model})" if model else ""), n_est + int(args.joint)
+    )
+    reporter.note(
+        f"{len(inputs)} records ({n_est} estimation, {len(inputs) - n_est} verification), "
+        f"{len(options.free)} free parameters, {args.workers} worker(s)"
+        + (f", scheduler {args.scheduler}" if args.scheduler else "")
+    )
+    try:
+        with execution.executor(args.workers, args.scheduler) as ex:
+            result = stages.run_stage(inputs, options, args.out, paths, ex, args.workers, reporter)
+    except execution.SchedulerError as e:
+        raise _fail(str(e)) from None
+    _print_result(result, args.out)
+    if not args.no_report:
+        _write_report(args.out)
+    return 0
+
+
+def _write_report(out: Path) -> None:
+    """The report (figures, tables, report.html) if the report module is installed."""
+    try:
+        from estimation.report import write_report
+    except ImportError:
+        return
+    path = write_report(out)
+    print(f"  wrote {path}")
+
+
+def _print_result(result, out: Path) -> None:
+    d = result.to_dict()
+    print(f"{d['stage']} stage" + (f", Model {d['model']}" if d["model"] else ""))
+    print("  parameter                 estimate        std     records  source")
+    for name, w in d["weighted"].items():
+        std = "-" if w["std"] is None else f"{w['std']:.3g}"
+        print(
+            f"  {name:24s} {w['final']:11.5g} {std:>10s} {w['records_used']:5d}/"
+            f"{w['records_used'] + w['records_excluded']:<3d} {w['source']}"
+        )
+    ident = d["identifiability"]
+    if ident["undetermined"]:
+        print(f"  undetermined by the data: {', '.join(ident['undetermined'])}")
+    for c in ident["combinations"]:
+        rel = "?" if c["rel_std"] is None else f"{100 * c['rel_std']:.1f} %"
+        print(f"  determined combination: {c['expression']} = {c['value']:.5g} (± {rel})")
+    failed = [r for r in d["records"] if r["status"] != "ok"]
+    for r in failed:
+        print(f"  FAILED {r['file']}: {r['error']}")
+    for v in d["verification"]:
+        if v["fit"]:
+            fits = ", ".join(f"{k} {m['fit_percent']:.1f} %" for k, m in v["fit"].items())
+            print(f"  verification {Path(v['file']).name}: {fits}")
+    print(f"  wrote {out / 'estimates.json'}, {out / 'parameters.json'}, {out / 'signals'}/")

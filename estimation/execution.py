@@ -1,0 +1,64 @@
+"""Where simulations run: in this process, in worker processes, or on a Dask cluster.
+
+pythonfmu FMUs hold the GIL while they step, so parallel work needs processes, never threads.
+``executor(workers, scheduler)`` yields a ``concurrent.futures.Executor`` (or None for serial
+work in this process): a ``ProcessPoolExecutor`` with ``workers`` processes (started with
+"spawn": a forked child would inherit the parent's loaded FMU libraries mid-state), or with
+``scheduler`` the executor of a ``distributed.Client`` — ``"local"`` starts a ``LocalCluster``
+of ``workers`` single-threaded worker processes, anything else is a scheduler address.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import multiprocessing
+import os
+from collections.abc import Iterator
+from concurrent.futures import Executor, ProcessPoolExecutor
+
+
+class SchedulerError(ValueError):
+    """The Dask scheduler cannot be used (extra not installed, address unreachable)."""
+
+
+def default_workers() -> int:
+    return os.cpu_count() or 1
+
+
+@contextlib.contextmanager
+def executor(workers: int = 1, scheduler: str | None = None) -> Iterator[Executor | None]:
+    """The executor for ``workers`` / ``scheduler``; shut down (cluster closed) on exit."""
+    if scheduler is None:
+        if workers <= 1:
+            yield None
+            return
+        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+        try:
+            yield pool
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+        return
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise SchedulerError(
+            f"--scheduler {scheduler}: Dask distributed is not installed "
+            "(pip install 'crank-cosim[dask]')"
+        ) from None
+    with contextlib.ExitStack() as stack:
+        if scheduler == "local":
+            cluster = stack.enter_context(
+                LocalCluster(
+                    n_workers=max(workers, 1),
+                    threads_per_worker=1,
+                    processes=True,
+                    dashboard_address=None,
+                )
+            )
+            client = stack.enter_context(Client(cluster))
+        else:
+            try:
+                client = stack.enter_context(Client(scheduler, timeout=10))
+            except (OSError, TimeoutError, ValueError) as e:
+                raise SchedulerError(f"--scheduler {scheduler}: cannot connect: {e}") from None
+        yield client.get_executor()

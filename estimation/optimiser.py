@@ -1,0 +1,406 @@
+"""Prediction-error fit of one residual object: global phase, least squares, uncertainty.
+
+``fit`` minimises ½‖r(u)‖² over the scaled free parameters ``u`` (``estimation.space``) with
+``scipy.optimize.least_squares`` (trust-region reflective, bounds).  What is written here and
+not taken from scipy, and why:
+
+* the finite-difference Jacobian: its p columns are p independent simulations, evaluated in
+  parallel on an ``executor`` (processes or Dask; pythonfmu FMUs hold the GIL, so not threads);
+* an evaluation cache: every residual vector is kept by the exact bytes of ``u``; with a
+  checkpoint file it is also appended to disk, so a killed run replays its finished
+  evaluations instantly and, the arithmetic being deterministic, ends with the same result;
+* the global phase (thesis failure: a local fit from round guesses stalls): a Latin-hypercube
+  design over the bounds (``scipy.stats.qmc``) plus the start, the best few refined briefly,
+  the best of those refined to convergence;
+* the covariance s²(JᵀJ)⁻¹, s² = SSR/(N − p), from the SVD of the scaled Jacobian, so that a
+  rank-deficient direction shows as an infinite variance instead of a spuriously small one.
+"""
+
+from __future__ import annotations
+
+import math
+import pickle
+import time
+from collections.abc import Callable
+from concurrent.futures import Executor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from .identifiability import Verdict, assess
+from .residuals import Evaluation
+from .space import ParameterSpace
+
+FD_STEP = 1e-4
+"""Forward-difference step in the scaled space (0.023 % of a log10-scaled value)."""
+
+BOUND_TOLERANCE = 1e-3
+"""A parameter within this share of its (scaled) range from a bound counts as at the bound."""
+
+RANK_RCOND = 1e-9
+"""Singular values below RANK_RCOND·s_max are treated as zero (an undetermined direction)."""
+
+
+def _evaluate(residuals: Any, u: np.ndarray) -> Evaluation:
+    """Worker entry point (module level, so that it pickles)."""
+    return residuals.evaluate(u)
+
+
+class EvaluationCache:
+    """Residual vectors by the exact bytes of u; optionally appended to a checkpoint file.
+
+    The file is a sequence of pickled (key, r, error) records; a record cut short by a kill
+    is ignored on reading, so the cache never holds a partial vector.
+    """
+
+    def __init__(self, path: Path | None = None) -> None:
+        self.path = path
+        self.entries: dict[bytes, Evaluation] = {}
+        self.loaded = 0
+        if path is not None and path.exists():
+            with path.open("rb") as f:
+                while True:
+                    try:
+                        key, r, error = pickle.load(f)
+                    except (EOFError, pickle.UnpicklingError, ValueError, TypeError):
+                        break
+                    self.entries[key] = Evaluation(r, error)
+            self.loaded = len(self.entries)
+        self._file = None
+
+    def get(self, u: np.ndarray) -> Evaluation | None:
+        return self.entries.get(np.ascontiguousarray(u, float).tobytes())
+
+    def put(self, u: np.ndarray, ev: Evaluation) -> None:
+        key = np.ascontiguousarray(u, float).tobytes()
+        self.entries[key] = ev
+        if self.path is not None:
+            if self._file is None:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+                self._file = self.path.open("ab")
+            pickle.dump((key, ev.r, ev.error), self._file)
+            self._file.flush()
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+            self._file = None
+
+
+class Evaluator:
+    """Evaluates residuals at many points: cached, in parallel when given an executor."""
+
+    def __init__(
+        self,
+        residuals: Any,
+        executor: Executor | None = None,
+        cache: EvaluationCache | None = None,
+        progress: Callable[[str], None] | None = None,
+    ) -> None:
+        self.residuals = residuals
+        self.executor = executor
+        self.cache = cache or EvaluationCache()
+        self.progress = progress
+        self.nfev = 0
+        self.failures = 0
+        self.last_error: str | None = None
+        self.best_cost = math.inf
+
+    def many(self, points: list[np.ndarray]) -> list[Evaluation]:
+        todo = [u for u in points if self.cache.get(u) is None]
+        unique = list({u.tobytes(): u for u in todo}.values())
+        if unique:
+            if self.executor is None:
+                results = [_evaluate(self.residuals, u) for u in unique]
+            else:
+                results = list(self.executor.map(_evaluate, [self.residuals] * len(unique), unique))
+            for u, ev in zip(unique, results, strict=True):
+                self.cache.put(u, ev)
+                self.nfev += 1
+                if ev.error is not None:
+                    self.failures += 1
+                    self.last_error = ev.error
+                else:
+                    self.best_cost = min(self.best_cost, 0.5 * float(ev.r @ ev.r))
+            if self.progress is not None:
+                self.progress(f"{self.nfev} simulations, best cost {self.best_cost:.6g}")
+        return [self.cache.get(u) for u in points]
+
+    def one(self, u: np.ndarray) -> Evaluation:
+        return self.many([u])[0]
+
+    def jacobian(self, u: np.ndarray, lower: np.ndarray, upper: np.ndarray, step: float):
+        """Forward differences in the scaled space; a step that would cross a bound goes back."""
+        u = np.asarray(u, float)
+        steps = np.where(u + step <= upper, step, -step)
+        points = [u.copy() for _ in range(u.size)]
+        for j, p in enumerate(points):
+            p[j] += steps[j]
+        r0, *cols = self.many([u, *points])
+        return np.column_stack([(c.r - r0.r) / h for c, h in zip(cols, steps, strict=True)])
+
+
+@dataclass
+class FitResult:
+    """Everything one fit says, like scipy's OptimizeResult, with its uncertainty (thesis §4.2)."""
+
+    names: list[str]
+    x: np.ndarray
+    """Estimate, physical units."""
+    u: np.ndarray
+    """Estimate, scaled space."""
+    start: np.ndarray
+    std: np.ndarray
+    rel_std: np.ndarray
+    corr: np.ndarray
+    cov: np.ndarray
+    """s²(JᵀJ)⁻¹ in physical units (delta method from the scaled space)."""
+    jac: np.ndarray
+    """Jacobian of the residuals w.r.t. the scaled parameters at the estimate."""
+    singular_values: np.ndarray
+    ssr: float
+    N: int
+    p: int
+    fit: dict[str, dict[str, float]]
+    start_fit: dict[str, dict[str, float]]
+    fpe: float
+    nfev: int
+    success: bool
+    message: str
+    wall_time: float
+    at_bound: np.ndarray
+    identifiable: np.ndarray
+    verdict: Verdict
+    failures: int = 0
+    last_error: str | None = None
+    global_phase: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def values(self) -> dict[str, float]:
+        return dict(zip(self.names, self.x.tolist(), strict=True))
+
+    def parameter_table(self) -> dict[str, dict[str, Any]]:
+        return {
+            n: {
+                "value": float(self.x[i]),
+                "std": _finite(self.std[i]),
+                "rel_std": _finite(self.rel_std[i]),
+                "start": float(self.start[i]),
+                "at_bound": bool(self.at_bound[i]),
+                "identifiable": bool(self.identifiable[i]),
+            }
+            for i, n in enumerate(self.names)
+        }
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready (infinite std → null)."""
+        return {
+            "parameters": self.parameter_table(),
+            "correlation": [[_finite(c) for c in row] for row in self.corr.tolist()],
+            "singular_values": self.singular_values.tolist(),
+            "fit": self.fit,
+            "start_fit": self.start_fit,
+            "ssr": self.ssr,
+            "fpe": self.fpe,
+            "samples": self.N,
+            "nfev": self.nfev,
+            "success": self.success,
+            "message": self.message,
+            "wall_time_s": self.wall_time,
+            "failed_simulations": self.failures,
+            "last_simulation_error": self.last_error,
+            "identifiability": self.verdict.to_dict(),
+            "global_phase": self.global_phase,
+        }
+
+
+def _finite(v: float) -> float | None:
+    return float(v) if math.isfinite(v) else None
+
+
+def covariance(jac: np.ndarray, ssr: float) -> tuple[np.ndarray, np.ndarray]:
+    """(cov_u, singular values): s²(JᵀJ)⁻¹ in the scaled space, s² = SSR/(N − p).
+
+    Directions with a singular value below RANK_RCOND·s_max carry no information: every
+    parameter with a visible loading in such a direction gets an infinite variance.
+    """
+    N, p = jac.shape
+    _, s, vt = np.linalg.svd(jac, full_matrices=False)
+    floor = RANK_RCOND * (s[0] if s.size and s[0] > 0 else 1.0)
+    informative = s > floor
+    inv = np.where(informative, 1.0 / np.maximum(s, floor) ** 2, 0.0)
+    cov = (vt.T * inv) @ vt * (ssr / max(N - p, 1))
+    for k in np.flatnonzero(~informative):
+        loud = np.abs(vt[k]) > 1e-3
+        cov[np.ix_(loud, loud)] = np.inf
+    return cov, s
+
+
+def null_directions(jac: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(directions the data do not see (rows), covariance with those directions left out)."""
+    _, s, vt = np.linalg.svd(jac, full_matrices=False)
+    floor = RANK_RCOND * (s[0] if s.size and s[0] > 0 else 1.0)
+    informative = s > floor
+    inv = np.where(informative, 1.0 / np.maximum(s, floor) ** 2, 0.0)
+    return vt[~informative], (vt.T * inv) @ vt
+
+
+def fit(
+    residuals: Any,
+    space: ParameterSpace | None = None,
+    x0: np.ndarray | None = None,
+    *,
+    executor: Executor | None = None,
+    max_nfev: int = 40,
+    fd_step: float = FD_STEP,
+    checkpoint: Path | None = None,
+    global_starts: int = 0,
+    global_keep: int = 2,
+    global_nfev: int = 4,
+    seed: int = 0,
+    progress: Callable[[str], None] | None = None,
+    ftol: float = 1e-8,
+    xtol: float = 1e-8,
+    rel_std_max: float = 1.0,
+    corr_max: float = 0.95,
+) -> FitResult:
+    """Fit ``residuals`` (``.evaluate(u)``, ``.fit(u)``, ``.space``) and return a FitResult.
+
+    ``x0`` is a scaled start (default: the space's start).  With ``global_starts`` > 0 the
+    global phase runs first (see the module docstring).  ``checkpoint`` is the evaluation
+    cache's file; a rerun with the same file replays finished work.
+    """
+    from scipy.optimize import least_squares
+
+    t0 = time.perf_counter()
+    space = space or residuals.space
+    lower, upper = space.bounds
+    u0 = space.x0() if x0 is None else np.clip(np.asarray(x0, float), lower, upper)
+    cache = EvaluationCache(checkpoint)
+    ev = Evaluator(residuals, executor, cache, progress)
+    try:
+
+        def fun(u: np.ndarray) -> np.ndarray:
+            return ev.one(u).r
+
+        def jac(u: np.ndarray) -> np.ndarray:
+            return ev.jacobian(u, lower, upper, fd_step)
+
+        def local(u_start: np.ndarray, budget: int):
+            return least_squares(
+                fun,
+                u_start,
+                jac=jac,
+                bounds=(lower, upper),
+                method="trf",
+                x_scale=1.0,
+                max_nfev=budget,
+                ftol=ftol,
+                xtol=xtol,
+                gtol=1e-10,
+            )
+
+        phase: dict[str, Any] = {}
+        if global_starts > 0:
+            u0, phase = _global_phase(
+                ev, local, u0, lower, upper, global_starts, global_keep, global_nfev, seed
+            )
+        res = local(u0, max_nfev)
+        u = res.x
+        J = jac(u)
+        r = fun(u)
+        ssr = float(r @ r)
+        N, p = J.shape
+        cov_u, sv = covariance(J, ssr)
+        d = space.dvalue_du(u)
+        cov = cov_u * np.outer(d, d)
+        with np.errstate(invalid="ignore"):
+            std = np.sqrt(np.diag(cov))
+            x = space.unscale(u)
+            rel = std / np.abs(x)
+            s = np.sqrt(np.diag(cov_u))
+            corr = cov_u / np.outer(s, s)
+        corr = np.where(np.isfinite(corr), corr, np.nan)
+        np.fill_diagonal(corr, 1.0)
+        span = upper - lower
+        at_bound = (u - lower <= BOUND_TOLERANCE * span) | (upper - u <= BOUND_TOLERANCE * span)
+        start_eval = ev.one(space.x0())
+        fit_now = residuals.fit(u) if ev.one(u).error is None else {}
+        start_fit = residuals.fit(space.x0()) if start_eval.error is None else {}
+        with np.errstate(divide="ignore", invalid="ignore"):
+            per_log = np.where(d != 0, x / d, 0.0)  # du/d(ln value)⁻¹: J·this = dr/d(ln value)
+        effect = np.sqrt(np.mean((J * per_log) ** 2, axis=0))
+        noise = math.sqrt(ssr / max(N - p, 1))
+        null, pinv = null_directions(J)
+        verdict = assess(
+            space,
+            u,
+            cov_u,
+            corr,
+            at_bound,
+            sv,
+            effect,
+            noise,
+            rel_std_max,
+            corr_max,
+            null=null,
+            cov_informative=pinv * ssr / max(N - p, 1),
+        )
+        identifiable = np.array([n not in verdict.undetermined for n in space.names])
+        fpe = (ssr / N) * (1 + p / N) / (1 - p / N) if p < N else math.inf
+        return FitResult(
+            names=space.names,
+            x=x,
+            u=u,
+            start=space.unscale(space.x0()),
+            std=np.where(np.isfinite(std), std, np.inf),
+            rel_std=np.where(np.isfinite(rel), rel, np.inf),
+            corr=corr,
+            cov=cov,
+            jac=J,
+            singular_values=sv,
+            ssr=ssr,
+            N=N,
+            p=p,
+            fit=fit_now,
+            start_fit=start_fit,
+            fpe=float(fpe),
+            nfev=ev.nfev,
+            success=bool(res.success),
+            message=str(res.message),
+            wall_time=time.perf_counter() - t0,
+            at_bound=at_bound,
+            identifiable=identifiable,
+            verdict=verdict,
+            failures=ev.failures,
+            last_error=ev.last_error,
+            global_phase=phase,
+        )
+    finally:
+        cache.close()
+
+
+def _global_phase(ev, local, u0, lower, upper, n, keep, budget, seed):
+    """Latin-hypercube starts + the given start; the best ``keep`` refined with ``budget``."""
+    from scipy.stats import qmc
+
+    design = qmc.LatinHypercube(d=u0.size, seed=seed).random(n)
+    points = [u0, *(lower + design * (upper - lower))]
+    costs = [0.5 * float(e.r @ e.r) for e in ev.many(points)]
+    order = np.argsort(costs, kind="stable")[:keep]
+    refined = []
+    for i in order:
+        res = local(points[i], budget)
+        refined.append((float(res.cost), res.x))
+    best_cost, best = min(refined, key=lambda c: c[0])
+    info = {
+        "starts": n,
+        "kept": int(keep),
+        "start_cost": costs[0],
+        "design_best_cost": float(min(costs)),
+        "refined_costs": [c for c, _ in refined],
+        "chosen_cost": best_cost,
+    }
+    return best, info

@@ -1,0 +1,331 @@
+"""Prediction errors of one record: measured minus simulated, as the optimiser needs them.
+
+Two kinds, both picklable so that worker processes (or Dask workers) can evaluate them:
+
+* ``BatteryResiduals`` (thesis §4.2): ``Battery.fmu`` alone, driven by the record's measured
+  current; residual = measured − simulated ``U_b`` [V].
+* ``CrankingResiduals`` (thesis §4.3): the coupled Model 1/2 co-simulation
+  (``orchestrator.Master`` on ``build/ModelN.ssp``, Gauss-Seidel, the Model 2 loop solved),
+  started at the switch-on instant; residual per output = (measured − simulated)/spread of the
+  measured signal, so that rpm, current and voltage weigh alike.
+
+The FMU instances are not pickled: each process builds them on first use and keeps them in a
+module-level cache (``_SIMULATORS``) shared by every residual object of that process, so a
+worker pays the instantiation once, not per task.  A simulation that fails (fmi2Error, an empty
+battery, a loop that does not converge) gives a penalised residual and the error text, never
+an exception, so one bad trial point cannot end a fit.
+"""
+
+from __future__ import annotations
+
+import atexit
+import math
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fmus.parameters import ParameterSet
+from fmus.physics.units import RPM_PER_RAD_S
+
+from .record import CrankingRecord
+from .space import ParameterSpace
+
+PENALTY = 10.0
+"""A failed simulation's residual: PENALTY·(signal scale) on every sample, far above any fit."""
+
+_SIMULATORS: dict[tuple, Any] = {}
+"""Per process: FMU instances keyed by what they are (battery FMU path, or model + SSP + step)."""
+
+
+def _close_simulators() -> None:
+    while _SIMULATORS:
+        _SIMULATORS.popitem()[1].close()
+
+
+atexit.register(_close_simulators)
+
+
+def fit_figures(measured: np.ndarray, simulated: np.ndarray) -> dict[str, float]:
+    """Fit % = 100·(1 − NRMSE), NRMSE = ‖y − ŷ‖/‖y − ȳ‖ (System Identification Toolbox), MSE."""
+    error = float(np.linalg.norm(measured - simulated))
+    spread = float(np.linalg.norm(measured - np.mean(measured)))
+    nrmse = error / spread if spread > 0 else math.inf
+    return {
+        "fit_percent": 100.0 * (1.0 - nrmse),
+        "nrmse": nrmse,
+        "mse": float(np.mean((measured - simulated) ** 2)),
+    }
+
+
+class BatterySimulator:
+    """One Battery.fmu instance driven sample by sample with a current signal."""
+
+    def __init__(self, fmu: Path) -> None:
+        from fmpy import extract
+
+        from orchestrator.slave import Slave
+
+        self._dir = tempfile.mkdtemp(prefix="crank-battery-")
+        self.slave = Slave("Battery", Path(extract(str(fmu), unzipdir=self._dir)), False)
+        self.vr_I = (self.slave.real_vr("I"),)
+        self.vr_U = (self.slave.real_vr("U_b"),)
+
+    def run(self, parameters: dict[str, Any], t: np.ndarray, I: np.ndarray) -> np.ndarray:
+        """U_b on the samples ``t``, the current held at the step's end sample over each step.
+
+        Holding the end sample (backward rectangle) instead of the step mean changes the
+        extracted charge by only h·(I_end − I_0)/2 over the whole record (the differences
+        telescope), and it needs one setReal per sample: U_b at t_k is then read with I_k,
+        as the feedthrough demands.
+        """
+        s = self.slave
+        if s.used:
+            s.reset()
+        s.setup_experiment(float(t[0]))
+        s.set_start_values(parameters)
+        s.enter_initialization_mode()
+        s.set_real(self.vr_I, (I[0],))
+        s.exit_initialization_mode()
+        out = np.empty(t.size)
+        out[0] = s.get_real(self.vr_U)[0]
+        tk = t.tolist()
+        Ik = I.tolist()
+        set_I, step, get_U = s.set_real, s.do_step, s.get_real
+        vr_I, vr_U = self.vr_I, self.vr_U
+        for k in range(1, len(tk)):
+            set_I(vr_I, (Ik[k],))
+            step(tk[k - 1], tk[k] - tk[k - 1])
+            out[k] = get_U(vr_U)[0]
+        return out
+
+    def close(self) -> None:
+        import shutil
+
+        self.slave.close()
+        shutil.rmtree(self._dir, ignore_errors=True)
+
+
+def _simulator(key: tuple, make):
+    sim = _SIMULATORS.get(key)
+    if sim is None:
+        sim = _SIMULATORS[key] = make()
+    return sim
+
+
+def _drop_simulator(key: tuple) -> None:
+    sim = _SIMULATORS.pop(key, None)
+    if sim is not None:
+        sim.close()
+
+
+@dataclass
+class Evaluation:
+    """One residual evaluation: the vector and, if the simulation failed, why."""
+
+    r: np.ndarray
+    error: str | None = None
+
+
+class _Residuals:
+    """What both kinds share: measured data on the fit window, penalty, evaluate/__call__."""
+
+    outputs: tuple[str, ...]
+    space: ParameterSpace
+    label: str
+
+    def measured(self) -> dict[str, np.ndarray]:
+        raise NotImplementedError
+
+    def _simulate(self, parameters: ParameterSet) -> dict[str, np.ndarray]:
+        raise NotImplementedError
+
+    def _weights(self) -> dict[str, float]:
+        """Residual per output = weight·(measured − simulated)."""
+        raise NotImplementedError
+
+    def simulate(self, u: np.ndarray) -> dict[str, np.ndarray]:
+        """Time (on the record's samples, record time) and each simulated output at ``u``."""
+        return self._simulate(self.space.to_parameters(u))
+
+    def evaluate(self, u: np.ndarray) -> Evaluation:
+        """Residual vector at the scaled point ``u``; a failed simulation is penalised."""
+        measured = self.measured()
+        weights = self._weights()
+        try:
+            sim = self.simulate(u)
+            parts = [weights[k] * (measured[k] - sim[k]) for k in self.outputs]
+            r = np.concatenate(parts)
+            if not np.all(np.isfinite(r)):
+                raise FloatingPointError("simulation produced non-finite values")
+            return Evaluation(r)
+        except Exception as e:  # any failure of the FMUs or the master is a penalty
+            self._on_failure()
+            n = sum(measured[k].size for k in self.outputs)
+            scale = [PENALTY * weights[k] * self.spread[k] for k in self.outputs]
+            r = np.concatenate(
+                [np.full(measured[k].size, s) for k, s in zip(self.outputs, scale, strict=True)]
+            )
+            assert r.size == n
+            return Evaluation(r, f"{type(e).__name__}: {e}".splitlines()[0])
+
+    def __call__(self, u: np.ndarray) -> np.ndarray:
+        return self.evaluate(u).r
+
+    def _on_failure(self) -> None:
+        """Hook: drop FMU instances that a failure may have left unusable."""
+
+    @property
+    def spread(self) -> dict[str, float]:
+        m = self.measured()
+        return {k: float(np.std(m[k])) or 1.0 for k in self.outputs}
+
+    def fit(self, u: np.ndarray) -> dict[str, dict[str, float]]:
+        """Fit %, NRMSE and MSE per output at ``u`` (in the signals' own units)."""
+        measured = self.measured()
+        sim = self.simulate(u)
+        return {k: fit_figures(measured[k], sim[k]) for k in self.outputs}
+
+
+class BatteryResiduals(_Residuals):
+    """Battery stage of one record: measured − simulated U_b [V] with the measured current.
+
+    The fit window runs from ``margins[0]`` before the cranking's switch-on (the resting
+    voltage anchors the EMF) to ``margins[1]`` after its end (the relaxation separates R_0 from
+    the RC branch); SOC_0 and T_amb come from ``base`` (the record's operating point).
+    """
+
+    outputs = ("U_b",)
+
+    def __init__(
+        self,
+        record: CrankingRecord,
+        base: ParameterSet,
+        space: ParameterSpace,
+        *,
+        t_window: tuple[float, float],
+        fmu: Path,
+        label: str = "",
+    ) -> None:
+        inside = (record.t >= t_window[0]) & (record.t <= t_window[1])
+        self.t = record.t[inside]
+        self.I = record.I[inside]
+        self.U_b = record.U_b[inside]
+        self.space = space.with_base(base)
+        self.fmu = Path(fmu)
+        self.label = label
+
+    @property
+    def n(self) -> int:
+        return self.t.size
+
+    def measured(self) -> dict[str, np.ndarray]:
+        return {"time": self.t, "U_b": self.U_b, "I": self.I}
+
+    def _weights(self) -> dict[str, float]:
+        return {"U_b": 1.0}
+
+    def _key(self) -> tuple:
+        return ("battery", str(self.fmu))
+
+    def _simulate(self, parameters: ParameterSet) -> dict[str, np.ndarray]:
+        sim = _simulator(self._key(), lambda: BatterySimulator(self.fmu))
+        return {"time": self.t, "U_b": sim.run(parameters["Battery"], self.t, self.I)}
+
+    def _on_failure(self) -> None:
+        _drop_simulator(self._key())
+
+
+class CrankingResiduals(_Residuals):
+    """Cranking stage of one record through the co-simulation of Model ``model``.
+
+    The simulation starts at the switch-on time ``t_switch`` (t = 0 of the FMUs) and runs to
+    the end of the cranking window; it is interpolated linearly onto the record's samples.
+    Residuals of each output are divided by the measured signal's standard deviation and by
+    √(samples), so that every output contributes alike whatever its unit and length.
+    """
+
+    def __init__(
+        self,
+        record: CrankingRecord,
+        model: int,
+        base: ParameterSet,
+        space: ParameterSpace,
+        *,
+        t_switch: float,
+        t_end: float,
+        ssp: Path,
+        outputs: tuple[str, ...] = ("rpm",),
+        step: float = 1e-3,
+        label: str = "",
+    ) -> None:
+        inside = (record.t >= t_switch) & (record.t <= t_end)
+        self.t = record.t[inside]
+        self._measured = {
+            "time": self.t,
+            "rpm": record.rpm[inside],
+            "I": record.I[inside],
+            "U_b": record.U_b[inside],
+        }
+        self.model = model
+        self.outputs = tuple(outputs)
+        self.t_switch = float(t_switch)
+        self.duration = float(self.t[-1] - t_switch)
+        self.space = space.with_base(base)
+        self.ssp = Path(ssp)
+        self.step = step
+        self.label = label
+
+    @property
+    def n(self) -> int:
+        return self.t.size * len(self.outputs)
+
+    def measured(self) -> dict[str, np.ndarray]:
+        return self._measured
+
+    def _weights(self) -> dict[str, float]:
+        m = self._measured
+        return {
+            k: 1.0 / ((float(np.std(m[k])) or 1.0) * math.sqrt(m[k].size)) for k in self.outputs
+        }
+
+    def _key(self) -> tuple:
+        return ("cosim", self.model, str(self.ssp), self.step)
+
+    def _make_master(self):
+        from crank.systems import system
+        from orchestrator import Master, MasterOptions, read_ssp
+
+        s = system(self.model)
+        names = (f"{s.engine}.omega", f"{s.starter}.I", f"{s.battery}.U_b")
+        options = MasterOptions(
+            algorithm="gauss-seidel",
+            step=self.step,
+            extrapolation=1,
+            loop_solver="newton",
+            record=names,
+            logging=False,
+        )
+        return Master(read_ssp(self.ssp), options)
+
+    def _simulate(self, parameters: ParameterSet) -> dict[str, np.ndarray]:
+        from crank.systems import system
+
+        s = system(self.model)
+        master = _simulator(self._key(), self._make_master)
+        params = {c: parameters[c] for c in s.components}
+        res = master.run(self.duration, parameters=params)
+        t_sim = res.time + self.t_switch
+        out = {
+            "rpm": res[f"{s.engine}.omega"] * RPM_PER_RAD_S,
+            "I": res[f"{s.starter}.I"],
+            "U_b": res[f"{s.battery}.U_b"],
+        }
+        return {"time": self.t, **{k: np.interp(self.t, t_sim, v) for k, v in out.items()}}
+
+    def _on_failure(self) -> None:
+        master = _SIMULATORS.get(self._key())
+        if master is not None and getattr(master, "_closed", False):
+            _drop_simulator(self._key())

@@ -1,0 +1,826 @@
+"""The two estimation stages of thesis ch. 4, from records on disk to ``estimates.json``.
+
+* battery stage (§4.2): Battery.fmu driven by each record's measured current, U_b fitted;
+* cranking stage (§4.3): the Model 1/2 co-simulation, rpm (optionally I, U_b) fitted, the
+  battery fixed at the battery stage's result.
+
+Each stage: check every record before any work (one-line errors), split the records into
+estimation and verification deterministically, fit every estimation record (in parallel, with
+per-record and per-evaluation checkpoints in ``out/checkpoints``), combine by (4.1)/(4.2)
+excluding undetermined entries, optionally fit all estimation records jointly with shared
+parameters, verify on the held-out records, and write ``parameters.json``, ``estimates.json``
+and ``signals/<record>.csv``.  A record that fails mid-run is reported and the others finish.
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import pickle
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import Executor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from fmus.parameters import ParameterSet, save
+from fmus.physics.units import T_ZERO_CELSIUS
+
+from .optimiser import FitResult, fit
+from .record import CrankingRecord
+from .residuals import BatteryResiduals, CrankingResiduals, fit_figures
+from .space import ParameterSpace
+from .weighting import combine, inverse_variance
+
+BATTERY_FREE = ("Battery.K_E", "Battery.A_0", "Battery.tau_1", "Battery.R_10", "Battery.R_00")
+"""Thesis Table 4.2."""
+
+CRANKING_FREE = {
+    2: (
+        "StarterMotor2.kappa_em",
+        "StarterMotor2.R_em",
+        "StarterMotor2.T_fric_em",
+        "Engine2.J",
+        "Engine2.C_r",
+        "Engine2.K_1",
+        "Engine2.K_2",
+        *(f"Engine2.C_{i}" for i in range(1, 6)),
+    ),
+    1: (
+        "StarterMotor1.kappa_em",
+        "StarterMotor1.R_em",
+        "StarterMotor1.L_em",
+        "Engine1.J_e",
+        "Engine1.C_r",
+        "Engine1.K_1",
+        "Engine1.K_2",
+        *(f"Engine1.C_{i}" for i in range(1, 8)),
+    ),
+}
+"""Thesis Table 4.4: 12 parameters of Model 2, 14 of Model 1."""
+
+OPERATING_POINT = ("Battery.T_amb", "Battery.SOC_0")
+
+
+class StageError(ValueError):
+    """Bad input to a stage, found before any work; the message names file, field and value."""
+
+
+@dataclass
+class RecordInput:
+    """One record with what a stage needs from it, checked up front."""
+
+    file: Path
+    record: CrankingRecord
+    t_switch: float
+    t_end: float
+    temperature_C: float
+    SOC_0: float
+    role: str = "estimation"
+
+    @property
+    def stem(self) -> str:
+        return self.file.stem
+
+
+@dataclass
+class StageOptions:
+    stage: str
+    model: int | None = None
+    free: tuple[str, ...] = BATTERY_FREE
+    start: ParameterSet = field(default_factory=dict)
+    start_label: str = "physical defaults"
+    battery: ParameterSet | None = None
+    outputs: tuple[str, ...] = ("U_b",)
+    verify_share: float = 1.0 / 3.0
+    max_nfev: int = 30
+    global_starts: int = 0
+    global_keep: int = 2
+    global_nfev: int = 4
+    seed: int = 0
+    fd_step: float = 1e-4
+    joint: bool = False
+    fix_undetermined: bool = False
+    margins: tuple[float, float] = (0.1, 0.3)
+    step: float = 1e-3
+
+    def settings(self) -> dict[str, Any]:
+        keys = (
+            "verify_share",
+            "max_nfev",
+            "global_starts",
+            "global_keep",
+            "global_nfev",
+            "seed",
+            "fd_step",
+            "joint",
+            "fix_undetermined",
+            "margins",
+            "step",
+            "start_label",
+        )
+        return {k: getattr(self, k) for k in keys}
+
+
+# -- records ---------------------------------------------------------------------------------
+
+
+def collect_files(paths: Sequence[Path]) -> list[Path]:
+    """Record files named directly or found in folders (*.csv except manifests, *.mat)."""
+    files: list[Path] = []
+    for p in paths:
+        if p.is_dir():
+            found = sorted(
+                f
+                for f in p.iterdir()
+                if f.suffix.lower() in (".csv", ".mat") and not f.name.startswith("manifest")
+            )
+            if not found:
+                raise StageError(f"--data {p}: folder holds no records (*.csv, *.mat)")
+            files.extend(found)
+        elif p.is_file():
+            files.append(p)
+        else:
+            raise StageError(f"--data {p}: no such file or folder")
+    return files
+
+
+def prepare(files: Sequence[Path], stage: str, verify_share: float) -> list[RecordInput]:
+    """Load, check and window every record; split them.  StageError before any fitting."""
+    from crank.simulate import switch_on_time
+
+    from . import DataError, find_cranking_window, load_record
+
+    inputs = []
+    for f in files:
+        try:
+            record = load_record(f)
+            window = find_cranking_window(record)
+        except DataError as e:
+            raise StageError(str(e)) from None
+        meta = record.meta
+        for name, value in (("T_amb", meta.T_amb), ("SOC_0", meta.SOC_0)):
+            if value is None:
+                raise StageError(
+                    f"{f}: metadata field {name} is missing; the {stage} stage needs the "
+                    "ambient temperature and the start SOC of every record"
+                )
+        if stage == "cranking" and not np.any(record.omega > 0):
+            raise StageError(f"{f}: column speed is never > 0; the cranking stage fits rpm")
+        inputs.append(
+            RecordInput(
+                f,
+                record,
+                switch_on_time(record, window),
+                window.t_end,
+                meta.T_amb - T_ZERO_CELSIUS,
+                float(meta.SOC_0),
+            )
+        )
+    if not inputs:
+        raise StageError("--data: no records given")
+    engines = sorted({i.record.meta.engine for i in inputs if i.record.meta.engine})
+    if len(engines) > 1:
+        raise StageError(
+            f"records of different engines/models cannot be fitted together: {' | '.join(engines)}"
+        )
+    rates = {round(i.record.sample_rate, 6): i.file for i in inputs}
+    if len(rates) > 1:
+        shown = ", ".join(f"{f.name} {r:g} Hz" for r, f in sorted(rates.items()))
+        raise StageError(f"records of different sample rates cannot be combined: {shown}")
+    stems = [i.stem for i in inputs]
+    repeated = sorted({s for s in stems if stems.count(s) > 1})
+    if repeated:
+        raise StageError(f"--data: record name(s) given twice: {', '.join(repeated)}")
+    split(inputs, verify_share)
+    return inputs
+
+
+def split(inputs: list[RecordInput], share: float) -> None:
+    """Mark round(share·n) records per temperature as verification (at least one stays for
+    estimation).  Deterministic: records sorted by falling SOC_0 (then name), and the held-out
+    position rotates from one temperature to the next, so that full and drained batteries are
+    both held out and both estimated from."""
+    by_T: dict[float, list[RecordInput]] = {}
+    for i in inputs:
+        by_T.setdefault(round(i.temperature_C, 3), []).append(i)
+    for g, (_, group) in enumerate(sorted(by_T.items())):
+        group.sort(key=lambda i: (-i.SOC_0, i.file.name))
+        n = len(group)
+        v = min(round(share * n), n - 1)
+        for k in range(v):
+            group[(g + k * max(n // max(v, 1), 1)) % n].role = "verification"
+
+
+# -- one record ------------------------------------------------------------------------------
+
+
+def operating_point(model: int, rec: RecordInput) -> ParameterSet:
+    from crank.systems import operating_point as op
+
+    return op(model, rec.temperature_C, rec.SOC_0)
+
+
+def base_parameters(options: StageOptions, rec: RecordInput) -> ParameterSet:
+    """Defaults < --start < --battery < the record's operating point."""
+    from crank.systems import full_parameters
+
+    model = options.model or 2
+    start = {k: v for k, v in options.start.items() if k in _components(options)}
+    if options.stage == "battery":
+        full = full_parameters(model, start, operating_point(model, rec))
+        return {"Battery": full["Battery"]}
+    return full_parameters(model, start, options.battery or {}, operating_point(model, rec))
+
+
+def _components(options: StageOptions) -> tuple[str, ...]:
+    from crank.systems import system
+
+    if options.stage == "battery":
+        return ("Battery",)
+    return system(options.model).components
+
+
+def make_residuals(options: StageOptions, rec: RecordInput, space: ParameterSpace, paths):
+    base = base_parameters(options, rec)
+    if options.stage == "battery":
+        lo, hi = options.margins
+        return BatteryResiduals(
+            rec.record,
+            base,
+            space,
+            t_window=(rec.t_switch - lo, rec.t_end + hi),
+            fmu=paths["fmu"],
+            label=rec.stem,
+        )
+    return CrankingResiduals(
+        rec.record,
+        options.model,
+        base,
+        space,
+        t_switch=rec.t_switch,
+        t_end=rec.t_end,
+        ssp=paths["ssp"],
+        outputs=options.outputs,
+        step=options.step,
+        label=rec.stem,
+    )
+
+
+@dataclass
+class FitTask:
+    """Picklable description of one fit (one record, or the joint fit), run by ``run_task``."""
+
+    label: str
+    residuals: Any
+    options: StageOptions
+    checkpoint: Path
+    fix_undetermined: bool
+
+
+def _fit_kwargs(options: StageOptions) -> dict[str, Any]:
+    return {
+        "max_nfev": options.max_nfev,
+        "fd_step": options.fd_step,
+        "global_starts": options.global_starts,
+        "global_keep": options.global_keep,
+        "global_nfev": options.global_nfev,
+        "seed": options.seed,
+    }
+
+
+def run_task(
+    task: FitTask, executor: Executor | None = None, progress: Callable[[str], None] | None = None
+) -> dict[str, Any]:
+    """Fit; with ``fix_undetermined`` refit with the undetermined parameters fixed at their
+    start values.
+
+    Returns {"result": FitResult, "first_pass": FitResult | None, "fixed": [...]}.
+    """
+    kwargs = _fit_kwargs(task.options)
+    first = fit(
+        task.residuals, executor=executor, checkpoint=task.checkpoint, progress=progress, **kwargs
+    )
+    kwargs["global_starts"] = 0
+    if not (task.fix_undetermined and first.verdict.undetermined):
+        return {"result": first, "first_pass": None, "fixed": []}
+    keep = [n for n in first.names if n not in first.verdict.undetermined]
+    fixed = [n for n in first.names if n in first.verdict.undetermined]
+    if not keep:
+        return {"result": first, "first_pass": None, "fixed": []}
+    second = _refit(task, first, keep, ".refit.evals", kwargs, executor, progress)
+    return {"result": second, "first_pass": first, "fixed": fixed}
+
+
+def _refit(task, first, keep, suffix, kwargs, executor, progress) -> FitResult:
+    """Fit again with only ``keep`` free (the others at their start values), from ``first``."""
+    sub = task.residuals.space.subset(keep)
+    x0 = sub.scale([first.values[n] for n in keep])
+    return fit(
+        _with_space(task.residuals, sub),
+        x0=x0,
+        executor=executor,
+        checkpoint=task.checkpoint.with_suffix(suffix),
+        progress=progress,
+        **kwargs,
+    )
+
+
+def _with_space(residuals: Any, space: ParameterSpace) -> Any:
+    """A copy of ``residuals`` over ``space`` (each record keeps its own operating point)."""
+    clone = copy.copy(residuals)
+    if isinstance(residuals, JointResiduals):
+        clone.parts = [_with_space(p, space) for p in residuals.parts]
+        clone.space = space
+    else:
+        clone.space = space.with_base(residuals.space.base)
+    return clone
+
+
+class JointResiduals:
+    """Several records with shared free parameters: their residual vectors concatenated
+    (each record keeps its own operating point, e.g. SOC_0, in its base)."""
+
+    def __init__(self, parts: list[Any], space: ParameterSpace) -> None:
+        self.parts = parts
+        self.space = space
+        self.outputs = parts[0].outputs
+        self.label = "joint"
+
+    def evaluate(self, u: np.ndarray):
+        from .residuals import Evaluation
+
+        evs = [p.evaluate(u) for p in self.parts]
+        errors = [e.error for e in evs if e.error is not None]
+        return Evaluation(np.concatenate([e.r for e in evs]), errors[0] if errors else None)
+
+    def __call__(self, u: np.ndarray) -> np.ndarray:
+        return self.evaluate(u).r
+
+    def fit(self, u: np.ndarray) -> dict[str, dict[str, float]]:
+        measured: dict[str, list[np.ndarray]] = {}
+        simulated: dict[str, list[np.ndarray]] = {}
+        for p in self.parts:
+            m, s = p.measured(), p.simulate(u)
+            for k in self.outputs:
+                measured.setdefault(k, []).append(m[k])
+                simulated.setdefault(k, []).append(s[k])
+        return {
+            k: fit_figures(np.concatenate(measured[k]), np.concatenate(simulated[k]))
+            for k in self.outputs
+        }
+
+
+# -- the stage -------------------------------------------------------------------------------
+
+
+def record_entry(rec: RecordInput, outcome: dict[str, Any] | None, error: str | None, wall: float):
+    r = rec.record
+    entry: dict[str, Any] = {
+        "file": str(rec.file),
+        "temperature_C": rec.temperature_C,
+        "SOC_0": rec.SOC_0,
+        "role": rec.role,
+        "status": "ok" if error is None else "failed",
+        "error": error,
+        "samples": None,
+        "duration_s": rec.t_end - rec.t_switch,
+        "sample_rate_Hz": r.sample_rate,
+        "wall_time_s": wall,
+    }
+    if outcome is not None:
+        res: FitResult = outcome["result"]
+        d = res.to_dict()
+        entry.update(
+            samples=res.N,
+            nfev=res.nfev + (outcome["first_pass"].nfev if outcome["first_pass"] else 0),
+            parameters=d["parameters"],
+            correlation=d["correlation"],
+            fit=d["fit"],
+            start_fit=d["start_fit"],
+            fpe=d["fpe"],
+            ssr=d["ssr"],
+            success=d["success"],
+            message=d["message"],
+            failed_simulations=d["failed_simulations"],
+            identifiability=d["identifiability"],
+            global_phase=d["global_phase"],
+            fixed_undetermined=outcome["fixed"],
+        )
+        if outcome["first_pass"] is not None:
+            fp = outcome["first_pass"].to_dict()
+            entry["first_pass"] = {
+                "parameters": fp["parameters"],
+                "identifiability": fp["identifiability"],
+                "fit": fp["fit"],
+            }
+    return entry
+
+
+class Reporter:
+    """Progress with ETA on stderr: one line per finished record, a live line for a fit."""
+
+    def __init__(self, label: str, total: int, stream=None) -> None:
+        import sys
+
+        self.label = label
+        self.total = total
+        self.done = 0
+        self.t0 = time.perf_counter()
+        self.stream = stream or sys.stderr
+
+    def _eta(self) -> str:
+        if self.done == 0:
+            return "ETA ?"
+        elapsed = time.perf_counter() - self.t0
+        return f"ETA {elapsed / self.done * (self.total - self.done):.0f} s"
+
+    def note(self, text: str) -> None:
+        self.stream.write(f"{self.label}: {text}\n")
+        self.stream.flush()
+
+    def live(self, name: str) -> Callable[[str], None]:
+        def show(text: str) -> None:
+            elapsed = time.perf_counter() - self.t0
+            self.stream.write(
+                f"\r{self.label}: [{self.done}/{self.total}] {name}: {text} ({elapsed:.0f} s, "
+                f"{self._eta()})\033[K"
+            )
+            self.stream.flush()
+
+        return show
+
+    def finished(self, name: str, what: str) -> None:
+        self.done += 1
+        elapsed = time.perf_counter() - self.t0
+        self.stream.write(
+            f"\r{self.label}: [{self.done}/{self.total}] {name}: {what} ({elapsed:.0f} s, "
+            f"{self._eta()})\033[K\n"
+        )
+        self.stream.flush()
+
+
+def _summary(outcome: dict[str, Any]) -> str:
+    res: FitResult = outcome["result"]
+    fits = ", ".join(f"{k} {v['fit_percent']:.1f} %" for k, v in res.fit.items())
+    return f"fit {fits}, {res.nfev} simulations, {len(res.verdict.undetermined)} undetermined"
+
+
+def run_stage(
+    inputs: list[RecordInput],
+    options: StageOptions,
+    out_dir: Path,
+    paths: dict[str, Path],
+    executor: Executor | None = None,
+    workers: int = 1,
+    reporter: Reporter | None = None,
+) -> StageResult:
+    """Fit, weight, (joint), verify; write the outputs into ``out_dir``; return the result."""
+    t0 = time.perf_counter()
+    ckpt = out_dir / "checkpoints"
+    ckpt.mkdir(parents=True, exist_ok=True)
+    estimation = [i for i in inputs if i.role == "estimation"]
+    reporter = reporter or Reporter(options.stage, len(estimation) + int(options.joint))
+    first_base = base_parameters(options, estimation[0] if estimation else inputs[0])
+    space = ParameterSpace.from_keys(options.free, first_base)
+    entries: dict[str, dict[str, Any]] = {}
+    outcomes: dict[str, dict[str, Any]] = {}
+    residuals = {i.stem: make_residuals(options, i, space, paths) for i in inputs}
+
+    def task(i: RecordInput) -> FitTask:
+        return FitTask(
+            i.stem, residuals[i.stem], options, ckpt / f"{i.stem}.evals", options.fix_undetermined
+        )
+
+    def finish(i: RecordInput, outcome, error, wall):
+        entries[i.stem] = record_entry(i, outcome, error, wall)
+        if outcome is not None:
+            outcomes[i.stem] = outcome
+            with (ckpt / f"{i.stem}.result.pkl").open("wb") as f:
+                pickle.dump((outcome, wall), f)
+            reporter.finished(i.stem, _summary(outcome))
+        else:
+            reporter.finished(i.stem, f"FAILED: {error}")
+
+    todo = []
+    for i in estimation:
+        done = ckpt / f"{i.stem}.result.pkl"
+        if done.exists():
+            outcome, wall = pickle.loads(done.read_bytes())
+            entries[i.stem] = record_entry(i, outcome, None, wall)
+            outcomes[i.stem] = outcome
+            reporter.finished(i.stem, "resumed from checkpoint")
+        else:
+            todo.append(i)
+    parallel_records = executor is not None and len(todo) > 1
+    if parallel_records:
+        futures = {executor.submit(_timed_task, task(i)): i for i in todo}
+        from concurrent.futures import as_completed
+
+        for fut in as_completed(futures):
+            i = futures[fut]
+            try:
+                outcome, wall = fut.result()
+                finish(i, outcome, None, wall)
+            except Exception as e:
+                finish(i, None, _one_line(e), 0.0)
+    else:
+        for i in todo:
+            try:
+                outcome, wall = _timed_task(task(i), executor, reporter.live(i.stem))
+                finish(i, outcome, None, wall)
+            except Exception as e:
+                finish(i, None, _one_line(e), 0.0)
+
+    tables = [entries[i.stem]["parameters"] for i in estimation if i.stem in outcomes]
+    weighted = combine(tables, space.names)
+
+    joint_entry = None
+    joint_outcome = None
+    if options.joint and len([i for i in estimation if i.stem in outcomes]) >= 1:
+        parts = [residuals[i.stem] for i in estimation if i.stem in outcomes]
+        joint_task = FitTask(
+            "joint", JointResiduals(parts, space), options, ckpt / "joint.evals", False
+        )
+        done = ckpt / "joint.result.pkl"
+        if done.exists():
+            joint_outcome, wall = pickle.loads(done.read_bytes())
+            reporter.finished("joint", "resumed from checkpoint")
+        else:
+            try:
+                joint_outcome, wall = _timed_task(joint_task, executor, reporter.live("joint"))
+                done.write_bytes(pickle.dumps((joint_outcome, wall)))
+                reporter.finished("joint", _summary(joint_outcome))
+            except Exception as e:
+                joint_entry = {"status": "failed", "error": _one_line(e)}
+                reporter.finished("joint", f"FAILED: {_one_line(e)}")
+        if joint_outcome is not None:
+            res = joint_outcome["result"]
+            d = res.to_dict()
+            joint_entry = {
+                "status": "ok",
+                "error": None,
+                "files": [str(i.file) for i in estimation if i.stem in outcomes],
+                "samples": res.N,
+                "nfev": res.nfev,
+                "wall_time_s": wall,
+                **{
+                    k: d[k] for k in ("parameters", "correlation", "fit", "start_fit", "fpe", "ssr")
+                },
+                "identifiability": d["identifiability"],
+            }
+
+    final = _final_values(space, weighted, joint_entry)
+    final_u = space.scale([final[n]["value"] for n in space.names])
+    verification = []
+    signals_dir = out_dir / "signals"
+    signals_dir.mkdir(exist_ok=True)
+    for i in inputs:
+        r = residuals[i.stem]
+        if i.role == "verification":
+            entry = _verify(i, r, final_u, space)
+            verification.append(entry)
+            entries[i.stem] = entry
+            _write_signals(signals_dir / f"{i.stem}.csv", r, final_u, space, entry.get("error"))
+        elif i.stem in outcomes:
+            u = outcomes[i.stem]["result"]
+            _write_signals(signals_dir / f"{i.stem}.csv", r, _full_u(u, space), space, None)
+    result = StageResult(
+        options=options,
+        space=space,
+        records=[entries[i.stem] for i in inputs if i.stem in entries],
+        weighted=weighted,
+        final=final,
+        joint=joint_entry,
+        verification=verification,
+        identifiability=_stage_identifiability(space, entries, estimation, joint_entry),
+        wall_time=time.perf_counter() - t0,
+        workers=workers,
+    )
+    result.write(out_dir)
+    return result
+
+
+def _full_u(res: FitResult, space: ParameterSpace) -> np.ndarray:
+    """The record's estimate over the whole space (parameters fixed by a refit at start)."""
+    values = dict(zip(space.names, space.start.tolist(), strict=True))
+    values.update(res.values)
+    return space.scale([values[n] for n in space.names])
+
+
+def _timed_task(task: FitTask, executor=None, progress=None):
+    t0 = time.perf_counter()
+    outcome = run_task(task, executor, progress)
+    return outcome, time.perf_counter() - t0
+
+
+def _one_line(e: BaseException) -> str:
+    text = str(e).strip().splitlines()
+    return f"{type(e).__name__}: {text[0] if text else ''}"
+
+
+def _final_values(space, weighted, joint) -> dict[str, dict[str, Any]]:
+    """Weighted (4.1) value where any record determines it; else the joint fit's if that
+    determines it; else the start value, marked undetermined."""
+    out = {}
+    for n, start in zip(space.names, space.start.tolist(), strict=True):
+        w = weighted[n]
+        j = (joint or {}).get("parameters", {}).get(n)
+        if w["value"] is not None:
+            out[n] = {"value": w["value"], "std": w["std"], "source": "weighted (4.1)"}
+        elif j is not None and j["identifiable"]:
+            out[n] = {"value": j["value"], "std": j["std"], "source": "joint fit"}
+        else:
+            out[n] = {"value": start, "std": None, "source": "start (undetermined)"}
+    return out
+
+
+def _verify(rec: RecordInput, residuals, u: np.ndarray, space: ParameterSpace) -> dict[str, Any]:
+    entry = record_entry(rec, None, None, 0.0)
+    t0 = time.perf_counter()
+    ev = residuals.evaluate(u)
+    if ev.error is not None:
+        entry.update(status="failed", error=ev.error)
+        return entry
+    entry["fit"] = residuals.fit(u)
+    start = residuals.evaluate(space.x0())
+    entry["start_fit"] = residuals.fit(space.x0()) if start.error is None else {}
+    entry["samples"] = residuals.n
+    entry["wall_time_s"] = time.perf_counter() - t0
+    return entry
+
+
+def _write_signals(path: Path, residuals, u, space, error) -> None:
+    """time, measured, simulated at the estimate and at the start value, per output."""
+    measured = residuals.measured()
+    cols = {"time [s]": measured["time"]}
+    units = {"U_b": "V", "I": "A", "rpm": "rpm"}
+    sims = {}
+    for tag, point in (("simulated", u), ("start", space.x0())):
+        try:
+            sims[tag] = residuals.simulate(point)
+        except Exception:
+            sims[tag] = None
+    shown = list(
+        dict.fromkeys([*residuals.outputs, *(k for k in ("U_b", "I", "rpm") if k in measured)])
+    )
+    for k in shown:
+        cols[f"measured {k} [{units[k]}]"] = measured[k]
+        for tag in ("simulated", "start"):
+            s = sims[tag]
+            if s is not None and k in s:
+                cols[f"{tag} {k} [{units[k]}]"] = s[k]
+    header = ",".join(cols)
+    np.savetxt(
+        path,
+        np.column_stack(list(cols.values())),
+        delimiter=",",
+        header=header,
+        comments="",
+        fmt="%.8g",
+    )
+
+
+def _stage_identifiability(space, entries, estimation, joint) -> dict[str, Any]:
+    """Undetermined = determined by no estimation record (nor the joint fit); combinations
+    pooled over records by (4.1) on the combination's value."""
+    ok = [entries[i.stem] for i in estimation if entries.get(i.stem, {}).get("status") == "ok"]
+    determined = {n for e in ok for n, p in e["parameters"].items() if p["identifiable"]}
+    if joint and joint.get("status") == "ok":
+        determined |= {n for n, p in joint["parameters"].items() if p["identifiable"]}
+    pooled: dict[str, list[tuple[float, float]]] = {}
+    for e in ok:
+        for c in e["identifiability"]["combinations"]:
+            pooled.setdefault(c["expression"], []).append(
+                (c["value"], c["rel_std"] * abs(c["value"]))
+            )
+    combos = []
+    for expr, vals in pooled.items():
+        w = inverse_variance(vals)
+        if w is not None:
+            combos.append(
+                {
+                    "expression": expr,
+                    "value": w[0],
+                    "rel_std": w[1] / abs(w[0]) if w[0] else None,
+                    "records": len(vals),
+                }
+            )
+    ident = {
+        "undetermined": [n for n in space.names if n not in determined],
+        "combinations": combos,
+        "per_record_undetermined": {
+            Path(e["file"]).stem: e["identifiability"]["undetermined"] for e in ok
+        },
+        "singular_values": {
+            Path(e["file"]).stem: e["identifiability"]["singular_values"] for e in ok
+        },
+        "high_correlations": sorted(
+            {tuple(c[:2]) for e in ok for c in e["identifiability"]["high_correlations"]}
+        ),
+        "rel_std": {Path(e["file"]).stem: e["identifiability"]["rel_std"] for e in ok},
+    }
+    if joint and joint.get("status") == "ok":
+        ident["joint"] = joint["identifiability"]
+    return ident
+
+
+@dataclass
+class StageResult:
+    options: StageOptions
+    space: ParameterSpace
+    records: list[dict[str, Any]]
+    weighted: dict[str, dict[str, Any]]
+    final: dict[str, dict[str, Any]]
+    joint: dict[str, Any] | None
+    verification: list[dict[str, Any]]
+    identifiability: dict[str, Any]
+    wall_time: float
+    workers: int = 1
+
+    def parameters(self) -> ParameterSet:
+        """The final estimate over the stage's fitted FMUs, in the parameter-file format
+        (operating-point values T_amb and SOC_0 left out: they belong to each record)."""
+        u = self.space.scale([self.final[n]["value"] for n in self.space.names])
+        full = self.space.to_parameters(u)
+        fmus = {p.fmu for p in self.space.free}
+        out = {}
+        for fmu in sorted(fmus):
+            out[fmu] = {k: v for k, v in full[fmu].items() if f"{fmu}.{k}" not in OPERATING_POINT}
+            if fmu.startswith("Engine"):
+                out[fmu].pop("T_amb", None)
+        return out
+
+    def to_dict(self) -> dict[str, Any]:
+        o = self.options
+        weighted = {
+            n: {**w, "final": self.final[n]["value"], "source": self.final[n]["source"]}
+            for n, w in self.weighted.items()
+        }
+        return {
+            "stage": o.stage,
+            "model": o.model,
+            "free": self.space.names,
+            "bounds": self.space.describe(),
+            "start": dict(zip(self.space.names, self.space.start.tolist(), strict=True)),
+            "outputs": list(o.outputs),
+            "records": self.records,
+            "weighted": weighted,
+            "joint": self.joint,
+            "identifiability": self.identifiability,
+            "verification": [
+                {
+                    "file": v["file"],
+                    "status": v["status"],
+                    "error": v["error"],
+                    "fit": v.get("fit"),
+                    "start_fit": v.get("start_fit"),
+                }
+                for v in self.verification
+            ],
+            "settings": {**o.settings(), "workers": self.workers, "wall_time_s": self.wall_time},
+        }
+
+    def write(self, out_dir: Path) -> list[Path]:
+        est = out_dir / "estimates.json"
+        est.write_text(json.dumps(_jsonable(self.to_dict()), indent=2, allow_nan=False) + "\n")
+        params = out_dir / "parameters.json"
+        save(
+            self.parameters(),
+            params,
+            comment=f"{self.options.stage} stage estimate (thesis (4.1) weighting; "
+            "estimates.json says which values the data determine)",
+        )
+        return [est, params]
+
+
+def _jsonable(obj: Any) -> Any:
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, (np.floating, float)):
+        v = float(obj)
+        return v if math.isfinite(v) else None
+    if isinstance(obj, np.integer):
+        return int(obj)
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def start_set(label: str | None) -> tuple[ParameterSet, str]:
+    """--start: None (physical defaults), 'thesis' (Tables 4.2/4.4), or a parameter file."""
+    from fmus.parameters import load, thesis_preset
+
+    if label is None:
+        return {}, "physical defaults"
+    if label == "thesis":
+        return thesis_preset(), "thesis preset (Tables 4.2/4.4)"
+    return load(label), label

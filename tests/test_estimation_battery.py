@@ -1,0 +1,188 @@
+"""Battery stage (thesis §4.2): recovery of known parameters, identifiability, (4.1)/(4.2).
+
+Records are made by the virtual test cell from the physical defaults (the truth) with white
+sensor noise (tests/estimation_synth.py).  What the issue's first look found must come out:
+K_E and R_00 recovered; at SOC_0 = 1 K_E is not determined (the EMF term changes by
+millivolts); R_10 and tau_1 are undetermined alone from a crank much shorter than tau_1 while
+their ratio is determined; the truth lies inside ±2σ of the identifiable estimates.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+from estimation_synth import make_records
+
+from crank import artifacts
+from estimation import stages
+from estimation.identifiability import assess
+from estimation.optimiser import covariance, fit
+from estimation.residuals import Evaluation, fit_figures
+from estimation.space import ParameterSpace
+from estimation.weighting import combine, inverse_variance
+from fmus.parameters import load, physical_defaults
+
+TRUTH = physical_defaults()["Battery"]
+
+POINTS = [(-20.0, 1.0), (-20.0, 0.6), (10.0, 1.0), (10.0, 0.7)]
+"""(°C, SOC_0): full and drained batteries at two temperatures; one of each held out."""
+
+
+@pytest.fixture(scope="module")
+def battery_run(tmp_path_factory: pytest.TempPathFactory):
+    folder = tmp_path_factory.mktemp("battery")
+    files = make_records(folder / "data", POINTS, sample_rate=500.0)
+    inputs = stages.prepare(files, "battery", 0.5)
+    options = stages.StageOptions(stage="battery", max_nfev=15)
+    paths = {"fmu": artifacts.fmu_path("Battery").resolve()}
+    out = folder / "out"
+    result = stages.run_stage(inputs, options, out, paths)
+    return result, out
+
+
+def test_split_holds_out_full_and_drained_batteries(battery_run) -> None:
+    result, _ = battery_run
+    roles = {(r["temperature_C"], r["SOC_0"]): r["role"] for r in result.records}
+    assert sorted(roles.values()) == ["estimation"] * 2 + ["verification"] * 2
+    assert {soc for (_, soc), role in roles.items() if role == "estimation"} != {1.0}
+    assert {soc for (_, soc), role in roles.items() if role == "verification"} != {1.0}
+
+
+def test_K_E_and_R_00_recovered_within_5_percent(battery_run) -> None:
+    result, out = battery_run
+    for name in ("K_E", "R_00"):
+        w = result.weighted[f"Battery.{name}"]
+        assert w["records_used"] >= 1
+        assert abs(w["value"] - TRUTH[name]) <= 0.05 * TRUTH[name], (name, w)
+    written = load(out / "parameters.json")["Battery"]
+    assert written["K_E"] == pytest.approx(result.weighted["Battery.K_E"]["value"], rel=1e-12)
+    assert "SOC_0" not in written and "T_amb" not in written
+
+
+def test_K_E_undetermined_at_full_charge_determined_when_drained(battery_run) -> None:
+    result, _ = battery_run
+    est = [r for r in result.records if r["role"] == "estimation"]
+    for r in est:
+        K_E = r["parameters"]["Battery.K_E"]
+        assert K_E["identifiable"] == (r["SOC_0"] < 1.0), r["identifiability"]["reasons"]
+
+
+def test_R_10_tau_1_alone_undetermined_their_ratio_recovered(battery_run) -> None:
+    result, _ = battery_run
+    ident = result.identifiability
+    assert "Battery.R_10" in ident["undetermined"]
+    assert "Battery.tau_1" in ident["undetermined"]
+    ratio = {c["expression"]: c for c in ident["combinations"]}["Battery.R_10/Battery.tau_1"]
+    true = TRUTH["R_10"] / TRUTH["tau_1"]
+    assert abs(ratio["value"] - true) <= max(0.05, 2 * ratio["rel_std"]) * true, ratio
+    assert ratio["rel_std"] < 0.3
+
+
+def test_truth_inside_two_sigma_for_identifiable_estimates(battery_run) -> None:
+    result, _ = battery_run
+    pairs = [
+        (p["value"], p["std"], TRUTH[name.split(".")[1]])
+        for r in result.records
+        if r["role"] == "estimation"
+        for name, p in r["parameters"].items()
+        if p["identifiable"]
+    ]
+    assert len(pairs) >= 2
+    inside = [abs(v - t) <= 2 * s for v, s, t in pairs]
+    assert np.mean(inside) >= 0.9, pairs
+
+
+def test_held_out_records_fit_and_signals_written(battery_run) -> None:
+    result, out = battery_run
+    for v in result.verification:
+        assert v["status"] == "ok"
+        assert v["fit"]["U_b"]["fit_percent"] >= 95.0
+        signals = np.genfromtxt(
+            out / "signals" / f"{Path(v['file']).stem}.csv", delimiter=",", names=True
+        )
+        assert len(signals) == v["samples"]
+
+
+# -- the pieces on problems with known answers (no FMU) --------------------------------------
+
+
+class _Line:
+    """y = R_00·t + (R_10/tau_1)·t² on a grid with noise: the last two only as a ratio."""
+
+    outputs = ("U_b",)
+
+    def __init__(self, space: ParameterSpace, noise: float, seed: int = 1) -> None:
+        self.space = space
+        self.t = np.linspace(0.0, 1.0, 200)
+        self.y = self.model(np.array([0.006, 0.01, 25.0])) + noise * np.random.default_rng(
+            seed
+        ).standard_normal(self.t.size)
+
+    def model(self, x: np.ndarray) -> np.ndarray:
+        R_00, R_10, tau_1 = x
+        return R_00 * self.t + R_10 / tau_1 * self.t**2
+
+    def simulate(self, u):
+        return {"time": self.t, "U_b": self.model(self.space.unscale(u))}
+
+    def evaluate(self, u):
+        return Evaluation(self.y - self.simulate(u)["U_b"])
+
+    def fit(self, u):
+        return {"U_b": fit_figures(self.y, self.simulate(u)["U_b"])}
+
+
+def test_ratio_only_problem_is_reported_as_such() -> None:
+    base = {"Battery": {"R_00": 0.004, "R_10": 0.02, "tau_1": 10.0}}
+    space = ParameterSpace.from_keys(["Battery.R_00", "Battery.R_10", "Battery.tau_1"], base)
+    res = fit(_Line(space, 1e-5), space, max_nfev=50)
+    assert res.values["Battery.R_00"] == pytest.approx(0.006, rel=0.02)
+    assert res.identifiable.tolist() == [True, False, False]
+    (combo,) = res.verdict.combinations
+    assert combo["expression"] == "Battery.R_10/Battery.tau_1"
+    assert combo["value"] == pytest.approx(0.01 / 25.0, rel=0.02)
+
+
+def test_covariance_matches_linear_regression_formula() -> None:
+    rng = np.random.default_rng(3)
+    X = np.column_stack([np.ones(50), np.linspace(0, 1, 50)])
+    r = 0.1 * rng.standard_normal(50)
+    cov, s = covariance(X, float(r @ r))
+    expected = (r @ r) / (50 - 2) * np.linalg.inv(X.T @ X)
+    np.testing.assert_allclose(cov, expected, rtol=1e-10)
+    assert s == pytest.approx(np.linalg.svd(X, compute_uv=False))
+
+
+def test_rank_deficient_direction_has_infinite_variance() -> None:
+    X = np.column_stack([np.ones(10), np.ones(10), np.arange(10.0)])
+    cov, _ = covariance(X, 1.0)
+    assert math.isinf(cov[0, 0]) and math.isinf(cov[1, 1]) and math.isfinite(cov[2, 2])
+
+
+def test_inverse_variance_weighting_by_hand() -> None:
+    # (4.1): (1/1 + 3/4)/(1 + 1/4) = 1.4; (4.2): sqrt(1/1.25)
+    value, std = inverse_variance([(1.0, 1.0), (3.0, 2.0)])
+    assert value == pytest.approx(1.4) and std == pytest.approx(math.sqrt(0.8))
+    tables = [
+        {"a": {"value": 1.0, "std": 1.0, "identifiable": True}},
+        {"a": {"value": 3.0, "std": 2.0, "identifiable": True}},
+        {"a": {"value": 100.0, "std": 1e-9, "identifiable": False}},
+    ]
+    w = combine(tables, ["a"])["a"]
+    assert w["value"] == pytest.approx(1.4)
+    assert (w["records_used"], w["records_excluded"]) == (2, 1)
+
+
+def test_at_bound_parameter_is_undetermined() -> None:
+    base = {"Battery": {"R_00": 0.006, "R_10": 0.01}}
+    space = ParameterSpace.from_keys(["Battery.R_00", "Battery.R_10"], base)
+    u = space.x0()
+    cov = np.diag([1e-6, 1e-6])
+    corr = np.eye(2)
+    verdict = assess(
+        space, u, cov, corr, np.array([False, True]), np.array([1.0, 1.0]), np.ones(2), 0.1
+    )
+    assert list(verdict.undetermined) == ["Battery.R_10"]
