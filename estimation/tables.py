@@ -36,17 +36,19 @@ def unit_of(name: str) -> str:
 def undetermined(estimates: dict[str, Any]) -> dict[str, str]:
     """Free parameters the data do not determine, each with the reason in words.
 
-    The stage's identifiability verdict lists them (as names or ``{"name", "reason"}``
-    objects); a parameter without a weighted value is undetermined too, since no record
-    determined it.
+    The stage's identifiability verdict lists them (as names, with ``reasons`` by name, or as
+    ``{"name", "reason"}`` objects); a parameter without a weighted value is undetermined
+    too, since no record determined it.
     """
     ident = estimates.get("identifiability") or {}
+    given = ident.get("reasons") or {}
     reasons: dict[str, str] = {}
     for item in ident.get("undetermined") or []:
         if isinstance(item, dict):
             reasons[str(item.get("name"))] = str(item.get("reason") or "")
         else:
-            reasons[str(item)] = ""
+            why = given.get(item) or ""
+            reasons[str(item)] = "; ".join(why) if isinstance(why, list) else str(why)
     weighted = estimates.get("weighted") or {}
     for name in estimates["free"]:
         entry = weighted.get(name)
