@@ -326,6 +326,7 @@ def signals_figure(
         squeeze=False,
         constrained_layout=True,
     )
+    legend_drawn = False
     for ax, key in zip(axes[:, 0], keys, strict=True):
         if key in signals.measured:
             ax.plot(signals.time, signals.measured[key], color="0.55", lw=0.8, label="measured")
@@ -359,8 +360,9 @@ def signals_figure(
                 bbox={"fc": "white", "ec": "0.7", "alpha": 0.8},
             )
         ax.grid(True, alpha=0.3)
-        if key in signals.simulated or key in signals.start:
-            ax.legend(loc="lower right", fontsize=7)
+        if (key in signals.simulated or key in signals.start) and not legend_drawn:
+            ax.legend(loc="best", fontsize=7)
+            legend_drawn = True
     axes[-1, 0].set_xlabel("time [s]")
     axes[0, 0].set_title(title, fontsize=10)
     return _save(fig, path)

@@ -25,11 +25,20 @@ def _csv(path: Path) -> list[dict[str, str]]:
 
 
 @pytest.fixture(scope="module")
-def battery_run(tmp_path_factory) -> tuple[Path, dict, str]:
-    out = tmp_path_factory.mktemp("battery")
-    estimates = battery_folder(out)
-    page = write_report(out)
-    return out, estimates, page.read_text()
+def pipeline_run(tmp_path_factory) -> tuple[Path, dict, str]:
+    """A pipeline folder (battery/ and cranking/) reported once, with one known truth value."""
+    root = tmp_path_factory.mktemp("pipeline")
+    estimates = battery_folder(root / "battery")
+    cranking_folder(root / "cranking")
+    page = write_report(root, truth={"Battery.K_E": 0.0072})
+    assert page == root / "report.html"
+    return root, estimates, page.read_text()
+
+
+@pytest.fixture(scope="module")
+def battery_run(pipeline_run) -> tuple[Path, dict, str]:
+    root, estimates, page = pipeline_run
+    return root / "battery", estimates, page
 
 
 def test_weighted_table_equals_estimates(battery_run):
@@ -103,23 +112,19 @@ def test_html_names_every_record_and_the_undetermined(battery_run):
     assert "battery empty at t = 0.8 s" in page
 
 
-def test_pipeline_folder_gives_one_page_for_both_stages(tmp_path):
-    battery_folder(tmp_path / "battery")
-    cranking_folder(tmp_path / "cranking")
-    page = write_report(tmp_path)
-    assert page == tmp_path / "report.html"
-    text = page.read_text()
+def test_pipeline_folder_gives_one_page_for_both_stages(pipeline_run):
+    root, _, text = pipeline_run
     assert text.index("Battery stage") < text.index("Cranking stage, Model 2")
     assert "All 4 free parameters are determined" in text
     assert "held-out rpm Fit 90.4–91.5 % on 2 records" in text
-    rows = _csv(tmp_path / "cranking" / "table_records.csv")
+    assert "held-out U_b Fit 95.2–96.4 % on 2 records" in text
+    rows = _csv(root / "cranking" / "table_records.csv")
     assert {"rpm fit [%]", "I fit [%]", "rpm fit start [%]"} <= set(rows[0])
-    assert (tmp_path / "battery" / "table_weighted.csv").is_file()
+    assert (root / "cranking" / "figures" / "parameters.png").is_file()
 
 
-def test_truth_is_tabulated_against_the_estimate(tmp_path):
-    battery_folder(tmp_path)
-    page = write_report(tmp_path, truth={"Battery.K_E": 0.0072}).read_text()
+def test_truth_is_tabulated_against_the_estimate(pipeline_run):
+    _, _, page = pipeline_run
     assert "<th>truth</th>" in page
     assert "<td>0.0072</td>" in page
 
