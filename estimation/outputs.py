@@ -99,15 +99,14 @@ class Signals:
     units: dict[str, str]
 
 
-_COLUMN = re.compile(
-    r"^\s*(?P<signal>[A-Za-z_][A-Za-z0-9_]*)[ _]+(?P<kind>measured|simulated|final|start)"
+_COLUMN = re.compile(  # "measured U_b [V]", "simulated rpm [rpm]", "start I [A]"
+    r"^\s*(?P<kind>measured|simulated|start)\s+(?P<signal>[A-Za-z_][A-Za-z0-9_]*)"
     r"\s*(?:\[(?P<unit>[^\]]*)\])?\s*$"
 )
-_KINDS = {"measured": "measured", "simulated": "simulated", "final": "simulated", "start": "start"}
 
 
 def load_signals(path: Path) -> Signals:
-    """Read one signals CSV: a ``time [s]`` column and ``<signal> measured|simulated|start [unit]``.
+    """Read one signals CSV: ``time [s]`` and ``measured|simulated|start <signal> [unit]`` columns.
 
     Lines starting with ``#`` are comments.  Columns that fit neither pattern are ignored, so a
     stage may add columns without breaking older reports.
@@ -136,7 +135,7 @@ def load_signals(path: Path) -> Signals:
         m = _COLUMN.match(name)
         if m is None:
             continue
-        parts[_KINDS[m["kind"]]][m["signal"]] = table[:, i]
+        parts[m["kind"]][m["signal"]] = table[:, i]
         if m["unit"]:
             units[m["signal"]] = m["unit"]
     return Signals(table[:, time_col], parts["measured"], parts["simulated"], parts["start"], units)

@@ -147,7 +147,8 @@ def _what_was_fitted(est: dict[str, Any], folder: Path, root: Path) -> str:
     ]
     if failed:
         items = "".join(
-            f"<li><code>{html.escape(r['file'])}</code>: {html.escape(str(r.get('error')))}</li>"
+            f"<li><code>{html.escape(Path(r['file']).name)}</code>: "
+            f"{html.escape(str(r.get('error')))}</li>"
             for r in failed
         )
         lines.append(
@@ -206,11 +207,9 @@ def _result_table(est: dict[str, Any], folder: Path, truth: Mapping[str, float] 
             _fmt(row["value"]),
             _fmt(row["std"], 3),
             f"{row['rel_std_percent']:.3g} %" if math.isfinite(row["rel_std_percent"]) else "–",
-            html.escape(str(row["records_used"])),
+            _used(row),
             _fmt(written.get(name, math.nan)),
-            "determined"
-            if row["determined"] == "yes"
-            else f"<b>undetermined</b> {html.escape(row['reason'])}",
+            "determined" if row["determined"] == "yes" else "<b>undetermined</b> (see below)",
         ]
         if truth:
             cells.insert(3, _fmt(number(truth.get(name))))
@@ -229,6 +228,13 @@ def _result_table(est: dict[str, Any], folder: Path, truth: Mapping[str, float] 
     )
 
 
+def _used(row: dict[str, Any]) -> str:
+    used, excluded = row["records_used"], row["records_excluded"]
+    if isinstance(used, int) and isinstance(excluded, int):
+        return f"{used} of {used + excluded}"
+    return html.escape(str(used))
+
+
 def _table(head: list[str], body: list[str], cls: str = "") -> str:
     th = "".join(f"<th>{h}</th>" for h in head)
     attr = f' class="{cls}"' if cls else ""
@@ -244,35 +250,22 @@ def _identifiability(est: dict[str, Any], folder: Path) -> str:
     out = ["<h3>What the data cannot tell</h3>"]
     if not verdicts:
         out.append(
-            f"<p>All {n_free} free parameters are determined by these records: no estimate "
-            "sits at a bound, none has a relative standard deviation above 100 %, and the "
-            "scaled Jacobian has full rank.</p>"
+            f"<p>All {n_free} free parameters are determined by these records: in at least "
+            "one record each is away from its bounds, has a relative standard deviation below "
+            "100 %, is not correlated beyond 0.95 with another, and the scaled Jacobian sees "
+            "it.</p>"
         )
     else:
         out.append(
             f"<p>The records determine {n_free - len(verdicts)} of the {n_free} free "
-            f"parameters. <b>{len(verdicts)} cannot be determined from these records</b>:</p><ul>"
+            f"parameters. <b>{len(verdicts)} cannot be determined from these records</b> — "
+            "no record pins them down, so their values mean nothing on their own:</p><ul>"
         )
-        fitted, _, _ = _roles(est)
         for name, reason in verdicts.items():
-            flags = [tables.record_flag((r.get("parameters") or {}).get(name)) for r in fitted]
-            bits = []
-            if reason:
-                bits.append(reason)
-            at_bound = flags.count("at bound")
-            loose = flags.count("undetermined")
-            if at_bound:
-                bits.append(f"at a bound in {at_bound} of {len(flags)} records")
-            if loose:
-                bits.append(f"undetermined in {loose} of {len(flags)} records")
-            rel = number((ident.get("rel_std") or {}).get(name))
-            if math.isfinite(rel):
-                bits.append(
-                    f"relative std {100 * rel:.3g} %" if rel < 10 else "relative std ≫ 100 %"
-                )
+            bits = [reason] if reason else []
             kept = written.get(name, math.nan)
             if math.isfinite(kept):
-                same = math.isclose(kept, number(start.get(name)), rel_tol=1e-12)
+                same = math.isclose(kept, number(start.get(name)), rel_tol=1e-9)
                 bits.append(
                     f"parameters.json keeps its start value {_fmt(kept)}"
                     if same
@@ -282,6 +275,19 @@ def _identifiability(est: dict[str, Any], folder: Path) -> str:
                 f"<li><code>{html.escape(name)}</code>: {html.escape('; '.join(bits))}.</li>"
             )
         out.append("</ul>")
+    partly = []
+    for name, w in (est.get("weighted") or {}).items():
+        used, excluded = w.get("records_used") or 0, w.get("records_excluded") or 0
+        if name not in verdicts and excluded:
+            partly.append(
+                f"<li><code>{html.escape(name)}</code>: from {used} of {used + excluded} "
+                f"records ({html.escape(tables.reasons(est, name)) or 'undetermined'})</li>"
+            )
+    if partly:
+        out.append(
+            "<p>Determined, but only by some records — the weighting (4.1) uses those and "
+            f"leaves out the records that cannot tell:</p><ul>{''.join(partly)}</ul>"
+        )
     combos = ident.get("combinations") or []
     if combos:
         items = "".join(
@@ -292,6 +298,7 @@ def _identifiability(est: dict[str, Any], folder: Path) -> str:
                 if math.isfinite(number(c.get("rel_std")))
                 else ""
             )
+            + (f" (from {c['records']} records)" if c.get("records") else "")
             + "</li>"
             for c in combos
         )
@@ -299,29 +306,61 @@ def _identifiability(est: dict[str, Any], folder: Path) -> str:
             "<p>What the data <b>do</b> determine — combinations of parameters that are "
             f"well fixed even where their members are not:</p><ul>{items}</ul>"
         )
-    pairs = ident.get("high_correlations") or []
+    pairs = _correlated_pairs(est)
     if pairs:
         items = "".join(
-            f"<li><code>{html.escape(str(p[0]))}</code> and <code>{html.escape(str(p[1]))}</code>: "
-            f"correlation {number(p[2]):+.3f}</li>"
-            for p in pairs
-            if len(p) >= 3
+            f"<li><code>{html.escape(a)}</code> and <code>{html.escape(b)}</code>: "
+            f"correlation {lo:+.3f}" + (f" … {hi:+.3f}" if hi != lo else "") + f" in {n} "
+            f"record{'s' if n > 1 else ''}</li>"
+            for (a, b), (lo, hi, n) in pairs.items()
         )
         out.append(
             "<p>Strongly correlated pairs (|corr| > 0.95): the data move them together, "
             f"so a change in one is compensated by the other.</p><ul>{items}</ul>"
         )
-    sv = [number(v) for v in ident.get("singular_values") or []]
-    sv = [v for v in sv if math.isfinite(v)]
-    if sv:
-        cond = max(sv) / min(sv) if min(sv) > 0 else math.inf
-        values = ", ".join(_fmt(v, 3) for v in sv)
-        out.append(
-            f'<p class="note">Singular values of the scaled Jacobian: {values} '
-            f"(condition number {_fmt(cond, 3)}). A small singular value is a direction in "
-            "parameter space the data barely see.</p>"
-        )
+    out.append(_verdict_matrix(est))
     return "\n".join(out)
+
+
+def _correlated_pairs(est: dict[str, Any]) -> dict[tuple[str, str], tuple[float, float, int]]:
+    """Each strongly correlated pair with the range of its correlation over the records."""
+    seen: dict[tuple[str, str], list[float]] = {}
+    for r in tables.estimation_records(est):
+        for item in (r.get("identifiability") or {}).get("high_correlations") or []:
+            if len(item) >= 3:
+                seen.setdefault((str(item[0]), str(item[1])), []).append(number(item[2]))
+    return {k: (min(v), max(v), len(v)) for k, v in seen.items()}
+
+
+_MARK = {"ok": "✓", "at bound": "bound", "undetermined": "?", "missing": ""}
+
+
+def _verdict_matrix(est: dict[str, Any]) -> str:
+    """Per record: which parameter it determines, and its Jacobian's condition number."""
+    records = [r for r in tables.sorted_records(tables.estimation_records(est))]
+    records = [r for r in records if r.get("status", "ok") == "ok"]
+    if not records:
+        return ""
+    names = list(est["free"])
+    head = ["record", *[html.escape(n.partition(".")[2]) for n in names], "cond(J)"]
+    body = []
+    for r in records:
+        cells = [f"<code>{html.escape(Path(r['file']).name)}</code>"]
+        for n in names:
+            flag = tables.record_flag((r.get("parameters") or {}).get(n))
+            cls = "" if flag == "ok" else ' class="bad"'
+            cells.append(f"<span{cls}>{_MARK.get(flag, flag)}</span>")
+        sv = [number(v) for v in (r.get("identifiability") or {}).get("singular_values") or []]
+        sv = [v for v in sv if math.isfinite(v)]
+        cond = max(sv) / min(sv) if sv and min(sv) > 0 else math.inf
+        cells.append(_fmt(cond, 3) if sv else "–")
+        body.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
+    return (
+        '<p>Per record (✓ determined, <span class="bad">bound</span> at a bound, '
+        '<span class="bad">?</span> undetermined; cond(J): ratio of the largest to the '
+        "smallest singular value of the scaled Jacobian — a large one is a direction in "
+        "parameter space the record barely sees):</p>" + _table(head, body)
+    )
 
 
 def _how_well(est: dict[str, Any]) -> str:
@@ -337,16 +376,16 @@ def _how_well(est: dict[str, Any]) -> str:
             fits.append(f"{_pct(f0)} → <b>{_pct(f1)}</b>")
         status = html.escape(str(r.get("status", "ok")))
         if r.get("status", "ok") != "ok":
-            status = f'<span class="bad">{status}: {html.escape(str(r.get("error")))}</span>'
+            status = f'<span class="bad">{status} (see above)</span>'
         cells = [
-            f"<code>{html.escape(r['file'])}</code>",
+            f"<code>{html.escape(Path(r['file']).name)}</code>",
             html.escape(str(r.get("role", ""))),
             _fmt(number(r.get("temperature_C")), 3),
             _fmt(number(r.get("SOC_0")), 3),
             status,
-            html.escape(str(r.get("samples", ""))),
+            _fmt(number(r.get("samples")), 6),
             _fmt(number(r.get("wall_time_s")), 3),
-            html.escape(str(r.get("nfev", ""))),
+            _fmt(number(r.get("nfev")), 6),
             *fits,
             _fmt(number(r.get("fpe")), 3),
         ]
@@ -363,7 +402,7 @@ def _how_well(est: dict[str, Any]) -> str:
         vbody = []
         for v in ver:
             cells = [
-                f"<code>{html.escape(v['file'])}</code>",
+                f"<code>{html.escape(Path(v['file']).name)}</code>",
                 _fmt(v["temperature_C"], 3),
                 _fmt(v["SOC_0"], 3),
                 html.escape(str(v["status"]) + (f": {v['error']}" if v["error"] else "")),
@@ -417,7 +456,7 @@ def _signals(est: dict[str, Any], folder: Path, figs: Path) -> str:
             fits = {o: tables.fit_percent(fit, o) for o in signals.measured}
             t = number(r.get("temperature_C"))
             soc = number(r.get("SOC_0"))
-            caption = f"{r['file']} ({_celsius(t)}, SOC₀ {soc:.2f}, {r.get('role', '')})"
+            caption = f"{Path(r['file']).name} ({_celsius(t)}, SOC₀ {soc:.2f}, {r.get('role', '')})"
             png = figures.signals_figure(
                 signals, figs / f"signals_{Path(r['file']).stem}.png", caption, fits
             )
@@ -452,6 +491,7 @@ body { font-family: system-ui, sans-serif; max-width: 1150px; margin: 2em auto; 
 h1 { border-bottom: 2px solid #444; } h2 { margin-top: 2.2em; border-bottom: 1px solid #aaa; }
 table { border-collapse: collapse; margin: 0.6em 0 1em; font-size: 0.88em; }
 th, td { border: 1px solid #ccc; padding: 3px 7px; text-align: right; }
+td { white-space: nowrap; }
 th { background: #f0f0f0; } td:first-child, th:first-child { text-align: left; }
 table.result td:last-child, table.result th:last-child { text-align: left; }
 tr.bad td { background: #fff1f0; } .bad { color: #b00; } .warn { color: #b00; }

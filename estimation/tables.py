@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import csv
 import math
+import re
 from collections.abc import Iterable, Sequence
 from pathlib import Path
 from typing import Any
@@ -34,29 +35,41 @@ def unit_of(name: str) -> str:
 
 
 def undetermined(estimates: dict[str, Any]) -> dict[str, str]:
-    """Free parameters the data do not determine, each with the reason in words.
+    """Free parameters that no estimation record determines, each with the records' reasons.
 
-    The stage's identifiability verdict lists them (as names, with ``reasons`` by name, or as
-    ``{"name", "reason"}`` objects); a parameter without a weighted value is undetermined
-    too, since no record determined it.
+    The stage lists them in ``identifiability.undetermined``; a parameter without a weighted
+    value is undetermined too, since no record entered (4.1) for it.
     """
-    ident = estimates.get("identifiability") or {}
-    given = ident.get("reasons") or {}
-    reasons: dict[str, str] = {}
-    for item in ident.get("undetermined") or []:
-        if isinstance(item, dict):
-            reasons[str(item.get("name"))] = str(item.get("reason") or "")
-        else:
-            why = given.get(item) or ""
-            reasons[str(item)] = "; ".join(why) if isinstance(why, list) else str(why)
+    listed = set((estimates.get("identifiability") or {}).get("undetermined") or [])
     weighted = estimates.get("weighted") or {}
     for name in estimates["free"]:
         entry = weighted.get(name)
-        if name not in reasons and (
-            not isinstance(entry, dict) or not math.isfinite(number(entry.get("value")))
-        ):
-            reasons[name] = "no record determined it"
-    return {name: reasons[name] for name in estimates["free"] if name in reasons}
+        if not isinstance(entry, dict) or not math.isfinite(number(entry.get("value"))):
+            listed.add(name)
+    return {n: reasons(estimates, n) for n in estimates["free"] if n in listed}
+
+
+def _reason_class(why: str) -> str:
+    """A record's reason without its numbers, so that records can be counted per reason."""
+    if why.startswith("relative std"):
+        return "relative std > 100 %"
+    m = re.match(r"\|corr\| [0-9.]+ with (\S+)", why)
+    return f"|corr| > 0.95 with {m[1]}" if m else why
+
+
+def reasons(estimates: dict[str, Any], name: str) -> str:
+    """Why the estimation records leave ``name`` undetermined, counted over the records."""
+    fitted = [r for r in estimation_records(estimates) if r.get("status", "ok") == "ok"]
+    counts: dict[str, int] = {}
+    for r in fitted:
+        given = ((r.get("identifiability") or {}).get("reasons") or {}).get(name) or []
+        for why in dict.fromkeys(_reason_class(w) for w in given):
+            counts[why] = counts.get(why, 0) + 1
+    return "; ".join(f"{why} in {k} of {len(fitted)} records" for why, k in counts.items())
+
+
+def estimation_records(estimates: dict[str, Any]) -> list[dict[str, Any]]:
+    return [r for r in estimates["records"] if r.get("role", "estimation") == "estimation"]
 
 
 def record_flag(parameter: dict[str, Any] | None) -> str:
@@ -115,6 +128,7 @@ def weighted_rows(estimates: dict[str, Any]) -> list[dict[str, Any]]:
                 "std": std,
                 "rel_std_percent": rel,
                 "records_used": entry.get("records_used", ""),
+                "records_excluded": entry.get("records_excluded", ""),
                 "determined": "no" if name in verdicts else "yes",
                 "reason": verdicts.get(name, ""),
             }

@@ -51,16 +51,41 @@ def _signals(path: Path, seed: int, outputs: tuple[str, ...]) -> None:
     units = {"I": "A", "U_b": "V", "rpm": "rpm"}
     columns = {"time [s]": t}
     if "I" not in outputs:
-        columns["I measured [A]"] = current + rng.normal(0, 3, t.size)
+        columns["measured I [A]"] = current + rng.normal(0, 3, t.size)
     for key in outputs:
-        columns[f"{key} measured [{units[key]}]"] = sim[key] * 1.002 + rng.normal(0, 0.05, t.size)
-        columns[f"{key} simulated [{units[key]}]"] = sim[key]
-        columns[f"{key} start [{units[key]}]"] = sim[key] * 0.93
+        columns[f"measured {key} [{units[key]}]"] = sim[key] * 1.002 + rng.normal(0, 0.05, t.size)
+        columns[f"simulated {key} [{units[key]}]"] = sim[key]
+        columns[f"start {key} [{units[key]}]"] = sim[key] * 0.93
     path.parent.mkdir(parents=True, exist_ok=True)
     with path.open("w", newline="") as f:
         w = csv.writer(f)
         w.writerow(columns)
         w.writerows(np.column_stack(list(columns.values())).tolist())
+
+
+def _record_identifiability(i: int) -> dict:
+    """A record's verdict as the optimiser writes it: tau_1 and R_10 never determined, A_0
+    correlated with R_00 in the third record."""
+    reasons = {
+        "Battery.tau_1": ["relative std 270 % > 100 %", "|corr| 0.994 with Battery.R_10"],
+        "Battery.R_10": ["relative std 169 % > 100 %", "|corr| 0.994 with Battery.tau_1"],
+    }
+    pairs = [["Battery.tau_1", "Battery.R_10", 0.994 - 0.002 * i]]
+    if i == 2:
+        reasons["Battery.tau_1"].insert(0, "at a bound")
+        reasons["Battery.R_10"].insert(0, "at a bound")
+        reasons["Battery.A_0"] = ["|corr| 0.970 with Battery.R_00"]
+        pairs.append(["Battery.A_0", "Battery.R_00", -0.97])
+    return {
+        "undetermined": sorted(reasons),
+        "reasons": reasons,
+        "combinations": [
+            {"expression": "Battery.R_10/Battery.tau_1", "value": 3.9e-4, "rel_std": 0.02}
+        ],
+        "singular_values": [41.0, 12.0, 3.1, 0.02, 10.0 ** -(5 + i)],
+        "high_correlations": pairs,
+        "rel_std": {"Battery.tau_1": 2.7, "Battery.R_10": 1.69},
+    }
 
 
 def battery_folder(out: Path) -> dict:
@@ -69,7 +94,7 @@ def battery_folder(out: Path) -> dict:
     i_est = 0
     for k, (file, temp, soc, role) in enumerate(_RECORDS):
         entry = {
-            "file": file,
+            "file": f"data/campaign/{file}",
             "temperature_C": temp,
             "SOC_0": soc,
             "role": role,
@@ -85,30 +110,45 @@ def battery_folder(out: Path) -> dict:
             "ssr": 1.2,
         }
         if role == "estimation":
+            ident = _record_identifiability(i_est)
             entry["parameters"] = {
                 name: {
                     "value": values[i_est][0],
                     "std": values[i_est][1],
-                    "at_bound": i_est == 2 and name in ("Battery.tau_1", "Battery.R_10"),
-                    "identifiable": name not in ("Battery.tau_1", "Battery.R_10"),
+                    "at_bound": "at a bound" in ident["reasons"].get(name, []),
+                    "identifiable": name not in ident["reasons"],
                 }
                 for name, values in _BATTERY_VALUES.items()
             }
             entry["correlation"] = np.eye(5).tolist()
+            entry["identifiability"] = ident
             i_est += 1
         records.append(entry)
         _signals(out / "signals" / f"{Path(file).stem}.csv", k, ("U_b",))
     records.append(
         {
-            "file": FAILED,
+            "file": f"data/campaign/{FAILED}",
             "temperature_C": 35.0,
             "SOC_0": 0.67,
             "role": "estimation",
             "status": "failed",
             "error": "FMUError: Battery: battery empty at t = 0.8 s",
-            "samples": 1190,
+            "samples": None,
         }
     )
+
+    def weighted(value, std, used, excluded, name):
+        final = value if value is not None else BATTERY_START[name]
+        source = "weighted (4.1)" if value is not None else "start (undetermined)"
+        return {
+            "value": value,
+            "std": std,
+            "records_used": used,
+            "records_excluded": excluded,
+            "final": final,
+            "source": source,
+        }
+
     estimates = {
         "stage": "battery",
         "model": None,
@@ -117,28 +157,42 @@ def battery_folder(out: Path) -> dict:
         "outputs": ["U_b"],
         "records": records,
         "weighted": {
-            "Battery.K_E": {"value": 0.0071782, "std": 1.6e-5, "records_used": 3},
-            "Battery.A_0": {"value": 0.5063, "std": 0.029, "records_used": 3},
-            "Battery.R_00": {"value": 0.0060133, "std": 6.7e-6, "records_used": 3},
-            "Battery.R_10": {"value": 0.0098, "std": 0.0166, "records_used": 2},
+            "Battery.K_E": weighted(0.0071782, 1.6e-5, 3, 0, "Battery.K_E"),
+            "Battery.A_0": weighted(0.5063, 0.029, 2, 1, "Battery.A_0"),
+            "Battery.tau_1": weighted(None, None, 0, 3, "Battery.tau_1"),
+            "Battery.R_10": weighted(None, None, 0, 3, "Battery.R_10"),
+            "Battery.R_00": weighted(0.0060133, 6.7e-6, 3, 0, "Battery.R_00"),
         },
         "identifiability": {
-            "undetermined": [
-                {"name": "Battery.tau_1", "reason": "relative std > 100 % in every record"},
-                "Battery.R_10",
-            ],
+            "undetermined": ["Battery.tau_1", "Battery.R_10"],
             "combinations": [
-                {"expression": "Battery.R_10/Battery.tau_1", "value": 3.9e-4, "rel_std": 0.018}
+                {
+                    "expression": "Battery.R_10/Battery.tau_1",
+                    "value": 3.9e-4,
+                    "rel_std": 0.018,
+                    "records": 3,
+                }
             ],
-            "singular_values": [41.0, 12.0, 3.1, 0.02, 1e-5],
-            "high_correlations": [["Battery.R_10", "Battery.tau_1", 0.994]],
-            "rel_std": {"Battery.tau_1": 2.7, "Battery.R_10": 1.69},
+            "per_record_undetermined": {},
+            "singular_values": {},
+            "high_correlations": [["Battery.tau_1", "Battery.R_10"]],
+            "rel_std": {},
         },
         "verification": [
-            {"file": "crank_+0C_01.csv", "fit": {"U_b": {"fit_percent": 96.4}}},
-            {"file": "crank_-25C_02.csv", "fit": {"U_b": {"fit_percent": 95.2}}},
+            {
+                "file": "data/campaign/crank_+0C_01.csv",
+                "status": "ok",
+                "error": None,
+                "fit": {"U_b": {"fit_percent": 96.4}},
+            },
+            {
+                "file": "data/campaign/crank_-25C_02.csv",
+                "status": "ok",
+                "error": None,
+                "fit": {"U_b": {"fit_percent": 95.2}},
+            },
         ],
-        "settings": {"workers": 2, "start": "thesis"},
+        "settings": {"workers": 2, "start_label": "thesis preset (Tables 4.2/4.4)"},
     }
     out.mkdir(parents=True, exist_ok=True)
     (out / "estimates.json").write_text(json.dumps(estimates, indent=1))

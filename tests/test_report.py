@@ -46,29 +46,35 @@ def test_weighted_table_equals_estimates(battery_run):
     rows = {r["parameter"]: r for r in _csv(out / "table_weighted.csv")}
     assert list(rows) == BATTERY_FREE
     for name, w in est["weighted"].items():
-        assert float(rows[name]["value"]) == w["value"]
-        assert float(rows[name]["std"]) == w["std"]
+        if w["value"] is None:  # no record determines it: an empty cell, not a number
+            assert rows[name]["value"] == rows[name]["std"] == ""
+        else:
+            assert float(rows[name]["value"]) == w["value"]
+            assert float(rows[name]["std"]) == w["std"]
         assert int(rows[name]["records_used"]) == w["records_used"]
+        assert int(rows[name]["records_excluded"]) == w["records_excluded"]
         assert float(rows[name]["start"]) == est["start"][name]
     # hand-checked: 100 * 1.6e-5 / 0.0071782
     assert float(rows["Battery.K_E"]["rel_std_percent"]) == pytest.approx(0.22289711, rel=1e-6)
-    # tau_1 has no weighted value; it and R_10 are undetermined, the others determined
-    assert rows["Battery.tau_1"]["value"] == ""
     assert {n for n, r in rows.items() if r["determined"] == "no"} == {
         "Battery.tau_1",
         "Battery.R_10",
     }
-    assert "relative std > 100 %" in rows["Battery.tau_1"]["reason"]
+    # the records' reasons, counted without their numbers
+    assert rows["Battery.tau_1"]["reason"] == (
+        "relative std > 100 % in 3 of 3 records; |corr| > 0.95 with Battery.R_10 in 3 of 3 "
+        "records; at a bound in 1 of 3 records"
+    )
 
 
 def test_records_table_has_every_record_with_its_values(battery_run):
     out, est, _ = battery_run
-    rows = {r["file"]: r for r in _csv(out / "table_records.csv")}
-    assert set(rows) == {r["file"] for r in est["records"]}
+    rows = {Path(r["file"]).name: r for r in _csv(out / "table_records.csv")}
+    assert set(rows) == {Path(r["file"]).name for r in est["records"]}
     temps = [float(r["temperature_C"]) for r in _csv(out / "table_records.csv")]
     assert temps == sorted(temps, reverse=True)  # warm first, like the thesis's campaign
     for r in est["records"]:
-        row = rows[r["file"]]
+        row = rows[Path(r["file"]).name]
         assert row["status"] == r["status"]
         for name, p in (r.get("parameters") or {}).items():
             assert float(row[f"{name} value"]) == p["value"]
@@ -79,7 +85,7 @@ def test_records_table_has_every_record_with_its_values(battery_run):
     assert "battery empty" in rows[FAILED]["error"]
     # a held-out record's fit at the estimate is the verification fit, not its own entry
     assert float(rows["crank_+0C_01.csv"]["U_b fit [%]"]) == 96.4
-    ver = {r["file"]: r for r in _csv(out / "table_verification.csv")}
+    ver = {Path(r["file"]).name: r for r in _csv(out / "table_verification.csv")}
     assert float(ver["crank_-25C_02.csv"]["U_b fit [%]"]) == 95.2
     assert float(ver["crank_-25C_02.csv"]["SOC_0"]) == 0.28
 
@@ -100,13 +106,19 @@ def test_html_is_self_contained(battery_run):
 def test_html_names_every_record_and_the_undetermined(battery_run):
     _, est, page = battery_run
     for r in est["records"]:
-        assert r["file"] in page
+        assert Path(r["file"]).name in page
     cannot = page.split("What the data cannot tell", 1)[1].split("<h3>", 1)[0]
     assert "<code>Battery.tau_1</code>" in cannot
     assert "<code>Battery.R_10</code>" in cannot
     assert "<code>Battery.K_E</code>" not in cannot
     assert "Battery.R_10/Battery.tau_1</code> = 0.00039 ± 1.8 %" in cannot
     assert "2 cannot be determined" in cannot
+    # A_0 is determined, but one record cannot tell it from R_00 and is left out of (4.1)
+    assert (
+        "<code>Battery.A_0</code>: from 2 of 3 records (|corr| &gt; 0.95 with Battery.R_00 in "
+        "1 of 3 records)"
+    ) in cannot
+    assert "correlation -0.970 in 1 record<" in cannot
     # parameters.json holds the start values for the undetermined ones, and the page says so
     assert "keeps its start value 24.99" in cannot
     assert "battery empty at t = 0.8 s" in page
