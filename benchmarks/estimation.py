@@ -1,7 +1,7 @@
 """Estimation benchmark (issue 8, item 7): recovery of known parameters, speed, speed-up.
 
     .venv/bin/python benchmarks/estimation.py [--out out/benchmarks/estimation] [--quick]
-                                              [--no-cranking] [--cranking-records N]
+                                              [--no-cranking]
 
 Everything runs through the real ``crank`` commands in subprocesses, as a user runs them, and
 is read back from the ``estimates.json`` they write (``estimation.outputs``):
@@ -16,8 +16,8 @@ is read back from the ``estimates.json`` they write (``estimation.outputs``):
    relative error of each weighted parameter, of each determined combination (e.g.
    R_10/tau_1) against the same combination of the truth, the share of (record, determined
    parameter) pairs whose ±2σ interval holds the truth, and the held-out U_b Fit %;
-3. **known truth, Model 2 cranking** — the cranking stage on the first ``--cranking-records``
-   records of that campaign (the battery fixed at part 2's estimate): held-out rpm Fit %,
+3. **known truth, Model 2 cranking** — the cranking stage on four records of that campaign
+   (``CRANKING_TEMPERATURES``; the battery fixed at part 2's estimate): held-out rpm Fit %,
    per-parameter error, the undetermined parameters, and wall time per record against the
    target *≤ 5 min per record including the global phase*;
 4. **PyBaMM** (optional) — when ``pybamm`` imports, ``scripts/pybamm_battery_data.py`` makes
@@ -63,6 +63,10 @@ from benchlib import (
 from estimation.outputs import load_estimates
 
 BUNDLED = REPO / "data" / "default_campaign"
+
+CRANKING_TEMPERATURES = (-20, 20)
+"""Part 3 fits the first two records (full and drained battery) of these temperatures [°C]:
+per temperature one is fitted and one held out (the stages' default split)."""
 
 TARGET_BATTERY_S = 20.0
 TARGET_CRANKING_S = 300.0
@@ -342,12 +346,6 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=DEFAULT_OUT / "estimation")
     p.add_argument("--quick", action="store_true", help="smoke run, not a measurement")
     p.add_argument("--no-cranking", action="store_true", help="skip part 3 (Model 2 cranking)")
-    p.add_argument(
-        "--cranking-records",
-        type=int,
-        default=3,
-        help="records of the truth campaign in part 3 (default 3)",
-    )
     args = p.parse_args(argv)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -368,7 +366,7 @@ def main(argv: list[str] | None = None) -> int:
 
     if not (args.no_cranking or args.quick):
         log("part 3: Model 2 cranking stage on the known-truth campaign")
-        files = sorted(data.glob("crank_*.csv"))[: args.cranking_records]
+        files = [data / f"crank_{t:+g}C_{k:02d}.csv" for t in CRANKING_TEMPERATURES for k in (1, 2)]
         folder = fresh(out / "truth_cranking")
         wall = crank(
             "estimate",
