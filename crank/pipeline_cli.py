@@ -60,6 +60,11 @@ def add_parser(stages) -> None:
         help="Latin-hypercube starts of the cranking stage's global phase (default: the stage's)",
     )
     p.add_argument(
+        "--start",
+        help="start values of both stages: a parameter file, or 'thesis' (Tables 4.2/4.4); "
+        "default: the physical defaults",
+    )
+    p.add_argument(
         "--workers",
         type=_count("--workers"),
         default=os.cpu_count() or 1,
@@ -148,11 +153,14 @@ def run(args: argparse.Namespace) -> int:
         "data": str(args.data.resolve()),
         "cranking_records": [f.name for f in crank_files],
         "global_starts": args.global_starts,
+        "start": args.start,
         "workers": args.workers,
     }
     _check_out(args.out, settings)
     battery, cranking = args.out / "battery", args.out / "cranking"
     common = ["--workers", str(args.workers), "--no-report"]
+    if args.start is not None:
+        common += ["--start", args.start]
     say = sys.stderr.write
     say(f"pipeline 1/3: battery stage on {args.data} -> {battery}\n")
     _stage(["battery", "--data", str(args.data), "--out", str(battery), *common])

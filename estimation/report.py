@@ -75,9 +75,20 @@ def _overview(stages: list[tuple[Path, dict[str, Any]]]) -> str:
         )
         failed = sum(1 for r in est["records"] if r.get("status", "ok") != "ok")
         fail_txt = f', <span class="bad">{failed} record(s) failed</span>' if failed else ""
+        combos = [
+            str(c.get("expression"))
+            for c in (est.get("identifiability") or {}).get("combinations") or []
+        ]
+        combo_txt = (
+            "; determined combinations "
+            + ", ".join(f"<code>{html.escape(c)}</code>" for c in combos)
+            if combos
+            else ""
+        )
         items.append(
             f'<li><a href="#{html.escape(folder.name)}">{html.escape(_heading(est))}</a>: '
-            f"{n_free - n_und} of {n_free} free parameters determined; {held}{fail_txt}.</li>"
+            f"{n_free - n_und} of {n_free} free parameters determined{combo_txt}; "
+            f"{held}{fail_txt}.</li>"
         )
     return "<p><b>In short.</b></p><ul>" + "".join(items) + "</ul>"
 
