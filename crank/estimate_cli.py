@@ -119,6 +119,9 @@ def add_parser(sub) -> None:
             "--no-report", action="store_true", help="do not write report.html at the end"
         )
         s.set_defaults(func=run)
+    from .pipeline_cli import add_parser as add_pipeline
+
+    add_pipeline(stages)
 
 
 class EstimateError(ValueError):
@@ -258,11 +261,9 @@ def run(args: argparse.Namespace) -> int:
 
 
 def _write_report(out: Path) -> None:
-    """The report (figures, tables, report.html) if the report module is installed."""
-    try:
-        from estimation.report import write_report
-    except ImportError:
-        return
+    """The report: tables, figures and report.html (estimation.report)."""
+    from estimation.report import write_report
+
     path = write_report(out)
     print(f"  wrote {path}")
 

@@ -83,9 +83,8 @@ def _fail(text: str) -> PipelineError:
 
 def cranking_records(data: Path, temperatures: tuple[float, ...] | None) -> list[Path]:
     """The records of ``data`` whose T_amb is one of ``temperatures`` (all if None)."""
-    from estimation.stages import collect_files
-
     from estimation import DataError, load_record
+    from estimation.stages import collect_files
     from fmus.physics.units import T_ZERO_CELSIUS
 
     files = collect_files([data])
@@ -138,9 +137,8 @@ def _stage(argv: list[str]) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from estimation.stages import StageError
-
     from estimation.report import write_report
+    from estimation.stages import StageError
 
     if not args.data.is_dir():
         raise _fail(f"--data {args.data}: not a folder")
