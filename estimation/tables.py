@@ -53,6 +53,8 @@ def _reason_class(why: str) -> str:
     """A record's reason without its numbers, so that records can be counted per reason."""
     if why.startswith("relative std"):
         return "relative std > 100 %"
+    if why.startswith("effect of a 100 % change"):
+        return "effect of a 100 % change below the noise"
     m = re.match(r"\|corr\| [0-9.]+ with (\S+)", why)
     return f"|corr| > 0.95 with {m[1]}" if m else why
 
