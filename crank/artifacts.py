@@ -9,6 +9,8 @@ folder and never runs FMUs built from other sources than its own.
 from __future__ import annotations
 
 import os
+import shutil
+import tempfile
 from pathlib import Path
 
 from fmus.packaging.build import build_all, source_hash
@@ -57,13 +59,33 @@ def ssp_path(model: int, ssp: Path | None = None, build_dir: Path = Path("build"
     cached = cache_root() / source_hash()
     target = cached / f"Model{model}.ssp"
     if not target.is_file():
-        build(cached)
+        _build_once(cached)
     return target
 
 
 def fmu_path(name: str, build_dir: Path = Path("build")) -> Path:
     """The built FMU ``name`` (e.g. "Battery") next to the SSP files ``ssp_path`` finds."""
     return ssp_path(2, build_dir=build_dir).parent / "fmus" / f"{name}.fmu"
+
+
+def _build_once(cached: Path) -> None:
+    """Build into ``cached`` exactly once, also when several processes (campaign workers) ask
+    at the same time: under a file lock, into a scratch folder renamed into place, so no
+    process ever reads a half-written FMU."""
+    import fcntl
+
+    cached.parent.mkdir(parents=True, exist_ok=True)
+    with open(cached.parent / f".{cached.name}.lock", "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        if (cached / "Model2.ssp").is_file() and (cached / "Model1.ssp").is_file():
+            return  # another process built it while this one waited
+        scratch = Path(tempfile.mkdtemp(prefix=f".{cached.name}.", dir=cached.parent))
+        try:
+            build(scratch)
+            shutil.rmtree(cached, ignore_errors=True)  # an incomplete earlier attempt
+            scratch.rename(cached)
+        finally:
+            shutil.rmtree(scratch, ignore_errors=True)
 
 
 def build(out_dir: Path) -> tuple[list[Path], list[Path]]:

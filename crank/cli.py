@@ -22,6 +22,7 @@ from fmus.physics.units import T_ZERO_CELSIUS
 from .cli_errors import Interrupted, InterruptGuard, run_command
 from .outputs import check_output_dir, summary_owned_by
 from .progress import Progress
+from .step_check import StepError, check_budget, check_step
 
 
 def _number(option: str, ok, requirement: str):
@@ -131,6 +132,7 @@ def _run_simulate(args: argparse.Namespace) -> int:
         RESULT_FILES,
         select_parameters,
         simulate,
+        ssp_bindings,
         switch_on_time,
         write_run,
     )
@@ -150,19 +152,49 @@ def _run_simulate(args: argparse.Namespace) -> int:
             args.temperature = record.meta.T_amb - T_ZERO_CELSIUS
         if args.soc is None and record.meta.SOC_0 is not None:
             args.soc = record.meta.SOC_0
+        # A fit against a measurement at a guessed operating point would mislead: no defaults.
+        for value, option, what in (
+            (args.temperature, "--temperature", "ambient temperature (T_amb)"),
+            (args.soc, "--soc", "state of charge (SOC_0)"),
+        ):
+            if value is None:
+                raise ValueError(
+                    f"--compare {args.compare}: the record does not give its {what}; give {option}"
+                )
         if not duration_given:
             args.duration = window.t_end - t_switch
     if args.step > args.duration:
         raise SystemExit(
             f"crank simulate: --step {args.step} s exceeds --duration {args.duration} s"
         )
+    note = check_budget(args.duration, args.step, args.master)
+    if note:
+        print(f"crank simulate: {note}", file=sys.stderr)
     file_parameters = load(args.params) if args.params else None
-    parameters, ignored = select_parameters(args.model, file_parameters, args.temperature, args.soc)
+    bindings = ssp_bindings(args.model, args.ssp) if args.ssp is not None else None
+    parameters, ignored = select_parameters(
+        args.model, file_parameters, args.temperature, args.soc, bindings
+    )
     if ignored:
         print(f"note: {args.params}: ignored FMUs not in Model {args.model}: {', '.join(ignored)}")
     s_name = f"Model{args.model}"
     T = parameters["Battery"]["T_amb"] - T_ZERO_CELSIUS
     soc = parameters["Battery"]["SOC_0"]
+    defaults = [
+        f"{name} {value}"
+        for name, value, given in (
+            ("temperature", f"{T:+g} °C", args.temperature),
+            ("SOC", f"{soc:g}", args.soc),
+        )
+        if given is None
+    ]
+    if defaults:
+        source = "parameter file / SSP / built-in defaults"
+        print(
+            f"crank simulate: note: using {' and '.join(defaults)} from the {source} "
+            "(give --temperature / --soc to choose)",
+            file=sys.stderr,
+        )
     title = f"{s_name}, {T:+.0f} °C, SOC {soc:.2f}, {args.master}, h = {args.step:g} s"
     if args.master != "reference":
         title += f", extrapolation {args.extrapolation}"
@@ -181,6 +213,14 @@ def _run_simulate(args: argparse.Namespace) -> int:
             args.extrapolation,
         )
     interrupted = run.summary.get("interrupted_at_s")
+    run.summary["operating_point_defaults"] = defaults
+    if args.master != "reference" and len(run.columns["time"]) > 2:
+        check = check_step(args.model, parameters, run.columns, args.step)
+        run.summary["step_check"] = check.summary()
+        if check.verdict == "refused":
+            raise StepError(check.reasons[0])
+        for reason in check.reasons:
+            print(f"crank simulate: warning: {reason}", file=sys.stderr)
     if interrupted is not None:
         title += f", interrupted at t = {interrupted:.4g} s"
     if record is not None:
@@ -334,7 +374,9 @@ def _run_campaign(args: argparse.Namespace) -> int:
         jobs=args.jobs,
     )
     truth = load(args.truth) if args.truth else None
-    result = run_campaign(args.out, options, truth)
+    # Ctrl-C must not reach FMUs (cli_errors): it is honoured between records instead.
+    with InterruptGuard() as guard:
+        result = run_campaign(args.out, options, truth, interrupt=guard.check)
     print(f"campaign: {len(result.entries)} records in {args.out}")
     print("  T [°C]  starts  ignitions  SOC first … last   mean cranking rpm, ignitions")
     for s in result.series:

@@ -21,6 +21,7 @@ from types import SimpleNamespace
 import numpy as np
 from scipy.integrate import solve_ivp
 
+from fmus.consistency import battery_problems, engine_problems
 from fmus.parameters import ParameterSet
 from fmus.physics import battery, engine, starter
 from fmus.physics.units import RPM_PER_RAD_S
@@ -52,12 +53,16 @@ class ReferenceModel:
         s = system(model)
         self.model = model
         self.pb = SimpleNamespace(**parameters[s.battery])
+        for problem in battery_problems(self.pb):  # what the Battery FMU refuses, refused here
+            raise ValueError(f"{s.battery}: {problem}")
         self.pb.Kt_table = battery.kt_table(self.pb)
         self.ps = SimpleNamespace(**parameters[s.starter])
         self.pe = SimpleNamespace(**parameters[s.engine])
         self.const = engine.EngineConstants(self.pe)
         self.friction_set = engine.FRICTION_SET[model]
         self.J = getattr(self.pe, engine.INERTIA[model])
+        for problem in engine_problems(self.pe, self.J):
+            raise ValueError(f"{s.engine}: {problem}")
 
     def initial_state(self) -> list[float]:
         x = [battery.initial_charge(self.pb), 0.0, 0.0, self.pb.T_amb]

@@ -17,7 +17,7 @@ import numpy as np
 
 from fmus.parameters import ParameterSet, save
 from fmus.physics.units import T_ZERO_CELSIUS
-from orchestrator import Master, MasterOptions, read_ssp
+from orchestrator import ConfigurationError, Master, MasterOptions, read_ssp
 
 from . import artifacts, plots
 from .cli_errors import Interrupted
@@ -86,21 +86,58 @@ def select_parameters(
     file_parameters: ParameterSet | None,
     temperature_C: float | None,
     soc: float | None,
+    bindings: ParameterSet | None = None,
 ) -> tuple[ParameterSet, list[str]]:
-    """Defaults < parameter file < command-line operating point.  Returns (set, ignored FMUs).
+    """Defaults < SSP bindings < parameter file < command-line operating point.
 
-    A parameter file may cover both models (the thesis preset does); FMUs of the other model
-    are ignored and reported rather than rejected.
+    Returns (set, ignored FMUs).  A parameter file may cover both models (the thesis preset
+    does); FMUs of the other model are ignored and reported rather than rejected.
     """
     s = system(model)
     overrides = dict(file_parameters or {})
     ignored = sorted(name for name in overrides if name not in s.components)
     for name in ignored:
         overrides.pop(name)
-    merged = full_parameters(model, overrides)
+    layers = (bindings or {}, overrides)
+    merged = full_parameters(model, *layers)
     T = merged[s.battery]["T_amb"] - T_ZERO_CELSIUS if temperature_C is None else temperature_C
     SOC_0 = merged[s.battery]["SOC_0"] if soc is None else soc
-    return full_parameters(model, overrides, operating_point(model, T, SOC_0)), ignored
+    return full_parameters(model, *layers, operating_point(model, T, SOC_0)), ignored
+
+
+def ssp_bindings(model: int, ssp: Path) -> ParameterSet:
+    """The parameter bindings of a user's SSP file, after checking it is a Model ``model``.
+
+    The file must hold the model's three components wired as thesis Fig. 3.1 (every input the
+    model needs driven by the right output): an SSP that runs but leaves, say, the engine's
+    T_em undriven would crank at 0 rpm and exit 0.  Variable-level checks (types, causality,
+    ranges of the bindings) are `orchestrator.validation`'s, run here before any FMU starts.
+    """
+    from orchestrator.archive import inspect_fmu
+    from orchestrator.validation import validate_system
+
+    sys_ = read_ssp(ssp)
+    s = system(model)
+    names = [c.name for c in sys_.components]
+    missing = [n for n in s.components if n not in names]
+    if missing:
+        raise ConfigurationError(
+            f"--ssp {ssp}: has no component {', '.join(map(repr, missing))} of Model {model} "
+            f"(components: {', '.join(names) or 'none'}); is it the other model's system?"
+        )
+    report = validate_system(
+        sys_, {c.name: inspect_fmu(c.fmu, f"--ssp {ssp}: {c.name}") for c in sys_.components}
+    )
+    report.raise_problems()
+    wired = {(c.src, c.src_var, c.dst, c.dst_var) for c in sys_.connections}
+    for src, src_var, dst, dst_var in s.connections:
+        if (src, src_var, dst, dst_var) not in wired:
+            raise ConfigurationError(
+                f"--ssp {ssp}: input {dst}.{dst_var} is not driven by {src}.{src_var} "
+                f"(Model {model} needs {src}.{src_var} -> {dst}.{dst_var}; undriven inputs: "
+                f"{', '.join(report.unconnected) or 'none'})"
+            )
+    return {c.name: dict(c.parameters) for c in sys_.components if c.name in s.components}
 
 
 def simulate(

@@ -531,7 +531,14 @@ def load_csv(
         )
     delimiter = max((",", ";", "\t"), key=header[1].count)
     labels = [label.strip() for label in next(csv.reader([header[1]], delimiter=delimiter))]
-    rows = list(csv.reader(data_text, delimiter=delimiter))
+    reader = csv.reader(data_text, delimiter=delimiter)
+    try:
+        rows = list(reader)
+    except csv.Error as exc:  # e.g. a field beyond csv.field_size_limit(): not a record's cell
+        line = data_lines[min(reader.line_num, len(data_lines)) - 1] if data_lines else 0
+        raise DataError(
+            f"{file}, line {line}: not a CSV cranking record ({exc})", file=file
+        ) from None
     for k, row in enumerate(rows):
         if len(row) != len(labels):
             raise DataError(
@@ -723,8 +730,12 @@ def _read_mat(path: Path) -> dict[str, Any]:
         data = loadmat(path, simplify_cells=True)
     except NotImplementedError:
         return _load_mat73(path)
-    except (ValueError, TypeError, OSError) as exc:
-        raise DataError(f"{path}: not a readable MATLAB file ({exc})", file=str(path)) from None
+    except Exception as exc:  # scipy's MatReadError, zlib.error, ValueError, OSError …
+        raise DataError(
+            f"{path}: not a readable MATLAB file, truncated or corrupted "
+            f"({type(exc).__name__}: {exc})",
+            file=str(path),
+        ) from None
     return {k: v for k, v in data.items() if not k.startswith("__")}
 
 
@@ -962,7 +973,20 @@ def load_record(
             file=str(path),
             value=path.suffix,
         )
+    size = path.stat().st_size if path.is_file() else 0
+    if size > MAX_RECORD_BYTES:
+        raise DataError(
+            f"{path}: {size / 2**20:.0f} MiB is more than a cranking record can be "
+            f"({MAX_RECORD_BYTES / 2**20:.0f} MiB, hours at 1 kHz); cut the crankings out first",
+            file=str(path),
+            value=size,
+        )
     return loader(path, options=options, validate=validate)
+
+
+MAX_RECORD_BYTES = 256 * 2**20
+"""Largest record file `load_record` reads.  Loading keeps the text and a float table in
+memory (about ten times the file); a cranking of seconds at kHz rates is well below 10 MiB."""
 
 
 def save_record(

@@ -63,6 +63,7 @@ from .options import MasterOptions
 from .results import Recorder, Result
 from .slave import Slave
 from .system import Connection, Experiment, ParameterValue, System
+from .validation import validate_system
 
 Progress = Callable[[float, float], None]
 Parameters = Mapping[str, Mapping[str, ParameterValue]]
@@ -195,11 +196,19 @@ class Master:
 
     def _instantiate(self) -> None:
         """Extract each distinct FMU file once and instantiate one slave per component."""
+        described: dict[Path, Any] = {}
+        for component in self.system.components:  # look inside before fmpy touches them
+            fmu = component.fmu.resolve()
+            if fmu not in described:
+                described[fmu] = inspect_fmu(fmu, f"component {component.name!r}: FMU {fmu}")
+        self.validation = validate_system(
+            self.system, {c.name: described[c.fmu.resolve()] for c in self.system.components}
+        )
+        self.validation.raise_problems()
         unzipped: dict[Path, Path] = {}
         for component in self.system.components:
             fmu = component.fmu.resolve()
             if fmu not in unzipped:
-                inspect_fmu(fmu, f"component {component.name!r}: FMU {fmu}")  # before fmpy
                 target = self._workdir / f"{len(unzipped)}_{fmu.stem}"
                 unzipped[fmu] = Path(extract(str(fmu), unzipdir=str(target)))
             self.slaves[component.name] = Slave(

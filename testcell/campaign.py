@@ -40,7 +40,10 @@ import io
 import json
 import math
 import os
+import re
+import shutil
 import sys
+import tempfile
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -256,6 +259,59 @@ def _existing_entry(path: Path, key: str) -> dict[str, Any] | None:
     return entry
 
 
+RECORD_NAME = re.compile(r"crank_[+-]?[0-9.e+-]+C_[0-9]+\.csv")
+OWN_FILES = ("manifest.json", "manifest.csv", "truth.json", ".partial")
+
+
+def _check_out_folder(out: Path) -> None:
+    """Refuse, before any work, a folder that is not empty and not one of our campaigns.
+
+    Ours: a readable manifest of this format, or at least one record file carrying a campaign
+    key.  In our folder, a file with a record's name that is no record of ours would be
+    overwritten, so it is refused too.  Other files of the user are never touched.
+    """
+    from crank.outputs import check_output_dir
+
+    check_output_dir(out, (), "--out")  # a file, under a file, unwritable
+    if not out.is_dir() or not any(out.iterdir()):
+        return
+    manifest = _read_manifest(out)
+    records = sorted(p.name for p in out.iterdir() if RECORD_NAME.fullmatch(p.name))
+    foreign = [n for n in records if "campaign_key" not in _read_header_safely(out / n)]
+    ours = (manifest is not None and manifest.get("format") == FORMAT) or len(foreign) < len(
+        records
+    )
+    if not ours:
+        shown = sorted(p.name for p in out.iterdir())[:5]
+        raise CampaignError(
+            f"--out {out}: not empty and not a campaign folder (holds {', '.join(shown)}"
+            f"{', …' if len(shown) == 5 else ''}); use a new or empty folder"
+        )
+    if foreign:
+        raise CampaignError(
+            f"--out {out}: {foreign[0]} has a record's name but was not written by a campaign; "
+            "move it away or use another folder"
+        )
+
+
+def _read_header_safely(path: Path) -> dict[str, str]:
+    try:
+        return _read_header(path)
+    except (OSError, UnicodeDecodeError):
+        return {}
+
+
+def _loads_completely(path: Path, entry: dict[str, Any]) -> bool:
+    """Whether a record found without a manifest entry loads and has all its samples."""
+    from estimation.formats import load_record
+
+    try:
+        record = load_record(path)
+    except Exception:  # any damage (DataError, OSError, ValueError …): make it again
+        return False
+    return len(record.t) == entry.get("samples")
+
+
 def _read_manifest(out_dir: Path) -> dict[str, Any] | None:
     try:
         doc = json.loads((out_dir / "manifest.json").read_text(encoding="utf-8"))
@@ -391,23 +447,45 @@ def _progress_line(stream: TextIO) -> Callable[[str], None]:
     return say
 
 
+def _check_truth(truth: dict, options: CampaignOptions) -> None:
+    """Refuse, before any record, a truth the battery cannot crank with somewhere in the
+    campaign: every series runs from SOC 1 down to at most SOC_FLOOR (fmus.consistency)."""
+    from types import SimpleNamespace
+
+    from fmus.consistency import battery_problems
+
+    for T in options.temperatures_C:
+        p = SimpleNamespace(**{**truth["Battery"], "T_amb": T + T_ZERO_CELSIUS})
+        for soc in (1.0, SOC_FLOOR):
+            for problem in battery_problems(p, soc):
+                raise CampaignError(f"truth parameters, series {T:+g} °C: Battery: {problem}")
+
+
 def run_campaign(
     out_dir: str | Path,
     options: CampaignOptions,
     truth_overrides: dict[str, dict[str, Any]] | None = None,
     *,
     stream: TextIO | None = None,
+    interrupt: Callable[[], None] | None = None,
 ) -> CampaignResult:
-    """Make (or complete) the campaign in ``out_dir``; progress lines go to ``stream`` (stderr)."""
+    """Make (or complete) the campaign in ``out_dir``; progress lines go to ``stream`` (stderr).
+
+    ``interrupt()`` is called between records (and every 0.5 s while workers run); if it
+    raises ``KeyboardInterrupt`` (``crank.cli_errors.InterruptGuard.check`` does after Ctrl-C)
+    the workers are stopped, the manifest lists the records made, and `Interrupted` says so.
+    """
     from fmus.parameters import save
 
     options.check()
     say = _progress_line(stream or sys.stderr)
     out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     truth, ignored = truth_parameters(options.cell.model, truth_overrides)
     if ignored:
         say(f"campaign: note: truth FMUs not in Model {options.cell.model} ignored: {ignored}")
+    _check_truth(truth, options)
+    _check_out_folder(out)
+    out.mkdir(parents=True, exist_ok=True)
     gen = generation(options, truth)
     key = campaign_key(gen)
     old = _read_manifest(out)
@@ -451,6 +529,9 @@ def run_campaign(
                 return
             if name in listed and listed[name].get("sha256") != entry["sha256"]:
                 return
+            if name not in listed and not _loads_completely(out / name, entry):
+                say(f"campaign: {name} is incomplete or damaged; making it again")
+                return
             counts["reused"] += 1
             accept(s, entry)
 
@@ -491,12 +572,24 @@ def run_campaign(
         write()
 
     todo = [s for s in series if not s.ended_by]
-    if options.jobs == 1 or len(todo) <= 1:
-        for s in todo:
-            while not s.ended_by:
-                finish(s, make_record(str(out), options, truth, key, s.T, s.lapse, s.SOC))
-    else:
-        _run_parallel(out, options, truth, key, series, finish)
+    check = interrupt or (lambda: None)
+    try:
+        if options.jobs == 1 or len(todo) <= 1:
+            for s in todo:
+                while not s.ended_by:
+                    check()
+                    finish(s, make_record(str(out), options, truth, key, s.T, s.lapse, s.SOC))
+        else:
+            _run_parallel(out, options, truth, key, series, finish, check)
+    except KeyboardInterrupt:
+        from crank.cli_errors import Interrupted
+
+        write()
+        shutil.rmtree(partial, ignore_errors=True)
+        done = sum(len(s.entries) for s in series)
+        raise Interrupted(
+            None, f"{done} record(s) kept in {out}; the same command resumes the campaign"
+        ) from None
     write()
     entries = [e for s in series for e in s.entries]
     if partial.is_dir() and not any(partial.iterdir()):
@@ -510,14 +603,23 @@ def run_campaign(
     return CampaignResult(out, entries, summary, counts["made"], counts["reused"], wall)
 
 
-def _run_parallel(out: Path, options, truth, key, series: list[_Series], finish) -> None:
+def _run_parallel(out: Path, options, truth, key, series: list[_Series], finish, check) -> None:
     """One record in flight per series, ``options.jobs`` processes (FMUs need processes)."""
     import multiprocessing
     from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 
     workers = min(options.jobs, sum(not s.ended_by for s in series))
     context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=workers, mp_context=context) as pool:
+    # The workers' temporary files (extracted FMUs) go into one folder the parent removes:
+    # a worker that is stopped, or ends without running atexit handlers, leaves nothing.
+    scratch = tempfile.mkdtemp(prefix="campaign-workers-")
+    pool = ProcessPoolExecutor(
+        max_workers=workers,
+        mp_context=context,
+        initializer=_worker_init,
+        initargs=(os.getpid(), scratch),
+    )
+    try:
         pending: dict[Any, _Series] = {}
         while True:
             for s in series:
@@ -528,14 +630,45 @@ def _run_parallel(out: Path, options, truth, key, series: list[_Series], finish)
                     )
                     pending[future] = s
             if not pending:
-                return
-            done, _ = wait(pending, return_when=FIRST_COMPLETED)
+                break
+            done, _ = wait(pending, timeout=0.5, return_when=FIRST_COMPLETED)
+            check()
             for future in done:
                 s = pending.pop(future)
-                try:
-                    entry = future.result()
-                except BaseException:
-                    for other in pending:
-                        other.cancel()  # records already made stay on disk for a rerun
-                    raise
-                finish(s, entry)
+                finish(s, future.result())
+    except BaseException:
+        # Records already made stay on disk for a rerun; the ones in flight are abandoned.
+        _stop_workers(pool)
+        raise
+    else:
+        pool.shutdown(wait=True)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+
+
+def _worker_init(parent: int, scratch: str) -> None:
+    """In each worker: temporary files under ``scratch``; Ctrl-C is the parent's to handle
+    (it stops the workers); a watchdog ends the worker when the parent is gone (killed with
+    SIGKILL, nobody else would)."""
+    import signal
+    import threading
+
+    tempfile.tempdir = scratch
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+    def watch() -> None:
+        while os.getppid() == parent:
+            time.sleep(0.5)
+        os._exit(1)
+
+    threading.Thread(target=watch, name="parent-watchdog", daemon=True).start()
+
+
+def _stop_workers(pool: Any) -> None:
+    """Cancel what is queued, end the running workers now and wait until they are gone."""
+    processes = list(getattr(pool, "_processes", {}).values())
+    pool.shutdown(wait=False, cancel_futures=True)
+    for process in processes:
+        process.terminate()
+    for process in processes:
+        process.join(timeout=5)

@@ -91,6 +91,28 @@ def broken_engine(transform: Callable[[bytes], bytes | None]) -> Setup:
     return setup
 
 
+def edited_system(old: str, new: str, model: int = 2) -> Setup:
+    """ModelN.ssp with one text edit of SystemStructure.ssd, saved as ``edited.ssp``."""
+
+    def transform(data: bytes) -> bytes:
+        text = data.decode("utf-8")
+        assert old in text, old
+        return text.replace(old, new, 1).encode("utf-8")
+
+    def setup(folder: Path, built: Path) -> None:
+        src = built / f"Model{model}.ssp"
+        _rewrite_member(src, folder / "edited.ssp", "SystemStructure.ssd", transform)
+
+    return setup
+
+
+def _connection(src: str, src_var: str, dst: str, dst_var: str) -> str:
+    return (
+        f'<ssd:Connection startElement="{src}" startConnector="{src_var}" '
+        f'endElement="{dst}" endConnector="{dst_var}" />'
+    )
+
+
 def write_file(name: str, content: bytes | str) -> Setup:
     def setup(folder: Path, built: Path) -> None:
         path = folder / name
@@ -112,6 +134,51 @@ def make_dir(name: str) -> Setup:
 
 def params(doc: dict) -> Setup:
     return write_file("params.json", json.dumps(doc))
+
+
+RECORD = Path(__file__).resolve().parent.parent / "data" / "default_campaign" / "crank_-20C_01.csv"
+
+
+def edited_record(name: str, old: str, new: str) -> Setup:
+    """A bundled record (from the campaign, so with its campaign key) with one text edit."""
+
+    def setup(folder: Path, built: Path) -> None:
+        text = RECORD.read_text(encoding="utf-8")
+        assert old in text
+        (folder / name).parent.mkdir(parents=True, exist_ok=True)
+        (folder / name).write_text(text.replace(old, new, 1), encoding="utf-8")
+
+    return setup
+
+
+def corrupt_mat(name: str) -> Setup:
+    def setup(folder: Path, built: Path) -> None:
+        from estimation.formats import load_record, save_record
+
+        save_record(load_record(RECORD), folder / name)
+        data = bytearray((folder / name).read_bytes())
+        data[300:400] = bytes(100)  # inside the compressed variables
+        (folder / name).write_bytes(bytes(data))
+
+    return setup
+
+
+def sparse_file(name: str, size: int) -> Setup:
+    """A file of ``size`` bytes that takes no disk space."""
+
+    def setup(folder: Path, built: Path) -> None:
+        with open(folder / name, "wb") as fh:
+            fh.truncate(size)
+
+    return setup
+
+
+def all_of(*setups: Setup) -> Setup:
+    def setup(folder: Path, built: Path) -> None:
+        for one in setups:
+            one(folder, built)
+
+    return setup
 
 
 SIM = ("simulate", "--temperature", "-20", "--soc", "0.9")
@@ -194,6 +261,178 @@ CASES: tuple[Case, ...] = (
         "An SSP is a zip archive holding SystemStructure.ssd; this file is not one.",
         write_file("system.ssp", "hello"),
     ),
+    # 2 -------------------------------------------------------------------------------------
+    Case(
+        "ssp-input-undriven",
+        2,
+        "an SSP whose engine input T_em is not connected (used to crank at 0 rpm, exit 0)",
+        (*SIM, "--duration", "0.05", "--ssp", "edited.ssp", "--out", "run"),
+        "input Engine2.T_em is not driven by StarterMotor2.T_em",
+        "The system file is not wired as the model needs (thesis Fig. 3.1); the message lists "
+        "the inputs left at their start values.",
+        edited_system(_connection("StarterMotor2", "T_em", "Engine2", "T_em"), ""),
+    ),
+    Case(
+        "ssp-self-connection",
+        2,
+        "an SSP that feeds the starter's current output into its own voltage input",
+        (*SIM, "--duration", "0.05", "--ssp", "edited.ssp", "--out", "run"),
+        "connects StarterMotor2 to its own input",
+        "Each problem of the wiring is listed (here also the unit clash A -> V).",
+        edited_system(
+            _connection("Battery", "U_b", "StarterMotor2", "U_b"),
+            _connection("StarterMotor2", "I", "StarterMotor2", "U_b"),
+        ),
+    ),
+    Case(
+        "ssp-binding-out-of-range",
+        2,
+        "an SSP parameter binding outside the variable's range (K_E = 5 V/K)",
+        (*SIM, "--duration", "0.05", "--ssp", "edited.ssp", "--out", "run"),
+        "parameter Battery.K_E = 5.0 V/K is outside its range [0, 1]",
+        "SSP bindings are applied (after the defaults, before --params and the operating "
+        "point) and checked against the FMU's model description first.",
+        edited_system('<ssv:Real value="0.0072" />', '<ssv:Real value="5.0" />'),
+    ),
+    Case(
+        "ssp-binding-wrong-type",
+        2,
+        "an SSP binding of the Integer rc_form given as a Real 0.5",
+        (*SIM, "--duration", "0.05", "--ssp", "edited.ssp", "--out", "run"),
+        "parameter Battery.rc_form is Integer; got 0.5",
+        "A binding must have the variable's type.",
+        edited_system('<ssv:Integer value="0" />', '<ssv:Real value="0.5" />'),
+    ),
+    Case(
+        "ssp-other-model",
+        2,
+        "`--ssp` of Model 1 given to `--model 2`",
+        (*SIM, "--duration", "0.05", "--ssp", "{built}/Model1.ssp", "--out", "run"),
+        "has no component 'StarterMotor2', 'Engine2' of Model 2",
+        "Give the system of the model you simulate (or change --model).",
+    ),
+    # 3 -------------------------------------------------------------------------------------
+    Case(
+        "step-too-large",
+        3,
+        "`--step 0.05` for Model 1 at +20 °C (used to give 790 rpm against 298 rpm, exit 0)",
+        (
+            "simulate",
+            "--model",
+            "1",
+            "--temperature",
+            "20",
+            "--soc",
+            "0.9",
+            "--step",
+            "0.05",
+            "--ssp",
+            "{built}/Model1.ssp",
+            "--out",
+            "run",
+        ),
+        "steps per compression period at 790 rpm (needs >= 2): the result is meaningless",
+        "The starter sees the engine speed only at communication points; fewer than 2 per "
+        "compression period alias the speed ripple (criterion: crank/step_check.py). Nothing is "
+        "written; use the step the message suggests. Between 2 and 10 steps, a warning.",
+    ),
+    Case(
+        "stiff-coupling",
+        3,
+        "an engine inertia of 0.01 kg·m² at the default step (diverged from the reference)",
+        (
+            *SHORT[:-2],
+            "--duration",
+            "1",
+            "--ssp",
+            "{built}/Model2.ssp",
+            "--params",
+            "params.json",
+            "--out",
+            "run",
+        ),
+        "mechanical coupling h·k/J = ",
+        "The torque is held over a step while the speed it depends on moves: beyond h·k/J = 2 "
+        "the explicit coupling is unstable (beyond 0.5 a warning). Use a smaller --step.",
+        params({"Engine2": {"J": 0.01}}),
+    ),
+    Case(
+        "duration-beyond-memory",
+        3,
+        "`--duration 1e9` (used to ask for 7 TiB and die with a traceback)",
+        (
+            "simulate",
+            "--master",
+            "reference",
+            "--temperature",
+            "-20",
+            "--soc",
+            "0.9",
+            "--duration",
+            "1e9",
+            "--out",
+            "run",
+        ),
+        "of memory is free: shorten --duration or enlarge --step",
+        "The results would not fit in memory; refused before any work.",
+    ),
+    # 4 -------------------------------------------------------------------------------------
+    Case(
+        "emf-negative",
+        4,
+        "`K_E = 1 V/K` (inside its range) at +20 °C: negative EMF (used to run with I < 0)",
+        (
+            "simulate",
+            "--temperature",
+            "20",
+            "--soc",
+            "0.9",
+            "--duration",
+            "0.05",
+            "--ssp",
+            "{built}/Model2.ssp",
+            "--params",
+            "params.json",
+            "--out",
+            "run",
+        ),
+        "EMF E_m = E_m0 - K_E·T·(1 - SOC) = -3.715 V is not > 0 (B1)",
+        "Each parameter is in range but together they describe no battery; checked at "
+        "initialization by the Battery FMU and the reference.",
+        params({"Battery": {"K_E": 1.0}}),
+    ),
+    Case(
+        "emf-negative-reference",
+        4,
+        "the same with `--master reference`",
+        (
+            "simulate",
+            "--master",
+            "reference",
+            "--temperature",
+            "20",
+            "--soc",
+            "0.9",
+            "--duration",
+            "0.05",
+            "--params",
+            "params.json",
+            "--out",
+            "run",
+        ),
+        "Battery: parameters E_m0 = 25.6 V, K_E = 1 V/K",
+        "The monolithic reference applies the same cross-checks (fmus/consistency.py).",
+        params({"Battery": {"K_E": 1.0}}),
+    ),
+    Case(
+        "engine-geometry",
+        4,
+        "a connecting rod shorter than the crank radius",
+        (*SHORT, "--params", "params.json", "--out", "run"),
+        "parameter l = 0.05 m must exceed the crank radius S/2",
+        "The slider-crank geometry (§3.2) is impossible.",
+        params({"Engine2": {"l": 0.05}}),
+    ),
     # 5 -------------------------------------------------------------------------------------
     Case(
         "out-is-file",
@@ -231,6 +470,118 @@ CASES: tuple[Case, ...] = (
         "Results never overwrite files crank did not write; choose another folder.",
         write_file("run/result.csv", "my own table\n"),
     ),
+    # 6 -------------------------------------------------------------------------------------
+    Case(
+        "mat-tiny",
+        6,
+        "a .mat record of a few bytes",
+        (*SHORT[:-2], "--compare", "tiny.mat", "--out", "run"),
+        "tiny.mat: not a readable MATLAB file, truncated or corrupted",
+        "The file is not a complete MATLAB file.",
+        write_file("tiny.mat", b"MATLAB 5.0"),
+    ),
+    Case(
+        "mat-corrupt",
+        6,
+        "a .mat record whose compressed data are damaged",
+        (*SHORT[:-2], "--compare", "corrupt.mat", "--out", "run"),
+        "corrupt.mat: not a readable MATLAB file, truncated or corrupted",
+        "The file was damaged after it was written; export it again.",
+        corrupt_mat("corrupt.mat"),
+    ),
+    Case(
+        "csv-huge-field",
+        6,
+        "a CSV record with a cell beyond the csv module's field limit",
+        (*SHORT[:-2], "--compare", "big.csv", "--out", "run"),
+        "big.csv, line 14: not a CSV cranking record (field larger than field limit",
+        "Some line is no table row (binary data, a pasted blob); the line is named.",
+        edited_record("big.csv", "\n0.001,", "\n" + "9" * 200_000 + ","),
+    ),
+    Case(
+        "record-huge",
+        6,
+        "a 300 MiB file given as a record",
+        (*SHORT[:-2], "--compare", "huge.csv", "--out", "run"),
+        "huge.csv: 300 MiB is more than a cranking record can be",
+        "Records are read whole; cut the cranking(s) out of a long logging first.",
+        sparse_file("huge.csv", 300 * 2**20),
+    ),
+    Case(
+        "record-no-temperature",
+        6,
+        "`--compare` with a record that does not state its temperature",
+        (
+            "simulate",
+            "--soc",
+            "0.9",
+            "--ssp",
+            "{built}/Model2.ssp",
+            "--compare",
+            "r.csv",
+            "--out",
+            "run",
+        ),
+        "the record does not give its ambient temperature (T_amb); give --temperature",
+        "A fit at a guessed operating point would mislead; without a record, `crank simulate` "
+        "names the defaults it uses (stderr and summary.json: operating_point_defaults).",
+        edited_record("r.csv", "# T_amb [K]: 253.14999999999998\n", ""),
+    ),
+    # 7 -------------------------------------------------------------------------------------
+    Case(
+        "campaign-foreign-folder",
+        7,
+        "`crank campaign --out` a folder holding the user's own files",
+        ("campaign", "--temperatures=20", "--max-per-temperature", "1", "--out", "mine"),
+        "--out mine: not empty and not a campaign folder (holds manifest.json, notes.txt)",
+        "A campaign writes manifest.json, truth.json and records; it never does so over files "
+        "it did not write. Use a new or empty folder.",
+        all_of(write_file("mine/notes.txt", "mine\n"), write_file("mine/manifest.json", "{}")),
+    ),
+    Case(
+        "campaign-foreign-record",
+        7,
+        "a user's file with a record's name inside a campaign folder",
+        ("campaign", "--temperatures=20", "--max-per-temperature", "1", "--out", "camp"),
+        "camp: crank_+20C_01.csv has a record's name but was not written by a campaign",
+        "The campaign would replace it; move it away.",
+        all_of(
+            edited_record("camp/crank_+0C_01.csv", "", ""),
+            write_file("camp/crank_+20C_01.csv", "time,I\n0,0\n"),
+        ),
+    ),
+    Case(
+        "campaign-truth-unphysical",
+        7,
+        "a truth file whose battery EMF turns negative as the series runs down (K_E = 1)",
+        ("campaign", "--temperatures=-20", "--truth", "params.json", "--out", "camp"),
+        "truth parameters, series -20 °C: Battery: parameters E_m0 = 25.6 V, K_E = 1 V/K",
+        "Checked over the campaign's SOC range before any record (used to write records of "
+        "negative current).",
+        params({"Battery": {"K_E": 1.0}}),
+    ),
+    Case(
+        "campaign-worker-fmu-error",
+        7,
+        "an FMU error inside a worker process (`--simulator cosim --jobs 2`)",
+        (
+            "campaign",
+            "--simulator",
+            "cosim",
+            "--jobs",
+            "2",
+            "--temperatures=20,0",
+            "--max-per-temperature",
+            "1",
+            "--truth",
+            "params.json",
+            "--out",
+            "camp",
+        ),
+        "FMU 'Engine2': fmi2GetReal returned error at t = 0 s: Engine2 'Engine2': parameter l",
+        "The worker's error arrives with its cause (it used to be BrokenProcessPool).",
+        params({"Engine2": {"l": 0.05}}),
+    ),
     # 8 -------------------------------------------------------------------------------------
     Case(
         "interrupt-simulate",
@@ -243,6 +594,18 @@ CASES: tuple[Case, ...] = (
         interrupt_after=3.0,
         exit_code=130,
         kept=("run/result.csv", "run/summary.json"),
+    ),
+    Case(
+        "interrupt-campaign",
+        8,
+        "Ctrl-C during `crank campaign --jobs 2`",
+        ("campaign", "--temperatures=20,0,-10", "--jobs", "2", "--out", "camp"),
+        "interrupted; ",
+        "The workers stop; the records made so far are kept and listed in manifest.json, and "
+        "the same command resumes.",
+        interrupt_after=8.0,
+        exit_code=130,
+        kept=("camp/manifest.json",),
     ),
 )
 

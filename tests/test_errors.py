@@ -125,3 +125,77 @@ def test_master_errors_survive_pickling() -> None:
     assert (copy.component, copy.status, copy.time, str(copy)) == ("Engine2", 3, 0.25, str(error))
     loop = pickle.loads(pickle.dumps(ConvergenceError("loop 1 missed", 1.5, 3.2, 50)))
     assert (str(loop), loop.time, loop.error, loop.iterations) == ("loop 1 missed", 1.5, 3.2, 50)
+
+
+def test_ssp_bindings_are_applied_below_params_and_operating_point(
+    built: Path, tmp_path: Path
+) -> None:
+    """`crank simulate --ssp` uses the SSP's bindings: defaults < SSP < --params < --soc."""
+    import json
+
+    from error_cases import edited_system
+
+    edited_system('<ssv:Real value="0.0072" />', '<ssv:Real value="0.0081" />')(tmp_path, built)
+    (tmp_path / "p.json").write_text(json.dumps({"Battery": {"R_00": 0.0123}}))
+    argv = ["simulate", "--soc", "0.8", "--duration", "0.02", "--ssp", "edited.ssp"]
+    result = run_cli([*argv, "--params", "p.json", "--out", "run"], tmp_path, uuid.uuid4().hex)
+    assert result.returncode == 0, result.stderr
+    used = json.loads((tmp_path / "run" / "parameters.json").read_text())["Battery"]
+    assert (used["K_E"], used["R_00"], used["SOC_0"]) == (0.0081, 0.0123, 0.8)
+
+
+def test_campaign_workers_exit_when_the_parent_is_killed(tmp_path: Path) -> None:
+    """SIGKILL gives the parent no chance to stop its workers: they must notice and exit."""
+    tag = uuid.uuid4().hex
+    env = dict(os.environ, TMPDIR=str(tmp_path), CRANK_TEST_TAG=tag)
+    argv = ["campaign", "--temperatures=20,0,-10", "--jobs", "2", "--out", "camp"]
+    parent = subprocess.Popen(
+        [sys.executable, "-m", "crank", *argv],
+        cwd=tmp_path,
+        env=env,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    deadline = time.monotonic() + 60
+    while len(processes_tagged(tag)) < 3 and time.monotonic() < deadline:
+        time.sleep(0.2)  # the parent and its two workers
+    assert len(processes_tagged(tag)) >= 3, "the workers did not start"
+    parent.kill()
+    parent.wait()
+    deadline = time.monotonic() + 10
+    while processes_tagged(tag) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not processes_tagged(tag), "workers outlived their killed parent"
+
+
+def test_campaign_without_manifest_remakes_a_truncated_record(tmp_path: Path) -> None:
+    """Resuming without manifest.json must not keep a record cut short by a crash."""
+    argv = ["campaign", "--temperatures=20", "--max-per-temperature", "2", "--out", "camp"]
+    assert run_cli(argv, tmp_path, uuid.uuid4().hex).returncode == 0
+    camp = tmp_path / "camp"
+    complete = (camp / "crank_+20C_02.csv").read_bytes()
+    (camp / "manifest.json").unlink()
+    (camp / "crank_+20C_02.csv").write_bytes(complete[: len(complete) // 2])
+    result = run_cli(argv, tmp_path, uuid.uuid4().hex)
+    assert result.returncode == 0, result.stderr
+    assert "crank_+20C_02.csv is incomplete or damaged; making it again" in result.stderr
+    assert (camp / "crank_+20C_02.csv").read_bytes() == complete
+
+
+def test_step_warning_is_printed_and_stated_in_the_summary(built: Path, tmp_path: Path) -> None:
+    """Model 1 at 5 ms: the inrush is not resolved (peak 1750 A against 1324 A): a warning."""
+    import json
+
+    argv = ["simulate", "--model", "1", "--temperature", "-20", "--soc", "0.9"]
+    argv += ["--duration", "0.3", "--step", "0.005", "--ssp", f"{built}/Model1.ssp"]
+    result = run_cli([*argv, "--out", "run"], tmp_path, uuid.uuid4().hex)
+    assert result.returncode == 0, result.stderr
+    assert "warning: electrical coupling h·R_0/L_em = 0.63" in result.stderr
+    check = json.loads((tmp_path / "run" / "summary.json").read_text())["step_check"]
+    assert check["verdict"] == "warning"
+    # h·R_0/L_em with R_0 = R_00·(1 + A_0·(1 - SOC)) (B7) by hand from the defaults
+    from fmus.parameters import physical_defaults
+
+    b, s = physical_defaults()["Battery"], physical_defaults()["StarterMotor1"]
+    R_0 = b["R_00"] * (1 + b["A_0"] * (1 - 0.9))
+    assert check["electrical_coupling"] == pytest.approx(0.005 * R_0 / s["L_em"], rel=1e-12)

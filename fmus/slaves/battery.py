@@ -5,6 +5,7 @@ from __future__ import annotations
 from collections.abc import Iterator
 from itertools import pairwise
 
+from ..consistency import battery_problems
 from ..physics import battery as phys
 from ..spec import BATTERY
 from .base import CrankSlave, SlaveError
@@ -28,6 +29,7 @@ class Battery(CrankSlave):
                 f"parameter T_amb = {self.T_amb!r} K gives K_t = {K_amb:.3g} <= 0: "
                 "the electrolyte is frozen / the battery has no capacity at this temperature"
             )
+        yield from battery_problems(self)
 
     def prepare(self) -> None:
         self.Kt_table = phys.kt_table(self)
@@ -46,6 +48,11 @@ class Battery(CrankSlave):
         self.U_b = s.U_b
 
     def after_step(self, t: float) -> None:
+        if not self.E_m > 0.0:
+            raise SlaveError(
+                f"EMF E_m = {self.E_m:.4g} V is no longer > 0 at t = {t:g} s, SOC = "
+                f"{self.SOC:.4g} (B1 with K_E = {self.K_E!r} V/K, T = {self.T_bat:.5g} K)"
+            )
         if self.DOC <= phys.DOC_MIN or self.SOC <= 0.0:
             raise SlaveError(
                 f"battery empty at t = {t:g} s: DOC = {self.DOC:.3g}, SOC = {self.SOC:.3g} "

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterator
 
+from ..consistency import engine_problems
 from ..physics import engine as phys
 from ..physics.units import RPM_PER_RAD_S
 from ..spec import ENGINE1, ENGINE2
@@ -29,18 +30,7 @@ class _Engine(CrankSlave):
         return getattr(self, phys.INERTIA[self.model])
 
     def cross_checks(self) -> Iterator[str]:
-        if self.l <= 0.5 * self.S:
-            yield f"parameter l = {self.l!r} m must exceed the crank radius S/2 = {self.S / 2:g} m"
-        if self.theta_ivc >= self.theta_evo:
-            yield (
-                f"parameters theta_ivc = {self.theta_ivc!r} rad and theta_evo = "
-                f"{self.theta_evo!r} rad: the inlet must close before the exhaust opens"
-            )
-        if self.thesis_literal:
-            # Denominator J - C_r·M_r·Σ H of eq. 3.42/3.44 must stay positive at every angle.
-            worst = self.n_cyl * 0.5 * self.S * (1.0 + 0.5 * self.S / self.l)
-            if self.inertia() - abs(self.C_r) * self.M_r * worst <= 0.0:
-                yield "thesis_literal: J - C_r·M_r·ΣH can reach 0 with these parameters"
+        return engine_problems(self, self.inertia())
 
     def prepare(self) -> None:
         self._const = phys.EngineConstants(self)

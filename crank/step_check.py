@@ -1,0 +1,186 @@
+"""Is the communication step fit for the crank it simulated?  And can the run finish at all?
+
+A co-simulation with a step far too large still runs and exits 0 with nonsense (Model 1 at
+50 ms and +20 °C: 790 rpm against 298 rpm).  `check_step` judges a finished co-simulation by
+three stated, dimensionless criteria, all evaluated on the quasi-steady crank (second half of
+the run, where ``crank_summary`` takes its means):
+
+* **compression** ``n_c = T_c / h``: communication steps per compression period
+  ``T_c = 4π / (n_cyl·ω)`` (one compression every 720°/n_cyl of crank angle).  The starter
+  sees the engine speed only at communication points: below 2 steps per period (Nyquist) the
+  speed ripple aliases and the result is meaningless (refused); below 10 it is distorted
+  (warning).
+* **mechanical coupling** ``ε_m = h·k / J``: the torque T_em is held over a step while the speed
+  it depends on moves; ``k = -∂T_em/∂ω = 2·κ²·K_g²·I² / R`` (differentiating S2/S4 with
+  I = E/(R_0 + R_em + κ·K_g·ω)) is the feedback gain, ``J`` the engine inertia.  The explicit
+  coupling of a first-order lag is unstable beyond ε_m = 2 (refused) and inaccurate beyond
+  0.5 (warning); a tiny inertia shows here.
+* **electrical coupling** (Model 1) ``ε_e = h·R_0 / L_em``: the battery's voltage drop R_0·I is
+  held over a step while the starter current rises with time constant L_em/(R_0 + R_em); the
+  product of the delayed share R_0/(R_0 + R_em) and h over that time constant is ε_e.  Above 0.3
+  the inrush peak is wrong by more than a few per cent (warning; measured: 0.25 → 0.4 %,
+  0.63 → 32 % at −20 °C).
+
+The verdict and the three numbers go into ``summary.json`` (``step_check``).
+`check_budget` refuses, before any work, a run whose arrays cannot fit in memory and says
+how long a long one will take.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from dataclasses import asdict, dataclass, field
+
+import numpy as np
+
+from fmus.physics import battery
+from fmus.physics.units import RPM_PER_RAD_S
+
+from .systems import system
+
+MIN_STEPS_PER_COMPRESSION = 2.0
+GOOD_STEPS_PER_COMPRESSION = 10.0
+MAX_MECHANICAL = 2.0
+GOOD_MECHANICAL = 0.5
+GOOD_ELECTRICAL = 0.3
+
+BYTES_PER_SAMPLE = 1000
+"""Peak memory per communication point of ``crank simulate`` [B]: recorder, result columns,
+CSV text and the plot's paths, rounded up (measured ≈ 600 B)."""
+SECONDS_PER_STEP = {"gauss-seidel": 1e-3, "jacobi": 1e-3, "reference": 2e-4}
+"""Wall time per communication step on a slow machine [s] (benchmarks/cosim.py: 0.2-0.4 ms)."""
+
+
+class StepError(ValueError):
+    """The step makes the result meaningless, or the run cannot finish; message says why."""
+
+
+@dataclass
+class StepCheck:
+    step_s: float
+    steps_per_compression: float
+    mechanical_coupling: float
+    electrical_coupling: float | None
+    speed_rpm: float
+    verdict: str = "ok"
+    """``ok``, ``warning`` or ``refused``."""
+    reasons: list[str] = field(default_factory=list)
+
+    def summary(self) -> dict:
+        return {"criterion": "crank.step_check (docs/errors.md, class 3)", **asdict(self)}
+
+
+def check_step(model: int, parameters: dict, columns: dict[str, np.ndarray], step: float):
+    """Judge ``step`` on the second half of a finished run (see the module docstring)."""
+    s = system(model)
+    b, st, e = (parameters[name] for name in s.components)
+    t = columns["time"]
+    late = t >= 0.5 * t[-1]
+    omega = float(np.mean(np.abs(columns["omega"][late])))
+    current = float(np.mean(np.abs(columns["I"][late])))
+    soc = float(np.mean(columns["SOC"][late]))
+    K_g = st.get("K_g", 1.0)  # Model 1's kappa_em is crank-referred (gear folded in)
+    kappa = st["kappa_em"]
+    R = battery.R_0(soc, _Params(b)) + st["R_em"] + kappa * K_g * omega
+    k = 2.0 * (kappa * K_g * current) ** 2 / R
+    J = e["J"] if model == 2 else e["J_e"]
+    period = 4.0 * math.pi / (e["n_cyl"] * omega) if omega > 1e-9 else math.inf
+    check = StepCheck(
+        step_s=step,
+        steps_per_compression=period / step,
+        mechanical_coupling=step * k / J,
+        electrical_coupling=(step * battery.R_0(b["SOC_0"], _Params(b)) / st["L_em"])
+        if model == 1
+        else None,
+        speed_rpm=omega * RPM_PER_RAD_S,
+    )
+    good = min(period / GOOD_STEPS_PER_COMPRESSION, GOOD_MECHANICAL * J / k if k else math.inf)
+    advice = f"use --step <= {_round_down(good):g} s"
+    n_c, e_m = check.steps_per_compression, check.mechanical_coupling
+    e_e = check.electrical_coupling
+    at = f"at {check.speed_rpm:.0f} rpm"
+    if n_c < MIN_STEPS_PER_COMPRESSION:
+        check.reasons.append(
+            f"--step {step:g} s gives {n_c:.2g} steps per compression period {at} "
+            f"(needs >= {MIN_STEPS_PER_COMPRESSION:g}): the result is meaningless; {advice}"
+        )
+    if e_m > MAX_MECHANICAL:
+        check.reasons.append(
+            f"--step {step:g} s: mechanical coupling h·k/J = {e_m:.3g} > {MAX_MECHANICAL:g} "
+            f"(k = {k:.3g} N.m.s/rad, J = {J:.3g} kg.m2): the coupling is unstable; {advice}"
+        )
+    if check.reasons:
+        check.verdict = "refused"
+        return check
+    if n_c < GOOD_STEPS_PER_COMPRESSION:
+        check.reasons.append(
+            f"only {n_c:.3g} steps per compression period {at} (10 resolve it); {advice}"
+        )
+    if e_m > GOOD_MECHANICAL:
+        check.reasons.append(
+            f"stiff mechanical coupling h·k/J = {e_m:.3g} (> {GOOD_MECHANICAL:g}; "
+            f"J = {J:.3g} kg.m2); {advice}"
+        )
+    if e_e is not None and e_e > GOOD_ELECTRICAL:
+        check.reasons.append(
+            f"electrical coupling h·R_0/L_em = {e_e:.3g} (> {GOOD_ELECTRICAL:g}): the inrush "
+            f"peak is not resolved; use --step <= {_round_down(GOOD_ELECTRICAL * step / e_e):g} s"
+        )
+    if check.reasons:
+        check.verdict = "warning"
+    return check
+
+
+class _Params:
+    """Attribute access to one FMU's parameter dict, as the physics functions expect."""
+
+    def __init__(self, values: dict) -> None:
+        self.__dict__.update(values)
+
+
+def _round_down(x: float) -> float:
+    """``x`` rounded down to 1, 2 or 5 times a power of ten (a step a person would type)."""
+    if not math.isfinite(x) or x <= 0:
+        return x
+    scale = 10.0 ** math.floor(math.log10(x))
+    return max(m for m in (1.0, 2.0, 5.0) if m * scale <= x * (1 + 1e-9)) * scale
+
+
+def _available_memory() -> int | None:
+    try:
+        with open("/proc/meminfo", encoding="ascii") as fh:
+            for line in fh:
+                if line.startswith("MemAvailable:"):
+                    return int(line.split()[1]) * 1024
+    except OSError:
+        pass
+    try:
+        return os.sysconf("SC_AVPHYS_PAGES") * os.sysconf("SC_PAGE_SIZE")
+    except (ValueError, OSError, AttributeError):
+        return None
+
+
+def check_budget(duration: float, step: float, master: str) -> str | None:
+    """Refuse (StepError) a run whose results cannot fit in memory; a note for a long one."""
+    samples = duration / step + 1
+    need = samples * BYTES_PER_SAMPLE
+    available = _available_memory()
+    if available is not None and need > 0.5 * available:
+        raise StepError(
+            f"--duration {duration:g} s at --step {step:g} s is {samples:.3g} communication "
+            f"points, about {_size(need)} of results; only {_size(available)} of memory is "
+            "free: shorten --duration or enlarge --step"
+        )
+    seconds = samples * SECONDS_PER_STEP.get(master, 1e-3)
+    if seconds > 60:
+        return f"note: {samples:.3g} steps, estimated {seconds / 60:.0f} min (Ctrl-C stops)"
+    return None
+
+
+def _size(n: float) -> str:
+    for unit in ("B", "KiB", "MiB", "GiB", "TiB", "PiB"):
+        if n < 1024 or unit == "PiB":
+            return f"{n:.3g} {unit}"
+        n /= 1024
+    return f"{n:.3g} B"
