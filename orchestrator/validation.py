@@ -116,7 +116,10 @@ def validate_system(system: System, descriptions: Mapping[str, Any]) -> Validati
         if c.src == c.dst:
             report.problems.append(f"connection {c}: connects {c.src} to its own input")
         if src.type != dst.type and (src.type, dst.type) != ("Integer", "Real"):  # SSP's rule
-            report.problems.append(f"connection {c}: joins a {src.type} to a {dst.type}")
+            report.problems.append(
+                f"connection {c}: {c.src}.{c.src_var} is {src.type} but {c.dst}.{c.dst_var} is "
+                f"{dst.type}; connect equal types (or Integer to Real)"
+            )
         if _unit(src) and _unit(dst) and _unit(src) != _unit(dst):
             report.problems.append(
                 f"connection {c}: joins unit {_unit(src)!r} to unit {_unit(dst)!r}"
