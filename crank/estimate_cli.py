@@ -205,7 +205,7 @@ def run(args: argparse.Namespace) -> int:
         max_nfev=args.max_nfev,
         global_starts=args.global_starts,
         seed=args.seed,
-        fd_step=1e-4 if stage == "battery" else 1e-3,
+        fd_step=1e-4 if stage == "battery" else 1e-2,
         joint=args.joint,
         fix_undetermined=args.fix_undetermined,
     )

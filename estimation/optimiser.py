@@ -59,6 +59,7 @@ class EvaluationCache:
         self.path = path
         self.entries: dict[bytes, Evaluation] = {}
         self.loaded = 0
+        self._good_end = 0
         if path is not None and path.exists():
             with path.open("rb") as f:
                 while True:
@@ -67,6 +68,7 @@ class EvaluationCache:
                     except (EOFError, pickle.UnpicklingError, ValueError, TypeError):
                         break
                     self.entries[key] = Evaluation(r, error)
+                    self._good_end = f.tell()
             self.loaded = len(self.entries)
         self._file = None
 
@@ -78,8 +80,11 @@ class EvaluationCache:
         self.entries[key] = ev
         if self.path is not None:
             if self._file is None:
+                # Append after the last complete record: a tail cut short by a kill goes.
                 self.path.parent.mkdir(parents=True, exist_ok=True)
-                self._file = self.path.open("ab")
+                self._file = self.path.open("r+b" if self.path.exists() else "wb")
+                self._file.seek(self._good_end)
+                self._file.truncate()
             pickle.dump((key, ev.r, ev.error), self._file)
             self._file.flush()
 
@@ -104,13 +109,17 @@ class Evaluator:
         self.cache = cache or EvaluationCache()
         self.progress = progress
         self.nfev = 0
+        self.computed = 0
+        self.seen: set[bytes] = set()
         self.failures = 0
         self.last_error: str | None = None
         self.best_cost = math.inf
 
     def many(self, points: list[np.ndarray]) -> list[Evaluation]:
-        todo = [u for u in points if self.cache.get(u) is None]
-        unique = list({u.tobytes(): u for u in todo}.values())
+        """Residuals at ``points``; computed only where neither this fit nor the checkpoint
+        has them, so ``nfev`` (distinct points of this fit) is the same after a resume."""
+        todo = {u.tobytes(): u for u in points if self.cache.get(u) is None}
+        unique = list(todo.values())
         if unique:
             if self.executor is None:
                 results = [_evaluate(self.residuals, u) for u in unique]
@@ -118,15 +127,22 @@ class Evaluator:
                 results = list(self.executor.map(_evaluate, [self.residuals] * len(unique), unique))
             for u, ev in zip(unique, results, strict=True):
                 self.cache.put(u, ev)
-                self.nfev += 1
-                if ev.error is not None:
-                    self.failures += 1
-                    self.last_error = ev.error
-                else:
-                    self.best_cost = min(self.best_cost, 0.5 * float(ev.r @ ev.r))
-            if self.progress is not None:
-                self.progress(f"{self.nfev} simulations, best cost {self.best_cost:.6g}")
-        return [self.cache.get(u) for u in points]
+            self.computed += len(unique)
+        out = [self.cache.get(u) for u in points]
+        for u, ev in zip(points, out, strict=True):
+            key = u.tobytes()
+            if key in self.seen:
+                continue
+            self.seen.add(key)
+            self.nfev += 1
+            if ev.error is not None:
+                self.failures += 1
+                self.last_error = ev.error
+            else:
+                self.best_cost = min(self.best_cost, 0.5 * float(ev.r @ ev.r))
+        if unique and self.progress is not None:
+            self.progress(f"{self.nfev} simulations, best cost {self.best_cost:.6g}")
+        return out
 
     def one(self, u: np.ndarray) -> Evaluation:
         return self.many([u])[0]

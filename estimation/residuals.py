@@ -169,7 +169,9 @@ class _Residuals:
                 [np.full(measured[k].size, s) for k, s in zip(self.outputs, scale, strict=True)]
             )
             assert r.size == n
-            return Evaluation(r, f"{type(e).__name__}: {e}".splitlines()[0])
+            from crank.cli_errors import one_line
+
+            return Evaluation(r, f"{type(e).__name__}: {one_line(e)}")
 
     def __call__(self, u: np.ndarray) -> np.ndarray:
         return self.evaluate(u).r

@@ -70,6 +70,10 @@ class StageError(ValueError):
     """Bad input to a stage, found before any work; the message names file, field and value."""
 
 
+class RecordError(RuntimeError):
+    """One record could not be fitted; it is reported and the other records go on."""
+
+
 @dataclass
 class RecordInput:
     """One record with what a stage needs from it, checked up front."""
@@ -305,6 +309,8 @@ def run_task(
     first = fit(
         task.residuals, executor=executor, checkpoint=task.checkpoint, progress=progress, **kwargs
     )
+    if not first.fit:
+        raise RecordError(f"the simulation fails even at the best point: {first.last_error}")
     kwargs["global_starts"] = 0
     if not (task.fix_undetermined and first.verdict.undetermined):
         return {"result": first, "first_pass": None, "fixed": []}

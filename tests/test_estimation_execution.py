@@ -1,0 +1,129 @@
+"""Execution of ``crank estimate``: a SIGKILLed run resumes to the same result without
+recomputing finished simulations; Dask (LocalCluster, 2 workers) = the process pool.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+from estimation_synth import make_records
+
+
+@pytest.fixture(scope="module")
+def records(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    folder = tmp_path_factory.mktemp("exec") / "data"
+    make_records(folder, [(-20.0, 0.8), (10.0, 0.7)], sample_rate=200.0, dwell=0.3)
+    return folder
+
+
+def _argv(records: Path, out: Path, *extra: str) -> list[str]:
+    return [
+        sys.executable,
+        "-m",
+        "crank",
+        "estimate",
+        "battery",
+        "--data",
+        str(records),
+        "--out",
+        str(out),
+        "--no-report",
+        "--max-nfev",
+        "6",
+        *extra,
+    ]
+
+
+def _results(out: Path) -> dict:
+    """What a run computed: per-record values, std and fit, the weighted estimate."""
+    est = json.loads((out / "estimates.json").read_text())
+    return {
+        "records": [
+            (r["file"], r.get("parameters"), r.get("fit"), r.get("nfev")) for r in est["records"]
+        ],
+        "weighted": est["weighted"],
+    }
+
+
+def _entries(path: Path) -> int:
+    """Complete records in an evaluation checkpoint file (duplicates counted)."""
+    n = 0
+    with path.open("rb") as f:
+        while True:
+            try:
+                pickle.load(f)
+            except (EOFError, pickle.UnpicklingError):
+                return n
+            n += 1
+
+
+def test_sigkill_and_restart_gives_the_same_result(records, tmp_path) -> None:
+    whole = tmp_path / "whole"
+    run = subprocess.run(
+        _argv(records, whole, "--workers", "1", "--verify-share", "0"),
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert run.returncode == 0, run.stderr
+    killed = tmp_path / "killed"
+    proc = subprocess.Popen(
+        _argv(records, killed, "--workers", "1", "--verify-share", "0"),
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    ckpt = killed / "checkpoints"
+    first = sorted(f.stem for f in records.iterdir())[0]
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and proc.poll() is None:
+        evals = ckpt / f"{first}.evals"
+        if evals.exists() and _entries(evals) >= 8:
+            break
+        time.sleep(0.05)
+    assert proc.poll() is None, "the run ended before it could be killed"
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    assert not (killed / "estimates.json").exists()
+    done_before = sum(_entries(f) for f in ckpt.glob("*.evals"))
+    again = subprocess.run(
+        _argv(records, killed, "--workers", "1", "--verify-share", "0"),
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert again.returncode == 0, again.stderr
+    assert _results(killed) == _results(whole)
+    total = {f.name: _entries(f) for f in (whole / "checkpoints").glob("*.evals")}
+    resumed = {f.name: _entries(f) for f in ckpt.glob("*.evals")}
+    assert resumed == total  # no simulation was run twice
+    assert done_before >= 8
+
+
+def test_dask_local_cluster_equals_process_pool(records, tmp_path) -> None:
+    """One record: its finite-difference columns go to the executor (pool or Dask)."""
+    pytest.importorskip("distributed")
+    one = sorted(records.iterdir())[0]
+    pool, dask = tmp_path / "pool", tmp_path / "dask"
+    common = ("--workers", "2")
+    a = subprocess.run(_argv(one, pool, *common), capture_output=True, text=True, timeout=600)
+    assert a.returncode == 0, a.stderr
+    b = subprocess.run(
+        _argv(one, dask, *common, "--scheduler", "local"),
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert b.returncode == 0, b.stderr
+    assert "scheduler local" in b.stderr
+    assert _results(pool) == _results(dask)
+    est = json.loads((dask / "estimates.json").read_text())
+    assert est["settings"]["workers"] == 2
+    assert est["records"][0]["nfev"] > 7  # more than one Jacobian's worth of simulations
