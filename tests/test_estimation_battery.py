@@ -125,8 +125,12 @@ class _Line:
         R_00, R_10, tau_1 = x
         return R_00 * self.t + R_10 / tau_1 * self.t**2
 
+    def measured(self):
+        return {"time": self.t, "U_b": self.y}
+
     def simulate(self, u):
-        return {"time": self.t, "U_b": self.model(self.space.unscale(u))}
+        b = self.space.to_parameters(u)["Battery"]
+        return {"time": self.t, "U_b": self.model(np.array([b["R_00"], b["R_10"], b["tau_1"]]))}
 
     def evaluate(self, u):
         return Evaluation(self.y - self.simulate(u)["U_b"])
@@ -186,3 +190,40 @@ def test_at_bound_parameter_is_undetermined() -> None:
         space, u, cov, corr, np.array([False, True]), np.array([1.0, 1.0]), np.ones(2), 0.1
     )
     assert list(verdict.undetermined) == ["Battery.R_10"]
+
+
+def test_fix_undetermined_refits_with_them_at_their_start_values(tmp_path) -> None:
+    base = {"Battery": {"R_00": 0.004, "R_10": 0.01, "tau_1": 25.0}}
+    space = ParameterSpace.from_keys(["Battery.R_00", "Battery.R_10", "Battery.tau_1"], base)
+    options = stages.StageOptions(stage="battery", max_nfev=30)
+    task = stages.FitTask("line", _Line(space, 1e-5), options, tmp_path / "line.evals", True)
+    outcome = stages.run_task(task)
+    assert outcome["fixed"] == ["Battery.R_10", "Battery.tau_1"]
+    refit = outcome["result"]
+    assert refit.names == ["Battery.R_00"] and refit.identifiable.tolist() == [True]
+    assert refit.values["Battery.R_00"] == pytest.approx(0.006, rel=0.01)
+    assert outcome["first_pass"].names == space.names
+
+
+class _Shifted(_Line):
+    """y = (R_00 ± R_10)·t: each record alone sees one combination, both records see both."""
+
+    def __init__(self, space: ParameterSpace, sign: float, seed: int) -> None:
+        self.sign = sign
+        super().__init__(space, 1e-5, seed)
+
+    def model(self, x: np.ndarray) -> np.ndarray:
+        return (x[0] + self.sign * x[1]) * self.t
+
+
+def test_joint_fit_determines_what_single_records_cannot() -> None:
+    base = {"Battery": {"R_00": 0.004, "R_10": 0.004, "tau_1": 25.0}}
+    space = ParameterSpace.from_keys(["Battery.R_00", "Battery.R_10"], base)
+    parts = [_Shifted(space, 1.0, 1), _Shifted(space, -1.0, 2)]
+    alone = fit(parts[0], space, max_nfev=30)
+    assert not alone.identifiable.any()
+    joint = fit(stages.JointResiduals(parts, space), space, max_nfev=30)
+    assert joint.identifiable.all()
+    assert joint.values["Battery.R_00"] == pytest.approx(0.006, rel=0.01)
+    assert joint.values["Battery.R_10"] == pytest.approx(0.01, rel=0.01)
+    assert 2 * parts[0].t.size == joint.N

@@ -1,0 +1,68 @@
+"""Cranking stage (thesis §4.3) through the Model 2 co-simulation, on records made from a
+perturbed engine truth: the global phase plus local fit recovers the inertia and the held-out
+record's speed is reproduced; starting from the thesis preset the fit moves and improves.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from estimation_synth import make_records
+
+from crank import artifacts
+from estimation import stages
+from fmus.parameters import physical_defaults
+
+TRUTH = physical_defaults()
+TRUTH["Engine2"]["J"] *= 1.25
+TRUTH["Engine2"]["C_1"] *= 0.7
+FREE = ("Engine2.J", "Engine2.C_1")
+
+
+@pytest.fixture(scope="module")
+def cranking_run(tmp_path_factory: pytest.TempPathFactory):
+    folder = tmp_path_factory.mktemp("cranking")
+    files = make_records(
+        folder / "data",
+        [(-20.0, 1.0), (-20.0, 0.8)],
+        truth={k: TRUTH[k] for k in ("Battery", "StarterMotor2", "Engine2")},
+        sample_rate=200.0,
+        dwell=0.4,
+    )
+    inputs = stages.prepare(files, "cranking", 0.5)
+    options = stages.StageOptions(
+        stage="cranking",
+        model=2,
+        free=FREE,
+        outputs=("rpm",),
+        max_nfev=8,
+        global_starts=4,
+        global_keep=1,
+        global_nfev=2,
+        fd_step=1e-2,
+    )
+    paths = {"ssp": artifacts.ssp_path(2).resolve()}
+    return stages.run_stage(inputs, options, folder / "out", paths)
+
+
+def test_inertia_recovered_and_held_out_speed_fitted(cranking_run) -> None:
+    result = cranking_run
+    (est,) = [r for r in result.records if r["role"] == "estimation"]
+    J = est["parameters"]["Engine2.J"]
+    assert J["identifiable"]
+    assert abs(J["value"] - TRUTH["Engine2"]["J"]) <= 0.05 * TRUTH["Engine2"]["J"]
+    assert abs(J["value"] - TRUTH["Engine2"]["J"]) <= 2 * J["std"] + 1e-3 * J["value"]
+    assert est["fit"]["rpm"]["fit_percent"] > est["start_fit"]["rpm"]["fit_percent"]
+    (held_out,) = result.verification
+    assert held_out["fit"]["rpm"]["fit_percent"] >= 90.0
+    assert held_out["fit"]["rpm"]["fit_percent"] > held_out["start_fit"]["rpm"]["fit_percent"]
+    phase = est["global_phase"]
+    assert phase["starts"] == 4 and phase["chosen_cost"] <= phase["start_cost"]
+
+
+def test_parameters_file_holds_the_fitted_fmus(cranking_run) -> None:
+    params = cranking_run.parameters()
+    assert set(params) == {"Engine2"}
+    assert params["Engine2"]["J"] == pytest.approx(cranking_run.final["Engine2.J"]["value"])
+    assert "T_amb" not in params["Engine2"]
+    assert np.isfinite(params["Engine2"]["C_1"])
