@@ -1,6 +1,7 @@
 """Co-simulation benchmark (issue "master", part 5): cost, coupling error, other masters.
 
     .venv/bin/python benchmarks/cosim.py [--quick] [--out out/benchmarks] [--reps N]
+    .venv/bin/python benchmarks/cosim.py --skip cost,convergence --tools '' --baseline REV
 
 Three measurements, each side by side in one run (interleaved repetitions, medians):
 
@@ -17,7 +18,10 @@ Three measurements, each side by side in one run (interleaved repetitions, media
    Each foreign tool runs in its own worker process (a crash there is reported, not fatal);
    ecospy and libcosimpy run a second time pinned to one CPU, because they step the Python
    FMUs on several threads that share one GIL.  A tool that cannot be imported is skipped
-   with the reason printed.
+   with the reason printed.  ``--baseline REV[,REV…]`` adds this master as of earlier git
+   commits (their packages extracted with ``git archive``, the same built FMUs) against the
+   current one, each in a worker process timed in CPU seconds: the check that a change did
+   not make the master slower per step; ``--tools ''`` leaves the other importers out.
 
 Writes ``cosim.json``, ``convergence.csv``, ``convergence.png`` and ``cost.png`` into --out.
 Progress goes to stderr, the tables to stdout.  ``--quick`` (0.3 s, -20 degC only, steps
@@ -507,6 +511,46 @@ class Libcosim(Tool):
 
 
 TOOL_CLASSES: dict[str, type[Tool]] = {"fmpy": FmpySsp, "ecospy": Ecospy, "libcosimpy": Libcosim}
+
+
+class MasterWorker(OurMaster):
+    """This master (crank simulate's options) as a worker-process tool, for ``--baseline``.
+
+    Run twice: once as it is, once with the import path starting at another commit's
+    packages, so the current master and an earlier one are timed side by side under the same
+    conditions (both in worker processes, interleaved repetitions).
+    """
+
+    name = "this master (GS ext1 newton), worker, CPU time"
+
+    def __init__(self, model: int, step: float, duration: float) -> None:
+        super().__init__(model, "GS ext1 newton", step, duration)
+        self.name = type(self).name
+
+    def run(self) -> tuple[float, int]:
+        """CPU seconds of the run (this process: master and FMUs), not wall time: on a
+        shared machine the wall time of one run varies by 2-3x, its CPU time far less."""
+        start = time.process_time()
+        steps = super().run()[1]
+        return time.process_time() - start, steps
+
+
+WORKER_CLASSES: dict[str, type[Tool]] = TOOL_CLASSES | {"master": MasterWorker}
+
+
+def extract_baseline(rev: str, into: Path) -> Path:
+    """The Python packages of commit ``rev`` (git archive) in ``into``; the FMUs stay build/'s."""
+    import subprocess
+
+    into.mkdir(parents=True, exist_ok=True)
+    packages = ["orchestrator", "crank", "fmus", "estimation", "testcell"]
+    archive = subprocess.run(
+        ["git", "-C", str(REPO), "archive", rev, *packages], capture_output=True, check=True
+    ).stdout
+    subprocess.run(["tar", "-x", "-C", str(into)], input=archive, check=True)
+    return into
+
+
 PINNED = ("ecospy", "libcosimpy")
 """Also run pinned to one CPU: their worker threads then hand the GIL over on one core."""
 
@@ -521,7 +565,7 @@ def _tool_worker(
     try:
         if cpu is not None:
             os.sched_setaffinity(0, {cpu})
-        tool = TOOL_CLASSES[kind](model, step, duration)
+        tool = WORKER_CLASSES[kind](model, step, duration)
     except Exception as e:
         conn.send(("unavailable", f"{type(e).__name__}: {e}"))
         return
@@ -554,18 +598,32 @@ class Isolated(Tool):
     TIMEOUT = 600.0
 
     def __init__(
-        self, kind: str, model: int, step: float, duration: float, pin: bool = False
+        self,
+        kind: str,
+        model: int,
+        step: float,
+        duration: float,
+        pin: bool = False,
+        path: Path | None = None,
+        label: str | None = None,
     ) -> None:
+        """``path``: put it first on the worker's import path (another commit's packages)."""
         import multiprocessing
 
         cpu = min(os.sched_getaffinity(0)) if pin and hasattr(os, "sched_getaffinity") else None
-        self.name = TOOL_CLASSES[kind].name + (" (1 CPU)" if cpu is not None else "")
+        self.name = (label or WORKER_CLASSES[kind].name) + (" (1 CPU)" if cpu is not None else "")
         ctx = multiprocessing.get_context("spawn")
         self._conn, child = ctx.Pipe()
         self._process = ctx.Process(
             target=_tool_worker, args=(kind, model, step, duration, child, cpu), daemon=True
         )
-        self._process.start()
+        if path is not None:  # spawn hands the parent's sys.path to the child at start
+            sys.path.insert(0, str(path))
+        try:
+            self._process.start()
+        finally:
+            if path is not None:
+                sys.path.remove(str(path))
         child.close()
         try:
             status, detail = self._receive()
@@ -621,18 +679,35 @@ def _safe(f: Callable[[], float]) -> float:
 
 
 def measure_tools(
-    duration: float, reps: int, step: float = 1e-3, pinned: bool = True
+    duration: float,
+    reps: int,
+    step: float = 1e-3,
+    pinned: bool = True,
+    foreign: tuple[str, ...] = tuple(TOOL_CLASSES),
+    baselines: tuple[tuple[str, Path], ...] = (),
 ) -> list[dict[str, Any]]:
+    """Per-step cost of the importers; with ``baselines`` ((rev, extracted packages), ...)
+    also this master as it is against itself at those commits, all in worker processes."""
     rows = []
     for model in MODELS:
         log(f"tools: Model {model}: setting up")
         tools: list[Tool] = [
             OurMaster(model, "GS ext0 newton", step, duration),
             OurMaster(model, "Jacobi no loop solve", step, duration),
-            *(Isolated(kind, model, step, duration) for kind in TOOL_CLASSES),
+            *(Isolated(kind, model, step, duration) for kind in foreign),
             # The C++ engines step the FMUs on several threads, which share one GIL here.
-            *(Isolated(kind, model, step, duration, pin=True) for kind in PINNED if pinned),
+            *(
+                Isolated(kind, model, step, duration, pin=True)
+                for kind in PINNED
+                if pinned and kind in foreign
+            ),
         ]
+        if baselines:
+            label = MasterWorker.name
+            tools.append(Isolated("master", model, step, duration, label=label))
+        for rev, path in baselines:
+            at = label.replace("this master", f"this master at {rev}")
+            tools.append(Isolated("master", model, step, duration, path=path, label=at))
         try:
             available = [t for t in tools if t.unavailable is None]
             for t in tools:
@@ -1000,6 +1075,16 @@ def print_tools(tools) -> None:
             ".3g",
         )
     )
+    now = {r["model"]: r for r in tools if r["tool"] == MasterWorker.name and "us_per_step" in r}
+    for r in tools:
+        if r["tool"].startswith("this master at ") and "us_per_step" in r and r["model"] in now:
+            mine = now[r["model"]]
+            print(
+                f"   Model {r['model']}: {r['tool']} {r['us_per_step']:.0f} us/step, now "
+                f"{mine['us_per_step']:.0f} us/step: now / then = "
+                f"{mine['us_per_step'] / r['us_per_step']:.3f}; final rpm then/now "
+                f"{r.get('final_rpm', math.nan):.6f} / {mine.get('final_rpm', math.nan):.6f}"
+            )
     for r in tools:
         if "master_us_per_step" in r:
             print(
@@ -1023,7 +1108,23 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--skip", default="", help="comma list of parts to skip: cost,convergence,tools"
     )
+    parser.add_argument(
+        "--tools",
+        default=",".join(TOOL_CLASSES),
+        help=f"comma list of other importers to time (default {','.join(TOOL_CLASSES)}; '' none)",
+    )
+    parser.add_argument(
+        "--baseline",
+        metavar="REV[,REV...]",
+        default="",
+        help="also time this master as of these git commits against the current one (part 3)",
+    )
     args = parser.parse_args(argv)
+    foreign = tuple(filter(None, args.tools.split(",")))
+    unknown = sorted(set(foreign) - set(TOOL_CLASSES))
+    if unknown:
+        choices = ", ".join(TOOL_CLASSES)
+        parser.error(f"--tools: unknown {', '.join(unknown)}; choose from {choices}")
     quick = args.quick
     duration = 0.3 if quick else 3.0
     temps = (-20.0,) if quick else TEMPERATURES
@@ -1040,7 +1141,20 @@ def main(argv: list[str] | None = None) -> int:
     conv, orders = (
         ([], {}) if "convergence" in skip else measure_convergence(temps, steps, duration)
     )
-    tools = [] if "tools" in skip else measure_tools(duration, tool_reps, pinned=not quick)
+    revs = tuple(filter(None, args.baseline.split(",")))
+    scratch = Path(tempfile.mkdtemp(prefix="cosim-baseline-")) if revs else None
+    try:
+        baselines = tuple((rev, extract_baseline(rev, scratch / rev)) for rev in revs)
+        tools = (
+            []
+            if "tools" in skip
+            else measure_tools(
+                duration, tool_reps, pinned=not quick, foreign=foreign, baselines=baselines
+            )
+        )
+    finally:
+        if scratch is not None:
+            shutil.rmtree(scratch, ignore_errors=True)
 
     out = args.out
     out.mkdir(parents=True, exist_ok=True)

@@ -57,13 +57,12 @@ def _non_negative(text: str) -> float:
     return value
 
 
-def _assignment(text: str) -> tuple[str, str, str]:
-    """'comp.var=value' (or 'var=value' for a single FMU) -> (comp, var, value text)."""
+def _assignment(text: str) -> tuple[str, str]:
+    """'comp.var=value' (or 'var=value' for a single FMU) -> (name, value text)."""
     name, equals, value = text.partition("=")
     if not equals or not name.strip():
         raise argparse.ArgumentTypeError(f"--param expects component.variable=value, got {text!r}")
-    component, _, variable = name.strip().rpartition(".")
-    return component, variable, value.strip()
+    return name.strip(), value.strip()
 
 
 class _Parser(argparse.ArgumentParser):
@@ -131,21 +130,13 @@ def load_system(path: Path) -> System:
     raise ConfigurationError(f"{path}: expected an .ssp or .fmu file")
 
 
-def _parameters(master: Master, assignments: list[tuple[str, str, str]]) -> dict[str, dict]:
+def _parameters(master: Master, assignments: list[tuple[str, str]]) -> dict[str, dict]:
     """--param values converted to each variable's type; errors name the option."""
     parameters: dict[str, dict[str, Any]] = {}
-    for component, variable, text in assignments:
-        if not component and len(master.slaves) == 1:
-            component = next(iter(master.slaves))
-        where = f"--param {component + '.' if component else ''}{variable}={text}"
-        if component not in master.slaves:
-            raise ConfigurationError(
-                f"{where}: no component {component!r} (components: {', '.join(master.slaves)})"
-            )
-        slave = master.slaves[component]
-        if variable not in slave.variables:
-            raise ConfigurationError(f"{where}: {component} has no variable {variable!r}")
-        kind = slave.kind(variable)
+    for name, text in assignments:
+        where = f"--param {name}={text}"
+        component, variable = master.locate(name, where)
+        kind = master.slaves[component].kind(variable)
         try:
             if kind == "Real":
                 value: Any = float(text)

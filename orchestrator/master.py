@@ -530,18 +530,9 @@ class Master:
         connected = {(c.dst, c.dst_var) for c in self.system.connections}
         grouped: dict[tuple[str, str, bool], list[tuple[int, str]]] = {}
         for column in table.columns:
-            component, _, variable = column.rpartition(".")
-            if not component and len(self.slaves) == 1:
-                component = next(iter(self.slaves))
             where = f"{table.origin}: column {column!r}"
-            if component not in self.slaves:
-                raise ConfigurationError(
-                    f"{where}: expected 'component.variable' with a component of "
-                    f"{', '.join(self.slaves)}"
-                )
+            component, variable = self.locate(column, where)
             slave = self.slaves[component]
-            if variable not in slave.variables:
-                raise ConfigurationError(f"{where}: {component} has no variable {variable!r}")
             if variable not in slave.inputs:
                 raise ConfigurationError(
                     f"{where}: {component}.{variable} is not an input "
@@ -565,6 +556,22 @@ class Master:
             for (c, kind, continuous), cols in grouped.items()
         )
         self._table = table
+
+    def locate(self, name: str, where: str) -> tuple[str, str]:
+        """(component, variable) named by "component.variable", or by the bare variable name
+        in a one-component system; `where` starts the error message if there is no such one.
+        """
+        component, _, variable = name.partition(".")
+        if component not in self.slaves:
+            if len(self.slaves) != 1:
+                raise ConfigurationError(
+                    f"{where}: expected 'component.variable' with a component of "
+                    f"{', '.join(self.slaves)}"
+                )
+            component, variable = next(iter(self.slaves)), name
+        if variable not in self.slaves[component].variables:
+            raise ConfigurationError(f"{where}: {component} has no variable {variable!r}")
+        return component, variable
 
     def _apply_inputs(self, t: float, midpoint: bool = False) -> None:
         """Set the table-driven inputs to their values at t (with `midpoint`: continuous only)."""

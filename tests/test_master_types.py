@@ -346,7 +346,7 @@ def test_adaptive_error_covers_recorded_outputs(typed_fmus):
     [
         (("time", "X.nope"), "X has no variable 'nope'"),
         (("time", "X.x"), r"X\.x is not an input"),
-        (("time", "Y.u"), "expected 'component.variable'"),
+        (("time", "Y.u"), "X has no variable 'Y.u'"),
     ],
 )
 def test_bad_input_columns_are_refused(typed_fmus, columns, message):
@@ -357,9 +357,13 @@ def test_bad_input_columns_are_refused(typed_fmus, columns, message):
         m.run(0.1, inputs=table((0.0, 1.0), names=columns))
 
 
-def test_connected_inputs_cannot_come_from_a_table(typed_fmus):
-    with Master(tank_system(typed_fmus)) as m, pytest.raises(ConfigurationError, match="connected"):
-        m.run(0.1, inputs=table((0.0, 1.0), names=("time", "Lag.u")))
+@pytest.mark.parametrize(
+    ("column", "message"),
+    [("Lag.u", "Lag.u is already connected"), ("u", "expected 'component.variable'")],
+)
+def test_system_input_columns_need_an_unconnected_input(typed_fmus, column, message):
+    with Master(tank_system(typed_fmus)) as m, pytest.raises(ConfigurationError, match=message):
+        m.run(0.1, inputs=table((0.0, 1.0), names=("time", column)))
 
 
 def test_input_table_sampling_by_hand():
