@@ -2,7 +2,8 @@
 
 Modules: `system` (what is coupled), `ssp` (SSP 1.0 files), `slave` (one FMU instance),
 `graph` (dependencies, loops, orders), `loops` (loop solvers), `master` (stepping),
-`results`, `checkpoint`, `options`, `errors`.
+`inputs` (input tables), `results`, `checkpoint`, `options`, `errors`; `cli` is
+`python -m orchestrator run`, `console` its command-line plumbing.
 """
 
 from .checkpoint import Checkpoint
@@ -15,12 +16,13 @@ from .errors import (
     MasterError,
 )
 from .graph import AlgebraicLoop, ComponentInterface, CouplingGraph
+from .inputs import InputTable
 from .master import Master
 from .options import MasterOptions
 from .results import Result
 from .slave import Slave, abandoned_instances, live_instances
 from .ssp import read_ssp, write_ssp
-from .system import Component, Connection, System
+from .system import Component, Connection, Experiment, System
 
 __all__ = [
     "AlgebraicLoop",
@@ -32,7 +34,9 @@ __all__ = [
     "ConvergenceError",
     "ConvergenceWarning",
     "CouplingGraph",
+    "Experiment",
     "FMUError",
+    "InputTable",
     "LogRecord",
     "Master",
     "MasterError",

@@ -6,8 +6,9 @@ as a numpy structured array with a first field "time", as `fmpy.simulate_fmu(inp
 takes it, or as a CSV file with the same header.
 
 Values between the rows follow fmpy's convention: continuous Real inputs are interpolated
-linearly; discrete ones (Integer, Boolean, Enumeration, String, and Real inputs with
-variability "discrete") hold the value of the last row at or before t. Two rows with the same
+linearly; discrete ones (Integer, Boolean, Enumeration, and Real inputs with variability
+"discrete") hold the value of the last row at or before t. String inputs cannot be driven
+from a table (it holds numbers; Booleans as 0/1 or true/false). Two rows with the same
 time are an event: from that time on the second row counts. Before the first row the first
 value holds, after the last row the last one.
 
