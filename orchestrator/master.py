@@ -336,31 +336,23 @@ class Master:
         return recorded
 
     def _split_connections(self) -> tuple[list[Connection], tuple[_DiscreteLink, ...]]:
-        """Real connections (the graph's) and the typed rest, after the type rule.
+        """Real connections (the graph's) and the typed rest.
 
-        Both ends must have the same type (Enumeration counts as Integer), except that an
-        Integer output may drive a Real input: every Integer is exactly a Real, as SSP 1.0
-        allows for connections between Integer and Real connectors.
+        `validate_system` has already enforced the type rule: both ends of the same type
+        (Enumeration counts as Integer), or an Integer output driving a Real input, which SSP
+        1.0 allows since every Integer is exactly a Real.
         """
-        interfaces = {name: s.interface for name, s in self.slaves.items()}
         real, discrete = [], []
         for c in self.system.connections:
-            CouplingGraph.check_connection(interfaces, c)
             src, dst = self.slaves[c.src], self.slaves[c.dst]
             src_kind, dst_kind = src.kind(c.src_var), dst.kind(c.dst_var)
             if src_kind == dst_kind == "Real":
                 real.append(c)
-            elif src_kind == dst_kind or (src_kind, dst_kind) == ("Integer", "Real"):
+            else:
                 link = _DiscreteLink(
                     src, src_kind, src.vr(c.src_var), dst, dst_kind, dst.vr(c.dst_var)
                 )
                 discrete.append(link)
-            else:
-                raise ConfigurationError(
-                    f"connection {c}: {c.src}.{c.src_var} is {src.variable(c.src_var).type} but "
-                    f"{c.dst}.{c.dst_var} is {dst.variable(c.dst_var).type}; connect equal types "
-                    "(or Integer to Real)"
-                )
         return real, tuple(discrete)
 
     def _default_experiment(self) -> Experiment:

@@ -55,18 +55,10 @@ from fmpy.logging import addLoggerProxy
 
 from .errors import ConfigurationError, FMUError, LogRecord
 from .graph import ComponentInterface
-from .system import ParameterValue
+from .system import KINDS, ParameterValue
 
 T = TypeVar("T")
 
-# FMI 2.0 variable types as the master handles them: Enumeration values are Integers.
-KINDS = {
-    "Real": "Real",
-    "Integer": "Integer",
-    "Enumeration": "Integer",
-    "Boolean": "Boolean",
-    "String": "String",
-}
 
 # id(slave) -> instance name of every instantiated, not yet released instance in this process.
 _LIVE: dict[int, str] = {}

@@ -15,6 +15,15 @@ from .errors import ConfigurationError
 
 ParameterValue = float | int | bool | str
 
+# FMI 2.0 variable types as the master handles them: Enumeration values are Integers.
+KINDS = {
+    "Real": "Real",
+    "Integer": "Integer",
+    "Enumeration": "Integer",
+    "Boolean": "Boolean",
+    "String": "String",
+}
+
 
 @dataclass
 class Component:

@@ -30,7 +30,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from .errors import ConfigurationError
-from .system import ParameterValue, System
+from .system import KINDS, ParameterValue, System
 
 
 @dataclass
@@ -115,7 +115,8 @@ def validate_system(system: System, descriptions: Mapping[str, Any]) -> Validati
         driven.add((c.dst, c.dst_var))
         if c.src == c.dst:
             report.problems.append(f"connection {c}: connects {c.src} to its own input")
-        if src.type != dst.type and (src.type, dst.type) != ("Integer", "Real"):  # SSP's rule
+        kinds = (KINDS[src.type], KINDS[dst.type])  # an Enumeration is an Integer
+        if kinds[0] != kinds[1] and kinds != ("Integer", "Real"):  # SSP's rule
             report.problems.append(
                 f"connection {c}: {c.src}.{c.src_var} is {src.type} but {c.dst}.{c.dst_var} is "
                 f"{dst.type}; connect equal types (or Integer to Real)"
