@@ -234,8 +234,6 @@ def run(args: argparse.Namespace) -> int:
         "outputs": list(options.outputs),
     }
     key = _run_key(args, files, settings)
-    _check_out(args.out, key)
-    (args.out / "checkpoints" / RUN_FILE).write_text(json.dumps({"key": key}) + "\n")
     if stage == "battery":
         paths = {"fmu": artifacts.fmu_path("Battery").resolve()}
     else:
@@ -244,13 +242,15 @@ def run(args: argparse.Namespace) -> int:
     reporter = stages.Reporter(
         f"estimate {stage}" + (f" (Model {model})" if model else ""), n_est + int(args.joint)
     )
-    reporter.note(
-        f"{len(inputs)} records ({n_est} estimation, {len(inputs) - n_est} verification), "
-        f"{len(options.free)} free parameters, {args.workers} worker(s)"
-        + (f", scheduler {args.scheduler}" if args.scheduler else "")
-    )
     try:
         with execution.executor(args.workers, args.scheduler) as ex:
+            _check_out(args.out, key)
+            (args.out / "checkpoints" / RUN_FILE).write_text(json.dumps({"key": key}) + "\n")
+            reporter.note(
+                f"{len(inputs)} records ({n_est} estimation, {len(inputs) - n_est} "
+                f"verification), {len(options.free)} free parameters, {args.workers} worker(s)"
+                + (f", scheduler {args.scheduler}" if args.scheduler else "")
+            )
             result = stages.run_stage(inputs, options, args.out, paths, ex, args.workers, reporter)
     except execution.SchedulerError as e:
         raise _fail(str(e)) from None

@@ -58,7 +58,7 @@ def executor(workers: int = 1, scheduler: str | None = None) -> Iterator[Executo
             client = stack.enter_context(Client(cluster))
         else:
             try:
-                client = stack.enter_context(Client(scheduler, timeout=10))
+                client = stack.enter_context(Client(scheduler, timeout=5))
             except (OSError, TimeoutError, ValueError) as e:
                 raise SchedulerError(f"--scheduler {scheduler}: cannot connect: {e}") from None
         yield client.get_executor()

@@ -124,8 +124,8 @@ def assess(
             pairs.append((names[i], names[j], round(float(c), 4)))
             flag(i, f"|corr| {abs(c):.3f} with {names[j]}")
             flag(j, f"|corr| {abs(c):.3f} with {names[i]}")
-            if not np.all(np.isfinite(L[np.ix_([i, j], [i, j])])):
-                continue
+            if at_bound[i] or at_bound[j] or not np.all(np.isfinite(L[np.ix_([i, j], [i, j])])):
+                continue  # a pair pinned at bounds (a degenerate corner) determines nothing
             k = _exponent(-L[i, j] / L[j, j])
             if k is None:
                 continue
@@ -145,6 +145,8 @@ def assess(
             if loud.size != 2:
                 continue
             i, j = loud
+            if at_bound[i] or at_bound[j]:
+                continue
             k = -1.0 if w[i] * w[j] > 0 else 1.0
             var = Li[i, i] + Li[j, j] + 2 * k * Li[i, j]
             combos.append(combination(names, x, i, j, k, var))

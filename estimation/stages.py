@@ -438,6 +438,8 @@ class Reporter:
         self.done = 0
         self.t0 = time.perf_counter()
         self.stream = stream or sys.stderr
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
+        self.interval = 10.0
 
     def _eta(self) -> str:
         if self.done == 0:
@@ -450,12 +452,19 @@ class Reporter:
         self.stream.flush()
 
     def live(self, name: str) -> Callable[[str], None]:
+        """A callback for one fit: a line rewritten in place on a terminal, else a line every
+        ``interval`` seconds (logs stay readable)."""
+        last = [-math.inf]
+
         def show(text: str) -> None:
-            elapsed = time.perf_counter() - self.t0
-            self.stream.write(
-                f"\r{self.label}: [{self.done}/{self.total}] {name}: {text} ({elapsed:.0f} s, "
-                f"{self._eta()})\033[K"
+            now = time.perf_counter()
+            if not self.tty and now - last[0] < self.interval:
+                return
+            last[0] = now
+            line = (
+                f"{self.label}: [{self.done}/{self.total}] {name}: {text} ({now - self.t0:.0f} s)"
             )
+            self.stream.write(f"\r{line}\033[K" if self.tty else f"{line}\n")
             self.stream.flush()
 
         return show
@@ -463,10 +472,11 @@ class Reporter:
     def finished(self, name: str, what: str) -> None:
         self.done += 1
         elapsed = time.perf_counter() - self.t0
-        self.stream.write(
-            f"\r{self.label}: [{self.done}/{self.total}] {name}: {what} ({elapsed:.0f} s, "
-            f"{self._eta()})\033[K\n"
+        line = (
+            f"{self.label}: [{self.done}/{self.total}] {name}: {what} "
+            f"({elapsed:.0f} s, {self._eta()})"
         )
+        self.stream.write(f"\r{line}\033[K\n" if self.tty else f"{line}\n")
         self.stream.flush()
 
 
@@ -701,6 +711,8 @@ def _stage_identifiability(space, entries, estimation, joint) -> dict[str, Any]:
     pooled: dict[str, list[tuple[float, float]]] = {}
     for e in ok:
         for c in e["identifiability"]["combinations"]:
+            if c["rel_std"] >= 1.0:
+                continue
             pooled.setdefault(c["expression"], []).append(
                 (c["value"], c["rel_std"] * abs(c["value"]))
             )

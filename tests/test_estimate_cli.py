@@ -90,6 +90,7 @@ def _bad_cases(records: Path, tmp: Path) -> list[tuple[list[str], str]]:
         ([*battery, "--out", str(blocker / "sub")], "not writable"),
         (["estimate", "battery", "--data", str(no_soc), *out], "SOC_0"),
         (["estimate", "battery", "--data", str(mixed), *out], "different sample rates"),
+        ([*battery, *out, "--scheduler", "tcp://127.0.0.1:9"], "cannot connect"),
     ]
 
 
