@@ -590,7 +590,7 @@ def run_stage(
                 "identifiability": d["identifiability"],
             }
 
-    final = _final_values(space, weighted, joint_entry)
+    final = _final_values(space, weighted, joint_entry, tables)
     final_u = space.scale([final[n]["value"] for n in space.names])
     verification = []
     signals_dir = out_dir / "signals"
@@ -639,17 +639,32 @@ def _one_line(e: BaseException) -> str:
     return f"{type(e).__name__}: {text[0] if text else ''}"
 
 
-def _final_values(space, weighted, joint) -> dict[str, dict[str, Any]]:
-    """Weighted (4.1) value where any record determines it; else the joint fit's if that
-    determines it; else the start value, marked undetermined."""
+def _final_values(space, weighted, joint, tables) -> dict[str, dict[str, Any]]:
+    """The estimate written to parameters.json, per parameter:
+
+    1. the weighted (4.1) value where any record determines it;
+    2. else the joint fit's value (it fits all records at once, so it honours the
+       combinations they determine, e.g. R_10/tau_1, even where the parts are not);
+    3. else the median of the records' values that are not at a bound (each of them fits its
+       record; a far-off start such as the thesis preset would not);
+    4. else the start value.
+    """
     out = {}
     for n, start in zip(space.names, space.start.tolist(), strict=True):
         w = weighted[n]
         j = (joint or {}).get("parameters", {}).get(n)
+        free = [t[n]["value"] for t in tables if n in t and not t[n]["at_bound"]]
         if w["value"] is not None:
             out[n] = {"value": w["value"], "std": w["std"], "source": "weighted (4.1)"}
-        elif j is not None and j["identifiable"]:
-            out[n] = {"value": j["value"], "std": j["std"], "source": "joint fit"}
+        elif j is not None:
+            what = "joint fit" if j["identifiable"] else "joint fit (undetermined)"
+            out[n] = {"value": j["value"], "std": j["std"], "source": what}
+        elif free:
+            out[n] = {
+                "value": float(np.median(free)),
+                "std": None,
+                "source": f"median of {len(free)} records (undetermined)",
+            }
         else:
             out[n] = {"value": start, "std": None, "source": "start (undetermined)"}
     return out

@@ -227,3 +227,28 @@ def test_joint_fit_determines_what_single_records_cannot() -> None:
     assert joint.values["Battery.R_00"] == pytest.approx(0.006, rel=0.01)
     assert joint.values["Battery.R_10"] == pytest.approx(0.01, rel=0.01)
     assert 2 * parts[0].t.size == joint.N
+
+
+def test_final_value_of_an_undetermined_parameter_comes_from_the_records() -> None:
+    base = {"Battery": {"R_10": 0.2152, "K_E": 0.0072}}
+    space = ParameterSpace.from_keys(["Battery.R_10", "Battery.K_E"], base)
+    tables = [
+        {
+            "Battery.R_10": {"value": v, "at_bound": b},
+            "Battery.K_E": {"value": 0.007, "at_bound": 0},
+        }
+        for v, b in ((0.01, False), (0.012, False), (1e-5, True), (0.009, False))
+    ]
+    weighted = combine(
+        [
+            {n: {**e, "std": 1e-4, "identifiable": n.endswith("K_E")} for n, e in t.items()}
+            for t in tables
+        ],
+        space.names,
+    )
+    final = stages._final_values(space, weighted, None, tables)
+    assert final["Battery.K_E"]["source"] == "weighted (4.1)"
+    assert final["Battery.R_10"]["value"] == pytest.approx(0.01)  # median of 0.01, 0.012, 0.009
+    assert "undetermined" in final["Battery.R_10"]["source"]
+    joint = {"parameters": {"Battery.R_10": {"value": 0.0101, "std": None, "identifiable": False}}}
+    assert stages._final_values(space, weighted, joint, tables)["Battery.R_10"]["value"] == 0.0101
