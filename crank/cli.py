@@ -22,7 +22,7 @@ from fmus.physics.units import T_ZERO_CELSIUS
 from .cli_errors import Interrupted, InterruptGuard, run_command
 from .outputs import check_output_dir, summary_owned_by
 from .progress import Progress
-from .step_check import StepError, check_budget, check_step
+from .step_check import StepError, check_budget, check_step, refuse_step_before
 
 
 def _number(option: str, ok, requirement: str):
@@ -177,6 +177,8 @@ def _run_simulate(args: argparse.Namespace) -> int:
     )
     if ignored:
         print(f"note: {args.params}: ignored FMUs not in Model {args.model}: {', '.join(ignored)}")
+    if args.master != "reference":
+        refuse_step_before(args.model, parameters, args.step)
     s_name = f"Model{args.model}"
     T = parameters["Battery"]["T_amb"] - T_ZERO_CELSIUS
     soc = parameters["Battery"]["SOC_0"]

@@ -22,6 +22,7 @@ the run, where ``crank_summary`` takes its means):
   0.63 → 32 % at −20 °C).
 
 The verdict and the three numbers go into ``summary.json`` (``step_check``).
+`refuse_step_before` refuses, before any work, a step too long for any cranking speed;
 `check_budget` refuses, before any work, a run whose arrays cannot fit in memory and says
 how long a long one will take.
 """
@@ -130,6 +131,31 @@ def check_step(model: int, parameters: dict, columns: dict[str, np.ndarray], ste
     if check.reasons:
         check.verdict = "warning"
     return check
+
+
+SLOWEST_CRANK_RPM = 50.0
+"""Below this an engine is not cranking (the thesis's slowest crankings run at ~100 rpm)."""
+FAST_CRANK_RPM = 300.0
+"""A fast crank (+20 °C, full battery: MODEL.md §A), for the step a refusal suggests."""
+
+
+def refuse_step_before(model: int, parameters: dict, step: float) -> None:
+    """Refuse, before any work, a step too large even for the slowest crank (StepError):
+    fewer than 2 steps per compression period at SLOWEST_CRANK_RPM is meaningless at any
+    speed a cranking reaches (`check_step` judges the actual speed afterwards)."""
+    n_cyl = parameters[system(model).engine]["n_cyl"]
+
+    def period(rpm: float) -> float:
+        return 4.0 * math.pi / (n_cyl * rpm / RPM_PER_RAD_S)
+
+    slow = period(SLOWEST_CRANK_RPM)
+    if step > slow / MIN_STEPS_PER_COMPRESSION:
+        good = _round_down(period(FAST_CRANK_RPM) / GOOD_STEPS_PER_COMPRESSION)
+        raise StepError(
+            f"--step {step:g} s is longer than half a compression period even at "
+            f"{SLOWEST_CRANK_RPM:g} rpm ({slow:.3g} s): the result would be meaningless at any "
+            f"cranking speed; use --step <= {good:g} s"
+        )
 
 
 class _Params:

@@ -15,6 +15,7 @@ Use it wherever an FMU file enters from outside (the master does, for every comp
 
 from __future__ import annotations
 
+import functools
 import zipfile
 from pathlib import Path
 from typing import Any
@@ -42,7 +43,22 @@ def inspect_fmu(path: str | Path, what: str = "") -> Any:
 
     if not path.is_file():
         raise fail("no such file")
-    size = path.stat().st_size
+    stat = path.stat()
+    try:
+        return _inspect(path.resolve(), stat.st_size, stat.st_mtime_ns)
+    except _ArchiveError as e:
+        raise fail(str(e)) from None
+
+
+class _ArchiveError(Exception):
+    """What is wrong with the archive, without the caller's prefix (so results can be cached)."""
+
+
+@functools.lru_cache(maxsize=64)
+def _inspect(path: Path, size: int, mtime_ns: int) -> Any:
+    """The checks of `inspect_fmu`, once per file version (a master is often built again and
+    again on the same FMUs; reading every member's CRC costs ~10 ms per FMU)."""
+    fail = _ArchiveError
     if size == 0:
         raise fail("the file is empty")
     try:
@@ -81,7 +97,7 @@ def inspect_fmu(path: str | Path, what: str = "") -> Any:
     return md
 
 
-def _check_pythonfmu_resources(path: Path, names: set[str], fail) -> None:
+def _check_pythonfmu_resources(path: Path, names: set[str], fail: type[_ArchiveError]) -> None:
     """pythonfmu imports the module named in resources/slavemodule.txt from resources/."""
     if PYTHONFMU_MODULE_FILE not in names:
         missing = (

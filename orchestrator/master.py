@@ -1184,8 +1184,17 @@ class Master:
         simulated = self._t - self._wall_origin
         master_time = wall - fmu_time
         steps = self._counters["steps"]
+        fed = {(plan.slave.name, vr) for plan in self._inputs for vr in plan.vrs}
         return {
             "system": self.system.name,
+            # left at their start values: neither connected nor fed by an input table
+            "unconnected_inputs": [
+                text
+                for text, (c, v) in zip(
+                    self.validation.unconnected, self.validation.undriven, strict=True
+                )
+                if (c, self.slaves[c].vr(v)) not in fed
+            ],
             "algorithm": opts.algorithm,
             "order": list(self.order) if opts.algorithm == "gauss-seidel" else None,
             "extrapolation": opts.extrapolation,

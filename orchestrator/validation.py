@@ -41,6 +41,8 @@ class Validation:
     problems: list[str] = field(default_factory=list)
     unconnected: list[str] = field(default_factory=list)
     """``component.input (start value unit)`` of every input no connection drives."""
+    undriven: list[tuple[str, str]] = field(default_factory=list)
+    """The same inputs as (component, variable)."""
 
     def raise_problems(self) -> None:
         if self.problems:
@@ -132,6 +134,7 @@ def validate_system(system: System, descriptions: Mapping[str, Any]) -> Validati
                 unit = _unit(v)
                 start = f"start {v.start}{f' {unit}' if unit else ''}"
                 report.unconnected.append(f"{component.name}.{name} ({start})")
+                report.undriven.append((component.name, name))
         for name, value in component.parameters.items():
             variable = own.get(name)
             if variable is None:

@@ -337,6 +337,14 @@ CASES: tuple[Case, ...] = (
         "written; use the step the message suggests. Between 2 and 10 steps, a warning.",
     ),
     Case(
+        "step-beyond-any-crank",
+        3,
+        "`--step 1` for Model 2 (used to give 2346 rpm, exit 0)",
+        (*SIM, "--step", "1", "--ssp", "{built}/Model2.ssp", "--out", "run"),
+        "--step 1 s is longer than half a compression period even at 50 rpm",
+        "Refused before any work: no cranking speed makes such a step meaningful.",
+    ),
+    Case(
         "stiff-coupling",
         3,
         "an engine inertia of 0.01 kg·m² at the default step (diverged from the reference)",
