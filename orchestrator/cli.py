@@ -8,8 +8,8 @@ steps can be adaptive, every FMI type is recorded. Without ``--stop``/``--step``
 experiment of the SSP or the FMUs is used. Progress goes to stderr, a summary to stdout, the
 result to a CSV file (``time`` plus one column per recorded signal; Booleans as 0/1) and,
 with ``--plot``, a PNG. Bad options and files end with one line naming them (exit status 2),
-Ctrl-C with "interrupted at t = … s" (exit status 130), and no existing file is replaced
-unless ``--overwrite`` says so.
+Ctrl-C with "interrupted at t = … s" (exit status 130; with ``--out`` the result up to there
+is written), and no existing file is replaced unless ``--overwrite`` says so.
 """
 
 from __future__ import annotations
@@ -23,7 +23,7 @@ from typing import Any, NoReturn
 
 import numpy as np
 
-from .console import InterruptGuard, Progress, atomic_path, run_command
+from .console import Interrupted, InterruptGuard, Progress, atomic_path, run_command
 from .errors import ConfigurationError
 from .master import Master
 from .options import MasterOptions
@@ -271,7 +271,13 @@ def _run(args: argparse.Namespace) -> int:
             raise ConfigurationError(f"--stop {stop:g} s must lie after the start {start:g} s")
         with InterruptGuard() as guard:
             progress = Progress(f"run {system.name}", guard=guard)
-            result = master.run(stop, parameters, start, progress, inputs=args.input)
+            try:
+                result = master.run(stop, parameters, start, progress, inputs=args.input)
+            except Interrupted as e:  # keep what was simulated, up to the last full step
+                if args.out is not None:
+                    write_csv(args.out, master.result())
+                    e.kept = f"the result up to there is in {args.out}"
+                raise
         unit = units(master, result)
     print("\n".join(_summary_lines(result)))
     if args.out is not None:

@@ -388,3 +388,40 @@ def test_discard_error_survives_pickling(typed_fmus):
         m.run(1.0)
     copy = pickle.loads(pickle.dumps(info.value))
     assert str(copy) == str(info.value) and copy.retryable and copy.step_end == 0.5
+
+
+def test_checkpoint_with_an_input_table_resumes_bit_for_bit(typed_fmus):
+    ramp = table((0.0, 0.0), (1.0, 1.0))
+    options = MasterOptions(step=0.125, extrapolation=1)
+    system = single(typed_fmus, "hiccup", t_event=-1.0)
+    with Master(system, options) as m:
+        straight = m.run(1.0, inputs=ramp)
+        m.start(inputs=ramp)
+        m.advance_to(0.5)
+        checkpoint = m.checkpoint()
+    with Master(system, options) as m:
+        m.restore(checkpoint, inputs=ramp)
+        m.advance_to(1.0)
+        resumed = m.result()
+    np.testing.assert_array_equal(straight.values, resumed.values)
+    assert straight["X.x"][-1] > 0.3  # the ramp did drive it
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        MasterOptions(step=0.1),
+        MasterOptions(step=0.1, algorithm="jacobi"),
+        MasterOptions(step=0.1, retry_discards=True),
+    ],
+    ids=["gauss-seidel", "jacobi", "retry"],
+)
+def test_termination_in_a_system_ends_at_the_last_communication_point(typed_fmus, options):
+    before = live_instances()
+    with Master(tank_system(typed_fmus), options) as m:
+        result = m.run(1.0, parameters={"Counter": {"limit": 3}})
+    assert result.summary["termination"]["component"] == "Counter"
+    assert result.time[-1] == pytest.approx(0.3) == result.summary["time"]
+    assert result["Counter.n"][-1] == 3
+    assert np.all(np.diff(result.time) > 0)
+    assert live_instances() == before

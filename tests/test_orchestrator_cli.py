@@ -9,8 +9,10 @@ on stderr, without traceback, leaving existing files alone.
 from __future__ import annotations
 
 import os
+import signal
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import fmpy
@@ -51,9 +53,9 @@ def test_model2_ssp_reproduces_crank_simulate(tmp_path):
     parameters, _ = select_parameters(2, None, None, None)
     crank = simulate(2, parameters, 3.0)
     np.testing.assert_allclose(table["time"], crank.columns["time"], rtol=0, atol=1e-12)
-    for column, signal in signal_names(2).items():
+    for column, name in signal_names(2).items():
         np.testing.assert_allclose(
-            table[signal], crank.columns[column], rtol=1e-12, atol=1e-12, err_msg=column
+            table[name], crank.columns[column], rtol=1e-12, atol=1e-12, err_msg=column
         )
 
 
@@ -100,6 +102,36 @@ def test_discard_retried_from_the_command_line(typed_fmus, tmp_path):
     retried = orchestrator(*args, "--retry-discards", cwd=tmp_path)
     assert retried.returncode == 0, retried.stderr
     assert "discarded by an FMU: 1" in retried.stdout
+
+
+def test_ctrl_c_keeps_the_result_so_far(tmp_path):
+    """SIGINT mid-run: exit 130, "interrupted at t = … s", the rows up to there in --out."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    cmd = [sys.executable, "-m", "orchestrator", "run", str(ssp_path(2, None).resolve())]
+    proc = subprocess.Popen(
+        [*cmd, "--stop", "60", "--out", "r.csv"],
+        cwd=tmp_path,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    # Wait until it is stepping (its first progress line), then interrupt.
+    deadline = time.monotonic() + 120
+    first = ""
+    while "run Model2:" not in first and time.monotonic() < deadline:
+        first += proc.stderr.read(1)
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGINT)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 130, err
+    last = err.replace("\r", "\n").strip().splitlines()[-1]
+    assert last.startswith("python -m orchestrator run: interrupted at t = "), last
+    assert "the result up to there is in r.csv" in last and "Traceback" not in err
+    table = read_csv(tmp_path / "r.csv")
+    t_end = float(last.split("t = ")[1].split(" s")[0])
+    assert 0 < table["time"][-1] <= t_end + 1e-9 < 60
+    np.testing.assert_allclose(np.diff(table["time"]), 1e-3, rtol=1e-6)
 
 
 BAD = [
