@@ -33,3 +33,64 @@ def log() -> Iterator[LogCapture]:
     install_log_proxy()
     yield LOG
     LOG.records.clear()
+
+
+class CrankRuns:
+    """3 s cranks at h = 1 ms (MODEL.md §A's reference conditions, SOC_0 = 0.9), made once.
+
+    Shared by every module that needs them (co-simulation, the monolithic reference, the
+    independent model of ``independent_model.py``), so each crank is computed once per session.
+    """
+
+    DURATION = 3.0
+    STEP = 1e-3
+
+    def __init__(self, systems_dir: Path) -> None:
+        self.systems_dir = systems_dir
+        self._cache: dict[tuple, object] = {}
+
+    def _get(self, key: tuple, make):
+        if key not in self._cache:
+            self._cache[key] = make()
+        return self._cache[key]
+
+    def parameters(self, model: int, T: float) -> ParameterSet:
+        from crank.systems import full_parameters, operating_point
+
+        return full_parameters(model, operating_point(model, T, 0.9))
+
+    def cosim(self, model: int, T: float, master: str = "gauss-seidel", loop: str = "newton"):
+        """``crank.simulate`` (extrapolation 1) through the SSP of the built FMUs."""
+        from crank.simulate import simulate
+
+        ssp = self.systems_dir / f"Model{model}.ssp"
+        p = self.parameters(model, T)
+        return self._get(
+            ("cosim", model, T, master, loop),
+            lambda: simulate(model, p, self.DURATION, self.STEP, master, loop, ssp),
+        )
+
+    def reference(self, model: int, T: float):
+        """``crank.reference`` at rtol 1e-10."""
+        from crank.reference import simulate_reference
+
+        p = self.parameters(model, T)
+        return self._get(
+            ("reference", model, T),
+            lambda: simulate_reference(model, p, self.DURATION, self.STEP),
+        )
+
+
+@pytest.fixture(scope="session")
+def systems_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """FMUs and Model1.ssp / Model2.ssp built once per session."""
+    from crank import artifacts
+
+    out = tmp_path_factory.mktemp("systems")
+    artifacts.build(out)
+    return out
+
+
+@pytest.fixture(scope="session")
+def crank_runs(systems_dir: Path) -> CrankRuns:
+    return CrankRuns(systems_dir)

@@ -13,7 +13,6 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from crank import artifacts
 from crank.reference import ReferenceModel, simulate_reference
 from crank.simulate import signal_names, simulate
 from crank.systems import full_parameters, operating_point
@@ -24,25 +23,17 @@ STEP = 1e-3
 
 
 @pytest.fixture(scope="module")
-def systems_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    out = tmp_path_factory.mktemp("systems")
-    artifacts.build(out)
-    return out
-
-
-@pytest.fixture(scope="module")
-def runs(systems_dir: Path) -> dict:
+def runs(crank_runs) -> dict:
     """(model, °C) -> (co-simulation, reference, plain-Jacobi co-simulation) for 3 s at 1 ms."""
-    out = {}
-    for model in (1, 2):
-        ssp = systems_dir / f"Model{model}.ssp"
-        for T in (-20, 20):
-            p = full_parameters(model, operating_point(model, T, 0.9))
-            ref = simulate_reference(model, p, DURATION, STEP)
-            gs = simulate(model, p, DURATION, STEP, "gauss-seidel", "newton", ssp)
-            plain = simulate(model, p, DURATION, STEP, "jacobi", "none", ssp)
-            out[model, T] = (gs, ref, plain)
-    return out
+    return {
+        (model, T): (
+            crank_runs.cosim(model, T),
+            crank_runs.reference(model, T),
+            crank_runs.cosim(model, T, "jacobi", "none"),
+        )
+        for model in (1, 2)
+        for T in (-20, 20)
+    }
 
 
 def rms_error(a: np.ndarray, b: np.ndarray) -> float:

@@ -10,6 +10,8 @@ from __future__ import annotations
 import math
 from types import SimpleNamespace
 
+import independent_model
+import numpy as np
 import pytest
 
 from fmus.parameters import ParameterSet
@@ -229,8 +231,13 @@ def test_friction_breakdown_model1(
     total = sum(got)
     names = ("f1", "f2", "f34", "f5", "f6", "total")
     for name, value, expected in zip(names, (*got, total), table, strict=True):
-        # 5 %, or half a unit: the table is printed in whole N·m (T_f2 = 3.4 at 180 rpm).
-        assert abs(value - expected) <= max(0.05 * expected, 0.5), (name, value, expected)
+        # 1 %, or half a unit: the table is printed in whole N·m (T_f2 = 3.4 at 180 rpm).
+        assert abs(value - expected) <= max(0.01 * expected, 0.5), (name, value, expected)
+    # and to 1e-9 against the independent numpy implementation of MODEL.md §3.6
+    theta = FOUR_PI * (np.arange(14400) + 0.5) / 14400
+    ind = independent_model.friction_terms(theta, np.full(theta.size, w), np.full(theta.size, T_C))
+    for name, value in zip(("T_f1", "T_f2", "T_f34", "T_f5", "T_f6"), got, strict=True):
+        assert value == pytest.approx(np.mean(ind[name]), rel=1e-9), name
     # FMEP = 4π·T_f / V_d,total (four-stroke).
     V_total = N_CYL * math.pi / 4 * BORE**2 * 2 * A
     assert FOUR_PI * total / V_total / 1e5 == pytest.approx(fmep_bar, abs=0.05)
