@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from golden import record_differences
 
 from crank.cli import main
 from estimation import find_cranking_window, load_record
@@ -26,7 +27,6 @@ from testcell.campaign import (
     SOC_FLOOR,
     CampaignError,
     CampaignOptions,
-    next_soc,
     record_name,
     run_campaign,
     truth_parameters,
@@ -36,8 +36,24 @@ from testcell.cell import THESIS_TEMPERATURES_C, CellSettings, start_speed
 ROOT = Path(__file__).resolve().parents[1]
 BUNDLED = ROOT / "data" / "default_campaign"
 
-WINDOW_TOLERANCE = 0.010
-"""Acceptance: the window isolation finds the true start and end within 10 ms."""
+
+def assert_window_at_sample_resolution(rec, e: dict) -> None:
+    """The detected window against the campaign's truth, to the sample (issue #13).
+
+    The cell's truth ``t_start_s`` is the first sample with the starter engaged and
+    ``t_end_s`` the first sample of ignition or release; the detector opens the window on the
+    last sample *before* the rise (so exactly one sample earlier) and ends it on the first
+    sample of the ending event or one sample later (the event's first sample is the one whose
+    slope already exceeds half the steepest; measured: 0 or 1 on every campaign record).
+    """
+    window = find_cranking_window(rec)
+    dt = 1.0 / rec.sample_rate
+    onset = (window.t_onset - e["t_start_s"]) / dt
+    end = (window.t_end - e["t_end_s"]) / dt
+    assert onset == pytest.approx(-1.0, abs=1e-6), (e["file"], f"onset {onset:+.3f} samples")
+    assert -1e-6 <= end <= 1.0 + 1e-6, (e["file"], f"end {end:+.3f} samples")
+    assert (window.reason == "ignition") == e["ignition"], (e["file"], window.reason)
+
 
 SMALL = CampaignOptions(
     cell=CellSettings(sample_rate=1000.0),
@@ -46,6 +62,16 @@ SMALL = CampaignOptions(
     seed=7,
 )
 """Reduced campaign: two temperatures, complete series (5 and 3 starts) at 1 kHz."""
+
+
+def expected_next_soc(truth: dict, drain_Ah: float, T_C: float, soc_end: float) -> float:
+    """The campaign's rule computed here: SOC_end less the drain over the full capacity
+    K_c·C_0·K_t(T) (MODEL.md (B2) at I = 0, K_t interpolated in the truth's table), not below
+    the floor; independent of ``testcell.campaign.next_soc``, which made the manifest."""
+    b = truth["Battery"]
+    temps = [b[f"T_Kt_{i}"] for i in range(1, 7)]
+    K_t = np.interp(T_C + T_ZERO_CELSIUS, temps, [b[f"K_t_{i}"] for i in range(1, 7)])
+    return max(soc_end - drain_Ah * 3600.0 / (b["K_c"] * b["C_0"] * K_t), SOC_FLOOR)
 
 
 def files(folder: Path) -> dict[str, bytes]:
@@ -115,7 +141,8 @@ def test_default_series_run_down_and_cold_series_end_earlier(default_run: Path) 
         assert all(np.diff(soc) < 0), f"{T} °C: SOC does not fall: {soc}"
         assert all(np.diff(rpm) < 0), f"{T} °C: cranking speed does not drop: {rpm}"
         for prev, e in itertools.pairwise(s):
-            assert e["SOC_start"] == next_soc(truth, options, T, prev["SOC_end"])
+            expected = expected_next_soc(truth, options.drain_Ah, T, prev["SOC_end"])
+            assert e["SOC_start"] == pytest.approx(expected, rel=1e-12, abs=1e-12)
             assert prev["SOC_end"] < prev["SOC_start"]  # the crank itself took charge
         for e in s:
             assert e["start_speed_rpm"] == pytest.approx(start_speed(T) * RPM_PER_RAD_S)
@@ -128,20 +155,12 @@ def test_default_series_run_down_and_cold_series_end_earlier(default_run: Path) 
 
 
 def test_window_isolation_finds_the_true_window(default_run: Path, small_run: Path) -> None:
-    worst = 0.0
     for folder in (default_run, small_run):
         for e in manifest(folder)["records"]:
             with warnings.catch_warnings():
                 warnings.simplefilter("error")  # no plausibility warning on campaign data
                 rec = load_record(folder / e["file"])
-            window = find_cranking_window(rec)
-            start_error = window.t_onset - e["t_start_s"]
-            end_error = window.t_end - e["t_end_s"]
-            assert abs(start_error) <= WINDOW_TOLERANCE, (e["file"], start_error)
-            assert abs(end_error) <= WINDOW_TOLERANCE, (e["file"], end_error)
-            assert (window.reason == "ignition") == e["ignition"], (e["file"], window.reason)
-            worst = max(worst, abs(start_error), abs(end_error))
-    assert worst <= 2.0 / 1000.0  # in fact within two samples at 1 kHz
+            assert_window_at_sample_resolution(rec, e)
 
 
 def test_records_carry_metadata_and_measurement_effects(default_run: Path) -> None:
@@ -245,7 +264,8 @@ def test_soc_bookkeeping_and_floor(small_run: Path) -> None:
     for T, s in by_series(entries).items():
         assert s[-1]["SOC_start"] == SOC_FLOOR or s[-1]["SOC_start"] > SOC_FLOOR
         for prev, e in itertools.pairwise(s):
-            assert e["SOC_start"] == next_soc(truth, SMALL, T, prev["SOC_end"])
+            expected = expected_next_soc(truth, SMALL.drain_Ah, T, prev["SOC_end"])
+            assert e["SOC_start"] == pytest.approx(expected, rel=1e-12, abs=1e-12)
         charge = [e["charge_Ah"] for e in s if e["ignition"]]
         assert all(0.05 < q < 0.5 for q in charge)  # a 1.2 s crank takes ~0.1–0.2 A·h
 
@@ -264,9 +284,7 @@ def test_model1_and_cosim_campaigns(argv: list[str], what: str, tmp_path: Path) 
     entries = manifest(out)["records"]
     assert [e["ignition"] for e in entries] == [True, True], what
     for e in entries:
-        window = find_cranking_window(load_record(out / e["file"]))
-        assert abs(window.t_onset - e["t_start_s"]) <= WINDOW_TOLERANCE
-        assert abs(window.t_end - e["t_end_s"]) <= WINDOW_TOLERANCE
+        assert_window_at_sample_resolution(load_record(out / e["file"]), e)
         assert 140.0 < e["mean_cranking_rpm"] < 200.0
 
 
@@ -365,21 +383,26 @@ def test_bundled_campaign_loads_and_validates() -> None:
             rec = load_record(path)  # validates
         assert len(rec) == e["samples"]
         assert e["SOC_start"] == rec.meta.SOC_0
-        window = find_cranking_window(rec)
-        assert abs(window.t_onset - e["t_start_s"]) <= WINDOW_TOLERANCE
-        assert abs(window.t_end - e["t_end_s"]) <= WINDOW_TOLERANCE
+        assert_window_at_sample_resolution(rec, e)
 
 
 def test_bundled_campaign_is_what_the_readme_command_makes(tmp_path: Path) -> None:
-    """Re-make the bundled coldest series with the command of data/README.md."""
+    """Re-make the bundled coldest series with the command of data/README.md.
+
+    Compared by meaning (``golden.py``: signals within one ADC step, truth within one sample
+    and 1e-4), not byte for byte, so that the message says which signal changed, where and by
+    how much.
+    """
     readme = (ROOT / "data" / "README.md").read_text()
     command = next(s for s in map(str.strip, readme.splitlines()) if s.startswith("crank campaign"))
     argv = command.split()[1:]  # drop "crank"
     i = argv.index("--out")
     argv[i + 1] = str(tmp_path)
     assert main([*argv, "--temperatures=-25"]) == 0
+    problems = []
     for name in (record_name(-25.0, 1), record_name(-25.0, 2)):
-        assert (tmp_path / name).read_bytes() == (BUNDLED / name).read_bytes()
+        problems += record_differences(tmp_path / name, BUNDLED / name)
+    assert not problems, "re-made bundled records differ:\n" + "\n".join(problems)
 
 
 # --------------------------------------------------------------------------------------------

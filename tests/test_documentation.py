@@ -85,8 +85,58 @@ def test_engine_friction_transcription() -> None:
     assert html.escape(text) in documentation.render(SPECS["Engine2"])
 
 
-def test_built_fmu_carries_the_page(tmp_path: Path) -> None:
+class _Rows(HTMLParser):
+    """The rows of the page's variables table (the one whose header starts with "name")."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.tables: list[list[list[str]]] = []
+        self._cell: list[str] | None = None
+
+    def handle_starttag(self, tag, attrs):
+        if tag == "table":
+            self.tables.append([])
+        elif tag == "tr" and self.tables:
+            self.tables[-1].append([])
+        elif tag in ("td", "th"):
+            self._cell = []
+
+    def handle_endtag(self, tag):
+        if tag in ("td", "th") and self._cell is not None:
+            self.tables[-1][-1].append("".join(self._cell))
+            self._cell = None
+
+    def handle_data(self, data):
+        if self._cell is not None:
+            self._cell.append(data)
+
+
+def test_built_fmu_page_agrees_with_its_model_description(tmp_path: Path) -> None:
+    """The page inside the built FMU against the FMU's own modelDescription.xml (read by
+    fmpy), not against the function that rendered it: every variable with its causality,
+    unit, bounds and default value."""
+    from fmpy import read_model_description
+
     (fmu,) = build_all(tmp_path, ["StarterMotor2"])
     with zipfile.ZipFile(fmu) as z:
         page = z.read("documentation/index.html").decode("utf-8")
-    assert page == documentation.render(SPECS["StarterMotor2"])
+    parser = _Rows()
+    parser.feed(page)
+    table = next(t for t in parser.tables if t and t[0][:2] == ["name", "causality"])
+    head, rows = table[0], {r[0]: dict(zip(table[0], r, strict=True)) for r in table[1:]}
+    assert head[3:7] == ["unit", "min", "max", "default"]
+    md = read_model_description(str(fmu))
+    units = {t.name: t.unit for t in md.typeDefinitions}
+    assert set(rows) == {v.name for v in md.modelVariables}
+    for v in md.modelVariables:
+        row = rows[v.name]
+        assert row["causality"] == v.causality, v.name
+        assert row["unit"] == (
+            v.unit or units.get(v.declaredType.name if v.declaredType else "") or ""
+        ), v.name
+        if v.min is not None:
+            assert float(row["min"].split()[-1]) == pytest.approx(float(v.min)), v.name
+        if v.max is not None:
+            assert float(row["max"].split()[-1]) == pytest.approx(float(v.max)), v.name
+        if v.causality == "parameter" and v.type == "Real":
+            assert float(row["default"]) == pytest.approx(float(v.start), rel=1e-12), v.name

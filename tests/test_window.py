@@ -18,8 +18,9 @@ from estimation import (
     save_record,
 )
 
-TOLERANCE = 0.010
-"""Accuracy target for start and end [s]."""
+TOLERANCE = 0.001
+"""Accuracy target for start and end [s]: the module promises about 1 ms at 5 kHz (5 samples;
+measured worst on the realistic records: onset 0.7, end 2.4 samples)."""
 
 
 def realistic(seed: int, **overrides: object) -> SynthSpec:
@@ -114,9 +115,9 @@ def test_record_starting_mid_crank_is_clipped() -> None:
 @pytest.mark.parametrize(
     ("factor", "antialias", "tolerance"),
     [
-        (5, True, TOLERANCE),  # 1 kHz
-        (10, True, TOLERANCE),  # 500 Hz
-        (10, False, TOLERANCE),
+        (5, True, 2.0 / 1000.0 + 1e-9),  # 1 kHz: within two sample intervals
+        (10, True, 2.0 / 500.0 + 1e-9),  # 500 Hz
+        (10, False, 2.0 / 500.0 + 1e-9),
         (50, False, 1.5 / 100.0),  # 100 Hz: within 1.5 sample intervals
         (1000, False, 1.0 / 5.0),  # the thesis's 5 Hz logger: within one sample interval
     ],
@@ -149,9 +150,56 @@ def test_pre_roll_and_cut(tmp_path: Path) -> None:
     )
 
 
-def test_deterministic() -> None:
-    rec, _ = make_cranking(realistic(3))
-    assert find_cranking_window(rec) == find_cranking_window(rec)
+def test_window_moves_with_the_time_axis_and_ignores_the_current_offset() -> None:
+    """Shifting the clock by 10 s moves the window by exactly 10 s (same samples); a constant
+    current offset (a sensor zero error) moves the baseline by the offset and nothing else."""
+    rec, truth = make_cranking(realistic(3))
+    w = find_cranking_window(rec)
+    later = find_cranking_window(CrankingRecord(rec.t + 10.0, rec.I, rec.U_b, rec.omega))
+    assert (later.i_start, later.i_end, later.reason) == (w.i_start, w.i_end, w.reason)
+    assert later.t_onset == pytest.approx(w.t_onset + 10.0, abs=1e-9)
+    assert later.t_end == pytest.approx(w.t_end + 10.0, abs=1e-9)
+    offset = find_cranking_window(CrankingRecord(rec.t, rec.I + 25.0, rec.U_b, rec.omega))
+    assert (offset.i_start, offset.i_end) == (w.i_start, w.i_end)
+    assert offset.I_baseline == pytest.approx(w.I_baseline + 25.0, abs=1e-9)
+    assert abs(w.t_onset - truth.t_start) <= TOLERANCE
+
+
+@pytest.mark.parametrize("length", [99, 100])
+def test_min_crank_is_a_length_in_samples(length: int) -> None:
+    """``min_crank`` = 20 ms = 100 samples at 5 kHz: a clean 1500 A pulse of exactly 100
+    samples is a cranking, one of 99 samples is not (the run length is counted inclusively)."""
+    fs = 5000.0
+    t = np.arange(2000) / fs
+    I = np.zeros(t.size)
+    I[500 : 500 + length] = 1500.0
+    rec = CrankingRecord(t, I, 25.0 - 0.005 * I, np.zeros(t.size))
+    if length < 100:
+        with pytest.raises(DataError, match=r"for less than 0\.02 s"):
+            find_cranking_window(rec)
+    else:
+        w = find_cranking_window(rec)
+        assert w.t_onset == pytest.approx(t[499], abs=1e-12)  # the last sample before the rise
+        assert w.reason == "current collapse"
+        # a clean step: its slope (fitted over slope_width = 4 ms) is half-steep from 2 ms before
+        assert t[500 + length] - 0.002 <= w.t_end <= t[500 + length]
+
+
+@pytest.mark.parametrize("length", [99, 100])
+def test_collapse_needs_min_event_samples_below_the_level(length: int) -> None:
+    """A dip below the collapse level lasting 99 samples (< min_event = 20 ms) does not end
+    the crank; one of 100 samples does, at its first sample."""
+    fs = 5000.0
+    t = np.arange(5000) / fs
+    I = np.zeros(t.size)
+    I[500:4000] = 500.0
+    I[500:600] = 1500.0  # inrush
+    I[2000 : 2000 + length] = 50.0  # below 0.1·peak = 150 A
+    rec = CrankingRecord(t, I, 25.0 - 0.005 * I, np.full(t.size, 20.0))
+    w = find_cranking_window(rec)
+    assert w.reason == "current collapse"
+    expected = 2000 if length >= 100 else 4000
+    assert t[expected] - 0.002 <= w.t_end <= t[expected], (w.t_end * fs, expected)
 
 
 def test_idle_record_has_no_cranking() -> None:
