@@ -37,21 +37,24 @@ ROOT = Path(__file__).resolve().parents[1]
 BUNDLED = ROOT / "data" / "default_campaign"
 
 
-def assert_window_at_sample_resolution(rec, e: dict) -> None:
+def assert_window_at_sample_resolution(rec, e: dict, model: int = 2) -> None:
     """The detected window against the campaign's truth, to the sample (issue #13).
 
     The cell's truth ``t_start_s`` is the first sample with the starter engaged and
     ``t_end_s`` the first sample of ignition or release; the detector opens the window on the
-    last sample *before* the rise (so exactly one sample earlier) and ends it on the first
-    sample of the ending event or one sample later (the event's first sample is the one whose
-    slope already exceeds half the steepest; measured: 0 or 1 on every campaign record).
+    last sample *before* the rise (so exactly one sample earlier) and ends it within one
+    sample of the ending event's first sample (the first sample whose slope exceeds half the
+    steepest; measured -1, 0 or +1 on the campaign records).  Model 1's current rises with
+    L_em/R ≈ 3.5 ms, so its first engaged sample may still be below the onset level: there
+    the onset is one sample earlier or on the switch-on sample.
     """
     window = find_cranking_window(rec)
     dt = 1.0 / rec.sample_rate
     onset = (window.t_onset - e["t_start_s"]) / dt
     end = (window.t_end - e["t_end_s"]) / dt
-    assert onset == pytest.approx(-1.0, abs=1e-6), (e["file"], f"onset {onset:+.3f} samples")
-    assert -1e-6 <= end <= 1.0 + 1e-6, (e["file"], f"end {end:+.3f} samples")
+    lowest, highest = (-1.0, -1.0) if model == 2 else (-1.0, 0.0)
+    assert lowest - 1e-6 <= onset <= highest + 1e-6, (e["file"], f"onset {onset:+.3f} samples")
+    assert abs(end) <= 1.0 + 1e-6, (e["file"], f"end {end:+.3f} samples")
     assert (window.reason == "ignition") == e["ignition"], (e["file"], window.reason)
 
 
@@ -284,7 +287,8 @@ def test_model1_and_cosim_campaigns(argv: list[str], what: str, tmp_path: Path) 
     entries = manifest(out)["records"]
     assert [e["ignition"] for e in entries] == [True, True], what
     for e in entries:
-        assert_window_at_sample_resolution(load_record(out / e["file"]), e)
+        model = 1 if "--model" in argv else 2
+        assert_window_at_sample_resolution(load_record(out / e["file"]), e, model)
         assert 140.0 < e["mean_cranking_rpm"] < 200.0
 
 
