@@ -211,3 +211,93 @@ def test_same_fmu_many_times_in_one_process(built: dict[str, Path]) -> None:
     ]
     for r in runs[1:]:
         assert np.array_equal(r["I"], runs[0]["I"])
+
+
+def _held_inputs(folder: Path, model: str, names: list[str]) -> tuple[np.ndarray, dict]:
+    """Reference times and, per input, the value fmpy held over the step that ends there.
+
+    fmpy's simulate_fmu sets the inputs at t_k, steps to t_k+1 and records there, so the
+    outputs at t_k+1 come from the inputs of t_k (a one-row lag against _in.csv).
+    """
+    signals = read_csv(str(folder / f"{model}_in.csv"))
+    t = read_csv(str(folder / f"{model}_ref.csv"))["time"]
+    t_held = np.concatenate([[t[0]], t[:-1]])
+    return t, {n: np.interp(t_held, signals["time"], signals[n]) for n in names}
+
+
+def test_reference_files_agree_with_the_independent_model(written) -> None:
+    """_ref.csv against ``independent_model`` (MODEL.md re-derived, no package code) driven by
+    _in.csv: the references are not only reproducible by the FMU that made them but right.
+
+    StarterMotor2 is algebraic: exact.  The battery's states under a held current have closed
+    forms (charge: sum; I_avg: exponential lag).  The engines are integrated here with RK4 at
+    h/4 over the first second.
+    """
+    import independent_model as im
+
+    out, _ = written
+    # StarterMotor2: I = U_b/(R_em + κ·K_g·ω), T_em = K_g·(κ·I² − T_fric·tanh(ω/ω_s))
+    folder = out / "StarterMotor2"
+    t, u = _held_inputs(folder, "StarterMotor2", ["U_b", "omega"])
+    ref = read_csv(str(folder / "StarterMotor2_ref.csv"))
+    I = u["U_b"] / (im.R_EM + im.KAPPA * im.K_G * u["omega"])
+    T_em = im.K_G * (im.KAPPA * I**2 - im.T_FRIC_EM * np.tanh(u["omega"] / im.OMEGA_S))
+    np.testing.assert_allclose(ref["I"], I, rtol=1e-12, atol=1e-9)
+    np.testing.assert_allclose(ref["T_em"], T_em, rtol=1e-12, atol=1e-9)
+
+    # Battery at 20 °C, SOC_0 0.9 (the FMU's start values)
+    folder = out / "Battery"
+    t, u = _held_inputs(folder, "Battery", ["I"])
+    ref = read_csv(str(folder / "Battery_ref.csv"))
+    T_amb = 293.15
+    h = np.diff(t, prepend=t[0])
+    Q_e = (1 - 0.9) * im.K_C * im.C_0 * float(im.kt(T_amb)) + np.cumsum(u["I"] * h)
+    I_avg = np.zeros_like(t)
+    T_bat = np.full_like(t, T_amb)
+    for k in range(1, t.size):
+        decay = np.exp(-h[k] / im.TAU_1)
+        I_avg[k] = u["I"][k] + (I_avg[k - 1] - u["I"][k]) * decay
+        x = np.array([[Q_e[k - 1]], [I_avg[k - 1]], [T_bat[k - 1]], [0.0], [0.0], [0.0]])
+        R_0 = im.battery_algebra(x, None)["R_0"][0]
+        heat = R_0 * u["I"][k] ** 2 - (T_bat[k - 1] - T_amb) / im.R_THETA
+        T_bat[k] = T_bat[k - 1] + h[k] * heat / im.C_THETA
+    alg = im.battery_algebra(np.array([Q_e, I_avg, T_bat, 0 * t, 0 * t, 0 * t]), None)
+    U_b = alg["E_m"] - u["I"] * alg["R_0"] - alg["V_c"]
+    np.testing.assert_allclose(ref["SOC"], alg["SOC"], rtol=1e-9)
+    np.testing.assert_allclose(ref["U_b"], U_b, rtol=2e-6)
+
+    # Engines at 20 °C from rest: θ'' of (E1) with the held T_em
+    for model, number in (("Engine1", 1), ("Engine2", 2)):
+        folder = out / model
+        t, u = _held_inputs(folder, model, ["T_em"])
+        ref = read_csv(str(folder / f"{model}_ref.csv"))
+        n = int(np.searchsorted(t, 1.0)) + 1
+        theta, omega = 0.0, 0.0
+        rpm = [0.0]
+
+        def accel(th: float, w: float, T_em: float, model: int = number) -> float:
+            f = im.friction_terms(np.array(th), np.array(w), np.array(20.0))
+            T_f = im.friction(np.array(th), np.array(w), 20.0, model)
+            num = T_em + im.gas_torque(np.array(th)) - T_f * np.tanh(w / im.OMEGA_S)
+            num -= im.M_R * f["sum_HG1"] * w**2
+            return float(num / (im.J_TOTAL + im.M_R * f["sum_H2"]))
+
+        for k in range(1, n):
+            dt = (t[k] - t[k - 1]) / 4
+            T_em = u["T_em"][k]
+            for _ in range(4):
+                k1 = (omega, accel(theta, omega, T_em))
+                k2 = (
+                    omega + dt / 2 * k1[1],
+                    accel(theta + dt / 2 * k1[0], omega + dt / 2 * k1[1], T_em),
+                )
+                k3 = (
+                    omega + dt / 2 * k2[1],
+                    accel(theta + dt / 2 * k2[0], omega + dt / 2 * k2[1], T_em),
+                )
+                k4 = (omega + dt * k3[1], accel(theta + dt * k3[0], omega + dt * k3[1], T_em))
+                theta += dt / 6 * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+                omega += dt / 6 * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+            rpm.append(omega * im.RPM)
+        # measured: <= 1.9e-4 (RK4 across the friction-window jumps)
+        np.testing.assert_allclose(ref["rpm"][:n], rpm, rtol=5e-4, atol=1e-3, err_msg=model)

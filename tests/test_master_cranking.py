@@ -150,3 +150,71 @@ def test_adaptive_steps_on_model2_against_the_reference(systems_dir: Path, crank
     rpm_ref = np.interp(t, ref.time, ref["rpm"])
     rms = np.sqrt(np.mean((r[names["rpm"]] - rpm_ref) ** 2)) / np.mean(rpm_ref[t > 0.5])
     assert rms < 1e-3, f"adaptive rpm differs by {rms:.3%} RMS from the reference"
+
+
+def test_model2_loop_that_cannot_converge_names_loop_time_and_residual(systems_dir: Path) -> None:
+    """One fixed-point iteration cannot close a loop of gain 0.75 to 1e-10: ConvergenceError
+    naming the loop's signals, the time and the residual; with "warn" the run goes on."""
+    from orchestrator import ConvergenceError, ConvergenceWarning
+
+    p = full_parameters(2, operating_point(2, -20, 0.9))
+    options = MasterOptions(step=1e-3, loop_solver="fixed-point", loop_max_iterations=1)
+    with (
+        Master(read_ssp(systems_dir / "Model2.ssp"), options) as m,
+        pytest.raises(ConvergenceError) as info,
+    ):
+        m.run(0.01, parameters=p)
+    text = str(info.value)
+    assert "algebraic loop" in text and "did not converge at t = 0 s" in text, text
+    assert "after 1 iteration(s)" in text
+    assert "Battery.U_b" in text or "StarterMotor2.I" in text, text  # the torn signal
+    assert info.value.error > 1.0
+    warn = MasterOptions(
+        step=1e-3, loop_solver="fixed-point", loop_max_iterations=1, on_nonconvergence="warn"
+    )
+    with (
+        Master(read_ssp(systems_dir / "Model2.ssp"), warn) as m,
+        pytest.warns(ConvergenceWarning, match="algebraic loop"),
+    ):
+        r = m.run(0.01, parameters=p)
+    assert r.time[-1] == pytest.approx(0.01)
+
+
+@pytest.mark.parametrize(
+    ("field", "value", "message"),
+    [
+        ("algorithm", "gauss", "MasterOptions.algorithm = 'gauss'; choose one of"),
+        ("extrapolation", 2, "MasterOptions.extrapolation = 2; choose one of"),
+        ("loop_solver", "broyden", "MasterOptions.loop_solver = 'broyden'"),
+        ("coupling_solver", "none", "MasterOptions.coupling_solver = 'none'"),
+        ("on_nonconvergence", "ignore", "MasterOptions.on_nonconvergence = 'ignore'"),
+        ("loop_rtol", 0.0, "MasterOptions.loop_rtol must be > 0"),
+        ("coupling_rtol", -1.0, "MasterOptions.coupling_rtol must be > 0"),
+        ("rtol", 0.0, "MasterOptions.rtol must be > 0"),
+        ("h_min", 0.0, "MasterOptions.h_min must be > 0"),
+        ("h_max", -1.0, "MasterOptions.h_max must be > 0"),
+        ("safety", 0.0, "MasterOptions.safety must be > 0"),
+        ("step", 0.0, "MasterOptions.step = 0.0 must be > 0"),
+        ("step", float("inf"), "MasterOptions.step = inf must be > 0"),
+        ("loop_atol", -1e-9, "MasterOptions.loop_atol must be >= 0"),
+        ("coupling_atol", -1.0, "MasterOptions.coupling_atol must be >= 0"),
+        ("atol", -1.0, "MasterOptions.atol must be >= 0"),
+        ("loop_max_iterations", 0, "MasterOptions.loop_max_iterations must be >= 1"),
+        ("coupling_max_iterations", 0, "MasterOptions.coupling_max_iterations must be >= 1"),
+        ("min_factor", 1.5, "need 0 < min_factor < 1 < max_factor"),
+        ("max_factor", 1.0, "need 0 < min_factor < 1 < max_factor"),
+    ],
+)
+def test_every_master_option_check(field: str, value: object, message: str) -> None:
+    from orchestrator import ConfigurationError
+
+    with pytest.raises(ConfigurationError) as info:
+        MasterOptions(**{field: value})
+    assert message in str(info.value)
+
+
+def test_h_min_above_h_max_is_refused() -> None:
+    from orchestrator import ConfigurationError
+
+    with pytest.raises(ConfigurationError, match=r"MasterOptions: h_min > h_max"):
+        MasterOptions(h_min=1e-2, h_max=1e-3)
