@@ -64,6 +64,9 @@ INIT_GUARDS = [
     ("Battery", {"T_Kt_4": 253.15}, "must be strictly ascending"),
     ("Battery", {"T_amb": 228.15}, "T_amb = 228.15 K gives K_t = -0.185 <= 0"),
     ("Battery", {"K_t_2": 0.0, "T_amb": 243.15}, "the electrolyte is frozen"),
+    # battery (fmus.consistency): the EMF (B1) must be > 0 at the operating point (its R_0 > 0
+    # twin cannot fire through the FMU: the ranges R_00 > 0, A_0 > -1 already guarantee it)
+    ("Battery", {"K_E": 1.0, "SOC_0": 0.5}, "E_m0 - K_E·T·(1 - SOC) = -121 V is not > 0 (B1)"),
     # engines: rod longer than the crank radius, IVC before EVO, thesis-literal denominator
     ("Engine1", {"l": 0.07}, "parameter l = 0.07 m must exceed the crank radius S/2 = 0.07 m"),
     ("Engine2", {"l": 0.05}, "parameter l = 0.05 m must exceed the crank radius"),

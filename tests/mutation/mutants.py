@@ -81,9 +81,9 @@ MUTANTS: tuple[Mutant, ...] = (
     Mutant(
         "engine-rod-check-removed",
         "slaves",
-        "fmus/slaves/engine.py",
-        "        if self.l <= 0.5 * self.S:",
-        "        if self.l <= 0.0:",
+        "fmus/consistency.py",
+        "    if p.l <= 0.5 * p.S:",
+        "    if p.l <= 0.0:",
         (GUARDS,),
         "the engine accepts a con-rod shorter than the crank radius",
         "cross_check",

@@ -122,11 +122,14 @@ def short(test_id: str) -> str:
     return test_id.replace("tests/", "").replace(".py::", "::")
 
 
-def table(rows: list[dict], full: bool) -> str:
-    today = datetime.date.today().isoformat()
-    commit = subprocess.run(
+def head_commit() -> str:
+    return subprocess.run(
         ["git", "rev-parse", "--short", "HEAD"], cwd=ROOT, capture_output=True, text=True
     ).stdout.strip()
+
+
+def table(rows: list[dict], full: bool, commit: str) -> str:
+    today = datetime.date.today().isoformat()
     killed = sum(r["killed"] for r in rows)
     scope = "the whole suite" if full else "each mutant's target tests"
     lines = [
@@ -164,6 +167,7 @@ def main(argv: list[str] | None = None) -> int:
     unknown = set(args.only or ()) - {m.name for m in MUTANTS}
     if unknown:
         ap.error(f"unknown mutants: {', '.join(sorted(unknown))}")
+    commit = head_commit()  # of the tree copied below (uncommitted changes included)
     with tempfile.TemporaryDirectory(prefix="crank-mutation-") as tmp:
         copy = Path(tmp) / "repo"
         copy_repository(copy)
@@ -204,7 +208,7 @@ def main(argv: list[str] | None = None) -> int:
                     "seconds": seconds,
                 }
             )
-    text = table(rows, args.full)
+    text = table(rows, args.full, commit)
     print(text)
     if args.write:
         args.write.write_text(text)
