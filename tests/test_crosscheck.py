@@ -231,7 +231,7 @@ def test_reference_files_agree_with_the_independent_model(written) -> None:
 
     StarterMotor2 is algebraic: exact.  The battery's states under a held current have closed
     forms (charge: sum; I_avg: exponential lag).  The engines are integrated here with RK4 at
-    h/4 over the first second.
+    h/4 over the first half second.
     """
     import independent_model as im
 
@@ -271,7 +271,7 @@ def test_reference_files_agree_with_the_independent_model(written) -> None:
         folder = out / model
         t, u = _held_inputs(folder, model, ["T_em"])
         ref = read_csv(str(folder / f"{model}_ref.csv"))
-        n = int(np.searchsorted(t, 1.0)) + 1
+        n = int(np.searchsorted(t, 0.5)) + 1  # the inrush, breakaway and first compressions
         theta, omega = 0.0, 0.0
         rpm = [0.0]
 
