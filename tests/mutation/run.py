@@ -150,7 +150,7 @@ def table(rows: list[dict], full: bool, commit: str) -> str:
         if len(r["failed"]) > 3:
             by += f" (+{len(r['failed']) - 3})"
         lines.append(
-            f"| `{r['name']}` | {r['kind']} | {r['what']} | "
+            f"| `{r['name']}` | {r['kind']} | {r['what'].replace('|', chr(92) + '|')} | "
             f"{'yes' if r['killed'] else '**NO**'} | {by} | {r['seconds']:.0f} |"
         )
     return "\n".join(lines) + "\n"
