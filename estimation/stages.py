@@ -21,7 +21,7 @@ import pickle
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import Executor
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -284,6 +284,8 @@ class FitTask:
     options: StageOptions
     checkpoint: Path
     fix_undetermined: bool
+    x0: np.ndarray | None = None
+    """Scaled start (default: the space's start values)."""
 
 
 def _fit_kwargs(options: StageOptions) -> dict[str, Any]:
@@ -307,7 +309,12 @@ def run_task(
     """
     kwargs = _fit_kwargs(task.options)
     first = fit(
-        task.residuals, executor=executor, checkpoint=task.checkpoint, progress=progress, **kwargs
+        task.residuals,
+        x0=task.x0,
+        executor=executor,
+        checkpoint=task.checkpoint,
+        progress=progress,
+        **kwargs,
     )
     if not first.fit:
         raise RecordError(f"the simulation fails even at the best point: {first.last_error}")
@@ -591,6 +598,12 @@ def run_stage(
             }
 
     final = _final_values(space, weighted, joint_entry, tables)
+    fitted = [i for i in estimation if i.stem in outcomes]
+    refit_entry = None
+    if joint_entry is None and fitted:
+        refit_entry = _refit_undetermined(
+            space, final, [residuals[i.stem] for i in fitted], options, ckpt, executor, reporter
+        )
     final_u = space.scale([final[n]["value"] for n in space.names])
     verification = []
     signals_dir = out_dir / "signals"
@@ -616,6 +629,7 @@ def run_stage(
         identifiability=_stage_identifiability(space, entries, estimation, joint_entry),
         wall_time=time.perf_counter() - t0,
         workers=workers,
+        final_refit=refit_entry,
     )
     result.write(out_dir)
     return result
@@ -637,6 +651,49 @@ def _timed_task(task: FitTask, executor=None, progress=None):
 def _one_line(e: BaseException) -> str:
     text = str(e).strip().splitlines()
     return f"{type(e).__name__}: {text[0] if text else ''}"
+
+
+def _refit_undetermined(space, final, parts, options, ckpt, executor, reporter):
+    """Fit the parameters no record determines jointly over all estimation records, with the
+    determined ones fixed at their (4.1) values, so that the final set honours what the data
+    do determine (e.g. R_10/tau_1, R_00·(1 + A_0·(1 − SOC_0))) instead of mixing values of
+    different records or keeping a far-off start.  Updates ``final``; returns the entry for
+    estimates.json (None when everything is determined)."""
+    names = [n for n in space.names if final[n]["source"] != "weighted (4.1)"]
+    if not names:
+        return None
+    fixed = {}
+    for n in space.names:
+        fmu, name = n.split(".", 1)
+        fixed.setdefault(fmu, {})[name] = final[n]["value"]
+    sub = space.subset(names)
+    clones = []
+    for p in parts:
+        base = {fmu: {**values, **fixed.get(fmu, {})} for fmu, values in p.space.base.items()}
+        clones.append(_with_space(p, sub.with_base(base)))
+    joint = JointResiduals(clones, sub.with_base(clones[0].space.base))
+    x0 = sub.scale([final[n]["value"] for n in names])  # records' median, not a far-off start
+    task = FitTask(
+        "undetermined", joint, replace(options, global_starts=0), ckpt / "final.evals", False, x0
+    )
+    done = ckpt / "final.result.pkl"
+    if done.exists():
+        outcome, wall = pickle.loads(done.read_bytes())
+        reporter.note("final refit resumed from checkpoint")
+    else:
+        outcome, wall = _timed_task(task, executor, reporter.live("final refit"))
+        done.write_bytes(pickle.dumps((outcome, wall)))
+        reporter.note(f"final refit of {len(names)} undetermined parameter(s): {_summary(outcome)}")
+    res: FitResult = outcome["result"]
+    for n, v in res.values.items():
+        final[n] = {"value": v, "std": None, "source": "joint refit (undetermined alone)"}
+    return {
+        "free": names,
+        "values": res.values,
+        "fit": res.fit,
+        "nfev": res.nfev,
+        "wall_time_s": wall,
+    }
 
 
 def _final_values(space, weighted, joint, tables) -> dict[str, dict[str, Any]]:
@@ -774,6 +831,7 @@ class StageResult:
     identifiability: dict[str, Any]
     wall_time: float
     workers: int = 1
+    final_refit: dict[str, Any] | None = None
 
     def parameters(self) -> ParameterSet:
         """The final estimate over the stage's fitted FMUs, in the parameter-file format
@@ -804,6 +862,7 @@ class StageResult:
             "records": self.records,
             "weighted": weighted,
             "joint": self.joint,
+            "final_refit": self.final_refit,
             "identifiability": self.identifiability,
             "verification": [
                 {
