@@ -47,7 +47,7 @@ def _positive(option: str):
     return parse
 
 
-def _non_negative(text: str) -> float:
+def _finite(text: str) -> float:
     try:
         value = float(text)
     except ValueError:
@@ -79,7 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
     p = sub.add_parser("run", help="simulate an SSP system or a single FMU")
     p.add_argument("model", type=Path, metavar="SYSTEM.ssp|MODEL.fmu")
-    p.add_argument("--start", type=_non_negative, help="start time [s] (default experiment)")
+    p.add_argument("--start", type=_finite, help="start time [s] (default experiment)")
     p.add_argument("--stop", type=_positive("--stop"), help="stop time [s] (default experiment)")
     p.add_argument(
         "--step", type=_positive("--step"), help="communication step [s] (default experiment)"
