@@ -1,7 +1,7 @@
 """Estimation benchmark (issue 8, item 7): recovery of known parameters, speed, speed-up.
 
     .venv/bin/python benchmarks/estimation.py [--out out/benchmarks/estimation] [--quick]
-                                              [--no-cranking]
+                                              [--parts 1,2,3,4]
 
 Everything runs through the real ``crank`` commands in subprocesses, as a user runs them, and
 is read back from the ``estimates.json`` they write (``estimation.outputs``):
@@ -26,6 +26,10 @@ is read back from the ``estimates.json`` they write (``estimation.outputs``):
    Skipped with the reason printed when PyBaMM is not installed.
 
 Targets are printed as measured values and ratios to the target; nothing asserts a time.
+Each fit's wall time is measured, and so is the CPU time of one simulation of each stage (part
+0, ``time.process_time`` in this process): on a machine shared with other work the wall time
+says more about the neighbours than about the fit, so the per-record targets are also given
+as "on a free core" = the record's simulations (nfev) × CPU per simulation.
 Writes ``estimation.json`` and every stage's folder (with its report.html) into --out.
 ``--quick`` (two temperatures, one record per temperature, no cranking, one worker count) is a
 smoke run, not a measurement.
@@ -38,6 +42,7 @@ import ast
 import json
 import math
 import operator
+import resource
 import shutil
 import subprocess
 import sys
@@ -79,17 +84,26 @@ PERTURBATION = {
 }
 
 
-def crank(*args: str) -> float:
-    """Run ``crank ARGS`` (progress passes through to stderr); return its wall time."""
+def _children_cpu() -> float:
+    usage = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return usage.ru_utime + usage.ru_stime
+
+
+def crank(*args: str) -> tuple[float, float]:
+    """Run ``crank ARGS`` (progress passes through to stderr); return (wall, CPU) seconds.
+
+    The CPU time (the command and its worker processes) hardly depends on how busy the
+    machine is; the wall time does, so both are reported.
+    """
     cmd = [sys.executable, "-m", "crank", *args]
     log("$ crank " + " ".join(args))
-    t0 = time.perf_counter()
+    cpu0, t0 = _children_cpu(), time.perf_counter()
     done = subprocess.run(cmd, cwd=REPO, stdout=subprocess.PIPE, text=True)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, _children_cpu() - cpu0
     if done.returncode != 0:
         sys.stdout.write(done.stdout)
         raise SystemExit(f"benchmark: 'crank {' '.join(args)}' failed (exit {done.returncode})")
-    return wall
+    return wall, cpu
 
 
 def fresh(path: Path) -> Path:
@@ -241,24 +255,66 @@ def recovery(est: dict[str, Any], truth: dict[str, float]) -> dict[str, Any]:
 # ------------------------------------------------------------------------------- the parts
 
 
+def cpu_per_simulation(record: Path, repetitions: int) -> dict[str, float]:
+    """Part 0: CPU seconds of one residual evaluation (one simulation of the record's fit
+    window) for each stage, measured in this process with ``time.process_time``.
+
+    On a machine shared with other work the wall time of a fit says more about the neighbours
+    than about the fit; the CPU time per simulation does not.  nfev x this is what a record's
+    fit costs on a free core.
+    """
+    from crank import artifacts
+    from estimation import stages
+    from estimation.space import ParameterSpace
+    from fmus.parameters import load
+
+    (rec,) = stages.prepare([record], "battery", 0.0)
+    out = {}
+    battery_fmu = (artifacts.ssp_path(2).parent / "fmus" / "Battery.fmu").resolve()
+    kinds = {
+        "battery": (stages.StageOptions(stage="battery"), {"fmu": battery_fmu}),
+        "cranking": (
+            stages.StageOptions(
+                stage="cranking", model=2, free=stages.CRANKING_FREE[2], outputs=("rpm",),
+                battery=load(BUNDLED / "truth.json"),
+            ),
+            {"ssp": artifacts.ssp_path(2).resolve()},
+        ),
+    }  # fmt: skip
+    for kind, (options, paths) in kinds.items():
+        space = ParameterSpace.from_keys(options.free, stages.base_parameters(options, rec))
+        residuals = stages.make_residuals(options, rec, space, paths)
+        u = space.x0()
+        residuals(u)  # instantiation and first run outside the timing
+        t0 = time.process_time()
+        for k in range(repetitions):
+            residuals(u + 1e-6 * (k + 1))
+        out[kind] = (time.process_time() - t0) / repetitions
+    return out
+
+
 def bundled_battery(out: Path, workers: list[int]) -> dict[str, Any]:
     """Part 1: the battery stage on the bundled campaign with each worker count."""
     result: dict[str, Any] = {"runs": {}}
     for n in workers:
         folder = fresh(out / f"bundled_battery_w{n}")
-        wall = crank(
+        wall, cpu = crank(
             "estimate", "battery", "--data", str(BUNDLED), "--out", str(folder), "--workers", str(n)
         )
         est = load_estimates(folder)
         times = per_record_times(est)
         result["runs"][n] = {
             "wall_s": wall,
+            "cpu_s": cpu,
             "records": times,
             "max_record_s": max((t["wall_time_s"] for t in times), default=math.nan),
             "s_per_1000_samples": slope_per_1000(times),
         }
     if 1 in result["runs"] and 2 in result["runs"]:
-        result["speedup_1_to_2"] = ratio(result["runs"][1]["wall_s"], result["runs"][2]["wall_s"])
+        one, two = result["runs"][1], result["runs"][2]
+        result["speedup_1_to_2"] = ratio(one["wall_s"], two["wall_s"])
+        # the parallel overhead: CPU seconds of 2 workers per CPU second of 1 (ideal 1)
+        result["cpu_ratio_2_to_1"] = ratio(two["cpu_s"], one["cpu_s"])
     return result
 
 
@@ -341,108 +397,120 @@ def pybamm_part(out: Path) -> dict[str, Any]:
     return recovery(est, {})
 
 
+def _parts(text: str) -> set[int]:
+    parts = {int(x) for x in text.split(",") if x.strip()}
+    if not parts or not parts <= {1, 2, 3, 4}:
+        raise argparse.ArgumentTypeError(f"--parts: comma-separated from 1,2,3,4, got {text!r}")
+    return parts
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, default=DEFAULT_OUT / "estimation")
     p.add_argument("--quick", action="store_true", help="smoke run, not a measurement")
-    p.add_argument("--no-cranking", action="store_true", help="skip part 3 (Model 2 cranking)")
+    p.add_argument(
+        "--parts", type=_parts, default={1, 2, 3, 4}, help="parts to run (default 1,2,3,4)"
+    )
     args = p.parse_args(argv)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     machine = machine_info()
     results: dict[str, Any] = {"machine": machine}
+    parts = {1, 2} if args.quick else args.parts
 
-    log("part 1: battery stage on the bundled campaign")
-    bundled = bundled_battery(out, [2] if args.quick else [1, 2])
-    results["bundled_battery"] = bundled
-
-    log("part 2: battery stage on a campaign with known truth")
-    truth_path = truth_file(out)
-    data = campaign(out, truth_path, args.quick)
-    truth = flat_truth(data)
-    battery = fresh(out / "truth_battery")
-    crank("estimate", "battery", "--data", str(data), "--out", str(battery), "--workers", "2")
-    results["truth_battery"] = recovery(load_estimates(battery), truth)
-
-    if not (args.no_cranking or args.quick):
+    log("part 0: CPU time of one simulation, per stage")
+    results["cpu_per_simulation_s"] = cpu_per_simulation(
+        BUNDLED / "crank_-20C_01.csv", 3 if args.quick else 10
+    )
+    if 1 in parts:
+        log("part 1: battery stage on the bundled campaign")
+        results["bundled_battery"] = bundled_battery(out, [2] if args.quick else [1, 2])
+    if parts & {2, 3}:
+        log("part 2: battery stage on a campaign with known truth")
+        data = campaign(out, truth_file(out), args.quick)
+        truth = flat_truth(data)
+        battery = fresh(out / "truth_battery")
+        crank("estimate", "battery", "--data", str(data), "--out", str(battery), "--workers", "2")
+        results["truth_battery"] = recovery(load_estimates(battery), truth)
+    if 3 in parts:
         log("part 3: Model 2 cranking stage on the known-truth campaign")
         files = [data / f"crank_{t:+g}C_{k:02d}.csv" for t in CRANKING_TEMPERATURES for k in (1, 2)]
         folder = fresh(out / "truth_cranking")
-        wall = crank(
-            "estimate",
-            "cranking",
-            "--model",
-            "2",
-            "--data",
-            *map(str, files),
-            "--battery",
-            str(battery / "parameters.json"),
-            "--out",
-            str(folder),
-            "--workers",
-            "2",
-        )
+        wall, cpu = crank(
+            "estimate", "cranking", "--model", "2", "--data", *map(str, files),
+            "--battery", str(battery / "parameters.json"), "--out", str(folder), "--workers", "2",
+        )  # fmt: skip
         est = load_estimates(folder)
         results["truth_cranking"] = {
             **recovery(est, truth),
             "wall_s": wall,
+            "cpu_s": cpu,
             "records": per_record_times(est),
         }
+    if 4 in parts:
+        log("part 4: PyBaMM lead-acid records (optional)")
+        results["pybamm"] = pybamm_part(out)
+    report(results)
+    write_json(out / "estimation.json", results)
+    log(f"wrote {out / 'estimation.json'}")
+    return 0
 
-    log("part 4: PyBaMM lead-acid records (optional)")
-    results["pybamm"] = pybamm_part(out)
 
-    # ---------------------------------------------------------------- printed results
+def _free_core_s(records: list[dict[str, Any]], cpu_per_simulation: float) -> float:
+    """The slowest record's fit on a free core: its simulations x CPU per simulation."""
+    return max((r["nfev"] * cpu_per_simulation for r in records if r["nfev"]), default=math.nan)
+
+
+def report(results: dict[str, Any]) -> None:
+    """Print every part's numbers, the targets as measured ratios."""
+    machine = results["machine"]
     print(f"Estimation benchmark, {machine['date']}; {load_note(machine)}")
-    rows = []
-    for n, run in bundled["runs"].items():
-        rows.append(
-            [
-                n,
-                run["wall_s"],
-                run["max_record_s"],
-                run["s_per_1000_samples"],
-                ratio(run["max_record_s"], TARGET_BATTERY_S),
-            ]
-        )
-    print("\nBattery stage, bundled campaign (14 records at 1 kHz)")
+    cps = results["cpu_per_simulation_s"]
     print(
-        table(
-            [
-                "workers",
-                "command wall [s]",
-                "slowest record [s]",
-                "s per 1000 samples",
-                "slowest / 20 s target",
-            ],
-            rows,
-        )
+        f"\nCPU per simulation (crank_-20C_01, fit window): battery {cps['battery']:.3f} s, "
+        f"Model 2 cranking {cps['cranking']:.3f} s"
     )
-    if "speedup_1_to_2" in bundled:
-        s = bundled["speedup_1_to_2"]
-        print(
-            f"  speed-up 1 -> 2 workers: {s:.2f}x (target {TARGET_SPEEDUP}x: "
-            f"{ratio(s, TARGET_SPEEDUP):.2f} of it)"
-        )
-    print_recovery("Battery stage, known truth", results["truth_battery"])
+    bundled = results.get("bundled_battery")
+    if bundled:
+        rows = []
+        for n, run in bundled["runs"].items():
+            free_core = _free_core_s(run["records"], cps["battery"])
+            rows.append(
+                [n, run["wall_s"], run["cpu_s"], run["max_record_s"], free_core,
+                 ratio(free_core, TARGET_BATTERY_S), run["s_per_1000_samples"]]
+            )  # fmt: skip
+        print("\nBattery stage, bundled campaign (14 records at 1 kHz)")
+        head = ["workers", "command wall [s]", "command CPU [s]", "slowest record wall [s]"]
+        head += ["slowest record on a free core [s]", "/ 20 s target", "wall s per 1000 samples"]
+        print(table(head, rows))
+        if "speedup_1_to_2" in bundled:
+            s = bundled["speedup_1_to_2"]
+            print(
+                f"  speed-up 1 -> 2 workers: {s:.2f}x (target {TARGET_SPEEDUP}x: "
+                f"{ratio(s, TARGET_SPEEDUP):.2f} of it); CPU seconds 2 workers / 1 worker: "
+                f"{bundled['cpu_ratio_2_to_1']:.2f}"
+            )
+    if "truth_battery" in results:
+        print_recovery("Battery stage, known truth", results["truth_battery"])
     if "truth_cranking" in results:
         c = results["truth_cranking"]
         print_recovery("Model 2 cranking stage, known truth", c)
         slowest = max((t["wall_time_s"] for t in c["records"]), default=math.nan)
+        free_core = _free_core_s(c["records"], cps["cranking"])
         print(
-            f"  slowest record {slowest:.1f} s (target {TARGET_CRANKING_S:.0f} s: ratio "
-            f"{ratio(slowest, TARGET_CRANKING_S):.2f}); command {c['wall_s']:.1f} s"
+            f"  slowest record {slowest:.1f} s wall, {free_core:.1f} s on a free core (target "
+            f"{TARGET_CRANKING_S:.0f} s incl. the global phase: ratio "
+            f"{ratio(free_core, TARGET_CRANKING_S):.2f}); command {c['wall_s']:.1f} s wall, "
+            f"{c['cpu_s']:.1f} s CPU"
         )
         print(f"  undetermined: {', '.join(c['undetermined']) or 'none'}")
-    if "skipped" in results["pybamm"]:
-        print(f"\nPyBaMM part skipped: {results['pybamm']['skipped']}")
-    else:
-        fits = results["pybamm"]["heldout_fit_percent"]
+    pybamm = results.get("pybamm")
+    if pybamm and "skipped" in pybamm:
+        print(f"\nPyBaMM part skipped: {pybamm['skipped']}")
+    elif pybamm:
+        fits = pybamm["heldout_fit_percent"]
         print(f"\nPyBaMM lead-acid records: held-out U_b Fit {min(fits):.1f} … {max(fits):.1f} %")
     print(f"\n{load_note(machine)}")
-    write_json(out / "estimation.json", results)
-    log(f"wrote {out / 'estimation.json'}")
-    return 0
 
 
 if __name__ == "__main__":
