@@ -309,7 +309,11 @@ def _identifiability(est: dict[str, Any], folder: Path) -> str:
                 if math.isfinite(number(c.get("rel_std")))
                 else ""
             )
-            + (f" (from {c['records']} records)" if c.get("records") else "")
+            + (
+                f" (from {c['records']} record{'s' if c['records'] != 1 else ''})"
+                if c.get("records")
+                else ""
+            )
             + "</li>"
             for c in combos
         )
@@ -395,7 +399,7 @@ def _how_well(est: dict[str, Any]) -> str:
             _fmt(number(r.get("SOC_0")), 3),
             status,
             _fmt(number(r.get("samples")), 6),
-            _fmt(number(r.get("wall_time_s")), 3),
+            _seconds(number(r.get("wall_time_s"))),
             _fmt(number(r.get("nfev")), 6),
             *fits,
             _fmt(number(r.get("fpe")), 3),
@@ -446,6 +450,10 @@ def _how_well(est: dict[str, Any]) -> str:
             _table(["parameter", "value", "std", "flag"], jbody),
         ]
     return "\n".join(parts)
+
+
+def _seconds(value: float) -> str:
+    return f"{value:.1f}" if math.isfinite(value) else "–"
 
 
 def _pct(value: float) -> str:
