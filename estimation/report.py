@@ -275,13 +275,15 @@ def _identifiability(est: dict[str, Any], folder: Path) -> str:
         for name, reason in verdicts.items():
             bits = [reason] if reason else []
             kept = written.get(name, math.nan)
+            source = str(((est.get("weighted") or {}).get(name) or {}).get("source") or "")
             if math.isfinite(kept):
                 same = math.isclose(kept, number(start.get(name)), rel_tol=1e-9)
-                bits.append(
-                    f"parameters.json keeps its start value {_fmt(kept)}"
-                    if same
-                    else f"parameters.json holds {_fmt(kept)}, which the data do not confirm"
-                )
+                if same or source.startswith("start"):
+                    bits.append(f"parameters.json keeps its start value {_fmt(kept)}")
+                elif source:
+                    bits.append(f"parameters.json holds {_fmt(kept)} ({source})")
+                else:
+                    bits.append(f"parameters.json holds {_fmt(kept)}, which no record confirms")
             out.append(
                 f"<li><code>{html.escape(name)}</code>: {html.escape('; '.join(bits))}.</li>"
             )

@@ -160,7 +160,11 @@ def battery_folder(out: Path) -> dict:
             "Battery.K_E": weighted(0.0071782, 1.6e-5, 3, 0, "Battery.K_E"),
             "Battery.A_0": weighted(0.5063, 0.029, 2, 1, "Battery.A_0"),
             "Battery.tau_1": weighted(None, None, 0, 3, "Battery.tau_1"),
-            "Battery.R_10": weighted(None, None, 0, 3, "Battery.R_10"),
+            "Battery.R_10": {
+                **weighted(None, None, 0, 3, "Battery.R_10"),
+                "final": 0.0098,
+                "source": "joint refit (undetermined alone)",
+            },
             "Battery.R_00": weighted(0.0060133, 6.7e-6, 3, 0, "Battery.R_00"),
         },
         "identifiability": {
@@ -201,7 +205,7 @@ def battery_folder(out: Path) -> dict:
             "K_E": 0.0071782,
             "A_0": 0.5063,
             "R_00": 0.0060133,
-            "R_10": 0.2152,
+            "R_10": 0.0098,
             "tau_1": 24.9918,
         }
     }

@@ -121,6 +121,7 @@ def test_html_names_every_record_and_the_undetermined(battery_run):
     assert "correlation -0.970 in 1 record<" in cannot
     # parameters.json holds the start values for the undetermined ones, and the page says so
     assert "keeps its start value 24.99" in cannot
+    assert "parameters.json holds 0.0098 (joint refit (undetermined alone))" in cannot
     assert "battery empty at t = 0.8 s" in page
 
 
