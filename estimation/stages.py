@@ -81,10 +81,14 @@ class RecordInput:
     file: Path
     record: CrankingRecord
     t_switch: float
+    """Half-way up the current's first rise: Model 2's instant inrush starts here."""
     t_end: float
     temperature_C: float
     SOC_0: float
     role: str = "estimation"
+    t_onset: float | None = None
+    """Where the rise begins (the window's start): Model 1's current rises with L_em/R
+    (≈ 4 ms), so its t = 0 is the onset, not the half-way point."""
 
     @property
     def stem(self) -> str:
@@ -99,7 +103,8 @@ class StageOptions:
     start: ParameterSet = field(default_factory=dict)
     start_label: str = "physical defaults"
     battery: ParameterSet | None = None
-    outputs: tuple[str, ...] = ("U_b",)
+    outputs: tuple[str, ...] = ()
+    """Fitted outputs; () means the stage's own: U_b (battery) or rpm (cranking)."""
     verify_share: float = 1.0 / 3.0
     max_nfev: int = 30
     global_starts: int = 0
@@ -111,6 +116,10 @@ class StageOptions:
     fix_undetermined: bool = False
     margins: tuple[float, float] = (0.1, 0.3)
     step: float = 1e-3
+
+    def __post_init__(self) -> None:
+        if not self.outputs:
+            self.outputs = ("U_b",) if self.stage == "battery" else ("rpm",)
 
     def settings(self) -> dict[str, Any]:
         keys = (
@@ -183,6 +192,7 @@ def prepare(files: Sequence[Path], stage: str, verify_share: float) -> list[Reco
                 window.t_end,
                 meta.T_amb - T_ZERO_CELSIUS,
                 float(meta.SOC_0),
+                t_onset=window.t_start,
             )
         )
     if not inputs:
@@ -266,7 +276,7 @@ def make_residuals(options: StageOptions, rec: RecordInput, space: ParameterSpac
         options.model,
         base,
         space,
-        t_switch=rec.t_switch,
+        t_switch=rec.t_switch if options.model == 2 or rec.t_onset is None else rec.t_onset,
         t_end=rec.t_end,
         ssp=paths["ssp"],
         outputs=options.outputs,

@@ -66,3 +66,30 @@ def test_parameters_file_holds_the_fitted_fmus(cranking_run) -> None:
     assert params["Engine2"]["J"] == pytest.approx(cranking_run.final["Engine2.J"]["value"])
     assert "T_amb" not in params["Engine2"]
     assert np.isfinite(params["Engine2"]["C_1"])
+
+
+def test_model_1_stage_fits_its_inertia(tmp_path) -> None:
+    """Model 1 through its own co-simulation (inductive starter, friction set 3.41): the
+    thesis's 14 parameters are valid free parameters and a perturbed inertia is recovered."""
+    truth = physical_defaults()
+    truth["Engine1"]["J_e"] *= 0.8
+    files = make_records(
+        tmp_path / "data",
+        [(0.0, 1.0)],
+        truth={k: truth[k] for k in ("Battery", "StarterMotor1", "Engine1")},
+        model=1,
+        sample_rate=1000.0,
+        dwell=0.3,
+    )
+    inputs = stages.prepare(files, "cranking", 0.0)
+    base = stages.base_parameters(stages.StageOptions(stage="cranking", model=1), inputs[0])
+    assert stages.ParameterSpace.from_keys(stages.CRANKING_FREE[1], base).p == 14
+    options = stages.StageOptions(
+        stage="cranking", model=1, free=("Engine1.J_e",), max_nfev=6, fd_step=1e-2
+    )
+    paths = {"ssp": artifacts.ssp_path(1).resolve()}
+    result = stages.run_stage(inputs, options, tmp_path / "out", paths)
+    (est,) = result.records
+    J_e = est["parameters"]["Engine1.J_e"]
+    assert abs(J_e["value"] - truth["Engine1"]["J_e"]) <= 0.05 * truth["Engine1"]["J_e"]
+    assert est["fit"]["rpm"]["fit_percent"] > est["start_fit"]["rpm"]["fit_percent"]
