@@ -404,6 +404,9 @@ def build_parser() -> argparse.ArgumentParser:
     from .estimate_cli import add_parser as add_estimate
 
     add_estimate(sub)
+    from .diagnose_cli import add_parser as add_diagnose
+
+    add_diagnose(sub)
     return parser
 
 

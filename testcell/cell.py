@@ -517,3 +517,50 @@ def make_cranking(
         charge=float(Q_e[-1] - Q_0),
         truth=truth,
     )
+
+
+@dataclass
+class StartAttempt:
+    """One cranking until ignition, exhaustion or give-up, without rest, sensors or run-up."""
+
+    t: np.ndarray
+    """Crank time [s] (0 at engagement) on the cell's sample grid, up to the end of the crank."""
+    omega: np.ndarray
+    I: np.ndarray
+    U_b: np.ndarray
+    DOC: np.ndarray
+    outcome: Outcome
+    omega_start: float
+    """The start speed [rad/s] the engine had to hold (:func:`start_speed`)."""
+
+    @property
+    def ignition(self) -> bool:
+        return self.outcome == "ignition"
+
+
+def attempt_start(
+    cell: CellSettings, parameters: dict[str, Any], temperature_C: float, SOC_0: float
+) -> StartAttempt:
+    """The crank part of :func:`make_cranking`: the same physics and end-of-crank rules, so a
+    forecast or a "truth" check asks exactly the question the test cell answers — does this
+    battery start this engine at ``temperature_C`` from ``SOC_0``?"""
+    from crank.systems import full_parameters, operating_point, system
+
+    cell.check()
+    s = system(cell.model)
+    params = full_parameters(
+        cell.model, parameters, operating_point(cell.model, temperature_C, SOC_0)
+    )
+    interval = 4.0 * math.pi / params[s.engine]["n_cyl"]
+    omega_start = start_speed(temperature_C)
+    trace, k_end, outcome = _crank(cell, params, omega_start, interval)
+    k = k_end + 1
+    return StartAttempt(
+        t=np.asarray(trace.t[:k]),
+        omega=np.asarray(trace.omega[:k]),
+        I=np.asarray(trace.I[:k]),
+        U_b=np.asarray(trace.U_b[:k]),
+        DOC=np.asarray(trace.DOC[:k]),
+        outcome=outcome,
+        omega_start=omega_start,
+    )

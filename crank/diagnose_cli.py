@@ -1,0 +1,129 @@
+"""``crank diagnose``: battery condition from one cranking record, and a colder-start forecast.
+
+    crank diagnose --record crank.csv --calibration cranking/parameters.json \\
+        [--battery battery/parameters.json] [--sensors speed|speed+voltage] \\
+        [--temperature °C] [--forecast-temperatures=-20,-25] --out DIR
+
+Every input is checked before any simulation; a bad one ends with one line naming the file,
+field and value (exit status 2) and nothing in ``--out`` is touched.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+from .outputs import atomic_path, check_output_dir, write_text_atomic
+
+OUTPUTS = ("diagnosis.json", "diagnosis.png", "summary.txt")
+TOOL = "crank diagnose"
+"""Value of diagnosis.json's "tool" key: marks a folder whose files this command may replace."""
+
+
+def add_parser(sub) -> None:
+    from diagnosis import SENSORS
+    from diagnosis.forecast import DEFAULT_TEMPERATURES_C
+
+    from .cli import _count, _temperature, _temperatures
+
+    p = sub.add_parser(
+        "diagnose",
+        help="battery state of charge and health from one cranking record, with a forecast",
+        description="Fit the battery's condition (SOC_0, R_00/R_00,new and, where the data tell, "
+        "C_0/C_0,new) to one cranking record through the co-simulation, with the engine and "
+        "starter at their calibration, and forecast whether the engine starts when colder.",
+    )
+    p.add_argument("--record", type=Path, required=True, help="cranking record (CSV/.mat)")
+    p.add_argument(
+        "--calibration",
+        type=Path,
+        required=True,
+        help="parameters.json of `crank estimate cranking` (engine and starter; may hold the "
+        "new battery's Battery section too)",
+    )
+    p.add_argument(
+        "--battery",
+        type=Path,
+        help="parameters.json of `crank estimate battery`: the new-battery reference "
+        "(default: the calibration's Battery section, else the physical defaults)",
+    )
+    p.add_argument("--model", type=int, choices=(1, 2), help="default: from the calibration")
+    p.add_argument("--sensors", choices=tuple(SENSORS), default="speed", help="signals fitted")
+    p.add_argument(
+        "--temperature", type=_temperature, help="ambient temperature [°C] (default: record's)"
+    )
+    default = ",".join(f"{t:+g}" for t in DEFAULT_TEMPERATURES_C)
+    p.add_argument(
+        "--forecast-temperatures",
+        type=_temperatures,
+        default=DEFAULT_TEMPERATURES_C,
+        help=f"comma-separated [°C], with '=' for negative values (default: {default})",
+    )
+    p.add_argument(
+        "--samples",
+        type=_count("--samples", 0),
+        default=16,
+        help="draws from the estimate's covariance per forecast temperature (0: none)",
+    )
+    p.add_argument(
+        "--workers",
+        type=_count("--workers"),
+        default=os.cpu_count() or 1,
+        help="worker processes (default: number of CPUs)",
+    )
+    p.add_argument("--seed", type=_count("--seed", 0), default=0, help="seed of the draws")
+    p.add_argument("--out", type=Path, required=True, help="output folder")
+    p.set_defaults(func=run)
+
+
+def _owned(out: Path) -> bool:
+    """Whether ``out`` holds an earlier diagnosis (only then are its files replaced)."""
+    try:
+        doc = json.loads((out / "diagnosis.json").read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError, ValueError):
+        return False
+    return isinstance(doc, dict) and doc.get("tool") == TOOL
+
+
+def run(args: argparse.Namespace) -> int:
+    from diagnosis.calibration import load_calibration
+    from diagnosis.condition import prepare_record
+    from diagnosis.pipeline import diagnose
+    from diagnosis.report import diagnosis_json, figure, summary_text
+    from estimation import load_record
+    from estimation.execution import executor
+
+    check_output_dir(args.out, OUTPUTS, "--out", _owned)
+    cal = load_calibration(args.calibration, args.battery, args.model)
+    prep = prepare_record(load_record(args.record), args.record, args.temperature)
+    t0 = time.perf_counter()
+
+    def progress(message: str) -> None:
+        print(f"diagnose [{time.perf_counter() - t0:5.1f} s]: {message}", file=sys.stderr)
+
+    with executor(args.workers) as ex:
+        result = diagnose(
+            prep,
+            cal,
+            args.sensors,
+            args.forecast_temperatures,
+            args.samples,
+            ex,
+            args.seed,
+            progress=progress,
+        )
+    result = {"tool": TOOL, **result}
+    args.out.mkdir(parents=True, exist_ok=True)
+    text = summary_text(result)
+    with atomic_path(args.out / "diagnosis.png") as tmp:
+        figure(result, tmp)
+    write_text_atomic(args.out / "summary.txt", text + "\n")
+    write_text_atomic(args.out / "diagnosis.json", diagnosis_json(result))
+    print(text)
+    for name in OUTPUTS:
+        print(f"  wrote {args.out / name}")
+    return 0

@@ -1,0 +1,26 @@
+"""Battery condition from one cranking record (issue #12): ``crank diagnose``.
+
+A truck has no battery sensors, but its engine speed tells how the battery cranks.  With the
+engine and starter calibrated (``crank estimate cranking``) and a new battery as reference
+(``crank estimate battery``), one cranking record is fitted through the co-simulation for the
+battery's condition only — state of charge SOC_0, resistance growth R_00/R_00,new and capacity
+fade C_0/C_0,new where the data can tell it — and the estimate is cranked again at colder
+temperatures to forecast whether the engine will still start.
+
+Modules: ``calibration`` (what is fixed: engine, starter, new battery), ``condition`` (the
+fit and its uncertainty), ``forecast`` (colder starts with a band), ``report``
+(diagnosis.json, summary.txt, the figure).
+"""
+
+SENSORS: dict[str, tuple[str, ...]] = {
+    "speed": ("rpm",),
+    "speed+voltage": ("rpm", "U_b"),
+    "speed+voltage+current": ("rpm", "U_b", "I"),
+}
+"""Sensor cases → outputs fitted (a truck has speed; a test cell also voltage and current)."""
+
+SENSOR_WORDS = {
+    "speed": "engine speed only",
+    "speed+voltage": "engine speed and battery voltage",
+    "speed+voltage+current": "engine speed, battery voltage and current",
+}

@@ -1,0 +1,86 @@
+"""What a diagnosis holds fixed: the calibrated engine and starter, and the new battery.
+
+The calibration is the ``parameters.json`` of ``crank estimate cranking`` (``Engine<N>`` and
+``StarterMotor<N>`` sections); the "new battery" reference is the battery stage's result
+(``crank estimate battery``), either in the same file's ``Battery`` section or in a separate
+``--battery`` file.  Missing values fall back to the physical defaults (MODEL.md §1.5, §2.3,
+§3.6), and the report says which reference was used, because the ratios R_00/R_00,new and
+C_0/C_0,new mean only as much as that reference.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from crank.systems import full_parameters, system
+from fmus.parameters import ParameterError, ParameterSet, load
+
+CONDITION_PARAMETERS = ("SOC_0", "T_amb")
+"""Battery values a diagnosis sets itself (the record's operating point and the fit)."""
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """The fixed part of a diagnosis."""
+
+    model: int
+    parameters: ParameterSet
+    """Complete parameters of the model's three FMUs (defaults < calibration < battery file)."""
+    sources: dict[str, str]
+    """Where the engine, starter and new-battery values came from (file names or "defaults")."""
+
+    @property
+    def new_battery(self) -> dict[str, Any]:
+        return self.parameters[system(self.model).battery]
+
+
+def load_calibration(
+    path: Path, battery_path: Path | None = None, model: int | None = None
+) -> Calibration:
+    """Read and check the calibration; ParameterError (one line: file, field, value) if unusable.
+
+    The model follows from the engine section in the file; ``model`` must agree with it.
+    """
+    cal = load(path)
+    engines = [n for n in (1, 2) if cal.get(f"Engine{n}")]
+    if model is None:
+        if not engines:
+            raise ParameterError(
+                f"{path}: no engine parameters (Engine1 or Engine2 section); "
+                f"sections found: {', '.join(sorted(cal)) or 'none'}"
+            )
+        if len(engines) > 1:
+            raise ParameterError(f"{path}: holds Engine1 and Engine2; say which with --model")
+        model = engines[0]
+    elif model not in engines:
+        other = [f"Engine{n}" for n in engines]
+        found = f"it is for Model {engines[0]} ({other[0]})" if other else "no Engine section"
+        raise ParameterError(
+            f"{path}: Engine{model}: calibration for Model {model} expected, {found}"
+        )
+    s = system(model)
+    for name in cal:
+        if name.startswith(("Engine", "StarterMotor")) and name not in s.components:
+            raise ParameterError(
+                f"{path}: {name}: section of the other model in a Model {model} calibration"
+            )
+    sources = {"engine": str(path), "starter": str(path) if cal.get(s.starter) else "defaults"}
+    battery = dict(cal.get(s.battery, {}))
+    sources["new_battery"] = str(path) if battery else "defaults"
+    if battery_path is not None:
+        bat = load(battery_path)
+        if not bat.get(s.battery):
+            raise ParameterError(
+                f"{battery_path}: Battery: no battery parameters (the battery stage's "
+                f"parameters.json has a Battery section); sections found: "
+                f"{', '.join(sorted(bat)) or 'none'}"
+            )
+        battery.update(bat[s.battery])
+        sources["new_battery"] = str(battery_path)
+    for name in CONDITION_PARAMETERS:
+        battery.pop(name, None)
+    overrides = {k: v for k, v in cal.items() if k in s.components and k != s.battery}
+    parameters = full_parameters(model, overrides, {s.battery: battery})
+    return Calibration(model, parameters, sources)

@@ -1,0 +1,459 @@
+"""Battery condition from one cranking: SOC_0, R_00/R_00,new and, where the data tell, C_0/C_0,new.
+
+Only the battery-condition quantities are free; the engine and starter stay at their
+calibration and the battery's other parameters at the new battery's (``calibration``).  The
+record is simulated through the co-simulation (``estimation.residuals.CrankingResiduals``)
+and fitted with the estimation core (``estimation.optimiser.fit``); nothing here is a second
+optimiser.  What this module adds, and why:
+
+* **Start values from a grid.**  The measured speed carries the compression ripple, so a start
+  a few per cent off in speed is out of phase after a second and the least-squares problem is
+  strongly non-linear there.  A small grid over (SOC_0, R_00 ratio), evaluated in parallel,
+  puts the local fit into the right valley.
+* **Capacity fade only where the data tell.**  A 1–2 s crank takes about 0.1 % of the charge,
+  so C_0 barely changes the signals.  The fit is made for SOC_0 and R_00 first; then the
+  Jacobian is extended by C_0 at that estimate, and the estimation core's identifiability
+  verdict (relative std > 100 %, at a bound, a zero singular value) decides whether C_0 is
+  fitted and reported.
+* **Uncertainty for correlated residuals.**  s²(JᵀJ)⁻¹ assumes white residuals.  A cranking's
+  residuals are not white: sensor offsets, the co-simulation's discretisation and small errors
+  in the phase of the compression ripple last for a firing interval or longer.  The covariance
+  reported is therefore the Newey–West (HAC) sandwich (JᵀJ)⁻¹ Ŝ (JᵀJ)⁻¹ over the residuals,
+  with Bartlett weights up to a lag of one firing interval at the measured cranking speed
+  (720°/n_cyl); for white residuals it equals s²(JᵀJ)⁻¹.  A strong correlation between SOC_0
+  and R_00 (both lower the terminal voltage) is reported, but the marginal standard deviations
+  already contain it, so it does not by itself withhold an estimate.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from concurrent.futures import Executor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from crank.systems import operating_point, system
+from estimation.checks import DataError
+from estimation.identifiability import assess
+from estimation.optimiser import Evaluator, FitResult, covariance, fit, null_directions
+from estimation.record import CrankingRecord
+from estimation.residuals import CrankingResiduals
+from estimation.space import FreeParameter, ParameterSpace
+from fmus.parameters import merge
+from fmus.physics.units import RPM_PER_RAD_S, T_ZERO_CELSIUS
+
+from . import SENSORS
+from .calibration import Calibration
+
+SOC_BOUNDS = (0.02, 1.0)
+R_RATIO_BOUNDS = (0.5, 5.0)
+"""R_00/R_00,new: from a battery better than the reference to one of five times its resistance."""
+C_RATIO_BOUNDS = (0.3, 1.5)
+"""C_0/C_0,new: a battery below 30 % of its capacity is scrap whatever a fit says."""
+
+GRID_SOC = (0.3, 0.55, 0.75, 0.95)
+GRID_R_RATIO = (1.0, 1.5, 2.3)
+"""Start grid (12 simulations): spans the fleet's conditions; the local fit does the rest."""
+
+FD_STEP = 3e-3
+"""Finite-difference step in the scaled space (0.7 % of R_00, 0.0024 of SOC_0).  Larger than
+the estimation core's default: the FMUs' adaptive sub-steps (rtol 1e-6) make the speed a
+slightly rough function of the parameters, and along the SOC_0–R_00 valley the signal changes
+so little that a small step measures mostly that roughness, and the fit creeps."""
+MAX_NFEV = 60
+TOLERANCE = 1e-4
+"""ftol and xtol of the local fit.  Moving an estimate by one standard deviation changes the
+cost by about 1/N of itself (N ≈ 1000 samples per output), so a relative change below 1e-4
+is a tenth of that: further iterations along the SOC_0–R_00 valley buy nothing the reported
+uncertainty would show, and each costs three simulations."""
+CAPACITY_PROBE = 0.7
+"""The capacity change the C_0 column of the Jacobian is measured over (30 % fade)."""
+
+NAMES = {"Battery.SOC_0": "SOC_0", "Battery.R_00": "R_00_ratio", "Battery.C_0": "C_0_ratio"}
+"""Fitted FMU parameter → reported quantity (ratios divide by the new battery's value)."""
+
+
+@dataclass(frozen=True)
+class PreparedRecord:
+    """A record checked for a diagnosis, with its cranking window and temperature."""
+
+    record: CrankingRecord
+    path: Path
+    temperature_C: float
+    t_switch: float
+    t_end: float
+    window_reason: str
+    zero_offsets: dict[str, Any]
+    """Standstill readings subtracted from speed [rpm] and current [A] (``_zero_offsets``)."""
+
+
+def prepare_record(
+    record: CrankingRecord, path: Path, temperature_C: float | None = None
+) -> PreparedRecord:
+    """Check what a diagnosis needs (DataError naming file, field and value otherwise)."""
+    from crank.simulate import switch_on_time
+    from estimation import find_cranking_window
+
+    if temperature_C is None:
+        if record.meta.T_amb is None:
+            raise DataError(
+                f"{path}: T_amb: the record has no temperature (metadata line "
+                f"'T_amb [K]: …'); give it with --temperature",
+                file=str(path),
+                column="T_amb",
+            )
+        temperature_C = record.meta.T_amb - T_ZERO_CELSIUS
+    if not np.any(np.abs(record.rpm) > 5.0):
+        peak = float(np.max(np.abs(record.rpm))) if len(record) else 0.0
+        raise DataError(
+            f"{path}: omega: no engine speed signal (largest |speed| {peak:.3g} rpm); "
+            "a diagnosis needs the engine speed",
+            file=str(path),
+            column="omega",
+            value=peak,
+        )
+    if record.meta.source == "":
+        record.meta.source = str(path)
+    window = find_cranking_window(record)
+    t_switch = switch_on_time(record, window)
+    if window.t_end - t_switch < 0.3:
+        raise DataError(
+            f"{path}: cranking window: {window.t_end - t_switch:.3f} s from switch-on at "
+            f"{t_switch:.3f} s to {window.reason} at {window.t_end:.3f} s; at least 0.3 s needed",
+            file=str(path),
+            value=window.t_end - t_switch,
+        )
+    inside = (record.t >= t_switch) & (record.t <= window.t_end)
+    if float(np.max(record.rpm[inside])) < 5.0:
+        raise DataError(
+            f"{path}: omega: the engine does not turn in the cranking window "
+            f"{t_switch:.3f}–{window.t_end:.3f} s (largest speed "
+            f"{float(np.max(record.rpm[inside])):.3g} rpm)",
+            file=str(path),
+            column="omega",
+        )
+    record, offsets = _zero_offsets(record, t_switch)
+    return PreparedRecord(
+        record, path, float(temperature_C), t_switch, window.t_end, window.reason, offsets
+    )
+
+
+PRE_GUARD = 0.02
+"""[s] before switch-on not used for the zero readings (the window's onset may be early)."""
+PRE_MIN_SAMPLES = 20
+
+
+def _zero_offsets(record: CrankingRecord, t_switch: float) -> tuple[CrankingRecord, dict]:
+    """Subtract the standstill readings of speed and current (both are zero at rest).
+
+    A speed pick-up's offset of a fraction of an rpm is constant over the whole crank; the
+    fit would read it as a slightly different battery, and because SOC_0 and R_00 trade off
+    along a shallow valley, by several standard deviations.  The zero reading before the crank
+    measures it.  Without enough samples before switch-on nothing is corrected.
+    """
+    import dataclasses
+
+    pre = record.t < t_switch - PRE_GUARD
+    if int(pre.sum()) < PRE_MIN_SAMPLES:
+        return record, {"omega_rpm": None, "I_A": None, "samples": int(pre.sum())}
+    d_omega = float(np.mean(record.omega[pre]))
+    d_I = float(np.mean(record.I[pre]))
+    fixed = dataclasses.replace(record, omega=record.omega - d_omega, I=record.I - d_I)
+    return fixed, {
+        "omega_rpm": d_omega * RPM_PER_RAD_S,
+        "I_A": d_I,
+        "samples": int(pre.sum()),
+    }
+
+
+def condition_space(
+    cal: Calibration, temperature_C: float, keys: tuple[str, ...]
+) -> ParameterSpace:
+    """The free battery-condition parameters over the calibration at the record's temperature."""
+    nb = cal.new_battery
+    bounds = {
+        "Battery.SOC_0": (*SOC_BOUNDS, False),
+        "Battery.R_00": (R_RATIO_BOUNDS[0] * nb["R_00"], R_RATIO_BOUNDS[1] * nb["R_00"], True),
+        "Battery.C_0": (C_RATIO_BOUNDS[0] * nb["C_0"], C_RATIO_BOUNDS[1] * nb["C_0"], True),
+    }
+    free = [FreeParameter("Battery", k.split(".")[1], *bounds[k]) for k in keys]
+    base = merge(cal.parameters, operating_point(cal.model, temperature_C, 0.8))
+    return ParameterSpace(free, base)
+
+
+@dataclass
+class ConditionFit:
+    """The estimate of one sensor case, in reported quantities (SOC_0 and ratios)."""
+
+    sensors: str
+    outputs: tuple[str, ...]
+    names: list[str]
+    """Estimated quantities, e.g. ["SOC_0", "R_00_ratio"]."""
+    value: np.ndarray
+    cov: np.ndarray
+    """HAC covariance of ``value`` (see the module docstring)."""
+    cov_white: np.ndarray
+    """s²(JᵀJ)⁻¹ of ``value``, for comparison."""
+    hac_lag: int
+    result: FitResult
+    """The estimation core's result of the final fit (FMU parameters)."""
+    capacity: dict[str, Any]
+    """The C_0 verdict: identifiable, reasons, rel_std, correlations."""
+    reported: dict[str, bool]
+    warnings: list[str]
+    signals: dict[str, np.ndarray]
+    fit: dict[str, dict[str, float]]
+    t_switch: float
+    wall_time: float
+    nfev: int
+    grid: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def std(self) -> np.ndarray:
+        return np.sqrt(np.diag(self.cov))
+
+    @property
+    def corr(self) -> np.ndarray:
+        s = self.std
+        with np.errstate(invalid="ignore", divide="ignore"):
+            return self.cov / np.outer(s, s)
+
+    def estimate(self, name: str) -> tuple[float | None, float | None]:
+        if name not in self.names or not self.reported.get(name, False):
+            return None, None
+        i = self.names.index(name)
+        return float(self.value[i]), float(self.std[i])
+
+
+def _firing_lag(prep: PreparedRecord, n_cyl: int) -> int:
+    """Samples in one firing interval (720°/n_cyl) at the record's median cranking speed."""
+    r = prep.record
+    inside = (r.t >= prep.t_switch) & (r.t <= prep.t_end)
+    omega = float(np.median(r.omega[inside]))
+    if not omega > 0:
+        return 1
+    period = 4.0 * math.pi / n_cyl / omega
+    return max(1, round(period * r.sample_rate))
+
+
+def hac_covariance(jac: np.ndarray, r: np.ndarray, blocks: int, lag: int) -> np.ndarray:
+    """Newey–West covariance (JᵀJ)⁻¹ Ŝ (JᵀJ)⁻¹ of a least-squares estimate (scaled space).
+
+    ``r`` holds ``blocks`` equal-length output blocks (rpm, U_b, …); autocovariances are taken
+    within each block, with Bartlett weights 1 − l/(lag + 1).  The residual mean is not
+    removed: a constant error (a sensor offset) is part of what the covariance must carry.
+    """
+    n = r.size // blocks
+    S = np.zeros((jac.shape[1], jac.shape[1]))
+    for b in range(blocks):
+        g = jac[b * n : (b + 1) * n] * r[b * n : (b + 1) * n, None]
+        S += g.T @ g
+        for ell in range(1, min(lag, n - 1) + 1):
+            c = g[ell:].T @ g[:-ell]
+            S += (1.0 - ell / (lag + 1.0)) * (c + c.T)
+    A = np.linalg.pinv(jac.T @ jac)
+    return A @ S @ A
+
+
+def _to_reported(space: ParameterSpace, cal: Calibration, u: np.ndarray) -> np.ndarray:
+    """d(reported)/du: physical derivative divided by the new battery's value for ratios."""
+    nb = cal.new_battery
+    scale = np.array([1.0 if p.name == "SOC_0" else 1.0 / nb[p.name] for p in space.free])
+    return space.dvalue_du(u) * scale
+
+
+def _reported_values(space: ParameterSpace, cal: Calibration, u: np.ndarray) -> np.ndarray:
+    nb = cal.new_battery
+    x = space.unscale(u)
+    return np.array(
+        [v if p.name == "SOC_0" else v / nb[p.name] for p, v in zip(space.free, x, strict=True)]
+    )
+
+
+def _grid_start(residuals: CrankingResiduals, space: ParameterSpace, cal, executor) -> tuple:
+    R_new = cal.new_battery["R_00"]
+    points = [space.scale([soc, ratio * R_new]) for soc in GRID_SOC for ratio in GRID_R_RATIO]
+    lo, hi = space.bounds
+    points = [np.clip(u, lo, hi) for u in points]
+    ev = Evaluator(residuals, executor)
+    costs = [0.5 * float(e.r @ e.r) for e in ev.many(points)]
+    best = int(np.argmin(costs))
+    return points[best], {
+        "points": len(points),
+        "best": dict(
+            zip(("SOC_0", "R_00_ratio"), _reported_values(space, cal, points[best]), strict=True)
+        ),
+        "best_cost": costs[best],
+    }
+
+
+def _verdict(space: ParameterSpace, u: np.ndarray, J: np.ndarray, r: np.ndarray):
+    """The estimation core's identifiability verdict for a given Jacobian ``J`` and residuals
+    ``r`` at ``u`` — what ``estimation.optimiser.fit`` computes after a fit, here for a
+    Jacobian extended by a column the fit did not move (the C_0 secant)."""
+    ssr = float(r @ r)
+    N, p = J.shape
+    cov, sv = covariance(J, ssr)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        sd = np.sqrt(np.diag(cov))
+        corr = cov / np.outer(sd, sd)
+        per_log = space.unscale(u) / space.dvalue_du(u)
+    effect = np.sqrt(np.mean((J * per_log) ** 2, axis=0))
+    noise = math.sqrt(ssr / max(N - p, 1))
+    null, pinv = null_directions(J)
+    verdict = assess(
+        space, u, cov, corr, np.zeros(p, bool), sv, effect, noise,
+        null=null, cov_informative=pinv * ssr / max(N - p, 1),
+    )  # fmt: skip
+    return verdict, sv, corr
+
+
+def _reasons(verdict, name: str) -> list[str]:
+    """Reasons that withhold an estimate: all but a high correlation (see module docstring),
+    and for SOC_0 also its upper bound — a full battery is an answer, reported with a warning."""
+    out = [w for w in verdict.undetermined.get(name, []) if not w.startswith("|corr|")]
+    if name == "Battery.SOC_0":
+        out = [w for w in out if w != "at a bound"]
+    return out
+
+
+def fit_condition(
+    prep: PreparedRecord,
+    cal: Calibration,
+    sensors: str = "speed",
+    executor: Executor | None = None,
+    ssp: Path | None = None,
+    progress: Callable[[str], None] | None = None,
+) -> ConditionFit:
+    """Fit the battery condition of ``prep`` for one sensor case (module docstring)."""
+    from crank import artifacts
+
+    t0 = time.perf_counter()
+    outputs = SENSORS[sensors]
+    ssp_file = artifacts.ssp_path(cal.model, ssp)
+    s = system(cal.model)
+
+    def residuals_for(space: ParameterSpace) -> CrankingResiduals:
+        return CrankingResiduals(
+            prep.record,
+            cal.model,
+            space.base,
+            space,
+            t_switch=prep.t_switch,
+            t_end=prep.t_end,
+            ssp=ssp_file,
+            outputs=outputs,
+            label=prep.path.name,
+        )
+
+    space2 = condition_space(cal, prep.temperature_C, ("Battery.SOC_0", "Battery.R_00"))
+    res2 = residuals_for(space2)
+    if progress:
+        progress(f"{sensors}: start grid")
+    u0, grid = _grid_start(res2, space2, cal, executor)
+    if progress:
+        progress(
+            f"{sensors}: least squares from SOC_0 {grid['best']['SOC_0']:.2f}, "
+            f"R_00 ratio {grid['best']['R_00_ratio']:.2f}"
+        )
+    fit2 = fit(
+        res2,
+        space2,
+        u0,
+        executor=executor,
+        max_nfev=MAX_NFEV,
+        fd_step=FD_STEP,
+        ftol=TOLERANCE,
+        xtol=TOLERANCE,
+    )
+    nfev = grid["points"] + fit2.nfev
+
+    # Can this record tell the capacity?  Extend the Jacobian by C_0 at the estimate: a
+    # secant over the fleet's capacity fade (C_0 × CAPACITY_PROBE), because a finite
+    # difference of 0.7 % would measure only the FMUs' integration roughness.
+    space3 = condition_space(cal, prep.temperature_C, tuple(NAMES))
+    space3 = ParameterSpace(space3.free, merge(space3.base, space2.to_parameters(fit2.u)))
+    u3 = space3.scale([*fit2.x, cal.new_battery["C_0"]])
+    res3 = residuals_for(space3)
+    probe = u3.copy()
+    probe[2] = space3.scale([*fit2.x, CAPACITY_PROBE * cal.new_battery["C_0"]])[2]
+    ev3 = Evaluator(res3, executor)
+    r3, r_probe = (e.r for e in ev3.many([u3, probe]))
+    nfev += ev3.nfev
+    J3 = np.column_stack([fit2.jac, (r_probe - r3) / (probe[2] - u3[2])])
+    verdict3, sv3, corr3 = _verdict(space3, u3, J3, r3)
+    c_reasons = _reasons(verdict3, "Battery.C_0")
+    capacity = {
+        "identifiable": not c_reasons,
+        "reasons": c_reasons or None,
+        "rel_std": verdict3.rel_std.get("Battery.C_0"),
+        "probe_ratio": CAPACITY_PROBE,
+        "singular_values": [float(v) for v in sv3],
+        "correlation_with": {
+            NAMES[n]: (float(corr3[2, i]) if math.isfinite(corr3[2, i]) else None)
+            for i, n in enumerate(space3.names[:2])
+        },
+    }
+    if capacity["identifiable"]:
+        if progress:
+            progress(f"{sensors}: capacity is identifiable here; fitting it too")
+        final = fit(
+            res3,
+            space3,
+            u3,
+            executor=executor,
+            max_nfev=MAX_NFEV,
+            fd_step=FD_STEP,
+            ftol=TOLERANCE,
+            xtol=TOLERANCE,
+        )
+        space, res = space3, res3
+        nfev += final.nfev
+    else:
+        final, space, res = fit2, space2, res2
+
+    r = res(final.u)
+    blocks = len(outputs)
+    lag = _firing_lag(prep, int(space.base[s.engine]["n_cyl"]))
+    cov_u = hac_covariance(final.jac, r, blocks, lag)
+    white_u, _ = covariance(final.jac, float(r @ r))
+    g = _to_reported(space, cal, final.u)
+    names = [NAMES[n] for n in space.names]
+    reported = {n: not _reasons(final.verdict, k) for n, k in zip(names, space.names, strict=True)}
+    if "C_0_ratio" not in names:
+        reported["C_0_ratio"] = False
+    warnings = []
+    for k, n in zip(space.names, names, strict=True):
+        why = final.verdict.undetermined.get(k, [])
+        if "at a bound" in why:
+            warnings.append(f"{n} ended at a bound of its range.")
+    sim = res.simulate(final.u)
+    measured = res.measured()
+    signals = {"time_s": measured["time"] - prep.t_switch}
+    for key in outputs:
+        signals[f"{key}_measured"] = measured[key]
+        signals[f"{key}_simulated"] = sim[key]
+    return ConditionFit(
+        sensors=sensors,
+        outputs=outputs,
+        names=names,
+        value=_reported_values(space, cal, final.u),
+        cov=cov_u * np.outer(g, g),
+        cov_white=white_u * np.outer(g, g),
+        hac_lag=lag,
+        result=final,
+        capacity=capacity,
+        reported=reported,
+        warnings=warnings,
+        signals=signals,
+        fit=final.fit,
+        t_switch=prep.t_switch,
+        wall_time=time.perf_counter() - t0,
+        nfev=nfev + 1,
+        grid=grid,
+    )

@@ -1,0 +1,230 @@
+"""Will this battery start the engine on a colder morning?  The forecast of a diagnosis.
+
+With an estimated battery condition (SOC_0, R_00/R_00,new, C_0/C_0,new and their covariance)
+the cranking is simulated at colder ambient temperatures through the FMU co-simulation, with
+the virtual test cell's own end-of-crank rules (:func:`testcell.cell.attempt_start`): the
+engine starts when its speed, averaged over one firing interval, has held the start speed
+(:func:`testcell.cell.start_speed`) for the dwell time before the battery is exhausted or the
+cell gives up.  The same question put to the monolithic reference with the *true* battery is
+the "truth" the virtual fleet check compares with.
+
+**Charge, not SOC, is kept when the battery cools.**  SOC is the share of the capacity at the
+current temperature, SOC = 1 − Q_e/C(0, T) (MODEL.md (B5)), and the capacity shrinks with
+K_t(T) (B2).  A battery diagnosed at T_d with SOC_d has extracted Q_e = (1 − SOC_d)·K_c·C_0·K_t(T_d)
+(MODEL.md §3.8); at T_f it therefore starts from SOC_f = 1 − (1 − SOC_d)·K_t(T_d)/K_t(T_f).
+C_0 cancels, which is one more reason why capacity fade hardly shows in a cranking.
+
+**Uncertainty** is propagated by sampling: the condition is drawn from the normal distribution
+of the estimate (clipped to the physical ranges), each draw is cranked at every forecast
+temperature in worker processes (pythonfmu FMUs share the GIL, so processes, not threads), and
+the spread of the outcomes is the band.  ``p_start`` is the share of the draws that start.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from concurrent.futures import Executor
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from fmus.parameters import ParameterSet, merge
+from fmus.physics import battery
+from fmus.physics.units import RPM_PER_RAD_S, T_ZERO_CELSIUS
+
+DEFAULT_TEMPERATURES_C = (-20.0, -25.0)
+"""Forecast temperatures [°C] when none are given (issue #12)."""
+
+SOC_RANGE = (0.02, 1.0)
+"""Drawn SOC values are clipped to this range (the FMU accepts (0, 1])."""
+RATIO_RANGE = (0.2, 10.0)
+"""Drawn R_00 and C_0 ratios are clipped to this range (a ratio must stay positive)."""
+
+
+@dataclass(frozen=True)
+class BatteryCondition:
+    """A battery's condition relative to its new state; ratios multiply R_00,new and C_0,new."""
+
+    SOC_0: float
+    R_00_ratio: float
+    C_0_ratio: float = 1.0
+
+    def parameters(self, new_battery: dict[str, float]) -> dict[str, float]:
+        """The Battery FMU parameters of this condition (SOC_0 is set per operating point)."""
+        return {
+            "R_00": self.R_00_ratio * new_battery["R_00"],
+            "C_0": self.C_0_ratio * new_battery["C_0"],
+        }
+
+
+def soc_when_cooled(SOC_d: float, T_d_C: float, T_f_C: float, p_battery: dict[str, Any]) -> float:
+    """SOC at T_f of a battery with SOC_d at T_d and the same extracted charge (see above)."""
+    table = battery.kt_table(_Attrs(p_battery))
+    K_d = battery.interpolate_kt(T_d_C + T_ZERO_CELSIUS, table)
+    K_f = battery.interpolate_kt(T_f_C + T_ZERO_CELSIUS, table)
+    if K_f <= 0.0:
+        raise ValueError(f"forecast temperature {T_f_C:g} °C: K_t = {K_f:.3g}, electrolyte frozen")
+    return 1.0 - (1.0 - SOC_d) * K_d / K_f
+
+
+class _Attrs:
+    """Attribute access to a parameter dict (the physics functions read ``p.name``)."""
+
+    def __init__(self, values: dict[str, Any]) -> None:
+        self.__dict__.update(values)
+
+
+@dataclass(frozen=True)
+class StartResult:
+    """One simulated start: what a driver (and the test cell) would see."""
+
+    temperature_C: float
+    SOC_0: float
+    outcome: str
+    """"ignition", "battery exhausted", "too slow", or "failed: …" (a simulation error)."""
+    mean_rpm: float
+    """Mean speed over the second half of the crank [rpm] (as the campaign manifest)."""
+    min_rpm: float
+    """Lowest speed over the second half of the crank [rpm]: the compression troughs."""
+    crank_time_s: float
+    start_speed_rpm: float
+    time: np.ndarray | None = None
+    rpm: np.ndarray | None = None
+
+    @property
+    def starts(self) -> bool:
+        return self.outcome == "ignition"
+
+
+def simulate_start(
+    model: int,
+    parameters: ParameterSet,
+    temperature_C: float,
+    SOC_0: float,
+    simulator: str = "cosim",
+    keep_trace: bool = False,
+) -> StartResult:
+    """Crank once at ``temperature_C`` from ``SOC_0`` and summarise (runs in a worker)."""
+    from testcell.cell import CellSettings, attempt_start, start_speed
+
+    cell = CellSettings(model=model, sample_rate=1000.0, simulator=simulator)
+    n_start = start_speed(temperature_C) * RPM_PER_RAD_S
+    try:
+        a = attempt_start(cell, parameters, temperature_C, SOC_0)
+    except Exception as e:  # a diverging or failing FMU is a failed start, not a crash
+        first = str(e).splitlines()[0] if str(e) else type(e).__name__
+        return StartResult(temperature_C, SOC_0, f"failed: {first}", 0.0, 0.0, 0.0, n_start)
+    late = a.t >= 0.5 * a.t[-1]
+    rpm = a.omega * RPM_PER_RAD_S
+    return StartResult(
+        temperature_C=temperature_C,
+        SOC_0=SOC_0,
+        outcome=a.outcome,
+        mean_rpm=float(np.mean(rpm[late])),
+        min_rpm=float(np.min(rpm[late])),
+        crank_time_s=float(a.t[-1]),
+        start_speed_rpm=n_start,
+        time=a.t if keep_trace else None,
+        rpm=rpm if keep_trace else None,
+    )
+
+
+def _start_task(args: tuple) -> StartResult:
+    return simulate_start(*args)
+
+
+def draw_conditions(
+    mean: BatteryCondition,
+    names: Sequence[str],
+    cov: np.ndarray | None,
+    samples: int,
+    seed: int = 0,
+) -> list[BatteryCondition]:
+    """``samples`` conditions from N(mean, cov) over the estimated ``names`` (others fixed)."""
+    if cov is None or samples == 0:
+        return []
+    rng = np.random.default_rng(seed)
+    centre = np.array([getattr(mean, n) for n in names])
+    cov = np.asarray(cov, dtype=float)
+    if not np.all(np.isfinite(cov)):
+        return []
+    draws = rng.multivariate_normal(centre, cov, size=samples, method="eigh")
+    out = []
+    for row in draws:
+        values = dict(zip(names, row.tolist(), strict=True))
+        values["SOC_0"] = float(np.clip(values.get("SOC_0", mean.SOC_0), *SOC_RANGE))
+        for key in ("R_00_ratio", "C_0_ratio"):
+            values[key] = float(np.clip(values.get(key, getattr(mean, key)), *RATIO_RANGE))
+        out.append(BatteryCondition(**values))
+    return out
+
+
+def forecast(
+    model: int,
+    base: ParameterSet,
+    new_battery: dict[str, Any],
+    estimate: BatteryCondition,
+    names: Sequence[str],
+    cov: np.ndarray | None,
+    diagnosis_temperature_C: float,
+    temperatures_C: Sequence[float] = DEFAULT_TEMPERATURES_C,
+    samples: int = 16,
+    executor: Executor | None = None,
+    seed: int = 0,
+) -> list[dict[str, Any]]:
+    """Expected cranking at each of ``temperatures_C`` with its band, one dict per temperature.
+
+    ``base`` holds the calibrated engine and starter (and the new battery); ``names`` and
+    ``cov`` are the estimated quantities and their covariance.  The run at the estimate itself
+    decides ``starts``; the draws give ``p_start`` and the spread.
+    """
+    draws = draw_conditions(estimate, names, cov, samples, seed)
+    conditions = [estimate, *draws]
+    tasks = []
+    for T in temperatures_C:
+        for k, c in enumerate(conditions):
+            params = merge(base, {"Battery": c.parameters(new_battery)})
+            soc = soc_when_cooled(c.SOC_0, diagnosis_temperature_C, T, new_battery)
+            tasks.append((model, params, T, soc, "cosim", k == 0))
+    results = list(executor.map(_start_task, tasks) if executor else map(_start_task, tasks))
+    out = []
+    n = len(conditions)
+    for i, T in enumerate(temperatures_C):
+        central, spread = results[i * n], results[i * n + 1 : (i + 1) * n]
+        out.append(_summarise(T, central, spread))
+    return out
+
+
+def _summarise(T: float, central: StartResult, spread: list[StartResult]) -> dict[str, Any]:
+    mean_rpm = np.array([r.mean_rpm for r in spread])
+    min_rpm = np.array([r.min_rpm for r in spread])
+    entry: dict[str, Any] = {
+        "temperature_C": T,
+        "SOC_0": central.SOC_0,
+        "start_speed_rpm": central.start_speed_rpm,
+        "mean_rpm": central.mean_rpm,
+        "mean_rpm_std": float(np.std(mean_rpm, ddof=1)) if len(spread) > 1 else None,
+        "min_rpm": central.min_rpm,
+        "min_rpm_std": float(np.std(min_rpm, ddof=1)) if len(spread) > 1 else None,
+        "starts": central.starts,
+        "outcome": central.outcome,
+        "crank_time_s": central.crank_time_s,
+        "p_start": float(np.mean([r.starts for r in spread])) if spread else None,
+        "samples": len(spread),
+        "mean_rpm_band": _band(mean_rpm),
+        "min_rpm_band": _band(min_rpm),
+        "trace": None
+        if central.time is None
+        else {"time_s": central.time.tolist(), "rpm": central.rpm.tolist()},
+    }
+    return entry
+
+
+def _band(values: np.ndarray) -> list[float] | None:
+    """The central 90 % of ``values`` (5th and 95th percentile), None without draws."""
+    if values.size < 2 or not np.all(np.isfinite(values)):
+        return None
+    lo, hi = np.percentile(values, [5.0, 95.0])
+    return [float(lo), float(hi)] if math.isfinite(lo) else None

@@ -1,0 +1,122 @@
+"""One diagnosis from record to result: check, fit the condition, forecast, assemble the dict.
+
+``diagnose`` returns the content of diagnosis.json (plus the plotted signals); writing files is
+the CLI's job (``crank/diagnose_cli.py``), so the benchmark and the tests run the same path
+without touching the disk.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import Executor
+from typing import Any
+
+import numpy as np
+
+from . import SENSOR_WORDS
+from .calibration import Calibration
+from .condition import ConditionFit, PreparedRecord, fit_condition
+from .forecast import DEFAULT_TEMPERATURES_C, BatteryCondition, forecast
+
+
+def condition_of(f: ConditionFit) -> tuple[BatteryCondition, list[str], np.ndarray]:
+    """The estimate as a BatteryCondition, the reported names and their covariance."""
+    values = dict(zip(f.names, f.value.tolist(), strict=True))
+    names = [n for n in f.names if f.reported.get(n, False)]
+    idx = [f.names.index(n) for n in names]
+    cov = f.cov[np.ix_(idx, idx)]
+    cond = BatteryCondition(
+        SOC_0=values["SOC_0"],
+        R_00_ratio=values["R_00_ratio"],
+        C_0_ratio=values.get("C_0_ratio", 1.0) if f.reported.get("C_0_ratio") else 1.0,
+    )
+    return cond, names, cov
+
+
+def estimates_entry(f: ConditionFit) -> dict[str, Any]:
+    """``estimates`` of diagnosis.json: value, std, ±2σ interval, identifiable per quantity."""
+    out = {}
+    for name in ("SOC_0", "R_00_ratio", "C_0_ratio"):
+        value, std = f.estimate(name)
+        entry: dict[str, Any] = {
+            "value": value,
+            "std": std,
+            "identifiable": bool(f.reported.get(name, False)),
+        }
+        if value is not None and std is not None:
+            entry["interval_2sigma"] = [value - 2 * std, value + 2 * std]
+            i = f.names.index(name)
+            entry["std_white_residuals"] = float(np.sqrt(f.cov_white[i, i]))
+        if name == "C_0_ratio":
+            entry["verdict"] = f.capacity
+        out[name] = entry
+    return out
+
+
+def diagnose(
+    prep: PreparedRecord,
+    cal: Calibration,
+    sensors: str = "speed",
+    forecast_temperatures: Sequence[float] = DEFAULT_TEMPERATURES_C,
+    samples: int = 16,
+    executor: Executor | None = None,
+    seed: int = 0,
+    progress: Callable[[str], None] | None = None,
+) -> dict[str, Any]:
+    """The whole diagnosis of one record (see the package docstring)."""
+    t0 = time.perf_counter()
+    f = fit_condition(prep, cal, sensors, executor, progress=progress)
+    t_fit = time.perf_counter() - t0
+    if progress:
+        progress(
+            f"forecast at {', '.join(f'{T:+g}' for T in forecast_temperatures)} °C "
+            f"with {samples} draws"
+        )
+    cond, names, cov = condition_of(f)
+    fc = forecast(
+        cal.model,
+        cal.parameters,
+        cal.new_battery,
+        cond,
+        names,
+        cov,
+        prep.temperature_C,
+        forecast_temperatures,
+        samples,
+        executor,
+        seed,
+    )
+    corr = f.corr
+    return {
+        "record": str(prep.path),
+        "temperature_C": prep.temperature_C,
+        "sensors": sensors,
+        "sensors_words": SENSOR_WORDS[sensors],
+        "model": cal.model,
+        "estimates": estimates_entry(f),
+        "forecast": fc,
+        "interval_method": f"Jacobian (linearised), Newey–West HAC covariance, lag {f.hac_lag} "
+        "samples (one firing interval)",
+        "correlation": {
+            "names": f.names,
+            "matrix": [[float(c) for c in row] for row in corr.tolist()],
+        },
+        "fit": f.fit,
+        "cranking_window_s": [prep.t_switch, prep.t_end],
+        "window_end": prep.window_reason,
+        "zero_offsets": prep.zero_offsets,
+        "calibration": cal.sources,
+        "new_battery": {"R_00": cal.new_battery["R_00"], "C_0": cal.new_battery["C_0"]},
+        "optimiser": {
+            "start_grid": f.grid,
+            "simulations": f.nfev,
+            "success": f.result.success,
+            "message": f.result.message,
+            "fmu_parameters": f.result.parameter_table(),
+            "identifiability": f.result.verdict.to_dict(),
+        },
+        "warnings": f.warnings,
+        "wall_time_s": {"fit": t_fit, "total": time.perf_counter() - t0},
+        "signals": f.signals,
+    }
