@@ -87,21 +87,27 @@ def true_battery(entry: dict, new: dict) -> dict:
     }
 
 
-def diagnose_entry(entry: dict, sensors: str, samples: int, cal, ex) -> dict:
+def fleet_record(entry: dict, cal):
+    """The test cell's record of ``entry`` (monolithic reference, 1 kHz, sensor noise)."""
     from diagnosis.condition import prepare_record
-    from diagnosis.forecast import simulate_start, soc_when_cooled
-    from diagnosis.pipeline import diagnose
     from testcell.cell import CellSettings, make_cranking
 
-    truth = true_battery(entry, cal.new_battery)
     made = make_cranking(
         CellSettings(sample_rate=1000.0),
-        truth,
+        true_battery(entry, cal.new_battery),
         entry["temperature_C"],
         entry["SOC_0"],
         np.random.default_rng(entry["seed"]),
     )
-    prep = prepare_record(made.record, Path(f"{entry['id']}.csv"))
+    return made, prepare_record(made.record, Path(f"{entry['id']}.csv"))
+
+
+def diagnose_entry(entry: dict, sensors: str, samples: int, cal, ex) -> dict:
+    from diagnosis.forecast import simulate_start, soc_when_cooled
+    from diagnosis.pipeline import diagnose
+
+    truth = true_battery(entry, cal.new_battery)
+    made, prep = fleet_record(entry, cal)
     t0 = time.perf_counter()
     d = diagnose(prep, cal, sensors, FORECAST_C, samples, ex)
     wall = time.perf_counter() - t0
@@ -301,20 +307,11 @@ def plot(rows: list[dict], path: Path) -> Path:
 
 def timed_diagnosis(cal, ex_workers: int, samples: int) -> dict:
     """One full diagnosis with the CLI's defaults, timed (fleet record ``R×1.5`` at −25 °C)."""
-    from diagnosis.condition import prepare_record
     from diagnosis.pipeline import diagnose
     from estimation.execution import executor
-    from testcell.cell import CellSettings, make_cranking
 
     entry = fleet(False)[4]
-    made = make_cranking(
-        CellSettings(sample_rate=1000.0),
-        true_battery(entry, cal.new_battery),
-        entry["temperature_C"],
-        entry["SOC_0"],
-        np.random.default_rng(entry["seed"]),
-    )
-    prep = prepare_record(made.record, Path(f"{entry['id']}.csv"))
+    _, prep = fleet_record(entry, cal)
     t0 = time.perf_counter()
     with executor(ex_workers) as ex:  # the pool's start-up is part of a diagnosis
         d = diagnose(prep, cal, "speed", FORECAST_C, samples, ex)

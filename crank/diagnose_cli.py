@@ -25,8 +25,8 @@ TOOL = "crank diagnose"
 
 
 def add_parser(sub) -> None:
+    from diagnosis import DEFAULT_FORECAST_TEMPERATURES_C as DEFAULT_TEMPERATURES_C
     from diagnosis import SENSORS
-    from diagnosis.forecast import DEFAULT_TEMPERATURES_C
 
     from .cli import _count, _temperature, _temperatures
 

@@ -24,3 +24,6 @@ SENSOR_WORDS = {
     "speed+voltage": "engine speed and battery voltage",
     "speed+voltage+current": "engine speed, battery voltage and current",
 }
+
+DEFAULT_FORECAST_TEMPERATURES_C = (-20.0, -25.0)
+"""Forecast temperatures [°C] when none are given (issue #12)."""

@@ -322,6 +322,14 @@ def _reasons(verdict, name: str) -> list[str]:
     return out
 
 
+def _local_fit(res, space: ParameterSpace, u0: np.ndarray, executor) -> FitResult:
+    """The estimation core's least squares with this module's step and tolerances."""
+    return fit(
+        res, space, u0, executor=executor, max_nfev=MAX_NFEV, fd_step=FD_STEP,
+        ftol=TOLERANCE, xtol=TOLERANCE,
+    )  # fmt: skip
+
+
 def fit_condition(
     prep: PreparedRecord,
     cal: Calibration,
@@ -361,16 +369,7 @@ def fit_condition(
             f"{sensors}: least squares from SOC_0 {grid['best']['SOC_0']:.2f}, "
             f"R_00 ratio {grid['best']['R_00_ratio']:.2f}"
         )
-    fit2 = fit(
-        res2,
-        space2,
-        u0,
-        executor=executor,
-        max_nfev=MAX_NFEV,
-        fd_step=FD_STEP,
-        ftol=TOLERANCE,
-        xtol=TOLERANCE,
-    )
+    fit2 = _local_fit(res2, space2, u0, executor)
     nfev = grid["points"] + fit2.nfev
 
     # Can this record tell the capacity?  Extend the Jacobian by C_0 at the estimate: a
@@ -402,16 +401,7 @@ def fit_condition(
     if capacity["identifiable"]:
         if progress:
             progress(f"{sensors}: capacity is identifiable here; fitting it too")
-        final = fit(
-            res3,
-            space3,
-            u3,
-            executor=executor,
-            max_nfev=MAX_NFEV,
-            fd_step=FD_STEP,
-            ftol=TOLERANCE,
-            xtol=TOLERANCE,
-        )
+        final = _local_fit(res3, space3, u3, executor)
         space, res = space3, res3
         nfev += final.nfev
     else:

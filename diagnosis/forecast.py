@@ -34,8 +34,7 @@ from fmus.parameters import ParameterSet, merge
 from fmus.physics import battery
 from fmus.physics.units import RPM_PER_RAD_S, T_ZERO_CELSIUS
 
-DEFAULT_TEMPERATURES_C = (-20.0, -25.0)
-"""Forecast temperatures [°C] when none are given (issue #12)."""
+from . import DEFAULT_FORECAST_TEMPERATURES_C as DEFAULT_TEMPERATURES_C
 
 SOC_RANGE = (0.02, 1.0)
 """Drawn SOC values are clipped to this range (the FMU accepts (0, 1])."""
