@@ -219,7 +219,15 @@ def _forecast_panel(ax, d: dict[str, Any]) -> None:
         if all(b is not None for b in bands):
             b = np.array(bands)
             ax.fill_between(T, b[:, 0], b[:, 1], color=color, alpha=0.2)
-    ax.plot(T, [f["start_speed_rpm"] for f in fc], "k--", lw=1, label="start speed")
+    ax.plot(
+        T,
+        [f["start_speed_rpm"] for f in fc],
+        "k--",
+        marker="_",
+        markersize=30,
+        lw=1,
+        label="start speed",
+    )
     for f in fc:
         p = "" if f["p_start"] is None else f"p_start {f['p_start']:.2f}"
         ax.annotate(
