@@ -14,6 +14,12 @@ not taken from scipy, and why:
   the best of those refined to convergence;
 * the covariance s²(JᵀJ)⁻¹, s² = SSR/(N − p), from the SVD of the scaled Jacobian, so that a
   rank-deficient direction shows as an infinite variance instead of a spuriously small one.
+
+pyPESTO (0.7.0, installable here) was looked at for the multi-start: its engines parallelise
+whole starts, not the Jacobian columns that dominate the cost of FMU residuals; it has no
+bit-identical resume of an interrupted local fit; and it pulls pandas, seaborn, h5py and tqdm
+in for what is here a Latin hypercube and a loop.  Its profile likelihoods would cost p refits
+per record at ~0.4 s per simulation, so identifiability comes from the Jacobian instead.
 """
 
 from __future__ import annotations

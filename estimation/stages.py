@@ -709,9 +709,11 @@ def _refit_undetermined(space, final, parts, options, ckpt, executor, reporter):
 def _final_values(space, weighted, joint, tables) -> dict[str, dict[str, Any]]:
     """The estimate written to parameters.json, per parameter:
 
-    1. the weighted (4.1) value where any record determines it;
-    2. else the joint fit's value (it fits all records at once, so it honours the
-       combinations they determine, e.g. R_10/tau_1, even where the parts are not);
+    1. with a joint fit (``--joint``), its value: one coherent set that fits all records at
+       once (per-record friction constants trade off against each other differently at each
+       temperature, and their (4.1) mixture need not fit any record: held-out rpm fits of
+       37-93 % against 96-98 % per record on a Model 2 campaign);
+    2. else the weighted (4.1) value where any record determines it;
     3. else the median of the records' values that are not at a bound (each of them fits its
        record; a far-off start such as the thesis preset would not);
     4. else the start value.
@@ -721,11 +723,11 @@ def _final_values(space, weighted, joint, tables) -> dict[str, dict[str, Any]]:
         w = weighted[n]
         j = (joint or {}).get("parameters", {}).get(n)
         free = [t[n]["value"] for t in tables if n in t and not t[n]["at_bound"]]
-        if w["value"] is not None:
-            out[n] = {"value": w["value"], "std": w["std"], "source": "weighted (4.1)"}
-        elif j is not None:
+        if j is not None:
             what = "joint fit" if j["identifiable"] else "joint fit (undetermined)"
             out[n] = {"value": j["value"], "std": j["std"], "source": what}
+        elif w["value"] is not None:
+            out[n] = {"value": w["value"], "std": w["std"], "source": "weighted (4.1)"}
         elif free:
             out[n] = {
                 "value": float(np.median(free)),

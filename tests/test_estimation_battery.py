@@ -251,4 +251,6 @@ def test_final_value_of_an_undetermined_parameter_comes_from_the_records() -> No
     assert final["Battery.R_10"]["value"] == pytest.approx(0.01)  # median of 0.01, 0.012, 0.009
     assert "undetermined" in final["Battery.R_10"]["source"]
     joint = {"parameters": {"Battery.R_10": {"value": 0.0101, "std": None, "identifiable": False}}}
-    assert stages._final_values(space, weighted, joint, tables)["Battery.R_10"]["value"] == 0.0101
+    with_joint = stages._final_values(space, weighted, joint, tables)
+    assert with_joint["Battery.R_10"]["value"] == 0.0101
+    assert with_joint["Battery.K_E"]["source"] == "weighted (4.1)"  # not in the joint fit
