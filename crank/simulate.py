@@ -159,7 +159,10 @@ def simulate(
     """
     if master == "reference":
         t0 = time.perf_counter()
-        ref = simulate_reference(model, parameters, duration, step)
+        try:
+            ref = simulate_reference(model, parameters, duration, step)
+        except RuntimeError as e:  # an empty battery or a failed solve: this run, not a bug
+            raise ValueError(f"reference: {e}") from None
         wall = time.perf_counter() - t0
         columns = {"time": ref.time, **{k: ref[k] for k in COLUMNS[1:]}}
         summary: dict[str, Any] = {"wall_time_s": wall, "real_time_factor": duration / wall}

@@ -384,6 +384,26 @@ CASES: tuple[Case, ...] = (
         "of memory is free: shorten --duration or enlarge --step",
         "The results would not fit in memory; refused before any work.",
     ),
+    Case(
+        "battery-empty-reference",
+        3,
+        "a reference run longer than the battery lasts (SOC 0.02)",
+        (
+            "simulate",
+            "--master",
+            "reference",
+            "--temperature",
+            "-20",
+            "--soc",
+            "0.02",
+            "--duration",
+            "5",
+            "--out",
+            "run",
+        ),
+        "reference: battery empty at t = ",
+        "The battery ran empty before --duration; shorten it or start fuller.",
+    ),
     # 4 -------------------------------------------------------------------------------------
     Case(
         "emf-negative",
@@ -459,6 +479,14 @@ CASES: tuple[Case, ...] = (
         "--out notes.txt/run: notes.txt is a file, not a folder",
         "A folder cannot be made inside a file.",
         write_file("notes.txt", "my notes\n"),
+    ),
+    Case(
+        "out-unwritable",
+        5,
+        "`--out` in a folder nobody may write to (also root: /proc)",
+        (*SHORT, "--out", "/proc/crank-run"),
+        "--out /proc/crank-run: cannot write to /proc (permission denied)",
+        "Tried before any work (by creating a probe file, since root ignores mode bits).",
     ),
     Case(
         "out-folder-where-file-goes",
