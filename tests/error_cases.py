@@ -47,7 +47,7 @@ class Case:
     setup: Setup | None = None
     exit_code: int = 2
     interrupt_after: float | None = None
-    """Send SIGINT this many seconds after the start (class 8)."""
+    """Send SIGINT this many seconds after the command's first progress output (class 8)."""
     kept: tuple[str, ...] = ()
     """Files that must exist in the folder afterwards (e.g. a partial result)."""
 
@@ -627,7 +627,7 @@ CASES: tuple[Case, ...] = (
         "interrupted at t = ",
         "The run stopped at a communication point; the result up to that time is in --out "
         "(summary.json: interrupted_at_s).",
-        interrupt_after=3.0,
+        interrupt_after=1.5,
         exit_code=130,
         kept=("run/result.csv", "run/summary.json"),
     ),

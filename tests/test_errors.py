@@ -13,6 +13,7 @@ import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 import uuid
 from pathlib import Path
@@ -67,10 +68,26 @@ def run_cli(
     proc = subprocess.Popen(
         cmd, cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
     )
+    # The clock starts when the command shows that its work is under way (its first progress
+    # output on stderr), not at process start: on a loaded machine start-up alone can take
+    # longer than the delay, and a Ctrl-C during imports tests Python, not the command.
+    err_chunks: list[str] = []
+    started = threading.Event()
+
+    def read_stderr() -> None:
+        for chunk in iter(lambda: proc.stderr.read(1), ""):
+            err_chunks.append(chunk)
+            started.set()
+
+    reader = threading.Thread(target=read_stderr, daemon=True)
+    reader.start()
+    assert started.wait(timeout=120), "the command printed no progress within 120 s"
     time.sleep(interrupt_after)
     proc.send_signal(signal.SIGINT)
-    out, err = proc.communicate(timeout=120)
-    return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
+    out = proc.stdout.read()
+    proc.wait(timeout=120)
+    reader.join(timeout=10)
+    return subprocess.CompletedProcess(cmd, proc.returncode, out, "".join(err_chunks))
 
 
 def check_clean_failure(case: Case, result: subprocess.CompletedProcess, folder: Path, tag: str):
