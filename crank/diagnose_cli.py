@@ -17,6 +17,7 @@ import sys
 import time
 from pathlib import Path
 
+from .cli_errors import InterruptGuard
 from .outputs import atomic_path, check_output_dir, write_text_atomic
 
 OUTPUTS = ("diagnosis.json", "diagnosis.png", "summary.txt")
@@ -105,7 +106,9 @@ def run(args: argparse.Namespace) -> int:
     def progress(message: str) -> None:
         print(f"diagnose [{time.perf_counter() - t0:5.1f} s]: {message}", file=sys.stderr)
 
-    with executor(args.workers) as ex:
+    # Ctrl-C only sets a flag; the residuals and the forecast honour it between simulations
+    # (orchestrator.console.check_interrupt), so it never lands inside an FMU call.
+    with InterruptGuard(), executor(args.workers) as ex:
         result = diagnose(
             prep,
             cal,

@@ -21,6 +21,7 @@ from typing import Any
 from fmus.parameters import ParameterError, load
 
 from .cli import _count, _number
+from .cli_errors import InterruptGuard
 
 RUN_FILE = "run.json"
 
@@ -243,7 +244,9 @@ def run(args: argparse.Namespace) -> int:
         f"estimate {stage}" + (f" (Model {model})" if model else ""), n_est + int(args.joint)
     )
     try:
-        with execution.executor(args.workers, args.scheduler) as ex:
+        # Ctrl-C only sets a flag, honoured between simulations (check_interrupt): finished
+        # evaluations stay in the checkpoints and the same command resumes.
+        with InterruptGuard(), execution.executor(args.workers, args.scheduler) as ex:
             _check_out(args.out, key)
             (args.out / "checkpoints" / RUN_FILE).write_text(json.dumps({"key": key}) + "\n")
             reporter.note(

@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from estimation.execution import map_interruptible
 from fmus.parameters import ParameterSet, merge
 from fmus.physics import battery
 from fmus.physics.units import RPM_PER_RAD_S, T_ZERO_CELSIUS
@@ -187,7 +188,7 @@ def forecast(
             params = merge(base, {"Battery": c.parameters(new_battery)})
             soc = soc_when_cooled(c.SOC_0, diagnosis_temperature_C, T, new_battery)
             tasks.append((model, params, T, soc, "cosim", k == 0))
-    results = list(executor.map(_start_task, tasks) if executor else map(_start_task, tasks))
+    results = map_interruptible(executor, _start_task, tasks)
     out = []
     n = len(conditions)
     for i, T in enumerate(temperatures_C):

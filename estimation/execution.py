@@ -13,12 +13,25 @@ from __future__ import annotations
 import contextlib
 import multiprocessing
 import os
-from collections.abc import Iterator
+from collections.abc import Callable, Iterable, Iterator
 from concurrent.futures import Executor, ProcessPoolExecutor
+
+from orchestrator.console import check_interrupt, ignore_interrupts
 
 
 class SchedulerError(ValueError):
     """The Dask scheduler cannot be used (extra not installed, address unreachable)."""
+
+
+def map_interruptible(executor: Executor | None, fn: Callable, *iterables: Iterable) -> list:
+    """``list(executor.map(fn, ...))`` (or the built-in map without an executor) that honours a
+    Ctrl-C between two results: under an `orchestrator.console.InterruptGuard` the signal only
+    sets a flag, so a blocking wait on the workers would otherwise run to the end."""
+    results = []
+    for r in executor.map(fn, *iterables) if executor is not None else map(fn, *iterables):
+        check_interrupt()
+        results.append(r)
+    return results
 
 
 def default_workers() -> int:
@@ -32,7 +45,9 @@ def executor(workers: int = 1, scheduler: str | None = None) -> Iterator[Executo
         if workers <= 1:
             yield None
             return
-        pool = ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"))
+        pool = ProcessPoolExecutor(
+            workers, mp_context=multiprocessing.get_context("spawn"), initializer=ignore_interrupts
+        )
         try:
             yield pool
         finally:

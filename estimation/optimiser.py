@@ -35,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from .execution import map_interruptible
 from .identifiability import Verdict, assess
 from .residuals import Evaluation
 from .space import ParameterSpace
@@ -127,10 +128,9 @@ class Evaluator:
         todo = {u.tobytes(): u for u in points if self.cache.get(u) is None}
         unique = list(todo.values())
         if unique:
-            if self.executor is None:
-                results = [_evaluate(self.residuals, u) for u in unique]
-            else:
-                results = list(self.executor.map(_evaluate, [self.residuals] * len(unique), unique))
+            results = map_interruptible(
+                self.executor, _evaluate, [self.residuals] * len(unique), unique
+            )
             for u, ev in zip(unique, results, strict=True):
                 self.cache.put(u, ev)
             self.computed += len(unique)

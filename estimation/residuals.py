@@ -29,6 +29,7 @@ import numpy as np
 
 from fmus.parameters import ParameterSet
 from fmus.physics.units import RPM_PER_RAD_S
+from orchestrator.console import check_interrupt, one_line
 
 from .record import CrankingRecord
 from .space import ParameterSpace
@@ -154,6 +155,7 @@ class _Residuals:
         """Residual vector at the scaled point ``u``; a failed simulation is penalised."""
         measured = self.measured()
         weights = self._weights()
+        check_interrupt()  # Ctrl-C between simulations, never inside an FMU call
         try:
             sim = self.simulate(u)
             parts = [weights[k] * (measured[k] - sim[k]) for k in self.outputs]
@@ -162,6 +164,7 @@ class _Residuals:
                 raise FloatingPointError("simulation produced non-finite values")
             return Evaluation(r)
         except Exception as e:  # any failure of the FMUs or the master is a penalty
+            check_interrupt()  # ... unless it was the user's Ctrl-C
             self._on_failure()
             n = sum(measured[k].size for k in self.outputs)
             scale = [PENALTY * weights[k] * self.spread[k] for k in self.outputs]
@@ -169,8 +172,6 @@ class _Residuals:
                 [np.full(measured[k].size, s) for k, s in zip(self.outputs, scale, strict=True)]
             )
             assert r.size == n
-            from crank.cli_errors import one_line
-
             return Evaluation(r, f"{type(e).__name__}: {one_line(e)}")
 
     def __call__(self, u: np.ndarray) -> np.ndarray:

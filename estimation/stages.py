@@ -29,6 +29,7 @@ import numpy as np
 
 from fmus.parameters import ParameterSet, save
 from fmus.physics.units import T_ZERO_CELSIUS
+from orchestrator.console import check_interrupt
 
 from .optimiser import FitResult, fit
 from .record import CrankingRecord
@@ -555,6 +556,7 @@ def run_stage(
         from concurrent.futures import as_completed
 
         for fut in as_completed(futures):
+            check_interrupt()
             i = futures[fut]
             try:
                 outcome, wall = fut.result()

@@ -25,7 +25,7 @@ import time
 import traceback
 from collections.abc import Callable, Iterator
 from pathlib import Path
-from typing import Any, TextIO
+from typing import Any, ClassVar, TextIO
 
 from .errors import FMUError, MasterError, status_label
 
@@ -46,6 +46,9 @@ class Interrupted(KeyboardInterrupt):
 class InterruptGuard:
     """Context manager: the first SIGINT sets a flag that `check` turns into `Interrupted`."""
 
+    _active: ClassVar[list[InterruptGuard]] = []
+    """Guards in force in this process, innermost last (read by `check_interrupt`)."""
+
     def __init__(self) -> None:
         self.requested = False
         self._previous: Any = None
@@ -56,14 +59,34 @@ class InterruptGuard:
 
     def __enter__(self) -> InterruptGuard:
         self._previous = signal.signal(signal.SIGINT, self._handler)
+        InterruptGuard._active.append(self)
         return self
 
     def __exit__(self, *exc: object) -> None:
+        InterruptGuard._active.remove(self)
         signal.signal(signal.SIGINT, self._previous or signal.default_int_handler)
 
     def check(self, t: float | None = None) -> None:
         if self.requested:
             raise Interrupted(t)
+
+
+def check_interrupt(t: float | None = None) -> None:
+    """Raise `Interrupted` if a guard in force has seen Ctrl-C; otherwise do nothing.
+
+    For code that runs simulations but does not own the command line (the estimation's
+    residuals): it calls this between two simulations, and the command that installed the
+    guard decides what an interrupt means.  Outside any guard (a worker process, a library
+    user) it costs one list lookup.
+    """
+    for guard in InterruptGuard._active:
+        guard.check(t)
+
+
+def ignore_interrupts() -> None:
+    """Worker-process initializer: Ctrl-C reaches the whole process group, but only the parent
+    decides; a worker interrupted inside an FMU call would turn it into fmi2Fatal."""
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def fmu_error_line(e: FMUError) -> str:

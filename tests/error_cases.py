@@ -139,6 +139,18 @@ def params(doc: dict) -> Setup:
 RECORD = Path(__file__).resolve().parent.parent / "data" / "default_campaign" / "crank_-20C_01.csv"
 
 
+CALIBRATION = json.dumps(
+    {
+        name: values
+        for name, values in json.loads(
+            (RECORD.parents[2] / "fmus" / "parameters" / "physical_defaults.json").read_text()
+        ).items()
+        if name in ("Engine2", "StarterMotor2")
+    }
+)
+"""A Model 2 calibration (engine and starter) for `crank diagnose`: the physical defaults."""
+
+
 def edited_record(name: str, old: str, new: str) -> Setup:
     """A bundled record (from the campaign, so with its campaign key) with one text edit."""
 
@@ -642,6 +654,30 @@ CASES: tuple[Case, ...] = (
         interrupt_after=8.0,
         exit_code=130,
         kept=("camp/manifest.json",),
+    ),
+    Case(
+        "interrupt-estimate",
+        8,
+        "Ctrl-C during `crank estimate battery`",
+        ("estimate", "battery", "--workers", "1", "--data", "rec.csv", "--out", "est"),
+        "interrupted",
+        "Ctrl-C is honoured between two simulations, never inside an FMU call; every finished "
+        "evaluation stays in --out/checkpoints and the same command resumes from there.",
+        write_file("rec.csv", RECORD.read_bytes()),
+        interrupt_after=1.0,
+        exit_code=130,
+        kept=("est/checkpoints/run.json",),
+    ),
+    Case(
+        "interrupt-diagnose",
+        8,
+        "Ctrl-C during `crank diagnose`",
+        ("diagnose", "--record", "rec.csv", "--calibration", "cal.json", "--out", "diag"),
+        "interrupted",
+        "Ctrl-C is honoured between two simulations (fit and forecast); no result file is written.",
+        all_of(write_file("rec.csv", RECORD.read_bytes()), write_file("cal.json", CALIBRATION)),
+        interrupt_after=1.0,
+        exit_code=130,
     ),
 )
 
