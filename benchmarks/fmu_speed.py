@@ -293,13 +293,12 @@ def physics_benchmarks(calls: int) -> dict[str, Callable[[], float]]:
     tasks: dict[str, Callable[[], float]] = {}
     for model in (1, 2):
         p = SimpleNamespace(**defaults[f"Engine{model}"])
-        c = engine.EngineConstants(p)
-        fs = engine.FRICTION_SET[model]
+        c = engine.EngineConstants(p, engine.FRICTION_SET[model])
 
-        def terms(p=p, c=c, fs=fs) -> float:
+        def terms(c=c) -> float:
             t0 = time.perf_counter()
             for th in thetas:
-                engine.EngineTerms(th, 30.0, c, p, fs)
+                engine.EngineTerms(th, 30.0, c)
             return 1e6 * (time.perf_counter() - t0) / calls
 
         tasks[f"EngineTerms (Engine{model} friction set)"] = terms

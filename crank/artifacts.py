@@ -88,8 +88,11 @@ def _build_once(cached: Path) -> None:
             shutil.rmtree(scratch, ignore_errors=True)
 
 
-def build(out_dir: Path) -> tuple[list[Path], list[Path]]:
-    """Build the five FMUs into ``out_dir/fmus`` and both SSP files into ``out_dir``."""
-    fmus = build_all(out_dir / "fmus")
+def build(out_dir: Path, pure: bool | None = None) -> tuple[list[Path], list[Path]]:
+    """Build the five FMUs into ``out_dir/fmus`` and both SSP files into ``out_dir``.
+
+    `pure`: FMUs without compiled physics (see ``fmus.packaging.build.build_all``).
+    """
+    fmus = build_all(out_dir / "fmus", pure=pure)
     (out_dir / "fmus" / "SOURCES").write_text(source_hash() + "\n")
     return fmus, write_systems(out_dir, out_dir / "fmus")

@@ -58,8 +58,8 @@ class ReferenceModel:
         self.pb.Kt_table = battery.kt_table(self.pb)
         self.ps = SimpleNamespace(**parameters[s.starter])
         self.pe = SimpleNamespace(**parameters[s.engine])
-        self.const = engine.EngineConstants(self.pe)
         self.friction_set = engine.FRICTION_SET[model]
+        self.const = engine.EngineConstants(self.pe, self.friction_set)
         self.J = getattr(self.pe, engine.INERTIA[model])
         for problem in engine_problems(self.pe, self.J):
             raise ValueError(f"{s.engine}: {problem}")
@@ -84,7 +84,7 @@ class ReferenceModel:
             I = (open_circuit.E_m - open_circuit.V_c) / R_total
             bat = battery.BatteryState(Q_e, I_avg, V_c, T_bat, I, self.pb)
             T_em = starter.torque_model2(I, omega, self.ps)
-        terms = engine.EngineTerms(theta, omega, self.const, self.pe, self.friction_set)
+        terms = engine.EngineTerms(theta, omega, self.const)
         return {
             "I": I,
             "U_b": bat.U_b,

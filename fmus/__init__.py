@@ -4,6 +4,8 @@ Layout (see docs/architecture.md):
 
 * ``fmus.physics``  -- the equations of MODEL.md, one small module per subsystem, pure Python
   (``math`` only) so that an FMU needs nothing but a Python 3 interpreter on the importing side;
+  the modules with a ``.pxd`` are also compiled where Cython and a C compiler exist at build
+  time, and ``fmus.native`` loads those twins where they fit (see there);
 * ``fmus.integrator`` -- the embedded Runge-Kutta method every slave uses inside ``doStep``;
 * ``fmus.spec``     -- one table per FMU: every variable with causality, unit, range, description;
 * ``fmus.slaves``   -- the pythonfmu classes; all FMI plumbing lives once in ``slaves/base.py``;
@@ -14,3 +16,9 @@ Nothing in this package may import numpy or other third-party code at module lev
 ``fmus.slaves`` (pythonfmu) and ``fmus.packaging`` (build tools): the physics is copied into
 every FMU.
 """
+
+from pathlib import Path as _Path
+
+from . import native as _native
+
+_native.install(__name__, _Path(__file__).resolve().parent)  # compiled physics, if built

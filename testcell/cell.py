@@ -385,7 +385,7 @@ def _after(
         out = list(battery.derivatives(y[0], y[1], y[2], y[3], I, pb))
         if coast:
             theta, omega = y[4], y[5]
-            terms = engine.EngineTerms(theta, omega, m.const, m.pe, m.friction_set)
+            terms = engine.EngineTerms(theta, omega, m.const)
             out += [omega, engine.acceleration(terms, omega, 0.0, m.J, m.pe)]
         return out
 

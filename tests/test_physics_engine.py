@@ -55,11 +55,11 @@ def G1_hand(th: float) -> float:
 
 def cycle_means(p: SimpleNamespace, omega: float, friction_set: int, n: int = 14400) -> dict:
     """Cycle means (midpoint rule over 4π) of T_p and the friction components."""
-    c = engine.EngineConstants(p)
+    c = engine.EngineConstants(p, friction_set)
     keys = ("T_p", "T_f1", "T_f2", "T_f34", "T_f5", "T_f6")
     acc = dict.fromkeys(keys, 0.0)
     for i in range(n):
-        terms = engine.EngineTerms(FOUR_PI * (i + 0.5) / n, omega, c, p, friction_set)
+        terms = engine.EngineTerms(FOUR_PI * (i + 0.5) / n, omega, c)
         for k in keys:
             acc[k] += getattr(terms, k)
     return {k: v / n for k, v in acc.items()}
@@ -177,21 +177,18 @@ def test_compression_ratio_and_tdc_pressure(defaults: ParameterSet) -> None:
     assert V_ivc / V_cl == pytest.approx(16.2, abs=0.01)  # 16.196
     p_tdc = 101325.0 * (V_ivc / V_cl) ** 1.3
     assert p_tdc == pytest.approx(37.8e5, abs=0.05e5)  # 37.84 bar
-    c = engine.EngineConstants(p)
+    c = engine.EngineConstants(p, engine.FRICTION_MODEL1)
     assert c.V_ivc / c.g.V_cl == pytest.approx(V_ivc / V_cl, rel=1e-13)
     # Firing TDC of cylinder 1 is at θ = 2π (MODEL.md convention).
-    assert engine.cylinder_pressure(TWO_PI, 0.0, c, p) == pytest.approx(p_tdc, rel=1e-13)
-    assert engine.cylinder_pressure(0.0, 0.0, c, p) == p.p_amb  # gas-exchange TDC: open
+    assert engine.cylinder_pressure(TWO_PI, 0.0, c) == pytest.approx(p_tdc, rel=1e-13)
+    assert engine.cylinder_pressure(0.0, 0.0, c) == p.p_amb  # gas-exchange TDC: open
 
 
 def test_gas_torque_peaks_and_zero_cycle_mean(defaults: ParameterSet) -> None:
     p = engine_params(defaults)
-    c = engine.EngineConstants(p)
+    c = engine.EngineConstants(p, engine.FRICTION_MODEL1)
     n = 14400
-    tp = [
-        engine.EngineTerms(FOUR_PI * i / n, 10.0, c, p, engine.FRICTION_MODEL1).T_p
-        for i in range(n)
-    ]
+    tp = [engine.EngineTerms(FOUR_PI * i / n, 10.0, c).T_p for i in range(n)]
     peak = max(tp)
     assert peak == pytest.approx(760.0, rel=0.01)  # MODEL.md §3.4: ±760 N·m
     assert min(tp) == pytest.approx(-760.0, rel=0.01)
@@ -200,11 +197,11 @@ def test_gas_torque_peaks_and_zero_cycle_mean(defaults: ParameterSet) -> None:
 
 def test_gas_torque_single_cylinder_by_hand(defaults: ParameterSet) -> None:
     p = engine_params(defaults, n_cyl=1)
-    c = engine.EngineConstants(p)
+    c = engine.EngineConstants(p, engine.FRICTION_MODEL1)
     th = TWO_PI + math.radians(30.0)  # 30° after firing TDC: expansion
     V = c.g.V_cl + c.g.A_p * y_hand(th)
     expected = c.g.A_p * (101325.0 * (c.V_ivc / V) ** 1.3 - 101325.0) * H_hand(th)
-    got = engine.EngineTerms(th, 10.0, c, p, engine.FRICTION_MODEL1).T_p
+    got = engine.EngineTerms(th, 10.0, c).T_p
     assert got == pytest.approx(expected, rel=1e-12)
     assert got > 0  # expansion drives the crank
 
@@ -251,10 +248,11 @@ def test_friction_breakdown_model1(
 def test_friction_set_model2_drops_valve_train_and_auxiliaries(defaults: ParameterSet) -> None:
     p1 = engine_params(defaults, "Engine1", T_amb=celsius(0.0))
     p2 = engine_params(defaults, "Engine2", T_amb=celsius(0.0))  # has no C_6, C_7, c_3
-    c1, c2 = engine.EngineConstants(p1), engine.EngineConstants(p2)
+    c1 = engine.EngineConstants(p1, engine.FRICTION_MODEL1)
+    c2 = engine.EngineConstants(p2, engine.FRICTION_MODEL2)
     for th in (0.3, 2.0, TWO_PI + 0.2, 10.0):
-        t1 = engine.EngineTerms(th, rpm(150), c1, p1, engine.FRICTION_MODEL1)
-        t2 = engine.EngineTerms(th, rpm(150), c2, p2, engine.FRICTION_MODEL2)
+        t1 = engine.EngineTerms(th, rpm(150), c1)
+        t2 = engine.EngineTerms(th, rpm(150), c2)
         assert (t2.T_f5, t2.T_f6) == (0.0, 0.0)
         assert t1.T_f5 > 0 and t1.T_f6 > 0
         assert (t2.T_f1, t2.T_f2, t2.T_f34) == (t1.T_f1, t1.T_f2, t1.T_f34)
@@ -269,18 +267,18 @@ def test_friction_set_model2_drops_valve_train_and_auxiliaries(defaults: Paramet
 
 def test_friction_regularisation_physics(defaults: ParameterSet) -> None:
     p = engine_params(defaults, "Engine2")
-    c = engine.EngineConstants(p)
+    c = engine.EngineConstants(p, engine.FRICTION_MODEL2)
     th, J = 1.0, p.J
-    t0 = engine.EngineTerms(th, 0.0, c, p, engine.FRICTION_MODEL2)
+    t0 = engine.EngineTerms(th, 0.0, c)
     assert t0.T_f > 0  # the magnitude (C_4, ...) is not zero at standstill ...
     D = J + p.C_r * p.M_r * t0.sum_H2
     # ... but the applied friction is: θ̈(ω = 0) has no friction and no θ̇² term.
     assert engine.acceleration(t0, 0.0, 1000.0, J, p) == (1000.0 + t0.T_p) / D
     for w in (0.2, 0.5, 3.0, 20.0):
-        plus = engine.EngineTerms(th, w, c, p, engine.FRICTION_MODEL2)
-        minus = engine.EngineTerms(th, -w, c, p, engine.FRICTION_MODEL2)
+        plus = engine.EngineTerms(th, w, c)
+        minus = engine.EngineTerms(th, -w, c)
         assert plus.T_f == minus.T_f  # magnitude even in ω, so T_f·tanh(ω/ω_s) is odd
-    t = engine.EngineTerms(th, 0.5, c, p, engine.FRICTION_MODEL2)
+    t = engine.EngineTerms(th, 0.5, c)
     recip = p.C_r * p.M_r * t.sum_HG1 * 0.25
     expected = (t.T_p - t.T_f * math.tanh(1.0) - recip) / (J + p.C_r * p.M_r * t.sum_H2)
     assert engine.acceleration(t, 0.5, 0.0, J, p) == pytest.approx(expected, rel=1e-14)
@@ -307,8 +305,8 @@ def test_friction_output_of_slave_vanishes_at_rest_and_is_odd(name: str) -> None
 def test_thesis_literal_acceleration_by_hand(defaults: ParameterSet) -> None:
     th, w, T_em = 1.0, 15.0, 1000.0
     p = engine_params(defaults, "Engine2")
-    c = engine.EngineConstants(p)
-    terms = engine.EngineTerms(th, w, c, p, engine.FRICTION_MODEL2)
+    c = engine.EngineConstants(p, engine.FRICTION_MODEL2)
+    terms = engine.EngineTerms(th, w, c)
     phases = [k * FOUR_PI / N_CYL for k in range(N_CYL)]
     sum_H = sum(H_hand(th - ph) for ph in phases)
     sum_H2 = sum(H_hand(th - ph) ** 2 for ph in phases)

@@ -22,9 +22,12 @@ import html
 import inspect
 import json
 import re
+import sys
 from collections.abc import Callable
 from types import ModuleType, SimpleNamespace
+from typing import Any
 
+from .. import native
 from ..parameters import physical_defaults, thesis_preset
 from ..physics import battery, engine, geometry, starter
 from ..spec import SPECS, FmuSpec
@@ -78,7 +81,10 @@ REQUIREMENTS = """
 <li>A CPython 3 interpreter, version &ge; 3.10, 64-bit. <b>No third-party packages</b>: the
 physics is pure Python with the standard library's <code>math</code>; the FMU's own code and
 pythonfmu's runtime <code>.py</code> files are in <code>resources/</code> and are put on
-<code>sys.path</code> by the FMU itself.</li>
+<code>sys.path</code> by the FMU itself. Unless it was built with <code>--pure</code>, the FMU
+also carries compiled twins of its engine physics (<code>resources/*/_compiled/</code>) for the
+CPython version it was built with; under any other Python it runs the <code>.py</code> modules
+(same results, slower) and says so once in its log.</li>
 <li><b>Python hosts</b> (fmpy, ecospy, libcosimpy, ...): nothing else; the FMU runs in the
 host's interpreter and shares its GIL (use processes, not threads, for parallel runs).</li>
 <li><b>Non-Python hosts on Linux</b> (C/C++ simulators): the wrapper in
@@ -170,8 +176,16 @@ def _readable(code: str) -> str:
     return code
 
 
+def _python(obj: Any) -> Any:
+    """The Python-source version of a module, class or function (not its compiled twin)."""
+    if isinstance(obj, ModuleType):
+        return native.python_module(obj)
+    return getattr(native.python_module(sys.modules[obj.__module__]), obj.__qualname__)
+
+
 def _readable_body(obj: Callable) -> str:
     """The statements of a function or ``__init__`` in readable notation, comments kept."""
+    obj = _python(obj)
     target = obj.__init__ if inspect.isclass(obj) else obj
     lines, _ = inspect.getsourcelines(target)
     source = inspect.cleandoc("".join(lines))
@@ -179,8 +193,8 @@ def _readable_body(obj: Callable) -> str:
     out = []
     for line in inspect.cleandoc(body).splitlines():
         code, _, comment = line.partition("#")
-        if '"""' in line or not line.strip():
-            continue
+        if '"""' in line or not line.strip() or re.fullmatch(r"\s*\w+: float\s*", code):
+            continue  # docstrings, blank lines, declarations for the compiled module
         indent = line[: len(line) - len(line.lstrip())]
         text = _readable(code.strip())
         if re.fullmatch(r"(\w+) = \1", text):
@@ -191,6 +205,7 @@ def _readable_body(obj: Callable) -> str:
 
 
 def _signature(obj: Callable) -> str:
+    obj = _python(obj)
     target = obj.__init__ if inspect.isclass(obj) else obj
     params = [p for p in inspect.signature(target).parameters if p != "self"]
     return f"{obj.__name__}({', '.join(params)})"
@@ -448,7 +463,7 @@ def _physics_source(modules: tuple[ModuleType, ...]) -> str:
     for module in modules:
         parts.append(
             f"<details><summary>{_e(module.__name__.split('.')[-1])}.py</summary>"
-            f"<pre>{_e(inspect.getsource(module))}</pre></details>"
+            f"<pre>{_e(inspect.getsource(_python(module)))}</pre></details>"
         )
     return "".join(parts)
 

@@ -43,29 +43,43 @@ class EngineConstants:
     """Everything the right-hand side needs that depends on parameters only.
 
     Computed once per parameter change (not per evaluation): geometry, phase offsets, the
-    volume at inlet-valve closing, and the oil viscosity at T_oil = T_amb (thesis §3.4).
+    volume at inlet-valve closing, the oil viscosity at T_oil = T_amb (thesis §3.4), and a
+    copy of every parameter the crank-angle terms use, so that `EngineTerms` reads plain
+    numbers from one object (typed C fields where the module is compiled, see
+    ``engine.pxd``). The valve-train and auxiliary constants (C_6, c_3, C_7) exist in the
+    Model 1 friction set only and are 0 otherwise.
     """
 
-    __slots__ = ("V_ivc", "g", "mu", "phases")
-
-    def __init__(self, p: Any) -> None:
+    def __init__(self, p: Any, friction_set: int) -> None:
         self.g = CrankGeometry(p)
         n = int(p.n_cyl)
         self.phases = tuple(k * FOUR_PI / n for k in range(n))
+        self.p_amb = p.p_amb
+        self.k_c = p.k_c
+        self.theta_ivc = p.theta_ivc
+        self.theta_evo = p.theta_evo
         _, _, _, y_ivc, _, _ = kinematics(p.theta_ivc, self.g)
         self.V_ivc = self.g.V_cl + self.g.A_p * y_ivc
         self.mu = oil_viscosity(p.T_amb)
+        self.omega_floor = p.omega_floor
+        self.K_1, self.K_2, self.M_r, self.r_b = p.K_1, p.K_2, p.M_r, p.r_b
+        self.c_1, self.c_2 = p.c_1, p.c_2
+        self.C_1, self.C_2, self.C_3, self.C_4, self.C_5 = p.C_1, p.C_2, p.C_3, p.C_4, p.C_5
+        self.model1 = friction_set == FRICTION_MODEL1
+        self.C_6 = p.C_6 if self.model1 else 0.0
+        self.c_3 = p.c_3 if self.model1 else 0.0
+        self.C_7 = p.C_7 if self.model1 else 0.0
 
 
-def cylinder_pressure(theta_k: float, y_k: float, c: EngineConstants, p: Any) -> float:
+def cylinder_pressure(theta_k: float, y_k: float, c: EngineConstants) -> float:
     """Cylinder pressure [Pa] at cycle angle θ_k, eqs. 3.22-3.24.
 
     Closed valves (θ_ivc <= θ_k <= θ_evo): adiabatic p_amb·(V_ivc/V)^k_c; otherwise the
     cylinder is open to ambient (p_ivc = p_amb, eq. 3.24).
     """
-    if p.theta_ivc <= theta_k <= p.theta_evo:
-        return p.p_amb * (c.V_ivc / (c.g.V_cl + c.g.A_p * y_k)) ** p.k_c
-    return p.p_amb
+    if c.theta_ivc <= theta_k <= c.theta_evo:
+        return c.p_amb * (c.V_ivc / (c.g.V_cl + c.g.A_p * y_k)) ** c.k_c
+    return c.p_amb
 
 
 class EngineTerms:
@@ -77,27 +91,34 @@ class EngineTerms:
     T_f6 are zero for the Model 2 set);
     ``sum_HG1`` = Σ H·G1 and ``sum_H2`` = Σ H² for the reciprocating term (E1); ``sum_H`` = Σ H
     for the thesis-literal denominator.
+
+    Where the module is compiled (Cython, typed by ``engine.pxd``) the arguments and locals
+    are C doubles and the loop runs without Python objects.
     """
 
-    __slots__ = ("T_f1", "T_f2", "T_f5", "T_f6", "T_f34", "T_p", "sum_H", "sum_H2", "sum_HG1")
-
-    def __init__(
-        self, theta: float, omega: float, c: EngineConstants, p: Any, friction_set: int
-    ) -> None:
+    def __init__(self, theta: float, omega: float, c: EngineConstants) -> None:
         g = c.g
         mu = c.mu
         w = abs(omega)
         # z and eta_bm divide by the speed: evaluate them at a floored |θ̇| (MODEL.md §3.6).
-        w_floor = w if w > p.omega_floor else p.omega_floor
+        w_floor = w if w > c.omega_floor else c.omega_floor
         T_p = T_f1 = T_f2 = T_f34 = T_f5 = 0.0
         sum_HG1 = sum_H2 = sum_H = 0.0
-        model1 = friction_set == FRICTION_MODEL1
-        # (1 - c3·θ̇)+ of 3.37; Model 2 has no valve-train or auxiliary terms (and parameters).
-        valve = p.C_6 * (1.0 - p.c_3 * w) if model1 and p.c_3 * w < 1.0 else 0.0
+        # (1 - c3·θ̇)+ of 3.37; Model 2 has no valve-train or auxiliary terms (C_6 = 0).
+        valve = c.C_6 * (1.0 - c.c_3 * w) if c.c_3 * w < 1.0 else 0.0
+        # Typed for the compiled module (plain Python ignores bare annotations):
+        phase: float
+        th: float
+        s: float
+        cs: float
+        root: float
+        y_k: float
+        H_k: float
+        G1_k: float
         for phase in c.phases:
             th = (theta - phase) % FOUR_PI
             s, cs, root, y_k, H_k, G1_k = kinematics(th, g)
-            dp = cylinder_pressure(th, y_k, c, p) - p.p_amb
+            dp = cylinder_pressure(th, y_k, c) - c.p_amb
             Dp = abs(dp)
             absH = abs(H_k)
             T_p += g.A_p * dp * H_k  # (3.26)
@@ -106,31 +127,31 @@ class EngineTerms:
             sum_H += H_k
             # Ring friction (3.28)-(3.31): Stribeck-type coefficient z, mixed lubrication
             # +-90° about firing TDC (θ_k = 2π).
-            L_r = p.K_1 * (p.K_2 + Dp)  # (3.30)
+            L_r = c.K_1 * (c.K_2 + Dp)  # (3.30)
             z = math.sqrt(mu * w_floor * absH / L_r)  # (3.29)
-            eta = p.c_1 - (p.c_1 - z) * abs(s) if 1.5 * math.pi <= th <= 2.5 * math.pi else z
-            F = g.A_p * Dp - p.M_r * G1_k * omega * omega  # piston force on the pin
+            eta = c.c_1 - (c.c_1 - z) * abs(s) if 1.5 * math.pi <= th <= 2.5 * math.pi else z
+            F = g.A_p * Dp - c.M_r * G1_k * omega * omega  # piston force on the pin
             # |F|/(eta + |G3|) with |G3| = S/(a|sin θ|), written without the division by sin θ
             # so the side-thrust term is exactly 0 at TDC/BDC.
             a_s = g.a * abs(s)
             side = abs(F) * a_s / (eta * a_s + root)
-            T_f1 += eta * absH * (p.C_1 + p.C_2 * Dp + side)
-            T_f2 += p.C_3 * mu * w * H_k * H_k  # (3.32)
+            T_f1 += eta * absH * (c.C_1 + c.C_2 * Dp + side)
+            T_f2 += c.C_3 * mu * w * H_k * H_k  # (3.32)
             if 1.9 * math.pi <= th <= 2.4 * math.pi:
                 # Mixed-lubrication bearing friction near firing TDC, (3.34)-(3.35).
-                eta_bm = p.c_2 * (mu * w_floor / (Dp if Dp > 1.0 else 1.0)) ** (-1.0 / 3.0)
+                eta_bm = c.c_2 * (mu * w_floor / (Dp if Dp > 1.0 else 1.0)) ** (-1.0 / 3.0)
                 G5_k = root / g.l
-                T_f34 += eta_bm * p.r_b * abs(F) / G5_k * abs(math.cos(4.3 * math.pi - 2.0 * th))
+                T_f34 += eta_bm * c.r_b * abs(F) / G5_k * abs(math.cos(4.3 * math.pi - 2.0 * th))
             else:
                 pd = phi_dot(cs, root, g)  # hydrodynamic bearings, (3.33) with G4
-                T_f34 += p.C_4 + p.C_5 * mu * w * (1.0 + (1.0 + pd) ** 2 + pd * pd)
+                T_f34 += c.C_4 + c.C_5 * mu * w * (1.0 + (1.0 + pd) ** 2 + pd * pd)
             T_f5 += valve * absH  # (3.37)
         self.T_p = T_p
         self.T_f1 = T_f1
         self.T_f2 = T_f2
         self.T_f34 = T_f34
         self.T_f5 = T_f5
-        self.T_f6 = p.C_7 * math.sqrt(mu * w) if model1 else 0.0  # (3.38), engine level
+        self.T_f6 = c.C_7 * math.sqrt(mu * w)  # (3.38), engine level (C_7 = 0 in Model 2)
         self.sum_HG1 = sum_HG1
         self.sum_H2 = sum_H2
         self.sum_H = sum_H

@@ -26,8 +26,6 @@ class CrankGeometry:
     clash with the battery's RC voltage).
     """
 
-    __slots__ = ("A_p", "V_cl", "V_d", "a", "a2", "a4", "l", "l2", "lam")
-
     def __init__(self, p: Any) -> None:
         self.a = 0.5 * p.S
         self.l = p.l

@@ -27,6 +27,7 @@ from typing import Any, ClassVar
 from pythonfmu import Boolean, DefaultExperiment, Fmi2Slave, Integer, Real
 from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
 
+from .. import native
 from ..integrator import IntegrationError, integrate
 from ..parameters import physical_defaults
 from ..spec import FmuSpec, Var
@@ -65,6 +66,7 @@ class CrankSlave(Fmi2Slave):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
         self._hold_entry_namespace()
+        self._report_python_fallback()
         self.description = self.spec.description
         self.default_experiment = DefaultExperiment(
             start_time=0.0, stop_time=self.spec.stop_time, step_size=self.spec.step_size
@@ -96,6 +98,21 @@ class CrankSlave(Fmi2Slave):
         entry = sys.modules.get(name)
         if entry is not None:
             _ENTRY_NAMESPACE_REFS.append(vars(entry))
+
+    def _report_python_fallback(self) -> None:
+        """One warning if this FMU ships compiled physics that this Python cannot use.
+
+        ``fmus.native`` has then loaded the Python modules instead (same results, slower).
+        """
+        package = type(self).__module__.split(".", 1)[0]
+        reasons = native.fallbacks(package)
+        if reasons:
+            detail = "; ".join(f"{module}: {why}" for module, why in sorted(reasons.items()))
+            self.log(
+                f"{self.spec.name} '{self.instance_name}': compiled physics not used, running "
+                f"the Python modules ({detail})",
+                Fmi2Status.warning,
+            )
 
     # ----------------------------------------------------------------- registration
     def _register(self, var: Var) -> None:

@@ -33,14 +33,14 @@ class _Engine(CrankSlave):
         return engine_problems(self, self.inertia())
 
     def prepare(self) -> None:
-        self._const = phys.EngineConstants(self)
+        self._const = phys.EngineConstants(self, self.friction_set)
         self.mu = self._const.mu
 
     def initial_state(self) -> tuple[float, ...]:
         return (self.theta_0, self.omega_0)
 
     def derivatives(self, x: list[float]) -> list[float]:
-        terms = phys.EngineTerms(x[0], x[1], self._const, self, self.friction_set)
+        terms = phys.EngineTerms(x[0], x[1], self._const)
         return [x[1], phys.acceleration(terms, x[1], self.T_em, self.inertia(), self)]
 
     def max_step(self, x: list[float]) -> float:
@@ -56,7 +56,7 @@ class _Engine(CrankSlave):
         return min(self.h_max, self.dtheta_max / w) if w > 0.0 else self.h_max
 
     def compute_outputs(self) -> None:
-        terms = phys.EngineTerms(self.theta, self.omega, self._const, self, self.friction_set)
+        terms = phys.EngineTerms(self.theta, self.omega, self._const)
         self.rpm = self.omega * RPM_PER_RAD_S
         self.T_p = terms.T_p
         self.T_f = terms.T_f * math.tanh(self.omega / self.omega_s)

@@ -1,0 +1,129 @@
+"""Compiled twins of the physics (``fmus.native``, ``fmus.packaging.cythonize``).
+
+Same equations, same integrator decisions: the compiled and the pure-Python FMUs must give the
+same co-simulation within 1e-9 relative. An FMU whose twin cannot be used (removed, or named
+for another Python) must run on its Python modules and say so once in its log. These checks
+need Cython and a C compiler; without them the build is pure and there is nothing to compare.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from crank.artifacts import write_systems
+from crank.simulate import signal_names
+from crank.systems import full_parameters, operating_point
+from fmus import native
+from fmus.packaging import cythonize
+from fmus.packaging.build import build_all
+from orchestrator import Master, MasterOptions, read_ssp
+
+pytestmark = pytest.mark.skipif(
+    cythonize.unavailable() is not None, reason=f"no compiled build: {cythonize.unavailable()}"
+)
+
+# Steps Engine2 alone with a constant starter torque and prints its log and final state.
+RUN_ENGINE = """
+import json, sys
+from pathlib import Path
+from fmpy import extract
+from orchestrator.slave import Slave
+slave = Slave("Engine2", Path(extract(sys.argv[1])), logging_on=True)
+slave.setup_experiment(0.0)
+slave.enter_initialization_mode()
+slave.exit_initialization_mode()
+T_em, omega = (slave.real_vr("T_em"),), (slave.real_vr("omega"),)
+slave.set_real(T_em, [600.0])
+for k in range(200):
+    slave.do_step(k * 1e-3, 1e-3)
+log = [r.message for r in slave._log if "compiled physics" in r.message]
+print(json.dumps({"omega": slave.get_real(omega)[0], "log": log}))
+slave.close()
+"""
+
+
+@pytest.fixture(scope="module")
+def builds(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
+    """The five FMUs built twice, compiled and --pure, and the Model 2 SSP of each."""
+    out = {}
+    for flavour in ("compiled", "pure"):
+        root = tmp_path_factory.mktemp(flavour)
+        build_all(root / "fmus", pure=flavour == "pure")
+        write_systems(root, root / "fmus")
+        out[flavour] = root
+    return out
+
+
+def test_compiled_build_ships_twins_and_the_python_modules(builds: dict[str, Path]) -> None:
+    with zipfile.ZipFile(builds["compiled"] / "fmus" / "Engine2.fmu") as z:
+        names = z.namelist()
+    twins = [n for n in names if n.endswith(native.SUFFIX)]
+    assert {Path(n).name.split(".")[0] for n in twins} >= {"engine", "geometry"}
+    assert any(n.endswith("/physics/engine.py") for n in names)
+    with zipfile.ZipFile(builds["pure"] / "fmus" / "Engine2.fmu") as z:
+        assert not [n for n in z.namelist() if native.FOLDER in n]
+
+
+@pytest.mark.parametrize("model", [1, 2])
+def test_compiled_and_pure_fmus_agree(builds: dict[str, Path], model: int) -> None:
+    """One process, both builds (their packages are named apart): every signal within 1e-9."""
+    parameters = full_parameters(model, operating_point(model, -20.0, 0.9))
+    names = tuple(signal_names(model).values())
+    results = {}
+    for flavour, root in builds.items():
+        with Master(read_ssp(root / f"Model{model}.ssp"), MasterOptions(record=names)) as m:
+            results[flavour] = m.run(0.4, parameters)
+    compiled, pure = results["compiled"], results["pure"]
+    for name in names:
+        scale = np.max(np.abs(pure[name]))
+        assert np.max(np.abs(compiled[name] - pure[name])) <= 1e-9 * scale, name
+    assert np.max(pure[f"Engine{model}.omega"]) > 5.0  # the crank has turned
+
+
+def _run_engine(fmu: Path) -> dict:
+    """RUN_ENGINE in a fresh interpreter: module caching must not hide a fallback."""
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parent.parent))
+    done = subprocess.run(
+        [sys.executable, "-c", RUN_ENGINE, str(fmu)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env=env,
+        check=True,
+    )
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def _without_twin(fmu: Path, out: Path, rename: str | None) -> Path:
+    """A copy of `fmu` whose compiled engine module is removed, or renamed to `rename`."""
+    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as dst:
+        for info in src.infolist():
+            name = info.filename
+            if name.endswith(f"/physics/engine{native.SUFFIX}"):
+                if rename is None:
+                    continue
+                name = name.replace(native.SUFFIX, rename)
+            dst.writestr(name, src.read(info.filename))
+    return out
+
+
+@pytest.mark.parametrize("rename", [None, ".cpython-39-x86_64-linux-gnu.so"])
+def test_fmu_without_a_usable_twin_runs_python_and_says_so_once(
+    builds: dict[str, Path], tmp_path: Path, rename: str | None
+) -> None:
+    fmu = builds["compiled"] / "fmus" / "Engine2.fmu"
+    fast = _run_engine(fmu)
+    assert fast["log"] == []
+    slow = _run_engine(_without_twin(fmu, tmp_path / "Engine2.fmu", rename))
+    assert len(slow["log"]) == 1
+    assert "physics.engine: no engine" in slow["log"][0]
+    assert slow["omega"] == pytest.approx(fast["omega"], rel=1e-9)
+    assert fast["omega"] > 1.0  # 0.2 s at 600 N.m has turned the crank
