@@ -1,9 +1,10 @@
 """Compiled twins of the physics (``fmus.native``, ``fmus.packaging.cythonize``).
 
 Same equations, same integrator decisions: the compiled and the pure-Python FMUs must give the
-same co-simulation within 1e-9 relative. An FMU whose twin cannot be used (removed, or named
-for another Python) must run on its Python modules and say so once in its log. These checks
-need Cython and a C compiler; without them the build is pure and there is nothing to compare.
+same co-simulation (the issue asks for 1e-9 relative; they agree bit for bit). An FMU whose
+twin cannot be used (removed, or named for another Python) must run on its Python modules and
+say so once in its log. These checks need Cython and a C compiler; without them the build is
+pure and there is nothing to compare.
 """
 
 from __future__ import annotations
@@ -74,7 +75,7 @@ def test_compiled_build_ships_twins_and_the_python_modules(builds: dict[str, Pat
 
 @pytest.mark.parametrize("model", [1, 2])
 def test_compiled_and_pure_fmus_agree(builds: dict[str, Path], model: int) -> None:
-    """One process, both builds (their packages are named apart): every signal within 1e-9."""
+    """One process, both builds (their packages are named apart): every signal identical."""
     parameters = full_parameters(model, operating_point(model, -20.0, 0.9))
     names = tuple(signal_names(model).values())
     results = {}
@@ -82,9 +83,8 @@ def test_compiled_and_pure_fmus_agree(builds: dict[str, Path], model: int) -> No
         with Master(read_ssp(root / f"Model{model}.ssp"), MasterOptions(record=names)) as m:
             results[flavour] = m.run(0.4, parameters)
     compiled, pure = results["compiled"], results["pure"]
-    for name in names:
-        scale = np.max(np.abs(pure[name]))
-        assert np.max(np.abs(compiled[name] - pure[name])) <= 1e-9 * scale, name
+    for name in names:  # C's libm and IEEE arithmetic in the same order: bit for bit
+        assert np.array_equal(compiled[name], pure[name]), name
     assert np.max(pure[f"Engine{model}.omega"]) > 5.0  # the crank has turned
 
 

@@ -32,9 +32,12 @@ from ..native import FOLDER, MANIFEST, SUFFIX, source_digest
 COMPILED = ("physics.geometry", "physics.engine")
 """Modules (below the package) that have a ``.pxd`` and are compiled, in cimport order."""
 
-DIRECTIVES = {"language_level": 3, "infer_types": True, "binding": False}
+DIRECTIVES = {"language_level": 3, "infer_types": True, "binding": False, "cpow": True}
 """infer_types: locals assigned from C doubles are C doubles (the physics has no integer
-arithmetic that could overflow). Division by zero still raises, % keeps Python's sign rule."""
+arithmetic that could overflow). cpow: ``x ** y`` is C's pow(), as in CPython for the positive
+bases of the physics (Cython's default would detour through complex pow and round
+differently). Division by zero still raises, % keeps Python's sign rule. With these the
+twins compute bit for bit what the Python modules compute."""
 
 CFLAGS = ("-O2", "-fPIC", "-shared", "-ffp-contract=off", "-fno-strict-aliasing")
 """-ffp-contract=off: no fused multiply-add, so the twins compute what Python computes."""
@@ -70,6 +73,7 @@ def _key(package: str, module: str, root: Path) -> str:
     import Cython
 
     digest = hashlib.sha256(f"{package}.{module}|{Cython.__version__}|{SUFFIX}".encode())
+    digest.update(repr(sorted(DIRECTIVES.items())).encode())
     for path in _sources(root, module):
         digest.update(path.read_bytes())
     digest.update(" ".join(CFLAGS).encode())
