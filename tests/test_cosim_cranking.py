@@ -16,6 +16,7 @@ from scipy.integrate import solve_ivp
 from crank.reference import ReferenceModel, simulate_reference
 from crank.simulate import signal_names, simulate
 from crank.systems import full_parameters, operating_point
+from fmus.physics import engine
 from orchestrator import FMUError, Master, MasterOptions, live_instances, read_ssp
 
 DURATION = 3.0
@@ -97,6 +98,7 @@ def test_model2_reproduces_model_md_check_with_full_friction_set(runs: dict) -> 
     m.friction_set = 1  # the Model 1 set, with Engine1's valve-train/auxiliary constants
     for name in ("C_6", "C_7", "c_3"):
         setattr(m.pe, name, full_parameters(1)["Engine1"][name])
+    m.const = engine.EngineConstants(m.pe, m.friction_set)  # constants are copied once
     t = np.linspace(0, 3, 3001)
     sol = solve_ivp(m.rhs, (0, 3), m.initial_state(), "DOP853", t_eval=t, rtol=1e-9)
     currents = np.array([m.algebraic(x)["I"] for x in sol.y.T.tolist()])
