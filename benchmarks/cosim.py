@@ -8,7 +8,9 @@ Three measurements, each side by side in one run (interleaved repetitions, media
 1. cost: Models 1 and 2 at -20, 0 and +20 degC (SOC 0.9, 3 s, step 1 ms) with the master's
    default options (Gauss-Seidel, Newton loop solver), against the monolithic reference
    (``crank.reference.simulate_reference``) of the same crank: wall time, real-time factor,
-   the master's own share of the wall time, and the ratio co-simulation / reference;
+   the master's own share of the wall time, the time per step in each FMU, and the ratio
+   co-simulation / reference; once with build/'s FMUs (compiled physics, unless built
+   --pure) and once with a --pure build of the same sources, interleaved;
 2. coupling error against the reference over communication steps 0.25 ... 4 ms for four
    variants (Gauss-Seidel with extrapolation 0 and 1, Jacobi with loop solving, plain Jacobi
    without), with observed orders and a log-log convergence plot;
@@ -39,6 +41,7 @@ import shutil
 import sys
 import tempfile
 import time
+import zipfile
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -63,6 +66,8 @@ from crank import artifacts
 from crank.reference import simulate_reference
 from crank.simulate import signal_names
 from crank.systems import full_parameters, operating_point
+from fmus import native
+from fmus.packaging.build import source_hash
 from orchestrator import Master, MasterError, MasterOptions, read_ssp
 
 SOC = 0.9
@@ -83,6 +88,22 @@ VARIANTS: dict[str, dict[str, Any]] = {
 # ------------------------------------------------------------------------------- helpers
 def ssp(model: int) -> Path:
     return artifacts.ssp_path(model, build_dir=REPO / "build")
+
+
+def flavour(ssp_file: Path) -> str:
+    """ "compiled" if the system's engine FMU carries compiled physics, else "pure"."""
+    with zipfile.ZipFile(next(ssp_file.parent.glob("fmus/Engine*.fmu"))) as z:
+        return "compiled" if any(native.FOLDER in n for n in z.namelist()) else "pure"
+
+
+def pure_ssp(model: int, out: Path) -> Path:
+    """The system of a --pure build of the current sources in ``out/pure_fmus`` (cached)."""
+    root = out / "pure_fmus"
+    stamp = root / "fmus" / "SOURCES"
+    if not (stamp.is_file() and stamp.read_text().strip() == source_hash()):
+        log("cost: building pure-Python FMUs for the side-by-side comparison")
+        artifacts.build(root, pure=True)
+    return root / f"Model{model}.ssp"
 
 
 def parameters(model: int, temperature_C: float):
@@ -128,22 +149,28 @@ def options(variant: str, step: float, record: tuple[str, ...] | None) -> Master
 
 # --------------------------------------------------------------------- 1. cost vs reference
 def measure_cost(
-    temps: tuple[float, ...], duration: float, reps: int
+    temps: tuple[float, ...], duration: float, reps: int, out: Path
 ) -> tuple[list[dict[str, Any]], dict[str, float]]:
-    masters: dict[int, Master] = {}
+    masters: dict[tuple[int, str], Master] = {}
     construction: dict[str, float] = {}
+    kinds: list[str] = []
     try:
         for model in MODELS:
             names = signal_names(model)
-            with Stopwatch() as sw:
-                masters[model] = Master(
-                    read_ssp(ssp(model)), MasterOptions(record=tuple(names.values()))
-                )
-            construction[f"Model{model}"] = sw.elapsed
+            for path in (ssp(model), pure_ssp(model, out)):
+                kind = flavour(path)
+                if kind in kinds and (model, kind) in masters:
+                    continue  # build/ itself is a --pure build: one pure column
+                with Stopwatch() as sw:
+                    masters[model, kind] = Master(
+                        read_ssp(path), MasterOptions(record=tuple(names.values()))
+                    )
+                construction[f"Model{model} ({kind})"] = sw.elapsed
+                kinds += [kind] if kind not in kinds else []
 
-        def cosim(model: int, T: float) -> Callable[[], dict[str, Any]]:
+        def cosim(model: int, T: float, kind: str) -> Callable[[], dict[str, Any]]:
             def task() -> dict[str, Any]:
-                res = masters[model].run(duration, parameters=parameters(model, T))
+                res = masters[model, kind].run(duration, parameters=parameters(model, T))
                 return res.summary
 
             return task
@@ -163,7 +190,8 @@ def measure_cost(
         tasks: dict[str, Callable[[], Any]] = {}
         for model in MODELS:
             for T in temps:
-                tasks[f"M{model} {T:+.0f}C cosim"] = cosim(model, T)
+                for kind in kinds:
+                    tasks[f"M{model} {T:+.0f}C cosim {kind}"] = cosim(model, T, kind)
                 tasks[f"M{model} {T:+.0f}C reference"] = reference(model, T)
         runs = interleaved(tasks, reps, "cost: ")
     finally:
@@ -173,47 +201,50 @@ def measure_cost(
     rows = []
     for model in MODELS:
         for T in temps:
-            cs = runs[f"M{model} {T:+.0f}C cosim"]
-            rf = runs[f"M{model} {T:+.0f}C reference"]
-            walls = [s["wall_time"] for s in cs]
-            ref_walls = [r["wall_time"] for r in rf]
-            last = cs[-1]
-            steps = last["steps"]
-            fmu_times = {
-                name: median(s["fmus"][name]["total_time"] for s in cs) for name in last["fmus"]
-            }
-            rows.append(
-                {
-                    "model": model,
-                    "temperature_C": T,
-                    "duration_s": duration,
-                    "step_s": 1e-3,
-                    "repetitions": reps,
-                    "cosim_wall_s": median(walls),
-                    "cosim_wall_all_s": walls,
-                    "real_time_factor": duration / median(walls),
-                    "master_share": median(s["master_share"] for s in cs),
-                    "master_us_per_step": 1e6 * median(s["master_time_per_step"] for s in cs),
-                    "fmu_time_s": fmu_times,
-                    "fmu_share": {k: v / median(walls) for k, v in fmu_times.items()},
-                    "fmu_calls": {k: dict(v["calls"]) for k, v in last["fmus"].items()},
-                    "steps": steps,
-                    "loop_solves": last["loop_solves"],
-                    "loop_iterations": last["loop_iterations"],
-                    "loop_evaluations": last["loop_evaluations"],
-                    "max_loop_iterations": last["max_loop_iterations"],
-                    "order": last["order"],
-                    "reference_wall_s": median(ref_walls),
-                    "reference_wall_all_s": ref_walls,
-                    "reference_solver_s": median(r["solver_time"] for r in rf),
-                    "reference_rhs_evaluations": rf[-1]["rhs_evaluations"],
-                    "reference_real_time_factor": duration / median(ref_walls),
-                    # paired: each repetition's co-simulation over the reference next to it
-                    "ratio_cosim_over_reference": median(
-                        a / b for a, b in zip(walls, ref_walls, strict=True)
-                    ),
+            for kind in kinds:
+                cs = runs[f"M{model} {T:+.0f}C cosim {kind}"]
+                rf = runs[f"M{model} {T:+.0f}C reference"]
+                walls = [s["wall_time"] for s in cs]
+                ref_walls = [r["wall_time"] for r in rf]
+                last = cs[-1]
+                steps = last["steps"]
+                fmu_times = {
+                    name: median(s["fmus"][name]["total_time"] for s in cs) for name in last["fmus"]
                 }
-            )
+                rows.append(
+                    {
+                        "model": model,
+                        "temperature_C": T,
+                        "fmus": kind,
+                        "duration_s": duration,
+                        "step_s": 1e-3,
+                        "repetitions": reps,
+                        "cosim_wall_s": median(walls),
+                        "cosim_wall_all_s": walls,
+                        "real_time_factor": duration / median(walls),
+                        "master_share": median(s["master_share"] for s in cs),
+                        "master_us_per_step": 1e6 * median(s["master_time_per_step"] for s in cs),
+                        "fmu_time_s": fmu_times,
+                        "fmu_us_per_step": {k: 1e6 * v / steps for k, v in fmu_times.items()},
+                        "fmu_share": {k: v / median(walls) for k, v in fmu_times.items()},
+                        "fmu_calls": {k: dict(v["calls"]) for k, v in last["fmus"].items()},
+                        "steps": steps,
+                        "loop_solves": last["loop_solves"],
+                        "loop_iterations": last["loop_iterations"],
+                        "loop_evaluations": last["loop_evaluations"],
+                        "max_loop_iterations": last["max_loop_iterations"],
+                        "order": last["order"],
+                        "reference_wall_s": median(ref_walls),
+                        "reference_wall_all_s": ref_walls,
+                        "reference_solver_s": median(r["solver_time"] for r in rf),
+                        "reference_rhs_evaluations": rf[-1]["rhs_evaluations"],
+                        "reference_real_time_factor": duration / median(ref_walls),
+                        # paired: each repetition's co-simulation over the reference next to it
+                        "ratio_cosim_over_reference": median(
+                            a / b for a, b in zip(walls, ref_walls, strict=True)
+                        ),
+                    }
+                )
     return rows, construction
 
 
@@ -956,6 +987,7 @@ def print_cost(cost, construction) -> None:
             [
                 "model",
                 "T [C]",
+                "FMUs",
                 "cosim [s]",
                 "RTF",
                 "master share",
@@ -969,6 +1001,7 @@ def print_cost(cost, construction) -> None:
                 [
                     r["model"],
                     f"{r['temperature_C']:+.0f}",
+                    r["fmus"],
                     r["cosim_wall_s"],
                     r["real_time_factor"],
                     f"{100 * r['master_share']:.1f} %",
@@ -983,10 +1016,22 @@ def print_cost(cost, construction) -> None:
             ".3g",
         )
     )
-    print("   FMU share of the co-simulation wall time (median):")
+    print("   Per FMU: share of the co-simulation wall time and us per step (median):")
     for r in cost:
-        shares = ", ".join(f"{k} {100 * v:.0f} %" for k, v in r["fmu_share"].items())
-        print(f"   Model {r['model']} {r['temperature_C']:+.0f} C: {shares}")
+        shares = ", ".join(
+            f"{k} {100 * v:.0f} % ({r['fmu_us_per_step'][k]:.0f} us)"
+            for k, v in r["fmu_share"].items()
+        )
+        print(f"   Model {r['model']} {r['temperature_C']:+.0f} C {r['fmus']}: {shares}")
+    for model in sorted({r["model"] for r in cost}):
+        rows = {(r["temperature_C"], r["fmus"]): r for r in cost if r["model"] == model}
+        ratios = [
+            rows[T, "pure"]["cosim_wall_s"] / rows[T, "compiled"]["cosim_wall_s"]
+            for T, kind in rows
+            if kind == "compiled" and (T, "pure") in rows
+        ]
+        if ratios:
+            print(f"   Model {model}: pure / compiled wall time {median(ratios):.2f} (median)")
     print(
         "   Master construction (extract + instantiate, once): "
         + ", ".join(f"{k} {v:.2f} s" for k, v in construction.items())
@@ -1137,7 +1182,9 @@ def main(argv: list[str] | None = None) -> int:
     for model in MODELS:
         ssp(model)  # build once if build/ is stale, before anything is timed
 
-    cost, construction = ([], {}) if "cost" in skip else measure_cost(temps, duration, reps)
+    cost, construction = (
+        ([], {}) if "cost" in skip else measure_cost(temps, duration, reps, args.out)
+    )
     conv, orders = (
         ([], {}) if "convergence" in skip else measure_convergence(temps, steps, duration)
     )
