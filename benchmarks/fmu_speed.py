@@ -13,7 +13,7 @@ Measured side by side in this one process (interleaved repetitions, medians):
   once more instrumented to count the attempted internal substeps and right-hand-side
   evaluations (the FMUs do not expose a substep counter; see the README);
 * ``fmpy.simulate_fmu`` end to end (extract + instantiate + run) at 1 ms;
-* the pure-Python physics per call: ``EngineTerms`` (both friction sets), the engine and
+* the physics per call: ``EngineTerms`` (both friction sets, compiled and Python), the engine and
   battery right-hand sides, the battery's K_t table lookup;
 * single FMI calls on the Engine2 FMU: doStep, setReal, getReal of the outputs when clean and
   right after a setReal of the input (which marks the outputs for recomputation);
@@ -69,6 +69,7 @@ import fmus.slaves.base as slave_base
 from crank.artifacts import ssp_path
 from crank.reference import simulate_reference
 from crank.systems import full_parameters, operating_point
+from fmus import native
 from fmus.parameters import physical_defaults
 from fmus.physics import battery, engine
 from fmus.slaves import SLAVES
@@ -287,21 +288,30 @@ def _nothing() -> Iterator[list[int]]:
 
 # -------------------------------------------------------------------- physics per call
 def physics_benchmarks(calls: int) -> dict[str, Callable[[], float]]:
-    """Tasks returning µs per call of the pure-Python physics (no FMI, no integrator)."""
+    """Tasks returning µs per call of the physics (no FMI, no integrator).
+
+    ``EngineTerms`` runs twice where this process loaded its compiled twin (build_fmus.py
+    compiles ``fmus/`` too): compiled, and from the Python source (``fmus.native``).
+    """
     defaults = physical_defaults()
     thetas = [4.0 * math.pi * k / calls for k in range(calls)]
     tasks: dict[str, Callable[[], float]] = {}
+    python_engine = native.python_module(engine)
+    flavours = {"Python": python_engine}
+    if python_engine is not engine:
+        flavours = {"compiled": engine, **flavours}
     for model in (1, 2):
         p = SimpleNamespace(**defaults[f"Engine{model}"])
-        c = engine.EngineConstants(p, engine.FRICTION_SET[model])
+        for label, module in flavours.items():
+            c = module.EngineConstants(p, engine.FRICTION_SET[model])
 
-        def terms(c=c) -> float:
-            t0 = time.perf_counter()
-            for th in thetas:
-                engine.EngineTerms(th, 30.0, c)
-            return 1e6 * (time.perf_counter() - t0) / calls
+            def terms(c=c, module=module) -> float:
+                t0 = time.perf_counter()
+                for th in thetas:
+                    module.EngineTerms(th, 30.0, c)
+                return 1e6 * (time.perf_counter() - t0) / calls
 
-        tasks[f"EngineTerms (Engine{model} friction set)"] = terms
+            tasks[f"EngineTerms (Engine{model} friction set, {label})"] = terms
         s = inprocess_slave(f"Engine{model}", {})
         s.T_em = 1000.0
 
@@ -498,7 +508,7 @@ def figure(path: Path, speed: list[dict[str, Any]], physics: dict[str, float]) -
     ax.set_yticks(np.arange(len(names)))
     ax.set_yticklabels(names, fontsize=7)
     ax.set_xlabel("µs per call (median)")
-    ax.set_title("pure-Python physics per evaluation")
+    ax.set_title("physics per evaluation")
     ax.grid(True, axis="x", alpha=0.3)
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -704,7 +714,7 @@ def report(speed, physics, fmi_calls, acc, specs, duration) -> None:
             ".3g",
         )
     )
-    print("\n== pure-Python physics, µs per call (median)")
+    print("\n== physics, µs per call (median; compiled twin and Python source)")
     print(table(["function", "us/call"], [[k, v] for k, v in physics.items()], ".3g"))
     print("\n== single FMI calls on the Engine2 FMU through fmpy, µs per call (median)")
     print(table(["call", "us/call"], [[k, v] for k, v in fmi_calls.items()], ".3g"))
