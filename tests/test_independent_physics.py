@@ -123,14 +123,14 @@ def test_engine_terms_match_independent_equations(model: int) -> None:
     rng = np.random.default_rng(13)
     for T_C in (-25.0, -20.0, 0.0, 35.0):
         p = engine_parameters(model, T_C)
-        c = engine.EngineConstants(p)
+        c = engine.EngineConstants(p, model)
         theta = rng.uniform(0.0, 4 * math.pi, 400)
         omega = np.concatenate([rng.uniform(-5.0, 60.0, 396), [0.0, 1e-3, -1e-3, 0.5]])
         ind = im.friction_terms(theta, omega, np.full(theta.shape, T_C))
         T_f_ind = im.friction(theta, omega, T_C, model)
         T_p_ind = im.gas_torque(theta)
         for k in range(theta.size):
-            terms = engine.EngineTerms(float(theta[k]), float(omega[k]), c, p, model)
+            terms = engine.EngineTerms(float(theta[k]), float(omega[k]), c)
             for name in ("T_f1", "T_f2", "T_f34", "T_f5", "T_f6", "sum_H2", "sum_HG1"):
                 want = ind[name][k] if (model == 1 or name not in ("T_f5", "T_f6")) else 0.0
                 assert getattr(terms, name) == pytest.approx(want, rel=1e-9, abs=1e-9), (
@@ -243,16 +243,16 @@ def test_gas_torque_changes_sign_at_each_firing_tdc_from_compression_to_expansio
     pressurised.  The peaks, ±760.1 N·m, lie where the independent model puts them.
     """
     p = engine_parameters(2, 20.0)
-    c = engine.EngineConstants(p)
+    c = engine.EngineConstants(p, 2)
     deg = np.arange(0.0, 720.0, 0.05)
-    T_p = np.array([engine.EngineTerms(math.radians(d), 0.0, c, p, 2).T_p for d in deg])
+    T_p = np.array([engine.EngineTerms(math.radians(d), 0.0, c).T_p for d in deg])
     rising = deg[1:][(T_p[:-1] < -1.0) & (T_p[1:] >= -1.0)]
     tdcs = sorted((360.0 + k * 144.0) % 720.0 for k in range(5))
     assert rising == pytest.approx(tdcs, abs=0.1), rising
     for tdc in tdcs:
         for offset in (2.0, 10.0, 30.0, 60.0):
-            before = engine.EngineTerms(math.radians(tdc - offset), 0.0, c, p, 2).T_p
-            after = engine.EngineTerms(math.radians(tdc + offset), 0.0, c, p, 2).T_p
+            before = engine.EngineTerms(math.radians(tdc - offset), 0.0, c).T_p
+            after = engine.EngineTerms(math.radians(tdc + offset), 0.0, c).T_p
             assert before < -50.0 < 50.0 < after, (tdc, offset, before, after)
             assert after == pytest.approx(-before, rel=1e-9), (tdc, offset)
     peak = deg[np.argmax(T_p)]

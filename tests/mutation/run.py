@@ -75,6 +75,9 @@ def environment(copy: Path) -> dict[str, str]:
     env = dict(os.environ)
     env["PYTHONPATH"] = str(copy)
     env["XDG_CACHE_HOME"] = str(copy / ".cache")  # an installed crank's FMU cache, per copy
+    # Pure FMUs: a mutant's compiled twins would be compiled afresh for every mutant (minutes),
+    # and they compute bit for bit what the mutated Python computes (tests/test_native.py).
+    env["CRANK_PURE_FMUS"] = "1"
     env.pop("PYTEST_ADDOPTS", None)
     return env
 
