@@ -19,12 +19,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from crank.artifacts import write_systems
 from crank.simulate import signal_names
 from crank.systems import full_parameters, operating_point
 from fmus import native
 from fmus.packaging import cythonize
-from fmus.packaging.build import build_all
 from orchestrator import Master, MasterOptions, read_ssp
 
 pytestmark = pytest.mark.skipif(
@@ -51,14 +49,32 @@ slave.close()
 """
 
 
+BUILD = """
+import sys
+from pathlib import Path
+from crank.artifacts import build
+build(Path(sys.argv[1]), pure=sys.argv[2] == "pure")
+"""
+
+
 @pytest.fixture(scope="module")
 def builds(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
-    """The five FMUs built twice, compiled and --pure, and the Model 2 SSP of each."""
+    """The five FMUs built twice, compiled and --pure, and the SSPs of each.
+
+    Each build runs in a fresh interpreter, as build_fmus.py does: pythonfmu's builder keeps
+    state in the process (staged modules), which earlier tests of the session may have left.
+    """
     out = {}
+    env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parent.parent))
     for flavour in ("compiled", "pure"):
         root = tmp_path_factory.mktemp(flavour)
-        build_all(root / "fmus", pure=flavour == "pure")
-        write_systems(root, root / "fmus")
+        subprocess.run(
+            [sys.executable, "-c", BUILD, str(root), flavour],
+            check=True,
+            timeout=600,
+            env=env,
+            capture_output=True,
+        )
         out[flavour] = root
     return out
 
