@@ -651,7 +651,7 @@ CASES: tuple[Case, ...] = (
         "interrupted; ",
         "The workers stop; the records made so far are kept and listed in manifest.json, and "
         "the same command resumes.",
-        interrupt_after=8.0,
+        interrupt_after=3.0,  # mid-campaign: with the compiled engine it ends in about 9 s
         exit_code=130,
         kept=("camp/manifest.json",),
     ),
