@@ -81,11 +81,29 @@ def _build_once(cached: Path) -> None:
             return  # another process built it while this one waited
         scratch = Path(tempfile.mkdtemp(prefix=f".{cached.name}.", dir=cached.parent))
         try:
-            build(scratch)
+            build_in_fresh_interpreter(scratch)
             shutil.rmtree(cached, ignore_errors=True)  # an incomplete earlier attempt
             scratch.rename(cached)
         finally:
             shutil.rmtree(scratch, ignore_errors=True)
+
+
+def build_in_fresh_interpreter(out_dir: Path) -> None:
+    """`build` in a child Python.  A process that has run FMUs is no place to build them:
+    each FMU puts its copy of pythonfmu's runtime (without pythonfmu's binaries) on
+    ``sys.path`` and its package (named by the source hash, so the same name a new build
+    stages) in ``sys.modules``; a build there wrote FMUs without ``binaries/linux64`` or
+    found no slave class.  A fresh interpreter imports the installed pythonfmu."""
+    import subprocess
+    import sys
+
+    code = "import sys, pathlib, crank.artifacts as a; a.build(pathlib.Path(sys.argv[1]))"
+    done = subprocess.run(
+        [sys.executable, "-c", code, str(out_dir)], capture_output=True, text=True, check=False
+    )
+    if done.returncode != 0:
+        lines = (done.stderr or done.stdout).strip().splitlines() or ["(no output)"]
+        raise RuntimeError(f"building the FMUs into {out_dir} failed: {lines[-1]}")
 
 
 def build(out_dir: Path, pure: bool | None = None) -> tuple[list[Path], list[Path]]:
