@@ -164,22 +164,31 @@ def declare_dependencies(fmu: Path, dependencies: dict[str, list[str]]) -> None:
             zf.writestr(name, data)
 
 
+def build_script_fmu(
+    directory: Path, module: str, code: str, dependencies: dict[str, list[str]], **options
+) -> Path:
+    """Write ``code`` as ``module.py`` in `directory`, build it (state save/restore on) and
+    declare its output `dependencies`; ``options`` go to pythonfmu's builder."""
+    script = directory / f"{module}.py"
+    script.write_text(code)
+    fmu = FmuBuilder.build_FMU(
+        script,
+        dest=directory,
+        project_files=[],
+        canGetAndSetFMUstate=True,
+        canSerializeFMUstate=True,
+        **options,
+    )
+    declare_dependencies(fmu, dependencies)
+    return fmu
+
+
 def build_test_fmus(directory: Path) -> dict[str, Path]:
     """Build every test FMU into `directory`; returns {"lag": path, ...}."""
-    fmus = {}
-    for key, (module, code, dependencies) in SCRIPTS.items():
-        script = directory / f"{module}.py"
-        script.write_text(code)
-        fmu = FmuBuilder.build_FMU(
-            script,
-            dest=directory,
-            project_files=[],
-            canGetAndSetFMUstate=True,
-            canSerializeFMUstate=True,
-        )
-        declare_dependencies(fmu, dependencies)
-        fmus[key] = fmu
-    return fmus
+    return {
+        key: build_script_fmu(directory, module, code, dependencies)
+        for key, (module, code, dependencies) in SCRIPTS.items()
+    }
 
 
 _BUILT: dict[str, Path] = {}

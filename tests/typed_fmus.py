@@ -30,8 +30,7 @@ from pathlib import Path
 
 import pytest
 from fmpy import read_model_description
-from master_fmus import declare_dependencies
-from pythonfmu import FmuBuilder
+from master_fmus import build_script_fmu
 
 from fmus.packaging.shim import compile_shim, install_shim
 
@@ -203,17 +202,7 @@ def build_typed_fmus(directory: Path) -> dict[str, Path]:
     shim_so = compile_shim(directory / "fmi2_status_shim.so")
     fmus = {}
     for key, (module, code, dependencies, options) in SCRIPTS.items():
-        script = directory / f"{module}.py"
-        script.write_text(code)
-        fmu = FmuBuilder.build_FMU(
-            script,
-            dest=directory,
-            project_files=[],
-            canGetAndSetFMUstate=True,
-            canSerializeFMUstate=True,
-            **options,
-        )
-        declare_dependencies(fmu, dependencies)
+        fmu = build_script_fmu(directory, module, code, dependencies, **options)
         install_shim(fmu, read_model_description(str(fmu)).coSimulation.modelIdentifier, shim_so)
         fmus[key] = fmu
     return fmus
