@@ -36,22 +36,46 @@ _E4 = 71 / 1920
 _E5 = -17253 / 339200
 _E6 = 22 / 525
 _E7 = -1 / 40
+# The rows of the tableau as the stage sums use them.
+_A2 = (_A21,)
+_A3 = (_A31, _A32)
+_A4 = (_A41, _A42, _A43)
+_A5 = (_A51, _A52, _A53, _A54)
+_A6 = (_A61, _A62, _A63, _A64, _A65)
+_B = (_B1, _B3, _B4, _B5, _B6)
 
 MAX_SUBSTEPS = 200_000
 """Per communication step; more means the state is diverging or the tolerance is unreachable."""
+
+
+def _error_sum(k1: float, k3: float, k4: float, k5: float, k6: float, k7: float) -> float:
+    """Σ_j E_j·k_j of one state: the local error estimate divided by the substep."""
+    return _E1 * k1 + _E3 * k3 + _E4 * k4 + _E5 * k5 + _E6 * k6 + _E7 * k7
 
 
 class IntegrationError(RuntimeError):
     """The embedded method could not meet its tolerance (step-size underflow or too many steps)."""
 
 
-def _axpy(x: Vector, h: float, terms: Sequence[tuple[float, Vector]]) -> Vector:
-    """x + h·Σ a_j·k_j, written out for plain lists (no numpy inside an FMU)."""
-    out = list(x)
-    for a, k in terms:
-        ha = h * a
-        for i, ki in enumerate(k):
-            out[i] += ha * ki
+def _axpy(x: Vector, h: float, a: Sequence[float], k: Sequence[Vector]) -> Vector:
+    """x + h·Σ_j a_j·k_j, written out for plain lists (no numpy inside an FMU).
+
+    Summed term by term in the order of `a` as ``x_i + (h·a_1)·k_1,i + (h·a_2)·k_2,i + ...``;
+    where the module is compiled (``integrator.pxd``) the locals are C doubles, and the same
+    order of operations gives the same bits.
+    """
+    m = len(a)
+    out = []
+    s: float
+    ki: float
+    aj: float
+    for i in range(len(x)):
+        s = x[i]
+        for j in range(m):
+            aj = a[j]
+            ki = k[j][i]
+            s += (h * aj) * ki
+        out.append(s)
     return out
 
 
@@ -73,24 +97,28 @@ def integrate(
     t = 0.0
     h_next = h_try
     n = 0
+    h: float
+    err: float
+    e: float
+    r: float
+    scale: float
+    factor: float
     k1 = f(x)
     while duration - t > 1e-15 * max(1.0, duration):
         h = min(h_next, max_step(x))
         last = h >= duration - t
         if last:
             h = duration - t
-        k2 = f(_axpy(x, h, ((_A21, k1),)))
-        k3 = f(_axpy(x, h, ((_A31, k1), (_A32, k2))))
-        k4 = f(_axpy(x, h, ((_A41, k1), (_A42, k2), (_A43, k3))))
-        k5 = f(_axpy(x, h, ((_A51, k1), (_A52, k2), (_A53, k3), (_A54, k4))))
-        k6 = f(_axpy(x, h, ((_A61, k1), (_A62, k2), (_A63, k3), (_A64, k4), (_A65, k5))))
-        x_new = _axpy(x, h, ((_B1, k1), (_B3, k3), (_B4, k4), (_B5, k5), (_B6, k6)))
+        k2 = f(_axpy(x, h, _A2, [k1]))
+        k3 = f(_axpy(x, h, _A3, [k1, k2]))
+        k4 = f(_axpy(x, h, _A4, [k1, k2, k3]))
+        k5 = f(_axpy(x, h, _A5, [k1, k2, k3, k4]))
+        k6 = f(_axpy(x, h, _A6, [k1, k2, k3, k4, k5]))
+        x_new = _axpy(x, h, _B, [k1, k3, k4, k5, k6])
         k7 = f(x_new)
         err = 0.0
         for i in range(len(x)):
-            e = h * (
-                _E1 * k1[i] + _E3 * k3[i] + _E4 * k4[i] + _E5 * k5[i] + _E6 * k6[i] + _E7 * k7[i]
-            )
+            e = h * _error_sum(k1[i], k3[i], k4[i], k5[i], k6[i], k7[i])
             scale = atol[i] + rtol * max(abs(x[i]), abs(x_new[i]))
             r = abs(e) / scale
             if not r <= err:  # also takes a NaN, which then fails the step below

@@ -29,24 +29,40 @@ pytestmark = pytest.mark.skipif(
     cythonize.unavailable() is not None, reason=f"no compiled build: {cythonize.unavailable()}"
 )
 
-# Steps Engine2 alone with a constant starter torque and prints its log and final state.
-RUN_ENGINE = """
+# Steps one FMU alone with a constant input and prints its log and one final output:
+# argv = FMU file, input name, input value, output name.
+RUN_FMU = """
 import json, sys
 from pathlib import Path
 from fmpy import extract
 from orchestrator.slave import Slave
-slave = Slave("Engine2", Path(extract(sys.argv[1])), logging_on=True)
+fmu, input_name, value, output = sys.argv[1], sys.argv[2], float(sys.argv[3]), sys.argv[4]
+slave = Slave(Path(fmu).stem, Path(extract(fmu)), logging_on=True)
 slave.setup_experiment(0.0)
 slave.enter_initialization_mode()
 slave.exit_initialization_mode()
-T_em, omega = (slave.real_vr("T_em"),), (slave.real_vr("omega"),)
-slave.set_real(T_em, [600.0])
+slave.set_real((slave.real_vr(input_name),), [value])
 for k in range(200):
     slave.do_step(k * 1e-3, 1e-3)
 log = [r.message for r in slave._log if "compiled physics" in r.message]
-print(json.dumps({"omega": slave.get_real(omega)[0], "log": log}))
+print(json.dumps({"output": slave.get_real((slave.real_vr(output),))[0], "log": log}))
 slave.close()
 """
+
+# (FMU, input, value, output) that exercises each compiled module: the engine at 600 N.m
+# turns the crank in 0.2 s; the battery delivers 400 A (its U_b depends on every state).
+RUNS = {
+    "Engine2": ("T_em", 600.0, "omega"),
+    "Battery": ("I", 400.0, "U_b"),
+    "StarterMotor1": ("U_b", 22.0, "I"),
+}
+TWIN_OF = {  # module below the package -> an FMU that runs it
+    "physics.engine": "Engine2",
+    "physics.geometry": "Engine2",
+    "integrator": "Engine2",
+    "physics.battery": "Battery",
+    "physics.starter": "StarterMotor1",
+}
 
 
 BUILD = """
@@ -83,7 +99,14 @@ def test_compiled_build_ships_twins_and_the_python_modules(builds: dict[str, Pat
     with zipfile.ZipFile(builds["compiled"] / "fmus" / "Engine2.fmu") as z:
         names = z.namelist()
     twins = [n for n in names if n.endswith(native.SUFFIX)]
-    assert {Path(n).name.split(".")[0] for n in twins} >= {"engine", "geometry"}
+    assert {Path(n).name.split(".")[0] for n in twins} == {
+        "engine",
+        "geometry",
+        "battery",
+        "starter",
+        "integrator",
+    }
+    assert set(TWIN_OF) == set(cythonize.COMPILED)
     assert any(n.endswith("/physics/engine.py") for n in names)
     with zipfile.ZipFile(builds["pure"] / "fmus" / "Engine2.fmu") as z:
         assert not [n for n in z.namelist() if native.FOLDER in n]
@@ -104,11 +127,12 @@ def test_compiled_and_pure_fmus_agree(builds: dict[str, Path], model: int) -> No
     assert np.max(pure[f"Engine{model}.omega"]) > 5.0  # the crank has turned
 
 
-def _run_engine(fmu: Path) -> dict:
-    """RUN_ENGINE in a fresh interpreter: module caching must not hide a fallback."""
+def _run(fmu: Path) -> dict:
+    """RUN_FMU in a fresh interpreter: module caching must not hide a fallback."""
     env = dict(os.environ, PYTHONPATH=str(Path(__file__).resolve().parent.parent))
+    input_name, value, output = RUNS[fmu.stem]
     done = subprocess.run(
-        [sys.executable, "-c", RUN_ENGINE, str(fmu)],
+        [sys.executable, "-c", RUN_FMU, str(fmu), input_name, str(value), output],
         capture_output=True,
         text=True,
         timeout=120,
@@ -118,12 +142,16 @@ def _run_engine(fmu: Path) -> dict:
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
-def _without_twin(fmu: Path, out: Path, rename: str | None) -> Path:
-    """A copy of `fmu` whose compiled engine module is removed, or renamed to `rename`."""
+_FAST: dict[Path, dict] = {}  # FMU with all its twins -> its run (the same for every case)
+
+
+def _without_twin(fmu: Path, module: str, out: Path, rename: str | None) -> Path:
+    """A copy of `fmu` whose compiled `module` is removed, or renamed to `rename`."""
+    twin = "/" + module.replace(".", "/") + native.SUFFIX
     with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as dst:
         for info in src.infolist():
             name = info.filename
-            if name.endswith(f"/physics/engine{native.SUFFIX}"):
+            if name.endswith(twin):
                 if rename is None:
                     continue
                 name = name.replace(native.SUFFIX, rename)
@@ -131,15 +159,27 @@ def _without_twin(fmu: Path, out: Path, rename: str | None) -> Path:
     return out
 
 
-@pytest.mark.parametrize("rename", [None, ".cpython-39-x86_64-linux-gnu.so"])
+@pytest.mark.parametrize(
+    ("module", "rename"),
+    [
+        ("physics.engine", None),
+        ("physics.engine", ".cpython-39-x86_64-linux-gnu.so"),
+        ("integrator", None),
+        ("physics.battery", None),
+        ("physics.starter", ".cpython-39-x86_64-linux-gnu.so"),
+    ],
+)
 def test_fmu_without_a_usable_twin_runs_python_and_says_so_once(
-    builds: dict[str, Path], tmp_path: Path, rename: str | None
+    builds: dict[str, Path], tmp_path: Path, module: str, rename: str | None
 ) -> None:
-    fmu = builds["compiled"] / "fmus" / "Engine2.fmu"
-    fast = _run_engine(fmu)
+    fmu = builds["compiled"] / "fmus" / f"{TWIN_OF[module]}.fmu"
+    if fmu not in _FAST:
+        _FAST[fmu] = _run(fmu)
+    fast = _FAST[fmu]
     assert fast["log"] == []
-    slow = _run_engine(_without_twin(fmu, tmp_path / "Engine2.fmu", rename))
+    slow = _run(_without_twin(fmu, module, tmp_path / fmu.name, rename))
     assert len(slow["log"]) == 1
-    assert "physics.engine: no engine" in slow["log"][0]
-    assert slow["omega"] == pytest.approx(fast["omega"], rel=1e-9)
-    assert fast["omega"] > 1.0  # 0.2 s at 600 N.m has turned the crank
+    short = module.rpartition(".")[2]
+    assert f"{module}: no {short}" in slow["log"][0]
+    assert slow["output"] == pytest.approx(fast["output"], rel=1e-9)
+    assert abs(fast["output"]) > 1.0  # the crank has turned / the battery has a voltage

@@ -29,7 +29,13 @@ from pathlib import Path
 
 from ..native import FOLDER, MANIFEST, SUFFIX, source_digest
 
-COMPILED = ("physics.geometry", "physics.engine")
+COMPILED = (
+    "physics.geometry",
+    "physics.engine",
+    "physics.battery",
+    "physics.starter",
+    "integrator",
+)
 """Modules (below the package) that have a ``.pxd`` and are compiled, in cimport order."""
 
 DIRECTIVES = {"language_level": 3, "infer_types": True, "binding": False, "cpow": True}

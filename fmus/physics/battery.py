@@ -33,8 +33,11 @@ KT_POINTS = 6
 
 _KT_NAMES = tuple((f"T_Kt_{i}", f"K_t_{i}") for i in range(1, KT_POINTS + 1))
 
+KtTable = tuple[tuple[float, ...], tuple[float, ...]]
+"""Breakpoints ``(T [K], K_t [-])`` of the K_t(T) table."""
 
-def kt_table(p: Any) -> tuple[tuple[float, ...], tuple[float, ...]]:
+
+def kt_table(p: Any) -> KtTable:
     """The K_t breakpoints ``(T [K], K_t [-])`` of ``p`` as two tuples."""
     return (
         tuple(getattr(p, t) for t, _ in _KT_NAMES),
@@ -42,7 +45,7 @@ def kt_table(p: Any) -> tuple[tuple[float, ...], tuple[float, ...]]:
     )
 
 
-def interpolate_kt(T_bat: float, table: tuple[tuple[float, ...], tuple[float, ...]]) -> float:
+def interpolate_kt(T_bat: float, table: KtTable) -> float:
     """K_t at ``T_bat`` from a ``kt_table``: linear interpolation *and* extrapolation.
 
     MathWorks extrapolates linearly, so cold temperatures below the first breakpoint give

@@ -76,6 +76,7 @@ class CrankSlave(Fmi2Slave):
         self._params_dirty = True
         self._outputs_dirty = True
         self._in_init = False
+        self._input_names = tuple(v.name for v in self.spec.of_kind("input"))
         self.h_sub = 1e-4
         self.n_sub = 0
         for var in self.spec.variables:
@@ -231,10 +232,13 @@ class CrankSlave(Fmi2Slave):
         self._outputs_dirty = False
 
     def _check_inputs(self) -> None:
-        for var in self.spec.of_kind("input"):
-            value = getattr(self, var.name)
+        # Runs at every read after a changed input and every doStep: the inputs' names come
+        # from a table built once, not from a scan of the spec (40 variables for the battery).
+        for name in self._input_names:
+            value = getattr(self, name)
             if not math.isfinite(value):
-                raise SlaveError(f"input {var.name} = {value!r} [{var.unit}] is not finite")
+                unit = self.spec.by_name[name].unit
+                raise SlaveError(f"input {name} = {value!r} [{unit}] is not finite")
 
     def _set_initial_state(self) -> None:
         for name, value in zip(self.states, self.initial_state(), strict=True):

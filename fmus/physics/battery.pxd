@@ -1,0 +1,21 @@
+# Cython declarations that compile battery.py with C types (pure-Python mode, see
+# fmus/packaging/cythonize.py); the .py file stays the one implementation. The parameter
+# object `p` stays a Python object (a slave, a SimpleNamespace, ...); arguments, results and
+# the algebraic quantities are C doubles. `math` is C's libm here.
+from libc cimport math
+
+
+cpdef double interpolate_kt(double T_bat, object table)
+cpdef double K_t(double T_bat, object p)
+cpdef double capacity(double I, double T_bat, object p)
+cpdef double initial_charge(object p)
+cpdef double state_of_charge(double Q_e, double T_bat, object p)
+cpdef double depth_of_charge(double Q_e, double I_avg, double T_bat, object p)
+cpdef double emf(double SOC, double T_bat, object p)
+cpdef double R_0(double SOC, object p)
+cpdef double R_1(double DOC, object p)
+
+cdef class BatteryState:
+    cdef public double DOC, E_m, R_0, R_1, SOC, U_b, V_c
+
+cpdef tuple derivatives(double Q_e, double I_avg, double V_c, double T_bat, double I, object p)
