@@ -1,7 +1,7 @@
 """Estimation benchmark (issue 8, item 7): recovery of known parameters, speed, speed-up.
 
     .venv/bin/python benchmarks/estimation.py [--out out/benchmarks/estimation] [--quick]
-                                              [--parts 1,2,3,4]
+                                              [--parts 1,2,3,4,5,6]
 
 Everything runs through the real ``crank`` commands in subprocesses, as a user runs them, and
 is read back from the ``estimates.json`` they write (``estimation.outputs``):
@@ -16,14 +16,22 @@ is read back from the ``estimates.json`` they write (``estimation.outputs``):
    relative error of each weighted parameter, of each determined combination (e.g.
    R_10/tau_1) against the same combination of the truth, the share of (record, determined
    parameter) pairs whose ±2σ interval holds the truth, and the held-out U_b Fit %;
-3. **known truth, Model 2 cranking** — the cranking stage on four records of that campaign
-   (``CRANKING_TEMPERATURES``; the battery fixed at part 2's estimate): held-out rpm Fit %,
-   per-parameter error, the undetermined parameters, and wall time per record against the
-   target *≤ 5 min per record including the global phase*;
+3. **known truth, Model 2 cranking** — the cranking stage with ``--joint`` on six records of
+   that campaign (``CRANKING_TEMPERATURES``, one fitted and one held out per temperature; the
+   battery fixed at part 2's estimate): held-out rpm Fit % per temperature with the joint
+   fit (parameters.json), the thesis's (4.1) set and the GLS combination; per-parameter
+   error; the undetermined parameters (joint fit and per record); wall and CPU time per
+   record against the target *≤ 5 min per record including the global phase*;
 4. **PyBaMM** (optional) — when ``pybamm`` imports, ``scripts/pybamm_battery_data.py`` makes
    battery records from PyBaMM's lead-acid model and the battery stage is fitted on them:
    held-out U_b Fit % of the thesis's battery model on a battery it was not made from.
    Skipped with the reason printed when PyBaMM is not installed.
+5. **known truth, Model 1 cranking** — a Model 1 campaign (``crank campaign --model 1
+   --truth``, ``PERTURBATION_MODEL1``) at the same temperatures, its battery stage, then the
+   Model 1 cranking stage (14 free parameters) with ``--joint``: the same figures as part 3;
+6. **thesis start** — the cranking stage of Models 2 and 1 from ``--start thesis`` (Table 4.4)
+   on one estimation and one held-out record at ``THESIS_START_TEMPERATURE``: how far the
+   optimiser moves each parameter and the Fit at the start and at the estimate.
 
 Targets are printed as measured values and ratios to the target; nothing asserts a time.
 Each fit's wall time is measured, and so is the CPU time of one simulation of each stage (part
@@ -69,9 +77,14 @@ from estimation.outputs import load_estimates
 
 BUNDLED = REPO / "data" / "default_campaign"
 
-CRANKING_TEMPERATURES = (-20, 20)
-"""Part 3 fits the first two records (full and drained battery) of these temperatures [°C]:
-per temperature one is fitted and one held out (the stages' default split)."""
+CRANKING_TEMPERATURES = (-20, 0, 20)
+"""Parts 3 and 5 use the first two records (full and drained battery) of these temperatures
+[°C]: per temperature one is fitted and one held out (the stages' default split)."""
+
+THESIS_START_TEMPERATURE = 0
+"""Part 6 fits one record of this temperature [°C] and holds out the other."""
+
+PARTS = (1, 2, 3, 4, 5, 6)
 
 TARGET_BATTERY_S = 20.0
 TARGET_CRANKING_S = 300.0
@@ -82,6 +95,15 @@ PERTURBATION = {
     "Battery": {"K_E": 0.9, "R_00": 1.15, "A_0": 1.2, "R_10": 1.2, "tau_1": 0.8},
     "Engine2": {"J": 1.1, "K_1": 0.8, "C_1": 1.15, "C_2": 0.9, "C_3": 1.1, "C_4": 0.9, "C_5": 1.2},
 }
+
+#: the truth of part 5: the same battery; Model 1's engine (friction set 3.41) perturbed alike
+PERTURBATION_MODEL1 = {
+    "Battery": PERTURBATION["Battery"],
+    "Engine1": {
+        "J_e": 1.1, "K_1": 0.8, "C_1": 1.15, "C_2": 0.9, "C_3": 1.1, "C_4": 0.9, "C_5": 1.2,
+        "C_6": 0.9, "C_7": 1.1,
+    },
+}  # fmt: skip
 
 
 def _children_cpu() -> float:
@@ -112,16 +134,16 @@ def fresh(path: Path) -> Path:
     return path
 
 
-def truth_file(out: Path) -> Path:
+def truth_file(out: Path, perturbation: dict | None = None, name: str = "truth.json") -> Path:
     """Write the perturbed truth (physical defaults × PERTURBATION) as a parameter file."""
     from fmus.parameters import physical_defaults, save
 
     defaults = physical_defaults()
     truth = {
         fmu: {name: defaults[fmu][name] * factor for name, factor in group.items()}
-        for fmu, group in PERTURBATION.items()
+        for fmu, group in (perturbation or PERTURBATION).items()
     }
-    path = out / "truth.json"
+    path = out / name
     out.mkdir(parents=True, exist_ok=True)
     save(truth, path, comment="benchmarks/estimation.py: physical defaults x PERTURBATION")
     return path
@@ -318,12 +340,14 @@ def bundled_battery(out: Path, workers: list[int]) -> dict[str, Any]:
     return result
 
 
-def campaign(out: Path, truth: Path, quick: bool) -> Path:
-    folder = out / "truth_campaign"
+def campaign(out: Path, truth: Path, quick: bool, model: int = 2, per: str | None = None) -> Path:
+    folder = out / ("truth_campaign" if model == 2 else f"truth_campaign_model{model}")
     temps = "--temperatures=-20,20" if quick else "--temperatures=-20,0,20"
-    per = "1" if quick else "3"
+    per = per or ("1" if quick else "3")
     crank(
         "campaign",
+        "--model",
+        str(model),
         "--out",
         str(folder),
         "--truth",
@@ -372,6 +396,153 @@ def print_recovery(title: str, rec: dict[str, Any]) -> None:
         print(f"  held-out Fit: {min(fits):.1f} … {max(fits):.1f} % on {len(fits)} records")
 
 
+# ---------------------------------------------------------------- cranking parts 3, 5, 6
+
+
+def cranking_files(data: Path, temperatures: tuple[int, ...]) -> list[Path]:
+    """The first two records (full, then drained battery) at each temperature."""
+    return [data / f"crank_{t:+g}C_{k:02d}.csv" for t in temperatures for k in (1, 2)]
+
+
+def cranking_part(
+    folder: Path, model: int, files: list[Path], battery: Path, truth: dict[str, float], *extra
+) -> dict[str, Any]:
+    """``crank estimate cranking`` on ``files`` in a fresh ``folder``; its numbers."""
+    wall, cpu = crank(
+        "estimate", "cranking", "--model", str(model), "--data", *map(str, files),
+        "--battery", str(battery), "--out", str(fresh(folder)), "--workers", "2", *extra,
+    )  # fmt: skip
+    return {"wall_s": wall, "cpu_s": cpu, **cranking_summary(load_estimates(folder), truth)}
+
+
+def _fit(fit: dict[str, Any] | None, output: str) -> float:
+    entry = (fit or {}).get(output) or {}
+    value = entry.get("fit_percent")
+    return float(value) if value is not None else math.nan
+
+
+def _error(value: float | None, true: float | None) -> float:
+    return (value - true) / true if value is not None and true else math.nan
+
+
+def cranking_summary(est: dict[str, Any], truth: dict[str, float]) -> dict[str, Any]:
+    """What parts 3, 5 and 6 print, from one cranking stage's estimates.json."""
+    out = est["outputs"][0]
+    by_file = {r["file"]: r for r in est["records"]}
+    sets = list(est.get("comparison") or {})
+    held_out = []
+    for v in est.get("verification") or []:
+        r = by_file.get(v["file"], {})
+        held_out.append(
+            {
+                "file": Path(v["file"]).name,
+                "temperature_C": r.get("temperature_C"),
+                "SOC_0": r.get("SOC_0"),
+                "start": _fit(v.get("start_fit"), out),
+                **{label: _fit((v.get("compared_fit") or {}).get(label), out) for label in sets},
+                "final": _fit(v.get("fit"), out),
+            }
+        )
+    fitted = [
+        r for r in est["records"] if r.get("role") == "estimation" and r.get("status") == "ok"
+    ]
+    joint = est.get("joint") or {}
+    nfev = sum(r.get("nfev") or 0 for r in fitted) + (joint.get("nfev") or 0)
+    comparison = est.get("comparison") or {}
+    parameters = {}
+    for name in est["free"]:
+        final = (est.get("final") or {}).get(name) or {}
+        parameters[name] = {
+            "truth": truth.get(name),
+            "start": (est.get("start") or {}).get(name),
+            "final": final.get("value"),
+            "source": final.get("source"),
+            "error_final": _error(final.get("value"), truth.get(name)),
+            **{
+                f"error_{label}": _error((comparison.get(label) or {}).get(name), truth.get(name))
+                for label in sets
+            },
+        }
+    ident = est.get("identifiability") or {}
+    return {
+        "output": out,
+        "sets": sets,
+        "held_out": held_out,
+        "records": [
+            {
+                "file": Path(r["file"]).name,
+                "samples": r.get("samples"),
+                "nfev": r.get("nfev"),
+                "global_starts": (r.get("global_phase") or {}).get("starts", 0),
+                "wall_time_s": r.get("wall_time_s"),
+                "start_fit": _fit(r.get("start_fit"), out),
+                "fit": _fit(r.get("fit"), out),
+            }
+            for r in fitted
+        ],
+        "joint": {
+            k: joint.get(k) for k in ("nfev", "wall_time_s", "started_from", "status", "fit")
+        },
+        "simulations": nfev,
+        "parameters": parameters,
+        "verdict_source": ident.get("source"),
+        "undetermined": ident.get("undetermined") or [],
+        "undetermined_by_records": ident.get("undetermined_by_records") or [],
+        "combinations": [
+            {k: c.get(k) for k in ("expression", "value", "rel_std")}
+            for c in ident.get("combinations") or []
+        ],
+    }
+
+
+def print_cranking(title: str, c: dict[str, Any]) -> None:
+    """Held-out Fit per set, parameter errors, verdicts, time per record (CPU and wall)."""
+    print(f"\n{title}")
+    sets = c["sets"]
+    rows = [
+        [h["file"], h["temperature_C"], h["SOC_0"], h["start"], *(h[s] for s in sets), h["final"]]
+        for h in c["held_out"]
+    ]
+    out = c["output"]
+    head = ["held-out record", "T [°C]", "SOC_0", f"{out} Fit start [%]"]
+    head += [f"{s} set [%]" for s in sets] + ["parameters.json [%]"]
+    print(table(head, rows, ".3g"))
+    rows = [
+        [n, p["truth"], p["start"], p["final"], 100 * p["error_final"],
+         *(100 * p[f"error_{s}"] for s in sets), p["source"]]
+        for n, p in c["parameters"].items()
+    ]  # fmt: skip
+    head = ["parameter", "truth", "start", "parameters.json", "error [%]"]
+    head += [f"{s} error [%]" for s in sets] + ["source"]
+    print(table(head, rows))
+    print(
+        f"  undetermined ({c['verdict_source']}): {', '.join(c['undetermined']) or 'none'}; "
+        f"by the per-record fits: {', '.join(c['undetermined_by_records']) or 'none'}"
+    )
+    for combo in c["combinations"]:
+        print(f"  determined combination {combo['expression']} = {combo['value']:.4g}")
+    cps = ratio(c["cpu_s"], c["simulations"])
+    rows = [
+        [r["file"], r["samples"], r["global_starts"], r["nfev"], r["wall_time_s"],
+         r["nfev"] * cps, ratio(r["nfev"] * cps, TARGET_CRANKING_S), r["start_fit"], r["fit"]]
+        for r in c["records"]
+    ]  # fmt: skip
+    j = c["joint"]
+    if j.get("nfev"):
+        rows.append(
+            ["joint fit", "", "", j["nfev"], j["wall_time_s"], j["nfev"] * cps, "", "",
+             _fit(j.get("fit"), out)]
+        )  # fmt: skip
+    head = ["fit", "samples", "global starts", "simulations", "wall [s]", "free core [s]"]
+    head += ["/ 300 s", f"{out} Fit start [%]", f"{out} Fit [%]"]
+    print(table(head, rows, ".4g"))
+    print(
+        f"  command: {c['wall_s']:.0f} s wall, {c['cpu_s']:.0f} s CPU for {c['simulations']} "
+        f"simulations = {cps:.3f} CPU-s each (free core = simulations x that); joint fit "
+        f"started from {j.get('started_from') or '-'}"
+    )
+
+
 def pybamm_part(out: Path) -> dict[str, Any]:
     """Part 4, when PyBaMM is installed: the battery stage on PyBaMM lead-acid records."""
     try:
@@ -399,8 +570,8 @@ def pybamm_part(out: Path) -> dict[str, Any]:
 
 def _parts(text: str) -> set[int]:
     parts = {int(x) for x in text.split(",") if x.strip()}
-    if not parts or not parts <= {1, 2, 3, 4}:
-        raise argparse.ArgumentTypeError(f"--parts: comma-separated from 1,2,3,4, got {text!r}")
+    if not parts or not parts <= set(PARTS):
+        raise argparse.ArgumentTypeError(f"--parts: comma-separated from 1,...,6, got {text!r}")
     return parts
 
 
@@ -409,7 +580,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", type=Path, default=DEFAULT_OUT / "estimation")
     p.add_argument("--quick", action="store_true", help="smoke run, not a measurement")
     p.add_argument(
-        "--parts", type=_parts, default={1, 2, 3, 4}, help="parts to run (default 1,2,3,4)"
+        "--parts", type=_parts, default=set(PARTS), help="parts to run (default 1,...,6)"
     )
     args = p.parse_args(argv)
     out: Path = args.out
@@ -425,7 +596,7 @@ def main(argv: list[str] | None = None) -> int:
     if 1 in parts:
         log("part 1: battery stage on the bundled campaign")
         results["bundled_battery"] = bundled_battery(out, [2] if args.quick else [1, 2])
-    if parts & {2, 3}:
+    if parts & {2, 3, 6}:
         log("part 2: battery stage on a campaign with known truth")
         data = campaign(out, truth_file(out), args.quick)
         truth = flat_truth(data)
@@ -433,20 +604,32 @@ def main(argv: list[str] | None = None) -> int:
         crank("estimate", "battery", "--data", str(data), "--out", str(battery), "--workers", "2")
         results["truth_battery"] = recovery(load_estimates(battery), truth)
     if 3 in parts:
-        log("part 3: Model 2 cranking stage on the known-truth campaign")
-        files = [data / f"crank_{t:+g}C_{k:02d}.csv" for t in CRANKING_TEMPERATURES for k in (1, 2)]
-        folder = fresh(out / "truth_cranking")
-        wall, cpu = crank(
-            "estimate", "cranking", "--model", "2", "--data", *map(str, files),
-            "--battery", str(battery / "parameters.json"), "--out", str(folder), "--workers", "2",
-        )  # fmt: skip
-        est = load_estimates(folder)
-        results["truth_cranking"] = {
-            **recovery(est, truth),
-            "wall_s": wall,
-            "cpu_s": cpu,
-            "records": per_record_times(est),
-        }
+        log("part 3: Model 2 cranking stage (--joint) on the known-truth campaign")
+        files = cranking_files(data, CRANKING_TEMPERATURES)
+        results["truth_cranking"] = cranking_part(
+            out / "truth_cranking", 2, files, battery / "parameters.json", truth, "--joint"
+        )
+    if parts & {5, 6}:
+        log("part 5: Model 1 campaign with known truth and its battery stage")
+        truth_path = truth_file(out, PERTURBATION_MODEL1, "truth_model1.json")
+        data1 = campaign(out, truth_path, False, model=1, per="2")
+        truth1 = flat_truth(data1)
+        battery1 = fresh(out / "truth_battery_model1")
+        crank("estimate", "battery", "--data", str(data1), "--out", str(battery1), "--workers", "2")
+    if 5 in parts:
+        log("part 5: Model 1 cranking stage (--joint) on its known-truth campaign")
+        files = cranking_files(data1, CRANKING_TEMPERATURES)
+        results["truth_cranking_model1"] = cranking_part(
+            out / "truth_cranking_model1", 1, files, battery1 / "parameters.json", truth1, "--joint"
+        )
+    if 6 in parts:
+        for model, d, b, t in ((2, data, battery, truth), (1, data1, battery1, truth1)):
+            log(f"part 6: Model {model} cranking stage from --start thesis")
+            files = cranking_files(d, (THESIS_START_TEMPERATURE,))
+            results[f"thesis_start_model{model}"] = cranking_part(
+                out / f"thesis_start_model{model}", model, files, b / "parameters.json", t,
+                "--start", "thesis",
+            )  # fmt: skip
     if 4 in parts:
         log("part 4: PyBaMM lead-acid records (optional)")
         results["pybamm"] = pybamm_part(out)
@@ -492,18 +675,14 @@ def report(results: dict[str, Any]) -> None:
             )
     if "truth_battery" in results:
         print_recovery("Battery stage, known truth", results["truth_battery"])
-    if "truth_cranking" in results:
-        c = results["truth_cranking"]
-        print_recovery("Model 2 cranking stage, known truth", c)
-        slowest = max((t["wall_time_s"] for t in c["records"]), default=math.nan)
-        free_core = _free_core_s(c["records"], cps["cranking"])
-        print(
-            f"  slowest record {slowest:.1f} s wall, {free_core:.1f} s on a free core (target "
-            f"{TARGET_CRANKING_S:.0f} s incl. the global phase: ratio "
-            f"{ratio(free_core, TARGET_CRANKING_S):.2f}); command {c['wall_s']:.1f} s wall, "
-            f"{c['cpu_s']:.1f} s CPU"
-        )
-        print(f"  undetermined: {', '.join(c['undetermined']) or 'none'}")
+    for key, title in (
+        ("truth_cranking", "Part 3: Model 2 cranking stage (--joint), known truth"),
+        ("truth_cranking_model1", "Part 5: Model 1 cranking stage (--joint), known truth"),
+        ("thesis_start_model2", "Part 6: Model 2 cranking stage from --start thesis"),
+        ("thesis_start_model1", "Part 6: Model 1 cranking stage from --start thesis"),
+    ):
+        if key in results:
+            print_cranking(title, results[key])
     pybamm = results.get("pybamm")
     if pybamm and "skipped" in pybamm:
         print(f"\nPyBaMM part skipped: {pybamm['skipped']}")

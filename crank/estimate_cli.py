@@ -290,8 +290,20 @@ def _print_result(result, out: Path) -> None:
     failed = [r for r in d["records"] if r["status"] != "ok"]
     for r in failed:
         print(f"  FAILED {r['file']}: {r['error']}")
+    if ident.get("source") == "joint fit":
+        print(
+            "  parameters.json: the joint fit; per-record fits leave undetermined: "
+            + (", ".join(ident["undetermined_by_records"]) or "none")
+        )
     for v in d["verification"]:
         if v["fit"]:
             fits = ", ".join(f"{k} {m['fit_percent']:.1f} %" for k, m in v["fit"].items())
-            print(f"  verification {Path(v['file']).name}: {fits}")
+            others = [
+                f"{label} set {fit[k]['fit_percent']:.1f} %"
+                for label, fit in (v.get("compared_fit") or {}).items()
+                for k in list(v["fit"])[:1]
+                if k in fit
+            ]
+            more = f" (for comparison: {', '.join(others)})" if others else ""
+            print(f"  verification {Path(v['file']).name}: {fits}{more}")
     print(f"  wrote {out / 'estimates.json'}, {out / 'parameters.json'}, {out / 'signals'}/")

@@ -108,7 +108,8 @@ def parameter_values(
 
     Filled markers: the record determines the parameter; open markers: at a bound or
     undetermined (excluded from the weighting).  The band is the weighted value (4.1) ± 2σ
-    (4.2); the dashed line the start value; a dotted line the truth, when known.
+    (4.2); the orange line the joint fit (parameters.json) when it ran; the dashed line the
+    start value; a dotted line the truth, when known.
     """
     plt = _pyplot()
     records = [
@@ -129,6 +130,7 @@ def parameter_values(
     colours = _temperature_colours([number(r.get("temperature_C")) for r in records])
     x = np.arange(len(records))
     weighted = estimates.get("weighted") or {}
+    joint = (estimates.get("joint") or {}).get("parameters") or {}
     start = estimates.get("start") or {}
     verdicts = undetermined(estimates)
     for ax, name in zip(axes.flat, names, strict=False):
@@ -161,11 +163,14 @@ def parameter_values(
             if math.isfinite(ws):
                 band_lo = max(wv - 2 * ws, wv / 1e3) if log else wv - 2 * ws
                 ax.axhspan(band_lo, wv + 2 * ws, color="k", alpha=0.12, label="±2σ (4.2)")
+        jv = number((joint.get(name) or {}).get("value"))
+        if math.isfinite(jv):
+            ax.axhline(jv, color="tab:orange", lw=1.8, label="joint fit (parameters.json)")
         if truth and math.isfinite(number(truth.get(name))):
             ax.axhline(number(truth[name]), color="tab:purple", ls=":", lw=1.5, label="truth")
         ok = np.array([f == "ok" for f in flags]) & np.isfinite(s)
         bars = [*(v[ok] - 2 * s[ok]), *(v[ok] + 2 * s[ok])]
-        _limit_to_values(ax, v, [wv, number((truth or {}).get(name)), *bars], log)
+        _limit_to_values(ax, v, [wv, jv, number((truth or {}).get(name)), *bars], log)
         sv = number(start.get(name))
         lo_y, hi_y = ax.get_ylim()
         if lo_y <= sv <= hi_y:
@@ -229,7 +234,8 @@ def _limit_to_values(ax, values: np.ndarray, lines: Sequence[float], log: bool) 
 
 
 def start_versus_final(estimates: dict[str, Any], path: Path) -> Path:
-    """Where the optimiser went: estimate/start per parameter, and the fit at both per record."""
+    """Where the optimiser went: final estimate (parameters.json) / start value per parameter,
+    and each record's fit at both (a held-out record's at the final estimate)."""
     plt = _pyplot()
     names = list(estimates["free"])
     weighted = estimates.get("weighted") or {}
@@ -243,9 +249,10 @@ def start_versus_final(estimates: dict[str, Any], path: Path) -> Path:
         constrained_layout=True,
         width_ratios=(1, 1.3),
     )
+    final = estimates.get("final") or {}
     ratios, errs = [], []
     for name in names:
-        w = weighted.get(name) or {}
+        w = final.get(name) or weighted.get(name) or {}  # parameters.json's value
         sv, wv, ws = number(start.get(name)), number(w.get("value")), number(w.get("std"))
         ratio = wv / sv if sv and math.isfinite(wv) else math.nan
         ratios.append(ratio)
@@ -266,7 +273,7 @@ def start_versus_final(estimates: dict[str, Any], path: Path) -> Path:
     span = math.ceil(span + 0.3)
     a1.set_xlim(10.0**-span, 10.0**span)
     for i in range(len(names)):
-        text = f"×{r[i]:.3g}" if shown[i] else "no weighted estimate"
+        text = f"×{r[i]:.3g}" if shown[i] else "no estimate"
         a1.annotate(
             text,
             (r[i] if shown[i] else 10.0**-span, y[i]),
@@ -278,7 +285,7 @@ def start_versus_final(estimates: dict[str, Any], path: Path) -> Path:
     a1.set_yticks(y)
     a1.set_yticklabels(names, fontsize=8)
     a1.invert_yaxis()
-    a1.set_xlabel("weighted estimate / start value (±2σ; red: undetermined)")
+    a1.set_xlabel("final estimate (parameters.json) / start value (±2σ; red: undetermined)")
     a1.set_title("parameters: start → estimate", fontsize=10)
     a1.grid(True, alpha=0.3, which="both")
     out = outputs[0] if outputs else None

@@ -151,7 +151,14 @@ def _what_was_fitted(est: dict[str, Any], folder: Path, root: Path) -> str:
         f"<p><b>What was fitted.</b> {len(est['free'])} free parameters ({free}) of {what}. "
         f"Each record is fitted on its own (prediction-error least squares, the thesis's "
         f"method), and the per-record estimates are combined by inverse-variance weighting "
-        f"(4.1)/(4.2).</p>",
+        f"(4.1)/(4.2)"
+        + (
+            ", and all estimation records are fitted together with shared parameters (the "
+            "joint fit): <b>parameters.json holds the joint fit</b>, the weighted set is kept "
+            "for comparison with the thesis.</p>"
+            if (est.get("joint") or {}).get("status") == "ok"
+            else ".</p>"
+        ),
         f"<p><b>On which records.</b> {n_est} estimation records ({len(fitted)} finished), "
         f"{len(held)} held out for verification; temperatures {temps_txt}. "
         f"Output folder: <code>{html.escape(str(folder))}</code>.</p>",
@@ -204,7 +211,9 @@ def _written_values(folder: Path) -> dict[str, float]:
 def _result_table(est: dict[str, Any], folder: Path, truth: Mapping[str, float] | None) -> str:
     rows = tables.weighted_rows(est)
     written = _written_values(folder)
+    gls = (est.get("comparison") or {}).get("GLS") or {}
     head = ["parameter", "unit", "start", "estimate (4.1)", "std (4.2)", "rel. std", "records"]
+    head += ["GLS"] if gls else []
     head += ["in parameters.json", "verdict"]
     if truth:
         head.insert(3, "truth")
@@ -219,6 +228,7 @@ def _result_table(est: dict[str, Any], folder: Path, truth: Mapping[str, float] 
             _fmt(row["std"], 3),
             f"{row['rel_std_percent']:.3g} %" if math.isfinite(row["rel_std_percent"]) else "–",
             _used(row),
+            *([_fmt(number(gls.get(name)))] if gls else []),
             _fmt(written.get(name, math.nan)),
             "determined" if row["determined"] == "yes" else "<b>undetermined</b> (see below)",
         ]
@@ -234,8 +244,16 @@ def _result_table(est: dict[str, Any], folder: Path, truth: Mapping[str, float] 
         + table
         + '<p class="note">Weighted estimate θ̂ = Σ(θ̂ᵢ/σᵢ²)/Σ(1/σᵢ²) over the records that '
         "determine the parameter (4.1), its variance 1/Σ(1/σᵢ²) (4.2); σᵢ from the covariance "
-        "s²(JᵀJ)⁻¹ of each record's fit. Tables: <code>table_weighted.csv</code>, "
-        "<code>table_records.csv</code>, <code>table_verification.csv</code>.</p>"
+        "s²(JᵀJ)⁻¹ of each record's fit"
+        + (
+            "; GLS: the records' estimates combined with their full covariances, "
+            "(Σ Fᵢ)⁻¹ Σ Fᵢ θ̂ᵢ, Fᵢ = JᵢᵀJᵢ/sᵢ²"
+            if gls
+            else ""
+        )
+        + f". parameters.json holds {_final_words(est)}. Tables: "
+        "<code>table_weighted.csv</code>, <code>table_records.csv</code>, "
+        "<code>table_verification.csv</code>.</p>"
     )
 
 
@@ -415,7 +433,11 @@ def _how_well(est: dict[str, Any]) -> str:
     ]
     ver = tables.verification_rows(est)
     if ver:
-        vhead = ["held-out record", "T [°C]", "SOC₀", "status"] + [f"{o} Fit" for o in outputs]
+        sets = tables.compared_sets(est)
+        vhead = ["held-out record", "T [°C]", "SOC₀", "status"]
+        for o in outputs:
+            vhead += [f"{o} Fit at start", *(f"{o} Fit, {s} set" for s in sets)]
+            vhead += [f"{o} Fit, parameters.json"]
         vbody = []
         for v in ver:
             cells = [
@@ -423,16 +445,27 @@ def _how_well(est: dict[str, Any]) -> str:
                 _fmt(v["temperature_C"], 3),
                 _fmt(v["SOC_0"], 3),
                 html.escape(str(v["status"]) + (f": {v['error']}" if v["error"] else "")),
-                *[f"<b>{_pct(v[f'{o} fit [%]'])}</b>" for o in outputs],
             ]
+            for o in outputs:
+                cells.append(_pct(v[f"{o} fit start [%]"]))
+                cells += [_pct(v[f"{o} fit {s} [%]"]) for s in sets]
+                cells.append(f"<b>{_pct(v[f'{o} fit [%]'])}</b>")
             vbody.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
         fits = [v[f"{outputs[0]} fit [%]"] for v in ver if outputs] if outputs else []
         fits = [f for f in fits if math.isfinite(f)]
         summary = f" {outputs[0]} Fit from {min(fits):.1f} % to {max(fits):.1f} %." if fits else ""
+        compared = (
+            " For comparison the same records simulated at the start values and with "
+            + " and ".join(_SET_WORDS.get(s, s) for s in sets)
+            + "."
+            if sets
+            else ""
+        )
         parts += [
             "<h3>Verification on held-out records</h3>",
-            "<p>Simulated with the weighted estimate (parameters.json), on records that took "
-            f"no part in the fit (thesis §4.2.2, §4.3.2).{summary}</p>",
+            f"<p>Simulated with the final estimate (parameters.json: {_final_words(est)}), "
+            f"on records that took no part in the fit (thesis §4.2.2, §4.3.2).{summary}"
+            f"{compared}</p>",
             _table(vhead, vbody),
         ]
     joint = est.get("joint")
@@ -446,12 +479,42 @@ def _how_well(est: dict[str, Any]) -> str:
                 f"<td>{html.escape(tables.record_flag(p))}</td></tr>"
             )
         fit = ", ".join(f"{o} {_pct(tables.fit_percent(joint.get('fit'), o))}" for o in outputs)
+        fit0 = ", ".join(
+            f"{o} {_pct(tables.fit_percent(joint.get('start_fit'), o))}" for o in outputs
+        )
+        origin = html.escape(str(joint.get("started_from") or "the start values"))
+        fixed = joint.get("fixed_undetermined") or []
+        fixed_txt = (
+            " Refitted with the parameters it left undetermined fixed at their start values: "
+            + ", ".join(f"<code>{html.escape(n)}</code>" for n in fixed)
+            + "."
+            if fixed
+            else ""
+        )
         parts += [
             "<h3>Joint fit of all estimation records</h3>",
-            f"<p>One fit of all estimation records together with shared parameters ({fit}).</p>",
+            f"<p>One fit of all {len(joint.get('files') or [])} estimation records together "
+            "with shared parameters, each record at its own temperature and SOC₀: Fit "
+            f"{fit} (at the start values {fit0}). It started from the best of the candidates "
+            f"by joint cost: <b>{origin}</b>.{fixed_txt} With it, parameters.json is one "
+            "coherent set instead of a per-parameter mixture of records' estimates.</p>",
             _table(["parameter", "value", "std", "flag"], jbody),
         ]
     return "\n".join(parts)
+
+
+_SET_WORDS = {
+    "weighted (4.1)": "the thesis's per-parameter weighting (4.1) of the records' estimates",
+    "GLS": "their full-covariance (GLS) combination (Σ Fᵢ)⁻¹ Σ Fᵢ θ̂ᵢ, Fᵢ = JᵢᵀJᵢ/sᵢ²",
+}
+
+
+def _final_words(est: dict[str, Any]) -> str:
+    """Where parameters.json's values come from, in words."""
+    joint = est.get("joint") or {}
+    if joint.get("status") == "ok":
+        return "the joint fit of all estimation records"
+    return "the weighted (4.1) estimate, the undetermined parameters refitted jointly"
 
 
 def _seconds(value: float) -> str:

@@ -10,6 +10,7 @@ in other units) is a legal start.
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
@@ -41,7 +42,8 @@ SENSIBLE: dict[str, tuple[float, float, bool]] = {
     "Engine2.C_r": (-2.0, 5.0, False),
 }
 """Physically sensible (lower, upper, log10-scaled) per "FMU.name"; the friction constants of
-(3.41)/(3.43) not listed here get [start/100, start·100] on a log scale."""
+(3.41)/(3.43) not listed here get [default/100, default·100] on a log scale around their
+physical default (MODEL.md §3.6), widened by a decade beyond a start value outside it."""
 
 DECADES = 2.0
 """Half-width in decades of the default log range of a positive parameter not in SENSIBLE."""
@@ -84,8 +86,13 @@ def free_parameter(key: str, start: float) -> FreeParameter:
         raise ParameterError(f"free parameter {key!r}: {fmu} has no Real parameter {name!r}")
     if not var.tunable and name not in ("SOC_0", "C_0", "E_m0"):
         raise ParameterError(f"free parameter {key!r} is structural, not a fit parameter")
+    centre = _physical_default(fmu, name)
     if key in SENSIBLE:
         lower, upper, log = SENSIBLE[key]
+    elif centre is not None and centre > 0 and start > 0:
+        # around the physical value, not the start: a start far off (the thesis preset's
+        # friction constants, 10^-5 of the physical ones) must not exclude the physical range
+        lower, upper, log = centre / 10**DECADES, centre * 10**DECADES, True
     elif start > 0:
         lower, upper, log = start / 10**DECADES, start * 10**DECADES, True
     else:
@@ -104,6 +111,15 @@ def free_parameter(key: str, start: float) -> FreeParameter:
     if log and lower <= 0:
         lower = upper * 1e-8
     return FreeParameter(fmu, name, float(lower), float(upper), log)
+
+
+@functools.cache
+def _physical_default(fmu: str, name: str) -> float | None:
+    """The physical default of ``fmu.name`` (MODEL.md), None if it has none."""
+    from fmus.parameters import physical_defaults
+
+    value = physical_defaults().get(fmu, {}).get(name)
+    return float(value) if isinstance(value, (int, float)) else None
 
 
 class ParameterSpace:

@@ -31,6 +31,7 @@ from fmus.parameters import ParameterSet, save
 from fmus.physics.units import T_ZERO_CELSIUS
 from orchestrator.console import check_interrupt
 
+from .joint import choose_start, information_combination
 from .optimiser import FitResult, fit
 from .record import CrankingRecord
 from .residuals import BatteryResiduals, CrankingResiduals, fit_figures
@@ -65,6 +66,12 @@ CRANKING_FREE = {
 """Thesis Table 4.4: 12 parameters of Model 2, 14 of Model 1."""
 
 OPERATING_POINT = ("Battery.T_amb", "Battery.SOC_0")
+
+JOINT_FTOL = 1e-4
+"""The joint fit stops when an iteration lowers the cost by less than 0.01 %: it starts
+from the best per-record estimate, already near the joint minimum, and on a Model 2 campaign
+its last two thirds of iterations at 1e-8 moved the cost by 0.1 % (parameters along
+undetermined directions only)."""
 
 
 class StageError(ValueError):
@@ -113,6 +120,8 @@ class StageOptions:
     global_nfev: int = 4
     seed: int = 0
     fd_step: float = 1e-4
+    ftol: float = 1e-8
+    """least_squares' relative cost tolerance (the joint fit uses JOINT_FTOL)."""
     joint: bool = False
     fix_undetermined: bool = False
     margins: tuple[float, float] = (0.1, 0.3)
@@ -307,6 +316,7 @@ def _fit_kwargs(options: StageOptions) -> dict[str, Any]:
         "global_keep": options.global_keep,
         "global_nfev": options.global_nfev,
         "seed": options.seed,
+        "ftol": options.ftol,
     }
 
 
@@ -574,56 +584,43 @@ def run_stage(
     tables = [entries[i.stem]["parameters"] for i in estimation if i.stem in outcomes]
     weighted = combine(tables, space.names)
 
-    joint_entry = None
-    joint_outcome = None
-    if options.joint and len([i for i in estimation if i.stem in outcomes]) >= 1:
-        parts = [residuals[i.stem] for i in estimation if i.stem in outcomes]
-        joint_task = FitTask(
-            "joint", JointResiduals(parts, space), options, ckpt / "joint.evals", False
-        )
-        done = ckpt / "joint.result.pkl"
-        if done.exists():
-            joint_outcome, wall = pickle.loads(done.read_bytes())
-            reporter.finished("joint", "resumed from checkpoint")
-        else:
-            try:
-                joint_outcome, wall = _timed_task(joint_task, executor, reporter.live("joint"))
-                done.write_bytes(pickle.dumps((joint_outcome, wall)))
-                reporter.finished("joint", _summary(joint_outcome))
-            except Exception as e:
-                joint_entry = {"status": "failed", "error": _one_line(e)}
-                reporter.finished("joint", f"FAILED: {_one_line(e)}")
-        if joint_outcome is not None:
-            res = joint_outcome["result"]
-            d = res.to_dict()
-            joint_entry = {
-                "status": "ok",
-                "error": None,
-                "files": [str(i.file) for i in estimation if i.stem in outcomes],
-                "samples": res.N,
-                "nfev": res.nfev,
-                "wall_time_s": wall,
-                **{
-                    k: d[k] for k in ("parameters", "correlation", "fit", "start_fit", "fpe", "ssr")
-                },
-                "identifiability": d["identifiability"],
-            }
-
-    final = _final_values(space, weighted, joint_entry, tables)
     fitted = [i for i in estimation if i.stem in outcomes]
+    thesis_set = _final_values(space, weighted, None, tables)
+    gls_set = _gls_set(space, [outcomes[i.stem]["result"] for i in fitted])
+    joint_entry = None
+    if options.joint and fitted:
+        candidates = {
+            "start values": space.x0(),
+            "weighted (4.1)": _point(space, thesis_set),
+            "GLS": _point(space, gls_set),
+            **{i.stem: _full_u(outcomes[i.stem]["result"], space) for i in fitted},
+        }
+        joint_entry = _joint_fit(
+            JointResiduals([residuals[i.stem] for i in fitted], space),
+            fitted,
+            candidates,
+            options,
+            ckpt,
+            executor,
+            reporter,
+        )
+    final = _final_values(space, weighted, joint_entry, tables)
     refit_entry = None
-    if joint_entry is None and fitted:
+    if (joint_entry or {}).get("status") != "ok" and fitted:
         refit_entry = _refit_undetermined(
             space, final, [residuals[i.stem] for i in fitted], options, ckpt, executor, reporter
         )
-    final_u = space.scale([final[n]["value"] for n in space.names])
+    final_u = _point(space, final)
+    compared = {"weighted (4.1)": _point(space, thesis_set)}
+    if gls_set is not None:
+        compared["GLS"] = _point(space, gls_set)
     verification = []
     signals_dir = out_dir / "signals"
     signals_dir.mkdir(exist_ok=True)
     for i in inputs:
         r = residuals[i.stem]
         if i.role == "verification":
-            entry = _verify(i, r, final_u, space)
+            entry = _verify(i, r, final_u, space, compared)
             verification.append(entry)
             entries[i.stem] = entry
             _write_signals(signals_dir / f"{i.stem}.csv", r, final_u, space, entry.get("error"))
@@ -638,6 +635,7 @@ def run_stage(
         final=final,
         joint=joint_entry,
         verification=verification,
+        comparison={"weighted (4.1)": thesis_set, **({"GLS": gls_set} if gls_set else {})},
         identifiability=_stage_identifiability(space, entries, estimation, joint_entry),
         wall_time=time.perf_counter() - t0,
         workers=workers,
@@ -652,6 +650,69 @@ def _full_u(res: FitResult, space: ParameterSpace) -> np.ndarray:
     values = dict(zip(space.names, space.start.tolist(), strict=True))
     values.update(res.values)
     return space.scale([values[n] for n in space.names])
+
+
+def _point(space: ParameterSpace, values: dict[str, dict[str, Any]]) -> np.ndarray:
+    """The scaled point of a per-parameter table ``{name: {"value": ...}}``."""
+    return space.scale([values[n]["value"] for n in space.names])
+
+
+def _gls_set(space: ParameterSpace, fits: list[FitResult]) -> dict[str, dict[str, Any]] | None:
+    """The GLS (full-covariance) combination of the records' fits, or None without fits."""
+    if not fits:
+        return None
+    values, stds = information_combination(space, fits)
+    return {n: {"value": values[n], "std": stds[n], "source": "GLS"} for n in space.names}
+
+
+def _joint_fit(joint, fitted, candidates, options, ckpt, executor, reporter):
+    """The joint fit of the estimation records (shared parameters), started from the best
+    of ``candidates`` by joint cost; its entry for estimates.json (status "ok" or "failed").
+    With ``fix_undetermined`` it is refitted with its undetermined parameters at the start."""
+    done = ckpt / "joint.result.pkl"
+    evals = ckpt / "joint.evals"
+    if done.exists():
+        outcome, wall, chosen, costs = pickle.loads(done.read_bytes())
+        reporter.finished("joint", "resumed from checkpoint")
+    else:
+        t0 = time.perf_counter()
+        try:
+            chosen, x0, costs = choose_start(joint, candidates, executor, evals)
+            reporter.note(f"joint fit starts from {chosen} (cost {costs[chosen]:.4g})")
+            task = FitTask(
+                "joint",
+                joint,
+                replace(options, global_starts=0, ftol=JOINT_FTOL),
+                evals,
+                options.fix_undetermined,
+                x0,
+            )
+            outcome = run_task(task, executor, reporter.live("joint"))
+        except Exception as e:
+            reporter.finished("joint", f"FAILED: {_one_line(e)}")
+            return {"status": "failed", "error": _one_line(e)}
+        wall = time.perf_counter() - t0
+        done.write_bytes(pickle.dumps((outcome, wall, chosen, costs)))
+        reporter.finished("joint", _summary(outcome))
+    res: FitResult = outcome["result"]
+    d = res.to_dict()
+    entry = {
+        "status": "ok",
+        "error": None,
+        "files": [str(i.file) for i in fitted],
+        "samples": res.N,
+        "nfev": res.nfev + (outcome["first_pass"].nfev if outcome["first_pass"] else 0),
+        "wall_time_s": wall,
+        "start_candidates": costs,
+        "started_from": chosen,
+        "fixed_undetermined": outcome["fixed"],
+        **{k: d[k] for k in ("parameters", "correlation", "fit", "start_fit", "fpe", "ssr")},
+        "identifiability": d["identifiability"],
+    }
+    if outcome["first_pass"] is not None:
+        fp = outcome["first_pass"].to_dict()
+        entry["first_pass"] = {k: fp[k] for k in ("parameters", "identifiability", "fit")}
+    return entry
 
 
 def _timed_task(task: FitTask, executor=None, progress=None):
@@ -711,8 +772,9 @@ def _refit_undetermined(space, final, parts, options, ckpt, executor, reporter):
 def _final_values(space, weighted, joint, tables) -> dict[str, dict[str, Any]]:
     """The estimate written to parameters.json, per parameter:
 
-    1. with a joint fit (``--joint``), its value: one coherent set that fits all records at
-       once (per-record friction constants trade off against each other differently at each
+    1. with a joint fit (``--joint``), its value (or the start value of a parameter it fixed
+       with ``--fix-undetermined``): one coherent set that fits all records at once
+       (per-record friction constants trade off against each other differently at each
        temperature, and their (4.1) mixture need not fit any record: held-out rpm fits of
        37-93 % against 96-98 % per record on a Model 2 campaign);
     2. else the weighted (4.1) value where any record determines it;
@@ -725,7 +787,10 @@ def _final_values(space, weighted, joint, tables) -> dict[str, dict[str, Any]]:
         w = weighted[n]
         j = (joint or {}).get("parameters", {}).get(n)
         free = [t[n]["value"] for t in tables if n in t and not t[n]["at_bound"]]
-        if j is not None:
+        if n in (joint or {}).get("fixed_undetermined", ()):
+            # the joint fit was refitted with it at its start: keep the set coherent
+            out[n] = {"value": start, "std": None, "source": "start (undetermined, fixed)"}
+        elif j is not None:
             what = "joint fit" if j["identifiable"] else "joint fit (undetermined)"
             out[n] = {"value": j["value"], "std": j["std"], "source": what}
         elif w["value"] is not None:
@@ -741,19 +806,38 @@ def _final_values(space, weighted, joint, tables) -> dict[str, dict[str, Any]]:
     return out
 
 
-def _verify(rec: RecordInput, residuals, u: np.ndarray, space: ParameterSpace) -> dict[str, Any]:
+def _verify(
+    rec: RecordInput,
+    residuals,
+    u: np.ndarray,
+    space: ParameterSpace,
+    compared: dict[str, np.ndarray] | None = None,
+) -> dict[str, Any]:
+    """A held-out record's fit at the final estimate, at the start values and at each
+    ``compared`` set (the thesis's (4.1) set, the GLS combination) for comparison."""
     entry = record_entry(rec, None, None, 0.0)
     t0 = time.perf_counter()
-    ev = residuals.evaluate(u)
-    if ev.error is not None:
-        entry.update(status="failed", error=ev.error)
+    fit, error = _fit_at(residuals, u)
+    if error is not None:
+        entry.update(status="failed", error=error)
         return entry
-    entry["fit"] = residuals.fit(u)
-    start = residuals.evaluate(space.x0())
-    entry["start_fit"] = residuals.fit(space.x0()) if start.error is None else {}
+    entry["fit"] = fit
+    entry["start_fit"] = _fit_at(residuals, space.x0())[0] or {}
+    entry["compared_fit"] = {
+        label: _fit_at(residuals, point)[0] or {} for label, point in (compared or {}).items()
+    }
     entry["samples"] = residuals.n
     entry["wall_time_s"] = time.perf_counter() - t0
     return entry
+
+
+def _fit_at(residuals, u: np.ndarray) -> tuple[dict[str, Any] | None, str | None]:
+    """(Fit figures at ``u``, None) or (None, the failure in one line)."""
+    try:
+        return residuals.fit(u), None
+    except Exception as e:
+        check_interrupt()
+        return None, _one_line(e)
 
 
 def _write_signals(path: Path, residuals, u, space, error) -> None:
@@ -788,12 +872,17 @@ def _write_signals(path: Path, residuals, u, space, error) -> None:
 
 
 def _stage_identifiability(space, entries, estimation, joint) -> dict[str, Any]:
-    """Undetermined = determined by no estimation record (nor the joint fit); combinations
-    pooled over records by (4.1) on the combination's value."""
+    """Undetermined = determined by no estimation record; combinations pooled over records
+    by (4.1) on the combination's value.  With a joint fit, which is then the final estimate,
+    its own verdict counts (``source`` says so): the parameters it leaves undetermined (or
+    fixed), the combinations it determines; the records' verdicts stay listed per record
+    (``undetermined_by_records``)."""
     ok = [entries[i.stem] for i in estimation if entries.get(i.stem, {}).get("status") == "ok"]
     determined = {n for e in ok for n, p in e["parameters"].items() if p["identifiable"]}
-    if joint and joint.get("status") == "ok":
-        determined |= {n for n, p in joint["parameters"].items() if p["identifiable"]}
+    by_records = [n for n in space.names if n not in determined]
+    joint_ok = bool(joint and joint.get("status") == "ok")
+    if joint_ok:
+        determined = {n for n, p in joint["parameters"].items() if p["identifiable"]}
     pooled: dict[str, list[tuple[float, float]]] = {}
     for e in ok:
         for c in e["identifiability"]["combinations"]:
@@ -814,8 +903,16 @@ def _stage_identifiability(space, entries, estimation, joint) -> dict[str, Any]:
                     "records": len(vals),
                 }
             )
+    if joint_ok:
+        combos = [
+            {**c, "records": len(joint["files"])}
+            for c in joint["identifiability"]["combinations"]
+            if c["rel_std"] < 1.0
+        ]
     ident = {
+        "source": "joint fit" if joint_ok else "per-record fits",
         "undetermined": [n for n in space.names if n not in determined],
+        "undetermined_by_records": by_records,
         "combinations": combos,
         "per_record_undetermined": {
             Path(e["file"]).stem: e["identifiability"]["undetermined"] for e in ok
@@ -846,6 +943,8 @@ class StageResult:
     wall_time: float
     workers: int = 1
     final_refit: dict[str, Any] | None = None
+    comparison: dict[str, dict[str, dict[str, Any]]] = field(default_factory=dict)
+    """Other parameter sets verified for comparison: the thesis's (4.1) set, the GLS one."""
 
     def parameters(self) -> ParameterSet:
         """The final estimate over the stage's fitted FMUs, in the parameter-file format
@@ -885,9 +984,15 @@ class StageResult:
                     "error": v["error"],
                     "fit": v.get("fit"),
                     "start_fit": v.get("start_fit"),
+                    "compared_fit": v.get("compared_fit") or {},
                 }
                 for v in self.verification
             ],
+            "final": self.final,
+            "comparison": {
+                label: {n: e["value"] for n, e in values.items()}
+                for label, values in self.comparison.items()
+            },
             "settings": {**o.settings(), "workers": self.workers, "wall_time_s": self.wall_time},
         }
 

@@ -6,7 +6,8 @@
 * ``table_records.csv`` — one row per record (sorted by temperature, warm first, as the thesis
   lists its campaign): role, temperature, SOC_0, status, each parameter's value, std and flag,
   the fit at the start values and at the estimate, FPE, cost (the data of Figs. 4.3, 4.11–4.17).
-* ``table_verification.csv`` — the held-out records' fit with the weighted parameters.
+* ``table_verification.csv`` — the held-out records' fit with the final parameters
+  (parameters.json), at the start values and with each compared set ((4.1), GLS).
 
 Numbers are written with ``repr`` precision so that a table reads back to the exact values of
 estimates.json.
@@ -40,13 +41,34 @@ def undetermined(estimates: dict[str, Any]) -> dict[str, str]:
     The stage lists them in ``identifiability.undetermined``; a parameter without a weighted
     value is undetermined too, since no record entered (4.1) for it.
     """
-    listed = set((estimates.get("identifiability") or {}).get("undetermined") or [])
+    ident = estimates.get("identifiability") or {}
+    listed = set(ident.get("undetermined") or [])
+    if _joint_verdict(estimates) is not None:
+        return {n: joint_reasons(estimates, n) for n in estimates["free"] if n in listed}
     weighted = estimates.get("weighted") or {}
     for name in estimates["free"]:
         entry = weighted.get(name)
         if not isinstance(entry, dict) or not math.isfinite(number(entry.get("value"))):
             listed.add(name)
     return {n: reasons(estimates, n) for n in estimates["free"] if n in listed}
+
+
+def _joint_verdict(estimates: dict[str, Any]) -> dict[str, Any] | None:
+    """The joint fit's identifiability (its first pass when it fixed parameters) when the
+    stage's verdict is the joint fit's, else None."""
+    if (estimates.get("identifiability") or {}).get("source") != "joint fit":
+        return None
+    joint = estimates.get("joint") or {}
+    first = joint.get("first_pass") or joint
+    return first.get("identifiability") or {}
+
+
+def joint_reasons(estimates: dict[str, Any], name: str) -> str:
+    """Why the joint fit leaves ``name`` undetermined (and that it was then fixed)."""
+    given = ((_joint_verdict(estimates) or {}).get("reasons") or {}).get(name) or []
+    text = "; ".join(dict.fromkeys(given)) or "undetermined"
+    fixed = (estimates.get("joint") or {}).get("fixed_undetermined") or []
+    return f"joint fit: {text}" + ("; then fixed at its start value" if name in fixed else "")
 
 
 def _reason_class(why: str) -> str:
@@ -186,8 +208,17 @@ def verification_rows(estimates: dict[str, Any]) -> list[dict[str, Any]]:
         }
         for out in outputs:
             row[f"{out} fit [%]"] = fit_percent(v.get("fit"), out)
+            row[f"{out} fit start [%]"] = fit_percent(v.get("start_fit"), out)
+            for label in compared_sets(estimates):
+                compared = (v.get("compared_fit") or {}).get(label)
+                row[f"{out} fit {label} [%]"] = fit_percent(compared, out)
         rows.append(row)
     return rows
+
+
+def compared_sets(estimates: dict[str, Any]) -> list[str]:
+    """Labels of the parameter sets verified next to the final one ((4.1), GLS)."""
+    return list(estimates.get("comparison") or {})
 
 
 def _cell(value: Any) -> str:

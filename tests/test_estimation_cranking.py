@@ -93,3 +93,45 @@ def test_model_1_stage_fits_its_inertia(tmp_path) -> None:
     J_e = est["parameters"]["Engine1.J_e"]
     assert abs(J_e["value"] - truth["Engine1"]["J_e"]) <= 0.05 * truth["Engine1"]["J_e"]
     assert est["fit"]["rpm"]["fit_percent"] > est["start_fit"]["rpm"]["fit_percent"]
+
+
+def test_thesis_start_moves_the_parameters_and_improves_the_fit(tmp_path) -> None:
+    """``crank estimate cranking --start thesis`` (Table 4.4: J = 17.2 kg·m², kappa_em =
+    0.003 V·s/(A·rad), friction constants ~0.1, i.e. 82 rpm at −20 °C against the record's
+    163): the optimiser leaves the preset, the Fit of the fitted and the held-out record
+    improves, and the report shows start and final values and Fits side by side."""
+    import json
+    import subprocess
+    import sys
+
+    from fmus.parameters import save
+
+    data = tmp_path / "data"
+    make_records(data, [(-20.0, 1.0), (-20.0, 0.8)], sample_rate=200.0, dwell=0.3)
+    battery = tmp_path / "battery.json"
+    save({"Battery": physical_defaults()["Battery"]}, battery)
+    out = tmp_path / "out"
+    run = subprocess.run(
+        [sys.executable, "-m", "crank", "estimate", "cranking", "--model", "2",
+         "--data", str(data), "--battery", str(battery), "--out", str(out),
+         "--start", "thesis", "--free", "StarterMotor2.kappa_em,Engine2.J",
+         "--global-starts", "2", "--max-nfev", "6", "--workers", "1", "--verify-share", "0.5"],
+        capture_output=True, text=True, timeout=600,
+    )  # fmt: skip
+    assert run.returncode == 0, run.stderr
+    est = json.loads((out / "estimates.json").read_text())
+    assert est["start"] == {"StarterMotor2.kappa_em": 0.003, "Engine2.J": 17.1965}
+    assert est["settings"]["start_label"].startswith("thesis preset")
+    final = {n: e["value"] for n, e in est["final"].items()}
+    assert final["StarterMotor2.kappa_em"] < 0.5 * 0.003  # towards the physical 1.5e-4
+    assert abs(final["Engine2.J"] / 17.1965 - 1.0) > 0.1
+    (fitted,) = [r for r in est["records"] if r["role"] == "estimation"]
+    assert fitted["fit"]["rpm"]["fit_percent"] > fitted["start_fit"]["rpm"]["fit_percent"] + 20
+    (held,) = est["verification"]
+    assert held["fit"]["rpm"]["fit_percent"] > held["start_fit"]["rpm"]["fit_percent"] + 20
+    page = (out / "report.html").read_text()
+    assert 'alt="start vs final"' in page and "Fit at start" in page
+    rows = (out / "table_verification.csv").read_text().splitlines()
+    assert rows[0].split(",")[:7] == [
+        "file", "temperature_C", "SOC_0", "status", "error", "rpm fit [%]", "rpm fit start [%]"
+    ]  # fmt: skip

@@ -1,0 +1,130 @@
+"""Combining records with shared parameters (estimation.joint, stages' joint fit).
+
+Two records each see only one combination of two parameters, a different one each — the
+situation of the cranking stage's friction constants, which trade off differently at each
+temperature.  Neither record determines either parameter, so thesis (4.1) has nothing to
+weight; the joint fit and the full-covariance (GLS) combination of the two per-record fits
+both recover the truth, and the joint fit starts from the best candidate by joint cost.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from estimation import stages
+from estimation.joint import choose_start, information_combination
+from estimation.optimiser import fit
+from estimation.residuals import Evaluation, fit_figures
+from estimation.space import ParameterSpace
+from estimation.weighting import combine
+
+TRUE_A, TRUE_E = 0.8, 25.0
+"""Battery.A_0 and Battery.E_m0: both linearly scaled, so each record's residual is linear
+in the scaled parameters and the GLS combination is exact up to the noise."""
+
+
+class _Combination:
+    """y = (A_0 + sign·(E_m0 − 24))·t + noise: the record sees A_0 ± E_m0 only."""
+
+    outputs = ("U_b",)
+
+    def __init__(self, space: ParameterSpace, sign: float, seed: int) -> None:
+        self.space, self.sign = space, sign
+        self.t = np.linspace(0.0, 1.0, 300)
+        noise = 1e-3 * np.random.default_rng(seed).standard_normal(self.t.size)
+        self.y = self.model(TRUE_A, TRUE_E) + noise
+
+    def model(self, A_0: float, E_m0: float) -> np.ndarray:
+        return (A_0 + self.sign * (E_m0 - 24.0)) * self.t
+
+    def simulate(self, u):
+        b = self.space.to_parameters(u)["Battery"]
+        return {"time": self.t, "U_b": self.model(b["A_0"], b["E_m0"])}
+
+    def measured(self):
+        return {"time": self.t, "U_b": self.y}
+
+    def evaluate(self, u):
+        return Evaluation(self.y - self.simulate(u)["U_b"])
+
+    def fit(self, u):
+        return {"U_b": fit_figures(self.y, self.simulate(u)["U_b"])}
+
+
+@pytest.fixture()
+def two_records():
+    space = ParameterSpace.from_keys(
+        ["Battery.A_0", "Battery.E_m0"], {"Battery": {"A_0": 0.5, "E_m0": 25.6}}
+    )
+    return space, [_Combination(space, 1.0, 1), _Combination(space, -1.0, 2)]
+
+
+def test_neither_record_alone_nor_thesis_weighting_determines_the_pair(two_records) -> None:
+    space, parts = two_records
+    fits = [fit(p, space, max_nfev=20) for p in parts]
+    for res in fits:
+        assert not res.identifiable.any()  # a line of equally good solutions per record
+        assert res.fit["U_b"]["fit_percent"] > 95.0  # ... each of which fits its record
+    weighted = combine([r.parameter_table() for r in fits], space.names)
+    assert all(w["value"] is None for w in weighted.values())
+
+
+def test_gls_combination_of_the_records_recovers_both(two_records) -> None:
+    space, parts = two_records
+    fits = [fit(p, space, max_nfev=20) for p in parts]
+    values, stds = information_combination(space, fits)
+    # the two lines A + (E − 24) = 1.8 and A − (E − 24) = −0.2 cross at the truth
+    assert values["Battery.A_0"] == pytest.approx(TRUE_A, abs=2e-3)
+    assert values["Battery.E_m0"] == pytest.approx(TRUE_E, abs=2e-3)
+    for name, truth in (("Battery.A_0", TRUE_A), ("Battery.E_m0", TRUE_E)):
+        assert stds[name] is not None and abs(values[name] - truth) <= 4 * stds[name]
+
+
+def test_gls_keeps_the_start_where_no_record_sees_a_parameter(two_records) -> None:
+    space, parts = two_records
+    res = fit(parts[0], space, max_nfev=20)
+    values, stds = information_combination(space, [res])
+    # one record: the pair is seen along A + E only; the unseen direction stays at the start
+    assert stds["Battery.A_0"] is None and stds["Battery.E_m0"] is None
+    start = dict(zip(space.names, space.start.tolist(), strict=True))
+    dA = values["Battery.A_0"] - start["Battery.A_0"]
+    dE = values["Battery.E_m0"] - start["Battery.E_m0"]
+    # the step in the scaled space (u = value/start) is along the seen direction, the
+    # gradient of A_0 + E_m0 in u: (0.5, 25.6); nothing moves along the unseen one
+    du_A, du_E = dA / 0.5, dE / 25.6
+    assert du_A / 0.5 == pytest.approx(du_E / 25.6, rel=1e-6)
+    assert abs(dE) > 0.1  # it did move: record 0 is fitted far from the start
+
+
+def test_joint_fit_starts_from_the_best_candidate_and_recovers_both(two_records, tmp_path):
+    space, parts = two_records
+    joint = stages.JointResiduals(parts, space)
+    fits = [fit(p, space, max_nfev=20) for p in parts]
+    candidates = {"start values": space.x0(), **{f"r{k}": r.u for k, r in enumerate(fits)}}
+    gls, _ = information_combination(space, fits)
+    candidates["GLS"] = space.scale([gls[n] for n in space.names])
+    chosen, x0, costs = choose_start(joint, candidates, None, tmp_path / "joint.evals")
+    assert chosen == "GLS" and costs["GLS"] == min(costs.values())
+    res = fit(joint, space, x0=x0, max_nfev=20, checkpoint=tmp_path / "joint.evals")
+    assert res.identifiable.all()
+    assert res.values["Battery.A_0"] == pytest.approx(TRUE_A, abs=2e-3)
+    assert res.values["Battery.E_m0"] == pytest.approx(TRUE_E, abs=2e-3)
+
+
+def test_final_set_with_a_joint_fit_that_fixed_a_parameter_keeps_its_start() -> None:
+    space = ParameterSpace.from_keys(
+        ["Battery.A_0", "Battery.E_m0"], {"Battery": {"A_0": 0.5, "E_m0": 25.6}}
+    )
+    entry = {"value": 0.7, "std": 0.01, "at_bound": False, "identifiable": True}
+    tables = [{"Battery.A_0": entry, "Battery.E_m0": {**entry, "value": 25.0}}]
+    weighted = combine(tables, space.names)
+    joint = {
+        "parameters": {"Battery.A_0": {"value": 0.9, "std": 0.02, "identifiable": True}},
+        "fixed_undetermined": ["Battery.E_m0"],
+    }
+    final = stages._final_values(space, weighted, joint, tables)
+    assert final["Battery.A_0"] == {"value": 0.9, "std": 0.02, "source": "joint fit"}
+    # the joint fit ran with E_m0 at its start: the weighted 25.0 would break the set
+    assert final["Battery.E_m0"]["value"] == 25.6
+    assert final["Battery.E_m0"]["source"] == "start (undetermined, fixed)"
