@@ -412,9 +412,9 @@ class Slave:
         self._calls["fmi2GetReal"] += 1
         if status > fmi2Warning:
             self._raise_status("fmi2GetReal", status)
-        buffer.values = buffer.c_values[:]
+        buffer.values = values = buffer.c_view.tolist()
         buffer.fresh = True
-        return buffer.values
+        return values
 
     def get_values(self, kind: str, vrs: Sequence[int]) -> list[Any]:
         """Values of variables of one non-Real kind (the rarely taken path; lists)."""
@@ -467,7 +467,11 @@ class Slave:
         self._calls["fmi2SetReal"] += 1
         if status > fmi2Warning:
             self._raise_status("fmi2SetReal", status)
-        last.update(zip(vrs, buffer.c_values, strict=True))
+        # What the FMU holds: each value as a C double (float() is that conversion; reading
+        # the ctypes array back costs more than the FMI call's wrapper). The slice assignment
+        # above has checked the lengths.
+        for vr, v in zip(vrs, values, strict=False):
+            last[vr] = float(v)
         for stale in self._stale_after_set.get(vrs) or self._stale_after(vrs):  # never empty
             stale.fresh = False
 
@@ -547,13 +551,15 @@ class _Buffer:
     now; `depends_on` are the input value references whose change makes them stale.
     """
 
-    __slots__ = ("c_values", "c_vrs", "depends_on", "fresh", "size", "values", "vrs")
+    __slots__ = ("c_values", "c_view", "c_vrs", "depends_on", "fresh", "size", "values", "vrs")
 
     def __init__(self, vrs: tuple[int, ...], depends_on: frozenset[int]) -> None:
         self.vrs = vrs
         self.size = len(vrs)
         self.c_vrs = (fmi2ValueReference * self.size)(*vrs)
         self.c_values = (fmi2Real * self.size)()
+        # A float64 view of the same memory: its tolist() is the fastest copy into Python.
+        self.c_view = memoryview(self.c_values).cast("B").cast("d")
         self.values: list[float] = []
         self.depends_on = depends_on
         self.fresh = False

@@ -2,11 +2,14 @@
 # fmus/packaging/cythonize.py); the .py file stays the one implementation. The parameter
 # object `p` stays a Python object (a slave, a SimpleNamespace, ...); arguments, results and
 # the algebraic quantities are C doubles. `math` is C's libm here.
+cimport cython
 from libc cimport math
 
 
+@cython.locals(j=Py_ssize_t, x_a=double, x_b=double, y_a=double, y_b=double)
 cpdef double interpolate_kt(double T_bat, object table)
 cpdef double K_t(double T_bat, object p)
+@cython.locals(K_c=double, C_0=double, I_star=double, delta=double, full=double)
 cpdef double capacity(double I, double T_bat, object p)
 cpdef double initial_charge(object p)
 cpdef double state_of_charge(double Q_e, double T_bat, object p)

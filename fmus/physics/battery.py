@@ -60,7 +60,8 @@ def interpolate_kt(T_bat: float, table: KtTable) -> float:
         j = 0
         while T_bat > xs[j + 1]:
             j += 1
-    return ys[j] + (ys[j + 1] - ys[j]) * (T_bat - xs[j]) / (xs[j + 1] - xs[j])
+    x_a, x_b, y_a, y_b = xs[j], xs[j + 1], ys[j], ys[j + 1]  # C doubles where compiled
+    return y_a + (y_b - y_a) * (T_bat - x_a) / (x_b - x_a)
 
 
 def K_t(T_bat: float, p: Any) -> float:
@@ -79,10 +80,11 @@ def capacity(I: float, T_bat: float, p: Any) -> float:
     Only a discharge current reduces the capacity (Peukert-like term); for ``I <= 0`` the
     full capacity ``K_c·C_0·K_t`` applies (MathWorks convention).
     """
-    full = p.K_c * p.C_0 * K_t(T_bat, p)
+    K_c, C_0, I_star, delta = p.K_c, p.C_0, p.I_star, p.delta  # C doubles where compiled
+    full = K_c * C_0 * K_t(T_bat, p)
     if I <= 0.0:
         return full
-    return full / (1.0 + (p.K_c - 1.0) * (I / p.I_star) ** p.delta)
+    return full / (1.0 + (K_c - 1.0) * (I / I_star) ** delta)
 
 
 def initial_charge(p: Any) -> float:

@@ -34,6 +34,7 @@ class _Engine(CrankSlave):
 
     def prepare(self) -> None:
         self._const = phys.EngineConstants(self, self.friction_set)
+        self._J = self.inertia()  # read by name once per parameter change, not per rhs call
         self.mu = self._const.mu
 
     def initial_state(self) -> tuple[float, ...]:
@@ -41,7 +42,7 @@ class _Engine(CrankSlave):
 
     def derivatives(self, x: list[float]) -> list[float]:
         terms = phys.EngineTerms(x[0], x[1], self._const)
-        return [x[1], phys.acceleration(terms, x[1], self.T_em, self.inertia(), self)]
+        return [x[1], phys.acceleration(terms, x[1], self.T_em, self._J, self)]
 
     def max_step(self, x: list[float]) -> float:
         # A few degrees of crank angle per substep resolve the compression pulses of five
