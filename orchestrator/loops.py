@@ -110,7 +110,24 @@ def newton(
     halve the residual. The loops of a co-simulation change little between communication
     points, so most solves cost two or three evaluations instead of n + 2. A singular
     Jacobian is pseudo-inverted. Returns the solution and the inverse to reuse next time.
+
+    One iteration variable (the cranking loops) takes `_newton_scalar`: the same arithmetic
+    on floats instead of one-element lists, so the same iterates bit for bit, at a third of
+    the Python cost (the solve runs at every communication point).
     """
+    if len(x0) == 1:
+        return _newton_scalar(function, x0, tol, max_iterations, inverse)
+    return _newton_vector(function, x0, tol, max_iterations, inverse)
+
+
+def _newton_vector(
+    function: Function,
+    x0: Vector,
+    tol: Tolerance,
+    max_iterations: int,
+    inverse: np.ndarray | None,
+) -> tuple[Solution, np.ndarray | None]:
+    """`newton` for any number of iteration variables (lists, rows of H as lists)."""
     x = x0
     fx = function(x)
     evaluations = 1
@@ -147,6 +164,52 @@ def newton(
         x, r, error = x_new, r_new, error_new
     return Solution(x, fx, iterations, evaluations, error, error <= 1.0), (
         None if H is None else np.array(H)
+    )
+
+
+def _newton_scalar(
+    function: Function,
+    x0: Vector,
+    tol: Tolerance,
+    max_iterations: int,
+    inverse: np.ndarray | None,
+) -> tuple[Solution, np.ndarray | None]:
+    """`newton` for one iteration variable; every operation is the one `newton` does on n = 1.
+
+    (`_dot` of one pair is 0 + a·b = a·b exactly, so the matrix products are plain products.)
+    """
+    x = x0[0]
+    fx = function(x0)
+    evaluations = 1
+    r = fx[0] - x
+    error = tol.error([r], [x])
+    iterations = 0
+    H = None if inverse is None else float(inverse[0, 0])
+    while error > 1.0 and iterations < max_iterations:
+        if H is None:
+            jacobian = finite_difference_jacobian(function, [x], fx)
+            evaluations += 1
+            try:
+                H = float(np.linalg.inv(jacobian)[0, 0])
+            except np.linalg.LinAlgError:
+                H = float(np.linalg.pinv(jacobian)[0, 0])
+        x_new = x - H * r
+        fx = function([x_new])
+        evaluations += 1
+        iterations += 1
+        r_new = fx[0] - x_new
+        error_new = tol.error([r_new], [x_new])
+        if error_new > 0.5 * error:
+            H = None
+        else:  # Broyden's update of `newton` on 1 x 1: the secant slope
+            step = x_new - x
+            h_change = H * (r_new - r)
+            denominator = step * h_change
+            if denominator != 0.0:
+                H = H + (step - h_change) / denominator * (step * H)
+        x, r, error = x_new, r_new, error_new
+    return Solution([x], fx, iterations, evaluations, error, error <= 1.0), (
+        None if H is None else np.array([[H]])
     )
 
 

@@ -179,3 +179,39 @@ def test_undeclared_dependencies_mean_feedthrough(master_fmus, tmp_path):
     finally:
         undeclared.close()
     shutil.rmtree(unpacked)
+
+
+def test_scalar_newton_takes_the_iterates_of_the_general_one_bit_for_bit():
+    """`newton` on one variable runs a float-only copy of the algorithm: same bits, all paths.
+
+    A nonlinear loop x = F(x) whose gain drifts from solve to solve, as the cranking loop's
+    does with the speed: the first solve builds the Jacobian by finite differences, later
+    ones reuse and Broyden-update it, and a jump in the drift makes an iteration miss the
+    halving test, so the Jacobian is rebuilt there.
+    """
+    from orchestrator.loops import Tolerance, _newton_scalar, _newton_vector
+
+    tol = Tolerance(rtol=1e-12, atol=1e-12)
+    paths = {"scalar": _newton_scalar, "vector": _newton_vector}
+    inverse = dict.fromkeys(paths)
+    x0 = {name: [20.0] for name in paths}
+    rebuilt = 0
+    for k in range(60):
+        gain = -0.15 - 0.002 * k - (0.5 if k == 30 else 0.0)
+
+        def F(x: list[float], gain: float = gain, k: int = k) -> list[float]:
+            return [24.0 + 0.1 * k + gain * x[0] + 1e-3 * x[0] ** 2]
+
+        out = {}
+        for name, solve in paths.items():
+            out[name] = solve(F, x0[name], tol, 50, inverse[name])
+            inverse[name] = out[name][1]
+            x0[name] = out[name][0].x
+        (scalar, h_scalar), (vector, h_vector) = out["scalar"], out["vector"]
+        assert scalar.converged
+        assert scalar.x == vector.x and scalar.fx == vector.fx  # floats compared exactly
+        assert (scalar.iterations, scalar.evaluations) == (vector.iterations, vector.evaluations)
+        assert np.array_equal(h_scalar, h_vector)
+        assert abs(scalar.fx[0] - scalar.x[0]) <= 1e-12 * (1 + abs(scalar.x[0]))
+        rebuilt += scalar.evaluations > scalar.iterations + 1  # finite differences taken
+    assert rebuilt >= 2  # the first solve and at least one missed halving

@@ -242,8 +242,10 @@ MUTANTS: tuple[Mutant, ...] = (
         "loop-solver-one-iteration",
         "master",
         "orchestrator/loops.py",
-        "    while error > 1.0 and iterations < max_iterations:\n        if H is None:",
-        "    while error > 1.0 and iterations < min(max_iterations, 1):\n        if H is None:",
+        "    while error > 1.0 and iterations < max_iterations:\n        if H is None:\n"
+        "            jacobian = finite_difference_jacobian(function, [x], fx)",
+        "    while error > 1.0 and iterations < min(max_iterations, 1):\n        if H is None:\n"
+        "            jacobian = finite_difference_jacobian(function, [x], fx)",
         (MASTER, IND),
         "Newton loop solver stops after one update whatever the tolerance",
         "loop_tolerance or cosimulation",
