@@ -181,6 +181,9 @@ class Master:
         self._counters = _zero_counters()
         self._events: list[dict[str, Any]] = []
         self._jacobians: dict[int, np.ndarray] = {}
+        # The inputs the components held over the step just taken (`_pass`), while its end
+        # point is resolved: where the loop iterations start (see `_solve_loop`).
+        self._held_inputs: list[float] | None = None
         self._parameters: dict[str, dict[str, ParameterValue]] = {}
         self._start_time = 0.0
         self._t = 0.0
@@ -802,7 +805,11 @@ class Master:
             if self._inputs:
                 self._apply_inputs(t_new)
                 self._read_sources()
-            self._communication_point()
+            self._held_inputs = used
+            try:
+                self._communication_point()
+            finally:
+                self._held_inputs = None
             if saved is not None:
                 self._couple(t, t_new, y0, used, saved)
         finally:
@@ -984,7 +991,17 @@ class Master:
 
         opts = self.options
         tol = opts.loop_tolerance
-        x0 = [y[i] for i in plan.tear_src]
+        held = self._held_inputs
+        if held is not None and opts.loop_solver != "none":
+            # After a step, iterate from the values the torn inputs held over it: the FMUs'
+            # outputs already belong to them, so the first evaluation sends and reads nothing
+            # up to the first component whose input changes (4 of 21 FMI calls per Model 2
+            # step). The solution is the same within the loop tolerance; `used` is rebuilt
+            # by every pass, so a restored run starts from the same values. Without
+            # iterating ("none") the loop stays closed with the sources' current values.
+            x0 = [held[c] for c in self.graph.loops[k].tears]
+        else:
+            x0 = [y[i] for i in plan.tear_src]
         if opts.loop_solver == "newton":
             solution, inverse = newton(
                 evaluate, x0, tol, opts.loop_max_iterations, self._jacobians.get(k)

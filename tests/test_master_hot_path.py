@@ -120,5 +120,13 @@ def test_model2_calls_per_step(fmu_dir: Path, tmp_path: Path):
         c = s["fmus"][name]["calls"]
         assert c["fmi2GetReal"] <= steps + evaluations + 3
         assert c["fmi2SetReal"] <= steps + evaluations + 3
+    # The loop is torn at StarterMotor2.U_b and iterates from the value that input held over
+    # the step: the first evaluation of each step's solve finds it set and the outputs read
+    # (the pass's one call per step, then evaluations - 1); the two resolutions at
+    # initialization start from the sources (3 more calls each at most).
+    torn = s["fmus"]["StarterMotor2"]["calls"]
+    assert s["loop_solves"] == steps + 2
+    assert torn["fmi2SetReal"] <= steps + (evaluations - steps) + 6
+    assert torn["fmi2GetReal"] <= steps + (evaluations - steps) + 6
     omega = result["Engine2.omega"]
     assert np.all(np.isfinite(omega)) and omega[-1] > 0.0
