@@ -43,9 +43,10 @@ from estimation.identifiability import assess
 from estimation.optimiser import Evaluator, FitResult, covariance, fit, null_directions
 from estimation.record import CrankingRecord
 from estimation.residuals import CrankingResiduals
+from estimation.sensors import remove_zero_offsets
 from estimation.space import FreeParameter, ParameterSpace
 from fmus.parameters import merge
-from fmus.physics.units import RPM_PER_RAD_S, T_ZERO_CELSIUS
+from fmus.physics.units import T_ZERO_CELSIUS
 
 from . import SENSORS
 from .calibration import Calibration
@@ -89,7 +90,8 @@ class PreparedRecord:
     t_end: float
     window_reason: str
     zero_offsets: dict[str, Any]
-    """Standstill readings subtracted from speed [rpm] and current [A] (``_zero_offsets``)."""
+    """Standstill readings subtracted from speed [rpm] and current [A]
+    (``estimation.sensors.remove_zero_offsets``)."""
 
 
 def prepare_record(
@@ -137,38 +139,10 @@ def prepare_record(
             file=str(path),
             column="omega",
         )
-    record, offsets = _zero_offsets(record, t_switch)
+    record, offsets = remove_zero_offsets(record, t_switch)
     return PreparedRecord(
         record, path, float(temperature_C), t_switch, window.t_end, window.reason, offsets
     )
-
-
-PRE_GUARD = 0.02
-"""[s] before switch-on not used for the zero readings (the window's onset may be early)."""
-PRE_MIN_SAMPLES = 20
-
-
-def _zero_offsets(record: CrankingRecord, t_switch: float) -> tuple[CrankingRecord, dict]:
-    """Subtract the standstill readings of speed and current (both are zero at rest).
-
-    A speed pick-up's offset of a fraction of an rpm is constant over the whole crank; the
-    fit would read it as a slightly different battery, and because SOC_0 and R_00 trade off
-    along a shallow valley, by several standard deviations.  The zero reading before the crank
-    measures it.  Without enough samples before switch-on nothing is corrected.
-    """
-    import dataclasses
-
-    pre = record.t < t_switch - PRE_GUARD
-    if int(pre.sum()) < PRE_MIN_SAMPLES:
-        return record, {"omega_rpm": None, "I_A": None, "samples": int(pre.sum())}
-    d_omega = float(np.mean(record.omega[pre]))
-    d_I = float(np.mean(record.I[pre]))
-    fixed = dataclasses.replace(record, omega=record.omega - d_omega, I=record.I - d_I)
-    return fixed, {
-        "omega_rpm": d_omega * RPM_PER_RAD_S,
-        "I_A": d_I,
-        "samples": int(pre.sum()),
-    }
 
 
 def condition_space(

@@ -414,7 +414,7 @@ def make_record(
         "min_U_b_V": float(np.min(c.truth["U_b"])),
         "samples": len(rec),
     }
-    rec.meta.extra = {"campaign_key": key, "campaign": json.dumps(entry)}
+    rec.meta.extra = {**rec.meta.extra, "campaign_key": key, "campaign": json.dumps(entry)}
     path = Path(out_dir) / name
     partial = Path(out_dir) / ".partial"
     partial.mkdir(exist_ok=True)

@@ -53,6 +53,8 @@ import numpy as np
 
 from estimation.formats import UNITS
 from estimation.record import RPM_PER_RAD_S, T_ZERO_CELSIUS, CrankingRecord, RecordMeta
+from estimation.sensors import META_KEY as ACCURACY_KEY
+from estimation.sensors import format_accuracy
 
 Outcome = Literal["ignition", "battery exhausted", "too slow"]
 
@@ -444,6 +446,13 @@ def _measure(
     return x
 
 
+def sensor_accuracy(cell: CellSettings) -> dict[str, float]:
+    """The sensors' offset 1σ in SI, as their data sheet would state it: the test cell knows
+    its sensors and writes this into every record (``estimation.sensors``)."""
+    per_unit = {"V": 1.0, "A": 1.0, "rpm": 1.0 / RPM_PER_RAD_S}
+    return {c: cell.noise * s.offset * per_unit[s.unit] for c, s in SENSORS.items()}
+
+
 # --------------------------------------------------------------------------------------------
 
 
@@ -499,12 +508,14 @@ def make_cranking(
     rpm = _measure(
         truth["omega"] * RPM_PER_RAD_S, SENSORS["omega"], cell, offsets["omega"], noise["omega"]
     )
+    meta = meta or RecordMeta()
     meta = dataclasses.replace(
-        meta or RecordMeta(),
+        meta,
         T_amb=temperature_C + T_ZERO_CELSIUS,
         SOC_0=SOC_0,
         fs=fs,
         U_nom=U_NOMINAL,
+        extra={**meta.extra, ACCURACY_KEY: format_accuracy(sensor_accuracy(cell))},
     )
     record = CrankingRecord(t=t, I=I, U_b=U_b, omega=_exact_rpm_si(rpm), meta=meta)
     return Cranking(
