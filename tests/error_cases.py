@@ -542,7 +542,7 @@ CASES: tuple[Case, ...] = (
         6,
         "a CSV record with a cell beyond the csv module's field limit",
         (*SHORT[:-2], "--compare", "big.csv", "--out", "run"),
-        "big.csv, line 14: not a CSV cranking record (field larger than field limit",
+        "big.csv, line 15: not a CSV cranking record (field larger than field limit",
         "Some line is no table row (binary data, a pasted blob); the line is named.",
         edited_record("big.csv", "\n0.001,", "\n" + "9" * 200_000 + ","),
     ),
