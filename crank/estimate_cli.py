@@ -18,6 +18,7 @@ import os
 from pathlib import Path
 from typing import Any
 
+from estimation.sensors import DEFAULT_ACCURACY, format_accuracy, parse_accuracy
 from fmus.parameters import ParameterError, load
 
 from .cli import _count, _number
@@ -117,6 +118,13 @@ def add_parser(sub) -> None:
             help="Dask scheduler address, or 'local' for a LocalCluster of --workers processes",
         )
         s.add_argument(
+            "--sensor-accuracy",
+            metavar="CH=SIGMA,…",
+            help="1σ constant offsets of the sensors in SI (U_b [V], I [A], omega [rad/s]), "
+            "e.g. U_b=0.01,I=2; overrides the records' 'sensor_accuracy' metadata "
+            f"(default where neither says: {format_accuracy(DEFAULT_ACCURACY)})",
+        )
+        s.add_argument(
             "--no-report", action="store_true", help="do not write report.html at the end"
         )
         s.set_defaults(func=run)
@@ -180,6 +188,17 @@ def _battery_file(path: Path):
     return params
 
 
+def _accuracy_option(text: str | None) -> dict[str, float] | None:
+    from estimation.checks import DataError
+
+    if text is None:
+        return None
+    try:
+        return parse_accuracy(text, "--sensor-accuracy")
+    except DataError as e:
+        raise _fail(str(e)) from None
+
+
 def run(args: argparse.Namespace) -> int:
     from estimation import execution, stages
     from estimation.space import ParameterSpace
@@ -209,6 +228,7 @@ def run(args: argparse.Namespace) -> int:
         fd_step=1e-4 if stage == "battery" else 1e-2,
         joint=args.joint,
         fix_undetermined=args.fix_undetermined,
+        sensor_accuracy=_accuracy_option(args.sensor_accuracy),
     )
     components = stages._components(options) if stage == "cranking" else ("Battery",)
     for key in options.free:
@@ -220,7 +240,7 @@ def run(args: argparse.Namespace) -> int:
             )
     try:
         files = stages.collect_files(args.data)
-        inputs = stages.prepare(files, stage, args.verify_share)
+        inputs = stages.prepare(files, stage, args.verify_share, options.sensor_accuracy)
         space_check = stages.base_parameters(options, inputs[0])
         ParameterSpace.from_keys(options.free, space_check)
     except (stages.StageError, ParameterError) as e:

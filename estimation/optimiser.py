@@ -13,7 +13,10 @@ not taken from scipy, and why:
   design over the bounds (``scipy.stats.qmc``) plus the start, the best few refined briefly,
   the best of those refined to convergence;
 * the covariance s²(JᵀJ)⁻¹, s² = SSR/(N − p), from the SVD of the scaled Jacobian, so that a
-  rank-deficient direction shows as an infinite variance instead of a spuriously small one.
+  rank-deficient direction shows as an infinite variance instead of a spuriously small one;
+  plus, when the residuals declare their sensors' constant offsets (``offset_sensitivities``),
+  the offsets' share Σ σ_c² g_c g_cᵀ (``estimation.uncertainty``) — a constant offset is
+  absorbed by the parameters and no residual shows it, so s² alone is too small.
 
 pyPESTO (0.7.0, installable here) was looked at for the multi-start: its engines parallelise
 whole starts, not the Jacobian columns that dominate the cost of FMU residuals; it has no
@@ -39,6 +42,7 @@ from .execution import map_interruptible
 from .identifiability import Verdict, assess
 from .residuals import Evaluation
 from .space import ParameterSpace
+from .uncertainty import offset_covariance
 
 FD_STEP = 1e-4
 """Forward-difference step in the scaled space (0.023 % of a log10-scaled value)."""
@@ -178,7 +182,10 @@ class FitResult:
     rel_std: np.ndarray
     corr: np.ndarray
     cov: np.ndarray
-    """s²(JᵀJ)⁻¹ in physical units (delta method from the scaled space)."""
+    """Covariance in physical units (delta method from the scaled space): the noise part
+    s²(JᵀJ)⁻¹ plus the sensor offsets' part (``sources``)."""
+    cov_noise: np.ndarray
+    """The white-noise part s²(JᵀJ)⁻¹ alone, physical units."""
     jac: np.ndarray
     """Jacobian of the residuals w.r.t. the scaled parameters at the estimate."""
     singular_values: np.ndarray
@@ -198,6 +205,14 @@ class FitResult:
     failures: int = 0
     last_error: str | None = None
     global_phase: dict[str, Any] = field(default_factory=dict)
+    sources: dict[str, Any] = field(default_factory=dict)
+    """What σ holds: {"noise": s, "offsets": {channel: {"sigma", "unit", "source"}}}."""
+
+    @property
+    def std_noise(self) -> np.ndarray:
+        """Standard deviations from the white noise alone (s²(JᵀJ)⁻¹)."""
+        with np.errstate(invalid="ignore"):
+            return np.sqrt(np.diag(self.cov_noise))
 
     @property
     def values(self) -> dict[str, float]:
@@ -208,6 +223,7 @@ class FitResult:
             n: {
                 "value": float(self.x[i]),
                 "std": _finite(self.std[i]),
+                "std_noise": _finite(self.std_noise[i]),
                 "rel_std": _finite(self.rel_std[i]),
                 "start": float(self.start[i]),
                 "at_bound": bool(self.at_bound[i]),
@@ -235,6 +251,7 @@ class FitResult:
             "last_simulation_error": self.last_error,
             "identifiability": self.verdict.to_dict(),
             "global_phase": self.global_phase,
+            "uncertainty_sources": self.sources,
         }
 
 
@@ -335,7 +352,10 @@ def fit(
         r = fun(u)
         ssr = float(r @ r)
         N, p = J.shape
-        cov_u, sv = covariance(J, ssr)
+        cov_noise_u, sv = covariance(J, ssr)
+        cov_offsets_u, sources = _offset_part(residuals, u, J)
+        cov_u = cov_noise_u + cov_offsets_u
+        sources["noise"] = math.sqrt(ssr / max(N - p, 1))
         d = space.dvalue_du(u)
         cov = cov_u * np.outer(d, d)
         with np.errstate(invalid="ignore"):
@@ -368,7 +388,7 @@ def fit(
             rel_std_max,
             corr_max,
             null=null,
-            cov_informative=pinv * ssr / max(N - p, 1),
+            cov_informative=pinv * ssr / max(N - p, 1) + cov_offsets_u,
         )
         identifiable = np.array([n not in verdict.undetermined for n in space.names])
         fpe = (ssr / N) * (1 + p / N) / (1 - p / N) if p < N else math.inf
@@ -381,6 +401,7 @@ def fit(
             rel_std=np.where(np.isfinite(rel), rel, np.inf),
             corr=corr,
             cov=cov,
+            cov_noise=cov_noise_u * np.outer(d, d),
             jac=J,
             singular_values=sv,
             ssr=ssr,
@@ -399,9 +420,26 @@ def fit(
             failures=ev.failures,
             last_error=ev.last_error,
             global_phase=phase,
+            sources=sources,
         )
     finally:
         cache.close()
+
+
+def _offset_part(residuals: Any, u: np.ndarray, J: np.ndarray) -> tuple[np.ndarray, dict]:
+    """The sensor offsets' share of Cov(u) and what it holds (zero without declared offsets).
+
+    ``residuals.offset_sensitivities(u)`` returns (columns ∂r/∂δ_c, their 1σ, a description
+    per offset); residuals without it (a joint fit, test doubles) have no offset part.
+    """
+    p = J.shape[1]
+    get = getattr(residuals, "offset_sensitivities", None)
+    if get is None:
+        return np.zeros((p, p)), {"offsets": {}}
+    S, sigma, described = get(u)
+    if not described:
+        return np.zeros((p, p)), {"offsets": {}}
+    return offset_covariance(J, S, sigma), {"offsets": described}
 
 
 def _global_phase(ev, local, u0, lower, upper, n, keep, budget, seed):

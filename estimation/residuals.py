@@ -21,6 +21,7 @@ from __future__ import annotations
 import atexit
 import math
 import tempfile
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -32,13 +33,26 @@ from fmus.physics.units import RPM_PER_RAD_S
 from orchestrator.console import check_interrupt, one_line
 
 from .record import CrankingRecord
+from .sensors import CHANNELS, SensorAccuracy
 from .space import ParameterSpace
+
+OUTPUT_CHANNELS = {"U_b": ("U_b", 1.0), "I": ("I", 1.0), "rpm": ("omega", RPM_PER_RAD_S)}
+"""Fitted output → (sensor channel, output units per SI unit of that channel's offset)."""
+
+CURRENT_PROBE = 1.0
+"""[A] shift of the measured current for the input-offset sensitivity (one extra simulation;
+the battery is linear in I over far more than this)."""
 
 PENALTY = 10.0
 """A failed simulation's residual: PENALTY·(signal scale) on every sample, far above any fit."""
 
 _SIMULATORS: dict[tuple, Any] = {}
 """Per process: FMU instances keyed by what they are (battery FMU path, or model + SSP + step)."""
+
+_IN_PROCESS = threading.RLock()
+"""Held while this process runs a simulation: the stages drive several records' fits from
+threads (their simulations go to worker processes), and the few they run here (the fit figures
+at the estimate) must not share an FMU instance at the same time."""
 
 
 def _close_simulators() -> None:
@@ -131,11 +145,14 @@ class Evaluation:
 
 
 class _Residuals:
-    """What both kinds share: measured data on the fit window, penalty, evaluate/__call__."""
+    """What both kinds share: measured data on the fit window, penalty, evaluate/__call__,
+    the sensitivities to the sensors' constant offsets."""
 
     outputs: tuple[str, ...]
     space: ParameterSpace
     label: str
+    accuracy: SensorAccuracy | None = None
+    """The sensors' remaining constant-offset 1σ (``estimation.sensors``); None: none declared."""
 
     def measured(self) -> dict[str, np.ndarray]:
         raise NotImplementedError
@@ -149,7 +166,8 @@ class _Residuals:
 
     def simulate(self, u: np.ndarray) -> dict[str, np.ndarray]:
         """Time (on the record's samples, record time) and each simulated output at ``u``."""
-        return self._simulate(self.space.to_parameters(u))
+        with _IN_PROCESS:
+            return self._simulate(self.space.to_parameters(u))
 
     def evaluate(self, u: np.ndarray) -> Evaluation:
         """Residual vector at the scaled point ``u``; a failed simulation is penalised."""
@@ -176,6 +194,48 @@ class _Residuals:
 
     def __call__(self, u: np.ndarray) -> np.ndarray:
         return self.evaluate(u).r
+
+    def offset_sensitivities(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict]:
+        """(∂r/∂δ_c as columns, their σ_c, {channel: what}) at ``u`` for every sensor with a
+        declared offset: an output's column is its residual weight on its own block (an
+        offset of the measured signal shifts its residuals alike), an input's comes from one
+        extra simulation (``_input_offsets``)."""
+        measured = self.measured()
+        sizes = [measured[k].size for k in self.outputs]
+        columns, sigma, described = [], [], {}
+        if self.accuracy is None:
+            return np.zeros((sum(sizes), 0)), np.zeros(0), {}
+        weights = self._weights()
+        start = 0
+        for k, n in zip(self.outputs, sizes, strict=True):
+            channel, per_si = OUTPUT_CHANNELS[k]
+            if self.accuracy.sigma[channel] > 0:
+                col = np.zeros(sum(sizes))
+                col[start : start + n] = weights[k] * per_si
+                columns.append(col)
+                sigma.append(self.accuracy.sigma[channel])
+                described[channel] = self._describe(channel, "output")
+            start += n
+        for channel, col in self._input_offsets(u).items():
+            columns.append(col)
+            sigma.append(self.accuracy.sigma[channel])
+            described[channel] = self._describe(channel, "input")
+        if not columns:
+            return np.zeros((sum(sizes), 0)), np.zeros(0), {}
+        return np.column_stack(columns), np.array(sigma), described
+
+    def _describe(self, channel: str, role: str) -> dict[str, Any]:
+        assert self.accuracy is not None
+        return {
+            "sigma": self.accuracy.sigma[channel],
+            "unit": CHANNELS[channel],
+            "source": self.accuracy.source[channel],
+            "role": role,
+        }
+
+    def _input_offsets(self, u: np.ndarray) -> dict[str, np.ndarray]:
+        """Hook: ∂r/∂δ of the measured inputs that drive the simulation (none by default)."""
+        return {}
 
     def _on_failure(self) -> None:
         """Hook: drop FMU instances that a failure may have left unusable."""
@@ -211,6 +271,7 @@ class BatteryResiduals(_Residuals):
         t_window: tuple[float, float],
         fmu: Path,
         label: str = "",
+        accuracy: SensorAccuracy | None = None,
     ) -> None:
         inside = (record.t >= t_window[0]) & (record.t <= t_window[1])
         self.t = record.t[inside]
@@ -219,6 +280,7 @@ class BatteryResiduals(_Residuals):
         self.space = space.with_base(base)
         self.fmu = Path(fmu)
         self.label = label
+        self.accuracy = accuracy
 
     @property
     def n(self) -> int:
@@ -239,6 +301,22 @@ class BatteryResiduals(_Residuals):
 
     def _on_failure(self) -> None:
         _drop_simulator(self._key())
+
+    def _input_offsets(self, u: np.ndarray) -> dict[str, np.ndarray]:
+        """The measured current drives the FMU: an offset δ_I of the clamp gives
+        ∂r/∂δ_I = −∂U_b,sim/∂I, from one simulation with the current shifted by CURRENT_PROBE."""
+        if self.accuracy is None or self.accuracy.sigma["I"] <= 0:
+            return {}
+        battery = self.space.to_parameters(u)["Battery"]
+        with _IN_PROCESS:
+            try:
+                sim = _simulator(self._key(), lambda: BatterySimulator(self.fmu))
+                base = sim.run(battery, self.t, self.I)
+                shifted = sim.run(battery, self.t, self.I + CURRENT_PROBE)
+            except Exception:  # the estimate itself simulated; a failure here leaves I out
+                self._on_failure()
+                return {}
+        return {"I": -(shifted - base) / CURRENT_PROBE}
 
 
 class CrankingResiduals(_Residuals):
@@ -263,6 +341,7 @@ class CrankingResiduals(_Residuals):
         outputs: tuple[str, ...] = ("rpm",),
         step: float = 1e-3,
         label: str = "",
+        accuracy: SensorAccuracy | None = None,
     ) -> None:
         inside = (record.t >= t_switch) & (record.t <= t_end)
         self.t = record.t[inside]
@@ -280,6 +359,7 @@ class CrankingResiduals(_Residuals):
         self.ssp = Path(ssp)
         self.step = step
         self.label = label
+        self.accuracy = accuracy
 
     @property
     def n(self) -> int:

@@ -166,11 +166,11 @@ def remove_zero_offsets(
 
 
 def remaining_accuracy(accuracy: SensorAccuracy, zero: dict[str, Any]) -> SensorAccuracy:
-    """The offsets left after ``remove_zero_offsets``: a removed channel keeps only the
-    standard error of its zero reading (never more than its declared accuracy)."""
+    """The offsets left after ``remove_zero_offsets``: a removed channel's offset is now the
+    error of its zero reading, whatever was declared (a perfect sensor's zero reading still
+    subtracts the noise's mean)."""
     sigma = dict(accuracy.sigma)
     source = dict(accuracy.source)
     for c, s in zero.get("residual_sigma", {}).items():
-        if s < sigma[c]:
-            sigma[c], source[c] = s, "zero reading"
+        sigma[c], source[c] = s, "zero reading"
     return SensorAccuracy(sigma, source)

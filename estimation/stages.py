@@ -35,6 +35,8 @@ from .joint import choose_start, information_combination
 from .optimiser import FitResult, fit
 from .record import CrankingRecord
 from .residuals import BatteryResiduals, CrankingResiduals, fit_figures
+from .sensors import SensorAccuracy, remaining_accuracy, remove_zero_offsets
+from .sensors import sensor_accuracy as accuracy_of
 from .space import ParameterSpace
 from .weighting import combine, inverse_variance
 
@@ -97,6 +99,10 @@ class RecordInput:
     t_onset: float | None = None
     """Where the rise begins (the window's start): Model 1's current rises with L_em/R
     (≈ 4 ms), so its t = 0 is the onset, not the half-way point."""
+    accuracy: SensorAccuracy | None = None
+    """The sensors' constant offsets left after the zero readings (1σ, SI): in every σ."""
+    zero_offsets: dict[str, Any] = field(default_factory=dict)
+    """The standstill readings subtracted from current and speed (``remove_zero_offsets``)."""
 
     @property
     def stem(self) -> str:
@@ -126,6 +132,8 @@ class StageOptions:
     fix_undetermined: bool = False
     margins: tuple[float, float] = (0.1, 0.3)
     step: float = 1e-3
+    sensor_accuracy: dict[str, float] | None = None
+    """--sensor-accuracy: 1σ offsets (SI) overriding the records' declared ones."""
 
     def __post_init__(self) -> None:
         if not self.outputs:
@@ -145,6 +153,7 @@ class StageOptions:
             "margins",
             "step",
             "start_label",
+            "sensor_accuracy",
         )
         return {k: getattr(self, k) for k in keys}
 
@@ -172,8 +181,15 @@ def collect_files(paths: Sequence[Path]) -> list[Path]:
     return files
 
 
-def prepare(files: Sequence[Path], stage: str, verify_share: float) -> list[RecordInput]:
-    """Load, check and window every record; split them.  StageError before any fitting."""
+def prepare(
+    files: Sequence[Path],
+    stage: str,
+    verify_share: float,
+    sensor_accuracy: dict[str, float] | None = None,
+) -> list[RecordInput]:
+    """Load, check and window every record; remove the zero readings of current and speed and
+    take the sensors' remaining offset uncertainty (``estimation.sensors``); split them.
+    StageError before any fitting."""
     from crank.simulate import switch_on_time
 
     from . import DataError, find_cranking_window, load_record
@@ -182,7 +198,10 @@ def prepare(files: Sequence[Path], stage: str, verify_share: float) -> list[Reco
     for f in files:
         try:
             record = load_record(f)
+            if not record.meta.source:
+                record.meta.source = str(f)
             window = find_cranking_window(record)
+            declared = accuracy_of(record, sensor_accuracy)
         except DataError as e:
             raise StageError(str(e)) from None
         meta = record.meta
@@ -194,15 +213,19 @@ def prepare(files: Sequence[Path], stage: str, verify_share: float) -> list[Reco
                 )
         if stage == "cranking" and not np.any(record.omega > 0):
             raise StageError(f"{f}: column speed is never > 0; the cranking stage fits rpm")
+        t_switch = switch_on_time(record, window)
+        record, zero = remove_zero_offsets(record, t_switch)
         inputs.append(
             RecordInput(
                 f,
                 record,
-                switch_on_time(record, window),
+                t_switch,
                 window.t_end,
                 meta.T_amb - T_ZERO_CELSIUS,
                 float(meta.SOC_0),
                 t_onset=window.t_start,
+                accuracy=remaining_accuracy(declared, zero),
+                zero_offsets=zero,
             )
         )
     if not inputs:
@@ -280,6 +303,7 @@ def make_residuals(options: StageOptions, rec: RecordInput, space: ParameterSpac
             t_window=(rec.t_switch - lo, rec.t_end + hi),
             fmu=paths["fmu"],
             label=rec.stem,
+            accuracy=rec.accuracy,
         )
     return CrankingResiduals(
         rec.record,
@@ -292,6 +316,7 @@ def make_residuals(options: StageOptions, rec: RecordInput, space: ParameterSpac
         outputs=options.outputs,
         step=options.step,
         label=rec.stem,
+        accuracy=rec.accuracy,
     )
 
 
@@ -425,6 +450,8 @@ def record_entry(rec: RecordInput, outcome: dict[str, Any] | None, error: str | 
         "duration_s": rec.t_end - rec.t_switch,
         "sample_rate_Hz": r.sample_rate,
         "wall_time_s": wall,
+        "sensor_accuracy": rec.accuracy.to_dict() if rec.accuracy else None,
+        "zero_offsets": rec.zero_offsets,
     }
     if outcome is not None:
         res: FitResult = outcome["result"]
@@ -444,6 +471,7 @@ def record_entry(rec: RecordInput, outcome: dict[str, Any] | None, error: str | 
             identifiability=d["identifiability"],
             global_phase=d["global_phase"],
             fixed_undetermined=outcome["fixed"],
+            uncertainty_sources=d["uncertainty_sources"],
         )
         if outcome["first_pass"] is not None:
             fp = outcome["first_pass"].to_dict()
@@ -560,19 +588,26 @@ def run_stage(
             reporter.finished(i.stem, "resumed from checkpoint")
         else:
             todo.append(i)
-    parallel_records = executor is not None and len(todo) > 1
-    if parallel_records:
-        futures = {executor.submit(_timed_task, task(i)): i for i in todo}
-        from concurrent.futures import as_completed
+    if executor is not None and len(todo) > 1:
+        # Every record's fit is driven from a thread of this process and sends its simulations
+        # (trial points, Jacobian columns) to the one shared pool: with several records in
+        # flight the workers always have queued work, so 2 workers take half the time however
+        # unequal the records' costs are (whole fits on workers would wait for the longest).
+        from concurrent.futures import ThreadPoolExecutor, as_completed
 
-        for fut in as_completed(futures):
-            check_interrupt()
-            i = futures[fut]
-            try:
-                outcome, wall = fut.result()
-                finish(i, outcome, None, wall)
-            except Exception as e:
-                finish(i, None, _one_line(e), 0.0)
+        with ThreadPoolExecutor(len(todo), thread_name_prefix="record") as threads:
+            futures = {
+                threads.submit(_timed_task, task(i), executor, reporter.live(i.stem)): i
+                for i in todo
+            }
+            for fut in as_completed(futures):
+                check_interrupt()
+                i = futures[fut]
+                try:
+                    outcome, wall = fut.result()
+                    finish(i, outcome, None, wall)
+                except Exception as e:
+                    finish(i, None, _one_line(e), 0.0)
     else:
         for i in todo:
             try:
@@ -636,7 +671,9 @@ def run_stage(
         joint=joint_entry,
         verification=verification,
         comparison={"weighted (4.1)": thesis_set, **({"GLS": gls_set} if gls_set else {})},
-        identifiability=_stage_identifiability(space, entries, estimation, joint_entry),
+        identifiability=_stage_identifiability(
+            space, entries, estimation, joint_entry, refit_entry
+        ),
         wall_time=time.perf_counter() - t0,
         workers=workers,
         final_refit=refit_entry,
@@ -726,6 +763,11 @@ def _one_line(e: BaseException) -> str:
     return f"{type(e).__name__}: {text[0] if text else ''}"
 
 
+JOINTLY = "joint refit (determined jointly)"
+"""Source of a parameter no record determines alone but the final joint refit does; its std
+is conditional on the (4.1) values of the determined parameters, held fixed there."""
+
+
 def _refit_undetermined(space, final, parts, options, ckpt, executor, reporter):
     """Fit the parameters no record determines jointly over all estimation records, with the
     determined ones fixed at their (4.1) values, so that the final set honours what the data
@@ -743,7 +785,9 @@ def _refit_undetermined(space, final, parts, options, ckpt, executor, reporter):
     clones = []
     for p in parts:
         base = {fmu: {**values, **fixed.get(fmu, {})} for fmu, values in p.space.base.items()}
-        clones.append(_with_space(p, sub.with_base(base)))
+        clone = copy.copy(p)  # not _with_space: that keeps the record's base, i.e. the start
+        clone.space = sub.with_base(base)  # values of the determined parameters
+        clones.append(clone)
     joint = JointResiduals(clones, sub.with_base(clones[0].space.base))
     x0 = sub.scale([final[n]["value"] for n in names])  # records' median, not a far-off start
     task = FitTask(
@@ -758,11 +802,17 @@ def _refit_undetermined(space, final, parts, options, ckpt, executor, reporter):
         done.write_bytes(pickle.dumps((outcome, wall)))
         reporter.note(f"final refit of {len(names)} undetermined parameter(s): {_summary(outcome)}")
     res: FitResult = outcome["result"]
+    table = res.parameter_table()
     for n, v in res.values.items():
-        final[n] = {"value": v, "std": None, "source": "joint refit (undetermined alone)"}
+        if table[n]["identifiable"]:  # e.g. A_0 across records of different SOC_0
+            final[n] = {"value": v, "std": table[n]["std"], "source": JOINTLY}
+        else:
+            final[n] = {"value": v, "std": None, "source": "joint refit (undetermined alone)"}
     return {
         "free": names,
         "values": res.values,
+        "parameters": table,
+        "identifiability": res.verdict.to_dict(),
         "fit": res.fit,
         "nfev": res.nfev,
         "wall_time_s": wall,
@@ -871,15 +921,18 @@ def _write_signals(path: Path, residuals, u, space, error) -> None:
     )
 
 
-def _stage_identifiability(space, entries, estimation, joint) -> dict[str, Any]:
-    """Undetermined = determined by no estimation record; combinations pooled over records
-    by (4.1) on the combination's value.  With a joint fit, which is then the final estimate,
-    its own verdict counts (``source`` says so): the parameters it leaves undetermined (or
-    fixed), the combinations it determines; the records' verdicts stay listed per record
+def _stage_identifiability(space, entries, estimation, joint, refit=None) -> dict[str, Any]:
+    """Undetermined = determined by no estimation record (nor the final joint refit of the
+    parameters no record determines alone); combinations pooled over records by (4.1) on the
+    combination's value.  With a joint fit, which is then the final estimate, its own verdict
+    counts (``source`` says so): the parameters it leaves undetermined (or fixed), the
+    combinations it determines; the records' verdicts stay listed per record
     (``undetermined_by_records``)."""
     ok = [entries[i.stem] for i in estimation if entries.get(i.stem, {}).get("status") == "ok"]
     determined = {n for e in ok for n, p in e["parameters"].items() if p["identifiable"]}
     by_records = [n for n in space.names if n not in determined]
+    if refit:
+        determined |= {n for n, p in refit["parameters"].items() if p["identifiable"]}
     joint_ok = bool(joint and joint.get("status") == "ok")
     if joint_ok:
         determined = {n for n, p in joint["parameters"].items() if p["identifiable"]}

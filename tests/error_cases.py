@@ -547,6 +547,25 @@ CASES: tuple[Case, ...] = (
         edited_record("big.csv", "\n0.001,", "\n" + "9" * 200_000 + ","),
     ),
     Case(
+        "sensor-accuracy-metadata",
+        6,
+        "a record whose `sensor_accuracy` metadata holds a negative σ",
+        ("estimate", "battery", "--workers", "1", "--data", "acc.csv", "--out", "est"),
+        "acc.csv: metadata 'sensor_accuracy': U_b = '-0.01' is not a finite number ≥ 0",
+        "The record declares its sensors' 1σ constant offsets (SI: U_b in V, I in A, omega in "
+        "rad/s) as `channel=value,…`; fix the line or override it with --sensor-accuracy.",
+        edited_record("acc.csv", "U_b=0.01", "U_b=-0.01"),
+    ),
+    Case(
+        "sensor-accuracy-option",
+        6,
+        "`--sensor-accuracy` naming a channel that has none",
+        ("estimate", "battery", "--data", "rec.csv", "--out", "est", "--sensor-accuracy", "T=1"),
+        "--sensor-accuracy: 'T=1' is not 'channel=value' with channel one of U_b, I, omega",
+        "Give the sensors' 1σ constant offsets in SI, e.g. U_b=0.01,I=2 (V, A; omega in rad/s).",
+        write_file("rec.csv", RECORD.read_bytes()),
+    ),
+    Case(
         "record-huge",
         6,
         "a 300 MiB file given as a record",
