@@ -6,16 +6,19 @@
 Everything runs through the real ``crank`` commands in subprocesses, as a user runs them, and
 is read back from the ``estimates.json`` they write (``estimation.outputs``):
 
-1. **bundled battery** — ``crank estimate battery`` on ``data/default_campaign`` (14 records,
-   1 kHz) with ``--workers 1`` and ``--workers 2``, one after the other in this run, each in a
-   fresh folder (the stage resumes from checkpoints otherwise): wall time per record against
-   its length, the speed-up 1 → 2 workers of the whole command, and the target *≤ 20 s per
-   1 kHz record*;
+1. **bundled battery** — ``crank estimate battery --no-report`` on ``data/default_campaign``
+   (14 records, 1 kHz) with ``--workers 1`` and ``--workers 2``, one after the other in this
+   run, each in a fresh folder (the stage resumes from checkpoints otherwise): wall time per
+   record against its length, the speed-up 1 → 2 workers of the whole command (the records'
+   fits are driven from threads and share the pool, so both workers stay busy until the last
+   fit), and the target *≤ 20 s per 1 kHz record*;
 2. **known truth, battery** — a campaign made with perturbed battery and engine parameters
    (``crank campaign --truth``, −20/0/+20 °C, SOC 1 and drained records, sensor noise):
-   relative error of each weighted parameter, of each determined combination (e.g.
-   R_10/tau_1) against the same combination of the truth, the share of (record, determined
-   parameter) pairs whose ±2σ interval holds the truth, and the held-out U_b Fit %;
+   relative error of each parameter of parameters.json ((4.1), or the final joint refit for
+   those no record determines alone), of each determined combination (e.g. R_10/tau_1)
+   against the same combination of the truth, the share of (record, determined parameter)
+   pairs whose ±2σ interval holds the truth — with the full σ (noise and the records' declared
+   sensor offsets) and with the white-noise σ alone — and the held-out U_b Fit %;
 3. **known truth, Model 2 cranking** — the cranking stage with ``--joint`` on six records of
    that campaign (``CRANKING_TEMPERATURES``, one fitted and one held out per temperature; the
    battery fixed at part 2's estimate): held-out rpm Fit % per temperature with the joint
@@ -226,7 +229,9 @@ def recovery(est: dict[str, Any], truth: dict[str, float]) -> dict[str, Any]:
     params = {}
     for name in est["free"]:
         w = (est.get("weighted") or {}).get(name) or {}
-        value, std, true = w.get("value"), w.get("std"), truth.get(name)
+        # what parameters.json holds: (4.1) where records determine it, else the joint refit
+        value, std = w.get("final", w.get("value")), w.get("final_std", w.get("std"))
+        true = truth.get(name)
         err = (value - true) / true if value is not None and true else math.nan
         params[name] = {
             "truth": true,
@@ -234,15 +239,21 @@ def recovery(est: dict[str, Any], truth: dict[str, float]) -> dict[str, Any]:
             "std": std,
             "rel_error": err,
             "determined": name not in undetermined,
+            "source": w.get("source"),
         }
-    inside = total = 0
+    # ±2σ coverage of the (record, identifiable parameter) pairs: with the full σ (noise and
+    # sensor offsets) and with the white-noise part alone (what s²(JᵀJ)⁻¹ says)
+    counts = {"std": [0, 0], "std_noise": [0, 0]}
     for r in est["records"]:
         if r.get("role", "estimation") != "estimation" or r.get("status") != "ok":
             continue
         for name, p in (r.get("parameters") or {}).items():
             if name in truth and p.get("identifiable", True) and not p.get("at_bound"):
-                total += 1
-                inside += abs(p["value"] - truth[name]) <= 2 * p["std"]
+                for key, c in counts.items():
+                    sd = p.get(key, p["std"])
+                    c[1] += 1
+                    c[0] += sd is not None and abs(p["value"] - truth[name]) <= 2 * sd
+    inside, total = counts["std"]
     combos = []
     for c in (est.get("identifiability") or {}).get("combinations") or []:
         terms = c.get("terms")
@@ -267,6 +278,7 @@ def recovery(est: dict[str, Any], truth: dict[str, float]) -> dict[str, Any]:
     return {
         "parameters": params,
         "inside_2sigma": inside / total if total else math.nan,
+        "inside_2sigma_noise_only": counts["std_noise"][0] / total if total else math.nan,
         "pairs": total,
         "combinations": combos,
         "undetermined": sorted(undetermined),
@@ -321,8 +333,9 @@ def bundled_battery(out: Path, workers: list[int]) -> dict[str, Any]:
     for n in workers:
         folder = fresh(out / f"bundled_battery_w{n}")
         wall, cpu = crank(
-            "estimate", "battery", "--data", str(BUNDLED), "--out", str(folder), "--workers", str(n)
-        )
+            "estimate", "battery", "--data", str(BUNDLED), "--out", str(folder),
+            "--workers", str(n), "--no-report",
+        )  # fmt: skip
         est = load_estimates(folder)
         times = per_record_times(est)
         result["runs"][n] = {
@@ -375,10 +388,14 @@ def print_recovery(title: str, rec: dict[str, Any]) -> None:
             p["std"],
             100 * p["rel_error"] if p["rel_error"] is not None else math.nan,
             "yes" if p["determined"] else "NO",
+            p.get("source") or "",
         ]
         for name, p in rec["parameters"].items()
     ]
-    print(table(["parameter", "truth", "estimate", "std", "error [%]", "determined"], rows))
+    head = ["parameter", "truth", "estimate", "std", "error [%]", "determined", "source"]
+    print(table(head, rows))
+    within = [abs(p["rel_error"]) <= 0.05 for p in rec["parameters"].values() if p["determined"]]
+    print(f"  determined parameters within 5 %: {sum(within)} of {len(within)}")
     for c in rec["combinations"]:
         err = c.get("rel_error")
         print(
@@ -389,11 +406,15 @@ def print_recovery(title: str, rec: dict[str, Any]) -> None:
         )
     print(
         f"  truth inside ±2σ: {rec['inside_2sigma']:.0%} of {rec['pairs']} (record, determined "
-        "parameter) pairs"
+        f"parameter) pairs (target 90 %); with the white-noise σ alone "
+        f"{rec.get('inside_2sigma_noise_only', math.nan):.0%}"
     )
     fits = rec["heldout_fit_percent"]
     if fits:
-        print(f"  held-out Fit: {min(fits):.1f} … {max(fits):.1f} % on {len(fits)} records")
+        print(
+            f"  held-out Fit: {min(fits):.1f} … {max(fits):.1f} % on {len(fits)} records "
+            "(target ≥ 95 % battery, ≥ 90 % rpm)"
+        )
 
 
 # ---------------------------------------------------------------- cranking parts 3, 5, 6

@@ -1015,7 +1015,12 @@ class StageResult:
     def to_dict(self) -> dict[str, Any]:
         o = self.options
         weighted = {
-            n: {**w, "final": self.final[n]["value"], "source": self.final[n]["source"]}
+            n: {
+                **w,
+                "final": self.final[n]["value"],
+                "final_std": self.final[n].get("std"),
+                "source": self.final[n]["source"],
+            }
             for n, w in self.weighted.items()
         }
         return {

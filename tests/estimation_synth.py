@@ -59,3 +59,28 @@ def make_records(
         save_record(noisy, path)
         files.append(path)
     return files
+
+
+def make_cell_records(
+    folder: Path,
+    points: list[tuple[float, float]],
+    *,
+    sample_rate: float = 400.0,
+    dwell: float = 1.2,
+    seed: int = 11,
+) -> list[Path]:
+    """Records as the test cell measures them: per-record sensor offsets, white noise and
+    12-bit quantisation, the sensors' offset 1σ declared in the metadata (``sensor_accuracy``).
+    The truth is the physical defaults (Model 2)."""
+    from crank.systems import full_parameters
+
+    folder.mkdir(parents=True, exist_ok=True)
+    cell = CellSettings(model=2, sample_rate=sample_rate, dwell=dwell, max_crank=dwell + 0.6)
+    params = full_parameters(2, {})
+    files = []
+    for k, (T, soc) in enumerate(points):
+        c = make_cranking(cell, params, T, soc, np.random.default_rng(seed + k))
+        path = folder / f"crank_{T:+.0f}C_{k + 1:02d}.csv"
+        save_record(c.record, path)
+        files.append(path)
+    return files
