@@ -338,9 +338,12 @@ def bundled_battery(out: Path, workers: list[int]) -> dict[str, Any]:
         )  # fmt: skip
         est = load_estimates(folder)
         times = per_record_times(est)
+        settings = est.get("settings") or {}
         result["runs"][n] = {
             "wall_s": wall,
             "cpu_s": cpu,
+            "stage_wall_s": settings.get("wall_time_s"),
+            "main_process_cpu_s": settings.get("main_process_cpu_s"),
             "records": times,
             "max_record_s": max((t["wall_time_s"] for t in times), default=math.nan),
             "s_per_1000_samples": slope_per_1000(times),
@@ -350,6 +353,14 @@ def bundled_battery(out: Path, workers: list[int]) -> dict[str, Any]:
         result["speedup_1_to_2"] = ratio(one["wall_s"], two["wall_s"])
         # the parallel overhead: CPU seconds of 2 workers per CPU second of 1 (ideal 1)
         result["cpu_ratio_2_to_1"] = ratio(two["cpu_s"], one["cpu_s"])
+        # What 2 free cores would give, from CPU seconds (the wall time on a shared machine
+        # measures the neighbours): one worker's run is serial, so its wall on a free core is
+        # its CPU; with two, the main process's CPU counts in full (taken as serial, the
+        # pessimistic case) and the workers' CPU is halved (the shared pool keeps both busy).
+        main2 = two["main_process_cpu_s"] or 0.0
+        result["projected_speedup_free_cores"] = ratio(
+            one["cpu_s"], main2 + (two["cpu_s"] - main2) / 2
+        )
     return result
 
 
@@ -690,9 +701,10 @@ def report(results: dict[str, Any]) -> None:
         if "speedup_1_to_2" in bundled:
             s = bundled["speedup_1_to_2"]
             print(
-                f"  speed-up 1 -> 2 workers: {s:.2f}x (target {TARGET_SPEEDUP}x: "
+                f"  speed-up 1 -> 2 workers: {s:.2f}x measured wall (target {TARGET_SPEEDUP}x: "
                 f"{ratio(s, TARGET_SPEEDUP):.2f} of it); CPU seconds 2 workers / 1 worker: "
-                f"{bundled['cpu_ratio_2_to_1']:.2f}"
+                f"{bundled['cpu_ratio_2_to_1']:.2f}; projected on 2 free cores from CPU time: "
+                f"{bundled['projected_speedup_free_cores']:.2f}x"
             )
     if "truth_battery" in results:
         print_recovery("Battery stage, known truth", results["truth_battery"])

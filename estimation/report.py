@@ -244,16 +244,45 @@ def _result_table(est: dict[str, Any], folder: Path, truth: Mapping[str, float] 
         + table
         + '<p class="note">Weighted estimate θ̂ = Σ(θ̂ᵢ/σᵢ²)/Σ(1/σᵢ²) over the records that '
         "determine the parameter (4.1), its variance 1/Σ(1/σᵢ²) (4.2); σᵢ from the covariance "
-        "s²(JᵀJ)⁻¹ of each record's fit"
+        f"of each record's fit: {_sigma_sources(est)}"
         + (
-            "; GLS: the records' estimates combined with their full covariances, "
-            "(Σ Fᵢ)⁻¹ Σ Fᵢ θ̂ᵢ, Fᵢ = JᵢᵀJᵢ/sᵢ²"
+            " GLS: the records' estimates combined with their full covariances, "
+            "(Σ Fᵢ)⁻¹ Σ Fᵢ θ̂ᵢ, Fᵢ = JᵢᵀJᵢ/sᵢ²."
             if gls
             else ""
         )
-        + f". parameters.json holds {_final_words(est)}. Tables: "
+        + f" parameters.json holds {_final_words(est)}. Tables: "
         "<code>table_weighted.csv</code>, <code>table_records.csv</code>, "
         "<code>table_verification.csv</code>.</p>"
+    )
+
+
+SOURCE_WORDS = {
+    "record": "declared by the records",
+    "option": "from --sensor-accuracy",
+    "default": "<b>assumed</b> (no record declares it: metadata <code>sensor_accuracy</code> "
+    "or --sensor-accuracy)",
+    "zero reading": "left after subtracting the standstill reading",
+}
+
+
+def _sigma_sources(est: dict[str, Any]) -> str:
+    """One sentence: what σ holds — the white noise and each sensor offset (1σ, origin)."""
+    seen: dict[str, list[dict[str, Any]]] = {}
+    for r in est["records"]:
+        for channel, d in ((r.get("uncertainty_sources") or {}).get("offsets") or {}).items():
+            seen.setdefault(channel, []).append(d)
+    if not seen:
+        return "the white noise s²(JᵀJ)⁻¹ alone (no sensor offsets declared)."
+    parts = []
+    for channel, ds in seen.items():
+        lo, hi = min(d["sigma"] for d in ds), max(d["sigma"] for d in ds)
+        size = _fmt(lo, 2) if lo == hi else f"{_fmt(lo, 2)}–{_fmt(hi, 2)}"
+        origin = ", ".join(sorted({SOURCE_WORDS.get(d["source"], d["source"]) for d in ds}))
+        parts.append(f"{html.escape(channel)} ±{size} {html.escape(ds[0]['unit'])} ({origin})")
+    return (
+        "the white noise s²(JᵀJ)⁻¹ plus the sensors' constant offsets propagated into the "
+        f"parameters (1σ: {'; '.join(parts)}; docs/estimation.md §4)."
     )
 
 

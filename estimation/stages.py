@@ -552,7 +552,7 @@ def run_stage(
     reporter: Reporter | None = None,
 ) -> StageResult:
     """Fit, weight, (joint), verify; write the outputs into ``out_dir``; return the result."""
-    t0 = time.perf_counter()
+    t0, cpu0 = time.perf_counter(), time.process_time()
     ckpt = out_dir / "checkpoints"
     ckpt.mkdir(parents=True, exist_ok=True)
     estimation = [i for i in inputs if i.role == "estimation"]
@@ -675,6 +675,7 @@ def run_stage(
             space, entries, estimation, joint_entry, refit_entry
         ),
         wall_time=time.perf_counter() - t0,
+        cpu_time=time.process_time() - cpu0,
         workers=workers,
         final_refit=refit_entry,
     )
@@ -994,6 +995,8 @@ class StageResult:
     verification: list[dict[str, Any]]
     identifiability: dict[str, Any]
     wall_time: float
+    cpu_time: float
+    """CPU seconds of this process (not its workers): the part that does not run in parallel."""
     workers: int = 1
     final_refit: dict[str, Any] | None = None
     comparison: dict[str, dict[str, dict[str, Any]]] = field(default_factory=dict)
@@ -1051,7 +1054,12 @@ class StageResult:
                 label: {n: e["value"] for n, e in values.items()}
                 for label, values in self.comparison.items()
             },
-            "settings": {**o.settings(), "workers": self.workers, "wall_time_s": self.wall_time},
+            "settings": {
+                **o.settings(),
+                "workers": self.workers,
+                "wall_time_s": self.wall_time,
+                "main_process_cpu_s": self.cpu_time,
+            },
         }
 
     def write(self, out_dir: Path) -> list[Path]:
