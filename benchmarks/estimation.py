@@ -595,7 +595,11 @@ def pybamm_part(out: Path) -> dict[str, Any]:
         check=True,
     )
     folder = fresh(out / "pybamm_battery")
-    crank("estimate", "battery", "--data", str(data), "--out", str(folder))
+    # PyBaMM's U_b is a model output, not a probe's reading: no voltage offset to propagate
+    crank(
+        "estimate", "battery", "--data", str(data), "--out", str(folder),
+        "--sensor-accuracy", "U_b=0",
+    )  # fmt: skip
     est = load_estimates(folder)
     return recovery(est, {})
 

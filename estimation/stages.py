@@ -420,6 +420,31 @@ class JointResiduals:
     def __call__(self, u: np.ndarray) -> np.ndarray:
         return self.evaluate(u).r
 
+    def offset_sensitivities(self, u: np.ndarray) -> tuple[np.ndarray, np.ndarray, dict]:
+        """Each record's sensor offsets are its own (independent between records): its
+        columns, zero outside its block of the concatenated residuals.  Described per channel
+        with the largest σ and the number of records."""
+        if not all(hasattr(p, "offset_sensitivities") for p in self.parts):
+            return np.zeros((0, 0)), np.zeros(0), {}
+        blocks = [p.offset_sensitivities(u) for p in self.parts]
+        rows = sum(S.shape[0] for S, _, _ in blocks)
+        columns, sigma, described = [], [], {}
+        start = 0
+        for S, sig, desc in blocks:
+            for k in range(S.shape[1]):
+                col = np.zeros(rows)
+                col[start : start + S.shape[0]] = S[:, k]
+                columns.append(col)
+            sigma.extend(sig.tolist())
+            for channel, d in desc.items():
+                seen = described.setdefault(channel, {**d, "records": 0})
+                seen["sigma"] = max(seen["sigma"], d["sigma"])
+                seen["records"] += 1
+            start += S.shape[0]
+        if not columns:
+            return np.zeros((rows, 0)), np.zeros(0), {}
+        return np.column_stack(columns), np.array(sigma), described
+
     def fit(self, u: np.ndarray) -> dict[str, dict[str, float]]:
         measured: dict[str, list[np.ndarray]] = {}
         simulated: dict[str, list[np.ndarray]] = {}

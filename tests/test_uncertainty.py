@@ -145,3 +145,28 @@ def test_too_short_a_standstill_removes_nothing():
     fixed, zero = remove_zero_offsets(rec, t_switch=0.03)
     assert zero["I_A"] is None and fixed is rec
     assert remaining_accuracy(sensor_accuracy(rec), zero).sigma["I"] == DEFAULT_ACCURACY["I"]
+
+
+class _Part:
+    """A residual stand-in with one output offset (a column of ones) of its own σ."""
+
+    def __init__(self, n: int, sigma: float) -> None:
+        self.n, self.sigma, self.outputs = n, sigma, ("U_b",)
+
+    def offset_sensitivities(self, u):
+        desc = {"U_b": {"sigma": self.sigma, "unit": "V", "source": "record", "role": "output"}}
+        return np.ones((self.n, 1)), np.array([self.sigma]), desc
+
+
+def test_a_joint_fit_keeps_each_records_offset_to_its_own_samples():
+    """Two records of a shared mean: the joint estimate is the sample-weighted mean of the
+    records, so an offset δ_i of record i moves it by n_i δ_i/(n_1 + n_2) and the variance is
+    Σ (n_i σ_i/N)² — not (σ_1 + σ_2)², which a shared offset would give."""
+    from estimation.stages import JointResiduals
+
+    joint = JointResiduals([_Part(30, 0.01), _Part(10, 0.04)], space=None)
+    S, sigma, described = joint.offset_sensitivities(np.zeros(1))
+    assert S.shape == (40, 2) and S[:30, 0].sum() == 30 and S[30:, 0].sum() == 0
+    assert described["U_b"]["sigma"] == 0.04 and described["U_b"]["records"] == 2
+    cov = offset_covariance(-np.ones((40, 1)), S, sigma)
+    assert cov[0, 0] == pytest.approx((30 * 0.01 / 40) ** 2 + (10 * 0.04 / 40) ** 2, rel=1e-12)
