@@ -484,10 +484,15 @@ def cranking_summary(est: dict[str, Any], truth: dict[str, float]) -> dict[str, 
     parameters = {}
     for name in est["free"]:
         final = (est.get("final") or {}).get(name) or {}
+        std, true = final.get("std"), truth.get(name)
         parameters[name] = {
-            "truth": truth.get(name),
+            "truth": true,
             "start": (est.get("start") or {}).get(name),
             "final": final.get("value"),
+            "std": std,
+            "inside_2sigma": (
+                abs(final["value"] - true) <= 2 * std if std is not None and true else None
+            ),
             "source": final.get("source"),
             "error_final": _error(final.get("value"), truth.get(name)),
             **{
@@ -547,6 +552,13 @@ def print_cranking(title: str, c: dict[str, Any]) -> None:
     head = ["parameter", "truth", "start", "parameters.json", "error [%]"]
     head += [f"{s} error [%]" for s in sets] + ["source"]
     print(table(head, rows))
+    judged = [p["inside_2sigma"] for p in c["parameters"].values()]
+    judged = [j for j in judged if j is not None]
+    if judged:
+        print(
+            f"  truth inside the final estimate's ±2σ: {sum(judged)} of {len(judged)} parameters "
+            "(σ: white-noise s²(JᵀJ)⁻¹ of the fit that parameters.json holds)"
+        )
     print(
         f"  undetermined ({c['verdict_source']}): {', '.join(c['undetermined']) or 'none'}; "
         f"by the per-record fits: {', '.join(c['undetermined_by_records']) or 'none'}"

@@ -100,7 +100,14 @@ def add_parser(sub) -> None:
             default=0 if stage == "battery" else 12,
             help="Latin-hypercube start points of the global phase (0: local fit only)",
         )
-        s.add_argument("--joint", action="store_true", help="also fit all records jointly")
+        s.add_argument(
+            "--joint",
+            action=argparse.BooleanOptionalAction,
+            default=stage == "cranking",
+            help="also fit all estimation records jointly with shared parameters; its result "
+            "is then parameters.json (default: on for the cranking stage, whose per-parameter "
+            "(4.1) mixture of records' friction constants fits no record)",
+        )
         s.add_argument(
             "--fix-undetermined",
             action="store_true",
@@ -261,7 +268,8 @@ def run(args: argparse.Namespace) -> int:
         paths = {"ssp": artifacts.ssp_path(model).resolve()}
     n_est = sum(i.role == "estimation" for i in inputs)
     reporter = stages.Reporter(
-        f"estimate {stage}" + (f" (Model {model})" if model else ""), n_est + int(args.joint)
+        f"estimate {stage}" + (f" (Model {model})" if model else ""),
+        n_est + int(args.joint and n_est >= 2),
     )
     try:
         # Ctrl-C only sets a flag, honoured between simulations (check_interrupt): finished

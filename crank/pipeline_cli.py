@@ -3,7 +3,8 @@
     crank estimate pipeline --data data/default_campaign --out out/estimate
 
 Battery stage on every record, then the Model 2 cranking stage with the battery fixed at the
-battery stage's estimate, each verified on its held-out records, then one report for both
+battery stage's estimate (per-record fits, then the joint fit of its records, which its
+parameters.json holds), each verified on its held-out records, then one report for both
 (OUT/report.html).  By default the cranking stage runs on the records of two temperatures
 (−20 and +10 °C: a cold and a mild start, a full and a drained battery each) so that the
 bundled campaign finishes in about five minutes on two cores; --full fits the cranking
@@ -63,6 +64,13 @@ def add_parser(stages) -> None:
         "--start",
         help="start values of both stages: a parameter file, or 'thesis' (Tables 4.2/4.4); "
         "default: the physical defaults",
+    )
+    p.add_argument(
+        "--joint",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="the cranking stage's joint fit of its records, which parameters.json then "
+        "holds (default on; --no-joint keeps the thesis's (4.1) weighting and saves its cost)",
     )
     p.add_argument(
         "--workers",
@@ -153,6 +161,7 @@ def run(args: argparse.Namespace) -> int:
         "global_starts": args.global_starts,
         "start": args.start,
         "workers": args.workers,
+        "joint": args.joint,
     }
     _check_out(args.out, settings)
     battery, cranking = args.out / "battery", args.out / "cranking"
@@ -164,6 +173,7 @@ def run(args: argparse.Namespace) -> int:
     _stage(["battery", "--data", str(args.data), "--out", str(battery), *common])
     say(f"pipeline 2/3: Model 2 cranking stage on {len(crank_files)} records -> {cranking}\n")
     extra = [] if args.global_starts is None else ["--global-starts", str(args.global_starts)]
+    extra.append("--joint" if args.joint else "--no-joint")
     _stage(
         [
             "cranking",

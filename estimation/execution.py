@@ -14,7 +14,7 @@ import contextlib
 import multiprocessing
 import os
 from collections.abc import Callable, Iterable, Iterator
-from concurrent.futures import Executor, ProcessPoolExecutor
+from concurrent.futures import FIRST_COMPLETED, Executor, Future, ProcessPoolExecutor, wait
 
 from orchestrator.console import check_interrupt, ignore_interrupts
 
@@ -34,6 +34,16 @@ def map_interruptible(executor: Executor | None, fn: Callable, *iterables: Itera
     return results
 
 
+def completed_interruptibly(futures: Iterable[Future], poll: float = 0.5) -> Iterator[Future]:
+    """``as_completed(futures)`` that honours a Ctrl-C within ``poll`` seconds: whole-record
+    fits take minutes each, and a plain wait would hold the command until one ends."""
+    pending = set(futures)
+    while pending:
+        done, pending = wait(pending, timeout=poll, return_when=FIRST_COMPLETED)
+        check_interrupt()
+        yield from done
+
+
 def default_workers() -> int:
     return os.cpu_count() or 1
 
@@ -50,6 +60,12 @@ def executor(workers: int = 1, scheduler: str | None = None) -> Iterator[Executo
         )
         try:
             yield pool
+        except BaseException:
+            # Ctrl-C or an error: running tasks (a record's whole fit) would hold shutdown
+            # for minutes; their finished evaluations are in the checkpoints already.
+            for process in list(getattr(pool, "_processes", {}).values()):
+                process.terminate()
+            raise
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
         return

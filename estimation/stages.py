@@ -31,6 +31,7 @@ from fmus.parameters import ParameterSet, save
 from fmus.physics.units import T_ZERO_CELSIUS
 from orchestrator.console import check_interrupt
 
+from .execution import completed_interruptibly
 from .joint import choose_start, information_combination
 from .optimiser import FitResult, fit
 from .record import CrankingRecord
@@ -581,7 +582,9 @@ def run_stage(
     ckpt = out_dir / "checkpoints"
     ckpt.mkdir(parents=True, exist_ok=True)
     estimation = [i for i in inputs if i.role == "estimation"]
-    reporter = reporter or Reporter(options.stage, len(estimation) + int(options.joint))
+    reporter = reporter or Reporter(
+        options.stage, len(estimation) + int(options.joint and len(estimation) >= 2)
+    )
     first_base = base_parameters(options, estimation[0] if estimation else inputs[0])
     space = ParameterSpace.from_keys(options.free, first_base)
     entries: dict[str, dict[str, Any]] = {}
@@ -618,15 +621,14 @@ def run_stage(
         # (trial points, Jacobian columns) to the one shared pool: with several records in
         # flight the workers always have queued work, so 2 workers take half the time however
         # unequal the records' costs are (whole fits on workers would wait for the longest).
-        from concurrent.futures import ThreadPoolExecutor, as_completed
+        from concurrent.futures import ThreadPoolExecutor
 
         with ThreadPoolExecutor(len(todo), thread_name_prefix="record") as threads:
             futures = {
                 threads.submit(_timed_task, task(i), executor, reporter.live(i.stem)): i
                 for i in todo
             }
-            for fut in as_completed(futures):
-                check_interrupt()
+            for fut in completed_interruptibly(futures):
                 i = futures[fut]
                 try:
                     outcome, wall = fut.result()
@@ -648,7 +650,7 @@ def run_stage(
     thesis_set = _final_values(space, weighted, None, tables)
     gls_set = _gls_set(space, [outcomes[i.stem]["result"] for i in fitted])
     joint_entry = None
-    if options.joint and fitted:
+    if options.joint and len(fitted) >= 2:  # of one record, its own fit is the joint fit
         candidates = {
             "start values": space.x0(),
             "weighted (4.1)": _point(space, thesis_set),
