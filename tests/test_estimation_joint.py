@@ -128,3 +128,86 @@ def test_final_set_with_a_joint_fit_that_fixed_a_parameter_keeps_its_start() -> 
     # the joint fit ran with E_m0 at its start: the weighted 25.0 would break the set
     assert final["Battery.E_m0"]["value"] == 25.6
     assert final["Battery.E_m0"]["source"] == "start (undetermined, fixed)"
+
+
+def test_stage_verdict_with_a_joint_fit_is_the_joint_fits() -> None:
+    """Each record alone determines A_0 (and not E_m0); the joint fit, which parameters.json
+    then holds, leaves A_0 undetermined and fixes it: the stage reports the joint verdict,
+    keeps the records' one apart, and the report's reasons name the joint fit."""
+    from estimation import tables
+
+    space = ParameterSpace.from_keys(
+        ["Battery.A_0", "Battery.E_m0"], {"Battery": {"A_0": 0.5, "E_m0": 25.6}}
+    )
+    ident = {"undetermined": ["Battery.E_m0"], "combinations": [], "reasons": {}}
+    record = {
+        "file": "r1.csv",
+        "status": "ok",
+        "parameters": {
+            "Battery.A_0": {"identifiable": True},
+            "Battery.E_m0": {"identifiable": False},
+        },
+        "identifiability": {
+            **ident,
+            "singular_values": [1.0],
+            "high_correlations": [],
+            "rel_std": {},
+        },
+    }
+    combo = {"expression": "Battery.A_0*Battery.E_m0", "value": 20.0, "rel_std": 0.01}
+    joint = {
+        "status": "ok",
+        "files": ["r1.csv", "r2.csv"],
+        "parameters": {"Battery.E_m0": {"identifiable": True}},
+        "fixed_undetermined": ["Battery.A_0"],
+        "identifiability": {"combinations": [combo], "reasons": {}},
+        "first_pass": {"identifiability": {"reasons": {"Battery.A_0": ["at a bound"]}}},
+    }
+
+    class _Rec:
+        stem = "r1"
+
+    entries = {"r1": record}
+    verdict = stages._stage_identifiability(space, entries, [_Rec()], joint)
+    assert verdict["source"] == "joint fit"
+    assert verdict["undetermined"] == ["Battery.A_0"]
+    assert verdict["undetermined_by_records"] == ["Battery.E_m0"]
+    assert verdict["combinations"] == [{**combo, "records": 2}]
+    est = {"free": space.names, "identifiability": verdict, "joint": joint, "records": [record]}
+    assert tables.undetermined(est) == {
+        "Battery.A_0": "joint fit: at a bound; then fixed at its start value"
+    }
+
+
+class _Blind(_Combination):
+    """As _Combination, with SOC_0 free but without any effect: undetermined jointly too."""
+
+    def simulate(self, u):
+        b = self.space.to_parameters(u)["Battery"]
+        return {"time": self.t, "U_b": self.model(b["A_0"], b["E_m0"]) + 0.0 * b["SOC_0"]}
+
+
+def test_fix_undetermined_refits_the_joint_fit_without_them(tmp_path) -> None:
+    base = {"Battery": {"A_0": 0.5, "E_m0": 25.6, "SOC_0": 0.9}}
+    space = ParameterSpace.from_keys(["Battery.A_0", "Battery.E_m0", "Battery.SOC_0"], base)
+    joint = stages.JointResiduals([_Blind(space, 1.0, 1), _Blind(space, -1.0, 2)], space)
+    options = stages.StageOptions(stage="battery", max_nfev=20, fix_undetermined=True)
+
+    class _Rec:
+        file = tmp_path / "r.csv"
+
+    entry = stages._joint_fit(
+        joint,
+        [_Rec(), _Rec()],
+        {"start values": space.x0()},
+        options,
+        tmp_path,
+        None,
+        stages.Reporter("test", 1),
+    )
+    assert entry["status"] == "ok" and entry["fixed_undetermined"] == ["Battery.SOC_0"]
+    assert "Battery.SOC_0" in entry["first_pass"]["identifiability"]["undetermined"]
+    assert set(entry["parameters"]) == {"Battery.A_0", "Battery.E_m0"}
+    assert entry["parameters"]["Battery.A_0"]["value"] == pytest.approx(TRUE_A, abs=2e-3)
+    assert all(p["identifiable"] for p in entry["parameters"].values())
+    assert (tmp_path / "joint.result.pkl").is_file()  # a rerun resumes it
