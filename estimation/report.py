@@ -543,6 +543,9 @@ def _final_words(est: dict[str, Any]) -> str:
     joint = est.get("joint") or {}
     if joint.get("status") == "ok":
         return "the joint fit of all estimation records"
+    sources = {str(f.get("source")) for f in (est.get("final") or {}).values()}
+    if any(s.startswith("the record's fit") for s in sources):
+        return "the one estimation record's own fit"
     return "the weighted (4.1) estimate, the undetermined parameters refitted jointly"
 
 

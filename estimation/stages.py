@@ -668,7 +668,11 @@ def run_stage(
         )
     final = _final_values(space, weighted, joint_entry, tables)
     refit_entry = None
-    if (joint_entry or {}).get("status") != "ok" and fitted:
+    if len(fitted) == 1:
+        # One record: its own estimate is the one coherent set; mixing in start values for
+        # what it leaves undetermined (a far-off start such as the thesis preset) is not.
+        final = _own_fit(space, outcomes[fitted[0].stem]["result"])
+    elif (joint_entry or {}).get("status") != "ok" and fitted:
         refit_entry = _refit_undetermined(
             space, final, [residuals[i.stem] for i in fitted], options, ckpt, executor, reporter
         )
@@ -720,6 +724,22 @@ def _full_u(res: FitResult, space: ParameterSpace) -> np.ndarray:
 def _point(space: ParameterSpace, values: dict[str, dict[str, Any]]) -> np.ndarray:
     """The scaled point of a per-parameter table ``{name: {"value": ...}}``."""
     return space.scale([values[n]["value"] for n in space.names])
+
+
+def _own_fit(space: ParameterSpace, res: FitResult) -> dict[str, dict[str, Any]]:
+    """A record's estimate as the final set (parameters it kept fixed at their start)."""
+    values = space.values(_full_u(res, space))
+    table = res.parameter_table()
+    return {
+        n: {
+            "value": values[n],
+            "std": table[n]["std"] if n in table else None,
+            "source": "the record's fit"
+            if table.get(n, {}).get("identifiable")
+            else "the record's fit (undetermined)",
+        }
+        for n in space.names
+    }
 
 
 def _gls_set(space: ParameterSpace, fits: list[FitResult]) -> dict[str, dict[str, Any]] | None:
