@@ -36,7 +36,8 @@ def map_interruptible(executor: Executor | None, fn: Callable, *iterables: Itera
 
 def completed_interruptibly(futures: Iterable[Future], poll: float = 0.5) -> Iterator[Future]:
     """``as_completed(futures)`` that honours a Ctrl-C within ``poll`` seconds: whole-record
-    fits take minutes each, and a plain wait would hold the command until one ends."""
+    fits take minutes each, and a plain wait would hold the command until one ends (the
+    fits themselves stop at their next simulation, ``check_interrupt``)."""
     pending = set(futures)
     while pending:
         done, pending = wait(pending, timeout=poll, return_when=FIRST_COMPLETED)
@@ -60,12 +61,6 @@ def executor(workers: int = 1, scheduler: str | None = None) -> Iterator[Executo
         )
         try:
             yield pool
-        except BaseException:
-            # Ctrl-C or an error: running tasks (a record's whole fit) would hold shutdown
-            # for minutes; their finished evaluations are in the checkpoints already.
-            for process in list(getattr(pool, "_processes", {}).values()):
-                process.terminate()
-            raise
         finally:
             pool.shutdown(wait=True, cancel_futures=True)
         return
