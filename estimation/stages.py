@@ -846,7 +846,11 @@ def _refit_undetermined(space, final, parts, options, ckpt, executor, reporter):
         outcome, wall = pickle.loads(done.read_bytes())
         reporter.note("final refit resumed from checkpoint")
     else:
-        outcome, wall = _timed_task(task, executor, reporter.live("final refit"))
+        try:
+            outcome, wall = _timed_task(task, executor, reporter.live("final refit"))
+        except RecordError as e:  # e.g. a drained record's battery runs empty at the start
+            reporter.note(f"final refit FAILED, parameters.json keeps the values above: {e}")
+            return {"free": names, "status": "failed", "error": _one_line(e)}
         done.write_bytes(pickle.dumps((outcome, wall)))
         reporter.note(f"final refit of {len(names)} undetermined parameter(s): {_summary(outcome)}")
     res: FitResult = outcome["result"]
@@ -858,6 +862,7 @@ def _refit_undetermined(space, final, parts, options, ckpt, executor, reporter):
             final[n] = {"value": v, "std": None, "source": "joint refit (undetermined alone)"}
     return {
         "free": names,
+        "status": "ok",
         "values": res.values,
         "parameters": table,
         "identifiability": res.verdict.to_dict(),
@@ -979,7 +984,7 @@ def _stage_identifiability(space, entries, estimation, joint, refit=None) -> dic
     ok = [entries[i.stem] for i in estimation if entries.get(i.stem, {}).get("status") == "ok"]
     determined = {n for e in ok for n, p in e["parameters"].items() if p["identifiable"]}
     by_records = [n for n in space.names if n not in determined]
-    if refit:
+    if refit and refit["status"] == "ok":
         determined |= {n for n, p in refit["parameters"].items() if p["identifiable"]}
     joint_ok = bool(joint and joint.get("status") == "ok")
     if joint_ok:
