@@ -310,3 +310,32 @@ def test_sensor_offsets_in_sigma_make_two_sigma_hold_the_truth(offset_run) -> No
         assert abs(r["zero_offsets"]["I_A"]) < 3 * 2.0 + 1.0
         for p in r["parameters"].values():
             assert p["std"] > p["std_noise"] > 0
+
+
+def test_a_failing_final_refit_is_reported_and_keeps_the_values(tmp_path, monkeypatch) -> None:
+    """PyBaMM records: the refit's start emptied a drained battery; the stage must go on."""
+    import io
+    import types
+
+    base = {"Battery": dict(TRUTH)}
+    space = ParameterSpace.from_keys(stages.BATTERY_FREE, base)
+    final = {
+        n: {"value": v, "std": None, "source": "start"}
+        for n, v in zip(space.names, space.start, strict=True)
+    }
+    final["Battery.K_E"]["source"] = "weighted (4.1)"
+    before = {n: dict(e) for n, e in final.items()}
+    part = types.SimpleNamespace(space=space, outputs=("U_b",))
+
+    def fails(*args, **kwargs):
+        raise stages.RecordError("the simulation fails even at the best point: battery empty")
+
+    monkeypatch.setattr(stages, "_timed_task", fails)
+    out = io.StringIO()
+    entry = stages._refit_undetermined(
+        space, final, [part], stages.StageOptions(stage="battery"), tmp_path, None,
+        stages.Reporter("battery", 1, out),
+    )  # fmt: skip
+    assert entry["status"] == "failed" and "battery empty" in entry["error"]
+    assert final == before
+    assert "final refit FAILED" in out.getvalue()
