@@ -55,27 +55,96 @@ SENSOR_CASES = ("speed", "speed+voltage")
 FORECAST_C = (-20.0, -25.0)
 
 
+BORDERLINE = (
+    ("R×2.0", 2.0, 1.0, -10.0, 0.6),
+    ("R×2.5", 2.5, 1.0, -20.0, 0.5),
+    ("R×1.5", 1.5, 1.0, -25.0, 0.35),
+    ("R×3.0", 3.0, 1.0, 0.0, 0.6),
+    ("R×2.0 C×0.7", 2.0, 0.7, -20.0, 0.45),
+    ("R×2.5", 2.5, 1.0, -25.0, 0.8),
+)
+"""(battery, R_00 ratio, C_0 ratio, record temperature [°C], SOC_0): worn or discharged
+batteries whose start at −20/−25 °C is near the start speed or fails (reference starts,
+benchmarks/README.md): the forecast check needs true no-starts and near misses."""
+
+IMPERFECT = ("new_+0C", "Rx1.5_-20C", "Rx1.5_Cx0.7_-25C", "Rx2.5_-20C_SOC50")
+"""Records diagnosed a second time with a perturbed calibration (see CALIBRATION_REL_STD)."""
+
+CALIBRATION_REL_STD = {
+    "StarterMotor2.kappa_em": 0.011,
+    "StarterMotor2.R_em": 0.006,
+    "StarterMotor2.T_fric_em": 0.18,
+    "Engine2.J": 0.004,
+    "Engine2.K_1": 0.10,
+    "Engine2.K_2": 0.12,
+    "Engine2.C_1": 0.07,
+    "Engine2.C_2": 0.11,
+    "Engine2.C_3": 0.15,
+    "Engine2.C_4": 0.13,
+    "Engine2.C_5": 0.16,
+}
+"""Relative standard deviations of a Model 2 `crank estimate cranking` (weighted (4.1), six
+virtual records at +20, 0, −20 °C; 15 Dec 2026): the imperfect calibration draws each value
+from N(truth, (ρ·truth)²) and declares σ = ρ·value, as that estimates.json would."""
+
+
+def _entry(label: str, r: float, c: float, T: float, soc: float, seed: int, group: str) -> dict:
+    return {
+        "id": f"{label.replace('×', 'x').replace(' ', '_')}_{T:+.0f}C"
+        + ("" if group == "base" else f"_SOC{100 * soc:.0f}"),
+        "condition": label,
+        "R_00_ratio": r,
+        "C_0_ratio": c,
+        "temperature_C": T,
+        "SOC_0": soc,
+        "seed": seed,
+        "group": group,
+    }
+
+
 def fleet(quick: bool) -> list[dict]:
-    """The fleet's records: each condition at three temperatures and three SOC levels, the
-    temperatures rotating so that all five occur (module docstring)."""
+    """The fleet's records (module docstring): the base grid (each condition at three
+    temperatures and three SOC levels, the temperatures rotating so that all five occur), the
+    borderline batteries, and the imperfect-calibration repeats."""
     out = []
     for i, (label, r, c) in enumerate(CONDITIONS):
         for k in range(3):
             T = TEMPERATURES_C[(3 * i + k) % len(TEMPERATURES_C)]
-            out.append(
-                {
-                    "id": f"{label.replace('×', 'x').replace(' ', '_')}_{T:+.0f}C",
-                    "condition": label,
-                    "R_00_ratio": r,
-                    "C_0_ratio": c,
-                    "temperature_C": T,
-                    "SOC_0": SOC_LEVELS[(i + k) % len(SOC_LEVELS)],
-                    "seed": 100 + 10 * i + k,
-                }
-            )
+            soc = SOC_LEVELS[(i + k) % len(SOC_LEVELS)]
+            out.append(_entry(label, r, c, T, soc, 100 + 10 * i + k, "base"))
+    for j, (label, r, c, T, soc) in enumerate(BORDERLINE):
+        out.append(_entry(label, r, c, T, soc, 200 + j, "borderline"))
+    by_id = {e["id"]: e for e in out}
+    for j, rid in enumerate(IMPERFECT):
+        e = dict(by_id[rid], group="imperfect calibration", calibration_seed=300 + j)
+        e["id"] = f"{rid}_cal{j}"
+        out.append(e)
     if quick:
-        return [out[2], out[4]]
+        return [out[4], out[13], out[-1]]
     return out
+
+
+def perturbed_calibration(entry: dict, cal):
+    """The calibration an imperfect estimate would hand over: every value of
+    CALIBRATION_REL_STD drawn around the truth, with its σ declared (module docstring)."""
+    import dataclasses
+
+    from fmus.parameters import merge
+
+    rng = np.random.default_rng(entry["calibration_seed"])
+    values, sigmas = {}, {}
+    for key, rho in CALIBRATION_REL_STD.items():
+        fmu, name = key.split(".")
+        v = float(cal.parameters[fmu][name]) * (1.0 + rho * rng.standard_normal())
+        values.setdefault(fmu, {})[name] = v
+        sigmas[key] = rho * abs(v)
+    return dataclasses.replace(
+        cal,
+        parameters=merge(cal.parameters, values),
+        sources={**cal.sources, "engine": "perturbed", "starter": "perturbed"},
+        sigmas=sigmas,
+        sigmas_source="benchmark: CALIBRATION_REL_STD",
+    )
 
 
 def true_battery(entry: dict, new: dict) -> dict:
@@ -102,15 +171,30 @@ def fleet_record(entry: dict, cal):
     return made, prepare_record(made.record, Path(f"{entry['id']}.csv"))
 
 
+def cpu_seconds(ex) -> float:
+    """CPU seconds so far of this process and of the pool's worker processes (/proc): the
+    machine is shared, so wall times say little; CPU time does."""
+    total = time.process_time()
+    tick = os.sysconf("SC_CLK_TCK")
+    for pid in list(getattr(ex, "_processes", None) or {}):
+        try:
+            fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        total += (int(fields[11]) + int(fields[12])) / tick  # utime, stime
+    return total
+
+
 def diagnose_entry(entry: dict, sensors: str, samples: int, cal, ex) -> dict:
     from diagnosis.forecast import simulate_start, soc_when_cooled
     from diagnosis.pipeline import diagnose
 
     truth = true_battery(entry, cal.new_battery)
     made, prep = fleet_record(entry, cal)
-    t0 = time.perf_counter()
-    d = diagnose(prep, cal, sensors, FORECAST_C, samples, ex)
-    wall = time.perf_counter() - t0
+    used = perturbed_calibration(entry, cal) if "calibration_seed" in entry else cal
+    t0, c0 = time.perf_counter(), cpu_seconds(ex)
+    d = diagnose(prep, used, sensors, FORECAST_C, samples, ex)
+    wall, cpu = time.perf_counter() - t0, cpu_seconds(ex) - c0
     forecast = []
     for f in d["forecast"]:
         soc = soc_when_cooled(
@@ -127,22 +211,23 @@ def diagnose_entry(entry: dict, sensors: str, samples: int, cal, ex) -> dict:
                 "true_starts": ref.starts,
                 "true_outcome": ref.outcome,
                 "true_mean_rpm": ref.mean_rpm,
+                "start_speed_rpm": ref.start_speed_rpm,
             }
         )
     est = d["estimates"]
+    keys = ("value", "std", "identifiable", "std_noise", "std_white_residuals")
     return {
         **entry,
         "sensors": sensors,
         "outcome": made.outcome,
-        "estimates": {
-            k: {kk: v.get(kk) for kk in ("value", "std", "identifiable", "std_white_residuals")}
-            for k, v in est.items()
-        },
+        "estimates": {k: {kk: v.get(kk) for kk in keys} for k, v in est.items()},
+        "budget": {k: v["std"] for k, v in d["uncertainty"].items()},
         "capacity_rel_std": est["C_0_ratio"]["verdict"]["rel_std"],
         "fit_rpm": d["fit"]["rpm"]["fit_percent"],
         "simulations": d["optimiser"]["simulations"],
         "forecast": forecast,
         "wall_s": wall,
+        "cpu_s": cpu,
         "wall_fit_s": d["wall_time_s"]["fit"],
     }
 
@@ -154,51 +239,87 @@ def _err(row: dict, name: str, truth_key: str) -> tuple[float, float | None]:
     return e["value"] - row[truth_key], e["std"]
 
 
-def summarise(rows: list[dict]) -> dict:
-    """Per sensor case: the acceptance numbers."""
-    out = {}
-    for sensors in SENSOR_CASES:
-        sel = [r for r in rows if r["sensors"] == sensors]
-        if not sel:
-            continue
-        cold = [r for r in sel if r["temperature_C"] <= 0.0]
-        soc_err = np.array([_err(r, "SOC_0", "SOC_0")[0] for r in sel])
-        r_err = np.array([_err(r, "R_00_ratio", "R_00_ratio")[0] / r["R_00_ratio"] for r in sel])
+def _within(rows: list[dict]) -> float:
+    ok = [
+        abs(_err(r, "SOC_0", "SOC_0")[0]) <= 0.1
+        and abs(_err(r, "R_00_ratio", "R_00_ratio")[0] / r["R_00_ratio"]) <= 0.2
+        for r in rows
+    ]
+    return float(np.mean(ok)) if ok else np.nan
 
-        def within(rs):
-            ok = [
-                abs(_err(r, "SOC_0", "SOC_0")[0]) <= 0.1
-                and abs(_err(r, "R_00_ratio", "R_00_ratio")[0] / r["R_00_ratio"]) <= 0.2
-                for r in rs
-            ]
-            return float(np.mean(ok)) if ok else np.nan
 
-        inside = []
-        for r in sel:
-            for name in ("SOC_0", "R_00_ratio"):
-                e, s = _err(r, name, name)
-                if s is not None:
-                    inside.append(abs(e) <= 2 * s)
-        agree = [f["starts"] == f["true_starts"] for r in sel for f in r["forecast"]]
-        out[sensors] = {
-            "records": len(sel),
-            "records_cold": len(cold),
-            "share_within_soc_0.1_and_r_20pct_cold": within(cold),
-            "share_within_all": within(sel),
-            "soc_abs_error_median": float(np.nanmedian(np.abs(soc_err))),
-            "soc_abs_error_max": float(np.nanmax(np.abs(soc_err))),
-            "r_rel_error_median": float(np.nanmedian(np.abs(r_err))),
-            "r_rel_error_max": float(np.nanmax(np.abs(r_err))),
-            "soc_std_median": float(np.median([r["estimates"]["SOC_0"]["std"] for r in sel])),
-            "r_std_median": float(np.median([r["estimates"]["R_00_ratio"]["std"] for r in sel])),
-            "share_inside_2sigma": float(np.mean(inside)) if inside else np.nan,
-            "c0_reported": int(sum(r["estimates"]["C_0_ratio"]["identifiable"] for r in sel)),
-            "forecast_agreement": float(np.mean(agree)) if agree else np.nan,
-            "forecast_cases": len(agree),
-            "true_no_starts": int(sum(not f["true_starts"] for r in sel for f in r["forecast"])),
-            "wall_s_median": float(np.median([r["wall_s"] for r in sel])),
-            "wall_s_max": float(np.max([r["wall_s"] for r in sel])),
+def _coverage(rows: list[dict], std_key: str = "std") -> float:
+    """Share of (record, quantity) pairs whose truth lies inside ±2σ (σ from ``std_key``)."""
+    inside = []
+    for r in rows:
+        for name in ("SOC_0", "R_00_ratio"):
+            e, _ = _err(r, name, name)
+            s = r["estimates"][name][std_key]
+            if s is not None and np.isfinite(e):
+                inside.append(abs(e) <= 2 * s)
+    return float(np.mean(inside)) if inside else np.nan
+
+
+GROUPS = {
+    "perfect calibration": ("base", "borderline"),
+    "imperfect calibration": ("imperfect calibration",),
+}
+"""Reported groups: the diagnosis itself, and with a calibration that is off within its σ."""
+
+
+def summary_of(sel: list[dict]) -> dict:
+    """The acceptance numbers of the rows ``sel`` (one sensor case, one group)."""
+    cold = [r for r in sel if r["temperature_C"] <= 0.0]
+    soc_err = np.array([_err(r, "SOC_0", "SOC_0")[0] for r in sel])
+    r_err = np.array([_err(r, "R_00_ratio", "R_00_ratio")[0] / r["R_00_ratio"] for r in sel])
+    agree = [f["starts"] == f["true_starts"] for r in sel for f in r["forecast"]]
+    z = [
+        abs(_err(r, n, n)[0]) / r["estimates"][n]["std"]
+        for r in sel
+        for n in ("SOC_0", "R_00_ratio")
+        if r["estimates"][n]["std"]
+    ]
+    budget = {
+        source: {
+            n: float(np.median([r["budget"][source][n] for r in sel]))
+            for n in ("SOC_0", "R_00_ratio")
         }
+        for source in sel[0]["budget"]
+    }
+    return {
+        "records": len(sel),
+        "records_cold": len(cold),
+        "share_within_soc_0.1_and_r_20pct_cold": _within(cold),
+        "share_within_all": _within(sel),
+        "soc_abs_error_median": float(np.nanmedian(np.abs(soc_err))),
+        "soc_abs_error_max": float(np.nanmax(np.abs(soc_err))),
+        "r_rel_error_median": float(np.nanmedian(np.abs(r_err))),
+        "r_rel_error_max": float(np.nanmax(np.abs(r_err))),
+        "soc_std_median": float(np.median([r["estimates"]["SOC_0"]["std"] for r in sel])),
+        "r_std_median": float(np.median([r["estimates"]["R_00_ratio"]["std"] for r in sel])),
+        "share_inside_2sigma": _coverage(sel),
+        "share_inside_2sigma_noise_only": _coverage(sel, "std_noise"),
+        "z_max": float(max(z)) if z else np.nan,
+        "budget_std_median": budget,
+        "c0_reported": int(sum(r["estimates"]["C_0_ratio"]["identifiable"] for r in sel)),
+        "forecast_agreement": float(np.mean(agree)) if agree else np.nan,
+        "forecast_cases": len(agree),
+        "true_no_starts": int(sum(not f["true_starts"] for r in sel for f in r["forecast"])),
+        "wall_s_median": float(np.median([r["wall_s"] for r in sel])),
+        "wall_s_max": float(np.max([r["wall_s"] for r in sel])),
+        "cpu_s_median": float(np.median([r["cpu_s"] for r in sel])),
+        "cpu_s_max": float(np.max([r["cpu_s"] for r in sel])),
+    }
+
+
+def summarise(rows: list[dict]) -> dict:
+    """Per sensor case and group: the acceptance numbers."""
+    out: dict[str, dict] = {}
+    for sensors in SENSOR_CASES:
+        for group, members in GROUPS.items():
+            sel = [r for r in rows if r["sensors"] == sensors and r["group"] in members]
+            if sel:
+                out.setdefault(sensors, {})[group] = summary_of(sel)
     return out
 
 
@@ -213,7 +334,8 @@ def print_tables(rows: list[dict], summary: dict) -> None:
             continue
         print(f"\n## sensors: {sensors}\n")
         body = []
-        for r in sorted(sel, key=lambda r: (-r["temperature_C"], r["condition"])):
+        order = {"base": 0, "borderline": 1, "imperfect calibration": 2}
+        for r in sorted(sel, key=lambda r: (order[r["group"]], -r["temperature_C"], r["id"])):
             s, r_ = r["estimates"]["SOC_0"], r["estimates"]["R_00_ratio"]
             fc = " ".join(
                 f"{f['temperature_C']:+.0f}:{_yes(f['starts'])}/{_yes(f['true_starts'])}"
@@ -221,6 +343,7 @@ def print_tables(rows: list[dict], summary: dict) -> None:
             )
             body.append(
                 [
+                    r["group"].replace(" calibration", " cal."),
                     f"{r['temperature_C']:+.0f}",
                     r["condition"],
                     f"{r['SOC_0']:.2f}",
@@ -229,12 +352,14 @@ def print_tables(rows: list[dict], summary: dict) -> None:
                     f"{r_['value']:.3f} ± {r_['std']:.3f}",
                     "yes" if r["estimates"]["C_0_ratio"]["identifiable"] else "no",
                     fc,
+                    f"{r['cpu_s']:.0f}",
                     f"{r['wall_s']:.0f}",
                 ]
             )
         print(
             table(
                 [
+                    "group",
                     "T °C",
                     "battery",
                     "SOC true",
@@ -243,61 +368,89 @@ def print_tables(rows: list[dict], summary: dict) -> None:
                     "R ratio est ± σ",
                     "C_0 rep.",
                     "start fc/true",
+                    "CPU s",
                     "wall s",
                 ],
                 body,
             )
         )
-        s = summary[sensors]
-        print(
-            f"\n{sensors}: {s['share_within_soc_0.1_and_r_20pct_cold']:.0%} of {s['records_cold']} "
-            f"records at ≤ 0 °C within SOC ±0.1 and R_00 ±20 % (all: {s['share_within_all']:.0%}); "
-            f"|SOC error| median {s['soc_abs_error_median']:.3f}, "
-            f"max {s['soc_abs_error_max']:.3f}; |R error| median "
-            f"{100 * s['r_rel_error_median']:.1f} %, max {100 * s['r_rel_error_max']:.1f} %; "
-            f"median σ: SOC {s['soc_std_median']:.4f}, R {s['r_std_median']:.4f}; "
-            f"truth inside ±2σ {s['share_inside_2sigma']:.0%}; C_0 reported {s['c0_reported']}×; "
-            f"forecast agrees {s['forecast_agreement']:.0%} of {s['forecast_cases']} "
-            f"({s['true_no_starts']} true no-starts); wall median {s['wall_s_median']:.0f} s, "
-            f"max {s['wall_s_max']:.0f} s"
-        )
+        for group, s in summary.get(sensors, {}).items():
+            b = s["budget_std_median"]
+            print(
+                f"\n{sensors}, {group}: {s['share_within_soc_0.1_and_r_20pct_cold']:.0%} of "
+                f"{s['records_cold']} records at ≤ 0 °C within SOC ±0.1 and R_00 ±20 % (all: "
+                f"{s['share_within_all']:.0%}); |SOC error| median {s['soc_abs_error_median']:.3f},"
+                f" max {s['soc_abs_error_max']:.3f}; |R error| median "
+                f"{100 * s['r_rel_error_median']:.1f} %, max {100 * s['r_rel_error_max']:.1f} %; "
+                f"median σ: SOC {s['soc_std_median']:.4f}, R {s['r_std_median']:.4f}; "
+                f"truth inside ±2σ {s['share_inside_2sigma']:.0%} (noise term alone "
+                f"{s['share_inside_2sigma_noise_only']:.0%}), largest |error|/σ {s['z_max']:.1f}; "
+                f"C_0 reported {s['c0_reported']}×; forecast agrees "
+                f"{s['forecast_agreement']:.0%} of {s['forecast_cases']} ({s['true_no_starts']} "
+                f"true no-starts); CPU median {s['cpu_s_median']:.0f} s, max "
+                f"{s['cpu_s_max']:.0f} s; wall median {s['wall_s_median']:.0f} s, max "
+                f"{s['wall_s_max']:.0f} s"
+            )
+            print(
+                "  median σ(SOC_0) per source: "
+                + ", ".join(f"{k} {v['SOC_0']:.4f}" for k, v in b.items())
+            )
+
+
+MARKERS = {"base": "o", "borderline": "s", "imperfect calibration": "^"}
 
 
 def plot(rows: list[dict], path: Path) -> Path:
+    """Estimated against true condition (±2σ) per sensor case, and |error|/σ per record."""
     plt = pyplot()
-    fig, axes = plt.subplots(2, 2, figsize=(12, 9))
+    fig, axes = plt.subplots(3, 2, figsize=(12, 13))
     for k, sensors in enumerate(SENSOR_CASES):
         sel = [r for r in rows if r["sensors"] == sensors]
-        for ax, name in zip(axes[:, k], ("SOC_0", "R_00_ratio"), strict=True):
-            if not sel:
-                continue
+        if not sel:
+            continue
+        for ax, name in zip(axes[:2, k], ("SOC_0", "R_00_ratio"), strict=True):
             x = np.array([r[name] for r in sel])
-            y = np.array([r["estimates"][name]["value"] for r in sel])
-            e = np.array([2 * r["estimates"][name]["std"] for r in sel])
             T = np.array([r["temperature_C"] for r in sel])
-            jitter = (np.argsort(np.argsort(T)) / len(T) - 0.5) * (
-                0.04 if name == "SOC_0" else 0.08
-            )
-            sc = ax.scatter(x + jitter, y, c=T, cmap="coolwarm", zorder=3)
-            ax.errorbar(x + jitter, y, yerr=e, fmt="none", ecolor="0.5", zorder=2)
-            lo, hi = (0.4, 1.0) if name == "SOC_0" else (0.8, 1.8)
+            jitter = (np.arange(len(sel)) / len(sel) - 0.5) * (0.03 if name == "SOC_0" else 0.1)
+            for group, marker in MARKERS.items():
+                m = np.array([r["group"] == group for r in sel])
+                if not m.any():
+                    continue
+                y = np.array([r["estimates"][name]["value"] for r in sel])[m]
+                e = np.array([2 * r["estimates"][name]["std"] for r in sel])[m]
+                ax.errorbar(x[m] + jitter[m], y, yerr=e, fmt="none", ecolor="0.6", zorder=2)
+                sc = ax.scatter(
+                    x[m] + jitter[m], y, c=T[m], cmap="coolwarm", vmin=-25, vmax=10,
+                    marker=marker, label=group, zorder=3, edgecolors="k", linewidths=0.4,
+                )  # fmt: skip
+            lo, hi = (0.2, 1.0) if name == "SOC_0" else (0.8, 3.3)
             ax.plot([lo, hi], [lo, hi], "k:", lw=1)
-            band = 0.1 if name == "SOC_0" else None
-            if band:
-                ax.fill_between(
-                    [lo, hi], [lo - band, hi - band], [lo + band, hi + band], color="C2", alpha=0.1
-                )
+            if name == "SOC_0":
+                ax.fill_between([lo, hi], [lo - 0.1, hi - 0.1], [lo + 0.1, hi + 0.1],
+                                color="C2", alpha=0.1)  # fmt: skip
             else:
-                ax.fill_between(
-                    [lo, hi], [0.8 * lo, 0.8 * hi], [1.2 * lo, 1.2 * hi], color="C2", alpha=0.1
-                )
-            ax.set(
-                xlabel=f"true {name}",
-                ylabel=f"estimated {name} (±2σ)",
-                title=f"{name}, sensors: {sensors}",
-            )
+                ax.fill_between([lo, hi], [0.8 * lo, 0.8 * hi], [1.2 * lo, 1.2 * hi],
+                                color="C2", alpha=0.1)  # fmt: skip
+            ax.set(xlabel=f"true {name}", ylabel=f"estimated {name} (±2σ)",
+                   title=f"{name}, sensors: {sensors}")  # fmt: skip
             ax.grid(alpha=0.3)
+            ax.legend(fontsize=8, loc="upper left")
             fig.colorbar(sc, ax=ax, label="record temperature [°C]")
+        ax = axes[2, k]
+        labels = [r["id"] for r in sel]
+        for j, name in enumerate(("SOC_0", "R_00_ratio")):
+            z = [abs(_err(r, name, name)[0]) / r["estimates"][name]["std"] for r in sel]
+            zn = [abs(_err(r, name, name)[0]) / r["estimates"][name]["std_noise"] for r in sel]
+            pos = np.arange(len(sel)) + (j - 0.5) * 0.4
+            ax.bar(pos, z, width=0.4, color=f"C{j}", label=f"{name}: full budget")
+            ax.scatter(pos, zn, marker="_", color="k", s=60, zorder=3,
+                       label="noise term alone" if j == 0 else None)  # fmt: skip
+        ax.axhline(2.0, color="C3", lw=1, ls="--", label="2σ")
+        ax.set_xticks(np.arange(len(sel)), labels, rotation=90, fontsize=6)
+        ax.set(ylabel="|error| / σ", title=f"|estimate − truth| in reported σ, sensors: {sensors}")
+        ax.set_ylim(0, max(6.0, 1.1 * max(z)))
+        ax.legend(fontsize=7)
+        ax.grid(alpha=0.3, axis="y")
     fig.suptitle("Virtual fleet: estimated vs true battery condition (green: acceptance band)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -307,18 +460,24 @@ def plot(rows: list[dict], path: Path) -> Path:
 
 def timed_diagnosis(cal, ex_workers: int, samples: int) -> dict:
     """One full diagnosis with the CLI's defaults, timed (fleet record ``R×1.5`` at −25 °C)."""
+    import resource
+
     from diagnosis.pipeline import diagnose
     from estimation.execution import executor
 
     entry = fleet(False)[4]
     _, prep = fleet_record(entry, cal)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
+    children0 = resource.getrusage(resource.RUSAGE_CHILDREN)
     with executor(ex_workers) as ex:  # the pool's start-up is part of a diagnosis
         d = diagnose(prep, cal, "speed", FORECAST_C, samples, ex)
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)  # the pool has ended: counted
+    child_cpu = (children.ru_utime + children.ru_stime) - (children0.ru_utime + children0.ru_stime)
     return {
         "record": entry["id"],
         "samples": samples,
         "wall_s": time.perf_counter() - t0,
+        "cpu_s": time.process_time() - c0 + child_cpu,
         "fit_s": d["wall_time_s"]["fit"],
         "simulations": d["optimiser"]["simulations"],
         "load_average_after": list(os.getloadavg()),
@@ -346,8 +505,8 @@ def main() -> int:
     machine = machine_info()
     args.out.mkdir(parents=True, exist_ok=True)
     checkpoint = args.out / (
-        "diagnosis_fleet_quick.jsonl" if args.quick else "diagnosis_fleet.jsonl"
-    )
+        "diagnosis_fleet_quick_v2.jsonl" if args.quick else "diagnosis_fleet_v2.jsonl"
+    )  # v2: the uncertainty budget (rows of the first version lack it)
     done = {}
     if checkpoint.exists():
         for line in checkpoint.read_text().splitlines():
@@ -387,8 +546,9 @@ def main() -> int:
     print("\n" + load_note(machine))
     print(
         f"one diagnosis as `crank diagnose` runs it (speed only, forecast at -20/-25 °C with "
-        f"{timing['samples']} draws, {args.workers} workers): {timing['wall_s']:.1f} s "
-        f"(fit {timing['fit_s']:.1f} s), {timing['simulations']} fit simulations"
+        f"{timing['samples']} draws, {args.workers} workers): {timing['wall_s']:.1f} s wall, "
+        f"{timing['cpu_s']:.1f} CPU-s (fit {timing['fit_s']:.1f} s wall), "
+        f"{timing['simulations']} fit simulations"
     )
     data = {"machine": machine, "summary": summary, "timing": timing, "rows": rows}
     write_json(args.out / "diagnosis.json", data)

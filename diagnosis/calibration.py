@@ -3,19 +3,22 @@
 The calibration is the ``parameters.json`` of ``crank estimate cranking`` (``Engine<N>`` and
 ``StarterMotor<N>`` sections); the "new battery" reference is the battery stage's result
 (``crank estimate battery``), either in the same file's ``Battery`` section or in a separate
-``--battery`` file.  Missing values fall back to the physical defaults (MODEL.md §1.5, §2.3,
-§3.6), and the report says which reference was used, because the ratios R_00/R_00,new and
-C_0/C_0,new mean only as much as that reference.
+``--battery`` file.  The ``estimates.json`` beside the calibration's parameters.json gives the
+calibrated values' standard deviations (``diagnosis.uncertainty``).  Missing values fall back
+to the physical defaults (MODEL.md §1.5, §2.3, §3.6), and the report says which reference was
+used, because the ratios R_00/R_00,new and C_0/C_0,new mean only as much as that reference.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 from crank.systems import full_parameters, system
 from fmus.parameters import ParameterError, ParameterSet, load
+
+from .uncertainty import calibration_sigmas
 
 CONDITION_PARAMETERS = ("SOC_0", "T_amb")
 """Battery values a diagnosis sets itself (the record's operating point and the fit)."""
@@ -30,6 +33,11 @@ class Calibration:
     """Complete parameters of the model's three FMUs (defaults < calibration < battery file)."""
     sources: dict[str, str]
     """Where the engine, starter and new-battery values came from (file names or "defaults")."""
+    sigmas: dict[str, float] = field(default_factory=dict)
+    """Standard deviations of the calibrated engine/starter values, {"FMU.name": std} (empty:
+    the calibration is taken as exact); they enter the diagnosis's uncertainty budget."""
+    sigmas_source: str | None = None
+    """The estimates.json they were read from (None: none found)."""
 
     @property
     def new_battery(self) -> dict[str, Any]:
@@ -83,4 +91,5 @@ def load_calibration(
         battery.pop(name, None)
     overrides = {k: v for k, v in cal.items() if k in s.components and k != s.battery}
     parameters = full_parameters(model, overrides, {s.battery: battery})
-    return Calibration(model, parameters, sources)
+    sigmas, sigmas_source = calibration_sigmas(path, s.components)
+    return Calibration(model, parameters, sources, sigmas, sigmas_source)

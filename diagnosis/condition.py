@@ -15,10 +15,14 @@ optimiser.  What this module adds, and why:
   Jacobian is extended by C_0 at that estimate, and the estimation core's identifiability
   verdict (relative std > 100 %, at a bound, a zero singular value) decides whether C_0 is
   fitted and reported.
-* **Uncertainty for correlated residuals.**  s²(JᵀJ)⁻¹ assumes white residuals.  A cranking's
+* **Uncertainty: every source, not only the noise.**  The reported covariance is the sum of
+  the budget of ``diagnosis.uncertainty``: the noise term below, plus the sensor offsets the
+  fit absorbs, the co-simulation's discretisation, the fit's stopping point and the
+  calibration's own uncertainty, each propagated through a central-difference Jacobian.
+* **Noise term for correlated residuals.**  s²(JᵀJ)⁻¹ assumes white residuals.  A cranking's
   residuals are not white: sensor offsets, the co-simulation's discretisation and small errors
-  in the phase of the compression ripple last for a firing interval or longer.  The covariance
-  reported is therefore the Newey–West (HAC) sandwich (JᵀJ)⁻¹ Ŝ (JᵀJ)⁻¹ over the residuals,
+  in the phase of the compression ripple last for a firing interval or longer.  The noise
+  term is therefore the Newey–West (HAC) sandwich (JᵀJ)⁻¹ Ŝ (JᵀJ)⁻¹ over the residuals,
   with Bartlett weights up to a lag of one firing interval at the measured cranking speed
   (720°/n_cyl); for white residuals it equals s²(JᵀJ)⁻¹.  A strong correlation between SOC_0
   and R_00 (both lower the terminal voltage) is reported, but the marginal standard deviations
@@ -43,12 +47,17 @@ from estimation.identifiability import assess
 from estimation.optimiser import Evaluator, FitResult, covariance, fit, null_directions
 from estimation.record import CrankingRecord
 from estimation.residuals import CrankingResiduals
-from estimation.sensors import remove_zero_offsets
+from estimation.sensors import (
+    SensorAccuracy,
+    remaining_accuracy,
+    remove_zero_offsets,
+    sensor_accuracy,
+)
 from estimation.space import FreeParameter, ParameterSpace
 from fmus.parameters import merge
 from fmus.physics.units import T_ZERO_CELSIUS
 
-from . import SENSORS
+from . import SENSORS, uncertainty
 from .calibration import Calibration
 
 SOC_BOUNDS = (0.02, 1.0)
@@ -170,7 +179,9 @@ class ConditionFit:
     """Estimated quantities, e.g. ["SOC_0", "R_00_ratio"]."""
     value: np.ndarray
     cov: np.ndarray
-    """HAC covariance of ``value`` (see the module docstring)."""
+    """Covariance of ``value``: the sum of the uncertainty budget's terms (``budget``)."""
+    cov_noise: np.ndarray
+    """HAC covariance of ``value`` (see the module docstring): the budget's noise term."""
     cov_white: np.ndarray
     """s²(JᵀJ)⁻¹ of ``value``, for comparison."""
     hac_lag: int
@@ -186,6 +197,8 @@ class ConditionFit:
     wall_time: float
     nfev: int
     grid: dict[str, Any] = field(default_factory=dict)
+    budget: dict[str, Any] = field(default_factory=dict)
+    """Per source (``diagnosis.uncertainty``): std of each quantity, variance share, details."""
 
     @property
     def std(self) -> np.ndarray:
@@ -311,8 +324,14 @@ def fit_condition(
     executor: Executor | None = None,
     ssp: Path | None = None,
     progress: Callable[[str], None] | None = None,
+    accuracy: SensorAccuracy | None = None,
 ) -> ConditionFit:
-    """Fit the battery condition of ``prep`` for one sensor case (module docstring)."""
+    """Fit the battery condition of ``prep`` for one sensor case (module docstring).
+
+    ``accuracy``: the sensors' constant-offset uncertainty left after the zero readings (default:
+    the record's declared accuracy, see ``estimation.sensors``); it and the calibration's own
+    uncertainty enter the covariance (``diagnosis.uncertainty``).
+    """
     from crank import artifacts
 
     t0 = time.perf_counter()
@@ -384,10 +403,19 @@ def fit_condition(
     r = res(final.u)
     blocks = len(outputs)
     lag = _firing_lag(prep, int(space.base[s.engine]["n_cyl"]))
-    cov_u = hac_covariance(final.jac, r, blocks, lag)
-    white_u, _ = covariance(final.jac, float(r @ r))
+    jac, n_jac = uncertainty.central_jacobian(res, final.u, space.bounds, FD_STEP, executor)
+    nfev += n_jac
+    cov_u = hac_covariance(jac, r, blocks, lag)
+    white_u, _ = covariance(jac, float(r @ r))
     g = _to_reported(space, cal, final.u)
     names = [NAMES[n] for n in space.names]
+    if accuracy is None:
+        accuracy = remaining_accuracy(sensor_accuracy(prep.record), prep.zero_offsets)
+    if progress:
+        progress(f"{sensors}: uncertainty budget (step halving, calibration)")
+    budget = uncertainty.budget(res, final.u, r, jac, cov_u, accuracy, cal, executor)
+    nfev += budget.details["discretisation"]["simulations"]
+    nfev += budget.details["calibration"]["simulations"]
     reported = {n: not _reasons(final.verdict, k) for n, k in zip(names, space.names, strict=True)}
     if "C_0_ratio" not in names:
         reported["C_0_ratio"] = False
@@ -396,6 +424,12 @@ def fit_condition(
         why = final.verdict.undetermined.get(k, [])
         if "at a bound" in why:
             warnings.append(f"{n} ended at a bound of its range.")
+    for output, used in budget.details["sensor offsets"]["channels"].items():
+        if used["source"] == "default":
+            warnings.append(
+                f"The record declares no accuracy for {output}; a 1σ offset of "
+                f"{used['sigma']:.3g} was assumed (metadata 'sensor_accuracy')."
+            )
     sim = res.simulate(final.u)
     measured = res.measured()
     signals = {"time_s": measured["time"] - prep.t_switch}
@@ -407,7 +441,8 @@ def fit_condition(
         outputs=outputs,
         names=names,
         value=_reported_values(space, cal, final.u),
-        cov=cov_u * np.outer(g, g),
+        cov=budget.total * np.outer(g, g),
+        cov_noise=cov_u * np.outer(g, g),
         cov_white=white_u * np.outer(g, g),
         hac_lag=lag,
         result=final,
@@ -420,4 +455,5 @@ def fit_condition(
         wall_time=time.perf_counter() - t0,
         nfev=nfev + 1,
         grid=grid,
+        budget=budget.reported(g, names),
     )

@@ -47,6 +47,7 @@ def estimates_entry(f: ConditionFit) -> dict[str, Any]:
         if value is not None and std is not None:
             entry["interval_2sigma"] = [value - 2 * std, value + 2 * std]
             i = f.names.index(name)
+            entry["std_noise"] = float(np.sqrt(f.cov_noise[i, i]))
             entry["std_white_residuals"] = float(np.sqrt(f.cov_white[i, i]))
         if name == "C_0_ratio":
             entry["verdict"] = f.capacity
@@ -96,8 +97,10 @@ def diagnose(
         "model": cal.model,
         "estimates": estimates_entry(f),
         "forecast": fc,
-        "interval_method": f"Jacobian (linearised), Newey–West HAC covariance, lag {f.hac_lag} "
-        "samples (one firing interval)",
+        "interval_method": "Jacobian (linearised): Newey–West HAC covariance of the noise "
+        f"(lag {f.hac_lag} samples, one firing interval) plus GUM type-B terms of the "
+        "systematic sources propagated through the Jacobian (see 'uncertainty')",
+        "uncertainty": f.budget,
         "correlation": {
             "names": f.names,
             "matrix": [[float(c) for c in row] for row in corr.tolist()],

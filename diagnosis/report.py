@@ -81,9 +81,34 @@ def summary_text(diagnosis: dict[str, Any]) -> str:
             f"expected mean cranking speed {f['mean_rpm']:.0f}{band} rpm, lowest "
             f"{f['min_rpm']:.0f} rpm, against the {f['start_speed_rpm']:.0f} rpm the engine needs. "
         )
+    text += _dominant_source(diagnosis)
     if diagnosis.get("warnings"):
         text += "Note: " + " ".join(diagnosis["warnings"])
     return text.strip()
+
+
+SOURCE_WORDS = {
+    "noise": "the sensors' noise",
+    "sensor offsets": "the sensors' possible constant offsets",
+    "discretisation": "the co-simulation's time step",
+    "convergence": "where the fit stopped",
+    "calibration": "the engine and starter calibration's own uncertainty",
+}
+
+
+def _dominant_source(diagnosis: dict[str, Any]) -> str:
+    """Which source of ``uncertainty`` (diagnosis.uncertainty) dominates the SOC's σ."""
+    shares = {
+        k: v["variance_share"].get("SOC_0") for k, v in diagnosis.get("uncertainty", {}).items()
+    }
+    shares = {k: v for k, v in shares.items() if v is not None}
+    if not shares:
+        return ""
+    top = max(shares, key=shares.__getitem__)
+    return (
+        f"Most of the uncertainty of the state of charge ({shares[top]:.0%} of its variance) "
+        f"comes from {SOURCE_WORDS.get(top, top)}. "
+    )
 
 
 def _json_ready(obj: Any) -> Any:

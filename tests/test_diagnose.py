@@ -23,6 +23,8 @@ from testcell.cell import CellSettings, make_cranking
 
 REPO = Path(__file__).resolve().parent.parent
 TRUE_SOC, TRUE_R_RATIO, TEMPERATURE = 0.6, 1.5, -10.0
+CALIBRATION_STD = {"Engine2.J": {"std": 0.02}, "StarterMotor2.kappa_em": {"std": 1.5e-6}}
+"""The estimates.json beside the calibration: its σ enter the diagnosis's budget."""
 
 
 def crank(*args: str, cwd: Path = REPO) -> subprocess.CompletedProcess:
@@ -53,6 +55,11 @@ def inputs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     defaults = physical_defaults()
     calibration = d / "calibration.json"
     save({k: defaults[k] for k in ("Engine2", "StarterMotor2", "Battery")}, calibration)
+    (d / "estimates.json").write_text(json.dumps({"weighted": CALIBRATION_STD}))
+    bad_estimates = d / "bad_estimates" / "parameters.json"
+    bad_estimates.parent.mkdir()
+    bad_estimates.write_text(calibration.read_text())
+    (bad_estimates.parent / "estimates.json").write_text('{"weighted": ')
     engine1 = d / "engine1.json"
     save({k: defaults[k] for k in ("Engine1", "StarterMotor1")}, engine1)
     no_engine = d / "battery_only.json"
@@ -77,6 +84,7 @@ def inputs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
         "no_temperature": no_temperature,
         "no_speed": no_speed,
         "no_crank": no_crank,
+        "bad_estimates": bad_estimates,
     }
 
 
@@ -144,6 +152,27 @@ def test_json_signals_and_files(diagnosed: dict) -> None:
     assert f"{100 * d['estimates']['SOC_0']['value']:.0f} % charged" in summary
 
 
+def test_uncertainty_budget_in_the_json(diagnosed: dict, inputs) -> None:
+    """Every source is reported; their variances add up to the reported σ; the calibration's
+    two declared σ were propagated (one simulation each)."""
+    d = diagnosed["json"]
+    budget = d["uncertainty"]
+    assert list(budget) == [
+        "noise", "sensor offsets", "discretisation", "convergence", "calibration"
+    ]  # fmt: skip
+    for name in ("SOC_0", "R_00_ratio"):
+        total = sum(b["std"][name] ** 2 for b in budget.values())
+        assert d["estimates"][name]["std"] ** 2 == pytest.approx(total, rel=1e-9)
+        assert sum(b["variance_share"][name] for b in budget.values()) == pytest.approx(1.0)
+        assert budget["calibration"]["std"][name] > 0 and budget["sensor offsets"]["std"][name] > 0
+    cal = budget["calibration"]
+    assert sorted(cal["parameters"]) == sorted(CALIBRATION_STD)
+    assert cal["file"] == str(inputs["dir"] / "estimates.json") and cal["simulations"] == 2
+    offsets = budget["sensor offsets"]["channels"]
+    assert offsets["U_b"] == {"sigma": pytest.approx(0.01), "source": "record"}
+    assert offsets["rpm"]["source"] == "zero reading" and offsets["rpm"]["sigma"] < 0.3
+
+
 def test_a_users_diagnosis_json_is_not_overwritten(inputs) -> None:
     out = inputs["dir"] / "users"
     out.mkdir()
@@ -170,6 +199,7 @@ def test_soc_when_cooled_keeps_the_charge() -> None:
         ("no_crank", [], "no cranking found"),
         ("engine1", ["--model", "2"], "Engine2: calibration for Model 2 expected"),
         ("no_engine", [], "no engine parameters"),
+        ("bad_estimates", [], "estimates.json: weighted: not the estimates.json of a stage"),
     ],
 )
 def test_bad_input_is_one_line_and_touches_nothing(inputs, case, extra, expected) -> None:
@@ -178,7 +208,8 @@ def test_bad_input_is_one_line_and_touches_nothing(inputs, case, extra, expected
     keep = out / "notes.txt"
     keep.write_text("user's file\n")
     record = inputs[case] if case.startswith("no_") and case != "no_engine" else inputs["record"]
-    calibration = inputs[case] if case in ("engine1", "no_engine") else inputs["calibration"]
+    own = ("engine1", "no_engine", "bad_estimates")
+    calibration = inputs[case] if case in own else inputs["calibration"]
     p = crank(
         "--record", str(record), "--calibration", str(calibration), *extra, "--out", str(out)
     )  # fmt: skip

@@ -1,0 +1,294 @@
+"""The uncertainty budget of a diagnosis: every source that moves the estimate, in σ (GUM).
+
+**The Jacobian of the covariance is a central difference** at the estimate
+(``central_jacobian``), not the optimiser's forward difference.  The valley is curved: a
+forward step of 3e-3 in the scaled space picks up half the second derivative across it, which
+on a fleet record (R_00 × 1.5, −25 °C) doubled the smallest singular value (0.35 against
+0.15 from central steps of 1e-3, 3e-3 and 1e-2 alike) and so halved σ.  Four extra
+simulations, run in parallel.
+
+The fit's own covariance (the Newey–West sandwich of ``condition.hac_covariance``) describes
+measurement noise.  The virtual fleet showed that it is not what limits a diagnosis: SOC_0
+and R_00 correlate at 0.99 along a shallow valley, and errors that last the whole crank move
+the estimate along it by several of those σ without showing in the residuals (the fit absorbs
+them).  Measured on fleet records (benchmarks/README.md, "diagnosis.py"): a zero reading of the
+speed that is 0.14 rpm off moves SOC_0 by 0.011, a 10 mV voltage-probe offset by 0.011.  Each
+such source is therefore carried into the covariance as a GUM type-B term, linearised through
+the fit's Jacobian J (N × p, scaled space): a systematic change δr of the residuals moves the
+least-squares estimate by Δu = −J⁺ δr (Gauss–Newton), so a source with 1σ change δr adds
+Δu Δuᵀ (``estimation.uncertainty.offset_covariance`` with δr as its column and σ = 1).
+
+Sources (keys of ``Budget.terms``):
+
+* ``noise``: the HAC covariance of the fit (white and short-correlated residuals);
+* ``sensor offsets``: the constant offset of each fitted channel, 1σ from the record's declared
+  accuracy (``estimation.sensors``) — for speed and current what is left after subtracting the
+  standstill zero reading (its standard error), for the voltage the declared accuracy itself;
+  the sensitivity is the output's residual weight on its block (r = w·(measured − simulated));
+* ``discretisation``: the co-simulation at h against the exact solution the records obey,
+  estimated by step halving (Richardson): with the master's order p (extrapolation 1: p = 2,
+  measured 1.85–2.39 in benchmarks/cosim.py) y_h − y ≈ (y_h − y_{h/2})·2^p/(2^p − 1); one
+  simulation at h/2 (twice the cost of one at h);
+* ``convergence``: the Gauss–Newton step still left at the end of the fit, −J⁺r (the fit stops
+  at a relative cost change of 1e-4; along the valley that can leave a fraction of σ); free;
+* ``calibration``: the engine and starter parameters are estimates; each one whose standard
+  deviation the calibration reports (``estimates.json`` beside its ``parameters.json``) is
+  moved by +1σ in one simulation, and the change of the residuals is propagated.  Their
+  correlations are not in estimates.json, so they enter as independent (said in the report).
+
+The bias-like terms (discretisation, convergence) are a single estimated error, not a spread:
+they are used as the standard uncertainty of an uncorrected systematic effect, which is
+conservative by about the size of the effect itself (GUM F.2.4.5).
+"""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+from collections.abc import Mapping
+from concurrent.futures import Executor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from estimation.checks import DataError
+from estimation.execution import map_interruptible
+from estimation.optimiser import Evaluator
+from estimation.residuals import CrankingResiduals
+from estimation.sensors import SensorAccuracy
+from estimation.uncertainty import offset_covariance
+from fmus.parameters import ParameterError, merge
+from fmus.physics.units import RPM_PER_RAD_S
+
+COSIM_ORDER = 2.0
+"""Observed order of the master with extrapolation 1 (benchmarks/README.md, cosim.py)."""
+
+CHANNEL_OF_OUTPUT = {"rpm": "omega", "U_b": "U_b", "I": "I"}
+"""Residual output → sensor channel whose constant offset it carries."""
+
+UNIT_OF_OUTPUT = {"rpm": RPM_PER_RAD_S, "U_b": 1.0, "I": 1.0}
+"""Channel σ (SI) × this = σ in the output's unit (the speed residual is in rpm)."""
+
+SOURCES = ("noise", "sensor offsets", "discretisation", "convergence", "calibration")
+
+
+@dataclass
+class Budget:
+    """Covariance terms of the scaled estimate u, per source, and what each was made of."""
+
+    terms: dict[str, np.ndarray]
+    details: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    @property
+    def total(self) -> np.ndarray:
+        return sum(self.terms.values())
+
+    def reported(self, g: np.ndarray, names: list[str]) -> dict[str, Any]:
+        """Per source the standard deviation of each reported quantity (``g`` = d(reported)/du)
+        and its share of the total variance, plus the source's details."""
+        total = np.diag(self.total) * g**2
+        out = {}
+        for source, cov in self.terms.items():
+            var = np.diag(cov) * g**2
+            out[source] = {
+                "std": {n: float(math.sqrt(max(v, 0.0))) for n, v in zip(names, var, strict=True)},
+                "variance_share": {
+                    n: float(v / t) if t > 0 else None
+                    for n, v, t in zip(names, var, total, strict=True)
+                },
+                **self.details.get(source, {}),
+            }
+        return out
+
+
+def central_jacobian(
+    res: CrankingResiduals,
+    u: np.ndarray,
+    bounds: tuple[np.ndarray, np.ndarray],
+    step: float,
+    executor: Executor | None = None,
+) -> tuple[np.ndarray, int]:
+    """(r(u + h e_k) − r(u − h e_k)) / 2h per column (one-sided where a bound is nearer than
+    h), and the number of simulations; see the module docstring for why."""
+    lower, upper = bounds
+    u = np.asarray(u, float)
+    lo = np.maximum(u - step, lower)
+    hi = np.minimum(u + step, upper)
+    points = []
+    for k in range(u.size):
+        a, b = u.copy(), u.copy()
+        a[k], b[k] = lo[k], hi[k]
+        points += [a, b]
+    ev = Evaluator(res, executor)
+    out = ev.many(points)
+    for e in out:
+        if e.error is not None:
+            raise RuntimeError(f"Jacobian at the estimate: simulation failed: {e.error}")
+    cols = [(out[2 * k + 1].r - out[2 * k].r) / (hi[k] - lo[k]) for k in range(u.size)]
+    return np.column_stack(cols), ev.nfev
+
+
+def _column(res: CrankingResiduals, output: str, scale: float) -> np.ndarray:
+    """δr of a constant +scale on ``output``'s measured signal: its weight on its block."""
+    n = res.t.size
+    col = np.zeros(n * len(res.outputs))
+    k = res.outputs.index(output)
+    col[k * n : (k + 1) * n] = res._weights()[output] * scale
+    return col
+
+
+def offset_term(
+    res: CrankingResiduals, jac: np.ndarray, accuracy: SensorAccuracy
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """Cov(u) of the fitted channels' constant offsets (module docstring)."""
+    cols, sigmas, used = [], [], {}
+    for output in res.outputs:
+        channel = CHANNEL_OF_OUTPUT[output]
+        sigma = accuracy.sigma[channel] * UNIT_OF_OUTPUT[output]
+        cols.append(_column(res, output, 1.0))
+        sigmas.append(sigma)
+        used[output] = {"sigma": sigma, "source": accuracy.source[channel]}
+    cov = offset_covariance(jac, np.column_stack(cols), np.array(sigmas))
+    return cov, {"channels": used}
+
+
+def _shift(jac: np.ndarray, dr: np.ndarray) -> np.ndarray:
+    """Δu = −J⁺ δr: where the least-squares estimate moves when the residuals change by δr."""
+    return -np.linalg.lstsq(jac, dr, rcond=None)[0]
+
+
+def discretisation_term(
+    res: CrankingResiduals, u: np.ndarray, r_h: np.ndarray, jac: np.ndarray
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """Richardson estimate of the co-simulation's error at h, propagated (module docstring)."""
+    half = copy.copy(res)
+    half.step = res.step / 2.0
+    ev = half.evaluate(u)
+    if ev.error is not None:
+        raise RuntimeError(f"co-simulation at h/2 = {half.step:g} s failed: {ev.error}")
+    q = 2.0**COSIM_ORDER / (2.0**COSIM_ORDER - 1.0)
+    dr = q * (ev.r - r_h)  # r_exact − r_h (r = w·(m − y), so δr = w·(y_h − y_exact))
+    du = _shift(jac, dr)
+    rms = {}
+    n = res.t.size
+    for k, output in enumerate(res.outputs):
+        w = res._weights()[output]
+        rms[output] = float(np.sqrt(np.mean((dr[k * n : (k + 1) * n] / w) ** 2)))
+    return np.outer(du, du), {
+        "step_s": res.step,
+        "order": COSIM_ORDER,
+        "rms_signal_error": rms,
+        "shift_u": du.tolist(),
+    }
+
+
+def convergence_term(jac: np.ndarray, r: np.ndarray) -> tuple[np.ndarray, dict[str, Any]]:
+    """The Gauss–Newton step left at the fit's end, as the standard uncertainty of stopping."""
+    du = _shift(jac, r)
+    return np.outer(du, du), {"shift_u": du.tolist()}
+
+
+def _moved(res: CrankingResiduals, fmu: str, name: str, value: float) -> CrankingResiduals:
+    out = copy.copy(res)
+    out.space = res.space.with_base(merge(res.space.base, {fmu: {name: value}}))
+    return out
+
+
+def _evaluate(args: tuple[CrankingResiduals, np.ndarray]):
+    res, u = args
+    return res.evaluate(u)
+
+
+def calibration_term(
+    res: CrankingResiduals,
+    u: np.ndarray,
+    r: np.ndarray,
+    jac: np.ndarray,
+    sigmas: Mapping[str, float],
+    executor: Executor | None = None,
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """Cov(u) from the calibration's own uncertainty: one simulation per parameter at +1σ."""
+    keys = [k for k, s in sigmas.items() if s and math.isfinite(s)]
+    if not keys:
+        return np.zeros((u.size, u.size)), {"parameters": {}, "simulations": 0}
+    tasks = []
+    for key in keys:
+        fmu, name = key.split(".", 1)
+        value = float(res.space.base[fmu][name])
+        tasks.append((_moved(res, fmu, name, value + sigmas[key]), u))
+    evs = map_interruptible(executor, _evaluate, tasks)
+    cols, per = [], {}
+    for key, ev in zip(keys, evs, strict=True):
+        if ev.error is not None:
+            raise RuntimeError(f"calibration {key} + 1σ: simulation failed: {ev.error}")
+        cols.append(ev.r - r)
+        per[key] = {"std": sigmas[key], "shift_u": _shift(jac, ev.r - r).tolist()}
+    cov = offset_covariance(jac, np.column_stack(cols), np.ones(len(cols)))
+    details = {"parameters": per, "simulations": len(keys), "correlations": "independent"}
+    return cov, details
+
+
+def calibration_sigmas(parameters_path: Path | None, components: tuple[str, ...]) -> tuple:
+    """The calibrated engine/starter parameters' standard deviations from the ``estimates.json``
+    beside the calibration's ``parameters.json`` ({"FMU.name": std}, and the file used).
+
+    No such file: the calibration is taken as exact (the report says so).  A file that is not
+    a stage's estimates.json: DataError naming it.
+    """
+    if parameters_path is None:
+        return {}, None
+    path = Path(parameters_path).with_name("estimates.json")
+    if not path.is_file():
+        return {}, None
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+        weighted = doc["weighted"]
+        if not isinstance(weighted, dict):
+            raise TypeError("weighted is not an object")
+    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as e:
+        raise DataError(
+            f"{path}: weighted: not the estimates.json of a stage ({type(e).__name__}: {e}); "
+            f"it lies beside the calibration {parameters_path} and would give its "
+            "uncertainty: move it away to take the calibration as exact",
+            file=str(path),
+        ) from None
+    out = {}
+    for key, entry in weighted.items():
+        fmu = key.split(".", 1)[0]
+        if fmu not in components or fmu.startswith("Battery") or not isinstance(entry, dict):
+            continue
+        std = entry.get("std")
+        if std is None:
+            continue
+        if not (isinstance(std, (int, float)) and math.isfinite(std) and std >= 0):
+            raise ParameterError(f"{path}: weighted.{key}.std: {std!r} is not a number ≥ 0")
+        out[key] = float(std)
+    return out, str(path)
+
+
+def budget(
+    res: CrankingResiduals,
+    u: np.ndarray,
+    r: np.ndarray,
+    jac: np.ndarray,
+    cov_noise: np.ndarray,
+    accuracy: SensorAccuracy,
+    cal,
+    executor: Executor | None = None,
+) -> Budget:
+    """Every source of the module docstring at the estimate ``u`` (residuals ``r``, Jacobian
+    ``jac``, noise covariance ``cov_noise``; ``cal`` a ``diagnosis.calibration.Calibration``)."""
+    terms = {"noise": cov_noise}
+    details: dict[str, dict[str, Any]] = {"noise": {"method": "Newey–West HAC"}}
+    terms["sensor offsets"], details["sensor offsets"] = offset_term(res, jac, accuracy)
+    terms["discretisation"], details["discretisation"] = discretisation_term(res, u, r, jac)
+    details["discretisation"]["simulations"] = 1
+    terms["convergence"], details["convergence"] = convergence_term(jac, r)
+    terms["calibration"], details["calibration"] = calibration_term(
+        res, u, r, jac, cal.sigmas, executor
+    )
+    details["calibration"]["file"] = cal.sigmas_source
+    return Budget(terms, details)
