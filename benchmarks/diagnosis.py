@@ -129,6 +129,7 @@ def perturbed_calibration(entry: dict, cal):
     CALIBRATION_REL_STD drawn around the truth, with its σ declared (module docstring)."""
     import dataclasses
 
+    from diagnosis.uncertainty import CalibrationUncertainty
     from fmus.parameters import merge
 
     rng = np.random.default_rng(entry["calibration_seed"])
@@ -142,8 +143,7 @@ def perturbed_calibration(entry: dict, cal):
         cal,
         parameters=merge(cal.parameters, values),
         sources={**cal.sources, "engine": "perturbed", "starter": "perturbed"},
-        sigmas=sigmas,
-        sigmas_source="benchmark: CALIBRATION_REL_STD",
+        uncertainty=CalibrationUncertainty(sigmas, None, "benchmark: CALIBRATION_REL_STD"),
     )
 
 

@@ -18,7 +18,7 @@ from typing import Any
 from crank.systems import full_parameters, system
 from fmus.parameters import ParameterError, ParameterSet, load
 
-from .uncertainty import calibration_sigmas
+from .uncertainty import CalibrationUncertainty, calibration_uncertainty
 
 CONDITION_PARAMETERS = ("SOC_0", "T_amb")
 """Battery values a diagnosis sets itself (the record's operating point and the fit)."""
@@ -33,11 +33,9 @@ class Calibration:
     """Complete parameters of the model's three FMUs (defaults < calibration < battery file)."""
     sources: dict[str, str]
     """Where the engine, starter and new-battery values came from (file names or "defaults")."""
-    sigmas: dict[str, float] = field(default_factory=dict)
-    """Standard deviations of the calibrated engine/starter values, {"FMU.name": std} (empty:
-    the calibration is taken as exact); they enter the diagnosis's uncertainty budget."""
-    sigmas_source: str | None = None
-    """The estimates.json they were read from (None: none found)."""
+    uncertainty: CalibrationUncertainty = field(default_factory=CalibrationUncertainty)
+    """σ (and correlation) of the calibrated engine/starter values (empty: taken as exact);
+    they enter the diagnosis's uncertainty budget."""
 
     @property
     def new_battery(self) -> dict[str, Any]:
@@ -91,5 +89,5 @@ def load_calibration(
         battery.pop(name, None)
     overrides = {k: v for k, v in cal.items() if k in s.components and k != s.battery}
     parameters = full_parameters(model, overrides, {s.battery: battery})
-    sigmas, sigmas_source = calibration_sigmas(path, s.components)
-    return Calibration(model, parameters, sources, sigmas, sigmas_source)
+    uncertainty = calibration_uncertainty(path, s.components)
+    return Calibration(model, parameters, sources, uncertainty)

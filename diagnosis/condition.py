@@ -81,6 +81,16 @@ TOLERANCE = 1e-4
 cost by about 1/N of itself (N ≈ 1000 samples per output), so a relative change below 1e-4
 is a tenth of that: further iterations along the SOC_0–R_00 valley buy nothing the reported
 uncertainty would show, and each costs three simulations."""
+POOR_FIT_PERCENT = 90.0
+"""Below this Fit % of any fitted output the diagnosis warns (the fleet's fits are 96–98 %)."""
+LONG_CRANK = 2.0
+START_WINDOW = 1.2
+"""A crank longer than LONG_CRANK [s] (a failed start runs 3 s) is first fitted on its first
+START_WINDOW [s]: over 3 s the compression ripple's phase turns so far with the speed that
+the cost has many narrow valleys, and the start grid's best point can lie in the wrong one
+(fleet record R × 1.5, SOC 0.35 at −25 °C: cost 0.04 at SOC 0.95 against 0.0007 at the
+truth).  On 1.2 s, as a start that ignites, the grid finds the right valley; the whole
+window's fit then starts there."""
 CAPACITY_PROBE = 0.7
 """The capacity change the C_0 column of the Jacobian is measured over (30 % fade)."""
 
@@ -339,14 +349,14 @@ def fit_condition(
     ssp_file = artifacts.ssp_path(cal.model, ssp)
     s = system(cal.model)
 
-    def residuals_for(space: ParameterSpace) -> CrankingResiduals:
+    def residuals_for(space: ParameterSpace, t_end: float = prep.t_end) -> CrankingResiduals:
         return CrankingResiduals(
             prep.record,
             cal.model,
             space.base,
             space,
             t_switch=prep.t_switch,
-            t_end=prep.t_end,
+            t_end=t_end,
             ssp=ssp_file,
             outputs=outputs,
             label=prep.path.name,
@@ -354,16 +364,28 @@ def fit_condition(
 
     space2 = condition_space(cal, prep.temperature_C, ("Battery.SOC_0", "Battery.R_00"))
     res2 = residuals_for(space2)
+    long_crank = prep.t_end - prep.t_switch > LONG_CRANK
+    start = residuals_for(space2, prep.t_switch + START_WINDOW) if long_crank else res2
     if progress:
         progress(f"{sensors}: start grid")
-    u0, grid = _grid_start(res2, space2, cal, executor)
+    u0, grid = _grid_start(start, space2, cal, executor)
+    nfev = grid["points"]
+    if long_crank:
+        if progress:
+            progress(f"{sensors}: least squares on the first {START_WINDOW:g} s")
+        first = _local_fit(start, space2, u0, executor)
+        u0, nfev = first.u, nfev + first.nfev
+        grid["start_window_s"] = START_WINDOW
+        grid["start_window_estimate"] = dict(
+            zip(("SOC_0", "R_00_ratio"), _reported_values(space2, cal, first.u), strict=True)
+        )
     if progress:
         progress(
             f"{sensors}: least squares from SOC_0 {grid['best']['SOC_0']:.2f}, "
             f"R_00 ratio {grid['best']['R_00_ratio']:.2f}"
         )
     fit2 = _local_fit(res2, space2, u0, executor)
-    nfev = grid["points"] + fit2.nfev
+    nfev += fit2.nfev
 
     # Can this record tell the capacity?  Extend the Jacobian by C_0 at the estimate: a
     # secant over the fleet's capacity fade (C_0 × CAPACITY_PROBE), because a finite
@@ -403,7 +425,9 @@ def fit_condition(
     r = res(final.u)
     blocks = len(outputs)
     lag = _firing_lag(prep, int(space.base[s.engine]["n_cyl"]))
-    jac, n_jac = uncertainty.central_jacobian(res, final.u, space.bounds, FD_STEP, executor)
+    jac, n_jac = uncertainty.central_jacobian(
+        res, final.u, space.bounds, FD_STEP, executor, r0=r, fallback=final.jac
+    )
     nfev += n_jac
     cov_u = hac_covariance(jac, r, blocks, lag)
     white_u, _ = covariance(jac, float(r @ r))
@@ -414,7 +438,7 @@ def fit_condition(
     if progress:
         progress(f"{sensors}: uncertainty budget (step halving, calibration)")
     budget = uncertainty.budget(res, final.u, r, jac, cov_u, accuracy, cal, executor)
-    nfev += budget.details["discretisation"]["simulations"]
+    nfev += budget.details["discretisation"].get("simulations", 1)
     nfev += budget.details["calibration"]["simulations"]
     reported = {n: not _reasons(final.verdict, k) for n, k in zip(names, space.names, strict=True)}
     if "C_0_ratio" not in names:
@@ -424,6 +448,22 @@ def fit_condition(
         why = final.verdict.undetermined.get(k, [])
         if "at a bound" in why:
             warnings.append(f"{n} ended at a bound of its range.")
+    for output, figures in final.fit.items():
+        if figures["fit_percent"] < POOR_FIT_PERCENT:
+            warnings.append(
+                f"The model fits the measured {output} only to {figures['fit_percent']:.0f} % "
+                "(NRMSE fit): the estimate and its uncertainty are not to be trusted."
+            )
+    failed = [k for k, v in budget.details.items() if v.get("failed")]
+    failed += [
+        f"calibration {k}"
+        for k, v in budget.details["calibration"]["parameters"].items()
+        if v.get("failed")
+    ]
+    if failed:
+        warnings.append(
+            f"Uncertainty term(s) {', '.join(failed)} could not be simulated and are not in σ."
+        )
     for output, used in budget.details["sensor offsets"]["channels"].items():
         if used["source"] == "default":
             warnings.append(

@@ -33,8 +33,9 @@ Sources (keys of ``Budget.terms``):
   at a relative cost change of 1e-4; along the valley that can leave a fraction of σ); free;
 * ``calibration``: the engine and starter parameters are estimates; each one whose standard
   deviation the calibration reports (``estimates.json`` beside its ``parameters.json``) is
-  moved by +1σ in one simulation, and the change of the residuals is propagated.  Their
-  correlations are not in estimates.json, so they enter as independent (said in the report).
+  moved by +1σ in one simulation, and the change of the residuals is propagated, combined
+  with the joint fit's correlation matrix where the calibration's final set is a joint fit
+  (friction constants trade off strongly), else as independent (the report says which).
 
 The bias-like terms (discretisation, convergence) are a single estimated error, not a spread:
 they are used as the standard uncertainty of an uncorrected systematic effect, which is
@@ -46,7 +47,6 @@ from __future__ import annotations
 import copy
 import json
 import math
-from collections.abc import Mapping
 from concurrent.futures import Executor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -110,9 +110,14 @@ def central_jacobian(
     bounds: tuple[np.ndarray, np.ndarray],
     step: float,
     executor: Executor | None = None,
+    r0: np.ndarray | None = None,
+    fallback: np.ndarray | None = None,
 ) -> tuple[np.ndarray, int]:
-    """(r(u + h e_k) − r(u − h e_k)) / 2h per column (one-sided where a bound is nearer than
-    h), and the number of simulations; see the module docstring for why."""
+    """(r(u + h e_k) − r(u − h e_k)) / 2h per column, and the number of simulations.
+
+    One-sided where a bound is nearer than h, or where the simulation on one side fails (a
+    battery that runs empty at the lower SOC; needs ``r0`` = r(u)); ``fallback``'s column
+    (the fit's forward difference) where both fail.  See the module docstring for why."""
     lower, upper = bounds
     u = np.asarray(u, float)
     lo = np.maximum(u - step, lower)
@@ -124,10 +129,19 @@ def central_jacobian(
         points += [a, b]
     ev = Evaluator(res, executor)
     out = ev.many(points)
-    for e in out:
-        if e.error is not None:
-            raise RuntimeError(f"Jacobian at the estimate: simulation failed: {e.error}")
-    cols = [(out[2 * k + 1].r - out[2 * k].r) / (hi[k] - lo[k]) for k in range(u.size)]
+    cols = []
+    for k in range(u.size):
+        a, b = out[2 * k], out[2 * k + 1]
+        if a.error is None and b.error is None:
+            cols.append((b.r - a.r) / (hi[k] - lo[k]))
+        elif r0 is not None and b.error is None and hi[k] > u[k]:
+            cols.append((b.r - r0) / (hi[k] - u[k]))
+        elif r0 is not None and a.error is None and lo[k] < u[k]:
+            cols.append((r0 - a.r) / (u[k] - lo[k]))
+        elif fallback is not None:
+            cols.append(fallback[:, k])
+        else:
+            raise RuntimeError(f"Jacobian at the estimate: simulation failed: {a.error or b.error}")
     return np.column_stack(cols), ev.nfev
 
 
@@ -167,8 +181,8 @@ def discretisation_term(
     half = copy.copy(res)
     half.step = res.step / 2.0
     ev = half.evaluate(u)
-    if ev.error is not None:
-        raise RuntimeError(f"co-simulation at h/2 = {half.step:g} s failed: {ev.error}")
+    if ev.error is not None:  # not counted, and said so (the report warns)
+        return np.zeros((u.size, u.size)), {"step_s": res.step, "failed": ev.error}
     q = 2.0**COSIM_ORDER / (2.0**COSIM_ORDER - 1.0)
     dr = q * (ev.r - r_h)  # r_exact − r_h (r = w·(m − y), so δr = w·(y_h − y_exact))
     du = _shift(jac, dr)
@@ -202,71 +216,124 @@ def _evaluate(args: tuple[CrankingResiduals, np.ndarray]):
     return res.evaluate(u)
 
 
+@dataclass(frozen=True)
+class CalibrationUncertainty:
+    """The calibrated engine/starter values' standard deviations and, where the calibration
+    gives it (a joint fit), their correlation matrix (rows in the order of ``sigma``)."""
+
+    sigma: dict[str, float] = field(default_factory=dict)
+    correlation: np.ndarray | None = None
+    source: str | None = None
+    """The estimates.json they came from (None: the calibration is taken as exact)."""
+
+
+def _sqrt_psd(corr: np.ndarray) -> np.ndarray:
+    """L with L Lᵀ = corr (eigen-decomposition; tiny negative eigenvalues from rounding → 0)."""
+    w, v = np.linalg.eigh(0.5 * (corr + corr.T))
+    return v * np.sqrt(np.clip(w, 0.0, None))
+
+
 def calibration_term(
     res: CrankingResiduals,
     u: np.ndarray,
     r: np.ndarray,
     jac: np.ndarray,
-    sigmas: Mapping[str, float],
+    cal_unc: CalibrationUncertainty,
     executor: Executor | None = None,
 ) -> tuple[np.ndarray, dict[str, Any]]:
-    """Cov(u) from the calibration's own uncertainty: one simulation per parameter at +1σ."""
-    keys = [k for k, s in sigmas.items() if s and math.isfinite(s)]
+    """Cov(u) from the calibration's own uncertainty: one simulation per parameter at +1σ,
+    the columns combined with the calibration's correlation (independent without one):
+    Cov = J⁺ S R Sᵀ J⁺ᵀ = Σ_c g_c g_cᵀ over the columns of S·L, L Lᵀ = R."""
+    keys = [k for k, s in cal_unc.sigma.items() if s and math.isfinite(s)]
     if not keys:
         return np.zeros((u.size, u.size)), {"parameters": {}, "simulations": 0}
     tasks = []
     for key in keys:
         fmu, name = key.split(".", 1)
         value = float(res.space.base[fmu][name])
-        tasks.append((_moved(res, fmu, name, value + sigmas[key]), u))
+        tasks.append((_moved(res, fmu, name, value + cal_unc.sigma[key]), u))
     evs = map_interruptible(executor, _evaluate, tasks)
     cols, per = [], {}
     for key, ev in zip(keys, evs, strict=True):
-        if ev.error is not None:
-            raise RuntimeError(f"calibration {key} + 1σ: simulation failed: {ev.error}")
+        if ev.error is not None:  # a +1σ value the co-simulation cannot run: a zero column
+            cols.append(np.zeros_like(r))
+            per[key] = {"std": cal_unc.sigma[key], "failed": ev.error}
+            continue
         cols.append(ev.r - r)
-        per[key] = {"std": sigmas[key], "shift_u": _shift(jac, ev.r - r).tolist()}
-    cov = offset_covariance(jac, np.column_stack(cols), np.ones(len(cols)))
-    details = {"parameters": per, "simulations": len(keys), "correlations": "independent"}
-    return cov, details
+        per[key] = {"std": cal_unc.sigma[key], "shift_u": _shift(jac, ev.r - r).tolist()}
+    S = np.column_stack(cols)
+    if cal_unc.correlation is not None:
+        idx = [list(cal_unc.sigma).index(k) for k in keys]
+        S = S @ _sqrt_psd(np.asarray(cal_unc.correlation)[np.ix_(idx, idx)])
+        how = "from the calibration's joint fit"
+    else:
+        how = "not given: taken as independent"
+    cov = offset_covariance(jac, S, np.ones(S.shape[1]))
+    return cov, {"parameters": per, "simulations": len(keys), "correlations": how}
 
 
-def calibration_sigmas(parameters_path: Path | None, components: tuple[str, ...]) -> tuple:
-    """The calibrated engine/starter parameters' standard deviations from the ``estimates.json``
-    beside the calibration's ``parameters.json`` ({"FMU.name": std}, and the file used).
+def _number(value: Any, where: str) -> float | None:
+    if value is None:
+        return None
+    if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+        raise ParameterError(f"{where}: {value!r} is not a number ≥ 0")
+    return float(value)
 
-    No such file: the calibration is taken as exact (the report says so).  A file that is not
-    a stage's estimates.json: DataError naming it.
+
+def calibration_uncertainty(
+    parameters_path: Path | None, components: tuple[str, ...]
+) -> CalibrationUncertainty:
+    """The calibrated engine/starter values' σ from the ``estimates.json`` beside the
+    calibration's ``parameters.json``: its ``final`` set (what parameters.json holds), with the
+    joint fit's correlation matrix when the final set is the joint fit; an older file's
+    ``weighted`` (4.1) σ, independent.  Battery values are left out (the diagnosis estimates
+    the battery) and so are values without σ (undetermined: the report lists what entered).
+
+    No such file: the calibration is taken as exact.  A file that is not a stage's
+    estimates.json: DataError naming it.
     """
     if parameters_path is None:
-        return {}, None
+        return CalibrationUncertainty()
     path = Path(parameters_path).with_name("estimates.json")
     if not path.is_file():
-        return {}, None
+        return CalibrationUncertainty()
     try:
         doc = json.loads(path.read_text(encoding="utf-8"))
-        weighted = doc["weighted"]
-        if not isinstance(weighted, dict):
-            raise TypeError("weighted is not an object")
-    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError) as e:
+        table = doc.get("final") or doc["weighted"]
+        if not isinstance(table, dict):
+            raise TypeError("'final'/'weighted' is not an object")
+    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError, AttributeError) as e:
         raise DataError(
             f"{path}: weighted: not the estimates.json of a stage ({type(e).__name__}: {e}); "
             f"it lies beside the calibration {parameters_path} and would give its "
             "uncertainty: move it away to take the calibration as exact",
             file=str(path),
         ) from None
-    out = {}
-    for key, entry in weighted.items():
+    sigma = {}
+    for key, entry in table.items():
         fmu = key.split(".", 1)[0]
         if fmu not in components or fmu.startswith("Battery") or not isinstance(entry, dict):
             continue
-        std = entry.get("std")
-        if std is None:
-            continue
-        if not (isinstance(std, (int, float)) and math.isfinite(std) and std >= 0):
-            raise ParameterError(f"{path}: weighted.{key}.std: {std!r} is not a number ≥ 0")
-        out[key] = float(std)
-    return out, str(path)
+        std = _number(entry.get("std"), f"{path}: {key}.std")
+        if std is not None:
+            sigma[key] = std
+    return CalibrationUncertainty(sigma, _joint_correlation(doc, table, list(sigma)), str(path))
+
+
+def _joint_correlation(doc: dict, final: dict, keys: list[str]) -> np.ndarray | None:
+    """The joint fit's correlation among ``keys`` when the final set is that fit, else None."""
+    joint = doc.get("joint")
+    if not keys or not isinstance(joint, dict) or joint.get("status") != "ok":
+        return None
+    if not all(str(final[k].get("source", "")).startswith("joint fit") for k in keys):
+        return None
+    names = list(joint.get("parameters") or {})
+    corr = np.asarray(joint.get("correlation"), dtype=float)
+    if corr.shape != (len(names), len(names)) or not all(k in names for k in keys):
+        return None
+    idx = [names.index(k) for k in keys]
+    sub = corr[np.ix_(idx, idx)]
+    return sub if np.all(np.isfinite(sub)) else None
 
 
 def budget(
@@ -288,7 +355,7 @@ def budget(
     details["discretisation"]["simulations"] = 1
     terms["convergence"], details["convergence"] = convergence_term(jac, r)
     terms["calibration"], details["calibration"] = calibration_term(
-        res, u, r, jac, cal.sigmas, executor
+        res, u, r, jac, cal.uncertainty, executor
     )
-    details["calibration"]["file"] = cal.sigmas_source
+    details["calibration"]["file"] = cal.uncertainty.source
     return Budget(terms, details)

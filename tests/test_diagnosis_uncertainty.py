@@ -22,7 +22,7 @@ import pytest
 from crank.systems import full_parameters
 from diagnosis.calibration import Calibration
 from diagnosis.condition import condition_space, fit_condition, prepare_record
-from diagnosis.uncertainty import _column, calibration_sigmas, central_jacobian
+from diagnosis.uncertainty import _column, calibration_uncertainty, central_jacobian
 from estimation.checks import DataError
 from estimation.residuals import CrankingResiduals, Evaluation
 from testcell.cell import CellSettings, make_cranking
@@ -111,7 +111,9 @@ def test_discretisation_term_carries_the_cosimulation_error(ideal_record) -> Non
     assert f.std[0] ** 2 == pytest.approx(total, rel=1e-9)
 
 
-def test_calibration_sigmas_from_estimates_json(tmp_path: Path) -> None:
+def test_calibration_uncertainty_from_estimates_json(tmp_path: Path) -> None:
+    """An older estimates.json ("weighted" only): σ per value, independent; what the
+    diagnosis does not take from the calibration is left out."""
     params = tmp_path / "parameters.json"
     params.write_text("{}")
     (tmp_path / "estimates.json").write_text(
@@ -127,10 +129,53 @@ def test_calibration_sigmas_from_estimates_json(tmp_path: Path) -> None:
             }
         )
     )
-    sigmas, source = calibration_sigmas(params, ("Battery", "StarterMotor2", "Engine2"))
-    assert sigmas == {"Engine2.J": 0.02, "StarterMotor2.R_em": 6e-5}
-    assert source == str(tmp_path / "estimates.json")
-    assert calibration_sigmas(tmp_path / "elsewhere" / "p.json", ("Engine2",)) == ({}, None)
+    u = calibration_uncertainty(params, ("Battery", "StarterMotor2", "Engine2"))
+    assert u.sigma == {"Engine2.J": 0.02, "StarterMotor2.R_em": 6e-5}
+    assert u.correlation is None and u.source == str(tmp_path / "estimates.json")
+    assert calibration_uncertainty(tmp_path / "elsewhere" / "p.json", ("Engine2",)).sigma == {}
     (tmp_path / "estimates.json").write_text("[1, 2]")
     with pytest.raises(DataError, match=r"estimates.json: weighted: not the estimates.json"):
-        calibration_sigmas(params, ("Engine2",))
+        calibration_uncertainty(params, ("Engine2",))
+
+
+def test_calibration_correlation_of_a_joint_fit(tmp_path: Path) -> None:
+    """A final set from the joint fit comes with the joint fit's correlations, re-ordered."""
+    params = tmp_path / "parameters.json"
+    params.write_text("{}")
+    corr = [[1.0, 0.9, -0.5], [0.9, 1.0, 0.1], [-0.5, 0.1, 1.0]]
+    names = ["Engine2.C_1", "Engine2.J", "StarterMotor2.R_em"]
+    doc = {
+        "final": {
+            "Engine2.J": {"value": 5.0, "std": 0.02, "source": "joint fit"},
+            "Engine2.C_1": {"value": 9e3, "std": 300.0, "source": "joint fit"},
+            "StarterMotor2.R_em": {"value": 8e-3, "std": None, "source": "joint fit"},
+        },
+        "joint": {"status": "ok", "parameters": {n: {} for n in names}, "correlation": corr},
+    }
+    (tmp_path / "estimates.json").write_text(json.dumps(doc))
+    u = calibration_uncertainty(params, ("Battery", "StarterMotor2", "Engine2"))
+    assert list(u.sigma) == ["Engine2.J", "Engine2.C_1"]
+    np.testing.assert_array_equal(u.correlation, [[1.0, 0.9], [0.9, 1.0]])
+    doc["final"]["Engine2.J"]["source"] = "weighted (4.1)"  # a mixed set: no joint matrix
+    (tmp_path / "estimates.json").write_text(json.dumps(doc))
+    assert calibration_uncertainty(params, ("Engine2", "StarterMotor2")).correlation is None
+
+
+def test_correlated_calibration_columns_combine_as_j_plus_s_r_s_j_plus() -> None:
+    """Two calibration columns that move the residuals oppositely: fully anti-correlated
+    values (a well-determined sum) cancel, independent ones add — against J⁺ S R Sᵀ J⁺ᵀ."""
+    from diagnosis.uncertainty import _sqrt_psd
+    from estimation.uncertainty import offset_covariance
+
+    rng = np.random.default_rng(1)
+    J = rng.standard_normal((50, 2))
+    s1 = rng.standard_normal(50)
+    S = np.column_stack([s1, s1])
+    for rho in (-1.0, 0.0, 0.5):
+        R = np.array([[1.0, rho], [rho, 1.0]])
+        Jp = np.linalg.pinv(J)
+        expected = Jp @ S @ R @ S.T @ Jp.T
+        got = offset_covariance(J, S @ _sqrt_psd(R), np.ones(2))
+        np.testing.assert_allclose(got, expected, atol=1e-12)
+    assert np.allclose(offset_covariance(J, S @ _sqrt_psd(np.array([[1, -1], [-1, 1.0]])),
+                                         np.ones(2)), 0.0)  # fmt: skip
