@@ -432,7 +432,7 @@ def plot(rows: list[dict], path: Path) -> Path:
                 ax.fill_between([lo, hi], [0.8 * lo, 0.8 * hi], [1.2 * lo, 1.2 * hi],
                                 color="C2", alpha=0.1)  # fmt: skip
             ax.set(xlabel=f"true {name}", ylabel=f"estimated {name} (±2σ)",
-                   title=f"{name}, sensors: {sensors}")  # fmt: skip
+                   title=f"{name}, sensors: {sensors}", ylim=(lo - 0.1, hi + 0.1))  # fmt: skip
             ax.grid(alpha=0.3)
             ax.legend(fontsize=8, loc="upper left")
             fig.colorbar(sc, ax=ax, label="record temperature [°C]")
