@@ -11,8 +11,9 @@ The fit's own covariance (the Newey–West sandwich of ``condition.hac_covarianc
 measurement noise.  The virtual fleet showed that it is not what limits a diagnosis: SOC_0
 and R_00 correlate at 0.99 along a shallow valley, and errors that last the whole crank move
 the estimate along it by several of those σ without showing in the residuals (the fit absorbs
-them).  Measured on fleet records (benchmarks/README.md, "diagnosis.py"): a zero reading of the
-speed that is 0.14 rpm off moves SOC_0 by 0.011, a 10 mV voltage-probe offset by 0.011.  Each
+them).  Measured on fleet records (benchmarks/README.md, "diagnosis.py"): a 10 mV offset of
+the voltage probe moves SOC_0 by 0.010, five noise σ; without any sensor error the
+co-simulation's discretisation alone moves it by 0.0016, eight noise σ.  Each
 such source is therefore carried into the covariance as a GUM type-B term, linearised through
 the fit's Jacobian J (N × p, scaled space): a systematic change δr of the residuals moves the
 least-squares estimate by Δu = −J⁺ δr (Gauss–Newton), so a source with 1σ change δr adds
@@ -38,8 +39,8 @@ Sources (keys of ``Budget.terms``):
   (friction constants trade off strongly), else as independent (the report says which).
 
 The bias-like terms (discretisation, convergence) are a single estimated error, not a spread:
-they are used as the standard uncertainty of an uncorrected systematic effect, which is
-conservative by about the size of the effect itself (GUM F.2.4.5).
+the estimate is not corrected by them (the step-halving estimate of the error is itself
+uncertain), and the estimated size is used as the standard uncertainty of that effect.
 """
 
 from __future__ import annotations
@@ -71,8 +72,6 @@ CHANNEL_OF_OUTPUT = {"rpm": "omega", "U_b": "U_b", "I": "I"}
 
 UNIT_OF_OUTPUT = {"rpm": RPM_PER_RAD_S, "U_b": 1.0, "I": 1.0}
 """Channel σ (SI) × this = σ in the output's unit (the speed residual is in rpm)."""
-
-SOURCES = ("noise", "sensor offsets", "discretisation", "convergence", "calibration")
 
 
 @dataclass
