@@ -559,10 +559,10 @@ def print_cranking(title: str, c: dict[str, Any]) -> None:
             f"  truth inside the final estimate's ±2σ: {sum(judged)} of {len(judged)} parameters "
             "(σ: white-noise s²(JᵀJ)⁻¹ of the fit that parameters.json holds)"
         )
-    print(
-        f"  undetermined ({c['verdict_source']}): {', '.join(c['undetermined']) or 'none'}; "
-        f"by the per-record fits: {', '.join(c['undetermined_by_records']) or 'none'}"
-    )
+    line = f"  undetermined ({c['verdict_source']}): {', '.join(c['undetermined']) or 'none'}"
+    if c["verdict_source"] == "joint fit":
+        line += f"; by the per-record fits: {', '.join(c['undetermined_by_records']) or 'none'}"
+    print(line)
     for combo in c["combinations"]:
         print(f"  determined combination {combo['expression']} = {combo['value']:.4g}")
     cps = ratio(c["cpu_s"], c["simulations"])
