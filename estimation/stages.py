@@ -1114,6 +1114,13 @@ class StageResult:
             },
         }
 
+    def _sources(self) -> str:
+        """Where the values of parameters.json come from, most used first (e.g. "joint fit")."""
+        counts: dict[str, int] = {}
+        for entry in self.final.values():
+            counts[entry["source"]] = counts.get(entry["source"], 0) + 1
+        return ", ".join(sorted(counts, key=lambda k: -counts[k]))
+
     def write(self, out_dir: Path) -> list[Path]:
         est = out_dir / "estimates.json"
         est.write_text(json.dumps(_jsonable(self.to_dict()), indent=2, allow_nan=False) + "\n")
@@ -1121,7 +1128,7 @@ class StageResult:
         save(
             self.parameters(),
             params,
-            comment=f"{self.options.stage} stage estimate (thesis (4.1) weighting; "
+            comment=f"{self.options.stage} stage estimate ({self._sources()}; "
             "estimates.json says which values the data determine)",
         )
         return [est, params]
