@@ -87,6 +87,12 @@ def summary_text(diagnosis: dict[str, Any]) -> str:
     return text.strip()
 
 
+SIGMA_NOTE = (
+    "σ: noise (HAC) + sensor offsets, time step,\nconvergence, calibration "
+    "(diagnosis.json: uncertainty)"
+)
+"""The estimates panel's note on σ (``interval_method`` is too long for a figure)."""
+
 SOURCE_WORDS = {
     "noise": "the sensors' noise",
     "sensor offsets": "the sensors' possible constant offsets",
@@ -204,9 +210,7 @@ def _estimates_panel(ax, d: dict[str, Any]) -> None:
     ax.set_xlim(0.0, max(2.0, 1.15 * max(finite, default=1.0)))
     ax.set_xlabel("estimate (SOC_0 as a fraction; ratios to a new battery, 1 = new)")
     ax.set_title("battery condition with ±2σ")
-    ax.text(
-        0.02, 0.02, d["interval_method"], transform=ax.transAxes, fontsize=7, wrap=True, color="0.3"
-    )
+    ax.text(0.02, 0.02, SIGMA_NOTE, transform=ax.transAxes, fontsize=7, color="0.3")
     ax.grid(alpha=0.3, axis="x")
 
 
