@@ -132,9 +132,7 @@ class Evaluator:
         todo = {u.tobytes(): u for u in points if self.cache.get(u) is None}
         unique = list(todo.values())
         if unique:
-            results = map_interruptible(
-                self.executor, _evaluate, [self.residuals] * len(unique), unique
-            )
+            results = self._compute(unique)
             for u, ev in zip(unique, results, strict=True):
                 self.cache.put(u, ev)
             self.computed += len(unique)
@@ -153,6 +151,21 @@ class Evaluator:
         if unique and self.progress is not None:
             self.progress(f"{self.nfev} simulations, best cost {self.best_cost:.6g}")
         return out
+
+    def _compute(self, points: list[np.ndarray]) -> list[Evaluation]:
+        """Residuals at ``points`` on the executor.  A residual made of independent parts (a
+        joint fit's records: ``parts`` and ``combine``) goes to the workers part by part, so
+        that a single trial point of a joint fit keeps every worker busy, not just one."""
+        parts = getattr(self.residuals, "parts", None)
+        if self.executor is None or not parts:
+            return map_interruptible(
+                self.executor, _evaluate, [self.residuals] * len(points), points
+            )
+        k = len(parts)
+        flat = map_interruptible(
+            self.executor, _evaluate, parts * len(points), [u for u in points for _ in range(k)]
+        )
+        return [self.residuals.combine(flat[i * k : (i + 1) * k]) for i in range(len(points))]
 
     def one(self, u: np.ndarray) -> Evaluation:
         return self.many([u])[0]

@@ -31,7 +31,7 @@ from fmus.parameters import ParameterSet, save
 from fmus.physics.units import T_ZERO_CELSIUS
 from orchestrator.console import check_interrupt
 
-from .execution import completed_interruptibly
+from .execution import completed_interruptibly, map_interruptible
 from .joint import choose_start, information_combination
 from .optimiser import FitResult, fit
 from .record import CrankingRecord
@@ -412,9 +412,14 @@ class JointResiduals:
         self.label = "joint"
 
     def evaluate(self, u: np.ndarray):
+        return self.combine([p.evaluate(u) for p in self.parts])
+
+    @staticmethod
+    def combine(evs: list[Any]):
+        """The joint evaluation from its parts' evaluations at one point (in ``parts`` order):
+        ``optimiser.Evaluator`` sends the parts to the workers one by one and joins them here."""
         from .residuals import Evaluation
 
-        evs = [p.evaluate(u) for p in self.parts]
         errors = [e.error for e in evs if e.error is not None]
         return Evaluation(np.concatenate([e.r for e in evs]), errors[0] if errors else None)
 
@@ -683,16 +688,25 @@ def run_stage(
     verification = []
     signals_dir = out_dir / "signals"
     signals_dir.mkdir(exist_ok=True)
-    for i in inputs:
-        r = residuals[i.stem]
-        if i.role == "verification":
-            entry = _verify(i, r, final_u, space, compared)
+    shown = [i for i in inputs if i.role == "verification" or i.stem in outcomes]
+    points = [
+        final_u if i.role == "verification" else _full_u(outcomes[i.stem]["result"], space)
+        for i in shown
+    ]
+    done = map_interruptible(
+        executor,
+        _held_out_and_signals,
+        shown,
+        [residuals[i.stem] for i in shown],
+        points,
+        [space] * len(shown),
+        [compared] * len(shown),
+    )
+    for i, (entry, sims) in zip(shown, done, strict=True):
+        if entry is not None:
             verification.append(entry)
             entries[i.stem] = entry
-            _write_signals(signals_dir / f"{i.stem}.csv", r, final_u, space, entry.get("error"))
-        elif i.stem in outcomes:
-            u = outcomes[i.stem]["result"]
-            _write_signals(signals_dir / f"{i.stem}.csv", r, _full_u(u, space), space, None)
+        _write_signals(signals_dir / f"{i.stem}.csv", residuals[i.stem], sims)
     result = StageResult(
         options=options,
         space=space,
@@ -943,17 +957,27 @@ def _fit_at(residuals, u: np.ndarray) -> tuple[dict[str, Any] | None, str | None
         return None, _one_line(e)
 
 
-def _write_signals(path: Path, residuals, u, space, error) -> None:
-    """time, measured, simulated at the estimate and at the start value, per output."""
-    measured = residuals.measured()
-    cols = {"time [s]": measured["time"]}
-    units = {"U_b": "V", "I": "A", "rpm": "rpm"}
+def _held_out_and_signals(
+    rec: RecordInput, residuals, u: np.ndarray, space: ParameterSpace, compared
+) -> tuple[dict[str, Any] | None, dict[str, Any]]:
+    """Worker entry point, one per record after the fits: a held-out record's verification
+    entry (None for an estimation record) and the signals simulated at ``u`` and at the start
+    values for its CSV.  Run on the executor, so that the stage's tail is parallel too."""
+    entry = _verify(rec, residuals, u, space, compared) if rec.role == "verification" else None
     sims = {}
     for tag, point in (("simulated", u), ("start", space.x0())):
         try:
             sims[tag] = residuals.simulate(point)
         except Exception:
             sims[tag] = None
+    return entry, sims
+
+
+def _write_signals(path: Path, residuals, sims: dict[str, Any]) -> None:
+    """time, measured, simulated at the estimate and at the start value, per output."""
+    measured = residuals.measured()
+    cols = {"time [s]": measured["time"]}
+    units = {"U_b": "V", "I": "A", "rpm": "rpm"}
     shown = list(
         dict.fromkeys([*residuals.outputs, *(k for k in ("U_b", "I", "rpm") if k in measured)])
     )
