@@ -9,13 +9,15 @@ files (``build/crosscheck/<Name>/<Name>_{ref.csv,ref.opt,in.csv}``).
 
 Where Cython and a C compiler are available, the typed physics modules are also compiled:
 into each FMU (next to the Python modules, which remain the fallback) and into this source
-tree's ``fmus/_compiled/``, which the monolithic reference and the test cell then use.
+tree's ``fmus/_compiled/``, which the monolithic reference and the test cell then use, and
+the master's fixed step (``orchestrator/_step.pyx``, see ``orchestrator/compiled_step.py``).
 ``--pure`` builds FMUs without the compiled part (and leaves the source tree alone).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
 import sys
 import time
@@ -26,6 +28,7 @@ from fmus.packaging import cythonize
 from fmus.packaging.build import PACKAGE_ROOT, PURE_ENV, build_all, validate
 from fmus.packaging.crosscheck import write_crosscheck
 from fmus.spec import SPECS
+from orchestrator import compiled_step
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -44,6 +47,9 @@ def main(argv: list[str] | None = None) -> int:
     if not args.pure and os.environ.get(PURE_ENV) != "1" and cythonize.unavailable() is None:
         twins = cythonize.compile_package(PACKAGE_ROOT)
         print(f"{PACKAGE_ROOT / cythonize.FOLDER}: {len(twins)} compiled module(s)")
+        step = cythonize.compile_extension(compiled_step.SOURCE, "orchestrator._step")
+        compiled_step.MANIFEST.write_text(json.dumps(compiled_step.digests(), indent=1) + "\n")
+        print(f"{step}: compiled master step")
     if names == list(SPECS):
         fmus, systems = build(args.out, pure=args.pure or None)
         for path in systems:

@@ -1,15 +1,19 @@
-"""Where one communication step goes (issue 10): master Python, FMI bridge, FMU Python + physics.
+"""Where one communication step goes (issue 10): master, FMI bridge, FMU Python + physics.
 
     .venv/bin/python benchmarks/step_profile.py [--quick] [--out out/benchmarks] [--reps N]
 
 Models 1 and 2 at -20 degC, SOC 0.9, 3 s at h = 1 ms, the master's defaults (Gauss-Seidel,
 Newton loop solver), on the compiled FMUs of ``build/`` and on a ``--pure`` build of the same
-sources, interleaved in one process. For each run:
+sources, each with the compiled master step (``orchestrator/_step.pyx``) and with the Python
+step (``MasterOptions(compiled_step=False)``), interleaved in one process. For each run:
 
 * **CPU µs/step**: ``time.process_time`` of ``Master.run`` per communication step (CPU time, so
   that other work on a shared machine inflates it far less than the wall time);
 * **FMI calls/step** and the wall time inside them per FMU (``summary["fmus"]``); the rest of the
-  wall time is the master's own Python (*master share*);
+  wall time is the master's own work (*master share*). Both master steps time every FMI call
+  on the same clock (CLOCK_MONOTONIC: ``perf_counter`` in Python, ``clock_gettime`` in the
+  compiled step) around the call through the FMU's function pointer, so the share means the
+  same for both: wall time outside FMI calls;
 * **bridge**: the cost of one FMI call that does no work, measured after the run on each FMU
   as an ``fmi2GetReal`` of its outputs through the raw ctypes pointer while the outputs are
   clean (ctypes, pythonfmu's C++ wrapper, its Python ``get_real``, the status shim), times
@@ -40,7 +44,7 @@ from benchlib import (
 from cosim import flavour, parameters, pure_ssp, ssp
 
 from crank.simulate import signal_names
-from orchestrator import Master, MasterOptions, read_ssp
+from orchestrator import Master, MasterOptions, compiled_step, read_ssp
 
 TEMPERATURE_C = -20.0
 STEP = 1e-3
@@ -115,15 +119,18 @@ def main(argv: list[str] | None = None) -> int:
     reps = args.reps or (1 if args.quick else 7)
     machine = machine_info()
 
+    steps = [False] if compiled_step.unavailable() else [True, False]
     masters: dict[str, Master] = {}
     models: dict[str, int] = {}
     try:
         for model in (1, 2):
             record = tuple(signal_names(model).values())
             for path in (ssp(model), pure_ssp(model, args.out)):
-                key = f"Model {model} {flavour(path)}"
-                masters[key] = Master(read_ssp(path), MasterOptions(step=STEP, record=record))
-                models[key] = model
+                for compiled in steps:
+                    key = f"Model {model} {flavour(path)} FMUs, {('Python', 'C')[compiled]} step"
+                    options = MasterOptions(step=STEP, record=record, compiled_step=compiled)
+                    masters[key] = Master(read_ssp(path), options)
+                    models[key] = model
         tasks = {
             key: (lambda m=m, model=models[key]: profile(m, model, duration))
             for key, m in masters.items()
@@ -160,6 +167,8 @@ def main(argv: list[str] | None = None) -> int:
         "FMU Python + physics µs",
     )
     print(f"One step at h = {STEP * 1e3:g} ms, {duration:g} s at {TEMPERATURE_C:+.0f} °C")
+    if compiled_step.unavailable():
+        print(f"compiled master step unavailable ({compiled_step.unavailable()}): Python only")
     print(table(headers, rows, floatfmt=".3g"))
     print(load_note(machine))
     path = write_json(

@@ -55,6 +55,7 @@ from fmpy import extract
 
 from .archive import inspect_fmu
 from .checkpoint import Checkpoint
+from .compiled_step import CompiledStep, reason
 from .errors import ConfigurationError, ConvergenceError, ConvergenceWarning, FMUError
 from .graph import CouplingGraph, GetOutputs, Operation, SetInputs
 from .inputs import InputTable
@@ -194,6 +195,8 @@ class Master:
         self._y_prev: list[float] | None = None
         self._wall = 0.0
         self._wall_origin = 0.0
+        self._stepper: CompiledStep | None = None  # built at the first run that can use it
+        self._hot_path = "python"
 
     # -- construction ------------------------------------------------------------------------
 
@@ -677,22 +680,33 @@ class Master:
 
         Not so with a fixed-step FMU: the run ends on the last grid point before stop_time.
         """
+        why = reason(self)
+        self._hot_path = "compiled" if why is None else f"python: {why}"
+        if why is None:
+            if self._stepper is None:
+                self._stepper = CompiledStep(self)
+            if not self._stepper.advance(stop_time, progress):
+                self._notes.append(self._off_grid_note(stop_time))
+            return
         h = self.step_size
         snap = 1e-9 * h
         while stop_time - self._t > snap:
             grid = self._start_time + self._k * h
             on_grid = grid - stop_time <= snap
             if not on_grid and self._fixed_grid:
-                self._notes.append(
-                    f"stop time {stop_time:.9g} s is off the fixed-step grid (h = {h:g} s): "
-                    f"ended at {self._t:.9g} s, without a short last step"
-                )
+                self._notes.append(self._off_grid_note(stop_time))
                 break
             t_new = stop_time if abs(grid - stop_time) <= snap or not on_grid else grid
             self._step_retrying(self._t, t_new)
             if on_grid:
                 self._k += 1
             self._accept(stop_time, progress)
+
+    def _off_grid_note(self, stop_time: float) -> str:
+        return (
+            f"stop time {stop_time:.9g} s is off the fixed-step grid (h = {self.step_size:g} s): "
+            f"ended at {self._t:.9g} s, without a short last step"
+        )
 
     def _step_retrying(self, t: float, t_new: float) -> None:
         """`_step`, redone as two half steps after a discard if `retry_discards` allows it."""
@@ -1020,15 +1034,21 @@ class Master:
         c["loop_evaluations"] += solution.evaluations
         c["max_loop_iterations"] = max(c["max_loop_iterations"], solution.iterations)
         if opts.loop_solver != "none" and not solution.converged:
-            loop = self.graph.loops[k]
-            tears = [str(self.graph.connections[i]) for i in loop.tears]
-            detail = "; ".join(
-                f"{name}: x = {x:.9g}, F(x) = {fx:.9g}"
-                for name, x, fx in zip(tears, solution.x, solution.fx, strict=True)
+            self._loop_not_converged(
+                k, solution.error, solution.iterations, solution.x, solution.fx
             )
-            self._not_converged(
-                f"algebraic loop {loop.label}", solution.error, solution.iterations, detail
-            )
+
+    def _loop_not_converged(
+        self, k: int, error: float, iterations: int, x: Sequence[float], fx: Sequence[float]
+    ) -> None:
+        """`_not_converged` for loop k, naming its torn connections with their last values."""
+        loop = self.graph.loops[k]
+        tears = [str(self.graph.connections[i]) for i in loop.tears]
+        detail = "; ".join(
+            f"{name}: x = {xi:.9g}, F(x) = {fxi:.9g}"
+            for name, xi, fxi in zip(tears, x, fx, strict=True)
+        )
+        self._not_converged(f"algebraic loop {loop.label}", error, iterations, detail)
 
     def _worst_source(self, residual: Sequence[float], x: Sequence[float], tol: Tolerance) -> str:
         """Name the coupling signal with the largest scaled residual (vectors over sources)."""
@@ -1218,6 +1238,7 @@ class Master:
             "loop_solver": opts.loop_solver,
             "strong_coupling": opts.strong_coupling,
             "adaptive": opts.adaptive,
+            "hot_path": self._hot_path,
             "loops": [loop.label for loop in self.graph.loops],
             "step": self.step_size,
             "start_time": self._start_time,

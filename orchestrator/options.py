@@ -70,6 +70,11 @@ class MasterOptions:
         summary and continue with the last iterate (or, for the step control, accept h_min).
       logging: pass loggingOn to the FMUs (their messages end up in `FMUError`).
 
+    Hot path
+      compiled_step: run fixed steps through the compiled step (`orchestrator.compiled_step`)
+        where it is built and covers the options; False always takes the Python step (the
+        reference it is tested against). Both give the same results bit for bit.
+
     Recording
       record: signals to record as "component.variable"; None records every output.
     """
@@ -99,6 +104,7 @@ class MasterOptions:
     on_nonconvergence: Literal["raise", "warn"] = "raise"
     retry_discards: bool = False
     logging: bool = True
+    compiled_step: bool = True
     record: tuple[str, ...] | None = None
 
     def __post_init__(self) -> None:

@@ -82,6 +82,11 @@ class Recorder:
         if self.string_names:
             self._strings.append(strings)
 
+    def extend(self, time: np.ndarray, rows: np.ndarray) -> None:
+        """Append Real-only rows (no String signals), one per element of `time`."""
+        self._time.extend(time.tolist())
+        self._rows.extend(rows.tolist())
+
     def drop_last(self) -> None:
         """Forget the last row (a point that turned out not to be reached)."""
         self._time.pop()

@@ -309,10 +309,22 @@ class Slave:
             else:
                 self._substep(t, h)
         except FMUError as e:
-            if e.status != fmi2Discard:
-                raise
-            raise self._discarded(e, t, t + h, self._errors_logged > errors) from e
+            self._step_error(e, t, h, errors)
         self.time = t + h
+
+    def step_failed(self, t: float, h: float, status: int, errors: int) -> None:
+        """Raise what `do_step` raises when fmi2DoStep(t, h) returned `status` (> fmi2Warning)
+        with `errors` error messages logged before the call (the compiled master step)."""
+        self.time = t
+        try:
+            self._raise_status("fmi2DoStep", status)
+        except FMUError as e:
+            self._step_error(e, t, h, errors)
+
+    def _step_error(self, e: FMUError, t: float, h: float, errors: int) -> None:
+        if e.status != fmi2Discard:
+            raise e
+        raise self._discarded(e, t, t + h, self._errors_logged > errors) from e
 
     def _substep(self, t: float, h: float) -> None:
         """A master step of a fixed-step FMU: `substeps` steps of its own size."""

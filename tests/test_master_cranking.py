@@ -45,9 +45,16 @@ def test_gauss_seidel_steps_the_fmus_in_the_computed_order(
         original(self, t, h)
 
     monkeypatch.setattr(Slave, "do_step", recording)
-    options = MasterOptions(algorithm="gauss-seidel", step=1e-3)
-    with Master(read_ssp(systems_dir / f"Model{model}.ssp"), options) as m:
-        result = m.run(5e-3, parameters=full_parameters(model))
+    # Slave.do_step is the Python step's; the compiled step calls fmi2DoStep itself, in the
+    # same order: it gives the same values bit for bit (where another order would not, see
+    # the next test).
+    results = []
+    for compiled in (False, True):
+        options = MasterOptions(algorithm="gauss-seidel", step=1e-3, compiled_step=compiled)
+        with Master(read_ssp(systems_dir / f"Model{model}.ssp"), options) as m:
+            results.append(m.run(5e-3, parameters=full_parameters(model)))
+    result, fast = results
+    assert np.array_equal(result.values, fast.values)
     assert result.summary["order"] == list(EXPECTED_ORDER[model])
     assert len(calls) == 5 * 3
     for k in range(5):

@@ -145,6 +145,35 @@ def compile_package(root: Path, modules: tuple[str, ...] = COMPILED) -> list[Pat
     return twins
 
 
+def compile_extension(source: Path, full_name: str) -> Path:
+    """Compile one Cython module (a ``.pyx`` such as the master's step) next to its source.
+
+    `full_name` is its dotted import name; the result, ``<stem><SUFFIX>`` beside `source`, is
+    cached like the twins. Raises CalledProcessError/RuntimeError if it does not compile.
+    """
+    import Cython
+    from Cython.Compiler.Main import CompilationOptions
+    from Cython.Compiler.Main import compile_single as cython_compile
+
+    digest = hashlib.sha256(f"{full_name}|{Cython.__version__}|{SUFFIX}".encode())
+    digest.update(source.read_bytes())
+    digest.update(" ".join(CFLAGS).encode())
+    cached = _cache_dir() / f"{full_name}.{digest.hexdigest()[:24]}{SUFFIX}"
+    if not cached.is_file():
+        _cache_dir().mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(prefix="crank_cython_") as tmp:
+            c_file = Path(tmp) / f"{full_name}.c"
+            options = CompilationOptions(output_file=str(c_file), language_level=3)
+            if cython_compile(str(source), options, full_module_name=full_name).num_errors:
+                raise RuntimeError(f"Cython failed on {full_name}")
+            _to_binary(c_file, cached)
+    target = source.with_name(f"{source.stem}{SUFFIX}")
+    tmp = target.with_suffix(".tmp")
+    shutil.copy2(cached, tmp)
+    tmp.replace(target)
+    return target
+
+
 def remove(root: Path) -> None:
     """Delete the compiled twins of the package folder `root` (a pure build)."""
     shutil.rmtree(root / FOLDER, ignore_errors=True)

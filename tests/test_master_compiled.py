@@ -1,0 +1,229 @@
+"""The compiled fixed step (`orchestrator/_step.pyx`) against the Python step it mirrors.
+
+Same FMUs, same options, one master with `compiled_step=False` (the reference) and one with
+the default: the recorded signals, the coupling values, the loop statistics, the FMI call
+counts and the inverse Jacobians must agree bit for bit, because the compiled step makes the
+same FMI calls with the same arguments in the same order and does the same floating-point
+operations (no fused multiply-add). Failures must end the same way: the same exception with
+the same message, the same state of the master. Where the module is missing or its mirrored
+sources changed, the master falls back to Python and says so once.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+from master_fmus import master_fmus_fixture  # noqa: F401  (pytest fixture)
+from test_master_errors import DISCARD, FATAL, faulty_system
+from test_master_loops import RECORD, loop_system
+
+from crank.artifacts import write_systems
+from crank.simulate import signal_names
+from crank.systems import full_parameters, operating_point
+from orchestrator import FMUError, Master, MasterOptions, compiled_step, read_ssp
+
+ROOT = Path(__file__).resolve().parents[1]
+
+if compiled_step.unavailable() is not None:
+    if os.environ.get("CI"):  # CI builds it (build_fmus.py): a missing module is a failure
+        raise RuntimeError(f"compiled master step unavailable: {compiled_step.unavailable()}")
+    pytest.skip(
+        f"compiled master step unavailable: {compiled_step.unavailable()}",
+        allow_module_level=True,
+    )
+
+
+@pytest.fixture(scope="module")
+def systems(fmu_dir: Path, tmp_path_factory: pytest.TempPathFactory) -> list[Path]:
+    return write_systems(tmp_path_factory.mktemp("compiled_step"), fmu_dir)
+
+
+def both(system, stop: float, parameters=None, **options):
+    """Run `system` with the Python step and with the compiled step; (python, compiled)."""
+    results = []
+    for compiled in (False, True):
+        with Master(system, MasterOptions(compiled_step=compiled, **options)) as m:
+            results.append((m.run(stop, parameters=parameters), dict(m._jacobians)))
+    (python, j_python), (fast, j_fast) = results
+    assert python.summary["hot_path"] == "python: MasterOptions.compiled_step is False"
+    assert fast.summary["hot_path"] == "compiled"
+    assert j_python.keys() == j_fast.keys()
+    for k in j_python:
+        assert np.array_equal(j_python[k], j_fast[k])
+    return python, fast
+
+
+def assert_same_run(python, fast) -> None:
+    assert np.array_equal(python.time, fast.time)
+    assert np.array_equal(python.values, fast.values)
+    keys = ("steps", "loop_solves", "loop_iterations", "loop_evaluations", "max_loop_iterations")
+    assert {k: python.summary[k] for k in keys} == {k: fast.summary[k] for k in keys}
+    for name, fmu in python.summary["fmus"].items():
+        assert fast.summary["fmus"][name]["calls"] == fmu["calls"], name
+
+
+@pytest.mark.parametrize(
+    "options",
+    [
+        {},  # the defaults: Gauss-Seidel, extrapolation 0, Newton
+        {"extrapolation": 1},  # crank.simulate's choice
+        {"algorithm": "jacobi", "extrapolation": 1},
+    ],
+)
+@pytest.mark.parametrize("model", [1, 2])
+def test_cranking_runs_are_bit_identical(systems, model, options):
+    parameters = full_parameters(model, operating_point(model, -20.0, 0.9))
+    record = tuple(signal_names(model).values())
+    python, fast = both(
+        read_ssp(systems[model - 1]), 0.25, parameters, step=1e-3, record=record, **options
+    )
+    assert_same_run(python, fast)
+    omega = fast[f"Engine{model}.omega"]
+    assert omega[-1] > omega[0]  # the starter has accelerated the engine from rest
+    if model == 2:  # the battery/starter loop is solved at every point: 2 Newton iterations
+        assert fast.summary["loop_solves"] == fast.summary["steps"] + 2
+        assert fast.summary["max_loop_iterations"] == 2
+
+
+def test_a_run_continued_in_pieces_is_the_same_run(systems):
+    """State crosses between Python and C at every advance_to: the pieces must not show."""
+    model = 2
+    parameters = full_parameters(model, operating_point(model, -20.0, 0.9))
+    runs = {}
+    for compiled in (False, True):
+        options = MasterOptions(
+            step=1e-3, record=tuple(signal_names(model).values()), compiled_step=compiled
+        )
+        with Master(read_ssp(systems[1]), options) as m:
+            whole = m.run(0.2, parameters=parameters)
+            m.start(parameters)
+            for stop in (0.05, 0.0505, 0.12, 0.2):  # 0.0505: a short step off the grid
+                m.advance_to(stop)
+            runs[compiled] = (whole, m.result())
+    (whole, pieces), (fast_whole, fast_pieces) = runs[False], runs[True]
+    assert_same_run(whole, fast_whole)
+    assert_same_run(pieces, fast_pieces)
+    assert pieces.time.size == whole.time.size + 1  # the point 0.0505
+    before = pieces.time <= 0.05 + 1e-12  # up to the short step: the same run
+    assert np.array_equal(fast_pieces.values[before], fast_whole.values[: before.sum()])
+
+
+@pytest.mark.parametrize("mode", [DISCARD, FATAL])
+def test_fmu_failures_end_the_same_way(master_fmus, mode):
+    errors, times, paths = [], [], []
+    for compiled in (False, True):
+        m = Master(
+            faulty_system(master_fmus, mode), MasterOptions(step=0.01, compiled_step=compiled)
+        )
+        try:
+            with pytest.raises(FMUError) as info:
+                m.run(1.0)
+            errors.append(info.value)
+            times.append(m.time)
+            paths.append(m.summary()["hot_path"])
+        finally:
+            m.close()
+    python, fast = errors
+    assert paths == ["python: MasterOptions.compiled_step is False", "compiled"]
+    assert str(fast) == str(python)
+    assert (fast.component, fast.function, fast.status, fast.time) == (
+        python.component,
+        python.function,
+        python.status,
+        python.time,
+    )
+    assert (fast.terminated, fast.retryable) == (python.terminated, python.retryable)
+    assert times[0] == times[1] == pytest.approx(0.5)  # the start of the failed step
+
+
+def test_a_loop_that_does_not_converge_warns_the_same_way(master_fmus):
+    """Newton limited to one iteration at a tolerance it cannot reach after one."""
+    events, messages = [], []
+    for compiled in (False, True):
+        options = MasterOptions(
+            step=0.1,
+            record=RECORD,
+            loop_max_iterations=1,
+            loop_rtol=1e-17,
+            loop_atol=0.0,
+            on_nonconvergence="warn",
+            compiled_step=compiled,
+        )
+        with (
+            warnings.catch_warnings(record=True) as caught,
+            Master(loop_system(master_fmus), options) as m,
+        ):
+            warnings.simplefilter("always")
+            result = m.run(1.0)
+        events.append(result.summary["events"])
+        messages.append([str(w.message) for w in caught])
+    assert len(events[1]) > 2  # not only at initialization: in the compiled steps, too
+    assert events[0] == events[1]
+    assert messages[0] == messages[1]
+
+
+def test_an_interrupted_run_keeps_what_it_recorded(systems):
+    """An exception from the progress callback (Ctrl-C) leaves the same master state."""
+    model = 2
+    parameters = full_parameters(model, operating_point(model, -20.0, 0.9))
+
+    def progress(t: float, _stop: float) -> None:
+        if t >= 0.05:
+            raise KeyboardInterrupt
+
+    runs = []
+    for compiled in (False, True):
+        options = MasterOptions(
+            step=1e-3, record=tuple(signal_names(model).values()), compiled_step=compiled
+        )
+        with Master(read_ssp(systems[1]), options) as m:
+            m.start(parameters)
+            with pytest.raises(KeyboardInterrupt):
+                m.advance_to(0.2, progress)
+            runs.append((m.time, m.result()))
+    (t_python, python), (t_fast, fast) = runs
+    assert t_python == t_fast == pytest.approx(0.05)
+    assert fast.time[-1] == t_fast
+    assert_same_run(python, fast)
+
+
+def test_options_it_does_not_cover_take_the_python_step(master_fmus):
+    with Master(loop_system(master_fmus), MasterOptions(step=0.1, loop_solver="fixed-point")) as m:
+        assert m.run(0.3).summary["hot_path"] == "python: loop_solver 'fixed-point'"
+
+
+def test_an_edited_mirrored_source_is_not_shadowed(monkeypatch):
+    edited = compiled_step.digests() | {"master.py": "0" * 64}
+    monkeypatch.setattr(compiled_step, "digests", lambda: edited)
+    module, why = compiled_step._load()
+    assert module is None
+    assert why == "master.py changed since orchestrator._step was built"
+
+
+def test_without_the_module_the_python_step_runs_and_says_so_once(systems):
+    """A process in which the compiled module cannot be imported (as if never built)."""
+    script = f"""
+import logging, sys
+sys.modules["orchestrator._step"] = None  # import fails as for a missing extension module
+logging.basicConfig(level=logging.INFO, format="%(name)s: %(message)s")
+from orchestrator import Master, MasterOptions, read_ssp
+for _ in range(2):
+    with Master(read_ssp({str(systems[1])!r}), MasterOptions(step=1e-3)) as m:
+        print(m.run(0.01).summary["hot_path"])
+"""
+    done = subprocess.run(
+        [sys.executable, "-c", script], cwd=ROOT, capture_output=True, text=True, check=True
+    )
+    lines = done.stderr.splitlines()
+    said = [line for line in lines if "compiled master step unavailable" in line]
+    assert len(said) == 1, done.stderr
+    assert said[0].startswith("orchestrator.compiled_step: ")
+    assert "orchestrator._step is not built for this Python" in said[0]
+    printed = done.stdout.splitlines()
+    assert len(printed) == 2 and all(p.startswith("python: orchestrator._step") for p in printed)
