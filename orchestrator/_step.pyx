@@ -8,7 +8,8 @@ and hands them to `Stepper`, together with the FMUs' fmi2SetReal/fmi2GetReal/fmi
 function pointers and component pointers and the addresses of the `Slave` value buffers (the
 same ctypes arrays the Python path uses). `Stepper.advance` then runs `Master._advance_fixed`:
 per step the prediction (`_predict`), the pass (`_pass`), the communication point
-(`_execute`, `_solve_loop` with scalar Newton, `loops._newton_scalar`) and the recording
+(`_execute`, `_solve_loop` on one torn connection: `loops._newton_scalar`, `fixed_point`,
+`single_pass`) and the recording
 (`_read_record`), with the same input and output caches as `Slave.set_real`/`get_real` (a
 value the FMU holds is not sent again, a read is answered from its buffer while it is fresh),
 so it makes the same FMI calls with the same arguments in the same order, and the results are
@@ -52,6 +53,9 @@ cdef enum:
     MAX_LOOP_ITERATIONS = 4
     FMI2_WARNING = 1
     FAILED = -1  # internal: an FMI call failed, unwind to advance()
+    NEWTON = 0  # loop solvers: MasterOptions.loop_solver (compiled_step.SOLVERS)
+    FIXED_POINT = 1
+    NONE = 2
 
 
 cdef inline double now() noexcept nogil:
@@ -118,7 +122,7 @@ cdef class Stepper:
     cdef public bint has_prev
     cdef public long[::1] counters
     cdef bint fixed_grid, midpoint
-    cdef int extrapolation, max_iterations
+    cdef int extrapolation, max_iterations, solver
     cdef double rtol, atol, fd_step
     # the failed FMI call: slave index, function (SET/GET/STEP), status, t, h, errors logged before
     cdef public tuple error
@@ -160,6 +164,7 @@ cdef class Stepper:
         self.extrapolation = a["extrapolation"]
         self.midpoint = self.extrapolation == 1
         self.max_iterations = a["max_iterations"]
+        self.solver = a["solver"]
         self.rtol, self.atol, self.fd_step = a["rtol"], a["atol"], a["fd_step"]
         self.error = None
 
@@ -272,32 +277,60 @@ cdef class Stepper:
         return 0
 
     cdef int solve_loop(self, int k) except -2:
-        """`Master._solve_loop` with loop_solver "newton" on one torn connection, from the
-        values held over the step (`loops._newton_scalar`, operation for operation)."""
-        cdef double x = self.used[self.loop_conn[k]]
-        cdef double fx, fj, r, error, H, J, delta, x_new, r_new, error_new
+        """`Master._solve_loop` on one torn connection: Newton and fixed point from the values
+        held over the step, "none" from the sources' current values (one evaluation)."""
+        cdef double x, fx, error
+        cdef int iterations = 0, evaluations = 1
+        if self.solver == NONE:  # loops.single_pass
+            x = self.y[self.loop_src[k]]
+            if self.evaluate(k, x, &fx) == FAILED:
+                return FAILED
+        else:
+            x = self.used[self.loop_conn[k]]
+            if self.evaluate(k, x, &fx) == FAILED:
+                return FAILED
+            if self.solver == NEWTON:
+                if self.newton(k, &x, &fx, &iterations, &evaluations) == FAILED:
+                    return FAILED
+            elif self.fixed_point(k, &x, &fx, &iterations, &evaluations) == FAILED:
+                return FAILED
+        self.counters[LOOP_SOLVES] += 1
+        self.counters[LOOP_ITERATIONS] += iterations
+        self.counters[LOOP_EVALUATIONS] += evaluations
+        if iterations > self.counters[MAX_LOOP_ITERATIONS]:
+            self.counters[MAX_LOOP_ITERATIONS] = iterations
+        if self.solver != NONE:
+            error = scaled_error(fx - x, x, self.rtol, self.atol)
+            if not error <= 1.0:
+                self.on_loop(k, error, iterations, x, fx, self.t)
+        return 0
+
+    cdef int newton(
+        self, int k, double* x_io, double* fx_io, int* iterations, int* evaluations
+    ) except -2:
+        """`loops._newton_scalar` from x, F(x), operation for operation; leaves the last
+        point and its value in x_io, fx_io and the updated inverse Jacobian in `inverse`."""
+        cdef double x = x_io[0], fx = fx_io[0]
+        cdef double fj, r, error, H, J, delta, x_new, r_new, error_new
         cdef double step, h_change, denominator
         cdef bint has_H = self.has_inverse[k]
-        cdef int iterations = 0, evaluations = 1
-        if self.evaluate(k, x, &fx) == FAILED:
-            return FAILED
         r = fx - x
         error = scaled_error(r, x, self.rtol, self.atol)
         H = self.inverse[k]
-        while error > 1.0 and iterations < self.max_iterations:
+        while error > 1.0 and iterations[0] < self.max_iterations:
             if not has_H:  # finite_difference_jacobian on n = 1, then its inverse
                 delta = self.fd_step * py_max(fabs(x), 1.0)
                 if self.evaluate(k, x + delta, &fj) == FAILED:
                     return FAILED
-                evaluations += 1
+                evaluations[0] += 1
                 J = (fj - fx) / delta - 1.0
                 H = 0.0 if J == 0.0 else 1.0 / J  # pinv of a singular 1 x 1 is 0
                 has_H = True
             x_new = x - H * r
             if self.evaluate(k, x_new, &fx) == FAILED:
                 return FAILED
-            evaluations += 1
-            iterations += 1
+            evaluations[0] += 1
+            iterations[0] += 1
             r_new = fx - x_new
             error_new = scaled_error(r_new, x_new, self.rtol, self.atol)
             if error_new > 0.5 * error:
@@ -311,13 +344,32 @@ cdef class Stepper:
             x, r, error = x_new, r_new, error_new
         self.inverse[k] = H
         self.has_inverse[k] = has_H
-        self.counters[LOOP_SOLVES] += 1
-        self.counters[LOOP_ITERATIONS] += iterations
-        self.counters[LOOP_EVALUATIONS] += evaluations
-        if iterations > self.counters[MAX_LOOP_ITERATIONS]:
-            self.counters[MAX_LOOP_ITERATIONS] = iterations
-        if not error <= 1.0:
-            self.on_loop(k, error, iterations, x, fx, self.t)
+        x_io[0], fx_io[0] = x, fx
+        return 0
+
+    cdef int fixed_point(
+        self, int k, double* x_io, double* fx_io, int* iterations, int* evaluations
+    ) except -2:
+        """`loops.fixed_point` (Aitken) on one variable from x, F(x). Its `_dot` of one pair
+        is sum() of one product: 0 + a·b, which turns -0.0 into 0.0; so here."""
+        cdef double x = x_io[0], fx = fx_io[0]
+        cdef double r, error, omega = 1.0, x_new, r_new, dr, denominator
+        r = fx - x
+        error = scaled_error(r, x, self.rtol, self.atol)
+        while error > 1.0 and iterations[0] < self.max_iterations:
+            x_new = x + omega * r
+            if self.evaluate(k, x_new, &fx) == FAILED:
+                return FAILED
+            evaluations[0] += 1
+            iterations[0] += 1
+            r_new = fx - x_new
+            dr = r_new - r
+            denominator = 0.0 + dr * dr
+            if denominator > 0.0:
+                omega = -omega * (0.0 + r * dr) / denominator
+            x, r = x_new, r_new
+            error = scaled_error(r, x, self.rtol, self.atol)
+        x_io[0], fx_io[0] = x, fx
         return 0
 
     # -- Master._step ----------------------------------------------------------------------

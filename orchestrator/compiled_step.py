@@ -3,11 +3,11 @@
 `Master._advance_fixed` is the reference: plain Python, every option. Where the compiled
 module `orchestrator._step` was built (``build_fmus.py``, with Cython and a C compiler) and a
 run uses only what it implements, `CompiledStep.advance` runs the same steps in C. It covers
-fixed steps, Gauss-Seidel and Jacobi, extrapolation 0 and 1, loop_solver "newton" on loops with
-one torn connection, and Real recording. It does not cover, and leaves to the Python path:
-adaptive steps, strong coupling, retry_discards, input tables, Integer/Boolean/String
-connections or recorded signals, fixed-step FMUs stepped several times per master step, loop
-solvers "fixed-point" and "none", and loops with more than one torn connection (`unsupported`
+fixed steps, Gauss-Seidel and Jacobi, extrapolation 0 and 1, the three loop solvers on loops
+with one torn connection, and Real recording. It does not cover, and leaves to the Python
+path: adaptive steps, strong coupling, retry_discards, input tables, Integer/Boolean/String
+connections or recorded signals, fixed-step FMUs stepped several times per master step, and
+loops with more than one torn connection (`unsupported`
 names the first that applies; `Master.summary()["hot_path"]` says which path ran).
 
 The module mirrors `master.py`, `loops.py` and `slave.py`: the build stores their SHA-256
@@ -49,6 +49,7 @@ MIRRORED = ("_step.pyx", "master.py", "loops.py", "slave.py")
 """The sources the compiled module implements: it is used only while they are unchanged."""
 CHUNK = 4096  # rows recorded per call of the compiled loop before they are flushed
 FUNCTIONS = ("fmi2SetReal", "fmi2GetReal", "fmi2DoStep")  # columns of Stepper.calls/seconds
+SOLVERS = ("newton", "fixed-point", "none")  # Stepper's NEWTON, FIXED_POINT, NONE
 SUMMED = ("steps", "loop_solves", "loop_iterations", "loop_evaluations")  # + the max iterations
 
 
@@ -92,10 +93,6 @@ def unsupported(master: Master) -> str | None:
         (bool(master._discrete), "Integer/Boolean/String connections"),
         (bool(master._record_discrete or master._record_strings), "non-Real recording"),
         (any(s.substeps != 1 for s in master.slaves.values()), "fixed-step substeps"),
-        (
-            bool(master._loop_plans) and opts.loop_solver != "newton",
-            f"loop_solver {opts.loop_solver!r}",
-        ),
         (any(len(p.tear_src) != 1 for p in master._loop_plans), "loops with several tears"),
     )
     return next((why for applies, why in reasons if applies), None)
@@ -296,6 +293,7 @@ class CompiledStep:
             "fixed_grid": master._fixed_grid,
             "extrapolation": master.options.extrapolation,
             "max_iterations": master.options.loop_max_iterations,
+            "solver": SOLVERS.index(master.options.loop_solver),
             "rtol": master.options.loop_rtol,
             "atol": master.options.loop_atol,
             "fd_step": FD_STEP,

@@ -74,6 +74,8 @@ def assert_same_run(python, fast) -> None:
         {},  # the defaults: Gauss-Seidel, extrapolation 0, Newton
         {"extrapolation": 1},  # crank.simulate's choice
         {"algorithm": "jacobi", "extrapolation": 1},
+        {"loop_solver": "fixed-point"},
+        {"algorithm": "jacobi", "loop_solver": "none"},  # the loop closed with a delay
     ],
 )
 @pytest.mark.parametrize("model", [1, 2])
@@ -86,9 +88,10 @@ def test_cranking_runs_are_bit_identical(systems, model, options):
     assert_same_run(python, fast)
     omega = fast[f"Engine{model}.omega"]
     assert omega[-1] > omega[0]  # the starter has accelerated the engine from rest
-    if model == 2:  # the battery/starter loop is solved at every point: 2 Newton iterations
+    if model == 2:  # the battery/starter loop is solved at every point
         assert fast.summary["loop_solves"] == fast.summary["steps"] + 2
-        assert fast.summary["max_loop_iterations"] == 2
+        if options.get("loop_solver", "newton") == "newton":
+            assert fast.summary["max_loop_iterations"] == 2
 
 
 def test_a_run_continued_in_pieces_is_the_same_run(systems):
@@ -142,12 +145,14 @@ def test_fmu_failures_end_the_same_way(master_fmus, mode):
     assert times[0] == times[1] == pytest.approx(0.5)  # the start of the failed step
 
 
-def test_a_loop_that_does_not_converge_warns_the_same_way(master_fmus):
-    """Newton limited to one iteration at a tolerance it cannot reach after one."""
+@pytest.mark.parametrize("solver", ["newton", "fixed-point"])
+def test_a_loop_that_does_not_converge_warns_the_same_way(master_fmus, solver):
+    """One iteration allowed, at a tolerance that one iteration cannot reach."""
     events, messages = [], []
     for compiled in (False, True):
         options = MasterOptions(
             step=0.1,
+            loop_solver=solver,
             record=RECORD,
             loop_max_iterations=1,
             loop_rtol=1e-17,
@@ -194,8 +199,8 @@ def test_an_interrupted_run_keeps_what_it_recorded(systems):
 
 
 def test_options_it_does_not_cover_take_the_python_step(master_fmus):
-    with Master(loop_system(master_fmus), MasterOptions(step=0.1, loop_solver="fixed-point")) as m:
-        assert m.run(0.3).summary["hot_path"] == "python: loop_solver 'fixed-point'"
+    with Master(loop_system(master_fmus), MasterOptions(step=0.1, strong_coupling=True)) as m:
+        assert m.run(0.3).summary["hot_path"] == "python: strong coupling"
 
 
 def test_an_edited_mirrored_source_is_not_shadowed(monkeypatch):
