@@ -1,17 +1,17 @@
 """Estimation benchmark (issue 8, item 7): recovery of known parameters, speed, speed-up.
 
     .venv/bin/python benchmarks/estimation.py [--out out/benchmarks/estimation] [--quick]
-                                              [--parts 1,2,3,4,5,6]
+                                              [--parts 1,2,3,4,5,6] [--rounds 3]
 
 Everything runs through the real ``crank`` commands in subprocesses, as a user runs them, and
 is read back from the ``estimates.json`` they write (``estimation.outputs``):
 
 1. **bundled battery** — ``crank estimate battery --no-report`` on ``data/default_campaign``
-   (14 records, 1 kHz) with ``--workers 1`` and ``--workers 2``, one after the other in this
-   run, each in a fresh folder (the stage resumes from checkpoints otherwise): wall time per
-   record against its length, the speed-up 1 → 2 workers of the whole command (the records'
-   fits are driven from threads and share the pool, so both workers stay busy until the last
-   fit), and the target *≤ 20 s per 1 kHz record*;
+   (14 records, 1 kHz) with ``--workers 1`` and ``--workers 2``, side by side in this run,
+   ``--rounds`` times in rotated order (1, 2 / 2, 1 / 1, 2), each in a fresh folder (the
+   stage resumes from checkpoints otherwise): wall time per record against its length, the
+   speed-up 1 → 2 workers of the whole command as the ratio of the median walls (and per
+   round), and the target *≤ 20 s per 1 kHz record*;
 2. **known truth, battery** — a campaign made with perturbed battery and engine parameters
    (``crank campaign --truth``, −20/0/+20 °C, SOC 1 and drained records, sensor noise):
    relative error of each parameter of parameters.json ((4.1), or the final joint refit for
@@ -68,9 +68,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 from benchlib import (
     DEFAULT_OUT,
     REPO,
+    interleaved,
     load_note,
     log,
     machine_info,
+    median,
     ratio,
     table,
     write_json,
@@ -327,30 +329,48 @@ def cpu_per_simulation(record: Path, repetitions: int) -> dict[str, float]:
     return out
 
 
-def bundled_battery(out: Path, workers: list[int]) -> dict[str, Any]:
-    """Part 1: the battery stage on the bundled campaign with each worker count."""
-    result: dict[str, Any] = {"runs": {}}
-    for n in workers:
-        folder = fresh(out / f"bundled_battery_w{n}")
-        wall, cpu = crank(
-            "estimate", "battery", "--data", str(BUNDLED), "--out", str(folder),
-            "--workers", str(n), "--no-report",
-        )  # fmt: skip
-        est = load_estimates(folder)
-        times = per_record_times(est)
-        settings = est.get("settings") or {}
+def _bundled_run(folder: Path, n: int) -> dict[str, Any]:
+    """One ``crank estimate battery`` on the bundled campaign with ``n`` workers."""
+    wall, cpu = crank(
+        "estimate", "battery", "--data", str(BUNDLED), "--out", str(fresh(folder)),
+        "--workers", str(n), "--no-report",
+    )  # fmt: skip
+    est = load_estimates(folder)
+    times = per_record_times(est)
+    settings = est.get("settings") or {}
+    return {
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "stage_wall_s": settings.get("wall_time_s"),
+        "main_process_cpu_s": settings.get("main_process_cpu_s"),
+        "records": times,
+        "max_record_s": max((t["wall_time_s"] for t in times), default=math.nan),
+        "s_per_1000_samples": slope_per_1000(times),
+    }
+
+
+def bundled_battery(out: Path, workers: list[int], rounds: int) -> dict[str, Any]:
+    """Part 1: the battery stage on the bundled campaign with each worker count, ``rounds``
+    times in rotated order (1, 2 / 2, 1 / ...): the speed-up is the ratio of the median wall
+    times, and each round's own ratio is listed (a neighbour's burst shows as an outlier)."""
+    tasks = {n: (lambda n=n: _bundled_run(out / f"bundled_battery_w{n}", n)) for n in workers}
+    measured = interleaved(tasks, rounds, "part 1: ")
+    result: dict[str, Any] = {"rounds": rounds, "runs": {}, "all_runs": measured}
+    for n, runs in measured.items():
+        typical = min(runs, key=lambda r: abs(r["wall_s"] - median(x["wall_s"] for x in runs)))
         result["runs"][n] = {
-            "wall_s": wall,
-            "cpu_s": cpu,
-            "stage_wall_s": settings.get("wall_time_s"),
-            "main_process_cpu_s": settings.get("main_process_cpu_s"),
-            "records": times,
-            "max_record_s": max((t["wall_time_s"] for t in times), default=math.nan),
-            "s_per_1000_samples": slope_per_1000(times),
+            **typical,  # the run with the median wall time: its records, its CPU
+            "wall_s": median(r["wall_s"] for r in runs),
+            "cpu_s": median(r["cpu_s"] for r in runs),
+            "main_process_cpu_s": median(r["main_process_cpu_s"] or 0.0 for r in runs),
+            "walls_s": [r["wall_s"] for r in runs],
         }
     if 1 in result["runs"] and 2 in result["runs"]:
         one, two = result["runs"][1], result["runs"][2]
         result["speedup_1_to_2"] = ratio(one["wall_s"], two["wall_s"])
+        result["speedup_per_round"] = [
+            ratio(a["wall_s"], b["wall_s"]) for a, b in zip(measured[1], measured[2], strict=True)
+        ]
         # the parallel overhead: CPU seconds of 2 workers per CPU second of 1 (ideal 1)
         result["cpu_ratio_2_to_1"] = ratio(two["cpu_s"], one["cpu_s"])
         # What 2 free cores would give, from CPU seconds (the wall time on a shared machine
@@ -630,6 +650,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument(
         "--parts", type=_parts, default=set(PARTS), help="parts to run (default 1,...,6)"
     )
+    p.add_argument(
+        "--rounds",
+        type=int,
+        default=3,
+        help="part 1: runs per worker count, in rotated order (default 3; medians)",
+    )
     args = p.parse_args(argv)
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
@@ -643,7 +669,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     if 1 in parts:
         log("part 1: battery stage on the bundled campaign")
-        results["bundled_battery"] = bundled_battery(out, [2] if args.quick else [1, 2])
+        results["bundled_battery"] = bundled_battery(
+            out, [2] if args.quick else [1, 2], 1 if args.quick else args.rounds
+        )
     if parts & {2, 3, 6}:
         log("part 2: battery stage on a campaign with known truth")
         data = campaign(out, truth_file(out), args.quick)
@@ -716,10 +744,17 @@ def report(results: dict[str, Any]) -> None:
         print(table(head, rows))
         if "speedup_1_to_2" in bundled:
             s = bundled["speedup_1_to_2"]
+            rounds = ", ".join(f"{r:.2f}x" for r in bundled["speedup_per_round"])
+            walls = "; ".join(
+                f"{n} worker(s) " + ", ".join(f"{w:.1f}" for w in run["walls_s"]) + " s"
+                for n, run in bundled["runs"].items()
+            )
             print(
-                f"  speed-up 1 -> 2 workers: {s:.2f}x measured wall (target {TARGET_SPEEDUP}x: "
-                f"{ratio(s, TARGET_SPEEDUP):.2f} of it); CPU seconds 2 workers / 1 worker: "
-                f"{bundled['cpu_ratio_2_to_1']:.2f}; projected on 2 free cores from CPU time: "
+                f"  SPEED-UP 1 -> 2 WORKERS: {s:.2f}x (median wall of {bundled['rounds']} "
+                f"rotated rounds; target {TARGET_SPEEDUP}x: {ratio(s, TARGET_SPEEDUP):.2f} of "
+                f"it); per round {rounds}\n  command walls: {walls}\n"
+                f"  CPU seconds 2 workers / 1 worker: {bundled['cpu_ratio_2_to_1']:.2f}; "
+                f"projected on 2 free cores from CPU time: "
                 f"{bundled['projected_speedup_free_cores']:.2f}x"
             )
     if "truth_battery" in results:

@@ -206,9 +206,22 @@ def _accuracy_option(text: str | None) -> dict[str, float] | None:
         raise _fail(str(e)) from None
 
 
+def _checked_inputs(files: list[Path], options, verify_share: float) -> list:
+    """The records loaded, checked, windowed and split (``stages.prepare``), and the free
+    parameters checked against the first one's parameter set; one-line errors."""
+    from estimation import stages
+    from estimation.space import ParameterSpace
+
+    try:
+        inputs = stages.prepare(files, options.stage, verify_share, options.sensor_accuracy)
+        ParameterSpace.from_keys(options.free, stages.base_parameters(options, inputs[0]))
+    except (stages.StageError, ParameterError) as e:
+        raise _fail(str(e)) from None
+    return inputs
+
+
 def run(args: argparse.Namespace) -> int:
     from estimation import execution, stages
-    from estimation.space import ParameterSpace
 
     from . import artifacts
 
@@ -247,34 +260,36 @@ def run(args: argparse.Namespace) -> int:
             )
     try:
         files = stages.collect_files(args.data)
-        inputs = stages.prepare(files, stage, args.verify_share, options.sensor_accuracy)
-        space_check = stages.base_parameters(options, inputs[0])
-        ParameterSpace.from_keys(options.free, space_check)
-    except (stages.StageError, ParameterError) as e:
+    except stages.StageError as e:
         raise _fail(str(e)) from None
-    settings = {
-        **options.settings(),
-        "stage": stage,
-        "model": options.model,
-        "free": list(options.free),
-        "start": start,
-        "battery": battery,
-        "outputs": list(options.outputs),
-    }
-    key = _run_key(args, files, settings)
     if stage == "battery":
         paths = {"fmu": artifacts.fmu_path("Battery").resolve()}
     else:
         paths = {"ssp": artifacts.ssp_path(model).resolve()}
-    n_est = sum(i.role == "estimation" for i in inputs)
-    reporter = stages.Reporter(
-        f"estimate {stage}" + (f" (Model {model})" if model else ""),
-        n_est + int(args.joint and n_est >= 2),
-    )
     try:
         # Ctrl-C only sets a flag, honoured between simulations (check_interrupt): finished
-        # evaluations stay in the checkpoints and the same command resumes.
-        with InterruptGuard(), execution.executor(args.workers, args.scheduler) as ex:
+        # evaluations stay in the checkpoints and the same command resumes.  The workers
+        # start (and make their FMU instances) while this process loads the records.
+        with (
+            InterruptGuard(),
+            execution.executor(args.workers, args.scheduler, stages.warm_up(options, paths)) as ex,
+        ):
+            inputs = _checked_inputs(files, options, args.verify_share)
+            settings = {
+                **options.settings(),
+                "stage": stage,
+                "model": options.model,
+                "free": list(options.free),
+                "start": start,
+                "battery": battery,
+                "outputs": list(options.outputs),
+            }
+            key = _run_key(args, files, settings)
+            n_est = sum(i.role == "estimation" for i in inputs)
+            reporter = stages.Reporter(
+                f"estimate {stage}" + (f" (Model {model})" if model else ""),
+                n_est + int(args.joint and n_est >= 2),
+            )
             _check_out(args.out, key)
             (args.out / "checkpoints" / RUN_FILE).write_text(json.dumps({"key": key}) + "\n")
             reporter.note(

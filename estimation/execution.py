@@ -49,16 +49,42 @@ def default_workers() -> int:
     return os.cpu_count() or 1
 
 
+def _start_worker(warm: Callable[[], None] | None) -> None:
+    """Worker-process initializer: Ctrl-C is the parent's; then ``warm`` (e.g. make the FMU
+    instances, ``estimation.residuals.warm_up``)."""
+    ignore_interrupts()
+    if warm is not None:
+        warm()
+
+
+def _started() -> None:
+    """A task that does nothing: submitted once per worker, it starts the pool at once."""
+
+
 @contextlib.contextmanager
-def executor(workers: int = 1, scheduler: str | None = None) -> Iterator[Executor | None]:
-    """The executor for ``workers`` / ``scheduler``; shut down (cluster closed) on exit."""
+def executor(
+    workers: int = 1, scheduler: str | None = None, warm: Callable[[], None] | None = None
+) -> Iterator[Executor | None]:
+    """The executor for ``workers`` / ``scheduler``; shut down (cluster closed) on exit.
+
+    With ``warm`` (picklable, must not raise) the process pool's workers start at once and
+    run it first, so that their start-up (interpreter, imports, FMU instances) overlaps what
+    the caller does next instead of delaying the first simulations (Dask workers are left
+    to start as they do).
+    """
     if scheduler is None:
         if workers <= 1:
             yield None
             return
         pool = ProcessPoolExecutor(
-            workers, mp_context=multiprocessing.get_context("spawn"), initializer=ignore_interrupts
+            workers,
+            mp_context=multiprocessing.get_context("spawn"),
+            initializer=_start_worker,
+            initargs=(warm,),
         )
+        if warm is not None:
+            for _ in range(workers):  # a worker is spawned per task while none is idle
+                pool.submit(_started)
         try:
             yield pool
         finally:

@@ -54,9 +54,9 @@ RANK_RCOND = 1e-9
 """Singular values below RANK_RCOND·s_max are treated as zero (an undetermined direction)."""
 
 
-def _evaluate(residuals: Any, u: np.ndarray) -> Evaluation:
-    """Worker entry point (module level, so that it pickles)."""
-    return residuals.evaluate(u)
+def _call(residuals: Any, method: str, u: np.ndarray) -> Any:
+    """Worker entry point (module level, so that it pickles): ``residuals.<method>(u)``."""
+    return getattr(residuals, method)(u)
 
 
 class EvaluationCache:
@@ -153,19 +153,38 @@ class Evaluator:
         return out
 
     def _compute(self, points: list[np.ndarray]) -> list[Evaluation]:
-        """Residuals at ``points`` on the executor.  A residual made of independent parts (a
-        joint fit's records: ``parts`` and ``combine``) goes to the workers part by part, so
-        that a single trial point of a joint fit keeps every worker busy, not just one."""
+        return self.calls([("evaluate", u) for u in points])
+
+    def calls(self, calls: list[tuple[str, np.ndarray]]) -> list[Any]:
+        """``residuals.<method>(u)`` for each (method, u) of ``calls``, all submitted at once.
+
+        On an executor they run in the workers: trial points and Jacobian columns, and also a
+        fit's closing simulations (the Fit at the estimate and at the start, the sensor-offset
+        sensitivities), which would otherwise run in this process while the workers wait.  A
+        residual made of independent parts (a joint fit's records: ``parts``, and
+        ``split(method)`` → the parts' method and how to join their results) goes to the
+        workers part by part, so that even a single trial point of a joint fit keeps every
+        worker busy.  The results are the same wherever they run: each part's simulation is
+        the same deterministic code, and the joins are those of the serial methods."""
         parts = getattr(self.residuals, "parts", None)
         if self.executor is None or not parts:
             return map_interruptible(
-                self.executor, _evaluate, [self.residuals] * len(points), points
+                self.executor,
+                _call,
+                [self.residuals] * len(calls),
+                [m for m, _ in calls],
+                [u for _, u in calls],
             )
         k = len(parts)
+        split = [self.residuals.split(m) for m, _ in calls]
         flat = map_interruptible(
-            self.executor, _evaluate, parts * len(points), [u for u in points for _ in range(k)]
+            self.executor,
+            _call,
+            parts * len(calls),
+            [part_method for part_method, _ in split for _ in range(k)],
+            [u for _, u in calls for _ in range(k)],
         )
-        return [self.residuals.combine(flat[i * k : (i + 1) * k]) for i in range(len(points))]
+        return [join(flat[i * k : (i + 1) * k]) for i, (_, join) in enumerate(split)]
 
     def one(self, u: np.ndarray) -> Evaluation:
         return self.many([u])[0]
@@ -366,7 +385,8 @@ def fit(
         ssr = float(r @ r)
         N, p = J.shape
         cov_noise_u, sv = covariance(J, ssr)
-        cov_offsets_u, sources = _offset_part(residuals, u, J)
+        fit_now, start_fit, offsets = _closing(ev, u, space.x0())
+        cov_offsets_u, sources = _offset_part(offsets, J)
         cov_u = cov_noise_u + cov_offsets_u
         sources["noise"] = math.sqrt(ssr / max(N - p, 1))
         d = space.dvalue_du(u)
@@ -381,9 +401,6 @@ def fit(
         np.fill_diagonal(corr, 1.0)
         span = upper - lower
         at_bound = (u - lower <= BOUND_TOLERANCE * span) | (upper - u <= BOUND_TOLERANCE * span)
-        start_eval = ev.one(space.x0())
-        fit_now = residuals.fit(u) if ev.one(u).error is None else {}
-        start_fit = residuals.fit(space.x0()) if start_eval.error is None else {}
         with np.errstate(divide="ignore", invalid="ignore"):
             per_log = np.where(d != 0, x / d, 0.0)  # du/d(ln value)⁻¹: J·this = dr/d(ln value)
         effect = np.sqrt(np.mean((J * per_log) ** 2, axis=0))
@@ -439,17 +456,32 @@ def fit(
         cache.close()
 
 
-def _offset_part(residuals: Any, u: np.ndarray, J: np.ndarray) -> tuple[np.ndarray, dict]:
+def _closing(ev: Evaluator, u: np.ndarray, u_start: np.ndarray) -> tuple[dict, dict, Any]:
+    """(Fit at the estimate, Fit at the start, the offset sensitivities at the estimate or
+    None), simulated at once on the evaluator's executor; a Fit where the simulation fails
+    is {}.  Residuals without ``offset_sensitivities`` (test doubles) have no offset part."""
+    parts = getattr(ev.residuals, "parts", None) or [ev.residuals]
+    calls = {}
+    if ev.one(u).error is None:
+        calls["fit"] = ("fit", u)
+    if ev.one(u_start).error is None:
+        calls["start_fit"] = ("fit", u_start)
+    if all(hasattr(p, "offset_sensitivities") for p in parts):
+        calls["offsets"] = ("offset_sensitivities", u)
+    done = dict(zip(calls, ev.calls(list(calls.values())), strict=True))
+    return done.get("fit", {}), done.get("start_fit", {}), done.get("offsets")
+
+
+def _offset_part(offsets: Any, J: np.ndarray) -> tuple[np.ndarray, dict]:
     """The sensor offsets' share of Cov(u) and what it holds (zero without declared offsets).
 
-    ``residuals.offset_sensitivities(u)`` returns (columns ∂r/∂δ_c, their 1σ, a description
-    per offset); residuals without it (a joint fit, test doubles) have no offset part.
+    ``offsets`` is what ``residuals.offset_sensitivities(u)`` returned: (columns ∂r/∂δ_c,
+    their 1σ, a description per offset), or None for residuals without it.
     """
     p = J.shape[1]
-    get = getattr(residuals, "offset_sensitivities", None)
-    if get is None:
+    if offsets is None:
         return np.zeros((p, p)), {"offsets": {}}
-    S, sigma, described = get(u)
+    S, sigma, described = offsets
     if not described:
         return np.zeros((p, p)), {"offsets": {}}
     return offset_covariance(J, S, sigma), {"offsets": described}

@@ -130,10 +130,55 @@ def _simulator(key: tuple, make):
     return sim
 
 
+def battery_key(fmu: Path) -> tuple:
+    """Key of the battery stage's FMU instance in ``_SIMULATORS``."""
+    return ("battery", str(fmu))
+
+
+def cosim_key(model: int, ssp: Path, step: float) -> tuple:
+    """Key of the cranking stage's co-simulation master in ``_SIMULATORS``."""
+    return ("cosim", model, str(ssp), step)
+
+
+def warm_up(key: tuple) -> None:
+    """Make this process's FMU instance for ``key`` (``battery_key`` or ``cosim_key``)
+    before the first simulation needs it: run as a worker-pool initializer, it lets the
+    workers extract and instantiate their FMUs while the main process still loads the
+    records.  A failure here is left for that first simulation, which reports it as a
+    penalised residual."""
+    with _IN_PROCESS:
+        try:
+            if key[0] == "battery":
+                _simulator(key, lambda: BatterySimulator(Path(key[1])))
+            else:
+                _, model, ssp, step = key
+                _simulator(key, lambda: _make_master(model, Path(ssp), step))
+        except Exception:
+            _drop_simulator(key)
+
+
 def _drop_simulator(key: tuple) -> None:
     sim = _SIMULATORS.pop(key, None)
     if sim is not None:
         sim.close()
+
+
+def _make_master(model: int, ssp: Path, step: float):
+    """The co-simulation master of Model ``model`` as the cranking stage runs it."""
+    from crank.systems import system
+    from orchestrator import Master, MasterOptions, read_ssp
+
+    s = system(model)
+    names = (f"{s.engine}.omega", f"{s.starter}.I", f"{s.battery}.U_b")
+    options = MasterOptions(
+        algorithm="gauss-seidel",
+        step=step,
+        extrapolation=1,
+        loop_solver="newton",
+        record=names,
+        logging=False,
+    )
+    return Master(read_ssp(ssp), options)
 
 
 @dataclass
@@ -293,7 +338,7 @@ class BatteryResiduals(_Residuals):
         return {"U_b": 1.0}
 
     def _key(self) -> tuple:
-        return ("battery", str(self.fmu))
+        return battery_key(self.fmu)
 
     def _simulate(self, parameters: ParameterSet) -> dict[str, np.ndarray]:
         sim = _simulator(self._key(), lambda: BatterySimulator(self.fmu))
@@ -375,29 +420,13 @@ class CrankingResiduals(_Residuals):
         }
 
     def _key(self) -> tuple:
-        return ("cosim", self.model, str(self.ssp), self.step)
-
-    def _make_master(self):
-        from crank.systems import system
-        from orchestrator import Master, MasterOptions, read_ssp
-
-        s = system(self.model)
-        names = (f"{s.engine}.omega", f"{s.starter}.I", f"{s.battery}.U_b")
-        options = MasterOptions(
-            algorithm="gauss-seidel",
-            step=self.step,
-            extrapolation=1,
-            loop_solver="newton",
-            record=names,
-            logging=False,
-        )
-        return Master(read_ssp(self.ssp), options)
+        return cosim_key(self.model, self.ssp, self.step)
 
     def _simulate(self, parameters: ParameterSet) -> dict[str, np.ndarray]:
         from crank.systems import system
 
         s = system(self.model)
-        master = _simulator(self._key(), self._make_master)
+        master = _simulator(self._key(), lambda: _make_master(self.model, self.ssp, self.step))
         params = {c: parameters[c] for c in s.components}
         res = master.run(self.duration, parameters=params)
         t_sim = res.time + self.t_switch

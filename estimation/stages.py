@@ -321,6 +321,18 @@ def make_residuals(options: StageOptions, rec: RecordInput, space: ParameterSpac
     )
 
 
+def warm_up(options: StageOptions, paths: dict[str, Path]) -> Callable[[], None]:
+    """The worker-pool initializer that makes the stage's FMU instances (``make_residuals``'
+    keys), so that the workers start while the records load (``execution.executor``)."""
+    from functools import partial
+
+    from .residuals import battery_key, cosim_key, warm_up
+
+    if options.stage == "battery":
+        return partial(warm_up, battery_key(Path(paths["fmu"])))
+    return partial(warm_up, cosim_key(options.model, Path(paths["ssp"]), options.step))
+
+
 @dataclass
 class FitTask:
     """Picklable description of one fit (one record, or the joint fit), run by ``run_task``."""
@@ -414,10 +426,19 @@ class JointResiduals:
     def evaluate(self, u: np.ndarray):
         return self.combine([p.evaluate(u) for p in self.parts])
 
+    def split(self, method: str) -> tuple[str, Callable[[list[Any]], Any]]:
+        """How ``method(u)`` of the whole comes from its parts: (the method each part runs at
+        u, the join of their results in ``parts`` order).  ``optimiser.Evaluator`` sends the
+        parts to the workers one by one and joins them here."""
+        return {
+            "evaluate": ("evaluate", self.combine),
+            "fit": ("simulate", self.figures),
+            "offset_sensitivities": ("offset_sensitivities", self.join_offsets),
+        }[method]
+
     @staticmethod
     def combine(evs: list[Any]):
-        """The joint evaluation from its parts' evaluations at one point (in ``parts`` order):
-        ``optimiser.Evaluator`` sends the parts to the workers one by one and joins them here."""
+        """The joint evaluation from its parts' evaluations at one point."""
         from .residuals import Evaluation
 
         errors = [e.error for e in evs if e.error is not None]
@@ -432,7 +453,11 @@ class JointResiduals:
         with the largest σ and the number of records."""
         if not all(hasattr(p, "offset_sensitivities") for p in self.parts):
             return np.zeros((0, 0)), np.zeros(0), {}
-        blocks = [p.offset_sensitivities(u) for p in self.parts]
+        return self.join_offsets([p.offset_sensitivities(u) for p in self.parts])
+
+    @staticmethod
+    def join_offsets(blocks: list[tuple[np.ndarray, np.ndarray, dict]]):
+        """The joint offset sensitivities from the parts' (columns, σ, described)."""
         rows = sum(S.shape[0] for S, _, _ in blocks)
         columns, sigma, described = [], [], {}
         start = 0
@@ -452,10 +477,14 @@ class JointResiduals:
         return np.column_stack(columns), np.array(sigma), described
 
     def fit(self, u: np.ndarray) -> dict[str, dict[str, float]]:
+        return self.figures([p.simulate(u) for p in self.parts])
+
+    def figures(self, sims: list[dict[str, np.ndarray]]) -> dict[str, dict[str, float]]:
+        """Fit %, NRMSE, MSE of the concatenated records from the parts' simulations."""
         measured: dict[str, list[np.ndarray]] = {}
         simulated: dict[str, list[np.ndarray]] = {}
-        for p in self.parts:
-            m, s = p.measured(), p.simulate(u)
+        for p, s in zip(self.parts, sims, strict=True):
+            m = p.measured()
             for k in self.outputs:
                 measured.setdefault(k, []).append(m[k])
                 simulated.setdefault(k, []).append(s[k])

@@ -127,3 +127,55 @@ def test_dask_local_cluster_equals_process_pool(records, tmp_path) -> None:
     est = json.loads((dask / "estimates.json").read_text())
     assert est["settings"]["workers"] == 2
     assert est["records"][0]["nfev"] > 7  # more than one Jacobian's worth of simulations
+
+
+def _without_times(obj):
+    """estimates.json without what differs between runs by nature (times, worker count)."""
+    if isinstance(obj, dict):
+        return {
+            k: _without_times(v)
+            for k, v in obj.items()
+            if "wall_time" not in k and k not in ("main_process_cpu_s", "workers")
+        }
+    if isinstance(obj, list):
+        return [_without_times(v) for v in obj]
+    return obj
+
+
+def test_two_workers_give_the_results_of_one_bit_for_bit(records, tmp_path) -> None:
+    """Everything the workers compute (trial points, Jacobian columns, each fit's closing
+    Fit figures and sensor-offset sensitivities, a joint fit record by record, the held-out
+    records and the signals) equals the serial run's: the same deterministic simulations."""
+    runs = {}
+    for n in ("1", "2"):
+        out = tmp_path / f"w{n}"
+        done = subprocess.run(
+            _argv(records, out, "--workers", n, "--joint"),
+            capture_output=True,
+            text=True,
+            timeout=600,
+        )
+        assert done.returncode == 0, done.stderr
+        runs[n] = out
+    one, two = (json.loads((runs[n] / "estimates.json").read_text()) for n in ("1", "2"))
+    assert two["settings"]["workers"] == 2
+    joint = one["joint"]
+    assert joint["status"] == "ok" and len(joint["files"]) == 2
+    assert joint["fit"]["U_b"]["fit_percent"] > 90.0
+    # the closing calls ran: each record's offsets are described, and the joint fit's σ holds
+    # its records' offset part (the current clamp's from one extra simulation per record)
+    for r in one["records"]:
+        assert "I" in r["uncertainty_sources"]["offsets"], r["file"]
+    assert any(
+        p["std"] is not None and p["std"] > 1.01 * p["std_noise"]
+        for p in joint["parameters"].values()
+    )
+    assert _without_times(one) == _without_times(two)
+    assert (runs["1"] / "parameters.json").read_bytes() == (
+        runs["2"] / "parameters.json"
+    ).read_bytes()
+    signals = sorted(f.name for f in (runs["1"] / "signals").iterdir())
+    assert signals == sorted(f.name for f in (runs["2"] / "signals").iterdir())
+    for name in signals:
+        a = (runs["1"] / "signals" / name).read_bytes()
+        assert a == (runs["2"] / "signals" / name).read_bytes(), name
