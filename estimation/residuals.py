@@ -292,8 +292,11 @@ class _Residuals:
 
     def fit(self, u: np.ndarray) -> dict[str, dict[str, float]]:
         """Fit %, NRMSE and MSE per output at ``u`` (in the signals' own units)."""
+        return self.figures(self.simulate(u))
+
+    def figures(self, sim: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
+        """Fit %, NRMSE and MSE per output of a simulation (``simulate``) of this record."""
         measured = self.measured()
-        sim = self.simulate(u)
         return {k: fit_figures(measured[k], sim[k]) for k in self.outputs}
 
 

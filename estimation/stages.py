@@ -718,24 +718,22 @@ def run_stage(
     signals_dir = out_dir / "signals"
     signals_dir.mkdir(exist_ok=True)
     shown = [i for i in inputs if i.role == "verification" or i.stem in outcomes]
-    points = [
-        final_u if i.role == "verification" else _full_u(outcomes[i.stem]["result"], space)
-        for i in shown
-    ]
-    done = map_interruptible(
+    tail = _tail_points(shown, outcomes, final_u, compared, space)
+    simulated = map_interruptible(
         executor,
-        _held_out_and_signals,
-        shown,
-        [residuals[i.stem] for i in shown],
-        points,
-        [space] * len(shown),
-        [compared] * len(shown),
+        _simulated,
+        [residuals[i.stem] for i, _, _ in tail],
+        [u for _, _, u in tail],
     )
-    for i, (entry, sims) in zip(shown, done, strict=True):
-        if entry is not None:
+    sims: dict[str, dict[str, tuple[Any, float]]] = {i.stem: {} for i in shown}
+    for (i, tag, _), outcome in zip(tail, simulated, strict=True):
+        sims[i.stem][tag] = outcome
+    for i in shown:
+        if i.role == "verification":
+            entry = _verification_entry(i, residuals[i.stem], sims[i.stem], list(compared))
             verification.append(entry)
             entries[i.stem] = entry
-        _write_signals(signals_dir / f"{i.stem}.csv", residuals[i.stem], sims)
+        _write_signals(signals_dir / f"{i.stem}.csv", residuals[i.stem], sims[i.stem])
     result = StageResult(
         options=options,
         space=space,
@@ -952,58 +950,56 @@ def _final_values(space, weighted, joint, tables) -> dict[str, dict[str, Any]]:
     return out
 
 
-def _verify(
-    rec: RecordInput,
-    residuals,
-    u: np.ndarray,
-    space: ParameterSpace,
-    compared: dict[str, np.ndarray] | None = None,
-) -> dict[str, Any]:
-    """A held-out record's fit at the final estimate, at the start values and at each
-    ``compared`` set (the thesis's (4.1) set, the GLS combination) for comparison."""
-    entry = record_entry(rec, None, None, 0.0)
+def _tail_points(shown, outcomes, final_u, compared, space) -> list[tuple[RecordInput, str, Any]]:
+    """The simulations after the fits, one task each, as (record, tag, scaled point): every
+    record at its estimate ("simulated": a held-out record's is the final one, an estimation
+    record's its own fit) and at the start values; a held-out record also at each
+    ``compared`` set.  Each point is simulated once, for its Fit and its signals alike."""
+    tail = []
+    for i in shown:
+        own = final_u if i.role == "verification" else _full_u(outcomes[i.stem]["result"], space)
+        tail += [(i, "simulated", own), (i, "start", space.x0())]
+        if i.role == "verification":
+            tail += [(i, label, u) for label, u in compared.items()]
+    return tail
+
+
+def _simulated(residuals, u: np.ndarray) -> tuple[dict[str, np.ndarray] | str, float]:
+    """Worker entry point: (the simulation at ``u``, or its failure in one line; seconds)."""
     t0 = time.perf_counter()
-    fit, error = _fit_at(residuals, u)
-    if error is not None:
-        entry.update(status="failed", error=error)
+    try:
+        sim: dict[str, np.ndarray] | str = residuals.simulate(u)
+    except Exception as e:
+        check_interrupt()
+        sim = _one_line(e)
+    return sim, time.perf_counter() - t0
+
+
+def _verification_entry(rec: RecordInput, residuals, sims, compared: list[str]) -> dict[str, Any]:
+    """A held-out record's Fit at the final estimate, at the start values and at each
+    ``compared`` set (the thesis's (4.1) set, the GLS combination) for comparison, from the
+    tail's simulations (``_tail_points``); failed if the final estimate's simulation fails."""
+    entry = record_entry(rec, None, None, 0.0)
+    final, _ = sims["simulated"]
+    if isinstance(final, str):
+        entry.update(status="failed", error=final)
         return entry
-    entry["fit"] = fit
-    entry["start_fit"] = _fit_at(residuals, space.x0())[0] or {}
-    entry["compared_fit"] = {
-        label: _fit_at(residuals, point)[0] or {} for label, point in (compared or {}).items()
-    }
+
+    def figures(tag: str) -> dict[str, Any]:
+        sim, _ = sims[tag]
+        return {} if isinstance(sim, str) else residuals.figures(sim)
+
+    entry["fit"] = figures("simulated")
+    entry["start_fit"] = figures("start")
+    entry["compared_fit"] = {label: figures(label) for label in compared}
     entry["samples"] = residuals.n
-    entry["wall_time_s"] = time.perf_counter() - t0
+    entry["wall_time_s"] = sum(sims[t][1] for t in ("simulated", "start", *compared))
     return entry
 
 
-def _fit_at(residuals, u: np.ndarray) -> tuple[dict[str, Any] | None, str | None]:
-    """(Fit figures at ``u``, None) or (None, the failure in one line)."""
-    try:
-        return residuals.fit(u), None
-    except Exception as e:
-        check_interrupt()
-        return None, _one_line(e)
-
-
-def _held_out_and_signals(
-    rec: RecordInput, residuals, u: np.ndarray, space: ParameterSpace, compared
-) -> tuple[dict[str, Any] | None, dict[str, Any]]:
-    """Worker entry point, one per record after the fits: a held-out record's verification
-    entry (None for an estimation record) and the signals simulated at ``u`` and at the start
-    values for its CSV.  Run on the executor, so that the stage's tail is parallel too."""
-    entry = _verify(rec, residuals, u, space, compared) if rec.role == "verification" else None
-    sims = {}
-    for tag, point in (("simulated", u), ("start", space.x0())):
-        try:
-            sims[tag] = residuals.simulate(point)
-        except Exception:
-            sims[tag] = None
-    return entry, sims
-
-
 def _write_signals(path: Path, residuals, sims: dict[str, Any]) -> None:
-    """time, measured, simulated at the estimate and at the start value, per output."""
+    """time, measured, simulated at the estimate and at the start value, per output (a
+    failed simulation's columns left out)."""
     measured = residuals.measured()
     cols = {"time [s]": measured["time"]}
     units = {"U_b": "V", "I": "A", "rpm": "rpm"}
@@ -1013,8 +1009,8 @@ def _write_signals(path: Path, residuals, sims: dict[str, Any]) -> None:
     for k in shown:
         cols[f"measured {k} [{units[k]}]"] = measured[k]
         for tag in ("simulated", "start"):
-            s = sims[tag]
-            if s is not None and k in s:
+            s, _ = sims[tag]
+            if not isinstance(s, str) and k in s:
                 cols[f"{tag} {k} [{units[k]}]"] = s[k]
     header = ",".join(cols)
     np.savetxt(
