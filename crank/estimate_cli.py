@@ -315,6 +315,8 @@ def _write_report(out: Path) -> None:
 
 
 def _print_result(result, out: Path) -> None:
+    from estimation.identifiability import JACOBIAN
+
     d = result.to_dict()
     print(f"{d['stage']} stage" + (f", Model {d['model']}" if d["model"] else ""))
     print("  parameter                 estimate        std     records  source")
@@ -327,6 +329,11 @@ def _print_result(result, out: Path) -> None:
     ident = d["identifiability"]
     if ident["undetermined"]:
         print(f"  undetermined by the data: {', '.join(ident['undetermined'])}")
+    beyond = {n: m for n, m in (ident.get("methods") or {}).items() if m != [JACOBIAN]}
+    for name, methods in beyond.items():
+        print(f"    {name}: found by {', '.join(methods)}")
+    for expression, why in (ident.get("rejected_combinations") or {}).items():
+        print(f"  not determined after all: {expression} ({why})")
     for c in ident["combinations"]:
         rel = "?" if c["rel_std"] is None else f"{100 * c['rel_std']:.1f} %"
         print(f"  determined combination: {c['expression']} = {c['value']:.5g} (± {rel})")

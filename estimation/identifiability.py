@@ -12,6 +12,33 @@ combination: in log space the best-determined one is ln a + k·ln b with k = −
 reported when it is a ratio (k ≈ −1, e.g. R_10/tau_1 from a crank much shorter than tau_1) or a
 product (k ≈ 1), with its value and relative standard deviation (other pairs, such as R_00 and
 A_0 at one SOC, are listed as high correlations only).
+
+All of that is *linear*: s²(JᵀJ)⁻¹ describes the cost as a paraboloid around one point.  When
+the cost has a curved, flat valley (the cranking stage's friction constants: a 113 % change
+of C_1, compensated along the valley by the others, fits every record as well as the truth),
+the paraboloid at one point of the valley is narrow across it and says nothing along it, and
+the Jacobian calls a parameter determined with a σ of 0.5 % that the data cannot fix at all.
+Two checks that look at the cost away from the estimate catch what the Jacobian misses:
+
+* **equal-cost minima** (``valley_verdict``): fits of the same data from other starting points
+  that end with a cost equal to the best within the χ² tolerance, ΔSSR/s² ≤ χ²_{p,0.95}
+  (the 95 % joint confidence region of the p parameters, s² = SSR/(N − p) of the best fit),
+  are equally good explanations of the data.  A parameter whose values across them differ
+  from the best fit's by more than 2σ *and* by more than ``VALLEY_REL`` (10 %) is
+  undetermined ("several equally good fits: values a…b"), and so is a combination
+  (R_10/tau_1, K_1·K_2) that differs between them.  A profile likelihood (a refit with each
+  parameter fixed at ±kσ) would test every parameter the same way but costs 2p refits; the
+  other minima come from starts the stage has already evaluated;
+* **per-record disagreement** (``record_disagreement``): the starter and engine parameters are
+  constants of the machine, and records at the same temperature see the same valley (the oil
+  viscosity μ(T) of (3.39) is the same), so two such records that each determine a parameter
+  must agree within their σ.  Two estimates that differ by more than 2σ of their difference
+  and by more than ``VALLEY_REL`` are two points of one flat valley where the Jacobian says
+  it is steep.  Records at different temperatures may disagree: their valleys differ, and
+  that is what lets the joint fit determine more than any record alone.
+
+Both only ever *add* undetermined verdicts to the Jacobian's; ``Verdict.methods`` says which
+check found each one.
 """
 
 from __future__ import annotations
@@ -24,6 +51,18 @@ import numpy as np
 
 from .space import ParameterSpace
 
+JACOBIAN = "Jacobian at the estimate"
+EQUAL_COST = "equal-cost minima"
+RECORDS = "per-record disagreement"
+
+VALLEY_REL = 0.1
+"""Smallest relative difference between equally good fits (or between records) that makes a
+parameter undetermined: below 10 % the values agree for any use of the model, and the 2σ
+test alone would turn a σ of 0.1 % on J into a verdict against a 0.5 % difference."""
+
+CHI2_LEVEL = 0.95
+"""Confidence level of the equal-cost tolerance ΔSSR/s² ≤ χ²_{p, CHI2_LEVEL}."""
+
 
 @dataclass
 class Verdict:
@@ -35,12 +74,31 @@ class Verdict:
     singular_values: list[float] = field(default_factory=list)
     high_correlations: list[tuple[str, str, float]] = field(default_factory=list)
     rel_std: dict[str, float | None] = field(default_factory=dict)
+    methods: dict[str, list[str]] = field(default_factory=dict)
+    """name -> the checks that found it undetermined (``JACOBIAN``, ``EQUAL_COST``,
+    ``RECORDS``)"""
+    rejected_combinations: dict[str, str] = field(default_factory=dict)
+    """expression -> why a combination the Jacobian determines is not (``valley_verdict``)"""
+
+    def add(self, name: str, reason: str, method: str) -> None:
+        """One more reason why ``name`` is undetermined, found by ``method``."""
+        self.undetermined.setdefault(name, []).append(reason)
+        found = self.methods.setdefault(name, [])
+        if method not in found:
+            found.append(method)
+
+    def reject_combination(self, expression: str, reason: str) -> None:
+        """Take a combination out of the determined ones, keeping why."""
+        self.combinations = [c for c in self.combinations if c["expression"] != expression]
+        self.rejected_combinations[expression] = reason
 
     def to_dict(self) -> dict[str, Any]:
         return {
             "undetermined": sorted(self.undetermined),
             "reasons": self.undetermined,
+            "methods": self.methods,
             "combinations": self.combinations,
+            "rejected_combinations": self.rejected_combinations,
             "singular_values": self.singular_values,
             "high_correlations": [list(c) for c in self.high_correlations],
             "rel_std": self.rel_std,
@@ -65,6 +123,7 @@ def combination(names: list[str], x: np.ndarray, i: int, j: int, k: float, var: 
         expression, value = f"{names[a]}*{names[b]}", x[a] * x[b]
     return {
         "expression": expression,
+        "terms": {names[a]: 1, names[b]: -1 if k < 0 else 1},
         "value": float(value),
         "rel_std": float(math.sqrt(max(var, 0.0))),
     }
@@ -152,6 +211,7 @@ def assess(
             combos.append(combination(names, x, i, j, k, var))
     return Verdict(
         undetermined=reasons,
+        methods={n: [JACOBIAN] for n in reasons},
         combinations=combos,
         singular_values=[float(s) for s in singular_values],
         high_correlations=pairs,
@@ -159,3 +219,123 @@ def assess(
             n: (float(r) if math.isfinite(r) else None) for n, r in zip(names, rel, strict=True)
         },
     )
+
+
+def equal_cost_tolerance(p: int) -> float:
+    """χ²_{p,0.95}: the largest ΔSSR/s² of a fit that explains the data as well as the best."""
+    from scipy.stats import chi2
+
+    return float(chi2.ppf(CHI2_LEVEL, p))
+
+
+def _value_of(terms: dict[str, float], values: dict[str, float]) -> float:
+    return math.prod(values[n] ** e for n, e in terms.items())
+
+
+def _span(values: list[float]) -> str:
+    return f"{min(values):.4g}…{max(values):.4g}"
+
+
+def valley_verdict(
+    best: dict[str, Any], minima: list[dict[str, Any]], verdict: Verdict
+) -> dict[str, Any]:
+    """Compare the best fit with fits of the same data from other starts; add to ``verdict``.
+
+    ``best`` and each of ``minima`` hold ``label``, ``values`` ({name: value}), ``ssr``;
+    ``best`` also ``std`` ({name: σ}), ``N`` and ``p``.  A minimum with ΔSSR/s² ≤ χ²_{p,0.95}
+    is an equally good fit; a parameter (or a combination of ``verdict``) whose value there
+    differs from the best fit's by more than 2σ and by more than VALLEY_REL is undetermined.
+    Returns what estimates.json shows: the tolerance, each minimum with its ΔSSR/s² and
+    values, and the verdicts found.
+    """
+    s2 = best["ssr"] / max(best["N"] - best["p"], 1)
+    tolerance = equal_cost_tolerance(best["p"])
+    shown = []
+    equal = []
+    for m in minima:
+        delta = (m["ssr"] - best["ssr"]) / s2
+        same = bool(delta <= tolerance)
+        shown.append(
+            {
+                "label": m["label"],
+                "delta_ssr_over_s2": delta,
+                "equal_cost": same,
+                "values": m["values"],
+            }
+        )
+        if same:
+            equal.append(m)
+    found: dict[str, str] = {}
+    labels = [best["label"], *(m["label"] for m in equal)]
+    for name, x in best["values"].items():
+        values = [x, *(m["values"][name] for m in equal)]
+        dev = max(abs(v - x) for v in values)
+        sigma = best["std"].get(name)
+        if sigma is None or not math.isfinite(sigma):
+            continue  # the Jacobian already calls it undetermined
+        if dev > 2 * sigma and dev > VALLEY_REL * abs(x):
+            found[name] = (
+                f"several equally good fits: values {_span(values)} "
+                f"(σ {sigma:.3g} at the best; fits from {', '.join(labels)})"
+            )
+            verdict.add(name, found[name], EQUAL_COST)
+    for c in list(verdict.combinations):
+        terms = c.get("terms") or {}
+        if not equal or not terms:
+            continue
+        x = float(c["value"])
+        values = [x, *(_value_of(terms, m["values"]) for m in equal)]
+        dev = max(abs(v - x) for v in values)
+        if dev > 2 * c["rel_std"] * abs(x) and dev > VALLEY_REL * abs(x):
+            reason = f"several equally good fits: values {_span(values)}"
+            found[c["expression"]] = reason
+            verdict.reject_combination(c["expression"], reason)
+    return {
+        "method": EQUAL_COST,
+        "best": best["label"],
+        "tolerance_delta_ssr_over_s2": tolerance,
+        "minima": shown,
+        "found": found,
+    }
+
+
+SAME_TEMPERATURE_K = 0.5
+"""Records whose ambient temperatures differ by less than this are compared."""
+
+
+def record_disagreement(
+    tables: dict[str, dict[str, dict[str, Any]]], temperatures: dict[str, float]
+) -> dict[str, str]:
+    """Parameters that records at one temperature determine each, but differently:
+    {name: reason}.
+
+    ``tables`` maps a record's label to its parameter table (``value``, ``std``,
+    ``identifiable``), ``temperatures`` to its ambient temperature.  Two records within
+    SAME_TEMPERATURE_K whose determined estimates differ by more than 2σ of the difference,
+    √(σ_a² + σ_b²), and by more than VALLEY_REL have at least one σ that does not hold.
+    """
+    found: dict[str, str] = {}
+    names = dict.fromkeys(n for t in tables.values() for n in t)
+    for name in names:
+        seen = [
+            (label, float(t[name]["value"]), float(t[name]["std"]))
+            for label, t in tables.items()
+            if name in t
+            and t[name].get("identifiable")
+            and t[name].get("std") is not None
+            and math.isfinite(t[name]["std"])
+        ]
+        worst = None
+        for i, (la, a, sa) in enumerate(seen):
+            for lb, b, sb in seen[i + 1 :]:
+                if abs(temperatures[la] - temperatures[lb]) >= SAME_TEMPERATURE_K:
+                    continue
+                z = abs(a - b) / math.hypot(sa, sb) if sa or sb else math.inf
+                rel = abs(a - b) / max(abs(a), abs(b))
+                if z > 2 and rel > VALLEY_REL and (worst is None or z > worst[0]):
+                    worst = (z, f"{a:.4g} ± {sa:.2g} ({la}) against {b:.4g} ± {sb:.2g} ({lb})")
+        if worst is not None:
+            found[name] = (
+                f"per-record estimates at one temperature disagree by {worst[0]:.0f}σ: {worst[1]}"
+            )
+    return found

@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from . import figures, tables
+from .identifiability import VALLEY_REL
 from .outputs import (
     PARAMETERS,
     OutputError,
@@ -528,8 +529,56 @@ def _how_well(est: dict[str, Any]) -> str:
             f"by joint cost: <b>{origin}</b>.{fixed_txt} With it, parameters.json is one "
             "coherent set instead of a per-parameter mixture of records' estimates.</p>",
             _table(["parameter", "value", "std", "flag"], jbody),
+            _equal_cost_minima(joint, est["free"]),
         ]
     return "\n".join(parts)
+
+
+def _equal_cost_minima(joint: dict[str, Any], free: list[str]) -> str:
+    """The joint fits from other starts (``identifiability.valley_verdict``): their cost
+    against the best fit's in units of s², and the parameters where equal-cost fits differ."""
+    valley = joint.get("equal_cost_minima") or {}
+    minima = valley.get("minima") or []
+    if not minima:
+        return ""
+    best = joint.get("parameters") or {}
+    head = [
+        "fit from",
+        "ΔSSR/s²",
+        "equally good?",
+        *(f"<code>{html.escape(n)}</code>" for n in free),
+    ]
+    rows = [
+        f"<tr><td><b>{html.escape(str(valley.get('best')))}</b> (the joint fit)</td><td>0</td>"
+        "<td>—</td>"
+        + "".join(f"<td>{_fmt(number((best.get(n) or {}).get('value')))}</td>" for n in free)
+        + "</tr>"
+    ]
+    for m in minima:
+        rows.append(
+            f"<tr><td>{html.escape(str(m['label']))}</td>"
+            f"<td>{_fmt(number(m['delta_ssr_over_s2']), 3)}</td>"
+            f"<td>{'yes' if m['equal_cost'] else 'no'}</td>"
+            + "".join(f"<td>{_fmt(number(m['values'].get(n)))}</td>" for n in free)
+            + "</tr>"
+        )
+    found = valley.get("found") or {}
+    verdict = (
+        "They show as undetermined what the Jacobian at the joint fit calls determined: "
+        + ", ".join(f"<code>{html.escape(n)}</code>" for n in found)
+        + "."
+        if found
+        else "They change no verdict."
+    )
+    tolerance = _fmt(number(valley.get("tolerance_delta_ssr_over_s2")), 3)
+    return (
+        "<p>The same joint fit from the next-best starts, to find what one point's Jacobian "
+        "cannot see (a curved, flat valley of the cost): a fit whose cost is within "
+        f"ΔSSR/s² ≤ χ²<sub>p,0.95</sub> = {tolerance} "
+        "of the best explains the data as well, and a parameter whose values there differ by "
+        f"more than 2σ and {100 * VALLEY_REL:.0f} % is undetermined. {verdict}</p>"
+        + _table(head, rows)
+    )
 
 
 _SET_WORDS = {

@@ -32,6 +32,7 @@ from fmus.physics.units import T_ZERO_CELSIUS
 from orchestrator.console import check_interrupt
 
 from .execution import completed_interruptibly, map_interruptible
+from .identifiability import RECORDS, record_disagreement, valley_verdict
 from .joint import choose_start, information_combination
 from .optimiser import FitResult, fit
 from .record import CrankingRecord
@@ -699,6 +700,10 @@ def run_stage(
             ckpt,
             executor,
             reporter,
+            (
+                {i.stem: entries[i.stem]["parameters"] for i in fitted},
+                {i.stem: i.temperature_C for i in fitted},
+            ),
         )
     final = _final_values(space, weighted, joint_entry, tables)
     refit_entry = None
@@ -791,10 +796,13 @@ def _gls_set(space: ParameterSpace, fits: list[FitResult]) -> dict[str, dict[str
     return {n: {"value": values[n], "std": stds[n], "source": "GLS"} for n in space.names}
 
 
-def _joint_fit(joint, fitted, candidates, options, ckpt, executor, reporter):
+def _joint_fit(joint, fitted, candidates, options, ckpt, executor, reporter, records=None):
     """The joint fit of the estimation records (shared parameters), started from the best
-    of ``candidates`` by joint cost; its entry for estimates.json (status "ok" or "failed").
-    With ``fix_undetermined`` it is refitted with its undetermined parameters at the start."""
+    of ``candidates`` by joint cost and again from the ``ALTERNATIVE_STARTS`` next best; the
+    lowest-cost of these fits is the joint fit, its verdict the Jacobian's plus what the
+    equal-cost minima and the records' disagreement (``records``: ({label: parameter table},
+    {label: temperature °C})) show.  Its entry for estimates.json (status "ok" or "failed").  With
+    ``fix_undetermined`` it is refitted with its undetermined parameters at the start."""
     done = ckpt / "joint.result.pkl"
     evals = ckpt / "joint.evals"
     if done.exists():
@@ -805,15 +813,15 @@ def _joint_fit(joint, fitted, candidates, options, ckpt, executor, reporter):
         try:
             chosen, x0, costs = choose_start(joint, candidates, executor, evals)
             reporter.note(f"joint fit starts from {chosen} (cost {costs[chosen]:.4g})")
-            task = FitTask(
-                "joint",
-                joint,
-                replace(options, global_starts=0, ftol=JOINT_FTOL),
-                evals,
-                options.fix_undetermined,
-                x0,
+            opts = replace(options, global_starts=0, ftol=JOINT_FTOL)
+            task = FitTask("joint", joint, opts, evals, False, x0)
+            first = run_task(task, executor, reporter.live("joint"))["result"]
+            others = _alternative_fits(
+                joint, candidates, costs, chosen, opts, ckpt, executor, reporter
             )
-            outcome = run_task(task, executor, reporter.live("joint"))
+            outcome = _judge_joint(chosen, first, others, records or ({}, {}))
+            if options.fix_undetermined:
+                outcome = _fix_joint(task, outcome, executor, reporter)
         except Exception as e:
             reporter.finished("joint", f"FAILED: {_one_line(e)}")
             return {"status": "failed", "error": _one_line(e)}
@@ -822,23 +830,99 @@ def _joint_fit(joint, fitted, candidates, options, ckpt, executor, reporter):
         reporter.finished("joint", _summary(outcome))
     res: FitResult = outcome["result"]
     d = res.to_dict()
+    nfev = res.nfev + (outcome["first_pass"].nfev if outcome["first_pass"] else 0)
     entry = {
         "status": "ok",
         "error": None,
         "files": [str(i.file) for i in fitted],
         "samples": res.N,
-        "nfev": res.nfev + (outcome["first_pass"].nfev if outcome["first_pass"] else 0),
+        "nfev": nfev + sum(m["nfev"] for m in outcome["valley"]["minima"]),
         "wall_time_s": wall,
         "start_candidates": costs,
         "started_from": chosen,
+        "best_of_starts": outcome["valley"]["best"],
         "fixed_undetermined": outcome["fixed"],
         **{k: d[k] for k in ("parameters", "correlation", "fit", "start_fit", "fpe", "ssr")},
         "identifiability": d["identifiability"],
+        "equal_cost_minima": outcome["valley"],
+        "record_disagreement": outcome["records"],
     }
     if outcome["first_pass"] is not None:
         fp = outcome["first_pass"].to_dict()
         entry["first_pass"] = {k: fp[k] for k in ("parameters", "identifiability", "fit")}
     return entry
+
+
+ALTERNATIVE_STARTS = 2
+"""Joint refits from the next-best candidates after the chosen start (``_alternative_fits``).
+On the Model 2 benchmark campaign two were enough to show the friction constants' valley; each
+costs about as much as the joint fit itself (its start is a record's own minimum)."""
+
+
+def _alternative_fits(joint, candidates, costs, chosen, opts, ckpt, executor, reporter):
+    """The joint fit again from the ``ALTERNATIVE_STARTS`` lowest-cost other candidates
+    (points that differ from the chosen one): [(label, FitResult)].  Run side by side from
+    threads that share the executor, like the records' fits, so that both workers stay busy."""
+    ranked = sorted(
+        (k for k in candidates if k != chosen and math.isfinite(costs[k])), key=lambda k: costs[k]
+    )
+    starts = [k for k in ranked if not np.array_equal(candidates[k], candidates[chosen])]
+    starts = starts[:ALTERNATIVE_STARTS]
+    if not starts:
+        return []
+    reporter.note("joint fit again from " + ", ".join(starts) + " (equal-cost minima check)")
+
+    def one(k: int, label: str) -> tuple[str, FitResult]:
+        evals = ckpt / f"joint.alt{k}.evals"
+        task = FitTask(f"joint {label}", joint, opts, evals, False, candidates[label])
+        return label, run_task(task, executor, reporter.live(f"joint from {label}"))["result"]
+
+    if executor is None or len(starts) == 1:
+        return [one(k, label) for k, label in enumerate(starts, 1)]
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(len(starts), thread_name_prefix="joint") as threads:
+        futures = [threads.submit(one, k, label) for k, label in enumerate(starts, 1)]
+        return [f.result() for f in futures]
+
+
+def _judge_joint(chosen, first, others, records) -> dict[str, Any]:
+    """The lowest-cost joint fit as the result, its verdict extended by the equal-cost minima
+    among the others and by the records' disagreement (``identifiability.valley_verdict``,
+    ``record_disagreement``); marks what they find as not identifiable."""
+    fits = [(chosen, first), *others]
+    label, best = min(fits, key=lambda f: f[1].ssr)
+    table = best.parameter_table()
+    summary = {"label": label, "values": best.values, "ssr": best.ssr, "N": best.N, "p": best.p}
+    summary["std"] = {n: t["std"] if t["std"] is not None else math.inf for n, t in table.items()}
+    minima = [
+        {"label": k, "values": r.values, "ssr": r.ssr, "nfev": r.nfev}
+        for k, r in fits
+        if r is not best
+    ]
+    valley = valley_verdict(summary, minima, best.verdict)
+    for m, shown in zip(minima, valley["minima"], strict=True):
+        shown["nfev"] = m["nfev"]
+    disagree = {n: why for n, why in record_disagreement(*records).items() if n in table}
+    for name, why in disagree.items():
+        best.verdict.add(name, why, RECORDS)
+    for i, name in enumerate(best.names):
+        if name in best.verdict.undetermined:
+            best.identifiable[i] = False
+    return {"result": best, "first_pass": None, "fixed": [], "valley": valley, "records": disagree}
+
+
+def _fix_joint(task, outcome, executor, reporter) -> dict[str, Any]:
+    """``--fix-undetermined``: the joint fit again with its undetermined parameters (by every
+    method) fixed at their start values, from the joint fit's values of the others."""
+    first: FitResult = outcome["result"]
+    keep = [n for n in first.names if n not in first.verdict.undetermined]
+    fixed = [n for n in first.names if n in first.verdict.undetermined]
+    if not fixed or not keep:
+        return outcome
+    kwargs = _fit_kwargs(task.options)
+    second = _refit(task, first, keep, ".refit.evals", kwargs, executor, reporter.live("joint"))
+    return {**outcome, "result": second, "first_pass": first, "fixed": fixed}
 
 
 def _timed_task(task: FitTask, executor=None, progress=None):
@@ -1080,8 +1164,14 @@ def _stage_identifiability(space, entries, estimation, joint, refit=None) -> dic
         ),
         "rel_std": {Path(e["file"]).stem: e["identifiability"]["rel_std"] for e in ok},
     }
-    if joint and joint.get("status") == "ok":
+    if joint_ok:
         ident["joint"] = joint["identifiability"]
+        verdict = (joint.get("first_pass") or joint)["identifiability"]
+        ident["methods"] = {
+            n: m for n, m in (verdict.get("methods") or {}).items() if n in ident["undetermined"]
+        }
+        ident["rejected_combinations"] = verdict.get("rejected_combinations") or {}
+        ident["equal_cost_minima"] = joint.get("equal_cost_minima")
     return ident
 
 

@@ -65,8 +65,12 @@ def _joint_verdict(estimates: dict[str, Any]) -> dict[str, Any] | None:
 
 def joint_reasons(estimates: dict[str, Any], name: str) -> str:
     """Why the joint fit leaves ``name`` undetermined (and that it was then fixed)."""
-    given = ((_joint_verdict(estimates) or {}).get("reasons") or {}).get(name) or []
+    verdict = _joint_verdict(estimates) or {}
+    given = (verdict.get("reasons") or {}).get(name) or []
     text = "; ".join(dict.fromkeys(given)) or "undetermined"
+    methods = (verdict.get("methods") or {}).get(name)
+    if methods:
+        text += f" [found by: {', '.join(methods)}]"
     fixed = (estimates.get("joint") or {}).get("fixed_undetermined") or []
     return f"joint fit: {text}" + ("; then fixed at its start value" if name in fixed else "")
 

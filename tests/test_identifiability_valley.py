@@ -1,0 +1,177 @@
+"""Identifiability beyond the Jacobian: equal-cost minima and records that disagree.
+
+The synthetic problem has the shape of the cranking stage's friction valley: the output
+depends on a·b² (a = Battery.A_0, b = 4·Battery.SOC_0), a curved valley of the cost, plus a
+term periodic in b that leaves equally deep minima one period apart on it — at (0.8, 0.25),
+the truth, and at (0.2, 0.5).  At either minimum the Jacobian is well conditioned (|corr|
+≈ 0.5, σ ≈ 10⁻⁴), so the linearised verdict calls both parameters determined; a second fit
+from another start ends at the other minimum with the same cost and shows they are not.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from estimation import stages
+from estimation.identifiability import (
+    EQUAL_COST,
+    JACOBIAN,
+    Verdict,
+    equal_cost_tolerance,
+    record_disagreement,
+    valley_verdict,
+)
+from estimation.residuals import Evaluation, fit_figures
+from estimation.space import ParameterSpace
+
+A, S = "Battery.A_0", "Battery.SOC_0"
+
+
+class _Valley:
+    """y = a·b²·t + ε·sin(2πb)·cos(3πt) + noise, b = 4·SOC_0: equal minima on a·b² = 0.8."""
+
+    outputs = ("U_b",)
+
+    def __init__(self, space: ParameterSpace, seed: int, periodic: float = 0.3) -> None:
+        self.space, self.periodic = space, periodic
+        self.t = np.linspace(0.0, 1.0, 300)
+        noise = 1e-3 * np.random.default_rng(seed).standard_normal(self.t.size)
+        self.y = self.model(0.8, 0.25) + noise
+
+    def model(self, a: float, soc: float) -> np.ndarray:
+        b = 4.0 * soc
+        return a * b * b * self.t + self.periodic * np.sin(2 * np.pi * b) * np.cos(
+            3 * np.pi * self.t
+        )
+
+    def simulate(self, u):
+        p = self.space.to_parameters(u)["Battery"]
+        return {"time": self.t, "U_b": self.model(p["A_0"], p["SOC_0"])}
+
+    def measured(self):
+        return {"time": self.t, "U_b": self.y}
+
+    def evaluate(self, u):
+        return Evaluation(self.y - self.simulate(u)["U_b"])
+
+    def fit(self, u):
+        return {"U_b": fit_figures(self.y, self.simulate(u)["U_b"])}
+
+
+class _Linear(_Valley):
+    """y = a·t + SOC_0·cos(3πt): one minimum, both parameters determined."""
+
+    def model(self, a: float, soc: float) -> np.ndarray:
+        return a * self.t + soc * np.cos(3 * np.pi * self.t)
+
+
+class _Rec:
+    file = "r.csv"
+
+
+@pytest.fixture()
+def space() -> ParameterSpace:
+    return ParameterSpace.from_keys([A, S], {"Battery": {"A_0": 0.5, "SOC_0": 0.4}})
+
+
+def _joint(space, kind, tmp_path, candidates):
+    joint = stages.JointResiduals([kind(space, 1), kind(space, 2)], space)
+    options = stages.StageOptions(stage="battery", max_nfev=30)
+    points = {k: space.scale(list(v)) for k, v in candidates.items()}
+    return stages._joint_fit(
+        joint, [_Rec(), _Rec()], points, options, tmp_path, None, stages.Reporter("test", 1)
+    )
+
+
+def test_equal_cost_minima_find_the_valley_the_jacobian_calls_determined(space, tmp_path):
+    entry = _joint(space, _Valley, tmp_path, {"near truth": (0.78, 0.2475), "far": (0.21, 0.5075)})
+    values = entry["parameters"]
+    # the best fit is one of the two minima; the Jacobian there calls both determined ...
+    assert values[A]["value"] in (pytest.approx(0.8, abs=2e-3), pytest.approx(0.2, abs=2e-3))
+    assert values[A]["std"] < 1e-3 and values[S]["std"] < 1e-3
+    methods = entry["identifiability"]["methods"]
+    assert JACOBIAN not in methods[A] and JACOBIAN not in methods[S]
+    # ... and the other start ends in the other minimum, with the same cost: undetermined
+    valley = entry["equal_cost_minima"]
+    (other,) = valley["minima"]
+    assert other["equal_cost"] and abs(other["delta_ssr_over_s2"]) <= equal_cost_tolerance(2)
+    assert abs(other["values"][A] - values[A]["value"]) == pytest.approx(0.6, abs=5e-3)
+    assert methods == {A: [EQUAL_COST], S: [EQUAL_COST]}
+    assert not values[A]["identifiable"] and not values[S]["identifiable"]
+    (why,) = entry["identifiability"]["reasons"][A]
+    assert why.startswith("several equally good fits: values 0.2…0.7998 (σ 1.78e-05 at the best")
+
+
+def test_a_single_minimum_stays_determined(space, tmp_path):
+    entry = _joint(space, _Linear, tmp_path, {"one": (0.7, 0.3), "two": (0.9, 0.2)})
+    assert entry["parameters"][A]["value"] == pytest.approx(0.8, abs=2e-3)
+    assert all(p["identifiable"] for p in entry["parameters"].values())
+    (other,) = entry["equal_cost_minima"]["minima"]
+    assert other["equal_cost"] and entry["equal_cost_minima"]["found"] == {}
+
+
+def test_a_combination_that_differs_between_equal_minima_is_rejected():
+    verdict = Verdict(undetermined={})
+    combo = {"expression": "a*b", "terms": {"a": 1, "b": 1}, "value": 2.0, "rel_std": 0.01}
+    ratio = {**combo, "expression": "a/b", "terms": {"a": 1, "b": -1}, "value": 0.5}
+    verdict.combinations = [combo, ratio]
+    best = {"label": "x", "values": {"a": 1.0, "b": 2.0}, "ssr": 100.0, "N": 102, "p": 2}
+    best["std"] = {"a": 10.0, "b": 10.0}  # wide: the parameters alone pass
+    same_ratio = {"label": "y", "values": {"a": 2.0, "b": 4.0}, "ssr": 102.0}  # Δ/s² = 2
+    worse = {"label": "z", "values": {"a": 9.0, "b": 9.0}, "ssr": 120.0}  # Δ/s² = 20 > 5.99
+    out = valley_verdict(best, [same_ratio, worse], verdict)
+    assert [m["equal_cost"] for m in out["minima"]] == [True, False]
+    assert [c["expression"] for c in verdict.combinations] == ["a/b"]
+    assert verdict.rejected_combinations == {"a*b": "several equally good fits: values 2…8"}
+    assert verdict.undetermined == {}
+
+
+def test_records_at_one_temperature_that_determine_a_parameter_differently_disagree():
+    def entry(value, std, identifiable=True):
+        return {"value": value, "std": std, "identifiable": identifiable}
+
+    tables = {
+        "r1": {"J": entry(5.6, 0.01), "C_1": entry(10_000.0, 100.0), "K_1": entry(1.0, None)},
+        "r2": {"J": entry(5.62, 0.01), "C_1": entry(21_000.0, 150.0), "K_1": entry(9.0, 0.1)},
+        "r3": {"J": entry(6.5, 0.01, identifiable=False), "C_1": entry(10_100.0, 100.0)},
+        "r4": {"J": entry(7.5, 0.01), "C_1": entry(30_000.0, 100.0)},
+    }
+    temperatures = {"r1": -20.0, "r2": -20.2, "r3": -20.0, "r4": 20.0}
+    found = record_disagreement(tables, temperatures)
+    # J: 2σ apart but 0.4 %; r3's J is not determined there, r4 is at another temperature
+    # (another valley); K_1 has one σ only
+    assert set(found) == {"C_1"}
+    z = 11_000.0 / math.hypot(100.0, 150.0)
+    assert found["C_1"].startswith(f"per-record estimates at one temperature disagree by {z:.0f}σ")
+    assert ": 1e+04 ± 1e+02 (r1) against 2.1e+04 ± 1.5e+02 (r2)" in found["C_1"]
+
+
+class _ValleyAndOffset(_Valley):
+    """The valley plus (E_m0 − 25)·sin(5πt), which the data determine on its own."""
+
+    def simulate(self, u):
+        p = self.space.to_parameters(u)["Battery"]
+        extra = (p["E_m0"] - 25.0) * np.sin(5 * np.pi * self.t)
+        return {"time": self.t, "U_b": self.model(p["A_0"], p["SOC_0"]) + extra}
+
+
+def test_fix_undetermined_fixes_what_the_equal_cost_minima_find(tmp_path):
+    base = {"Battery": {"A_0": 0.5, "SOC_0": 0.4, "E_m0": 25.6}}
+    space = ParameterSpace.from_keys([A, S, "Battery.E_m0"], base)
+    joint = stages.JointResiduals([_ValleyAndOffset(space, 1), _ValleyAndOffset(space, 2)], space)
+    options = stages.StageOptions(stage="battery", max_nfev=30, fix_undetermined=True)
+    points = {
+        "near truth": space.scale([0.78, 0.2475, 25.01]),
+        "far": space.scale([0.21, 0.5075, 24.99]),
+    }
+    entry = stages._joint_fit(
+        joint, [_Rec(), _Rec()], points, options, tmp_path, None, stages.Reporter("test", 1)
+    )
+    assert entry["fixed_undetermined"] == [A, S]
+    assert entry["first_pass"]["identifiability"]["methods"] == {A: [EQUAL_COST], S: [EQUAL_COST]}
+    assert set(entry["parameters"]) == {"Battery.E_m0"}
+    assert entry["parameters"]["Battery.E_m0"]["identifiable"]
+    assert (tmp_path / "joint.refit.evals").is_file()
