@@ -549,7 +549,24 @@ def cranking_summary(est: dict[str, Any], truth: dict[str, float]) -> dict[str, 
             {k: c.get(k) for k in ("expression", "value", "rel_std")}
             for c in ident.get("combinations") or []
         ],
+        "methods": ident.get("methods") or {},
+        "rejected_combinations": ident.get("rejected_combinations") or {},
+        "determined_but_wrong": _determined_but_wrong(parameters, ident),
     }
+
+
+def _determined_but_wrong(parameters: dict[str, Any], ident: dict[str, Any]) -> list[str]:
+    """The acceptance test of the verdict against the truth (which the stage never sees): a
+    parameter the report calls determined must lie within 2σ or within 10 % of the truth."""
+    undetermined = set(ident.get("undetermined") or [])
+    return [
+        n
+        for n, p in parameters.items()
+        if n not in undetermined
+        and p["truth"] is not None
+        and not p["inside_2sigma"]
+        and not abs(p["error_final"]) <= 0.10
+    ]
 
 
 def print_cranking(title: str, c: dict[str, Any]) -> None:
@@ -583,8 +600,17 @@ def print_cranking(title: str, c: dict[str, Any]) -> None:
     if c["verdict_source"] == "joint fit":
         line += f"; by the per-record fits: {', '.join(c['undetermined_by_records']) or 'none'}"
     print(line)
+    for name, methods in c.get("methods", {}).items():
+        print(f"    {name}: found by {', '.join(methods)}")
     for combo in c["combinations"]:
         print(f"  determined combination {combo['expression']} = {combo['value']:.4g}")
+    for expression, why in c.get("rejected_combinations", {}).items():
+        print(f"  combination {expression} not determined: {why}")
+    wrong = c.get("determined_but_wrong", [])
+    print(
+        "  called determined but neither within 2σ nor within 10 % of the truth: "
+        + (", ".join(wrong) or "none")
+    )
     cps = ratio(c["cpu_s"], c["simulations"])
     rows = [
         [r["file"], r["samples"], r["global_starts"], r["nfev"], r["wall_time_s"],

@@ -21,9 +21,14 @@ the Jacobian calls a parameter determined with a σ of 0.5 % that the data canno
 Two checks that look at the cost away from the estimate catch what the Jacobian misses:
 
 * **equal-cost minima** (``valley_verdict``): fits of the same data from other starting points
-  that end with a cost equal to the best within the χ² tolerance, ΔSSR/s² ≤ χ²_{p,0.95}
-  (the 95 % joint confidence region of the p parameters, s² = SSR/(N − p) of the best fit),
-  are equally good explanations of the data.  A parameter whose values across them differ
+  that end with a cost equal to the best within the χ² tolerance are equally good
+  explanations of the data.  The tolerance is the 95 % joint confidence region of the p
+  parameters, SSR − SSR_min ≤ χ²_{p,0.95}·s² (s² = SSR/(N − p) of the best fit), around
+  the floor of the valley; on a flat valley least squares stops above that floor (its steps
+  along the valley stop paying), so the floor is taken where the Gauss–Newton model at the
+  best fit puts it, g·s² below the best cost (``floor_gap``; g = 13 on the Model 2
+  benchmark campaign, where the truth lies 27 s² below the joint fit): ΔSSR/s² ≤
+  χ²_{p,0.95} + g.  A parameter whose values across them differ
   from the best fit's by more than 2σ *and* by more than ``VALLEY_REL`` (10 %) is
   undetermined ("several equally good fits: values a…b"), and so is a combination
   (R_10/tau_1, K_1·K_2) that differs between them.  A profile likelihood (a refit with each
@@ -79,6 +84,11 @@ class Verdict:
     ``RECORDS``)"""
     rejected_combinations: dict[str, str] = field(default_factory=dict)
     """expression -> why a combination the Jacobian determines is not (``valley_verdict``)"""
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        """A checkpoint pickled before ``methods`` existed holds the Jacobian's verdicts only."""
+        methods = {n: [JACOBIAN] for n in state.get("undetermined", {})}
+        self.__dict__.update({"methods": methods, "rejected_combinations": {}, **state})
 
     def add(self, name: str, reason: str, method: str) -> None:
         """One more reason why ``name`` is undetermined, found by ``method``."""
@@ -228,6 +238,17 @@ def equal_cost_tolerance(p: int) -> float:
     return float(chi2.ppf(CHI2_LEVEL, p))
 
 
+def floor_gap(jac: np.ndarray, r: np.ndarray, s2: float, rcond: float) -> float:
+    """g = ‖P_J r‖²/s²: how much lower, in units of s², the Gauss–Newton model at a fit's end
+    (residuals r, Jacobian J) puts the floor of the cost, min ‖r + J·du‖² = ‖r‖² − ‖P_J r‖².
+    Zero at a converged minimum (Jᵀr = 0); directions with singular values below rcond·s_max
+    are left out, as in the covariance."""
+    u, s, _ = np.linalg.svd(jac, full_matrices=False)
+    keep = s > rcond * (s[0] if s.size and s[0] > 0 else 1.0)
+    projected = u[:, keep].T @ r
+    return float(projected @ projected) / s2 if s2 > 0 else 0.0
+
+
 def _value_of(terms: dict[str, float], values: dict[str, float]) -> float:
     return math.prod(values[n] ** e for n, e in terms.items())
 
@@ -242,14 +263,15 @@ def valley_verdict(
     """Compare the best fit with fits of the same data from other starts; add to ``verdict``.
 
     ``best`` and each of ``minima`` hold ``label``, ``values`` ({name: value}), ``ssr``;
-    ``best`` also ``std`` ({name: σ}), ``N`` and ``p``.  A minimum with ΔSSR/s² ≤ χ²_{p,0.95}
-    is an equally good fit; a parameter (or a combination of ``verdict``) whose value there
-    differs from the best fit's by more than 2σ and by more than VALLEY_REL is undetermined.
+    ``best`` also ``std`` ({name: σ}), ``N``, ``p`` and ``floor_gap`` (g, ``floor_gap``).
+    A minimum with ΔSSR/s² ≤ χ²_{p,0.95} + g is an equally good fit; a parameter (or a
+    combination of ``verdict``) whose value there differs from the best fit's by more than 2σ
+    and by more than VALLEY_REL is undetermined.
     Returns what estimates.json shows: the tolerance, each minimum with its ΔSSR/s² and
     values, and the verdicts found.
     """
     s2 = best["ssr"] / max(best["N"] - best["p"], 1)
-    tolerance = equal_cost_tolerance(best["p"])
+    tolerance = equal_cost_tolerance(best["p"]) + best.get("floor_gap", 0.0)
     shown = []
     equal = []
     for m in minima:
@@ -294,6 +316,8 @@ def valley_verdict(
         "method": EQUAL_COST,
         "best": best["label"],
         "tolerance_delta_ssr_over_s2": tolerance,
+        "chi2_p_95": equal_cost_tolerance(best["p"]),
+        "floor_gap_over_s2": best.get("floor_gap", 0.0),
         "minima": shown,
         "found": found,
     }

@@ -32,9 +32,9 @@ from fmus.physics.units import T_ZERO_CELSIUS
 from orchestrator.console import check_interrupt
 
 from .execution import completed_interruptibly, map_interruptible
-from .identifiability import RECORDS, record_disagreement, valley_verdict
+from .identifiability import RECORDS, floor_gap, record_disagreement, valley_verdict
 from .joint import choose_start, information_combination
-from .optimiser import FitResult, fit
+from .optimiser import RANK_RCOND, EvaluationCache, FitResult, fit
 from .record import CrankingRecord
 from .residuals import BatteryResiduals, CrankingResiduals, fit_figures
 from .sensors import SensorAccuracy, remaining_accuracy, remove_zero_offsets
@@ -819,7 +819,8 @@ def _joint_fit(joint, fitted, candidates, options, ckpt, executor, reporter, rec
             others = _alternative_fits(
                 joint, candidates, costs, chosen, opts, ckpt, executor, reporter
             )
-            outcome = _judge_joint(chosen, first, others, records or ({}, {}))
+            fits = [(chosen, first, evals), *others]
+            outcome = _judge_joint(fits, records or ({}, {}))
             if options.fix_undetermined:
                 outcome = _fix_joint(task, outcome, executor, reporter)
         except Exception as e:
@@ -861,8 +862,9 @@ costs about as much as the joint fit itself (its start is a record's own minimum
 
 def _alternative_fits(joint, candidates, costs, chosen, opts, ckpt, executor, reporter):
     """The joint fit again from the ``ALTERNATIVE_STARTS`` lowest-cost other candidates
-    (points that differ from the chosen one): [(label, FitResult)].  Run side by side from
-    threads that share the executor, like the records' fits, so that both workers stay busy."""
+    (points that differ from the chosen one): [(label, FitResult, its checkpoint)].  Run side
+    by side from threads that share the executor, like the records' fits, so that both
+    workers stay busy."""
     ranked = sorted(
         (k for k in candidates if k != chosen and math.isfinite(costs[k])), key=lambda k: costs[k]
     )
@@ -872,10 +874,11 @@ def _alternative_fits(joint, candidates, costs, chosen, opts, ckpt, executor, re
         return []
     reporter.note("joint fit again from " + ", ".join(starts) + " (equal-cost minima check)")
 
-    def one(k: int, label: str) -> tuple[str, FitResult]:
+    def one(k: int, label: str) -> tuple[str, FitResult, Path]:
         evals = ckpt / f"joint.alt{k}.evals"
         task = FitTask(f"joint {label}", joint, opts, evals, False, candidates[label])
-        return label, run_task(task, executor, reporter.live(f"joint from {label}"))["result"]
+        res = run_task(task, executor, reporter.live(f"joint from {label}"))["result"]
+        return label, res, evals
 
     if executor is None or len(starts) == 1:
         return [one(k, label) for k, label in enumerate(starts, 1)]
@@ -886,18 +889,19 @@ def _alternative_fits(joint, candidates, costs, chosen, opts, ckpt, executor, re
         return [f.result() for f in futures]
 
 
-def _judge_joint(chosen, first, others, records) -> dict[str, Any]:
-    """The lowest-cost joint fit as the result, its verdict extended by the equal-cost minima
-    among the others and by the records' disagreement (``identifiability.valley_verdict``,
-    ``record_disagreement``); marks what they find as not identifiable."""
-    fits = [(chosen, first), *others]
-    label, best = min(fits, key=lambda f: f[1].ssr)
+def _judge_joint(fits: list[tuple[str, FitResult, Path]], records) -> dict[str, Any]:
+    """The lowest-cost of the joint ``fits`` (label, result, checkpoint) as the result, its
+    verdict extended by the equal-cost minima among the others and by the records'
+    disagreement (``identifiability.valley_verdict``, ``record_disagreement``); marks what
+    they find as not identifiable."""
+    label, best, evals = min(fits, key=lambda f: f[1].ssr)
     table = best.parameter_table()
     summary = {"label": label, "values": best.values, "ssr": best.ssr, "N": best.N, "p": best.p}
     summary["std"] = {n: t["std"] if t["std"] is not None else math.inf for n, t in table.items()}
+    summary["floor_gap"] = _floor_gap(best, evals)
     minima = [
         {"label": k, "values": r.values, "ssr": r.ssr, "nfev": r.nfev}
-        for k, r in fits
+        for k, r, _ in fits
         if r is not best
     ]
     valley = valley_verdict(summary, minima, best.verdict)
@@ -910,6 +914,17 @@ def _judge_joint(chosen, first, others, records) -> dict[str, Any]:
         if name in best.verdict.undetermined:
             best.identifiable[i] = False
     return {"result": best, "first_pass": None, "fixed": [], "valley": valley, "records": disagree}
+
+
+def _floor_gap(res: FitResult, checkpoint: Path) -> float:
+    """How far below a fit's cost the Gauss–Newton model at its end puts the floor, ΔSSR/s²
+    (``identifiability.floor_gap``), from the residuals its checkpoint holds (0 without)."""
+    cache = EvaluationCache(checkpoint)
+    ev = cache.get(res.u)
+    cache.close()
+    if ev is None or ev.error is not None:
+        return 0.0
+    return floor_gap(res.jac, ev.r, res.ssr / max(res.N - res.p, 1), RANK_RCOND)
 
 
 def _fix_joint(task, outcome, executor, reporter) -> dict[str, Any]:
