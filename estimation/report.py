@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from . import figures, tables
-from .identifiability import VALLEY_REL
+from .identifiability import JACOBIAN, VALLEY_REL
 from .outputs import (
     PARAMETERS,
     OutputError,
@@ -563,21 +563,27 @@ def _equal_cost_minima(joint: dict[str, Any], free: list[str]) -> str:
             + "</tr>"
         )
     found = valley.get("found") or {}
+    methods = ((joint.get("first_pass") or joint).get("identifiability") or {}).get("methods")
+    new = [n for n in free if n in found and JACOBIAN not in (methods or {}).get(n, [])]
+    new += [c for c in found if c not in free]  # combinations
     verdict = (
         "They show as undetermined what the Jacobian at the joint fit calls determined: "
-        + ", ".join(f"<code>{html.escape(n)}</code>" for n in found)
+        + ", ".join(f"<code>{html.escape(n)}</code>" for n in new)
         + "."
-        if found
+        if new
         else "They change no verdict."
     )
     tolerance = _fmt(number(valley.get("tolerance_delta_ssr_over_s2")), 3)
+    chi2 = _fmt(number(valley.get("chi2_p_95")), 3)
+    gap = _fmt(number(valley.get("floor_gap_over_s2")), 3)
     return (
         "<p>The same joint fit from the next-best starts, to find what one point's Jacobian "
-        "cannot see (a curved, flat valley of the cost): a fit whose cost is within "
-        f"ΔSSR/s² ≤ χ²<sub>p,0.95</sub> = {tolerance} "
-        "of the best explains the data as well, and a parameter whose values there differ by "
-        f"more than 2σ and {100 * VALLEY_REL:.0f} % is undetermined. {verdict}</p>"
-        + _table(head, rows)
+        "cannot see (a curved, flat valley of the cost).  A fit whose cost lies within "
+        f"χ²<sub>p,0.95</sub> = {chi2} s² of the valley's floor explains the data as well; "
+        f"the floor is taken where the Gauss–Newton model at the best fit puts it, {gap} s² "
+        f"below its cost, so the test is ΔSSR/s² ≤ {tolerance}.  A parameter whose values "
+        f"there differ by more than 2σ and {100 * VALLEY_REL:.0f} % is undetermined. "
+        f"{verdict}</p>" + _table(head, rows)
     )
 
 
