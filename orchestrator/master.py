@@ -22,7 +22,10 @@ The hot path (pass, resolution, loop solving) keeps coupling values in Python li
 tuples compiled once: the vectors are a few values long, where numpy's per-operation overhead
 (about 1 µs) would cost more than the arithmetic. Each FMU's coupled outputs and recorded Real
 variables are read in one getReal, which the slave answers from its cache while they are
-current. numpy appears at the edges (results, checkpoints, the step-size error).
+current. numpy appears at the edges (results, checkpoints, the step-size error). Fixed-step
+runs normally take the same step compiled (`compiled_step`, `_step.pyx`: these structures
+flattened into C arrays, bit-identical results); this Python step is its reference and the
+fallback for everything it does not cover.
 
 Step control by step doubling compares one step h with two steps h/2 from the same saved
 state (FMU states and the master's own state) and keeps the two half steps if the scaled
