@@ -856,8 +856,9 @@ def _joint_fit(joint, fitted, candidates, options, ckpt, executor, reporter, rec
 
 ALTERNATIVE_STARTS = 2
 """Joint refits from the next-best candidates after the chosen start (``_alternative_fits``).
-On the Model 2 benchmark campaign two were enough to show the friction constants' valley; each
-costs about as much as the joint fit itself (its start is a record's own minimum)."""
+On the Model 2 benchmark campaign one would not have been enough: the fit from the GLS set
+ended 41.7 s² above the best (not equally good), the one from the (4.1) set 21.3 s² (equally
+good: it showed the friction constants' valley).  Each cost 0.8–1.1× the first pass."""
 
 
 def _alternative_fits(joint, candidates, costs, chosen, opts, ckpt, executor, reporter):
