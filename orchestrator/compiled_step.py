@@ -67,7 +67,11 @@ def _load() -> tuple[Any, str | None]:
         built = json.loads(MANIFEST.read_text(encoding="utf-8"))
     except (OSError, ValueError):
         return None, f"{MANIFEST.name} is missing or unreadable"
-    changed = [name for name, digest in digests().items() if built.get(name) != digest]
+    try:
+        now = digests()
+    except OSError as e:  # an installation without the sources: nothing to compare with
+        return None, f"cannot read the mirrored sources ({e})"
+    changed = [name for name, digest in now.items() if built.get(name) != digest]
     if changed:
         return None, f"{', '.join(changed)} changed since orchestrator._step was built"
     return _step, None

@@ -210,6 +210,12 @@ def test_an_edited_mirrored_source_is_not_shadowed(monkeypatch):
     assert module is None
     assert why == "master.py changed since orchestrator._step was built"
 
+    def unreadable() -> dict[str, str]:
+        raise FileNotFoundError("_step.pyx")
+
+    monkeypatch.setattr(compiled_step, "digests", unreadable)
+    assert compiled_step._load() == (None, "cannot read the mirrored sources (_step.pyx)")
+
 
 def test_without_the_module_the_python_step_runs_and_says_so_once(systems):
     """A process in which the compiled module cannot be imported (as if never built)."""
