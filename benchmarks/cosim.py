@@ -17,6 +17,11 @@ Three measurements, each side by side in one run (interleaved repetitions, media
 3. cost per communication step of the same SSP file under ``fmpy.ssp.simulate_ssp``, ecospy
    and libcosimpy against this master (same step, same duration, +20 degC, where the SSP's
    own parameter values are the operating point, so no tool depends on parameter bindings).
+   What each tool records in the timed run: this master every output (as fmpy.ssp does), and
+   again recording nothing (``record=()``), as ecospy (no CSV writer) and libcosimpy (no
+   observer) are timed; all take their trajectories for the error columns from the timed run
+   (this master recording every output, fmpy) or from one extra, untimed run that records
+   rpm and current (the others, and this master recording nothing).
    Each foreign tool runs in its own worker process (a crash there is reported, not fatal);
    ecospy and libcosimpy run a second time pinned to one CPU, because they step the Python
    FMUs on several threads that share one GIL.  A tool that cannot be imported is skipped
@@ -358,12 +363,21 @@ class Tool:
 
 
 class OurMaster(Tool):
-    def __init__(self, model: int, variant: str, step: float, duration: float) -> None:
-        self.name = f"this master ({variant})"
-        self.model, self.duration = model, duration
+    """This master in this process; ``records_nothing`` times it as ecospy and libcosimpy are
+    timed (``record=()``: no row is read or stored), else it records every output, as fmpy
+    does. Recording costs no FMI call of its own either way (the recorded outputs are read in
+    the getReal that reads the coupled ones), only the copy into the rows."""
+
+    def __init__(
+        self, model: int, variant: str, step: float, duration: float, records_nothing: bool = False
+    ) -> None:
+        self.name = f"this master ({variant}{', records nothing' if records_nothing else ''})"
+        self.model, self.variant, self.step = model, variant, step
+        self.duration, self.records_nothing = duration, records_nothing
         self.names = signal_names(model)
+        record = () if records_nothing else None
         with Stopwatch() as sw:
-            self.master = Master(read_ssp(ssp(model)), options(variant, step, None))
+            self.master = Master(read_ssp(ssp(model)), options(variant, step, record))
         self._setup = sw.elapsed
         self.result = None
         self.summaries: list[dict[str, Any]] = []
@@ -378,7 +392,17 @@ class OurMaster(Tool):
         return self._setup
 
     def trajectory(self):
-        r = self.result
+        """From the last timed run; recording nothing, from an extra, untimed run that records
+        rpm and current (as ecospy's trajectory comes from an extra run with its CSV writer)."""
+        if self.records_nothing:
+            record = (self.names["rpm"], self.names["I"])
+            master = Master(read_ssp(ssp(self.model)), options(self.variant, self.step, record))
+            try:
+                r = master.run(self.duration)
+            finally:
+                master.close()
+        else:
+            r = self.result
         return r.time, r[self.names["rpm"]], r[self.names["I"]]
 
     def close(self) -> None:
@@ -725,6 +749,8 @@ def measure_tools(
         tools: list[Tool] = [
             OurMaster(model, "GS ext0 newton", step, duration),
             OurMaster(model, "Jacobi no loop solve", step, duration),
+            OurMaster(model, "GS ext0 newton", step, duration, records_nothing=True),
+            OurMaster(model, "Jacobi no loop solve", step, duration, records_nothing=True),
             *(Isolated(kind, model, step, duration) for kind in foreign),
             # The C++ engines step the FMUs on several threads, which share one GIL here.
             *(

@@ -130,3 +130,26 @@ def test_model2_calls_per_step(fmu_dir: Path, tmp_path: Path):
     assert torn["fmi2GetReal"] <= steps + (evaluations - steps) + 6
     omega = result["Engine2.omega"]
     assert np.all(np.isfinite(omega)) and omega[-1] > 0.0
+
+
+@pytest.mark.parametrize("compiled_step", [True, False], ids=["compiled", "python"])
+def test_recording_makes_no_fmi_call_of_its_own(fmu_dir: Path, tmp_path: Path, compiled_step):
+    """Recording every output or none makes the same FMI calls per FMU on Model 2: the
+    recorded outputs are read in the getReal that reads the coupled ones (`_Wiring.reads`),
+    so the `record=()` rows of benchmarks/cosim.py part 3 differ only in what each call reads.
+    The loop still takes its evaluations (U_b of the battery (B10) against the motor's I)."""
+    ssp = write_systems(tmp_path, fmu_dir)[1]
+    counts, evaluations = [], []
+    for record in (None, ()):
+        options = MasterOptions(step=1e-3, record=record, compiled_step=compiled_step)
+        with Master(read_ssp(ssp), options) as master:
+            result = master.run(0.2)
+        s = result.summary
+        assert s["hot_path"].startswith("compiled" if compiled_step else "python")
+        counts.append({name: fmu["calls"] for name, fmu in s["fmus"].items()})
+        evaluations.append(s["loop_evaluations"])
+        assert s["steps"] == 200
+        every = sum(len(slave.outputs) for slave in master.slaves.values())  # 11 on Model 2
+        assert len(result.names) == (0 if record == () else every)
+    assert counts[0] == counts[1]
+    assert evaluations[0] == evaluations[1] > 2 * 200  # Newton: 2 iterations after the first
