@@ -21,7 +21,8 @@ Three measurements, each side by side in one run (interleaved repetitions, media
    again recording nothing (``record=()``), as ecospy (no CSV writer) and libcosimpy (no
    observer) are timed; all take their trajectories for the error columns from the timed run
    (this master recording every output, fmpy) or from one extra, untimed run that records
-   rpm and current (the others, and this master recording nothing).
+   rpm and current (the others, and this master recording nothing). One more row solves the
+   loop to 1e-6 (``LOOSE_LOOP``) instead of 1e-10, recording nothing.
    Each foreign tool runs in its own worker process (a crash there is reported, not fatal);
    ecospy and libcosimpy run a second time pinned to one CPU, because they step the Python
    FMUs on several threads that share one GIL.  A tool that cannot be imported is skipped
@@ -82,6 +83,9 @@ STEPS = (0.25e-3, 0.5e-3, 1e-3, 2e-3, 4e-3)
 TOOLS_TEMPERATURE = 20.0
 """The SSP files carry the physical defaults, whose operating point is +20 degC, SOC 0.9."""
 
+LOOSE_LOOP = {"loop_rtol": 1e-6, "loop_atol": 1e-6}
+"""Part 3's extra row: the loop solved to 1e-6 instead of the default 1e-10 takes one Newton
+iteration per step instead of two on Model 2 (the current moves by ≈ 3e-7 relative)."""
 VARIANTS: dict[str, dict[str, Any]] = {
     "GS ext0 newton": {"algorithm": "gauss-seidel", "extrapolation": 0, "loop_solver": "newton"},
     "GS ext1 newton": {"algorithm": "gauss-seidel", "extrapolation": 1, "loop_solver": "newton"},
@@ -148,8 +152,11 @@ def observed_order(steps: list[float], errors: list[float]) -> dict[str, Any]:
     return {"fit": fit, "local": local}
 
 
-def options(variant: str, step: float, record: tuple[str, ...] | None) -> MasterOptions:
-    return MasterOptions(step=step, record=record, **VARIANTS[variant])
+def options(
+    variant: str, step: float, record: tuple[str, ...] | None, loose_loop: bool = False
+) -> MasterOptions:
+    loop = LOOSE_LOOP if loose_loop else {}
+    return MasterOptions(step=step, record=record, **VARIANTS[variant], **loop)
 
 
 # --------------------------------------------------------------------- 1. cost vs reference
@@ -369,15 +376,22 @@ class OurMaster(Tool):
     the getReal that reads the coupled ones), only the copy into the rows."""
 
     def __init__(
-        self, model: int, variant: str, step: float, duration: float, records_nothing: bool = False
+        self,
+        model: int,
+        variant: str,
+        step: float,
+        duration: float,
+        records_nothing: bool = False,
+        loose_loop: bool = False,
     ) -> None:
-        self.name = f"this master ({variant}{', records nothing' if records_nothing else ''})"
+        loop = f", loop to {LOOSE_LOOP['loop_rtol']:g}" if loose_loop else ""
+        self.name = f"this master ({variant}{loop}{', records nothing' if records_nothing else ''})"
         self.model, self.variant, self.step = model, variant, step
-        self.duration, self.records_nothing = duration, records_nothing
+        self.duration, self.records_nothing, self.loose_loop = duration, records_nothing, loose_loop
         self.names = signal_names(model)
         record = () if records_nothing else None
         with Stopwatch() as sw:
-            self.master = Master(read_ssp(ssp(model)), options(variant, step, record))
+            self.master = Master(read_ssp(ssp(model)), options(variant, step, record, loose_loop))
         self._setup = sw.elapsed
         self.result = None
         self.summaries: list[dict[str, Any]] = []
@@ -396,7 +410,8 @@ class OurMaster(Tool):
         rpm and current (as ecospy's trajectory comes from an extra run with its CSV writer)."""
         if self.records_nothing:
             record = (self.names["rpm"], self.names["I"])
-            master = Master(read_ssp(ssp(self.model)), options(self.variant, self.step, record))
+            opts = options(self.variant, self.step, record, self.loose_loop)
+            master = Master(read_ssp(ssp(self.model)), opts)
             try:
                 r = master.run(self.duration)
             finally:
@@ -751,6 +766,7 @@ def measure_tools(
             OurMaster(model, "Jacobi no loop solve", step, duration),
             OurMaster(model, "GS ext0 newton", step, duration, records_nothing=True),
             OurMaster(model, "Jacobi no loop solve", step, duration, records_nothing=True),
+            OurMaster(model, "GS ext0 newton", step, duration, True, loose_loop=True),
             *(Isolated(kind, model, step, duration) for kind in foreign),
             # The C++ engines step the FMUs on several threads, which share one GIL here.
             *(
