@@ -19,7 +19,7 @@ battery, from the same charge.
 
 Printed per sensor case and temperature: SOC error, R_00-ratio error, share of truths inside
 ±2σ, the C_0 verdict, forecast agreement, wall time per diagnosis; then the acceptance items.
-Writes ``diagnosis_fleet.jsonl`` (one line per diagnosis: the checkpoint — a rerun skips what
+Writes ``diagnosis_fleet_v3.jsonl`` (one line per diagnosis: the checkpoint — a rerun skips what
 is there), ``diagnosis.json`` and ``diagnosis.png`` into --out.  ``--quick`` (two records,
 speed + voltage only, 4 draws) is a smoke run, not a measurement.
 """
@@ -215,7 +215,10 @@ def diagnose_entry(entry: dict, sensors: str, samples: int, cal, ex) -> dict:
             }
         )
     est = d["estimates"]
-    keys = ("value", "std", "identifiable", "std_noise", "std_white_residuals")
+    keys = (
+        "value", "std", "identifiable", "std_noise", "std_white_residuals", "interval_2sigma",
+        "interval_method", "coverage_factor", "effective_dof",
+    )  # fmt: skip
     return {
         **entry,
         "sensors": sensors,
@@ -248,16 +251,32 @@ def _within(rows: list[dict]) -> float:
     return float(np.mean(ok)) if ok else np.nan
 
 
-def _coverage(rows: list[dict], std_key: str = "std") -> float:
-    """Share of (record, quantity) pairs whose truth lies inside ±2σ (σ from ``std_key``)."""
+def _coverage(rows: list[dict], std_key: str | None = None) -> float:
+    """Share of (record, quantity) pairs whose truth lies inside the reported
+    ``interval_2sigma`` (``std_key`` given: inside value ± 2σ with σ from that key)."""
     inside = []
     for r in rows:
         for name in ("SOC_0", "R_00_ratio"):
             e, _ = _err(r, name, name)
-            s = r["estimates"][name][std_key]
-            if s is not None and np.isfinite(e):
-                inside.append(abs(e) <= 2 * s)
+            est = r["estimates"][name]
+            if not np.isfinite(e):
+                continue
+            if std_key is None:
+                lo, hi = est["interval_2sigma"]
+                inside.append(lo <= r[name] <= hi)
+            elif est[std_key] is not None:
+                inside.append(abs(e) <= 2 * est[std_key])
     return float(np.mean(inside)) if inside else np.nan
+
+
+def z_interval(row: dict, name: str) -> float:
+    """|estimate − truth| in units of the reported interval's half-width on the truth's side,
+    times 2: 2 at the interval's end, as |error|/σ is at ±2σ for a normal interval."""
+    e, _ = _err(row, name, name)
+    lo, hi = row["estimates"][name]["interval_2sigma"]
+    value = row["estimates"][name]["value"]
+    half = (value - lo) if e > 0 else (hi - value)
+    return 2.0 * abs(e) / half if half > 0 else np.inf
 
 
 GROUPS = {
@@ -273,7 +292,8 @@ def summary_of(sel: list[dict]) -> dict:
     soc_err = np.array([_err(r, "SOC_0", "SOC_0")[0] for r in sel])
     r_err = np.array([_err(r, "R_00_ratio", "R_00_ratio")[0] / r["R_00_ratio"] for r in sel])
     agree = [f["starts"] == f["true_starts"] for r in sel for f in r["forecast"]]
-    z = [
+    z = [z_interval(r, n) for r in sel for n in ("SOC_0", "R_00_ratio") if r["estimates"][n]["std"]]
+    z_std = [
         abs(_err(r, n, n)[0]) / r["estimates"][n]["std"]
         for r in sel
         for n in ("SOC_0", "R_00_ratio")
@@ -298,8 +318,22 @@ def summary_of(sel: list[dict]) -> dict:
         "soc_std_median": float(np.median([r["estimates"]["SOC_0"]["std"] for r in sel])),
         "r_std_median": float(np.median([r["estimates"]["R_00_ratio"]["std"] for r in sel])),
         "share_inside_2sigma": _coverage(sel),
+        "share_inside_value_pm_2std": _coverage(sel, "std"),
         "share_inside_2sigma_noise_only": _coverage(sel, "std_noise"),
         "z_max": float(max(z)) if z else np.nan,
+        "z_rms": float(np.sqrt(np.mean(np.square(z)))) if z else np.nan,
+        "z_std_max": float(max(z_std)) if z_std else np.nan,
+        "z_std_rms": float(np.sqrt(np.mean(np.square(z_std)))) if z_std else np.nan,
+        "intervals_by_profile": int(
+            sum(
+                r["estimates"][n]["interval_method"].startswith("profile")
+                for r in sel
+                for n in ("SOC_0", "R_00_ratio")
+            )
+        ),
+        "coverage_factor_median": float(
+            np.median([r["estimates"]["SOC_0"]["coverage_factor"] for r in sel])
+        ),
         "budget_std_median": budget,
         "c0_reported": int(sum(r["estimates"]["C_0_ratio"]["identifiable"] for r in sel)),
         "forecast_agreement": float(np.mean(agree)) if agree else np.nan,
@@ -383,8 +417,13 @@ def print_tables(rows: list[dict], summary: dict) -> None:
                 f" max {s['soc_abs_error_max']:.3f}; |R error| median "
                 f"{100 * s['r_rel_error_median']:.1f} %, max {100 * s['r_rel_error_max']:.1f} %; "
                 f"median σ: SOC {s['soc_std_median']:.4f}, R {s['r_std_median']:.4f}; "
-                f"truth inside ±2σ {s['share_inside_2sigma']:.0%} (noise term alone "
-                f"{s['share_inside_2sigma_noise_only']:.0%}), largest |error|/σ {s['z_max']:.1f}; "
+                f"truth inside interval_2sigma {s['share_inside_2sigma']:.0%} "
+                f"({s['intervals_by_profile']} by profile, median k "
+                f"{s['coverage_factor_median']:.2f}; value ± 2σ "
+                f"{s['share_inside_value_pm_2std']:.0%}, noise term alone "
+                f"{s['share_inside_2sigma_noise_only']:.0%}), "
+                f"2|error|/half-width: max {s['z_max']:.1f}, RMS {s['z_rms']:.2f} "
+                f"(|error|/σ: max {s['z_std_max']:.1f}, RMS {s['z_std_rms']:.2f}); "
                 f"C_0 reported {s['c0_reported']}×; forecast agrees "
                 f"{s['forecast_agreement']:.0%} of {s['forecast_cases']} ({s['true_no_starts']} "
                 f"true no-starts); CPU median {s['cpu_s_median']:.0f} s, max "
@@ -417,7 +456,13 @@ def plot(rows: list[dict], path: Path) -> Path:
                 if not m.any():
                     continue
                 y = np.array([r["estimates"][name]["value"] for r in sel])[m]
-                e = np.array([2 * r["estimates"][name]["std"] for r in sel])[m]
+                e = np.array(
+                    [
+                        [r["estimates"][name]["value"] - r["estimates"][name]["interval_2sigma"][0],
+                         r["estimates"][name]["interval_2sigma"][1] - r["estimates"][name]["value"]]
+                        for r in sel
+                    ]
+                )[m].T  # fmt: skip
                 ax.errorbar(x[m] + jitter[m], y, yerr=e, fmt="none", ecolor="0.6", zorder=2)
                 sc = ax.scatter(
                     x[m] + jitter[m], y, c=T[m], cmap="coolwarm", vmin=-25, vmax=10,
@@ -431,7 +476,7 @@ def plot(rows: list[dict], path: Path) -> Path:
             else:
                 ax.fill_between([lo, hi], [0.8 * lo, 0.8 * hi], [1.2 * lo, 1.2 * hi],
                                 color="C2", alpha=0.1)  # fmt: skip
-            ax.set(xlabel=f"true {name}", ylabel=f"estimated {name} (±2σ)",
+            ax.set(xlabel=f"true {name}", ylabel=f"estimated {name} (interval_2sigma)",
                    title=f"{name}, sensors: {sensors}", ylim=(lo - 0.1, hi + 0.1))  # fmt: skip
             ax.grid(alpha=0.3)
             ax.legend(fontsize=8, loc="upper left")
@@ -439,15 +484,18 @@ def plot(rows: list[dict], path: Path) -> Path:
         ax = axes[2, k]
         labels = [r["id"] for r in sel]
         for j, name in enumerate(("SOC_0", "R_00_ratio")):
-            z = [abs(_err(r, name, name)[0]) / r["estimates"][name]["std"] for r in sel]
+            z = [z_interval(r, name) for r in sel]
             zn = [abs(_err(r, name, name)[0]) / r["estimates"][name]["std_noise"] for r in sel]
             pos = np.arange(len(sel)) + (j - 0.5) * 0.4
-            ax.bar(pos, z, width=0.4, color=f"C{j}", label=f"{name}: full budget")
+            ax.bar(pos, z, width=0.4, color=f"C{j}", label=f"{name}: reported interval")
             ax.scatter(pos, zn, marker="_", color="k", s=60, zorder=3,
                        label="noise term alone" if j == 0 else None)  # fmt: skip
-        ax.axhline(2.0, color="C3", lw=1, ls="--", label="2σ")
+        ax.axhline(2.0, color="C3", lw=1, ls="--", label="interval end")
         ax.set_xticks(np.arange(len(sel)), labels, rotation=90, fontsize=6)
-        ax.set(ylabel="|error| / σ", title=f"|estimate − truth| in reported σ, sensors: {sensors}")
+        ax.set(
+            ylabel="2·|error| / half-width (|error|/σ for the noise term)",
+            title=f"|estimate − truth| against the reported interval, sensors: {sensors}",
+        )
         ax.set_ylim(0, max(6.0, 1.1 * max(z)))
         ax.legend(fontsize=7)
         ax.grid(alpha=0.3, axis="y")
@@ -505,8 +553,8 @@ def main() -> int:
     machine = machine_info()
     args.out.mkdir(parents=True, exist_ok=True)
     checkpoint = args.out / (
-        "diagnosis_fleet_quick_v2.jsonl" if args.quick else "diagnosis_fleet_v2.jsonl"
-    )  # v2: the uncertainty budget (rows of the first version lack it)
+        "diagnosis_fleet_quick_v3.jsonl" if args.quick else "diagnosis_fleet_v3.jsonl"
+    )  # v3: the profile intervals (rows of v2 lack them; v1 lacked the uncertainty budget)
     done = {}
     if checkpoint.exists():
         for line in checkpoint.read_text().splitlines():
@@ -521,7 +569,15 @@ def main() -> int:
     entries = fleet(args.quick)
     cases = ("speed+voltage",) if args.quick else SENSOR_CASES
     samples = 4 if args.quick else args.samples
-    todo = [(e, s) for e in entries for s in cases if (e["id"], s) not in done]
+    # the perfect-calibration records first, speed only first: the acceptance numbers are
+    # there before the imperfect-calibration repeats (a run cut short still measures them)
+    todo = [
+        (e, s)
+        for imperfect in (False, True)
+        for s in cases
+        for e in entries
+        if ("calibration_seed" in e) == imperfect and (e["id"], s) not in done
+    ]
     log(
         f"diagnosis fleet: {len(entries)} records × {len(cases)} sensor cases, {len(done)} done, "
         f"{len(todo)} to go"

@@ -27,6 +27,11 @@ optimiser.  What this module adds, and why:
   (720°/n_cyl); for white residuals it equals s²(JᵀJ)⁻¹.  A strong correlation between SOC_0
   and R_00 (both lower the terminal voltage) is reported, but the marginal standard deviations
   already contain it, so it does not by itself withhold an estimate.
+* **Intervals beyond the tangent.**  The reported ``interval_2sigma`` of SOC_0 and R_00 is a
+  profile-likelihood interval along their valley (``diagnosis.profile``), not value ± 2σ: with
+  the speed alone the valley is curved and flatter on one side, and the HAC noise term is an
+  estimate with about 1.5·N/(lag + 1) degrees of freedom (``hac_dof``), so its coverage
+  factor is a t quantile, not 2.
 """
 
 from __future__ import annotations
@@ -57,7 +62,7 @@ from estimation.space import FreeParameter, ParameterSpace
 from fmus.parameters import merge
 from fmus.physics.units import T_ZERO_CELSIUS
 
-from . import SENSORS, uncertainty
+from . import SENSORS, profile, uncertainty
 from .calibration import Calibration
 
 SOC_BOUNDS = (0.02, 1.0)
@@ -209,6 +214,8 @@ class ConditionFit:
     grid: dict[str, Any] = field(default_factory=dict)
     budget: dict[str, Any] = field(default_factory=dict)
     """Per source (``diagnosis.uncertainty``): std of each quantity, variance share, details."""
+    intervals: dict[str, dict[str, Any]] = field(default_factory=dict)
+    """Per quantity the 2σ interval and the method that made it (``diagnosis.profile``)."""
 
     @property
     def std(self) -> np.ndarray:
@@ -236,6 +243,13 @@ def _firing_lag(prep: PreparedRecord, n_cyl: int) -> int:
         return 1
     period = 4.0 * math.pi / n_cyl / omega
     return max(1, round(period * r.sample_rate))
+
+
+def hac_dof(n: int, lag: int) -> float:
+    """Degrees of freedom of the HAC noise term: 2/Var(Ŝ)·Ŝ² with Var(Ŝ)/S² ≈ 2·Σ w_l²/n
+    ≈ (4/3)(lag + 1)/n for Bartlett weights over n samples of one output block (Newey & West
+    1994; the speed+voltage case counts one block, which errs on the safe side)."""
+    return 1.5 * n / (lag + 1.0)
 
 
 def hac_covariance(jac: np.ndarray, r: np.ndarray, blocks: int, lag: int) -> np.ndarray:
@@ -440,6 +454,17 @@ def fit_condition(
     budget = uncertainty.budget(res, final.u, r, jac, cov_u, accuracy, cal, executor)
     nfev += budget.details["discretisation"].get("simulations", 1)
     nfev += budget.details["calibration"]["simulations"]
+    cov = budget.total * np.outer(g, g)
+    cov_noise = cov_u * np.outer(g, g)
+    if progress:
+        progress(f"{sensors}: profile-likelihood intervals")
+    intervals = profile.profile_intervals(
+        res, final.u, r, space.bounds, cov_u, white_u,
+        lambda u: _reported_values(space, cal, u), names,
+        np.sqrt(np.diag(cov)), np.sqrt(np.diag(cov_noise)), FD_STEP,
+        hac_dof(r.size // blocks, lag), executor,
+    )  # fmt: skip
+    nfev += sum(v.get("simulations", 0) for v in intervals.values())
     reported = {n: not _reasons(final.verdict, k) for n, k in zip(names, space.names, strict=True)}
     if "C_0_ratio" not in names:
         reported["C_0_ratio"] = False
@@ -481,8 +506,8 @@ def fit_condition(
         outputs=outputs,
         names=names,
         value=_reported_values(space, cal, final.u),
-        cov=budget.total * np.outer(g, g),
-        cov_noise=cov_u * np.outer(g, g),
+        cov=cov,
+        cov_noise=cov_noise,
         cov_white=white_u * np.outer(g, g),
         hac_lag=lag,
         result=final,
@@ -496,4 +521,5 @@ def fit_condition(
         nfev=nfev + 1,
         grid=grid,
         budget=budget.reported(g, names),
+        intervals=intervals,
     )

@@ -45,7 +45,14 @@ def estimates_entry(f: ConditionFit) -> dict[str, Any]:
             "identifiable": bool(f.reported.get(name, False)),
         }
         if value is not None and std is not None:
-            entry["interval_2sigma"] = [value - 2 * std, value + 2 * std]
+            interval = f.intervals[name]
+            entry["interval_2sigma"] = interval["interval_2sigma"]
+            entry["interval_method"] = interval["interval_method"]
+            entry["coverage_factor"] = interval["coverage_factor"]
+            entry["effective_dof"] = interval["effective_dof"]
+            if "noise_interval_2sigma" in interval:
+                entry["noise_interval_2sigma"] = interval["noise_interval_2sigma"]
+                entry["profile"] = interval["profile"]
             i = f.names.index(name)
             entry["std_noise"] = float(np.sqrt(f.cov_noise[i, i]))
             entry["std_white_residuals"] = float(np.sqrt(f.cov_white[i, i]))
@@ -97,9 +104,11 @@ def diagnose(
         "model": cal.model,
         "estimates": estimates_entry(f),
         "forecast": fc,
-        "interval_method": "Jacobian (linearised): Newey–West HAC covariance of the noise "
+        "interval_method": "std: Jacobian (linearised): Newey–West HAC covariance of the noise "
         f"(lag {f.hac_lag} samples, one firing interval) plus GUM type-B terms of the "
-        "systematic sources propagated through the Jacobian (see 'uncertainty')",
+        "systematic sources propagated through the Jacobian (see 'uncertainty'); "
+        "interval_2sigma: per estimate its interval_method — SOC_0 and R_00_ratio from the "
+        "profile likelihood of the noise combined with the systematic terms, else ± 2 std",
         "uncertainty": f.budget,
         "correlation": {
             "names": f.names,

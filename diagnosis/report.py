@@ -89,7 +89,7 @@ def summary_text(diagnosis: dict[str, Any]) -> str:
 
 SIGMA_NOTE = (
     "σ: noise (HAC) + sensor offsets, time step,\nconvergence, calibration "
-    "(diagnosis.json: uncertainty)"
+    "(diagnosis.json: uncertainty);\nbars: interval_2sigma (SOC_0, R_00: profile likelihood)"
 )
 """The estimates panel's note on σ (``interval_method`` is too long for a figure)."""
 
@@ -141,7 +141,8 @@ def diagnosis_json(diagnosis: dict[str, Any]) -> str:
 
 
 def figure(diagnosis: dict[str, Any], path: Path) -> Path:
-    """Four panels: the fit, the estimates with ±2σ, the forecast cranks, the forecast band."""
+    """Four panels: the fit, the estimates with their intervals, the forecast cranks, the
+    forecast band."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -186,14 +187,15 @@ def _estimates_panel(ax, d: dict[str, Any]) -> None:
         labels.append(name)
         if e["value"] is None:
             values.append(np.nan)
-            errors.append(0.0)
+            errors.append((0.0, 0.0))
             notes.append("not identifiable")
         else:
+            lo, hi = e["interval_2sigma"]
             values.append(e["value"])
-            errors.append(2.0 * e["std"] if e["std"] is not None else 0.0)
-            notes.append(f"{e['value']:.3f} ± {errors[-1]:.3f} (2σ)")
+            errors.append((e["value"] - lo, hi - e["value"]))
+            notes.append(f"{e['value']:.3f} −{errors[-1][0]:.3f}/+{errors[-1][1]:.3f}")
     y = np.arange(len(labels))[::-1]
-    ax.errorbar(values, y, xerr=errors, fmt="o", color="C0", capsize=5)
+    ax.errorbar(values, y, xerr=np.array(errors).T, fmt="o", color="C0", capsize=5)
     ax.axvline(1.0, color="0.5", ls=":", lw=1)
     for yi, note, v in zip(y, notes, values, strict=True):
         ax.annotate(
@@ -209,7 +211,7 @@ def _estimates_panel(ax, d: dict[str, Any]) -> None:
     finite = [v for v in values if np.isfinite(v)]
     ax.set_xlim(0.0, max(2.0, 1.15 * max(finite, default=1.0)))
     ax.set_xlabel("estimate (SOC_0 as a fraction; ratios to a new battery, 1 = new)")
-    ax.set_title("battery condition with ±2σ")
+    ax.set_title("battery condition with its 95 % (±2σ) interval")
     ax.text(0.02, 0.02, SIGMA_NOTE, transform=ax.transAxes, fontsize=7, color="0.3")
     ax.grid(alpha=0.3, axis="x")
 

@@ -168,6 +168,12 @@ def test_uncertainty_budget_in_the_json(diagnosed: dict, inputs) -> None:
     cal = budget["calibration"]
     assert sorted(cal["parameters"]) == sorted(CALIBRATION_STD)
     assert cal["file"] == str(inputs["dir"] / "estimates.json") and cal["simulations"] == 2
+    for name in ("SOC_0", "R_00_ratio"):  # the interval: profile likelihood, ≈ value ± k·σ
+        e = d["estimates"][name]
+        lo, hi = e["interval_2sigma"]
+        assert e["interval_method"].startswith("profile likelihood")
+        assert lo < e["value"] < hi and e["coverage_factor"] >= 2.0
+        assert 0.5 < (hi - lo) / (2 * e["coverage_factor"] * e["std"]) < 2.0
     offsets = budget["sensor offsets"]["channels"]
     assert offsets["U_b"] == {"sigma": pytest.approx(0.01), "source": "record"}
     assert offsets["rpm"]["source"] == "zero reading" and offsets["rpm"]["sigma"] < 0.3

@@ -1,0 +1,277 @@
+"""Profile-likelihood intervals of SOC_0 and R_00 along their curved valley (issue #12).
+
+**Why.**  With the speed alone SOC_0 and R_00 correlate at 0.999: the data fix one
+combination and leave a long, curved valley.  The linearised σ of the budget assumes the cost
+is a parabola around the estimate.  Measured on the fleet record R × 2.0, SOC 0.6, −10 °C
+(white speed noise only, one noise seed of a Monte Carlo; benchmarks/README.md,
+"diagnosis.py"): Δ(SSR)/s² at SOC_0 = ŝ + kσ was 5.0, 1.8, 0.36 | 1.8, 4.9, 9.6 for
+k = −3, −2, −1 | +1, +2, +3 against k² of a parabola — flatter towards the lower SOC (the
+speed's sensitivity to the battery shrinks as the crank slows) and with its minimum 0.4σ
+below the estimate (the fit stops at a relative cost change of 1e-4).  The truth lay 2.9σ
+below the estimate: outside the linear ±2σ, inside the profile's interval.
+
+**What.**  For each of SOC_0 and R_00 (scaled coordinate k) the other one is refitted with k
+held at û_k ± m·σ_k, m = 1, 2, 3 (σ_k the noise term's σ), so the profile
+SSR_p(u_k) = min over the other of SSR.  The deviance is
+
+    D(u_k) = (SSR_p(u_k) − SSR_min) / s² · σ²_white,k / σ²_HAC,k
+
+— the white-noise likelihood ratio, rescaled so that where the cost *is* a parabola the
+interval is the HAC noise term's (the curvature adjustment of a profile under correlated
+residuals; Chandler & Bate 2007).  SSR_min is the lowest profile value (a parabola through
+the lowest point and its neighbours): a profile point below the estimate's cost means the
+fit had not quite reached the minimum, and the interval is measured from the true one.  The
+noise part of the interval is where D = k², k the coverage factor (``coverage_factor``: 2
+for an exactly known noise σ, the t quantile of the HAC's degrees of freedom otherwise),
+interpolated linearly in the signed root √D (linear in u_k for a parabola; extrapolated from
+the outer two points beyond 3σ).
+
+The systematic terms of the budget (offsets, discretisation, convergence, calibration) are
+shifts along the linearised Jacobian, not part of the noise likelihood: each side's noise
+half-width h is combined with them as √(h² + (k σ_sys)²), σ_sys² = σ²_total − σ²_noise.
+Where the cost is a parabola this is value ± k·σ_total, the linearised interval.
+
+**Cost.**  Two independent chains (one per side), each three warm-started least-squares
+refits of the other coordinate(s) (start: the previous point moved along the valley's linear
+direction cov_jk/cov_kk), run in parallel on the diagnosis's executor: about 40 simulations
+per profile.  R_00's interval is read from SOC_0's profile path where the two correlate at
+|corr| ≥ VALLEY_CORR (speed only), else it has its own.  C_0, when it is fitted, keeps its
+linearised interval; each estimate in diagnosis.json names its ``interval_method``.
+"""
+
+from __future__ import annotations
+
+import math
+from concurrent.futures import Executor
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from estimation.execution import map_interruptible
+
+STEPS_SIGMA = (1.0, 2.0, 3.0)
+"""Profile points per side in units of the noise term's σ (the 2σ crossing lies inside
+unless the valley is strongly curved; beyond 3σ the signed root is extrapolated)."""
+REFIT_NFEV = 12
+REFIT_TOL = 1e-5
+"""The one-dimensional refits are cheap (two simulations per iteration) and must resolve the
+profile to a small fraction of one unit of D (1e-5 of SSR ≈ 0.02 in D at N ≈ 1000):
+tighter than the main fit's 1e-4."""
+COVERAGE = math.erf(2.0 / math.sqrt(2.0))
+"""The level of a normal ±2σ interval (95.45 %), which ``interval_2sigma`` is meant to have."""
+
+PROFILED = ("SOC_0", "R_00_ratio")
+VALLEY_CORR = 0.99
+METHOD_PROFILE = (
+    "profile likelihood (other estimate refitted, deviance rescaled to the HAC noise term) "
+    "combined with the linearised systematic terms"
+)
+METHOD_LINEAR = "linearised (Jacobian): value ± k·σ of the whole budget"
+
+
+@dataclass(frozen=True)
+class _Chain:
+    """One side of one profile: the residuals, the estimate, which coordinate is held."""
+
+    res: Any
+    u_hat: np.ndarray
+    k: int
+    offsets: tuple[float, ...]
+    """Signed offsets of u_k from û_k, outward."""
+    slope: np.ndarray
+    """du/du_k along the valley's linear direction (1 at k)."""
+    lower: np.ndarray
+    upper: np.ndarray
+    fd_step: float
+
+
+def _refit_chain(chain: _Chain) -> tuple[list[tuple[np.ndarray, float | None]], int]:
+    """(u, SSR) at each offset of ``chain`` (SSR None where a simulation failed: the chain
+    stops there, further out it fails too — a battery that runs empty) and the number of
+    simulations."""
+    from scipy.optimize import least_squares
+
+    k, h = chain.k, chain.fd_step
+    free = np.array([j for j in range(chain.u_hat.size) if j != k])
+    lo, hi = chain.lower[free], chain.upper[free]
+    point = chain.u_hat.copy()  # the held u_k and the free coordinates being refitted
+    count = 0
+
+    def fun(w: np.ndarray) -> np.ndarray:
+        nonlocal count
+        count += 1
+        point[free] = w
+        return chain.res.evaluate(point).r  # a failed simulation: the penalty
+
+    def jac(w: np.ndarray) -> np.ndarray:
+        r0 = fun(w)
+        cols = []
+        for i in range(w.size):
+            step = h if w[i] + h <= hi[i] else -h
+            cols.append((fun(w + step * np.eye(w.size)[i]) - r0) / step)
+        return np.column_stack(cols)
+
+    out: list[tuple[np.ndarray, float | None]] = []
+    prev, prev_off = chain.u_hat, 0.0
+    for off in chain.offsets:
+        u_k = chain.u_hat[k] + off
+        if not chain.lower[k] <= u_k <= chain.upper[k]:
+            break
+        start = np.clip(prev + chain.slope * (off - prev_off), chain.lower, chain.upper)
+        point[k] = u_k
+        sol = least_squares(
+            fun, start[free], jac=jac, bounds=(lo, hi), method="trf", x_scale=1.0,
+            max_nfev=REFIT_NFEV, ftol=REFIT_TOL, xtol=REFIT_TOL,
+        )  # fmt: skip
+        point[free] = sol.x
+        u = point.copy()
+        ev = chain.res.evaluate(u)
+        count += 1
+        if ev.error is not None:
+            out.append((u, None))
+            break
+        out.append((u, float(ev.r @ ev.r)))
+        prev, prev_off = u, off
+    return out, count
+
+
+def _vertex(x: np.ndarray, y: np.ndarray) -> float:
+    """The lowest value of a sampled profile: a parabola through the lowest sample and its
+    neighbours where that sample is interior, else the sample itself."""
+    i = int(np.argmin(y))
+    if 0 < i < len(y) - 1:
+        a, b, c = np.polyfit(x[i - 1 : i + 2], y[i - 1 : i + 2], 2)
+        if a > 0:
+            return float(min(y[i], c - b * b / (4 * a)))
+    return float(y[i])
+
+
+def coverage_factor(std_total: float, std_noise: float, noise_dof: float) -> tuple[float, float]:
+    """GUM G.4: the effective degrees of freedom of the combined σ (Welch–Satterthwaite; the
+    noise term is the only estimated one, the type-B terms count as exact) and the coverage
+    factor k = t_ν(COVERAGE) that gives ±kσ the coverage of a normal ±2σ.
+
+    Why: the HAC noise term is itself an estimate, with ν ≈ 1.5·N/(lag + 1) degrees of
+    freedom (``condition.hac_dof``: 14 on a 1.3 s crank with a 136-sample firing interval; its
+    σ varied by 17 % between noise seeds of one record).  Treating it as exact makes ±2σ a
+    t-interval with too few degrees of freedom: 93 % instead of 95 % at ν = 14, and much less
+    when the noise term dominates a short, slow crank."""
+    from scipy.stats import t
+
+    if not (std_noise > 0 and math.isfinite(noise_dof)):
+        return math.inf, t.ppf(0.5 + COVERAGE / 2, math.inf)
+    nu = noise_dof * (std_total / std_noise) ** 4
+    return nu, float(t.ppf(0.5 + COVERAGE / 2, nu))
+
+
+def crossing(values: np.ndarray, D: np.ndarray, side: int, level: float) -> float | None:
+    """Where the profile ``D`` (at reported ``values``, sorted, minimum already subtracted)
+    reaches ``level`` on ``side`` (−1 lower, +1 upper) of its lowest point: linear
+    interpolation of the signed root √D, extrapolated from the outer two points beyond
+    the last one; None where the profile does not rise (no finite end)."""
+    i0 = int(np.argmin(D))
+    idx = range(i0, len(D)) if side > 0 else range(i0, -1, -1)
+    xs = [values[i] for i in idx]
+    rs = [math.sqrt(max(D[i], 0.0)) for i in idx]
+    target = math.sqrt(level)
+    for a in range(len(xs) - 1):
+        if rs[a] < target <= rs[a + 1]:
+            return xs[a] + (target - rs[a]) * (xs[a + 1] - xs[a]) / (rs[a + 1] - rs[a])
+    if len(xs) >= 2 and rs[-1] > rs[-2]:
+        return xs[-1] + (target - rs[-1]) * (xs[-1] - xs[-2]) / (rs[-1] - rs[-2])
+    return None
+
+
+def profile_intervals(
+    res: Any,
+    u_hat: np.ndarray,
+    r_hat: np.ndarray,
+    bounds: tuple[np.ndarray, np.ndarray],
+    cov_noise_u: np.ndarray,
+    cov_white_u: np.ndarray,
+    to_reported: Any,
+    names: list[str],
+    std_total: np.ndarray,
+    std_noise: np.ndarray,
+    fd_step: float,
+    noise_dof: float,
+    executor: Executor | None = None,
+) -> dict[str, dict[str, Any]]:
+    """Per reported quantity: ``interval_2sigma``, ``interval_method`` and, for the profiled
+    ones, the profile itself (module docstring).  ``to_reported(u)`` maps a scaled point to
+    the reported values; ``std_total``/``std_noise`` are the budget's σ in reported units;
+    ``noise_dof`` the degrees of freedom of the noise term (``coverage_factor``)."""
+    lower, upper = bounds
+    p = u_hat.size
+    s2 = float(r_hat @ r_hat) / max(r_hat.size - p, 1)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        d = np.sqrt(np.diag(cov_white_u))
+        corr = cov_white_u / np.outer(d, d)
+    # profiled quantity → the one whose profile path it is read from: itself, or an earlier
+    # one it correlates with at |corr| ≥ VALLEY_CORR (both profiles then follow the valley's
+    # floor, so one path serves both; measured: their D agreed to 3 % at ±3σ)
+    path_of: dict[int, int] = {}
+    chains, owner = [], []
+    for k, name in enumerate(names):
+        if name not in PROFILED or p < 2:
+            continue
+        path_of[k] = next((j for j in path_of.values() if abs(corr[j, k]) >= VALLEY_CORR), k)
+        if path_of[k] != k:
+            continue
+        sigma = math.sqrt(max(cov_noise_u[k, k], 0.0))
+        slope = cov_white_u[:, k] / cov_white_u[k, k]
+        for side in (-1, 1):
+            offsets = tuple(side * m * sigma for m in STEPS_SIGMA)
+            chains.append(_Chain(res, u_hat, k, offsets, slope, lower, upper, fd_step))
+            owner.append((k, side))
+    results = map_interruptible(executor, _refit_chain, chains) if chains else []
+    v_hat = to_reported(u_hat)
+    out: dict[str, dict[str, Any]] = {}
+    for k, name in enumerate(names):
+        nu, kf = coverage_factor(std_total[k], std_noise[k], noise_dof)
+        linear = [float(v_hat[k] - kf * std_total[k]), float(v_hat[k] + kf * std_total[k])]
+        entry: dict[str, Any] = {
+            "interval_2sigma": linear,
+            "interval_method": METHOD_LINEAR,
+            "coverage_factor": kf,
+            "effective_dof": nu,
+        }
+        if k not in path_of:
+            out[name] = entry
+            continue
+        j = path_of[k]
+        pts = [(0.0, u_hat, float(r_hat @ r_hat))]
+        nsim = 0
+        for (kk, _side), chain, (got, n) in zip(owner, chains, results, strict=True):
+            if kk == j:
+                pts += [(off, u, ssr) for off, (u, ssr) in zip(chain.offsets, got, strict=False)]
+                nsim += n
+        pts = sorted((pt for pt in pts if pt[2] is not None), key=lambda pt: pt[0])
+        entry["simulations"] = nsim if j == k else 0
+        entry["profile_of"] = names[j]
+        if len(pts) < 3:
+            out[name] = entry
+            continue
+        adjust = cov_white_u[j, j] / cov_noise_u[j, j] if cov_noise_u[j, j] > 0 else 1.0
+        values = np.array([to_reported(u)[k] for _, u, _ in pts])
+        if values[-1] < values[0]:  # read along a path of a negatively correlated quantity
+            pts, values = pts[::-1], values[::-1]
+        D0 = np.array([(ssr - float(r_hat @ r_hat)) for _, _, ssr in pts]) / s2 * adjust
+        D = D0 - _vertex(np.array([off for off, _, _ in pts]), D0)
+        ends = [crossing(values, D, side, kf**2) for side in (-1, 1)]
+        # (D is the path owner's deviance; k's own coverage factor sets the level)
+        if any(e is None for e in ends):
+            entry["profile_note"] = "the profile does not rise on one side: linearised interval"
+        else:
+            sys2 = max(std_total[k] ** 2 - std_noise[k] ** 2, 0.0)
+            half_lo = math.hypot(max(v_hat[k] - ends[0], 0.0), kf * math.sqrt(sys2))
+            half_hi = math.hypot(max(ends[1] - v_hat[k], 0.0), kf * math.sqrt(sys2))
+            entry.update(
+                interval_2sigma=[float(v_hat[k] - half_lo), float(v_hat[k] + half_hi)],
+                interval_method=METHOD_PROFILE,
+                noise_interval_2sigma=[float(ends[0]), float(ends[1])],
+            )
+        entry["profile"] = {"values": values.tolist(), "deviance": D.tolist()}
+        out[name] = entry
+    return out
