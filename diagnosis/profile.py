@@ -42,6 +42,7 @@ linearised interval; each estimate in diagnosis.json names its ``interval_method
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from concurrent.futures import Executor
 from dataclasses import dataclass
 from typing import Any
@@ -190,7 +191,7 @@ def profile_intervals(
     bounds: tuple[np.ndarray, np.ndarray],
     cov_noise_u: np.ndarray,
     cov_white_u: np.ndarray,
-    to_reported: Any,
+    to_reported: Callable[[np.ndarray], np.ndarray],
     names: list[str],
     std_total: np.ndarray,
     std_noise: np.ndarray,
