@@ -298,8 +298,8 @@ class CompiledStep:
             "extrapolation": master.options.extrapolation,
             "max_iterations": master.options.loop_max_iterations,
             "solver": SOLVERS.index(master.options.loop_solver),
-            "rtol": master.options.loop_rtol,
-            "atol": master.options.loop_atol,
+            "rtol": master.options.loop_tolerance.rtol,
+            "atol": master.options.loop_tolerance.atol,
             "fd_step": FD_STEP,
         }
         self.arrays = plan  # the Stepper views these arrays: keep them alive with it

@@ -9,6 +9,11 @@ from typing import Literal
 from .errors import ConfigurationError
 from .loops import Tolerance
 
+LOOP_DEFAULT = 1e-6
+"""loop_rtol and loop_atol when not given: see MasterOptions (measured in benchmarks/cosim.py)."""
+LOOP_UNDER_COUPLING = 1e-2
+"""Under strong coupling the loop is solved this factor tighter than the coupling test."""
+
 
 @dataclass(frozen=True)
 class MasterOptions:
@@ -38,7 +43,15 @@ class MasterOptions:
         the loop is closed with a delay). Loops are made of Real connections; Integer,
         Boolean and String connections are propagated at each communication point (repeated
         while values change, for chains of discrete feedthrough) and held over the step.
-      loop_rtol, loop_atol, loop_max_iterations: convergence test and limit.
+      loop_rtol, loop_atol, loop_max_iterations: convergence test and limit. None (the
+        default) is 1e-6 for both: three orders below the coupling error of a 1 ms step
+        (Model 2: rpm 0.43 %, current 0.58 % against the monolithic reference), and Newton
+        stops after one iteration per step instead of two (2.02 against 2.97 loop
+        evaluations per step; the current within 3.2e-7 of its peak of 1e-10's, the errors
+        unchanged to three digits; benchmarks/cosim.py part 3): a tighter loop buys nothing
+        the step can keep. With strong coupling the loop is solved 100x tighter than the
+        coupling test instead, because the outer iteration cannot converge below the noise
+        of the inner one (at h = 2 ms it stalls at a scaled residual of 15 with a 1e-6 loop).
 
     Strong coupling (needs canGetAndSetFMUstate)
       strong_coupling: repeat each step from the saved FMU states until the held inputs agree
@@ -85,8 +98,8 @@ class MasterOptions:
     extrapolation: Literal[0, 1] = 0
     order: tuple[str, ...] | None = None
     loop_solver: Literal["newton", "fixed-point", "none"] = "newton"
-    loop_rtol: float = 1e-10
-    loop_atol: float = 1e-10
+    loop_rtol: float | None = None
+    loop_atol: float | None = None
     loop_max_iterations: int = 50
     strong_coupling: bool = False
     coupling_solver: Literal["newton", "fixed-point"] = "newton"
@@ -122,6 +135,8 @@ class MasterOptions:
                 )
         positive = ("loop_rtol", "coupling_rtol", "rtol", "h_min", "h_max", "safety")
         for name in positive:
+            if name == "loop_rtol" and self.loop_rtol is None:
+                continue
             if not getattr(self, name) > 0:
                 raise ConfigurationError(f"MasterOptions.{name} must be > 0")
         for name in ("step", "tolerance"):
@@ -129,6 +144,8 @@ class MasterOptions:
             if value is not None and not (value > 0 and math.isfinite(value)):
                 raise ConfigurationError(f"MasterOptions.{name} = {value!r} must be > 0")
         for name in ("loop_atol", "coupling_atol", "atol"):
+            if name == "loop_atol" and self.loop_atol is None:
+                continue
             if getattr(self, name) < 0:
                 raise ConfigurationError(f"MasterOptions.{name} must be >= 0")
         for name in ("loop_max_iterations", "coupling_max_iterations"):
@@ -141,7 +158,19 @@ class MasterOptions:
 
     @property
     def loop_tolerance(self) -> Tolerance:
-        return Tolerance(self.loop_rtol, self.loop_atol)
+        """The loop's test: as given, else 1e-6, or 100x the coupling test's under strong
+        coupling (see the class docstring for why)."""
+        if self.strong_coupling:
+            rtol, atol = (
+                LOOP_UNDER_COUPLING * self.coupling_rtol,
+                LOOP_UNDER_COUPLING * self.coupling_atol,
+            )
+        else:
+            rtol, atol = LOOP_DEFAULT, LOOP_DEFAULT
+        return Tolerance(
+            rtol if self.loop_rtol is None else self.loop_rtol,
+            atol if self.loop_atol is None else self.loop_atol,
+        )
 
     @property
     def coupling_tolerance(self) -> Tolerance:

@@ -47,12 +47,15 @@ def test_gauss_seidel_steps_the_fmus_in_the_computed_order(
     monkeypatch.setattr(Slave, "do_step", recording)
     # Slave.do_step is the Python step's; the compiled step calls fmi2DoStep itself, in the
     # same order: it gives the same values bit for bit (where another order would not, see
-    # the next test).
-    results = []
+    # the next test). Where the compiled step is not built, both runs take the Python step:
+    # only the first run's calls are checked.
+    results, python_calls = [], []
     for compiled in (False, True):
         options = MasterOptions(algorithm="gauss-seidel", step=1e-3, compiled_step=compiled)
         with Master(read_ssp(systems_dir / f"Model{model}.ssp"), options) as m:
             results.append(m.run(5e-3, parameters=full_parameters(model)))
+        python_calls = python_calls or list(calls)
+    calls = python_calls
     result, fast = results
     assert np.array_equal(result.values, fast.values)
     assert result.summary["order"] == list(EXPECTED_ORDER[model])
@@ -80,15 +83,16 @@ def test_jacobi_and_gauss_seidel_differ_only_by_the_order(
 
 
 def test_loop_tolerance_changes_the_model2_result(systems_dir: Path, crank_runs) -> None:
-    """loop_rtol/atol 1e-10 (default) against 1e-2: after the inrush (t > 50 ms) the tight
-    loop's current is within 0.08 A RMS of the monolithic reference (measured), the loose one
-    0.28 A, with 600 against 9 loop iterations in 0.3 s."""
+    """loop_rtol/atol 1e-10 and 1e-6 (default) against 1e-2: after the inrush (t > 50 ms) the
+    tight loop's current is within 0.08 A RMS of the monolithic reference (measured), the loose
+    one 0.28 A, with 600 against 9 loop iterations in 0.3 s. The default 1e-6 keeps 1e-10's
+    error (the step's coupling error dominates) with fewer iterations: why it is the default."""
     names = signal_names(2)
     p = full_parameters(2, operating_point(2, -20, 0.9))
     ref = crank_runs.reference(2, -20)
     errors = {}
     iterations = {}
-    for tol in (1e-10, 1e-2):
+    for tol in (1e-10, 1e-6, 1e-2):
         options = MasterOptions(
             step=1e-3, extrapolation=1, loop_rtol=tol, loop_atol=tol, record=(names["I"],)
         )
@@ -100,6 +104,8 @@ def test_loop_tolerance_changes_the_model2_result(systems_dir: Path, crank_runs)
     assert iterations[1e-2] < iterations[1e-10] / 10, iterations
     assert errors[1e-10] < 0.12, errors
     assert errors[1e-2] > 2 * errors[1e-10], errors
+    assert iterations[1e-6] < iterations[1e-10], iterations
+    assert abs(errors[1e-6] - errors[1e-10]) < 1e-3 * errors[1e-10], errors
 
 
 @pytest.mark.parametrize("extrapolation", [0, 1])

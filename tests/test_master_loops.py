@@ -215,3 +215,15 @@ def test_scalar_newton_takes_the_iterates_of_the_general_one_bit_for_bit():
         assert abs(scalar.fx[0] - scalar.x[0]) <= 1e-12 * (1 + abs(scalar.x[0]))
         rebuilt += scalar.evaluations > scalar.iterations + 1  # finite differences taken
     assert rebuilt >= 2  # the first solve and at least one missed halving
+
+
+def test_loop_tolerance_default_and_under_strong_coupling() -> None:
+    """1e-6 by default; under strong coupling 100x tighter than the coupling test, because the
+    outer iteration cannot converge below the inner loop's noise; a given value always wins."""
+    tol = MasterOptions().loop_tolerance
+    assert (tol.rtol, tol.atol) == (1e-6, 1e-6)
+    strong = MasterOptions(strong_coupling=True, coupling_rtol=1e-8, coupling_atol=1e-10)
+    assert strong.loop_tolerance.rtol == pytest.approx(1e-10)
+    assert strong.loop_tolerance.atol == pytest.approx(1e-12)
+    given = MasterOptions(strong_coupling=True, loop_rtol=1e-7, loop_atol=0.0).loop_tolerance
+    assert (given.rtol, given.atol) == (1e-7, 0.0)
