@@ -11,11 +11,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from curve_problem import CurveProblem
 
 from estimation import stages
 from estimation.joint import choose_start, information_combination
 from estimation.optimiser import fit
-from estimation.residuals import Evaluation, fit_figures
 from estimation.space import ParameterSpace
 from estimation.weighting import combine
 
@@ -24,10 +24,10 @@ TRUE_A, TRUE_E = 0.8, 25.0
 in the scaled parameters and the GLS combination is exact up to the noise."""
 
 
-class _Combination:
+class _Combination(CurveProblem):
     """y = (A_0 + sign·(E_m0 − 24))·t + noise: the record sees A_0 ± E_m0 only."""
 
-    outputs = ("U_b",)
+    arguments = ("A_0", "E_m0")
 
     def __init__(self, space: ParameterSpace, sign: float, seed: int) -> None:
         self.space, self.sign = space, sign
@@ -37,19 +37,6 @@ class _Combination:
 
     def model(self, A_0: float, E_m0: float) -> np.ndarray:
         return (A_0 + self.sign * (E_m0 - 24.0)) * self.t
-
-    def simulate(self, u):
-        b = self.space.to_parameters(u)["Battery"]
-        return {"time": self.t, "U_b": self.model(b["A_0"], b["E_m0"])}
-
-    def measured(self):
-        return {"time": self.t, "U_b": self.y}
-
-    def evaluate(self, u):
-        return Evaluation(self.y - self.simulate(u)["U_b"])
-
-    def fit(self, u):
-        return {"U_b": fit_figures(self.y, self.simulate(u)["U_b"])}
 
 
 @pytest.fixture()

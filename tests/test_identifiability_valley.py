@@ -14,6 +14,7 @@ import math
 
 import numpy as np
 import pytest
+from curve_problem import CurveProblem
 
 from estimation import stages
 from estimation.identifiability import (
@@ -24,16 +25,15 @@ from estimation.identifiability import (
     record_disagreement,
     valley_verdict,
 )
-from estimation.residuals import Evaluation, fit_figures
 from estimation.space import ParameterSpace
 
 A, S = "Battery.A_0", "Battery.SOC_0"
 
 
-class _Valley:
+class _Valley(CurveProblem):
     """y = a·b²·t + ε·sin(2πb)·cos(3πt) + noise, b = 4·SOC_0: equal minima on a·b² = 0.8."""
 
-    outputs = ("U_b",)
+    arguments = ("A_0", "SOC_0")
 
     def __init__(self, space: ParameterSpace, seed: int, periodic: float = 0.3) -> None:
         self.space, self.periodic = space, periodic
@@ -46,19 +46,6 @@ class _Valley:
         return a * b * b * self.t + self.periodic * np.sin(2 * np.pi * b) * np.cos(
             3 * np.pi * self.t
         )
-
-    def simulate(self, u):
-        p = self.space.to_parameters(u)["Battery"]
-        return {"time": self.t, "U_b": self.model(p["A_0"], p["SOC_0"])}
-
-    def measured(self):
-        return {"time": self.t, "U_b": self.y}
-
-    def evaluate(self, u):
-        return Evaluation(self.y - self.simulate(u)["U_b"])
-
-    def fit(self, u):
-        return {"U_b": fit_figures(self.y, self.simulate(u)["U_b"])}
 
 
 class _Linear(_Valley):
