@@ -173,7 +173,7 @@ cdef class Stepper:
     cdef int set_real(self, int b, const double* source, const int* index) except -2:
         """`Slave.set_real` of buffer b with values source[index[j]]: none if all are held."""
         cdef int n = self.b_size[b], s = self.b_slave[b], j, slot
-        cdef int* slots = &self.ix[self.b_slots_at[b]]
+        cdef int* slots = &self.ix[self.b_slots_at[b]] if n else NULL
         cdef double* values = <double*>self.b_values[b]
         cdef double v, start
         cdef int status
@@ -248,7 +248,7 @@ cdef class Stepper:
         cdef int o, kind, b, j, m
         cdef int* index
         cdef double* values
-        cdef double* y = &self.y[0]
+        cdef double* y = &self.y[0] if self.y.shape[0] else NULL
         for o in range(at, at + n):
             kind, b, m = self.op_kind[o], self.op_arg[o], self.op_n[o]
             index = &self.ix[self.op_at[o]]
@@ -481,7 +481,8 @@ cdef class Stepper:
             if on_grid:
                 self.k += 1
             self.counters[STEPS] += 1  # _accept
-            if self.record(&rows[m, 0]) == FAILED:
+            # recording nothing (rows of width 0): no row to point into
+            if self.record(&rows[m, 0] if rows.shape[1] else NULL) == FAILED:
                 return FMI_ERROR
             times[m] = self.t
             m += 1
