@@ -98,12 +98,20 @@ def _refit_chain(chain: _Chain) -> tuple[list[tuple[np.ndarray, float | None]], 
     lo, hi = chain.lower[free], chain.upper[free]
     point = chain.u_hat.copy()  # the held u_k and the free coordinates being refitted
     count = 0
+    last: dict[bytes, Any] = {}  # the last point simulated: least_squares asks for it again
+
+    def evaluate(u: np.ndarray) -> Any:
+        nonlocal count
+        key = u.tobytes()
+        if key not in last:
+            count += 1
+            last.clear()
+            last[key] = chain.res.evaluate(u.copy())
+        return last[key]
 
     def fun(w: np.ndarray) -> np.ndarray:
-        nonlocal count
-        count += 1
         point[free] = w
-        return chain.res.evaluate(point).r  # a failed simulation: the penalty
+        return evaluate(point).r  # a failed simulation: the penalty
 
     def jac(w: np.ndarray) -> np.ndarray:
         r0 = fun(w)
@@ -127,8 +135,7 @@ def _refit_chain(chain: _Chain) -> tuple[list[tuple[np.ndarray, float | None]], 
         )  # fmt: skip
         point[free] = sol.x
         u = point.copy()
-        ev = chain.res.evaluate(u)
-        count += 1
+        ev = evaluate(u)
         if ev.error is not None:
             out.append((u, None))
             break
