@@ -53,6 +53,7 @@ from fmpy.fmi2 import (
 )
 from fmpy.logging import addLoggerProxy
 
+from . import pythonfmu_exit
 from .errors import ConfigurationError, FMUError, LogRecord
 from .graph import ComponentInterface
 from .system import KINDS, ParameterValue
@@ -177,6 +178,7 @@ class Slave:
             raise FMUError(name, "fmi2Instantiate", fmi2Error, None, self._log) from e
         self._fmu: FMU2Slave | None = fmu
         _LIVE[id(self)] = name
+        pythonfmu_exit.remember(fmu.dll)
         # The hot path calls the ctypes function pointers directly (argtypes are set by fmpy).
         self._component = fmu.component
         self._c_get_real = fmu._functions["fmi2GetReal"]

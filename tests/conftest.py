@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import os
-import sys
 from collections.abc import Iterator
 from pathlib import Path
 
@@ -96,28 +94,3 @@ def systems_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
 @pytest.fixture(scope="session")
 def crank_runs(systems_dir: Path) -> CrankRuns:
     return CrankRuns(systems_dir)
-
-
-_EXIT_STATUS: list[int] = []
-
-
-def pytest_sessionfinish(session: pytest.Session, exitstatus: int) -> None:
-    _EXIT_STATUS.append(int(exitstatus))
-
-
-@pytest.hookimpl(trylast=True)
-def pytest_unconfigure(config: pytest.Config) -> None:
-    """End the test process without the interpreter's teardown: a KNOWN, OPEN defect.
-
-    On 18 Dec 2026 two of four full-suite runs on this machine aborted *after* every test had
-    passed, in the interpreter's teardown, with glibc's "corrupted double-linked list" (exit
-    134). A run with the compiled master step's bounds checks on (boundscheck=True) found only
-    two pointers taken into empty arrays (fixed) and no out-of-range access; the cause is not
-    found (candidates: FMU instances that tests leave to the garbage collector and that
-    pythonfmu frees while the interpreter finalizes). Until it is, the suite's status is kept
-    and the teardown skipped, so that a crash after the results cannot hide or fake them.
-    """
-    if _EXIT_STATUS:
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(_EXIT_STATUS[-1])

@@ -44,15 +44,40 @@
  *   - Pure C99 + POSIX dlfcn; no FMI headers are needed, the few FMI 2.0 types
  *     used here are declared below (they are ABI-identical to the standard
  *     fmi2TypesPlatform.h / fmi2FunctionTypes.h).
- *   - No mutable global state: every instance dlopen()s the core itself.  The
- *     dynamic loader reference-counts the library, so only the first
- *     fmi2Instantiate really loads it; this is thread-safe without locks.
+ *   - No mutable global state but one flag (see "At process exit" below):
+ *     every instance dlopen()s the core itself.  The dynamic loader
+ *     reference-counts the library, so only the first fmi2Instantiate really
+ *     loads it; this is thread-safe without locks.
  *   - The core is opened with RTLD_LOCAL, so its exported fmi2* symbols never
  *     interpose with the shim's identically named ones; the shim only reaches
  *     the core through dlsym() on the core's own handle.  (The core calls its
  *     own fmi2* functions directly, never through the PLT, so the reverse
  *     direction is safe as well.)
  *   - Shim-internal bookkeeping uses calloc/free; it never crosses the API.
+ *
+ * At process exit
+ * ---------------
+ * pythonfmu 0.7.0's core can never be unloaded: the libstdc++ code it carries
+ * has STB_GNU_UNIQUE symbols, which make the loader mark it NODELETE.  So every
+ * copy of it a process has loaded is still there at exit(), and there the core
+ * frees its interpreter state twice: exit() first runs the C++ destructor of
+ * its global std::shared_ptr<PyState>, then the loader's _dl_fini runs its
+ * __attribute__((destructor)), which assigns nullptr to that destroyed
+ * shared_ptr and so releases the freed control block a second time.  That is
+ * a write into freed heap memory (valgrind: "Invalid read ... in
+ * finalizePythonInterpreter ... inside a block of size 128 free'd").  When
+ * glibc has put the block into a bin, the write lands on its list pointers
+ * and the process aborts with "corrupted double-linked list" after it has done
+ * all its work; otherwise it goes unnoticed.
+ *
+ * Releasing the state first, through the core's own exported
+ * finalizePythonInterpreter(), turns both into no-ops on a null pointer.
+ * exit() runs atexit handlers in reverse order of registration, so a handler
+ * registered right after the core was first loaded runs before the core's
+ * destructor.  The shim is linked with -z nodelete (fmus/packaging/shim.py)
+ * so that this handler only ever runs at exit: an unloaded shim would run it
+ * at dlclose(), finalizing an interpreter that pythonfmu started for a C
+ * host which may still load the FMU again.
  */
 
 #define _GNU_SOURCE /* dladdr() and Dl_info are GNU extensions */
@@ -440,6 +465,38 @@ static int core_library_path(char *out, size_t out_size)
     return 0;
 }
 
+/*
+ * At exit, before the core's own destructors run: release its interpreter
+ * state (see "At process exit" in the header).  Harmless while instances are
+ * still alive (they hold their own reference to the state) and when the core
+ * is not loaded or has no such function (another pythonfmu version).
+ */
+static void release_core_state_at_exit(void)
+{
+    char path[4096];
+    void *handle;
+    void *sym;
+    void (*release)(void);
+
+    if (core_library_path(path, sizeof path) != 0) {
+        return;
+    }
+    handle = dlopen(path, RTLD_NOW | RTLD_LOCAL | RTLD_NOLOAD);
+    if (handle == NULL) {
+        return;
+    }
+    dlerror();
+    sym = dlsym(handle, "finalizePythonInterpreter");
+    if (sym != NULL) {
+        memcpy(&release, &sym, sizeof sym);
+        release();
+    }
+    dlclose(handle);
+}
+
+/* Set once the exit handler is registered (the shim is never unloaded). */
+static int exit_handler_registered = 0;
+
 /* dlopen the core and resolve all entry points; logs an fmi2Fatal on failure. */
 static int load_core(ShimInstance *inst)
 {
@@ -460,6 +517,10 @@ static int load_core(ShimInstance *inst)
         return -1;
     }
     inst->core_api.handle = handle;
+    /* After the core's first dlopen, so that exit() runs it before the core's destructors. */
+    if (__atomic_exchange_n(&exit_handler_registered, 1, __ATOMIC_ACQ_REL) == 0) {
+        atexit(release_core_state_at_exit);
+    }
 
     /* dlsym returns void*; memcpy converts to a function pointer without the
      * object/function pointer cast that ISO C leaves undefined. */
