@@ -1,9 +1,10 @@
 """pythonfmu 0.7.0 libraries loaded without our status shim: made safe at process exit.
 
 pythonfmu's prebuilt wrapper (``libpythonfmu-export.so``, an FMU's ``binaries/linux64/*.so``)
-can never be unloaded on Linux (it carries libstdc++ code with STB_GNU_UNIQUE symbols), so
-every copy a process loaded is still loaded at exit, and there it frees its interpreter state
-twice: exit() runs the C++ destructor of its global ``std::shared_ptr<PyState>``, then its
+frees its interpreter state twice at exit if it is still loaded then, which on Linux is always
+true of the first copy a process loads (it defines STB_GNU_UNIQUE symbols of the libstdc++ code
+it carries, and the loader marks such an object NODELETE) and of any copy with instances not
+freed: exit() runs the C++ destructor of its global ``std::shared_ptr<PyState>``, then its
 ``__attribute__((destructor))`` assigns nullptr to that destroyed pointer, releasing the freed
 block again. That write into freed heap memory goes unnoticed or aborts the process after all
 its work is done ("corrupted double-linked list"): measured on 18 Dec 2026 in 2 of 4 runs of

@@ -1,11 +1,12 @@
 """A process that used pythonfmu FMUs exits without writing into freed memory (valgrind).
 
-pythonfmu 0.7.0's wrapper can never be unloaded and, at exit, releases its interpreter state a
-second time after its C++ destructor freed it (see `orchestrator.pythonfmu_exit` and "At
-process exit" in fmus/shim/fmi2_status_shim.c). On 18 Dec 2026 that aborted two of four full
-test runs after every test had passed ("corrupted double-linked list", exit 134); most runs it
-goes unnoticed, so the tests watch the invalid access itself: each runs a short script under
-valgrind's memcheck and counts the errors that involve freed memory.
+pythonfmu 0.7.0's wrapper, if still loaded at exit (always so for the first one a process
+loads), releases its interpreter state a second time after its C++ destructor freed it (see
+`orchestrator.pythonfmu_exit` and "At process exit" in fmus/shim/fmi2_status_shim.c). On 18
+Dec 2026 that aborted two of four full test runs after every test had passed ("corrupted
+double-linked list", exit 134); most runs it goes unnoticed, so the tests watch the invalid
+access itself: each runs a short script under valgrind's memcheck and counts the errors that
+involve freed memory.
 
 * the control: a bare pythonfmu FMU, instantiated and freed by plain fmpy, shows the defect
   (if it ever stops doing so, pythonfmu was fixed and the workarounds can go);

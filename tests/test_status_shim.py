@@ -12,7 +12,11 @@ Log capture (one process-wide fmpy logger proxy, one long-lived ctypes callback)
 
 from __future__ import annotations
 
+import ast
+import os
 import shutil
+import subprocess
+import sys
 import textwrap
 import zipfile
 from ctypes import byref, c_int
@@ -482,3 +486,43 @@ def test_slave_that_cannot_be_imported_is_an_error_not_a_crash(
     assert "cannot import the Python slave" in errors[0].message
     assert named in errors[0].message
     fmu.freeLibrary()
+
+
+FRESH_COPIES = """
+import sys, tempfile
+from fmpy import extract, read_model_description
+from fmpy.fmi2 import FMU2Slave
+md = read_model_description(sys.argv[1])
+folders = []
+for k in range(3):  # as fmpy.simulate_fmu does: a fresh folder per run
+    folder = extract(sys.argv[1], unzipdir=tempfile.mkdtemp(dir=sys.argv[2]))
+    fmu = FMU2Slave(guid=md.guid, unzipDirectory=folder,
+                    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="copy")
+    fmu.instantiate()
+    fmu.freeInstance()
+    folders.append(str(folder) + "/")
+loaded = {line.split()[-1] for line in open("/proc/self/maps") if "/binaries/linux64/" in line}
+for folder in folders:
+    print(sorted(p.rsplit("/", 1)[1] for p in loaded if p.startswith(folder)))
+"""
+
+
+def test_only_the_first_pythonfmu_core_keeps_its_shim_loaded(
+    normal_fmu: ShimmedFmu, tmp_path: Path
+) -> None:
+    """The shim stays loaded (for its exit handler) only as long as its core does: the first
+    pythonfmu core of a process can never be unloaded, later copies can, and then so can
+    their shims, so an importer that unpacks the FMU afresh for every run does not pile up
+    libraries."""
+    result = subprocess.run(
+        [sys.executable, "-c", FRESH_COPIES, str(normal_fmu.path), str(tmp_path)],
+        capture_output=True,
+        text=True,
+        timeout=120,
+        env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[1])},
+    )
+    assert result.returncode == 0, result.stderr
+    identifier = normal_fmu.model_identifier
+    first, *later = [ast.literal_eval(line) for line in result.stdout.splitlines()]
+    assert first == [f"{identifier}.so", f"{identifier}_pythonfmu.so"]
+    assert later == [[], []]

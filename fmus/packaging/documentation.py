@@ -127,9 +127,10 @@ well posed (MODEL.md &sect;3.6, not in the thesis).</li>
 <li>On Linux a bad parameter, an empty battery or a diverging state gives fmi2Error with a log
 message (through the status shim in <code>binaries/linux64</code>); on Windows the plain
 pythonfmu DLL gives fmi2Discard from doStep instead.</li>
-<li>pythonfmu 0.7.0's Linux library stays loaded until the process exits and there releases
-freed memory a second time (a rare abort after all work is done, "corrupted double-linked
-list"); the status shim releases that state first, so importers need not do anything.</li>
+<li>pythonfmu 0.7.0's Linux library, if still loaded when the process exits (always the first
+one a process loads), releases freed memory a second time there (a rare abort after all work
+is done, "corrupted double-linked list"); the status shim releases that state first, so
+importers need not do anything.</li>
 <li>The thesis preset reproduces Tables 4.2/4.4 as printed; it is <b>not</b> physically
 interpretable (MODEL.md &sect;1.6, &sect;2.4, &sect;6).</li>
 </ul>

@@ -49,10 +49,8 @@ SHIM_SOURCE: Path = Path(__file__).resolve().parent.parent / "shim" / "fmi2_stat
 CFLAGS: tuple[str, ...] = ("-shared", "-fPIC", "-O2", "-Wall", "-Wextra", "-std=c99")
 """Compiler flags: a plain position-independent C99 shared object."""
 
-LDLIBS: tuple[str, ...] = ("-ldl", "-Wl,-z,nodelete")
-"""The shim needs dlopen/dlsym/dladdr (in libc since glibc 2.34, -ldl keeps older ones).
-``-z nodelete``: the shim stays loaded until exit, where its exit handler must run (see "At
-process exit" in the C source); pythonfmu's core next to it can never be unloaded anyway."""
+LDLIBS: tuple[str, ...] = ("-ldl",)
+"""The shim needs dlopen/dlsym/dladdr (in libc since glibc 2.34, -ldl keeps older ones)."""
 
 _LINUX_BINARIES = "binaries/linux64"
 _SO_MODE = 0o100755  # regular file, rwxr-xr-x: what a shared library normally carries

@@ -57,27 +57,34 @@
  *
  * At process exit
  * ---------------
- * pythonfmu 0.7.0's core can never be unloaded: the libstdc++ code it carries
- * has STB_GNU_UNIQUE symbols, which make the loader mark it NODELETE.  So every
- * copy of it a process has loaded is still there at exit(), and there the core
- * frees its interpreter state twice: exit() first runs the C++ destructor of
- * its global std::shared_ptr<PyState>, then the loader's _dl_fini runs its
+ * pythonfmu 0.7.0's core frees its interpreter state twice at exit() if it is
+ * still loaded then: exit() first runs the C++ destructor of its global
+ * std::shared_ptr<PyState>, then the loader's _dl_fini runs its
  * __attribute__((destructor)), which assigns nullptr to that destroyed
  * shared_ptr and so releases the freed control block a second time.  That is
  * a write into freed heap memory (valgrind: "Invalid read ... in
  * finalizePythonInterpreter ... inside a block of size 128 free'd").  When
  * glibc has put the block into a bin, the write lands on its list pointers
  * and the process aborts with "corrupted double-linked list" after it has done
- * all its work; otherwise it goes unnoticed.
+ * all its work; otherwise it goes unnoticed.  (Unloaded before exit, the core
+ * runs the two in the safe order.)
+ *
+ * A core is still loaded at exit if instances were never freed, and always
+ * for the first pythonfmu core a process loads: the libstdc++ code it carries
+ * has STB_GNU_UNIQUE symbols, and the object that first defines them is
+ * marked NODELETE by the loader.
  *
  * Releasing the state first, through the core's own exported
  * finalizePythonInterpreter(), turns both into no-ops on a null pointer.
  * exit() runs atexit handlers in reverse order of registration, so a handler
- * registered right after the core was first loaded runs before the core's
- * destructor.  The shim is linked with -z nodelete (fmus/packaging/shim.py)
- * so that this handler only ever runs at exit: an unloaded shim would run it
- * at dlclose(), finalizing an interpreter that pythonfmu started for a C
- * host which may still load the FMU again.
+ * registered right after the core was loaded runs before the core's
+ * destructor.  The handler lives in the shim, so the shim must stay loaded as
+ * long as its core: when the last instance has closed its handle on the core
+ * and the core is still loaded, the shim makes itself NODELETE too (one small
+ * library, once per process).  Otherwise it may be unloaded; its handler then
+ * runs at that dlclose(), finds the core gone and does nothing.  It never
+ * releases the state of a loaded core before exit, which for a C host would
+ * finalize the interpreter pythonfmu started there.
  */
 
 #define _GNU_SOURCE /* dladdr() and Dl_info are GNU extensions */
@@ -409,6 +416,9 @@ static void free_categories(ShimInstance *inst)
     inst->n_categories = 0;
 }
 
+static int core_handles;              /* see "At process exit", below */
+static void pin_shim_if_core_stays(void);
+
 static void free_shim_instance(ShimInstance *inst)
 {
     if (inst == NULL) {
@@ -416,6 +426,9 @@ static void free_shim_instance(ShimInstance *inst)
     }
     if (inst->core_api.handle != NULL) {
         dlclose(inst->core_api.handle);
+        if (__atomic_sub_fetch(&core_handles, 1, __ATOMIC_ACQ_REL) == 0) {
+            pin_shim_if_core_stays();
+        }
     }
     free_categories(inst);
     free(inst->instance_name);
@@ -494,8 +507,38 @@ static void release_core_state_at_exit(void)
     dlclose(handle);
 }
 
-/* Set once the exit handler is registered (the shim is never unloaded). */
+/* Set once this loaded copy of the shim has registered its exit handler. */
 static int exit_handler_registered = 0;
+
+/* Handles on the core held by instances of this copy of the shim. */
+static int core_handles = 0;
+
+/*
+ * The last instance has closed its handle on the core: if the core stays loaded
+ * (NODELETE, see "At process exit"), keep the shim and its exit handler too.
+ */
+static void pin_shim_if_core_stays(void)
+{
+    char path[4096];
+    void *handle;
+    Dl_info info;
+    int (*self_fn)(char *, size_t) = core_library_path;
+    void *self_addr;
+
+    if (core_library_path(path, sizeof path) != 0) {
+        return;
+    }
+    handle = dlopen(path, RTLD_LAZY | RTLD_LOCAL | RTLD_NOLOAD);
+    if (handle == NULL) {
+        return; /* unloaded: it ran its destructors in the safe order */
+    }
+    dlclose(handle);
+    memcpy(&self_addr, &self_fn, sizeof self_addr);
+    if (dladdr(self_addr, &info) != 0 && info.dli_fname != NULL) {
+        /* Never closed: with RTLD_NODELETE the shim stays until exit. */
+        dlopen(info.dli_fname, RTLD_LAZY | RTLD_LOCAL | RTLD_NOLOAD | RTLD_NODELETE);
+    }
+}
 
 /* dlopen the core and resolve all entry points; logs an fmi2Fatal on failure. */
 static int load_core(ShimInstance *inst)
@@ -517,6 +560,7 @@ static int load_core(ShimInstance *inst)
         return -1;
     }
     inst->core_api.handle = handle;
+    __atomic_add_fetch(&core_handles, 1, __ATOMIC_ACQ_REL);
     /* After the core's first dlopen, so that exit() runs it before the core's destructors. */
     if (__atomic_exchange_n(&exit_handler_registered, 1, __ATOMIC_ACQ_REL) == 0) {
         atexit(release_core_state_at_exit);
