@@ -8,7 +8,7 @@ freed: exit() runs the C++ destructor of its global ``std::shared_ptr<PyState>``
 ``__attribute__((destructor))`` assigns nullptr to that destroyed pointer, releasing the freed
 block again. That write into freed heap memory goes unnoticed or aborts the process after all
 its work is done ("corrupted double-linked list"): measured on 18 Dec 2026 in 2 of 4 runs of
-this project's test suite, whose process ends with 53 FMU libraries loaded; valgrind shows the
+this project's test suite, whose process ends with 35 FMU libraries loaded; valgrind shows the
 invalid access for a single FMU instantiated and freed.
 
 Releasing the state first (the library's own exported ``finalizePythonInterpreter``) makes
