@@ -38,20 +38,15 @@ def set_inputs(s, values: dict[str, float]) -> None:
 def test_fast_read_equals_pythonfmus_read(name: str) -> None:
     fast, generic = started(name, "fast"), started(name, "generic")
     reals = [vr for vr, v in fast.vars.items() if isinstance(v, Real)]
-    read = {
-        "fast": lambda vrs: fast.get_real(vrs),
-        "generic": lambda vrs: Fmi2Slave.get_real(generic, vrs),
-    }
     for s in (fast, generic):
         set_inputs(s, INPUTS[name])  # outputs with feedthrough are stale now
     assert fast._outputs_dirty == generic._outputs_dirty
-    first_fast, first_generic = read["fast"](reals), read["generic"](reals)
-    assert first_fast == first_generic
+    assert fast.get_real(reals) == Fmi2Slave.get_real(generic, reals)
     assert fast._outputs_dirty is generic._outputs_dirty is False
     for s in (fast, generic):
         assert s.do_step(0.0, 1e-3), [m.msg for m in s.log_queue]
-    assert read["fast"](reals[::-1]) == read["generic"](reals[::-1])
-    assert read["fast"]([]) == read["generic"]([]) == []
+    assert fast.get_real(reals[::-1]) == Fmi2Slave.get_real(generic, reals[::-1])
+    assert fast.get_real([]) == Fmi2Slave.get_real(generic, []) == []
 
 
 def test_failed_refresh_is_logged_as_by_pythonfmu() -> None:

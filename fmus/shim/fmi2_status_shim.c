@@ -416,7 +416,8 @@ static void free_categories(ShimInstance *inst)
     inst->n_categories = 0;
 }
 
-static int core_handles;              /* see "At process exit", below */
+/* Handles on the core held by instances of this copy of the shim (see "At process exit"). */
+static int core_handles = 0;
 static void pin_shim_if_core_stays(void);
 
 static void free_shim_instance(ShimInstance *inst)
@@ -443,27 +444,33 @@ static void free_shim_instance(ShimInstance *inst)
  * would be resolved against the current working directory.)
  * Returns 0 on success, -1 (with a reason in `out`) on failure.
  */
-static int core_library_path(char *out, size_t out_size)
+static const char *shim_library_path(void)
 {
     Dl_info info;
-    const char *self;
+    /* Any address inside the shim will do; use this very function.  memcpy
+     * avoids a function-to-object pointer cast. */
+    const char *(*self_fn)(void) = shim_library_path;
+    void *self_addr;
+    memcpy(&self_addr, &self_fn, sizeof self_addr);
+    if (dladdr(self_addr, &info) == 0) {
+        return NULL;
+    }
+    return info.dli_fname; /* owned by the loader, valid while the shim is loaded */
+}
+
+static int core_library_path(char *out, size_t out_size)
+{
+    const char *self = shim_library_path();
     const char *slash;
     const char *dot;
     size_t dir_len;
     size_t stem_len;
     int n;
 
-    /* Any address inside the shim will do; use this very function.  memcpy
-     * again avoids a function-to-object pointer cast. */
-    int (*self_fn)(char *, size_t) = core_library_path;
-    void *self_addr;
-    memcpy(&self_addr, &self_fn, sizeof self_addr);
-
-    if (dladdr(self_addr, &info) == 0 || info.dli_fname == NULL) {
+    if (self == NULL) {
         snprintf(out, out_size, "<unknown: dladdr failed to locate the shim library>");
         return -1;
     }
-    self = info.dli_fname;
     slash = strrchr(self, '/');
     dir_len = slash != NULL ? (size_t)(slash - self) + 1 : 0; /* keeps the '/' */
     dot = strrchr(self + dir_len, '.');
@@ -510,9 +517,6 @@ static void release_core_state_at_exit(void)
 /* Set once this loaded copy of the shim has registered its exit handler. */
 static int exit_handler_registered = 0;
 
-/* Handles on the core held by instances of this copy of the shim. */
-static int core_handles = 0;
-
 /*
  * The last instance has closed its handle on the core: if the core stays loaded
  * (NODELETE, see "At process exit"), keep the shim and its exit handler too.
@@ -521,11 +525,9 @@ static void pin_shim_if_core_stays(void)
 {
     char path[4096];
     void *handle;
-    Dl_info info;
-    int (*self_fn)(char *, size_t) = core_library_path;
-    void *self_addr;
+    const char *self = shim_library_path();
 
-    if (core_library_path(path, sizeof path) != 0) {
+    if (self == NULL || core_library_path(path, sizeof path) != 0) {
         return;
     }
     handle = dlopen(path, RTLD_LAZY | RTLD_LOCAL | RTLD_NOLOAD);
@@ -533,11 +535,8 @@ static void pin_shim_if_core_stays(void)
         return; /* unloaded: it ran its destructors in the safe order */
     }
     dlclose(handle);
-    memcpy(&self_addr, &self_fn, sizeof self_addr);
-    if (dladdr(self_addr, &info) != 0 && info.dli_fname != NULL) {
-        /* Never closed: with RTLD_NODELETE the shim stays until exit. */
-        dlopen(info.dli_fname, RTLD_LAZY | RTLD_LOCAL | RTLD_NOLOAD | RTLD_NODELETE);
-    }
+    /* Never closed: with RTLD_NODELETE the shim stays until exit. */
+    dlopen(self, RTLD_LAZY | RTLD_LOCAL | RTLD_NOLOAD | RTLD_NODELETE);
 }
 
 /* dlopen the core and resolve all entry points; logs an fmi2Fatal on failure. */
