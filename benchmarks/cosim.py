@@ -22,7 +22,7 @@ Three measurements, each side by side in one run (interleaved repetitions, media
    observer) are timed; all take their trajectories for the error columns from the timed run
    (this master recording every output, fmpy) or from one extra, untimed run that records
    rpm and current (the others, and this master recording nothing). One more row solves the
-   loop to 1e-6 (``LOOSE_LOOP``) instead of 1e-10, recording nothing.
+   loop to 1e-10 (``TIGHT_LOOP``, the default before 1e-6), recording nothing.
    Each foreign tool runs in its own worker process (a crash there is reported, not fatal);
    ecospy and libcosimpy run a second time pinned to one CPU, because they step the Python
    FMUs on several threads that share one GIL.  A tool that cannot be imported is skipped
@@ -83,9 +83,10 @@ STEPS = (0.25e-3, 0.5e-3, 1e-3, 2e-3, 4e-3)
 TOOLS_TEMPERATURE = 20.0
 """The SSP files carry the physical defaults, whose operating point is +20 degC, SOC 0.9."""
 
-LOOSE_LOOP = {"loop_rtol": 1e-6, "loop_atol": 1e-6}
-"""Part 3's extra row: the loop solved to 1e-6 instead of the default 1e-10 takes one Newton
-iteration per step instead of two on Model 2 (the current moves by ≈ 3e-7 relative)."""
+TIGHT_LOOP = {"loop_rtol": 1e-10, "loop_atol": 1e-10}
+"""Part 3's extra row: the loop solved to 1e-10 instead of the default 1e-6 (``MasterOptions``)
+takes two Newton iterations per step instead of one on Model 2, for a current that moves by
+≈ 3e-7 relative: what the looser default saves."""
 VARIANTS: dict[str, dict[str, Any]] = {
     "GS ext0 newton": {"algorithm": "gauss-seidel", "extrapolation": 0, "loop_solver": "newton"},
     "GS ext1 newton": {"algorithm": "gauss-seidel", "extrapolation": 1, "loop_solver": "newton"},
@@ -153,9 +154,9 @@ def observed_order(steps: list[float], errors: list[float]) -> dict[str, Any]:
 
 
 def options(
-    variant: str, step: float, record: tuple[str, ...] | None, loose_loop: bool = False
+    variant: str, step: float, record: tuple[str, ...] | None, tight_loop: bool = False
 ) -> MasterOptions:
-    loop = LOOSE_LOOP if loose_loop else {}
+    loop = TIGHT_LOOP if tight_loop else {}
     return MasterOptions(step=step, record=record, **VARIANTS[variant], **loop)
 
 
@@ -382,16 +383,16 @@ class OurMaster(Tool):
         step: float,
         duration: float,
         records_nothing: bool = False,
-        loose_loop: bool = False,
+        tight_loop: bool = False,
     ) -> None:
-        loop = f", loop to {LOOSE_LOOP['loop_rtol']:g}" if loose_loop else ""
+        loop = f", loop to {TIGHT_LOOP['loop_rtol']:g}" if tight_loop else ""
         self.name = f"this master ({variant}{loop}{', records nothing' if records_nothing else ''})"
         self.model, self.variant, self.step = model, variant, step
-        self.duration, self.records_nothing, self.loose_loop = duration, records_nothing, loose_loop
+        self.duration, self.records_nothing, self.tight_loop = duration, records_nothing, tight_loop
         self.names = signal_names(model)
         record = () if records_nothing else None
         with Stopwatch() as sw:
-            self.master = Master(read_ssp(ssp(model)), options(variant, step, record, loose_loop))
+            self.master = Master(read_ssp(ssp(model)), options(variant, step, record, tight_loop))
         self._setup = sw.elapsed
         self.result = None
         self.summaries: list[dict[str, Any]] = []
@@ -410,7 +411,7 @@ class OurMaster(Tool):
         rpm and current (as ecospy's trajectory comes from an extra run with its CSV writer)."""
         if self.records_nothing:
             record = (self.names["rpm"], self.names["I"])
-            opts = options(self.variant, self.step, record, self.loose_loop)
+            opts = options(self.variant, self.step, record, self.tight_loop)
             master = Master(read_ssp(ssp(self.model)), opts)
             try:
                 r = master.run(self.duration)
@@ -766,7 +767,7 @@ def measure_tools(
             OurMaster(model, "Jacobi no loop solve", step, duration),
             OurMaster(model, "GS ext0 newton", step, duration, records_nothing=True),
             OurMaster(model, "Jacobi no loop solve", step, duration, records_nothing=True),
-            OurMaster(model, "GS ext0 newton", step, duration, True, loose_loop=True),
+            OurMaster(model, "GS ext0 newton", step, duration, True, tight_loop=True),
             *(Isolated(kind, model, step, duration) for kind in foreign),
             # The C++ engines step the FMUs on several threads, which share one GIL here.
             *(

@@ -36,7 +36,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from benchlib import DEFAULT_OUT, load_note, log, machine_info, pyplot, table, write_json
+from benchlib import DEFAULT_OUT, load_note, log, machine_info, median, pyplot, table, write_json
 
 # This file is called diagnosis.py, like the package it measures: drop its folder from the
 # path again so that ``import diagnosis`` finds the package, not this script.
@@ -326,13 +326,13 @@ def summary_of(sel: list[dict]) -> dict:
         "z_std_rms": float(np.sqrt(np.mean(np.square(z_std)))) if z_std else np.nan,
         "intervals_by_profile": int(
             sum(
-                r["estimates"][n]["interval_method"].startswith("profile")
+                (r["estimates"][n].get("interval_method") or "").startswith("profile")
                 for r in sel
                 for n in ("SOC_0", "R_00_ratio")
             )
         ),
-        "coverage_factor_median": float(
-            np.median([r["estimates"]["SOC_0"]["coverage_factor"] for r in sel])
+        "coverage_factor_median": median(  # withheld estimates have none
+            r["estimates"]["SOC_0"].get("coverage_factor") for r in sel
         ),
         "budget_std_median": budget,
         "c0_reported": int(sum(r["estimates"]["C_0_ratio"]["identifiable"] for r in sel)),

@@ -78,6 +78,7 @@ from benchlib import (
     write_json,
 )
 
+from estimation.identifiability import VALLEY_REL
 from estimation.outputs import load_estimates
 
 BUNDLED = REPO / "data" / "default_campaign"
@@ -357,12 +358,13 @@ def bundled_battery(out: Path, workers: list[int], rounds: int) -> dict[str, Any
     measured = interleaved(tasks, rounds, "part 1: ")
     result: dict[str, Any] = {"rounds": rounds, "runs": {}, "all_runs": measured}
     for n, runs in measured.items():
-        typical = min(runs, key=lambda r: abs(r["wall_s"] - median(x["wall_s"] for x in runs)))
+        wall = median(r["wall_s"] for r in runs)
+        typical = min(runs, key=lambda r: abs(r["wall_s"] - wall))
         result["runs"][n] = {
             **typical,  # the run with the median wall time: its records, its CPU
-            "wall_s": median(r["wall_s"] for r in runs),
+            "wall_s": wall,
             "cpu_s": median(r["cpu_s"] for r in runs),
-            "main_process_cpu_s": median(r["main_process_cpu_s"] or 0.0 for r in runs),
+            "main_process_cpu_s": median(r["main_process_cpu_s"] for r in runs),  # None: left out
             "walls_s": [r["wall_s"] for r in runs],
         }
     if 1 in result["runs"] and 2 in result["runs"]:
@@ -565,7 +567,7 @@ def _determined_but_wrong(parameters: dict[str, Any], ident: dict[str, Any]) -> 
         if n not in undetermined
         and p["truth"] is not None
         and not p["inside_2sigma"]
-        and not abs(p["error_final"]) <= 0.10
+        and not abs(p["error_final"]) <= VALLEY_REL
     ]
 
 

@@ -149,7 +149,9 @@ def _fail(text: str) -> EstimateError:
 
 
 def _check_out(out: Path, key: str) -> None:
-    """--out must be new, empty, or a folder of the same run (then it is resumed)."""
+    """--out must be new, empty, or a folder of the same run (then it is resumed).
+
+    Changes nothing: `_make_out` creates the folder once the records have passed."""
     run_file = out / "checkpoints" / RUN_FILE
     if out.exists() and not out.is_dir():
         raise _fail(f"--out {out}: exists and is not a folder")
@@ -165,6 +167,12 @@ def _check_out(out: Path, key: str) -> None:
                 f"--out {out}: holds a run with other data or options; "
                 "choose another folder (nothing was changed)"
             )
+    existing = next(p for p in (out, *out.parents) if p.exists())
+    if not os.access(existing, os.W_OK | os.X_OK):
+        raise _fail(f"--out {out}: not writable: {existing} is read-only for this user")
+
+
+def _make_out(out: Path) -> None:
     try:
         (out / "checkpoints").mkdir(parents=True, exist_ok=True)
         probe = out / "checkpoints" / ".write-test"
@@ -266,6 +274,17 @@ def run(args: argparse.Namespace) -> int:
         paths = {"fmu": artifacts.fmu_path("Battery").resolve()}
     else:
         paths = {"ssp": artifacts.ssp_path(model).resolve()}
+    settings = {
+        **options.settings(),
+        "stage": stage,
+        "model": options.model,
+        "free": list(options.free),
+        "start": start,
+        "battery": battery,
+        "outputs": list(options.outputs),
+    }
+    key = _run_key(args, files, settings)
+    _check_out(args.out, key)  # before any worker starts: a wrong --out fails at once
     try:
         # Ctrl-C only sets a flag, honoured between simulations (check_interrupt): finished
         # evaluations stay in the checkpoints and the same command resumes.  The workers
@@ -275,22 +294,12 @@ def run(args: argparse.Namespace) -> int:
             execution.executor(args.workers, args.scheduler, stages.warm_up(options, paths)) as ex,
         ):
             inputs = _checked_inputs(files, options, args.verify_share)
-            settings = {
-                **options.settings(),
-                "stage": stage,
-                "model": options.model,
-                "free": list(options.free),
-                "start": start,
-                "battery": battery,
-                "outputs": list(options.outputs),
-            }
-            key = _run_key(args, files, settings)
             n_est = sum(i.role == "estimation" for i in inputs)
             reporter = stages.Reporter(
                 f"estimate {stage}" + (f" (Model {model})" if model else ""),
                 n_est + int(args.joint and n_est >= 2),
             )
-            _check_out(args.out, key)
+            _make_out(args.out)
             (args.out / "checkpoints" / RUN_FILE).write_text(json.dumps({"key": key}) + "\n")
             reporter.note(
                 f"{len(inputs)} records ({n_est} estimation, {len(inputs) - n_est} "

@@ -53,6 +53,9 @@ def estimates_entry(f: ConditionFit) -> dict[str, Any]:
             if "noise_interval_2sigma" in interval:
                 entry["noise_interval_2sigma"] = interval["noise_interval_2sigma"]
                 entry["profile"] = interval["profile"]
+            for key in ("profile_of", "profile_note"):  # whose profile, or why none
+                if key in interval:
+                    entry[key] = interval[key]
             i = f.names.index(name)
             entry["std_noise"] = float(np.sqrt(f.cov_noise[i, i]))
             entry["std_white_residuals"] = float(np.sqrt(f.cov_white[i, i]))

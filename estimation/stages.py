@@ -378,13 +378,19 @@ def run_task(
     )
     if not first.fit:
         raise RecordError(f"the simulation fails even at the best point: {first.last_error}")
-    kwargs["global_starts"] = 0
-    if not (task.fix_undetermined and first.verdict.undetermined):
+    if not task.fix_undetermined:
         return {"result": first, "first_pass": None, "fixed": []}
+    return _fix_undetermined(task, first, executor, progress)
+
+
+def _fix_undetermined(task, first: FitResult, executor, progress) -> dict[str, Any]:
+    """``--fix-undetermined``: ``first`` again with its undetermined parameters fixed at their
+    start values, from its values of the others ({"result", "first_pass", "fixed"})."""
     keep = [n for n in first.names if n not in first.verdict.undetermined]
     fixed = [n for n in first.names if n in first.verdict.undetermined]
-    if not keep:
+    if not fixed or not keep:
         return {"result": first, "first_pass": None, "fixed": []}
+    kwargs = {**_fit_kwargs(task.options), "global_starts": 0}
     second = _refit(task, first, keep, ".refit.evals", kwargs, executor, progress)
     return {"result": second, "first_pass": first, "fixed": fixed}
 
@@ -805,8 +811,11 @@ def _joint_fit(joint, fitted, candidates, options, ckpt, executor, reporter, rec
     ``fix_undetermined`` it is refitted with its undetermined parameters at the start."""
     done = ckpt / "joint.result.pkl"
     evals = ckpt / "joint.evals"
-    if done.exists():
-        outcome, wall, chosen, costs = pickle.loads(done.read_bytes())
+    saved = pickle.loads(done.read_bytes()) if done.exists() else None
+    if saved is not None and "valley" not in saved[0]:
+        saved = None  # written before the equal-cost check: redo it (the fits' evals remain)
+    if saved is not None:
+        outcome, wall, chosen, costs = saved
         reporter.finished("joint", "resumed from checkpoint")
     else:
         t0 = time.perf_counter()
@@ -875,19 +884,26 @@ def _alternative_fits(joint, candidates, costs, chosen, opts, ckpt, executor, re
         return []
     reporter.note("joint fit again from " + ", ".join(starts) + " (equal-cost minima check)")
 
-    def one(k: int, label: str) -> tuple[str, FitResult, Path]:
+    def one(k: int, label: str) -> tuple[str, FitResult, Path] | None:
+        """One refit; a failing one is reported and left out, not the joint fit's end."""
         evals = ckpt / f"joint.alt{k}.evals"
         task = FitTask(f"joint {label}", joint, opts, evals, False, candidates[label])
-        res = run_task(task, executor, reporter.live(f"joint from {label}"))["result"]
+        try:
+            res = run_task(task, executor, reporter.live(f"joint from {label}"))["result"]
+        except RecordError as e:
+            reporter.note(f"joint fit from {label} left out of the equal-cost check: {e}")
+            return None
         return label, res, evals
 
     if executor is None or len(starts) == 1:
-        return [one(k, label) for k, label in enumerate(starts, 1)]
-    from concurrent.futures import ThreadPoolExecutor
+        fits = [one(k, label) for k, label in enumerate(starts, 1)]
+    else:
+        from concurrent.futures import ThreadPoolExecutor
 
-    with ThreadPoolExecutor(len(starts), thread_name_prefix="joint") as threads:
-        futures = [threads.submit(one, k, label) for k, label in enumerate(starts, 1)]
-        return [f.result() for f in futures]
+        with ThreadPoolExecutor(len(starts), thread_name_prefix="joint") as threads:
+            futures = [threads.submit(one, k, label) for k, label in enumerate(starts, 1)]
+            fits = [f.result() for f in futures]
+    return [f for f in fits if f is not None]
 
 
 def _judge_joint(fits: list[tuple[str, FitResult, Path]], records) -> dict[str, Any]:
@@ -929,16 +945,9 @@ def _floor_gap(res: FitResult, checkpoint: Path) -> float:
 
 
 def _fix_joint(task, outcome, executor, reporter) -> dict[str, Any]:
-    """``--fix-undetermined``: the joint fit again with its undetermined parameters (by every
-    method) fixed at their start values, from the joint fit's values of the others."""
-    first: FitResult = outcome["result"]
-    keep = [n for n in first.names if n not in first.verdict.undetermined]
-    fixed = [n for n in first.names if n in first.verdict.undetermined]
-    if not fixed or not keep:
-        return outcome
-    kwargs = _fit_kwargs(task.options)
-    second = _refit(task, first, keep, ".refit.evals", kwargs, executor, reporter.live("joint"))
-    return {**outcome, "result": second, "first_pass": first, "fixed": fixed}
+    """``--fix-undetermined`` on the joint fit, whose verdict includes every method's."""
+    fixed = _fix_undetermined(task, outcome["result"], executor, reporter.live("joint"))
+    return {**outcome, **fixed} if fixed["fixed"] else outcome
 
 
 def _timed_task(task: FitTask, executor=None, progress=None):

@@ -465,6 +465,10 @@ cdef class Stepper:
         cdef double grid, t_new
         cdef bint on_grid
         cdef int m = 0
+        if rows.shape[0] < times.shape[0] or rows.shape[1] != self.width:
+            raise ValueError(  # record() writes `width` doubles per row, unchecked
+                f"rows {rows.shape[0]}x{rows.shape[1]}: need >= {times.shape[0]}x{self.width}"
+            )
         self.on_loop = on_loop
         self.error = None
         self.written = 0

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 from typing import Literal
@@ -135,18 +136,16 @@ class MasterOptions:
                 )
         positive = ("loop_rtol", "coupling_rtol", "rtol", "h_min", "h_max", "safety")
         for name in positive:
-            if name == "loop_rtol" and self.loop_rtol is None:
-                continue
-            if not getattr(self, name) > 0:
+            value = getattr(self, name)  # None: a default (loop_rtol, see loop_tolerance)
+            if value is not None and not value > 0:
                 raise ConfigurationError(f"MasterOptions.{name} must be > 0")
         for name in ("step", "tolerance"):
             value = getattr(self, name)
             if value is not None and not (value > 0 and math.isfinite(value)):
                 raise ConfigurationError(f"MasterOptions.{name} = {value!r} must be > 0")
         for name in ("loop_atol", "coupling_atol", "atol"):
-            if name == "loop_atol" and self.loop_atol is None:
-                continue
-            if getattr(self, name) < 0:
+            value = getattr(self, name)
+            if value is not None and value < 0:
                 raise ConfigurationError(f"MasterOptions.{name} must be >= 0")
         for name in ("loop_max_iterations", "coupling_max_iterations"):
             if getattr(self, name) < 1:
@@ -156,7 +155,7 @@ class MasterOptions:
         if self.h_min > self.h_max:
             raise ConfigurationError("MasterOptions: h_min > h_max")
 
-    @property
+    @functools.cached_property
     def loop_tolerance(self) -> Tolerance:
         """The loop's test: as given, else 1e-6, or 100x the coupling test's under strong
         coupling (see the class docstring for why)."""

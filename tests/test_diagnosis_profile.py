@@ -70,9 +70,9 @@ def test_profile_interval_follows_the_curved_valley() -> None:
     lo, hi = soc["interval_2sigma"]
     assert lo == pytest.approx(lower, abs=0.006)  # linear interpolation of √D between points
     assert hi == pytest.approx(upper, abs=0.003)
-    truth = -0.25  # inside the profile interval, outside the linearised ±2σ = ±0.2
+    truth = -0.25  # inside the profile interval, outside the linearised 0 ± 2σ = ±0.2
     assert lo < truth < hi
-    assert not -2 * sigma < truth
+    assert lo < truth < -2 * sigma  # (std[0] == sigma is asserted in _intervals)
     # R_00 correlates with SOC_0 at 0.64 here, below VALLEY_CORR: it has its own profile
     r00 = out["R_00_ratio"]
     assert r00["profile_of"] == "R_00_ratio" and r00["simulations"] > 0

@@ -166,6 +166,7 @@ def test_a_loop_that_does_not_converge_warns_the_same_way(master_fmus, solver):
         ):
             warnings.simplefilter("always")
             result = m.run(1.0)
+        assert result.summary["hot_path"].startswith("compiled" if compiled else "python")
         events.append(result.summary["events"])
         messages.append([str(w.message) for w in caught])
     assert len(events[1]) > 2  # not only at initialization: in the compiled steps, too

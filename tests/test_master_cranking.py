@@ -49,12 +49,13 @@ def test_gauss_seidel_steps_the_fmus_in_the_computed_order(
     # same order: it gives the same values bit for bit (where another order would not, see
     # the next test). Where the compiled step is not built, both runs take the Python step:
     # only the first run's calls are checked.
-    results, python_calls = [], []
+    results = []
     for compiled in (False, True):
         options = MasterOptions(algorithm="gauss-seidel", step=1e-3, compiled_step=compiled)
         with Master(read_ssp(systems_dir / f"Model{model}.ssp"), options) as m:
             results.append(m.run(5e-3, parameters=full_parameters(model)))
-        python_calls = python_calls or list(calls)
+        if not compiled:
+            python_calls = list(calls)
     calls = python_calls
     result, fast = results
     assert np.array_equal(result.values, fast.values)

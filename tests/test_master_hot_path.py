@@ -8,6 +8,7 @@ with R_0 = R_00·[1 + A_0·(1 - SOC)] (B7), and the call counts against what was
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +18,7 @@ from fmpy import extract
 from crank.artifacts import write_systems
 from crank.simulate import signal_names
 from orchestrator import Master, MasterOptions, read_ssp
+from orchestrator import compiled_step as compiled_step_module
 from orchestrator.slave import Slave
 
 
@@ -132,7 +134,20 @@ def test_model2_calls_per_step(fmu_dir: Path, tmp_path: Path):
     assert np.all(np.isfinite(omega)) and omega[-1] > 0.0
 
 
-@pytest.mark.parametrize("compiled_step", [True, False], ids=["compiled", "python"])
+@pytest.mark.parametrize(
+    "compiled_step",
+    [
+        pytest.param(
+            True,
+            id="compiled",
+            marks=pytest.mark.skipif(
+                compiled_step_module.unavailable() is not None and not os.environ.get("CI"),
+                reason="compiled master step not built",
+            ),
+        ),
+        pytest.param(False, id="python"),
+    ],
+)
 def test_recording_makes_no_fmi_call_of_its_own(fmu_dir: Path, tmp_path: Path, compiled_step):
     """Recording every output or none makes the same FMI calls per FMU on Model 2: the
     recorded outputs are read in the getReal that reads the coupled ones (`_Wiring.reads`),
@@ -152,4 +167,4 @@ def test_recording_makes_no_fmi_call_of_its_own(fmu_dir: Path, tmp_path: Path, c
         every = sum(len(slave.outputs) for slave in master.slaves.values())  # 11 on Model 2
         assert len(result.names) == (0 if record == () else every)
     assert counts[0] == counts[1]
-    assert evaluations[0] == evaluations[1] > 2 * 200  # Newton: 2 iterations after the first
+    assert evaluations[0] == evaluations[1] > 200  # the loop is evaluated in every step
