@@ -68,3 +68,19 @@ def test_benchmarks_readme_has_each_block_once() -> None:
         assert text.count(f"<!-- current:{name} -->") == 1
         assert text.count(f"<!-- /current:{name} -->") == 1
         assert (ROOT / "benchmarks" / f"{name}.py").exists(), name
+
+
+def test_main_job_benchmark_times_the_readme_command(tmp_path: Path) -> None:
+    """benchmarks/main_job.py runs exactly the README's main job, only into another folder."""
+    spec = importlib.util.spec_from_file_location("main_job", ROOT / "benchmarks" / "main_job.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    command = module.main_command()
+    readme = (ROOT / "README.md").read_text(encoding="utf-8")
+    assert " ".join(["crank", *command[1:]]) in readme.replace(".venv/bin/crank", "crank")
+    moved = module.with_out(command, tmp_path)
+    assert moved[moved.index("--out") + 1] == str(tmp_path) and len(moved) == len(command)
+    other = tmp_path / "README.md"
+    other.write_text("```bash\npip install x && pytest -q\n```\n", encoding="utf-8")
+    with pytest.raises(SystemExit, match="does not end with a crank command"):
+        module.main_command(other)
