@@ -1,6 +1,9 @@
-"""FMI 2.0 Co-Simulation master for systems of FMUs (general: it knows nothing about engines).
+"""FMI 2.0 / 3.0 Co-Simulation master for systems of FMUs (general: it knows nothing about
+engines).
 
-Modules: `system` (what is coupled), `ssp` (SSP 1.0 files), `slave` (one FMU instance),
+Modules: `system` (what is coupled), `ssp` (SSP 1.0 files), `slave` (one FMI 2.0 instance),
+`fmi3_slave` (one FMI 3.0 instance, same interface), `adapters` (which of the two),
+`fmi_types` (the FMI types as the master moves them),
 `graph` (dependencies, loops, orders), `loops` (loop solvers), `master` (stepping),
 `inputs` (input tables), `results`, `checkpoint`, `options`, `errors`; `cli` is
 `python -m orchestrator run`, `console` its command-line plumbing.
@@ -15,6 +18,7 @@ from .errors import (
     LogRecord,
     MasterError,
 )
+from .fmi3_slave import Fmi3Slave
 from .graph import AlgebraicLoop, ComponentInterface, CouplingGraph
 from .inputs import InputTable
 from .master import Master
@@ -36,6 +40,7 @@ __all__ = [
     "CouplingGraph",
     "Experiment",
     "FMUError",
+    "Fmi3Slave",
     "InputTable",
     "LogRecord",
     "Master",

@@ -21,7 +21,7 @@ import zipfile
 from pathlib import Path
 from typing import Any
 
-from fmpy import platform, read_model_description, sharedLibraryExtension
+from fmpy import platform, platform_tuple, read_model_description, sharedLibraryExtension
 from fmpy.model_description import ValidationError
 
 from .errors import ConfigurationError
@@ -30,13 +30,14 @@ PYTHONFMU_MODULE_FILE = "resources/slavemodule.txt"
 
 
 def inspect_fmu(path: str | Path, what: str = "", validate: bool = True) -> Any:
-    """The model description of the FMI 2.0 Co-Simulation FMU at ``path``, after checking that
-    the archive is readable, complete (every member's CRC), has a ``modelDescription.xml``,
-    a binary for this platform and, for pythonfmu FMUs, the slave module under resources/.
+    """The model description of the FMI 2.0 or 3.0 Co-Simulation FMU at ``path``, after
+    checking that the archive is readable, complete (every member's CRC), has a
+    ``modelDescription.xml``, a binary for this platform (FMI 2: ``binaries/linux64``, FMI 3:
+    ``binaries/x86_64-linux``) and, for pythonfmu FMUs, the slave module under resources/.
 
-    With `validate` the model description must also pass fmpy's validation (the FMI 2.0
-    schema and rules: unique names, a ModelStructure, no continuous Integer, ...); the first
-    rule broken is named in the error. ``validate=False`` accepts such an FMU, as
+    With `validate` the model description must also pass fmpy's validation (the schema and
+    rules of its FMI version: unique names, a ModelStructure, no continuous Integer, ...); the
+    first rule broken is named in the error. ``validate=False`` accepts such an FMU, as
     ``fmpy.simulate_fmu(validate=False)`` does (``--no-validate``): pythonfmu 0.7 declares
     Integer/Boolean/String ports without a variability as "continuous", which FMI forbids.
 
@@ -87,15 +88,16 @@ def _inspect(path: Path, size: int, mtime_ns: int, validate: bool) -> Any:
     except Exception as e:  # lxml / fmpy raise many types for a bad XML file
         first = str(e).splitlines()[0] if str(e) else type(e).__name__
         raise fail(f"modelDescription.xml cannot be read: {first}") from None
-    if md.coSimulation is None:
+    if md.coSimulation is None:  # FMI 3.0 is refused earlier (`_check_version`)
         raise fail(
             f"{md.modelName!r} is FMI 2.0 Model Exchange only; an FMI 2.0 Co-Simulation FMU is "
             "needed"
         )
     if validate:
-        _validate(path, fail)
+        _validate(path, md.fmiVersion, fail)
     identifier = md.coSimulation.modelIdentifier
-    binary = f"binaries/{platform}/{identifier}{sharedLibraryExtension}"
+    folder = platform_tuple if md.fmiVersion.startswith("3") else platform
+    binary = f"binaries/{folder}/{identifier}{sharedLibraryExtension}"
     if binary not in names:
         parts = [n.split("/") for n in names]
         present = sorted({p[1] for p in parts if len(p) > 2 and p[0] == "binaries"})
@@ -109,8 +111,8 @@ def _inspect(path: Path, size: int, mtime_ns: int, validate: bool) -> Any:
 
 
 def _check_version(path: Path, fail: type[_ArchiveError]) -> None:
-    """FMI 2.0 only, said before fmpy parses the file (its FMI 1.0 reader fails on missing
-    attributes with a TypeError, and an FMI 3.0 FMU needs another API)."""
+    """FMI 2.0 or 3.0 with Co-Simulation, said before fmpy parses the file (its FMI 1.0 reader
+    fails on missing attributes with a TypeError)."""
     try:
         with zipfile.ZipFile(path) as zf:
             root = ET.fromstring(zf.read("modelDescription.xml"))
@@ -121,23 +123,23 @@ def _check_version(path: Path, fail: type[_ArchiveError]) -> None:
         return
     name = root.get("modelName")
     if version is not None and version.startswith("3."):
-        kinds = [
-            k
-            for k in ("CoSimulation", "ModelExchange", "ScheduledExecution")
-            if root.find(k) is not None
-        ]
+        if root.find("CoSimulation") is not None:
+            return
+        kinds = [k for k in ("ModelExchange", "ScheduledExecution") if root.find(k) is not None]
         raise fail(
-            f"{name!r} is an FMI {version} FMU ({', '.join(kinds) or 'no interface'}); this "
-            "master runs FMI 2.0 Co-Simulation FMUs only"
+            f"{name!r} is an FMI {version} FMU without Co-Simulation "
+            f"({' and '.join(kinds) or 'no interface'} only); this master runs Co-Simulation "
+            "FMUs (FMI 2.0 or 3.0)"
         )
     if version == "1.0":
         raise fail(
-            f"{name!r} is an FMI 1.0 FMU; FMI 1.0 is not supported (FMI 2.0 Co-Simulation is)"
+            f"{name!r} is an FMI 1.0 FMU; FMI 1.0 is not supported (FMI 2.0 and 3.0 "
+            "Co-Simulation are)"
         )
-    raise fail(f"modelDescription.xml declares fmiVersion={version!r}; FMI 2.0 is needed")
+    raise fail(f"modelDescription.xml declares fmiVersion={version!r}; FMI 2.0 or 3.0 is needed")
 
 
-def _validate(path: Path, fail: type[_ArchiveError]) -> None:
+def _validate(path: Path, version: str, fail: type[_ArchiveError]) -> None:
     """fmpy's validation of the model description; the first problem in one line."""
     try:
         read_model_description(str(path), validate=True)
@@ -145,8 +147,9 @@ def _validate(path: Path, fail: type[_ArchiveError]) -> None:
         problems = [" ".join(str(p).split()).rstrip(".") for p in e.problems] or ["(no details)"]
         more = f" (and {len(problems) - 1} more)" if len(problems) > 1 else ""
         raise fail(
-            f"modelDescription.xml breaks an FMI 2.0 rule: {problems[0].removeprefix('ERROR ')}"
-            f"{more}; --no-validate (MasterOptions.validate=False) runs it anyway"
+            f"modelDescription.xml breaks an FMI {version} rule: "
+            f"{problems[0].removeprefix('ERROR ')}{more}; --no-validate "
+            "(MasterOptions.validate=False) runs it anyway"
         ) from None
 
 

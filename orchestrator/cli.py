@@ -75,7 +75,7 @@ def _assignment(text: str) -> tuple[str, str]:
 
 def build_parser() -> argparse.ArgumentParser:
     parser = OneLineParser(
-        prog=PROG, description="Co-simulate FMI 2.0 FMUs and SSP systems with this master."
+        prog=PROG, description="Co-simulate FMI 2.0 and 3.0 FMUs and SSP systems with this master."
     )
     sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
     p = sub.add_parser("run", help="simulate an SSP system or a single FMU")
@@ -102,7 +102,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--loop-solver", choices=("newton", "fixed-point", "none"), default="newton")
     p.add_argument("--adaptive", action="store_true", help="step-doubling step control")
-    p.add_argument("--tolerance", type=_positive("--tolerance"), help="for fmi2SetupExperiment")
+    p.add_argument(
+        "--tolerance",
+        type=_positive("--tolerance"),
+        help="relative tolerance for the FMUs' solvers",
+    )
     p.add_argument(
         "--retry-discards",
         action="store_true",

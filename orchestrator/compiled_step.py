@@ -90,6 +90,7 @@ def unsupported(master: Master) -> str | None:
     """The first option or feature of `master` the compiled step does not implement, or None."""
     opts = master.options
     reasons = (
+        (any(s.fmi_version != "2.0" for s in master.slaves.values()), "FMI 3.0 components"),
         (opts.adaptive, "adaptive steps"),
         (opts.strong_coupling, "strong coupling"),
         (opts.retry_discards, "retry_discards"),

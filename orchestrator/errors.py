@@ -76,7 +76,8 @@ class FMUError(MasterError):
         if time is not None and step_end is not None:
             when = f" in the step t = {time:.9g} -> {step_end:.9g} s"
             if terminated:
-                when += " (fmi2Terminated: the FMU asks to end the simulation)"
+                flag = "fmi2Terminated" if function.startswith("fmi2") else "terminateSimulation"
+                when += f" ({flag}: the FMU asks to end the simulation)"
         text = f"FMU {component!r}: {function} returned {status_label(status)}{when}"
         if self.log:
             shown = self.log[-20:]

@@ -56,24 +56,19 @@ from typing import Any
 import numpy as np
 from fmpy import extract
 
+from .adapters import open_slave
 from .archive import inspect_fmu
 from .checkpoint import Checkpoint
 from .compiled_step import CompiledStep, reason
 from .errors import ConfigurationError, ConvergenceError, ConvergenceWarning, FMUError
+from .fmi_types import integer_range, integer_range_problem
 from .graph import CouplingGraph, GetOutputs, Operation, SetInputs
 from .inputs import InputTable
 from .loops import Tolerance, fixed_point, newton, single_pass
 from .options import MasterOptions
 from .results import Recorder, Result
 from .slave import Slave
-from .system import (
-    INTEGER_RANGE,
-    Connection,
-    Experiment,
-    ParameterValue,
-    System,
-    integer_range_problem,
-)
+from .system import Connection, Experiment, ParameterValue, System
 from .validation import validate_system
 
 Progress = Callable[[float, float], None]
@@ -229,8 +224,8 @@ class Master:
             if fmu not in unzipped:
                 target = self._workdir / f"{len(unzipped)}_{fmu.stem}"
                 unzipped[fmu] = Path(extract(str(fmu), unzipdir=str(target)))
-            self.slaves[component.name] = Slave(
-                component.name, unzipped[fmu], logging_on=self.options.logging
+            self.slaves[component.name] = open_slave(
+                component.name, unzipped[fmu], self.options.logging, described[fmu]
             )
         if self.options.needs_states:
             lacking = [n for n, s in self.slaves.items() if not s.can_get_and_set_state]
@@ -557,11 +552,12 @@ class Master:
             if kind != "Real" and not np.all(values == np.round(values)):
                 raise ConfigurationError(f"{where}: {kind} input with non-integer values")
             if kind == "Integer":
-                low, high = INTEGER_RANGE
+                declared = (slave.variables[variable].type, slave.fmi_version)
+                low, high = integer_range(*declared)
                 outside = np.flatnonzero((values < low) | (values > high))
                 if outside.size:
                     k = int(outside[0])
-                    problem = integer_range_problem(float(values[k]))
+                    problem = integer_range_problem(float(values[k]), *declared)
                     raise ConfigurationError(f"{where}: at t = {table.time[k]:g} s {problem}")
             if kind == "Boolean" and not np.all((values == 0) | (values == 1)):
                 raise ConfigurationError(f"{where}: Boolean input with values other than 0/1")
@@ -697,7 +693,7 @@ class Master:
             "time": self._t,
             "last_successful_time": e.last_successful_time,
             "step": [e.time, e.step_end],
-            "reason": reasons[-1] if reasons else "fmi2Terminated (no message)",
+            "reason": reasons[-1] if reasons else f"{e.function}: terminate (no message)",
         }
         self._started = False
 

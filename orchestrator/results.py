@@ -6,7 +6,8 @@ run's `summary` (counts, loop iterations, per-FMU call timing, warnings, termina
 
 Signals keep their FMI type: `values` is one float matrix (Integer values are exact in a
 float64 up to 2**53, Booleans are 0/1, String columns are NaN there), and `result[name]` gives
-an int64, bool or str (object) array for Integer/Enumeration, Boolean and String signals.
+an int64, bool or str (object) array for Integer/Enumeration, Boolean and String signals (an
+FMI 3 Int64/UInt64 signal beyond int64's range: Python ints, rounded to float64 like all).
 """
 
 from __future__ import annotations
@@ -86,6 +87,8 @@ class Result:
         if kind == "String":
             return self.strings[name]
         column = self.values[:, k]
+        if kind == "Integer" and column.size and not np.all(np.abs(column) < 2.0**63):
+            return np.array([int(v) for v in column], dtype=object)  # an FMI 3 (U)Int64
         return column if kind == "Real" else column.astype(_DTYPES[kind])
 
     def type_of(self, name: str) -> str:

@@ -55,8 +55,9 @@ from fmpy.logging import addLoggerProxy
 
 from . import pythonfmu_exit
 from .errors import ConfigurationError, FMUError, LogRecord
+from .fmi_types import KINDS, integer_range_problem
 from .graph import ComponentInterface
-from .system import KINDS, ParameterValue, integer_range_problem
+from .system import ParameterValue
 
 T = TypeVar("T")
 
@@ -111,15 +112,30 @@ class CallStats:
 class Slave:
     """An instantiated FMU; see the module docstring for what it adds to fmpy."""
 
-    def __init__(self, name: str, unzip_dir: Path, logging_on: bool = True, max_log: int = 1000):
+    fmi_version = "2.0"
+
+    def __init__(
+        self,
+        name: str,
+        unzip_dir: Path,
+        logging_on: bool = True,
+        max_log: int = 1000,
+        model_description: Any = None,
+    ) -> None:
         self.name = name
         self.unzip_dir = Path(unzip_dir)
         # Validated (or not, MasterOptions.validate) by `archive.inspect_fmu` before extraction.
-        md = read_model_description(str(self.unzip_dir), validate=False)
-        if md.fmiVersion != "2.0" or md.coSimulation is None:
+        md = model_description or read_model_description(str(self.unzip_dir), validate=False)
+        if md.fmiVersion != self.fmi_version or md.coSimulation is None:
             raise ConfigurationError(
-                f"component {name!r}: {md.modelName} is not an FMI 2.0 Co-Simulation FMU"
+                f"component {name!r}: {md.modelName} is not an FMI {self.fmi_version} "
+                "Co-Simulation FMU"
             )
+        self._describe(md, max_log)
+        self._instantiate(md, logging_on)
+
+    def _describe(self, md: Any, max_log: int) -> None:
+        """What the master reads from the model description, and the empty caches."""
         self.model_description = md
         self.variables = {v.name: v for v in md.modelVariables}
         self.inputs = tuple(v.name for v in md.modelVariables if v.causality == "input")
@@ -147,15 +163,16 @@ class Slave:
         self._buffers: dict[tuple[int, ...], _Buffer] = {}
         self._last_input: dict[int, float] = {}  # input vr -> the Real value the FMU holds
         self._stale_after_set: dict[tuple[int, ...], list[_Buffer]] = {}
-        self._input_vrs = frozenset(int(self.variables[n].valueReference) for n in self.inputs)
+        self._input_vrs = frozenset(vr for n in self.inputs for vr in self._vrs_of(n))
         # output vr -> input vrs it depends on directly; other variables depend on everything
         self._depends_on = {
-            int(self.variables[o].valueReference): frozenset(
-                int(self.variables[i].valueReference) for i in inputs
-            )
+            vr: frozenset(i_vr for i in inputs for i_vr in self._vrs_of(i))
             for o, inputs in self.interface.feedthrough.items()
+            for vr in self._vrs_of(o)
         }
 
+    def _instantiate(self, md: Any, logging_on: bool) -> None:
+        """fmi2Instantiate, with this instance's logger; the hot path's function pointers."""
         self._log_id = next(_LOG_IDS)
         self._callbacks = fmi2CallbackFunctions()
         self._callbacks.logger = _DISPATCH_LOG
@@ -169,16 +186,16 @@ class Slave:
             guid=md.guid,
             unzipDirectory=str(self.unzip_dir),
             modelIdentifier=md.coSimulation.modelIdentifier,
-            instanceName=name,
+            instanceName=self.name,
         )
         try:
             fmu.instantiate(callbacks=self._callbacks, loggingOn=logging_on)
         except Exception as e:  # fmpy raises a bare Exception when fmi2Instantiate gives NULL
             _LOG_TARGETS.pop(self._log_id, None)
             fmu.freeLibrary()
-            raise FMUError(name, "fmi2Instantiate", fmi2Error, None, self._log) from e
-        self._fmu: FMU2Slave | None = fmu
-        _LIVE[id(self)] = name
+            raise FMUError(self.name, "fmi2Instantiate", fmi2Error, None, self._log) from e
+        self._fmu: Any = fmu
+        _LIVE[id(self)] = self.name
         pythonfmu_exit.remember(fmu.dll)
         # The hot path calls the ctypes function pointers directly (argtypes are set by fmpy).
         self._component = fmu.component
@@ -205,6 +222,10 @@ class Slave:
                 )
         return result
 
+    def _vrs_of(self, name: str) -> tuple[int, ...]:
+        """The value references the master uses for `name` (one; FMI 3 arrays: one each)."""
+        return (int(self.variables[name].valueReference),)
+
     def variable(self, name: str) -> Any:
         """The fmpy `ScalarVariable` called `name`; the error names component and variable."""
         try:
@@ -215,7 +236,7 @@ class Slave:
     def real_vr(self, name: str) -> int:
         """Value reference of the Real variable `name`."""
         variable = self.variable(name)
-        if variable.type != "Real":
+        if KINDS[variable.type] != "Real":
             raise ConfigurationError(f"{self.name}.{name} is {variable.type}, not Real")
         return int(variable.valueReference)
 
@@ -446,15 +467,15 @@ class Slave:
         return [int(v) for v in values]
 
     def set_values(self, kind: str, vrs: Sequence[int], values: Sequence[Any]) -> None:
-        """Set variables of one kind by value reference (Real included; not the hot path)."""
-        setter = {
-            "Real": self._fmu.setReal,
-            "Integer": self._fmu.setInteger,
-            "Boolean": self._fmu.setBoolean,
-            "String": self._fmu.setString,
-        }[kind]
+        """Set variables of one kind by value reference (Real included; not the hot path).
+
+        An integer that its variable's type cannot hold is refused (`ConfigurationError`),
+        e.g. an FMI 3 Int64 output's value on an fmi2Integer input.
+        """
+        if kind == "Integer":
+            self._check_integers(vrs, values)
         try:
-            self._call(f"fmi2Set{kind}", setter, list(vrs), list(values))
+            self._set_values(kind, list(vrs), list(values))
         except FMUError:
             self._forget_values()
             raise
@@ -462,6 +483,26 @@ class Slave:
             self._last_input.update(zip(vrs, (float(v) for v in values), strict=True))
         for stale in self._stale_after(tuple(vrs)):
             stale.fresh = False
+
+    def _set_values(self, kind: str, vrs: list[int], values: list[Any]) -> None:
+        setter = {
+            "Real": self._fmu.setReal,
+            "Integer": self._fmu.setInteger,
+            "Boolean": self._fmu.setBoolean,
+            "String": self._fmu.setString,
+        }[kind]
+        self._call(f"fmi2Set{kind}", setter, vrs, values)
+
+    def _check_integers(self, vrs: Sequence[int], values: Sequence[Any]) -> None:
+        names = {int(v.valueReference): v for v in reversed(self.model_description.modelVariables)}
+        for vr, value in zip(vrs, values, strict=True):
+            variable = names[vr]
+            problem = integer_range_problem(value, variable.type, self.fmi_version)
+            if problem is not None:
+                when = "" if self.time is None else f" at t = {self.time:.9g} s"
+                raise ConfigurationError(
+                    f"{self.name}.{variable.name} is {variable.type}{when}: {problem}"
+                )
 
     def set_real(self, vrs: tuple[int, ...], values: Sequence[float]) -> None:
         """Set Real inputs (or parameters) `vrs`; one FMI call, none if the FMU holds them.
@@ -513,7 +554,7 @@ class Slave:
                 f"{self.name}.{name} (causality {variable.causality}, variability "
                 f"{variable.variability}) cannot be set before initialization"
             )
-        return _convert(self.name, name, variable.type, value)
+        return _convert(self.name, name, variable.type, value, self.fmi_version)
 
     def set_start_values(self, values: Mapping[str, ParameterValue]) -> None:
         """Set parameters / start values by name, each with the setter of its declared type."""
@@ -580,19 +621,24 @@ class _Buffer:
         self.fresh = False
 
 
-def _convert(component: str, name: str, kind: str, value: ParameterValue) -> Any:
-    """Coerce a user value to the FMI type, rejecting lossy conversions with a clear message
-    (an Integer or Enumeration outside 32 bits, too: ctypes would wrap it silently)."""
+def _convert(
+    component: str, name: str, type_name: str, value: ParameterValue, fmi_version: str = "2.0"
+) -> Any:
+    """Coerce a user value to the FMI type `type_name`, rejecting lossy conversions with a
+    clear message (an integer outside its type's range, too: ctypes would wrap it silently)."""
+    kind = KINDS[type_name]
     try:
         converted = _coerce(kind, value)
+        if type_name == "Binary":
+            bytes.fromhex(converted)
     except (TypeError, ValueError):
         raise ConfigurationError(
-            f"{component}.{name} is {kind}; cannot set it to {value!r}"
+            f"{component}.{name} is {type_name}; cannot set it to {value!r}"
         ) from None
-    if kind in ("Integer", "Enumeration"):
-        problem = integer_range_problem(converted)
+    if kind == "Integer":
+        problem = integer_range_problem(converted, type_name, fmi_version)
         if problem is not None:
-            raise ConfigurationError(f"{component}.{name} is {kind}: {problem}")
+            raise ConfigurationError(f"{component}.{name} is {type_name}: {problem}")
     return converted
 
 
@@ -601,7 +647,7 @@ def _coerce(kind: str, value: ParameterValue) -> Any:
         if isinstance(value, str):
             raise TypeError
         return float(value)
-    if kind in ("Integer", "Enumeration"):
+    if kind == "Integer":
         if isinstance(value, float) and not value.is_integer():
             raise TypeError
         return int(value)

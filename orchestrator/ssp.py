@@ -29,6 +29,7 @@ from fmpy import read_model_description
 
 from .archive import inspect_fmu
 from .errors import ConfigurationError
+from .fmi_types import KINDS
 from .system import Component, Connection, Experiment, ParameterValue, System
 
 SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
@@ -38,6 +39,16 @@ NS = {"ssd": SSD, "ssc": SSC, "ssv": SSV}
 FMU_TYPE = "application/x-fmu-sharedlibrary"
 CONNECTOR_KINDS = ("input", "output", "parameter", "calculatedParameter")
 VALUE_TYPES = ("Real", "Integer", "Boolean", "String")
+
+
+def _ssp_type(fmi_type: str, connector: bool = True) -> str | None:
+    """The SSP 1.0 type of an FMI 2 or 3 variable (Float64 -> Real, Int8 -> Integer, ...);
+    None where SSP 1.0 cannot state it here: a Binary, an Enumeration's connector (it would
+    name its type). An Enumeration's parameter value is bound as its Integer."""
+    if fmi_type == "Binary" or (connector and fmi_type == "Enumeration"):
+        return None
+    return KINDS.get(fmi_type)
+
 
 for _prefix, _uri in NS.items():
     ET.register_namespace(_prefix, _uri)
@@ -124,11 +135,11 @@ def _write_component(
     )
     connectors = ET.SubElement(xcomponent, _q("ssd", "Connectors"))
     for v in md.modelVariables:
-        if v.causality in CONNECTOR_KINDS and v.type in VALUE_TYPES:
+        if v.causality in CONNECTOR_KINDS and (ssp_type := _ssp_type(v.type)):
             connector = ET.SubElement(
                 connectors, _q("ssd", "Connector"), name=v.name, kind=v.causality
             )
-            ET.SubElement(connector, _q("ssc", v.type))
+            ET.SubElement(connector, _q("ssc", ssp_type))
     if not component.parameters:
         return
     bindings = ET.SubElement(xcomponent, _q("ssd", "ParameterBindings"))
@@ -140,13 +151,14 @@ def _write_component(
     parameters = ET.SubElement(pset, _q("ssv", "Parameters"))
     for name, value in component.parameters.items():
         variable = variables.get(name)
-        if variable is None or variable.type not in VALUE_TYPES:
+        ssp_type = None if variable is None else _ssp_type(variable.type, connector=False)
+        if ssp_type is None:
             raise ConfigurationError(
                 f"component {component.name!r}: parameter {name!r} is not a Real, Integer, "
                 f"Boolean or String variable of {component.fmu.name}"
             )
         parameter = ET.SubElement(parameters, _q("ssv", "Parameter"), name=name)
-        ET.SubElement(parameter, _q("ssv", variable.type), value=_format(variable.type, value))
+        ET.SubElement(parameter, _q("ssv", ssp_type), value=_format(ssp_type, value))
 
 
 def default_cache_dir() -> Path:

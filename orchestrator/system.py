@@ -15,26 +15,6 @@ from .errors import ConfigurationError
 
 ParameterValue = float | int | bool | str
 
-# FMI 2.0 variable types as the master handles them: Enumeration values are Integers.
-KINDS = {
-    "Real": "Real",
-    "Integer": "Integer",
-    "Enumeration": "Integer",
-    "Boolean": "Boolean",
-    "String": "String",
-}
-
-INTEGER_RANGE = (-(2**31), 2**31 - 1)
-"""fmi2Integer is a C int (32 bits): what an Integer or Enumeration variable can hold."""
-
-
-def integer_range_problem(value: int | float) -> str | None:
-    """Why `value` does not fit an fmi2Integer, or None (ctypes would wrap it silently)."""
-    low, high = INTEGER_RANGE
-    if low <= value <= high:
-        return None
-    return f"{value!r} does not fit an fmi2Integer (32 bits: {low} ... {high})"
-
 
 @dataclass
 class Component:

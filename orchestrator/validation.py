@@ -30,7 +30,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from .errors import ConfigurationError
-from .system import KINDS, ParameterValue, System, integer_range_problem
+from .fmi_types import KINDS, UNSUPPORTED, integer_range_problem
+from .system import ParameterValue, System
 
 
 @dataclass
@@ -67,25 +68,31 @@ def _settable(variable: Any) -> bool:
     )
 
 
-def check_value(variable: Any, value: ParameterValue) -> str | None:
+def check_value(variable: Any, value: ParameterValue, fmi_version: str = "2.0") -> str | None:
     """Why ``value`` cannot be given to ``variable`` (type, finiteness, [min, max]), or None."""
-    kind = variable.type
+    kind = KINDS.get(variable.type)
     if kind == "Real":
         if isinstance(value, bool) or not isinstance(value, int | float):
-            return f"is Real; got {value!r}"
+            return f"is {variable.type}; got {value!r}"
         if not math.isfinite(value):
             return f"must be finite; got {value!r}"
-    elif kind in ("Integer", "Enumeration"):
+    elif kind == "Integer":
         if isinstance(value, bool) or not (
             isinstance(value, int) or (isinstance(value, float) and value.is_integer())
         ):
-            return f"is {kind}; got {value!r}"
-        problem = integer_range_problem(value)
+            return f"is {variable.type}; got {value!r}"
+        problem = integer_range_problem(value, variable.type, fmi_version)
         if problem is not None:
-            return f"is {kind}: {problem}"
+            return f"is {variable.type}: {problem}"
     elif kind == "Boolean":
         if not isinstance(value, bool | int) or value not in (0, 1):
             return f"is Boolean; got {value!r}"
+        return None
+    elif variable.type == "Binary":
+        try:
+            bytes.fromhex(str(value))
+        except ValueError:
+            return f"is Binary (hex text of its bytes); got {value!r}"
         return None
     else:
         return None
@@ -97,10 +104,20 @@ def check_value(variable: Any, value: ParameterValue) -> str | None:
     return None
 
 
+def unsupported(variable: Any) -> str | None:
+    """Why the master cannot move values of ``variable`` (an FMI 3 array or Clock), or None."""
+    if variable.type in UNSUPPORTED or variable.type not in KINDS:
+        return f"is a {variable.type} variable, which this master does not support"
+    if getattr(variable, "dimensions", None):
+        return "is an array variable (FMI 3.0 Dimension), which this master does not support"
+    return None
+
+
 def validate_system(system: System, descriptions: Mapping[str, Any]) -> Validation:
     """Check ``system`` against ``descriptions`` ({component: fmpy ModelDescription})."""
     report = Validation(system.name)
     variables = {name: {v.name: v for v in md.modelVariables} for name, md in descriptions.items()}
+    versions = {name: md.fmiVersion for name, md in descriptions.items()}
     driven: set[tuple[str, str]] = set()
     for c in system.connections:
         src = variables.get(c.src, {}).get(c.src_var)
@@ -120,8 +137,16 @@ def validate_system(system: System, descriptions: Mapping[str, Any]) -> Validati
         driven.add((c.dst, c.dst_var))
         if c.src == c.dst:
             report.problems.append(f"connection {c}: connects {c.src} to its own input")
-        kinds = (KINDS[src.type], KINDS[dst.type])  # an Enumeration is an Integer
-        if kinds[0] != kinds[1] and kinds != ("Integer", "Real"):  # SSP's rule
+        ends = ((c.src, c.src_var, src), (c.dst, c.dst_var, dst))
+        refused = [f"connection {c}: {e}.{n} {why}" for e, n, v in ends if (why := unsupported(v))]
+        if refused:
+            report.problems.extend(refused)
+            continue
+        # An Enumeration is an Integer, a Float32 a Real; a Binary joins only a Binary.
+        kinds = (KINDS[src.type], KINDS[dst.type])
+        if (src.type == "Binary") != (dst.type == "Binary") or (
+            kinds[0] != kinds[1] and kinds != ("Integer", "Real")  # SSP's rule
+        ):
             report.problems.append(
                 f"connection {c}: {c.src}.{c.src_var} is {src.type} but {c.dst}.{c.dst_var} is "
                 f"{dst.type}; connect equal types (or Integer to Real)"
@@ -147,8 +172,10 @@ def validate_system(system: System, descriptions: Mapping[str, Any]) -> Validati
                     f"parameter {component.name}.{name}: a {variable.causality} "
                     f"({variable.variability}) variable cannot be set"
                 )
+            elif why := unsupported(variable):
+                report.problems.append(f"parameter {component.name}.{name} {why}")
             else:
-                problem = check_value(variable, value)
+                problem = check_value(variable, value, versions[component.name])
                 if problem:
                     report.problems.append(f"parameter {component.name}.{name} {problem}")
     return report

@@ -171,7 +171,7 @@ def test_other_fmi_versions_named_in_one_line(tmp_path):
     done = orchestrator("run", "Old.fmu", "--stop", "1", cwd=tmp_path)
     assert done.returncode == 2
     assert done.stderr.strip().endswith(
-        "'Old' is an FMI 1.0 FMU; FMI 1.0 is not supported (FMI 2.0 Co-Simulation is)"
+        "'Old' is an FMI 1.0 FMU; FMI 1.0 is not supported (FMI 2.0 and 3.0 Co-Simulation are)"
     ), done.stderr
 
 

@@ -27,6 +27,8 @@ import numpy as np
 import pytest
 from third_party import FMI_TEST_FMUS, ROOT, third_party
 
+from orchestrator import Component, Connection, Master, System, write_ssp
+
 FMI2 = ("BouncingBall", "Dahlquist", "Feedthrough", "Resource", "Stair", "VanDerPol")
 FMI3 = (
     "BouncingBall", "Clocks", "Dahlquist", "Feedthrough", "Resource", "Roberts", "Stair",
@@ -151,14 +153,173 @@ def test_feedthrough_with_inputs_equals_fmpy(reference_fmus, tmp_path) -> None:
     np.testing.assert_allclose(ramp, 3.0 * np.arange(21) * 0.1, rtol=1e-15, atol=1e-15)
 
 
-@pytest.mark.parametrize("model", FMI3)
-def test_fmi3_is_refused_in_one_line(reference_fmus, model, tmp_path) -> None:
-    """Until the master runs FMI 3.0 (issue 23, item 2): named as FMI 3.0 with the interfaces
-    it has, not as 'without Co-Simulation' (all but Clocks have Co-Simulation)."""
+def equal_to_fmpy(ours: dict[str, list[str]], fmu: Path, model: str, **simulate) -> None:
+    """Row for row equal to ``fmpy.simulate_fmu(fmu, **simulate)`` (a Binary as hex text)."""
+    fmpy_result = fmpy.simulate_fmu(str(fmu), **simulate)
+    assert len(ours["time"]) == len(fmpy_result), model
+    assert_close(ours["time"], [repr(float(t)) for t in fmpy_result["time"]], f"{model}.time")
+    binary = {v.name for v in fmpy.read_model_description(str(fmu)).modelVariables
+              if v.type == "Binary"}  # fmt: skip
+    for name in fmpy_result.dtype.names[1:]:
+        column = fmpy_result[name]
+        expected = [
+            (v.hex() if name in binary else v.decode()) if isinstance(v, bytes) else repr(float(v))
+            for v in column
+        ]
+        assert_close(ours[name], expected, f"{model}.{name} vs fmpy")
+
+
+FMI3_CS = ("BouncingBall", "Dahlquist", "Feedthrough", "Resource", "Roberts", "Stair", "VanDerPol")
+"""The FMI 3.0 builds with Co-Simulation and scalar variables (Clocks has Scheduled Execution
+only; StateSpace's ports are arrays: both are refused, see below)."""
+
+
+@pytest.mark.parametrize("model", FMI3_CS)
+def test_fmi3_equals_reference_result_and_fmpy(reference_fmus, model, tmp_path) -> None:
+    """As the FMI 2.0 builds: the reference result at each of its times, fmpy row for row.
+
+    Roberts' ``results/Roberts_out.csv`` in v0.0.41 is a copy of BouncingBall's (time, h, v;
+    Roberts has y1, y2, y3) and its default experiment runs to 1e8 s: it is compared with fmpy
+    over its first second only.
+    """
+    fmu = reference_fmus / "fmi3" / f"{model}.fmu"
+    if model == "Roberts":
+        ours = run(fmu, tmp_path, "--step", "0.01", "--stop", "1")
+        assert not {"h", "v"} & set(ours)
+        equal_to_fmpy(ours, fmu, model, stop_time=1.0, output_interval=0.01)
+        return
+    reference = read_table(reference_fmus / "results" / f"{model}_out.csv")
+    step = reference_step(reference)
+    ours = run(fmu, tmp_path, "--step", repr(step))
+    index = {round(float(t), 9): i for i, t in enumerate(ours["time"])}
+    rows = [index[round(float(t), 9)] for t in reference["time"]]
+    common = [n for n in reference if n != "time" and n in ours]
+    assert len(common) == len(reference) - 1, f"{model}: not every reference variable recorded"
+    for name in common:
+        assert_close([ours[name][i] for i in rows], reference[name], f"{model}.{name}")
+    equal_to_fmpy(ours, fmu, model, output_interval=step)
+
+
+def test_fmi3_stair_keeps_its_final_point(reference_fmus, tmp_path) -> None:
+    """Stair asks to terminate at 9 s (with Event Mode, as it has: from
+    fmi3UpdateDiscreteStates after the step that flags the event); the run ends there with its
+    values, on the Python step (the compiled one drives FMI 2.0 only)."""
+    fmu = reference_fmus / "fmi3" / "Stair.fmu"
+    done = orchestrator("run", fmu, "--out", "r.csv", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert "ended at t = 9 s by Stair" in done.stdout
+    ours = read_table(tmp_path / "r.csv")
+    assert (float(ours["time"][-1]), int(ours["Stair.counter"][-1])) == (9.0, 10)
+    assert (float(ours["time"][-2]), int(ours["Stair.counter"][-2])) == (8.8, 9)
+    with Master(System("Stair", [Component("Stair", fmu)])) as master:
+        summary = master.run().summary
+    assert summary["termination"]["component"] == "Stair"
+    assert summary["termination"]["time"] == 9.0
+    assert summary["hot_path"] == "python: FMI 3.0 components"
+    assert summary["fmus"]["Stair"]["calls"]["fmi3UpdateDiscreteStates"] >= 9  # counts 2..10
+
+
+FEEDTHROUGH3_INPUTS = ("Float32_continuous_input", "Float64_continuous_input",
+                       "Float64_discrete_input", "Int8_input", "UInt8_input", "Int16_input",
+                       "UInt16_input", "Int32_input", "UInt32_input", "Boolean_input",
+                       "Enumeration_input")  # fmt: skip
+
+
+def test_fmi3_feedthrough_with_inputs_equals_fmpy(reference_fmus, tmp_path) -> None:
+    """Every FMI 3 type an input table can drive, with the repository's Feedthrough_in.csv
+    columns (the 8- to 32-bit extremes; its Int64/UInt64 extremes are beyond a float64 table,
+    see docs/using-fmus.md), equal to fmpy with ``--input-timing step``."""
+    fmu = reference_fmus / "fmi3" / "Feedthrough.fmu"
+    given = read_table(reference_fmus / "results" / "Feedthrough_in.csv")
+    time = [0.0, 0.5, 1.0, 1.5, 2.0]
+    rows = []
+    for k, t in enumerate(time):
+        extremes = [int(given[n][min(k, 1)]) for n in FEEDTHROUGH3_INPUTS[3:9]]
+        rows.append((t, 3.0 * t, 3.0 * t, float(k), *extremes, k % 2, 1 + k % 2))
+    integer = [(n, np.int64) for n in FEEDTHROUGH3_INPUTS[3:9]]
+    fields = [("time", float), *((n, float) for n in FEEDTHROUGH3_INPUTS[:3]), *integer,
+              ("Boolean_input", bool), ("Enumeration_input", np.int64)]  # fmt: skip
+    table = np.array(rows, dtype=fields)
+    with open(tmp_path / "in.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(table.dtype.names)
+        writer.writerows([int(v) if isinstance(v, np.bool_) else v for v in row] for row in table)
+    options = ("--step", "0.1", "--extrapolation", "0", "--input", "in.csv")
+    ours = run(fmu, tmp_path, *options, "--input-timing", "step")
+    equal_to_fmpy(ours, fmu, "Feedthrough", output_interval=0.1, input=table)
+    assert int(ours["UInt32_output"][10]) == 4294967295  # the file's maximum, from t = 1 s on
+    assert [int(ours["Int8_output"][k]) for k in (4, 10)] == [-128, 127]
+    # the Float32 port gets the Float64 port's ramp and holds it in single precision
+    single = [float(v) for v in ours["Float32_continuous_output"]]
+    double = [float(v) for v in ours["Float64_continuous_output"]]
+    assert single == [float(np.float32(v)) for v in double]
+    assert single != double
+
+
+@pytest.mark.parametrize("model", ("Clocks", "StateSpace"))
+def test_fmi3_without_scalar_co_simulation_is_refused_in_one_line(
+    reference_fmus, model, tmp_path
+) -> None:
+    """Clocks has no Co-Simulation; StateSpace's input u and output y are arrays."""
     done = orchestrator("run", reference_fmus / "fmi3" / f"{model}.fmu", cwd=tmp_path)
     assert done.returncode == 2
     line = done.stderr.strip()
     assert "\n" not in line and "Traceback" not in line
-    interfaces = "ScheduledExecution" if model == "Clocks" else "CoSimulation, ModelExchange"
-    assert f"is an FMI 3.0 FMU ({interfaces})" in line
-    assert line.endswith("this master runs FMI 2.0 Co-Simulation FMUs only")
+    expected = {
+        "Clocks": "'Clocks' is an FMI 3.0 FMU without Co-Simulation (ScheduledExecution only)",
+        "StateSpace": "StateSpace.y is an array variable (FMI 3.0 Dimension), which this "
+        "master does not support",
+    }[model]
+    assert expected in line, line
+
+
+MIXED_CONNECTIONS = (
+    ("Dahlquist", "x", "FT2", "Float64_continuous_input"),
+    ("Dahlquist", "x", "FT2", "Float64_discrete_input"),
+    ("Stair", "counter", "FT2", "Int32_input"),
+    ("FT2", "Float64_continuous_output", "FT3", "Float64_continuous_input"),
+    ("FT2", "Int32_output", "FT3", "Int32_input"),
+    ("FT2", "Boolean_output", "FT3", "Boolean_input"),
+    ("FT2", "String_output", "FT3", "String_input"),
+    ("FT2", "Enumeration_output", "FT3", "Enumeration_input"),
+)
+
+
+def test_mixed_fmi2_fmi3_system_equals_the_fmi2_system(reference_fmus, tmp_path) -> None:
+    """Dahlquist and Stair (FMI 3) drive a Feedthrough (FMI 2), which drives a Feedthrough
+    (FMI 3) on every type both versions share (Real/Float64, Integer/Int32, Boolean, String,
+    Enumeration), as an SSP through the command line: every signal equals that of the same
+    system of FMI 2 builds, digit for digit."""
+    versions = {"Dahlquist": 3, "Stair": 3, "FT2": 2, "FT3": 3}
+    models = {"Dahlquist": "Dahlquist", "Stair": "Stair", "FT2": "Feedthrough",
+              "FT3": "Feedthrough"}  # fmt: skip
+    parameters = {
+        "Dahlquist": {"k": 2.0},
+        "FT2": {"Boolean_input": True, "String_input": "mixed", "Enumeration_input": 2},
+    }
+    results = {}
+    for label, mixed in (("mixed", True), ("fmi2", False)):
+        components = [
+            Component(
+                name,
+                reference_fmus / f"fmi{versions[name] if mixed else 2}" / f"{models[name]}.fmu",
+                parameters.get(name, {}),
+            )
+            for name in models
+        ]
+        system = System(label, components, [Connection(*c) for c in MIXED_CONNECTIONS])
+        write_ssp(tmp_path / f"{label}.ssp", system)
+        done = orchestrator("run", f"{label}.ssp", "--stop", "3", "--step", "0.1",
+                            "--out", f"{label}.csv", cwd=tmp_path)  # fmt: skip
+        assert done.returncode == 0, done.stderr
+        results[label] = read_table(tmp_path / f"{label}.csv")
+    mixed, fmi2 = results["mixed"], results["fmi2"]
+    assert set(fmi2) <= set(mixed) and len(fmi2["time"]) == 31
+    for name in fmi2:
+        assert mixed[name] == fmi2[name], name
+    # the values went through: x = (1 - 0.2)^k, the counter, the string, the enumeration
+    assert float(fmi2["FT3.Float64_continuous_output"][10]) == pytest.approx(0.8**10, rel=1e-12)
+    assert [int(v) for v in mixed["FT3.Int32_output"][::5]] == [1, 1, 2, 2, 3, 3, 4]  # 1 + floor(t)
+    assert set(mixed["FT3.String_output"]) == {"mixed"}
+    assert set(mixed["FT3.Enumeration_output"]) == {"2"}
+    assert set(mixed["FT3.Boolean_output"]) == {"1"}
