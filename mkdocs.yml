@@ -66,12 +66,15 @@ nav:
       - Overview: api/index.md
       - orchestrator:
           - orchestrator (package): api/orchestrator.md
+          - adapters: api/orchestrator.adapters.md
           - archive: api/orchestrator.archive.md
           - checkpoint: api/orchestrator.checkpoint.md
           - cli: api/orchestrator.cli.md
           - compiled_step: api/orchestrator.compiled_step.md
           - console: api/orchestrator.console.md
           - errors: api/orchestrator.errors.md
+          - fmi3_slave: api/orchestrator.fmi3_slave.md
+          - fmi_types: api/orchestrator.fmi_types.md
           - graph: api/orchestrator.graph.md
           - inputs: api/orchestrator.inputs.md
           - loops: api/orchestrator.loops.md

@@ -6,12 +6,14 @@ is ignored by some tools and applied by others.  `validate_system` finds, from t
 descriptions alone:
 
 * connections whose ends are not an output / an input of the named component, that couple a
-  component to itself, or join variables of different types (Integer -> Real excepted, as in
-  SSP) or declared units;
+  component to itself, or join variables of different kinds (Integer -> Real excepted, as in
+  SSP; an FMI 3 Float32 is a Real, its Int8 ... UInt64 Integers, a Binary joins only a
+  Binary) or declared units, or that use an FMI 3 array or Clock variable;
 * inputs that no connection drives (reported in `Validation.unconnected`, with their start
   value: left at their start value on purpose is legal, silently is not);
 * parameter values (SSP bindings) for unknown variables, for variables that cannot be set
-  before initialization, of the wrong type, not finite, or outside the variable's [min, max].
+  before initialization, of the wrong type, not finite, outside the range of the variable's
+  type (an fmi3Int8 holds -128 ... 127) or outside its [min, max].
 
 Use::
 

@@ -12,11 +12,17 @@ from __future__ import annotations
 import io
 import json
 import os
+import re
+import shutil
 import signal
 import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
+
+from third_party import FMI_TEST_FMUS, third_party
+
+from orchestrator import Component, Connection, System, write_ssp
 
 CLASSES = {
     1: "Broken FMU or SSP files",
@@ -33,6 +39,7 @@ CLASSES = {
     12: "Duplicates",
     13: "Inputs that are something else",
     14: "Records off a cranking's scale",
+    15: "FMI 3.0 FMUs: interfaces, arrays and integer ranges",
 }
 
 Setup = Callable[[Path, Path], None]
@@ -150,6 +157,49 @@ def make_dir(name: str) -> Setup:
 
 def params(doc: dict) -> Setup:
     return write_file("params.json", json.dumps(doc))
+
+
+def reference_fmu(version: int, model: str, edit: Callable[[str], str] | None = None) -> Setup:
+    """A Modelica Reference-FMU (third-party, tests/third_party.py: skipped where absent)
+    copied as ``<model>.fmu``, its modelDescription.xml passed through ``edit``."""
+
+    def setup(folder: Path, built: Path) -> None:
+        source = third_party(FMI_TEST_FMUS) / f"fmi{version}" / f"{model}.fmu"
+        if edit is None:
+            shutil.copy(source, folder / source.name)
+        else:
+            _rewrite_member(
+                source,
+                folder / source.name,
+                "modelDescription.xml",
+                lambda data: edit(data.decode("utf-8")).encode("utf-8"),
+            )
+
+    return setup
+
+
+def _without_co_simulation(text: str) -> str:
+    edited = re.sub(r"<CoSimulation[^>]*/>", "", text, count=1)
+    assert edited != text
+    return edited
+
+
+def int32_into_int8(folder: Path, built: Path) -> None:
+    """``mixed.ssp``: an FMI 2 Feedthrough's Int32 output (300) drives an FMI 3 Int8 input."""
+    for version in (2, 3):
+        source = third_party(FMI_TEST_FMUS) / f"fmi{version}" / "Feedthrough.fmu"
+        shutil.copy(source, folder / f"Feedthrough{version}.fmu")
+    system = System(
+        "mixed",
+        [
+            Component("FT2", folder / "Feedthrough2.fmu", {"Int32_input": 300}),
+            Component("FT3", folder / "Feedthrough3.fmu"),
+        ],
+        [Connection("FT2", "Int32_output", "FT3", "Int8_input")],
+    )
+    write_ssp(folder / "mixed.ssp", system)
+    for version in (2, 3):
+        (folder / f"Feedthrough{version}.fmu").unlink()
 
 
 RECORD = Path(__file__).resolve().parent.parent / "data" / "default_campaign" / "crank_-20C_01.csv"
@@ -1445,6 +1495,78 @@ CASES: tuple[Case, ...] = (
         "The fit starts the engine at rest; a record cut after the starter engaged gave "
         "'SOC 56 % ± 300 points'. Give the record from before the crank.",
         all_of(write_file("rec.csv", _from_time(0.5)), write_file("cal.json", CALIBRATION)),
+    ),
+    # 15 ------------------------------------------------------------------------------------
+    Case(
+        "fmi3-model-exchange-only",
+        15,
+        "`python -m orchestrator run Feedthrough.fmu`, an FMI 3.0 FMU with Model Exchange only",
+        ("run", "Feedthrough.fmu", "--stop", "1"),
+        "'Feedthrough' is an FMI 3.0 FMU without Co-Simulation (ModelExchange only); this "
+        "master runs Co-Simulation FMUs (FMI 2.0 or 3.0)",
+        "The master steps FMUs that bring their own solver (Co-Simulation); a Model Exchange "
+        "FMU needs an integrator in the importer (fmpy.simulate_fmu has one).",
+        reference_fmu(3, "Feedthrough", _without_co_simulation),
+        program="orchestrator",
+    ),
+    Case(
+        "fmi3-array-port",
+        15,
+        "`python -m orchestrator run StateSpace.fmu` (FMI 3.0, its ports are arrays)",
+        ("run", "StateSpace.fmu", "--stop", "1"),
+        "StateSpace.y is an array variable (FMI 3.0 Dimension), which this master does not support",
+        "The master couples and records scalars; FMI 3.0 array variables (and Clocks) are "
+        "refused by name instead of being read as their first element.",
+        reference_fmu(3, "StateSpace"),
+        program="orchestrator",
+    ),
+    Case(
+        "fmi3-int8-parameter",
+        15,
+        "`python -m orchestrator run Feedthrough.fmu --param Int8_input=128` (FMI 3.0 Int8)",
+        ("run", "Feedthrough.fmu", "--stop", "1", "--param", "Int8_input=128"),
+        "Feedthrough.Int8_input is Int8: 128 does not fit an fmi3Int8 (8 bits: -128 ... 127)",
+        "Each FMI 3.0 integer type is checked against its own range (ctypes would have passed "
+        "-128 silently); the same for start values in an SSP and values from --input.",
+        reference_fmu(3, "Feedthrough"),
+        program="orchestrator",
+    ),
+    Case(
+        "fmi3-uint64-parameter",
+        15,
+        "`python -m orchestrator run Feedthrough.fmu --param UInt64_input=18446744073709551616`",
+        ("run", "Feedthrough.fmu", "--stop", "1", "--param", "UInt64_input=18446744073709551616"),
+        "Feedthrough.UInt64_input is UInt64: 18446744073709551616 does not fit an fmi3UInt64 "
+        "(64 bits: 0 ... 18446744073709551615)",
+        "2**64 is one more than a UInt64 holds (it would have become 0).",
+        reference_fmu(3, "Feedthrough"),
+        program="orchestrator",
+    ),
+    Case(
+        "fmi3-uint8-input",
+        15,
+        "`python -m orchestrator run Feedthrough.fmu --input in.csv`, a UInt8 column with 256",
+        ("run", "Feedthrough.fmu", "--stop", "1", "--input", "in.csv"),
+        "in.csv: column 'UInt8_input': at t = 0.5 s 256.0 does not fit an fmi3UInt8 (8 bits: "
+        "0 ... 255)",
+        "An input table is checked against each input's type before the first step.",
+        all_of(
+            reference_fmu(3, "Feedthrough"),
+            write_file("in.csv", "time,UInt8_input\n0,255\n0.5,256\n"),
+        ),
+        program="orchestrator",
+    ),
+    Case(
+        "fmi3-int32-into-int8",
+        15,
+        "`python -m orchestrator run mixed.ssp`: an FMI 2 Integer output (300) drives an FMI 3 "
+        "Int8 input",
+        ("run", "mixed.ssp", "--stop", "1"),
+        "FT3.Int8_input is Int8 at t = 0 s: 300 does not fit an fmi3Int8 (8 bits: -128 ... 127)",
+        "Integer connections join any two integer types (as SSP joins Integers); a value the "
+        "input's type cannot hold stops the run at the time it occurs.",
+        int32_into_int8,
+        program="orchestrator",
     ),
 )
 

@@ -1,17 +1,20 @@
 """The Modelica Reference-FMUs (v0.0.41) through ``python -m orchestrator run``.
 
 FMUs this project did not write, from the FMI community (tests/third_party.py says where they
-come from; CI requires them). Every FMI 2.0 Co-Simulation build is run by the real command
-line with its reference result's step and its default experiment, and compared
+come from; CI requires them). Every FMI 2.0 and FMI 3.0 Co-Simulation build is run by the real
+command line with its reference result's step and its default experiment, and compared
 
 * with ``results/<Model>_out.csv`` (made with the FMI 3 builds; same variable names) at every
   reference time, to 1e-9;
 * with ``fmpy.simulate_fmu`` at the same output interval, row for row.
 
-Stair ends the simulation itself at t = 9 s and must keep its final point (9 s, 10).
-Feedthrough is also driven by an input table on every input kind a table can drive
-(the Int32 column of the repository's ``Feedthrough_in.csv`` among them) and must then equal
-fmpy with ``--input-timing step`` (fmpy records before it sets the inputs of t).
+Stair ends the simulation itself at t = 9 s and must keep its final point (9 s, 10), in both
+versions. Feedthrough is also driven by an input table on every input kind a table can drive
+(the Int32 column of the repository's ``Feedthrough_in.csv`` among them; for FMI 3 its 8- to
+32-bit columns and Float32) and must then equal fmpy with ``--input-timing step`` (fmpy
+records before it sets the inputs of t). A system mixing FMI 2 and FMI 3 builds must equal
+the same system of FMI 2 builds; FMI 3 states must serve step doubling and checkpoints as
+FMI 2 ones do; Clocks (no Co-Simulation) and StateSpace (array ports) are refused in one line.
 """
 
 from __future__ import annotations
@@ -27,7 +30,16 @@ import numpy as np
 import pytest
 from third_party import FMI_TEST_FMUS, ROOT, third_party
 
-from orchestrator import Component, Connection, Master, System, write_ssp
+from orchestrator import (
+    Component,
+    ConfigurationError,
+    Connection,
+    Master,
+    MasterOptions,
+    System,
+    live_instances,
+    write_ssp,
+)
 
 FMI2 = ("BouncingBall", "Dahlquist", "Feedthrough", "Resource", "Stair", "VanDerPol")
 FMI3 = (
@@ -323,3 +335,53 @@ def test_mixed_fmi2_fmi3_system_equals_the_fmi2_system(reference_fmus, tmp_path)
     assert set(mixed["FT3.String_output"]) == {"mixed"}
     assert set(mixed["FT3.Enumeration_output"]) == {"2"}
     assert set(mixed["FT3.Boolean_output"]) == {"1"}
+
+
+def test_fmi3_states_serve_adaptive_steps_and_checkpoints(reference_fmus) -> None:
+    """fmi3Get/SetFMUState (step doubling) and fmi3(De)SerializeFMUState (a checkpoint,
+    restored in another master): VanDerPol's FMI 3 build gives its FMI 2 build's numbers."""
+    adaptive, resumed = {}, {}
+    for version in (2, 3):
+        system = System("V", [Component("V", reference_fmus / f"fmi{version}" / "VanDerPol.fmu")])
+        with Master(system, MasterOptions(adaptive=True, step=0.01)) as master:
+            adaptive[version] = master.run(5.0)
+        with Master(system, MasterOptions(step=0.01)) as master:
+            master.start()
+            master.advance_to(2.0)
+            checkpoint = master.checkpoint()
+            master.advance_to(5.0)
+            straight = master.result()
+        with Master(system, MasterOptions(step=0.01)) as other:
+            other.restore(checkpoint)
+            other.advance_to(5.0)
+            resumed[version] = other.result()
+        np.testing.assert_array_equal(resumed[version]["V.x0"], straight["V.x0"])
+    np.testing.assert_array_equal(adaptive[3].time, adaptive[2].time)
+    np.testing.assert_array_equal(adaptive[3]["V.x0"], adaptive[2]["V.x0"])
+    np.testing.assert_array_equal(resumed[3]["V.x1"], resumed[2]["V.x1"])
+    calls = adaptive[3].summary["fmus"]["V"]["calls"]
+    assert calls["fmi3GetFMUState"] > 0 and calls["fmi3SetFMUState"] > 0
+
+
+def test_fmi3_connections_follow_the_type_rules(reference_fmus) -> None:
+    """Float32 -> FMI 2 Real and Int8 -> Int32 are accepted; Binary -> String and an array
+    port are refused before any FMU is instantiated, each naming the connection."""
+    ft3 = Component("FT3", reference_fmus / "fmi3" / "Feedthrough.fmu")
+    ft2 = Component("FT2", reference_fmus / "fmi2" / "Feedthrough.fmu")
+    space = Component("SS", reference_fmus / "fmi3" / "StateSpace.fmu")
+    fine = System("fine", [ft3, ft2], [
+        Connection("FT3", "Float32_continuous_output", "FT2", "Float64_continuous_input"),
+        Connection("FT3", "Int8_output", "FT2", "Int32_input"),
+    ])  # fmt: skip
+    with Master(fine) as master:
+        assert master.run(0.3).summary["unconnected_inputs"]
+    bad = System("bad", [ft3, ft2, space], [
+        Connection("FT3", "Binary_output", "FT2", "String_input"),
+        Connection("SS", "y", "FT2", "Float64_discrete_input"),
+    ])  # fmt: skip
+    with pytest.raises(ConfigurationError) as refused:
+        Master(bad)
+    message = str(refused.value)
+    assert "FT3.Binary_output is Binary but FT2.String_input is String" in message
+    assert "SS.y is an array variable (FMI 3.0 Dimension)" in message
+    assert live_instances() == []
