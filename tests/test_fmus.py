@@ -97,12 +97,9 @@ def test_fmpy_validation_reports_no_problem(fmu_dir: Path, name: str) -> None:
 
 
 MAX_FMU_BYTES = 600_000
-"""Issue 23 asks for at most 0.6 MB per FMU (deflated). Pure builds hold it (0.27 MB)."""
-MAX_COMPILED_FMU_BYTES = 750_000
-"""With compiled twins for four CPython versions (3.10-3.13; docs/using-fmus.md) it does not
-hold for all: measured Battery 0.610 MB, starters 0.454 MB, engines 0.667 MB before and
-0.69-0.70 MB after the per-cylinder compression spread (about 100 kB of twins per version in the
-engines). This bound guards against losing the compression again, not the issue's target."""
+"""Issue 23 asks for at most 0.6 MB per FMU (deflated), with the compiled twins for four CPython
+versions (3.10-3.13; docs/using-fmus.md) inside: measured 24 Dec 2026 Battery 0.513 MB,
+starters 0.411 MB, engines 0.583 MB (pure builds 0.27 MB)."""
 
 
 @pytest.mark.parametrize("name", NAMES)
@@ -111,9 +108,8 @@ def test_every_member_deflated_and_fmu_small(fmu_dir: Path, name: str) -> None:
     with zipfile.ZipFile(path) as z:
         stored = [i.filename for i in z.infolist() if i.compress_type != zipfile.ZIP_DEFLATED]
         unpacked = sum(i.file_size for i in z.infolist())
-        compiled = any("/_compiled/" in n for n in z.namelist())
     assert stored == []
-    assert path.stat().st_size <= (MAX_COMPILED_FMU_BYTES if compiled else MAX_FMU_BYTES)
+    assert path.stat().st_size <= MAX_FMU_BYTES
     assert path.stat().st_size < 0.6 * unpacked  # the compression did something
 
 

@@ -74,6 +74,7 @@ DIRECTIVES = {
     "binding": False,
     "cpow": True,
     "auto_pickle": False,
+    "optimize.unpack_method_calls": False,
 }
 """infer_types: locals assigned from C doubles are C doubles (the physics has no integer
 arithmetic that could overflow). cpow: ``x ** y`` is C's pow(), as in CPython for the positive
@@ -81,7 +82,8 @@ bases of the physics (Cython's default would detour through complex pow and roun
 differently). Division by zero still raises, % keeps Python's sign rule. With these the
 twins compute bit for bit what the Python modules compute. auto_pickle off: nothing pickles
 the physics' classes (FMU states are the slaves' registered variables), and the generated
-pickling code was 18 % of the engine and geometry twins."""
+pickling code was 18 % of the engine and geometry twins. unpack_method_calls off: no inline
+fast path at each Python method call (the physics makes none per step), 1 kB per twin."""
 
 CFLAGS = (
     "-O2",
@@ -90,11 +92,25 @@ CFLAGS = (
     "-ffp-contract=off",
     "-fno-strict-aliasing",
     "-fno-asynchronous-unwind-tables",
+    "-fno-plt",
+    "-fno-align-functions",
+    "-fno-align-jumps",
+    "-fno-align-loops",
+    "-fno-align-labels",
+    "-DCYTHON_USE_PYLONG_INTERNALS=0",
+    "-DCYTHON_USE_UNICODE_INTERNALS=0",
+    "-DCYTHON_USE_DICT_VERSIONS=0",
     "-s",
 )
 """-ffp-contract=off: no fused multiply-add, so the twins compute what Python computes.
 -s and no unwind tables (C code, nothing unwinds through it): 17 % smaller, which matters as
-each FMU carries a twin per CPython version."""
+each FMU carries a twin per CPython version; -fno-plt (calls into libpython through the GOT,
+no PLT stubs) another 2 %, no alignment padding 3 %. The CYTHON_* switches drop Cython's
+fast paths for Python ints, str internals and cached global lookups, which the per-step code
+does not take (its arithmetic is on C doubles, the names it uses are C-level): 4 %. With the
+docstrings left out (`_to_c`: the .py next to each twin has them) and readonly attributes,
+the twins of an engine FMU are 11 kB per CPython version smaller, at the same speed
+(benchmarks/README.md, `fmu_pythons.py`)."""
 
 
 @dataclass(frozen=True)
@@ -177,7 +193,7 @@ def _key(package: str, module: str, root: Path, suffix: str = SUFFIX) -> str:
     import Cython
 
     digest = hashlib.sha256(f"{package}.{module}|{Cython.__version__}|{suffix}".encode())
-    digest.update(repr(sorted(DIRECTIVES.items())).encode())
+    digest.update(repr(sorted(DIRECTIVES.items())).encode() + b"|docstrings=False")
     for path in _sources(root, module):
         digest.update(path.read_bytes())
     digest.update(" ".join(CFLAGS).encode())
@@ -186,6 +202,7 @@ def _key(package: str, module: str, root: Path, suffix: str = SUFFIX) -> str:
 
 def _to_c(package: str, module: str, root: Path, c_file: Path) -> None:
     """Cython step (not thread-safe: one at a time)."""
+    from Cython.Compiler import Options
     from Cython.Compiler.Main import CompilationOptions
     from Cython.Compiler.Main import compile_single as cython_compile
 
@@ -193,7 +210,12 @@ def _to_c(package: str, module: str, root: Path, c_file: Path) -> None:
         output_file=str(c_file), compiler_directives=DIRECTIVES, language_level=3
     )
     source = root / f"{module.replace('.', '/')}.py"
-    if cython_compile(str(source), options, full_module_name=None).num_errors:
+    keep, Options.docstrings = Options.docstrings, False  # the .py beside the twin has them
+    try:
+        failed = cython_compile(str(source), options, full_module_name=None).num_errors
+    finally:
+        Options.docstrings = keep
+    if failed:
         raise RuntimeError(f"Cython failed on {package}.{module}")
 
 

@@ -225,11 +225,13 @@ def _equations(spec: FmuSpec) -> str:
     ]
     for module, names in EQUATIONS[spec.name]:
         short = module.__name__.split(".")[-1]
-        parts.append(f"<h3>{_e(short)}: {_e(inspect.getdoc(module).splitlines()[0])}</h3><dl>")
+        # Docstrings from the Python modules: the compiled twins are built without them.
+        summary = inspect.getdoc(_python(module)).splitlines()[0]
+        parts.append(f"<h3>{_e(short)}: {_e(summary)}</h3><dl>")
         for name in names:
             obj = getattr(module, name)
             parts.append(f"<dt><code>{_e(_signature(obj))}</code></dt>")
-            parts.append(f"<dd>{_docstring_html(inspect.getdoc(obj) or '')}</dd>")
+            parts.append(f"<dd>{_docstring_html(inspect.getdoc(_python(obj)) or '')}</dd>")
             if obj is engine.EngineTerms:
                 parts.append(
                     "<dd><p>Per-cylinder sums (gas torque and the friction terms), transcribed "

@@ -40,14 +40,15 @@ from __future__ import annotations
 
 import shutil
 import subprocess
+import tempfile
 import zipfile
 from pathlib import Path
 
 SHIM_SOURCE: Path = Path(__file__).resolve().parent.parent / "shim" / "fmi2_status_shim.c"
 """C source of the shim (kept next to, not inside, the Python package code)."""
 
-CFLAGS: tuple[str, ...] = ("-shared", "-fPIC", "-O2", "-Wall", "-Wextra", "-std=c99")
-"""Compiler flags: a plain position-independent C99 shared object."""
+CFLAGS: tuple[str, ...] = ("-shared", "-fPIC", "-O2", "-Wall", "-Wextra", "-std=c99", "-s")
+"""Compiler flags: a plain position-independent C99 shared object, stripped (-s)."""
 
 LDLIBS: tuple[str, ...] = ("-ldl",)
 """The shim needs dlopen/dlsym/dladdr (in libc since glibc 2.34, -ldl keeps older ones)."""
@@ -159,12 +160,27 @@ def install_shim(fmu_path: Path, model_identifier: str, shim_so: Path) -> None:
                     dst.writestr(info, src.read(info), compress_type=zipfile.ZIP_DEFLATED)
                 # The pythonfmu wrapper: the FMU's original front library, unless an
                 # earlier install already moved it aside.
-                core_bytes = src.read(core_name if already_shimmed else front_name)
+                core_bytes = _stripped(src.read(core_name if already_shimmed else front_name))
                 _write_library(dst, core_name, core_bytes)
                 _write_library(dst, front_name, shim_bytes)
         tmp_path.replace(fmu_path)
     finally:
         tmp_path.unlink(missing_ok=True)
+
+
+def _stripped(library: bytes) -> bytes:
+    """`library` without its symbol table and debug sections (``strip --strip-unneeded``:
+    the dynamic symbols, the FMI functions, stay). pythonfmu ships its wrapper unstripped;
+    stripped it is 13 kB smaller in the FMU. Unchanged where ``strip`` is missing or fails.
+    """
+    strip = shutil.which("strip")
+    if strip is None:
+        return library
+    with tempfile.TemporaryDirectory(prefix="crank_strip_") as tmp:
+        path = Path(tmp, "library.so")
+        path.write_bytes(library)
+        done = subprocess.run([strip, "--strip-unneeded", str(path)], capture_output=True)
+        return path.read_bytes() if done.returncode == 0 else library
 
 
 def _write_library(archive: zipfile.ZipFile, name: str, data: bytes) -> None:

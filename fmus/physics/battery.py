@@ -52,7 +52,9 @@ KT_POINTS = 6
 """Number of breakpoints of the K_t(T) table (MODEL.md §1.5)."""
 
 
-_KT_NAMES = tuple((f"T_Kt_{i}", f"K_t_{i}") for i in range(1, KT_POINTS + 1))
+# Lists, not generator expressions (here and in kt_table): a generator makes Cython add its
+# coroutine machinery to the compiled twin.
+_KT_NAMES = tuple([(f"T_Kt_{i}", f"K_t_{i}") for i in range(1, KT_POINTS + 1)])
 
 KtTable = tuple[tuple[float, ...], tuple[float, ...]]
 """Breakpoints ``(T [K], K_t [-])`` of the K_t(T) table."""
@@ -61,8 +63,8 @@ KtTable = tuple[tuple[float, ...], tuple[float, ...]]
 def kt_table(p: Any) -> KtTable:
     """The K_t breakpoints ``(T [K], K_t [-])`` of ``p`` as two tuples."""
     return (
-        tuple(getattr(p, t) for t, _ in _KT_NAMES),
-        tuple(getattr(p, k) for _, k in _KT_NAMES),
+        tuple([getattr(p, t) for t, _ in _KT_NAMES]),
+        tuple([getattr(p, k) for _, k in _KT_NAMES]),
     )
 
 

@@ -58,7 +58,9 @@ class EngineConstants:
     def __init__(self, p: Any, friction_set: int, compression: tuple[float, ...] = ()) -> None:
         self.g = CrankGeometry(p)
         n = int(p.n_cyl)
-        self.phases = tuple(k * FOUR_PI / n for k in range(n))
+        # Lists, not generator expressions, here and below: a generator makes Cython add its
+        # coroutine machinery to the compiled twin (10 kB of each FMU's four twins).
+        self.phases = tuple([k * FOUR_PI / n for k in range(n)])
         self.p_amb = p.p_amb
         self.k_c = p.k_c
         self.theta_ivc = p.theta_ivc
@@ -67,10 +69,10 @@ class EngineConstants:
         self.V_ivc = self.g.V_cl + self.g.A_p * y_ivc
         if compression and len(compression) != n:
             raise ValueError(f"compression spread: {len(compression)} values for {n} cylinders")
-        self.spread = any(d != 0.0 for d in compression)
+        self.spread = any([d != 0.0 for d in compression])
         # (E2): V_cl,k = V_d/(r_c,k − 1), V_ivc,k = V_cl,k + A_p·y(θ_ivc)
-        self.V_cl_k = tuple(self.g.V_d / (p.r_c * (1.0 + d) - 1.0) for d in compression)
-        self.V_ivc_k = tuple(v + self.g.A_p * y_ivc for v in self.V_cl_k)
+        self.V_cl_k = tuple([self.g.V_d / (p.r_c * (1.0 + d) - 1.0) for d in compression])
+        self.V_ivc_k = tuple([v + self.g.A_p * y_ivc for v in self.V_cl_k])
         self.mu = oil_viscosity(p.T_amb)
         self.omega_floor = p.omega_floor
         self.K_1, self.K_2, self.M_r, self.r_b = p.K_1, p.K_2, p.M_r, p.r_b

@@ -2,8 +2,10 @@
 # fmus/packaging/compiled.py); the .py file stays the one implementation. `math` is C's
 # libm there (same functions; a domain error gives NaN instead of ValueError).
 from libc cimport math
+# Attributes are readonly: Python reads them, only the compiled code writes them (no setters
+# in the twin, 4 kB less per copy).
 cdef class CrankGeometry:
-    cdef public double A_p, V_cl, V_d, a, a2, a4, l, l2, lam
+    cdef readonly double A_p, V_cl, V_d, a, a2, a4, l, l2, lam
 
 cpdef (double, double, double, double, double, double) kinematics(double theta, CrankGeometry g)
 cpdef double y(double theta, CrankGeometry g)
