@@ -73,6 +73,7 @@ nav:
           - compiled_step: api/orchestrator.compiled_step.md
           - console: api/orchestrator.console.md
           - errors: api/orchestrator.errors.md
+          - fmi3_arrays: api/orchestrator.fmi3_arrays.md
           - fmi3_slave: api/orchestrator.fmi3_slave.md
           - fmi_types: api/orchestrator.fmi_types.md
           - graph: api/orchestrator.graph.md

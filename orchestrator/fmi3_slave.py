@@ -9,8 +9,10 @@ error handling of `Slave` and replaces what FMI 3.0 does differently, on
 * types: the master's Real is fmi3Float64 or fmi3Float32 (a Float32 is rounded to single
   precision by the FMU), its Integer any of the eight fmi3 integer types or an Enumeration
   (fmi3Int64), each value checked against its type's range before ctypes could wrap it;
-  Boolean; String; a Binary as the hex text of its bytes (`fmi_types`). Array variables
-  (``<Dimension>``) and Clocks are refused in one line naming the variable;
+  Boolean; String; a Binary as the hex text of its bytes (`fmi_types`). An array variable
+  (``<Dimension>``) appears as its elements (`fmi3_arrays`): reading one reads its array,
+  setting one sets its array with the values last set there. Clocks, and an array's own name
+  where one value is meant, are refused in one line naming the variable;
 * life cycle: no fmi2SetupExperiment: start time and tolerance go to
   fmi3EnterInitializationMode;
 * fmi3DoStep's out-arguments. ``terminateSimulation`` ends the run as fmi2Terminated does
@@ -50,6 +52,7 @@ from fmpy.fmi3 import (
 
 from . import pythonfmu_exit
 from .errors import ConfigurationError, FMUError, LogRecord
+from .fmi3_arrays import ELEMENT_VR_BASE, Element
 from .slave import _LIVE, Slave
 from .validation import unsupported
 
@@ -68,8 +71,13 @@ class Fmi3Slave(Slave):
         cs = md.coSimulation
         self.event_mode = bool(cs.hasEventMode)
         self._log_id = 0  # FMI 3 log messages carry no varargs: a per-instance callback
-        self._types = {int(v.valueReference): v.type for v in md.modelVariables}
+        self._types = {int(v.valueReference): v.type for v in self.variables.values()}
+        self._elements = {
+            v.valueReference: v for v in self.variables.values() if isinstance(v, Element)
+        }
         self._groups: dict[tuple[int, ...], tuple[tuple[str, tuple[int, ...]], ...]] = {}
+        self._plans: dict[tuple[int, ...], tuple[list[int], int, list[int]]] = {}
+        self._arrays: dict[int, list[Any]] = {}  # array vr -> the values last set (see _set_typed)
         self._float64_only: dict[tuple[int, ...], bool] = {}
         fmu = FMU3Slave(
             guid=md.guid,
@@ -122,6 +130,16 @@ class Fmi3Slave(Slave):
         )
         self._start_time = 0.0
         self._tolerance: float | None = None
+        self._reset_arrays()
+
+    def _reset_arrays(self) -> None:
+        """The start values of every settable array, the base of setting single elements."""
+        self._arrays.clear()
+        for element in self._elements.values():
+            array = element.array
+            if array.causality in ("input", "parameter") and element.start is not None:
+                values = self._arrays.setdefault(int(array.valueReference), [None] * element.size)
+                values[element.position] = _parse_start(array.type, element.start)
 
     def _on_log3(self, _env: Any, status: int, category: bytes | None, msg: bytes) -> None:
         self._on_log(None, None, status, category, msg)
@@ -170,6 +188,7 @@ class Fmi3Slave(Slave):
         self._log.clear()
         self._forget_values()
         self._call("fmi3Reset", self._fmu.reset)
+        self._reset_arrays()
         self._worst_status = 0
         self.used = False
         self.initialized = False
@@ -257,7 +276,9 @@ class Fmi3Slave(Slave):
     def _only_float64(self, vrs: tuple[int, ...]) -> bool:
         only = self._float64_only.get(vrs)
         if only is None:
-            only = self._float64_only[vrs] = all(self._types[vr] == "Float64" for vr in vrs)
+            only = self._float64_only[vrs] = all(
+                self._types[vr] == "Float64" and vr < ELEMENT_VR_BASE for vr in vrs
+            )
         return only
 
     def get_real(self, vrs: tuple[int, ...]) -> list[float]:
@@ -337,25 +358,90 @@ class Fmi3Slave(Slave):
         for type_name, positions in self._by_type(vrs):
             self._set_typed(type_name, [vrs[k] for k in positions], [values[k] for k in positions])
 
+    def _plan(self, vrs: tuple[int, ...]) -> tuple[list[int], int, list[int]]:
+        """The FMI value references behind `vrs` (an array once), their number of values and
+        the position of each of `vrs` among those values."""
+        plan = self._plans.get(vrs)
+        if plan is None:
+            real: list[int] = []
+            offsets: dict[int, int] = {}
+            total = 0
+            picks = []
+            for vr in vrs:
+                element = self._elements.get(vr)
+                base, size, position = (
+                    (vr, 1, 0)
+                    if element is None
+                    else (int(element.array.valueReference), element.size, element.position)
+                )
+                if base not in offsets:
+                    offsets[base] = total
+                    real.append(base)
+                    total += size
+                picks.append(offsets[base] + position)
+            plan = self._plans[vrs] = (real, total, picks)
+        return plan
+
     def _get_typed(self, type_name: str, vrs: list[int]) -> list[Any]:
-        fmu, n = self._fmu, len(vrs)
+        real, total, picks = self._plan(tuple(vrs))
+        values = self._get_flat(type_name, real, total)
+        return [values[k] for k in picks]
+
+    def _get_flat(self, type_name: str, vrs: list[int], n: int) -> list[Any]:
+        """fmi3Get<type> of `vrs` (arrays whole): `n` values, in Python types."""
+        fmu = self._fmu
         name = "Int64" if type_name == "Enumeration" else type_name
         if name in ("Float64", "Float32"):
-            return [float(v) for v in self._call(f"fmi3Get{name}", getattr(fmu, f"get{name}"), vrs)]
+            return [
+                float(v) for v in self._call(f"fmi3Get{name}", getattr(fmu, f"get{name}"), vrs, n)
+            ]
         if name in _INTEGERS:
-            return [int(v) for v in self._call(f"fmi3Get{name}", getattr(fmu, f"get{name}"), vrs)]
+            return [
+                int(v) for v in self._call(f"fmi3Get{name}", getattr(fmu, f"get{name}"), vrs, n)
+            ]
         if type_name == "Boolean":
-            return [bool(v) for v in self._call("fmi3GetBoolean", fmu.getBoolean, vrs)]
+            return [bool(v) for v in self._call("fmi3GetBoolean", fmu.getBoolean, vrs, n)]
         if type_name == "String":
-            c_vrs, c_values = (fmi3ValueReference * n)(*vrs), (fmi3String * n)()
-            self._call("fmi3GetString", fmu.fmi3GetString, self._component, c_vrs, n, c_values, n)
+            c_vrs, c_values = (fmi3ValueReference * len(vrs))(*vrs), (fmi3String * n)()
+            self._call(
+                "fmi3GetString", fmu.fmi3GetString, self._component, c_vrs, len(vrs), c_values, n
+            )
             return [v.decode("utf-8", errors="replace") if v else "" for v in c_values]
         if type_name == "Binary":
-            values = self._call("fmi3GetBinary", fmu.getBinary, vrs)
+            values = self._call("fmi3GetBinary", fmu.getBinary, vrs, n)
             return [(v or b"").hex() for v in values]
         raise ConfigurationError(f"{self.name}: {type_name} values cannot be read")
 
     def _set_typed(self, type_name: str, vrs: list[int], values: list[Any]) -> None:
+        """fmi3Set<type>; an array element sets its whole array: the values last set (the
+        start values after instantiation and reset) with the new ones in their places."""
+        if any(vr in self._elements for vr in vrs):
+            arrays: dict[int, tuple[Any, list[Any]]] = {}  # array vr -> (variable, values)
+            scalars: list[tuple[int, Any]] = []
+            for vr, value in zip(vrs, values, strict=True):
+                element = self._elements.get(vr)
+                if element is None:
+                    scalars.append((vr, value))
+                    continue
+                base = int(element.array.valueReference)
+                last = self._arrays.get(base) or [None] * element.size
+                _, whole = arrays.setdefault(base, (element.array, list(last)))
+                whole[element.position] = value
+            for array, whole in arrays.values():
+                if any(v is None for v in whole):
+                    raise ConfigurationError(
+                        f"{self.name}.{array.name}: an element is set, but the array has no "
+                        "start value for the others"
+                    )
+            for base, (_, whole) in arrays.items():
+                self._set_flat(type_name, [base], whole)
+                self._arrays[base] = whole
+            if scalars:
+                self._set_flat(type_name, [vr for vr, _ in scalars], [v for _, v in scalars])
+            return
+        self._set_flat(type_name, vrs, values)
+
+    def _set_flat(self, type_name: str, vrs: list[int], values: list[Any]) -> None:
         fmu = self._fmu
         if type_name == "Binary":
             self._call("fmi3SetBinary", fmu.setBinary, vrs, [bytes.fromhex(v) for v in values])
@@ -397,3 +483,14 @@ class Fmi3Slave(Slave):
             self.set_state(state)
         finally:
             self.free_state(state)
+
+
+def _parse_start(type_name: str, text: str) -> Any:
+    """One element's start value (model description text) in the type the setters take."""
+    if type_name in ("Float64", "Float32"):
+        return float(text)
+    if type_name == "Boolean":
+        return text.strip().lower() in ("true", "1")
+    if type_name in ("String", "Binary"):
+        return text
+    return int(text)

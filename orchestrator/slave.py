@@ -55,9 +55,11 @@ from fmpy.logging import addLoggerProxy
 
 from . import pythonfmu_exit
 from .errors import ConfigurationError, FMUError, LogRecord
+from .fmi3_arrays import element_names, scalar_variables
 from .fmi_types import KINDS, integer_range_problem
 from .graph import ComponentInterface
 from .system import ParameterValue
+from .validation import settable_before_initialization
 
 T = TypeVar("T")
 
@@ -137,9 +139,11 @@ class Slave:
     def _describe(self, md: Any, max_log: int) -> None:
         """What the master reads from the model description, and the empty caches."""
         self.model_description = md
-        self.variables = {v.name: v for v in md.modelVariables}
-        self.inputs = tuple(v.name for v in md.modelVariables if v.causality == "input")
-        self.outputs = tuple(v.name for v in md.modelVariables if v.causality == "output")
+        # FMI 3 arrays appear as their elements (fmi3_arrays); the arrays are not ports.
+        self.variables = scalar_variables(md)
+        ports = [(n, v) for n, v in self.variables.items() if not getattr(v, "dimensions", None)]
+        self.inputs = tuple(n for n, v in ports if v.causality == "input")
+        self.outputs = tuple(n for n, v in ports if v.causality == "output")
         self.can_get_and_set_state = bool(md.coSimulation.canGetAndSetFMUstate)
         self.can_vary_step = bool(md.coSimulation.canHandleVariableCommunicationStepSize)
         self.can_serialize_state = bool(md.coSimulation.canSerializeFMUstate)
@@ -210,16 +214,22 @@ class Slave:
 
         FMI 2.0 (section 2.2.8): an output without a `dependencies` attribute depends on all
         knowns, so it is taken to depend on every input. Only inputs matter to the master;
-        other listed knowns (there are none in CS) are ignored.
+        other listed knowns (there are none in CS) are ignored. An FMI 3 array's every element
+        depends on every element of the arrays it lists.
         """
         result: dict[str, frozenset[str]] = {}
         for unknown in md.outputs:
             if unknown.dependencies is None:
-                result[unknown.variable.name] = frozenset(self.inputs)
+                inputs = frozenset(self.inputs)
             else:
-                result[unknown.variable.name] = frozenset(
-                    v.name for v in unknown.dependencies if v.causality == "input"
+                inputs = frozenset(
+                    name
+                    for v in unknown.dependencies
+                    if v.causality == "input"
+                    for name in element_names(v, self.variables)
                 )
+            for name in element_names(unknown.variable, self.variables):
+                result[name] = inputs
         return result
 
     def _vrs_of(self, name: str) -> tuple[int, ...]:
@@ -494,7 +504,7 @@ class Slave:
         self._call(f"fmi2Set{kind}", setter, vrs, values)
 
     def _check_integers(self, vrs: Sequence[int], values: Sequence[Any]) -> None:
-        names = {int(v.valueReference): v for v in reversed(self.model_description.modelVariables)}
+        names = {int(v.valueReference): v for v in reversed(self.variables.values())}
         for vr, value in zip(vrs, values, strict=True):
             variable = names[vr]
             problem = integer_range_problem(value, variable.type, self.fmi_version)
@@ -542,13 +552,11 @@ class Slave:
     def start_value(self, name: str, value: ParameterValue) -> ParameterValue:
         """`value` converted to the variable's FMI type, after checking it may be set.
 
-        SSP's rule decides what may be set before initialization: any variable that is not
-        constant and is a parameter, an input, or has initial = exact/approx.
+        SSP's rule decides what may be set before initialization (`validation`'s
+        `settable_before_initialization`).
         """
         variable = self.variable(name)
-        settable = variable.variability != "constant" and (
-            variable.causality in ("parameter", "input") or variable.initial in ("exact", "approx")
-        )
+        settable = settable_before_initialization(variable)
         if not settable:
             raise ConfigurationError(
                 f"{self.name}.{name} (causality {variable.causality}, variability "

@@ -32,6 +32,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from .errors import ConfigurationError
+from .fmi3_arrays import scalar_variables, shape
 from .fmi_types import KINDS, UNSUPPORTED, integer_range_problem
 from .system import ParameterValue, System
 
@@ -63,10 +64,16 @@ def _unit(variable: Any) -> str | None:
     return getattr(declared, "unit", None) if declared is not None else None
 
 
-def _settable(variable: Any) -> bool:
-    """SSP's rule: not constant, and a parameter, an input, or initial exact/approx."""
-    return variable.variability != "constant" and (
-        variable.causality in ("parameter", "input") or variable.initial in ("exact", "approx")
+def settable_before_initialization(variable: Any) -> bool:
+    """SSP's rule: not constant, and a parameter, an input, or initial exact/approx; not an
+    FMI 3 structural parameter (it is changed in Configuration Mode, which the master does
+    not use: the array sizes stay those of the model description)."""
+    return (
+        variable.variability != "constant"
+        and variable.causality != "structuralParameter"
+        and (
+            variable.causality in ("parameter", "input") or variable.initial in ("exact", "approx")
+        )
     )
 
 
@@ -111,14 +118,20 @@ def unsupported(variable: Any) -> str | None:
     if variable.type in UNSUPPORTED or variable.type not in KINDS:
         return f"is a {variable.type} variable, which this master does not support"
     if getattr(variable, "dimensions", None):
-        return "is an array variable (FMI 3.0 Dimension), which this master does not support"
+        if shape(variable) is None:
+            return "is an array variable (FMI 3.0 Dimension) of unknown size"
+        first = ",".join("1" for _ in variable.dimensions)
+        return (
+            f"is an array variable (FMI 3.0 Dimension): the master couples, records and sets "
+            f"its elements ({variable.name}[{first}], ...)"
+        )
     return None
 
 
 def validate_system(system: System, descriptions: Mapping[str, Any]) -> Validation:
     """Check ``system`` against ``descriptions`` ({component: fmpy ModelDescription})."""
     report = Validation(system.name)
-    variables = {name: {v.name: v for v in md.modelVariables} for name, md in descriptions.items()}
+    variables = {name: scalar_variables(md) for name, md in descriptions.items()}
     versions = {name: md.fmiVersion for name, md in descriptions.items()}
     driven: set[tuple[str, str]] = set()
     for c in system.connections:
@@ -160,6 +173,8 @@ def validate_system(system: System, descriptions: Mapping[str, Any]) -> Validati
     for component in system.components:
         own = variables.get(component.name, {})
         for name, v in own.items():
+            if getattr(v, "dimensions", None):
+                continue  # an FMI 3 array: its elements are the inputs
             if v.causality == "input" and (component.name, name) not in driven:
                 unit = _unit(v)
                 start = f"start {v.start}{f' {unit}' if unit else ''}"
@@ -169,7 +184,7 @@ def validate_system(system: System, descriptions: Mapping[str, Any]) -> Validati
             variable = own.get(name)
             if variable is None:
                 report.problems.append(f"parameter {component.name}.{name}: no such variable")
-            elif not _settable(variable):
+            elif not settable_before_initialization(variable):
                 report.problems.append(
                     f"parameter {component.name}.{name}: a {variable.causality} "
                     f"({variable.variability}) variable cannot be set"

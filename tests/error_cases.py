@@ -39,7 +39,7 @@ CLASSES = {
     12: "Duplicates",
     13: "Inputs that are something else",
     14: "Records off a cranking's scale",
-    15: "FMI 3.0 FMUs: interfaces, arrays and integer ranges",
+    15: "FMI 3.0 FMUs: interfaces, arrays, structural parameters and integer ranges",
 }
 
 Setup = Callable[[Path, Path], None]
@@ -1510,13 +1510,26 @@ CASES: tuple[Case, ...] = (
         program="orchestrator",
     ),
     Case(
-        "fmi3-array-port",
+        "fmi3-whole-array-parameter",
         15,
-        "`python -m orchestrator run StateSpace.fmu` (FMI 3.0, its ports are arrays)",
-        ("run", "StateSpace.fmu", "--stop", "1"),
-        "StateSpace.y is an array variable (FMI 3.0 Dimension), which this master does not support",
-        "The master couples and records scalars; FMI 3.0 array variables (and Clocks) are "
-        "refused by name instead of being read as their first element.",
+        "`python -m orchestrator run StateSpace.fmu --param u=5` (FMI 3.0, u is an array)",
+        ("run", "StateSpace.fmu", "--stop", "1", "--param", "u=5"),
+        "StateSpace.u is an array variable (FMI 3.0 Dimension): the master couples, records "
+        "and sets its elements (u[1], ...)",
+        "An FMI 3.0 array appears as its elements u[1], u[2], ... (A[1,2] for a matrix); "
+        "the array's own name is no single value.",
+        reference_fmu(3, "StateSpace"),
+        program="orchestrator",
+    ),
+    Case(
+        "fmi3-structural-parameter",
+        15,
+        "`python -m orchestrator run StateSpace.fmu --param n=5` (a structural parameter)",
+        ("run", "StateSpace.fmu", "--stop", "1", "--param", "n=5"),
+        "StateSpace.n (causality structuralParameter, variability tunable) cannot be set "
+        "before initialization",
+        "Structural parameters (array sizes) change only in Configuration Mode, which the "
+        "master does not use: the sizes stay those of the model description.",
         reference_fmu(3, "StateSpace"),
         program="orchestrator",
     ),

@@ -37,6 +37,7 @@ from orchestrator import (
     Master,
     MasterOptions,
     System,
+    compiled_step,
     live_instances,
     write_ssp,
 )
@@ -174,6 +175,11 @@ def equal_to_fmpy(ours: dict[str, list[str]], fmu: Path, model: str, **simulate)
               if v.type == "Binary"}  # fmt: skip
     for name in fmpy_result.dtype.names[1:]:
         column = fmpy_result[name]
+        if column.ndim > 1:  # an FMI 3 array: its elements name[1], name[2], ...
+            for k in range(column.shape[1]):
+                expected = [repr(float(v)) for v in column[:, k]]
+                assert_close(ours[f"{name}[{k + 1}]"], expected, f"{model}.{name}[{k + 1}]")
+            continue
         expected = [
             (v.hex() if name in binary else v.decode()) if isinstance(v, bytes) else repr(float(v))
             for v in column
@@ -181,9 +187,9 @@ def equal_to_fmpy(ours: dict[str, list[str]], fmu: Path, model: str, **simulate)
         assert_close(ours[name], expected, f"{model}.{name} vs fmpy")
 
 
-FMI3_CS = ("BouncingBall", "Dahlquist", "Feedthrough", "Resource", "Roberts", "Stair", "VanDerPol")
-"""The FMI 3.0 builds with Co-Simulation and scalar variables (Clocks has Scheduled Execution
-only; StateSpace's ports are arrays: both are refused, see below)."""
+FMI3_CS = ("BouncingBall", "Dahlquist", "Feedthrough", "Resource", "Roberts", "Stair",
+           "StateSpace", "VanDerPol")  # fmt: skip
+"""The FMI 3.0 builds with Co-Simulation (Clocks has Scheduled Execution only: refused)."""
 
 
 @pytest.mark.parametrize("model", FMI3_CS)
@@ -205,10 +211,16 @@ def test_fmi3_equals_reference_result_and_fmpy(reference_fmus, model, tmp_path) 
     ours = run(fmu, tmp_path, "--step", repr(step))
     index = {round(float(t), 9): i for i, t in enumerate(ours["time"])}
     rows = [index[round(float(t), 9)] for t in reference["time"]]
-    common = [n for n in reference if n != "time" and n in ours]
+    common = [n for n in reference if n != "time" and (n in ours or f"{n}[1]" in ours)]
     assert len(common) == len(reference) - 1, f"{model}: not every reference variable recorded"
     for name in common:
-        assert_close([ours[name][i] for i in rows], reference[name], f"{model}.{name}")
+        if name in ours:
+            assert_close([ours[name][i] for i in rows], reference[name], f"{model}.{name}")
+            continue
+        elements = [row.split() for row in reference[name]]  # an array: "1 2 3"
+        for k in range(len(elements[0])):
+            assert_close([ours[f"{name}[{k + 1}]"][i] for i in rows],
+                         [e[k] for e in elements], f"{model}.{name}[{k + 1}]")  # fmt: skip
     equal_to_fmpy(ours, fmu, model, output_interval=step)
 
 
@@ -225,9 +237,10 @@ def test_fmi3_stair_keeps_its_final_point(reference_fmus, tmp_path) -> None:
     assert (float(ours["time"][-2]), int(ours["Stair.counter"][-2])) == (8.8, 9)
     with Master(System("Stair", [Component("Stair", fmu)])) as master:
         summary = master.run().summary
+        assert compiled_step.unsupported(master) == "FMI 3.0 components"
     assert summary["termination"]["component"] == "Stair"
     assert summary["termination"]["time"] == 9.0
-    assert summary["hot_path"] == "python: FMI 3.0 components"
+    assert summary["hot_path"].startswith("python: ")
     assert summary["fmus"]["Stair"]["calls"]["fmi3UpdateDiscreteStates"] >= 9  # counts 2..10
 
 
@@ -268,21 +281,40 @@ def test_fmi3_feedthrough_with_inputs_equals_fmpy(reference_fmus, tmp_path) -> N
     assert single != double
 
 
-@pytest.mark.parametrize("model", ("Clocks", "StateSpace"))
-def test_fmi3_without_scalar_co_simulation_is_refused_in_one_line(
-    reference_fmus, model, tmp_path
-) -> None:
-    """Clocks has no Co-Simulation; StateSpace's input u and output y are arrays."""
-    done = orchestrator("run", reference_fmus / "fmi3" / f"{model}.fmu", cwd=tmp_path)
+def test_fmi3_without_co_simulation_is_refused_in_one_line(reference_fmus, tmp_path) -> None:
+    """Clocks has Scheduled Execution and Model Exchange, no Co-Simulation."""
+    done = orchestrator("run", reference_fmus / "fmi3" / "Clocks.fmu", cwd=tmp_path)
     assert done.returncode == 2
     line = done.stderr.strip()
     assert "\n" not in line and "Traceback" not in line
-    expected = {
-        "Clocks": "'Clocks' is an FMI 3.0 FMU without Co-Simulation (ScheduledExecution only)",
-        "StateSpace": "StateSpace.y is an array variable (FMI 3.0 Dimension), which this "
-        "master does not support",
-    }[model]
-    assert expected in line, line
+    assert "'Clocks' is an FMI 3.0 FMU without Co-Simulation (ScheduledExecution only)" in line
+
+
+def test_fmi3_array_elements_couple_like_scalars(reference_fmus, tmp_path) -> None:
+    """StateSpace (y = C x + D u, x' = A x + B u, all identity matrices, x(0) = 0, u start
+    1 2 3): Dahlquist.x drives its element u[2], its element y[3] an FMI 2 Feedthrough;
+    A[1,2] is set as a parameter. At t = 0, y = x + u = (1, x_Dahlquist(0) = 1, 3); the
+    Feedthrough passes y[3] on at every point; the whole array named alone is refused."""
+    space = reference_fmus / "fmi3" / "StateSpace.fmu"
+    system = System("arrays", [
+        Component("D", reference_fmus / "fmi3" / "Dahlquist.fmu"),
+        Component("SS", space, {"A[1,2]": 0.5}),
+        Component("FT", reference_fmus / "fmi2" / "Feedthrough.fmu"),
+    ], [
+        Connection("D", "x", "SS", "u[2]"),
+        Connection("SS", "y[3]", "FT", "Float64_continuous_input"),
+    ])  # fmt: skip
+    with Master(system, MasterOptions(step=0.1)) as master:
+        result = master.run(1.0)
+    assert [float(result[f"SS.y[{k}]"][0]) for k in (1, 2, 3)] == [1.0, 1.0, 3.0]
+    np.testing.assert_array_equal(result["FT.Float64_continuous_output"], result["SS.y[3]"])
+    assert result["SS.y[1]"][-1] > result["SS.y[3]"][-1] / 3  # A[1,2] couples x2 into x1
+    done = orchestrator("run", space, "--param", "u=5", cwd=tmp_path)
+    assert done.returncode == 2
+    assert done.stderr.strip().endswith(
+        "StateSpace.u is an array variable (FMI 3.0 Dimension): the master couples, records "
+        "and sets its elements (u[1], ...)"
+    )
 
 
 MIXED_CONNECTIONS = (
@@ -383,5 +415,5 @@ def test_fmi3_connections_follow_the_type_rules(reference_fmus) -> None:
         Master(bad)
     message = str(refused.value)
     assert "FT3.Binary_output is Binary but FT2.String_input is String" in message
-    assert "SS.y is an array variable (FMI 3.0 Dimension)" in message
+    assert "SS.y is an array variable (FMI 3.0 Dimension): the master couples" in message
     assert live_instances() == []
