@@ -42,10 +42,19 @@ from fmpy.fmi3 import (
     fmi3Boolean,
     fmi3Discard,
     fmi3Error,
+    fmi3Float32,
     fmi3Float64,
     fmi3FMUState,
+    fmi3Int8,
+    fmi3Int16,
+    fmi3Int32,
+    fmi3Int64,
     fmi3OK,
     fmi3String,
+    fmi3UInt8,
+    fmi3UInt16,
+    fmi3UInt32,
+    fmi3UInt64,
     fmi3ValueReference,
     fmi3Warning,
 )
@@ -60,6 +69,20 @@ MAX_EVENT_ITERATIONS = 100
 """fmi3UpdateDiscreteStates calls of one event before the FMU is taken to be stuck."""
 
 _INTEGERS = ("Int8", "UInt8", "Int16", "UInt16", "Int32", "UInt32", "Int64", "UInt64")
+_C_TYPES = {
+    "Float64": fmi3Float64,
+    "Float32": fmi3Float32,
+    "Int8": fmi3Int8,
+    "UInt8": fmi3UInt8,
+    "Int16": fmi3Int16,
+    "UInt16": fmi3UInt16,
+    "Int32": fmi3Int32,
+    "UInt32": fmi3UInt32,
+    "Int64": fmi3Int64,
+    "UInt64": fmi3UInt64,
+    "Boolean": fmi3Boolean,
+}
+"""The C type of each fmi3Get function's values that `_get_flat` reads directly."""
 
 
 class Fmi3Slave(Slave):
@@ -77,6 +100,7 @@ class Fmi3Slave(Slave):
         }
         self._groups: dict[tuple[int, ...], tuple[tuple[str, tuple[int, ...]], ...]] = {}
         self._plans: dict[tuple[int, ...], tuple[list[int], int, list[int]]] = {}
+        self._c_arrays: dict[tuple[Any, ...], tuple[Any, Any]] = {}  # see _get_flat
         self._arrays: dict[int, list[Any]] = {}  # array vr -> the values last set (see _set_typed)
         self._float64_only: dict[tuple[int, ...], bool] = {}
         fmu = FMU3Slave(
@@ -388,25 +412,36 @@ class Fmi3Slave(Slave):
         return [values[k] for k in picks]
 
     def _get_flat(self, type_name: str, vrs: list[int], n: int) -> list[Any]:
-        """fmi3Get<type> of `vrs` (arrays whole): `n` values, in Python types."""
-        fmu = self._fmu
+        """fmi3Get<type> of `vrs` (arrays whole): `n` values, in Python types.
+
+        Numbers and Booleans are read through the function pointer into ctypes arrays built
+        once per group (fmpy's wrapper builds them at every call: a Feedthrough's 13 types
+        recorded each step cost 4x the FMI 2 build's time without this).
+        """
         name = "Int64" if type_name == "Enumeration" else type_name
-        if name in ("Float64", "Float32"):
-            return [
-                float(v) for v in self._call(f"fmi3Get{name}", getattr(fmu, f"get{name}"), vrs, n)
-            ]
-        if name in _INTEGERS:
-            return [
-                int(v) for v in self._call(f"fmi3Get{name}", getattr(fmu, f"get{name}"), vrs, n)
-            ]
-        if type_name == "Boolean":
-            return [bool(v) for v in self._call("fmi3GetBoolean", fmu.getBoolean, vrs, n)]
+        ctype = _C_TYPES.get(name)
+        if ctype is not None:
+            key = (name, *vrs)
+            arrays = self._c_arrays.get(key)
+            if arrays is None:
+                arrays = (fmi3ValueReference * len(vrs))(*vrs), (ctype * n)()
+                self._c_arrays[key] = arrays
+            c_vrs, c_values = arrays
+            function = f"fmi3Get{name}"
+            start = perf_counter()
+            status = self._fmu._functions[function](self._component, c_vrs, len(vrs), c_values, n)
+            self._time[function] += perf_counter() - start
+            self._calls[function] += 1
+            if status > fmi3Warning:
+                self._raise_status(function, status)
+            return c_values[:]  # Python floats, ints or bools
+        fmu = self._fmu
         if type_name == "String":
-            c_vrs, c_values = (fmi3ValueReference * len(vrs))(*vrs), (fmi3String * n)()
+            c_vrs, c_strings = (fmi3ValueReference * len(vrs))(*vrs), (fmi3String * n)()
             self._call(
-                "fmi3GetString", fmu.fmi3GetString, self._component, c_vrs, len(vrs), c_values, n
+                "fmi3GetString", fmu.fmi3GetString, self._component, c_vrs, len(vrs), c_strings, n
             )
-            return [v.decode("utf-8", errors="replace") if v else "" for v in c_values]
+            return [v.decode("utf-8", errors="replace") if v else "" for v in c_strings]
         if type_name == "Binary":
             values = self._call("fmi3GetBinary", fmu.getBinary, vrs, n)
             return [(v or b"").hex() for v in values]

@@ -39,6 +39,9 @@ UNSUPPORTED = ("Clock",)
 INTEGER_RANGE = (-(2**31), 2**31 - 1)
 """fmi2Integer is a C int (32 bits): what an FMI 2.0 Integer or Enumeration can hold."""
 
+FLOAT32_MAX = 3.4028234663852886e38
+"""The largest finite fmi3Float32: a larger value would become infinite in the FMU."""
+
 _BITS = {"Int8": 8, "Int16": 16, "Int32": 32, "Int64": 64, "Enumeration": 64}
 
 
@@ -69,3 +72,10 @@ def integer_range_problem(
     bits = (high - low).bit_length()
     label = type_label(type_name, fmi_version)
     return f"{value!r} does not fit an {label} ({bits} bits: {low} ... {high})"
+
+
+def float_range_problem(value: float, type_name: str) -> str | None:
+    """Why a finite `value` does not fit a Float32 variable (it would become inf), or None."""
+    if type_name == "Float32" and abs(value) > FLOAT32_MAX and abs(value) != float("inf"):
+        return f"{value!r} does not fit an fmi3Float32 (largest finite value {FLOAT32_MAX:.9g})"
+    return None

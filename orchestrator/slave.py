@@ -56,7 +56,7 @@ from fmpy.logging import addLoggerProxy
 from . import pythonfmu_exit
 from .errors import ConfigurationError, FMUError, LogRecord
 from .fmi3_arrays import element_names, scalar_variables
-from .fmi_types import KINDS, integer_range_problem
+from .fmi_types import KINDS, float_range_problem, integer_range_problem
 from .graph import ComponentInterface
 from .system import ParameterValue
 from .validation import settable_before_initialization
@@ -645,8 +645,10 @@ def _convert(
         ) from None
     if kind == "Integer":
         problem = integer_range_problem(converted, type_name, fmi_version)
-        if problem is not None:
-            raise ConfigurationError(f"{component}.{name} is {type_name}: {problem}")
+    else:
+        problem = float_range_problem(converted, type_name) if kind == "Real" else None
+    if problem is not None:
+        raise ConfigurationError(f"{component}.{name} is {type_name}: {problem}")
     return converted
 
 

@@ -33,7 +33,7 @@ from typing import Any
 
 from .errors import ConfigurationError
 from .fmi3_arrays import scalar_variables, shape
-from .fmi_types import KINDS, UNSUPPORTED, integer_range_problem
+from .fmi_types import KINDS, UNSUPPORTED, float_range_problem, integer_range_problem
 from .system import ParameterValue, System
 
 
@@ -85,6 +85,9 @@ def check_value(variable: Any, value: ParameterValue, fmi_version: str = "2.0") 
             return f"is {variable.type}; got {value!r}"
         if not math.isfinite(value):
             return f"must be finite; got {value!r}"
+        problem = float_range_problem(value, variable.type)
+        if problem is not None:
+            return f"is Float32: {problem}"
     elif kind == "Integer":
         if isinstance(value, bool) or not (
             isinstance(value, int) or (isinstance(value, float) and value.is_integer())

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
+import numpy as np
 import pytest
 
-from orchestrator.fmi_types import KINDS, integer_range, integer_range_problem
+from orchestrator.fmi_types import KINDS, float_range_problem, integer_range, integer_range_problem
 
 
 @pytest.mark.parametrize(
@@ -48,3 +49,16 @@ def test_kinds_of_the_fmi3_types() -> None:
         "Real", "Real", "Boolean", "String", "String"
     ]  # fmt: skip
     assert "Clock" not in KINDS
+
+
+def test_a_float32_holds_up_to_its_largest_finite_value() -> None:
+    largest = float(np.finfo(np.float32).max)
+    assert float_range_problem(largest, "Float32") is None
+    assert float_range_problem(-largest, "Float32") is None
+    assert float_range_problem(float("inf"), "Float32") is None  # infinite stays infinite
+    assert float_range_problem(1e39, "Float64") is None
+    assert float_range_problem(1e39, "Float32") == (
+        "1e+39 does not fit an fmi3Float32 (largest finite value 3.40282347e+38)"
+    )
+    with np.errstate(over="ignore"):
+        assert np.isinf(np.float32(1e39))  # what the FMU would have got
