@@ -396,17 +396,33 @@ def test_fmi3_states_serve_adaptive_steps_and_checkpoints(reference_fmus) -> Non
 
 
 def test_fmi3_connections_follow_the_type_rules(reference_fmus) -> None:
-    """Float32 -> FMI 2 Real and Int8 -> Int32 are accepted; Binary -> String and an array
-    port are refused before any FMU is instantiated, each naming the connection."""
+    """Float32 -> FMI 2 Real, Int8 -> Int32 / Int64 and Binary -> Binary couple (values
+    through); an Int8's -7 on a UInt64 input stops the run at t = 0; Binary -> String and a
+    whole array are refused before any FMU is instantiated, each naming the connection."""
     ft3 = Component("FT3", reference_fmus / "fmi3" / "Feedthrough.fmu")
     ft2 = Component("FT2", reference_fmus / "fmi2" / "Feedthrough.fmu")
     space = Component("SS", reference_fmus / "fmi3" / "StateSpace.fmu")
-    fine = System("fine", [ft3, ft2], [
+    source = Component("FT3", ft3.fmu, {"Binary_input": "0a0b", "Int8_input": -7,
+                                        "Float32_continuous_input": 0.1})  # fmt: skip
+    second = Component("FT3b", ft3.fmu)
+    fine = System("fine", [source, ft2, second], [
         Connection("FT3", "Float32_continuous_output", "FT2", "Float64_continuous_input"),
         Connection("FT3", "Int8_output", "FT2", "Int32_input"),
+        Connection("FT3", "Binary_output", "FT3b", "Binary_input"),
+        Connection("FT3", "Int8_output", "FT3b", "Int64_input"),
     ])  # fmt: skip
-    with Master(fine) as master:
-        assert master.run(0.3).summary["unconnected_inputs"]
+    with Master(fine, MasterOptions(step=0.1)) as master:
+        result = master.run(0.3)
+    assert set(result["FT3b.Binary_output"]) == {"0a0b"}
+    assert set(result["FT2.Int32_output"]) == set(result["FT3b.Int64_output"]) == {-7}
+    assert set(result["FT2.Float64_continuous_output"]) == {float(np.float32(0.1))}
+    negative = System("negative", [source, second],
+                      [Connection("FT3", "Int8_output", "FT3b", "UInt64_input")])  # fmt: skip
+    with Master(negative) as master, pytest.raises(ConfigurationError) as refused:
+        master.run(0.3)
+    assert "FT3b.UInt64_input is UInt64 at t = 0 s: -7 does not fit an fmi3UInt64" in str(
+        refused.value
+    )
     bad = System("bad", [ft3, ft2, space], [
         Connection("FT3", "Binary_output", "FT2", "String_input"),
         Connection("SS", "y", "FT2", "Float64_discrete_input"),
