@@ -90,8 +90,8 @@ def _inspect(path: Path, size: int, mtime_ns: int, validate: bool) -> Any:
         raise fail(f"modelDescription.xml cannot be read: {first}") from None
     if md.coSimulation is None:  # FMI 3.0 is refused earlier (`_check_version`)
         raise fail(
-            f"{md.modelName!r} is FMI 2.0 Model Exchange only; an FMI 2.0 Co-Simulation FMU is "
-            "needed"
+            f"{md.modelName!r} is FMI 2.0 Model Exchange only; a Co-Simulation FMU (FMI 2.0 or "
+            "3.0) is needed"
         )
     if validate:
         _validate(path, md.fmiVersion, fail)
