@@ -70,21 +70,29 @@ nav:
           - archive: api/orchestrator.archive.md
           - checkpoint: api/orchestrator.checkpoint.md
           - cli: api/orchestrator.cli.md
+          - communication_point: api/orchestrator.communication_point.md
+          - communication_step: api/orchestrator.communication_step.md
           - compiled_step: api/orchestrator.compiled_step.md
           - console: api/orchestrator.console.md
           - errors: api/orchestrator.errors.md
+          - fixed_step: api/orchestrator.fixed_step.md
           - fmi3_arrays: api/orchestrator.fmi3_arrays.md
           - fmi3_slave: api/orchestrator.fmi3_slave.md
           - fmi_types: api/orchestrator.fmi_types.md
           - graph: api/orchestrator.graph.md
+          - input_binding: api/orchestrator.input_binding.md
           - inputs: api/orchestrator.inputs.md
           - loops: api/orchestrator.loops.md
           - master: api/orchestrator.master.md
           - options: api/orchestrator.options.md
+          - plan: api/orchestrator.plan.md
           - pythonfmu_exit: api/orchestrator.pythonfmu_exit.md
+          - recording: api/orchestrator.recording.md
           - results: api/orchestrator.results.md
+          - run_state: api/orchestrator.run_state.md
           - slave: api/orchestrator.slave.md
           - ssp: api/orchestrator.ssp.md
+          - step_control: api/orchestrator.step_control.md
           - system: api/orchestrator.system.md
           - validation: api/orchestrator.validation.md
       - estimation:

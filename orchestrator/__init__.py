@@ -3,9 +3,12 @@ engines).
 
 Modules: `system` (what is coupled), `ssp` (SSP 1.0 files), `slave` (one FMI 2.0 instance),
 `fmi3_slave` (one FMI 3.0 instance, same interface), `adapters` (which of the two),
-`fmi_types` (the FMI types as the master moves them),
-`graph` (dependencies, loops, orders), `loops` (loop solvers), `master` (stepping),
-`inputs` (input tables), `results`, `checkpoint`, `options`, `errors`; `cli` is
+`fmi_types` (the FMI types as the master moves them), `graph` (dependencies, loops, orders),
+`loops` (loop solvers), `master` (`Master`: runs, checkpoints, summary), `plan` (the coupling
+compiled once), `run_state`, `communication_step` and `communication_point` (one step and the
+point after it), `fixed_step` and `step_control` (fixed and adaptive stepping; `compiled_step`
+the fixed step in C), `recording`, `inputs` and `input_binding` (input tables), `results`,
+`checkpoint`, `options`, `errors`; `cli` is
 `python -m orchestrator run`, `console` its command-line plumbing.
 """
 

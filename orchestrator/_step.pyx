@@ -1,16 +1,16 @@
 # cython: language_level=3, boundscheck=False, wraparound=False, initializedcheck=False
 # cython: cdivision=True
-"""The master's fixed-step hot path in C: the same step as `Master._step`, without Python.
+"""The master's fixed-step hot path: the same step as `CommunicationStep.step`, in C.
 
-`orchestrator.compiled_step` flattens a `Master`'s compiled plans (the Gauss-Seidel/Jacobi
-stages, the communication-point schedule, the loops, the recording plan) into integer arrays
-and hands them to `Stepper`, together with the FMUs' fmi2SetReal/fmi2GetReal/fmi2DoStep
-function pointers and component pointers and the addresses of the `Slave` value buffers (the
-same ctypes arrays the Python path uses). `Stepper.advance` then runs `Master._advance_fixed`:
-per step the prediction (`_predict`), the pass (`_pass`), the communication point
-(`_execute`, `_solve_loop` on one torn connection: `loops._newton_scalar`, `fixed_point`,
-`single_pass`) and the recording
-(`_read_record`), with the same input and output caches as `Slave.set_real`/`get_real` (a
+`orchestrator.compiled_step` flattens a master's `Plan` (the Gauss-Seidel/Jacobi stages, the
+communication-point schedule, the loops, the recording plan) into integer arrays and hands
+them to `Stepper`, together with the FMUs' fmi2SetReal/fmi2GetReal/fmi2DoStep function
+pointers and component pointers and the addresses of the `Slave` value buffers (the same
+ctypes arrays the Python path uses). `Stepper.advance` then runs `FixedStepping.advance`
+(fixed_step.py): per step the prediction (`CommunicationStep.predict`), the pass (`run_pass`),
+the communication point (`CommunicationPoint.execute`, `solve_loop` on one torn connection:
+`loops._newton_scalar`, `fixed_point`, `single_pass`) and the recording
+(`Recording.read_record`), with the same input and output caches as `Slave.set_real`/`get_real` (a
 value the FMU holds is not sent again, a read is answered from its buffer while it is fresh),
 so it makes the same FMI calls with the same arguments in the same order, and the results are
 bit for bit those of the Python path.
@@ -18,7 +18,7 @@ bit for bit those of the Python path.
 Every operation below names the Python it mirrors; the arithmetic is written in the same order
 (compiled with -ffp-contract=off, no fused multiply-add). What needs Python stays Python and is
 rare: the progress callback, a loop that does not converge (`on_loop`, which raises or warns
-like `Master._not_converged`), and an FMI status above fmi2Warning, which ends `advance` with
+like `RunState.not_converged`), and an FMI status above fmi2Warning, which ends `advance` with
 `FMI_ERROR` and the failing call in `error`, for the caller to raise the same `FMUError` after
 it has copied the caches back. FMI calls are timed with CLOCK_MONOTONIC (perf_counter's clock)
 into per-slave totals, so the run summary's master share keeps meaning wall time outside FMI
@@ -43,7 +43,7 @@ cdef enum:
     SET = 0  # columns of the per-slave call statistics `calls` and `seconds`
     GET = 1
     STEP = 2
-    OP_SET = 0  # operation kinds: master._SET, _GET, _LOOP
+    OP_SET = 0  # operation kinds: plan.SET, GET, LOOP
     OP_GET = 1
     OP_LOOP = 2
     STEPS = 0  # entries of `counters`
@@ -241,10 +241,10 @@ cdef class Stepper:
         self.slave_time[s] = t + h
         return 0
 
-    # -- Master._execute / _solve_loop --------------------------------------------------------
+    # -- CommunicationPoint.execute / solve_loop ---------------------------------------------
 
     cdef int execute(self, int at, int n) except -2:
-        """`Master._execute` of the operations at..at+n."""
+        """`CommunicationPoint.execute` of the operations at..at+n."""
         cdef int o, kind, b, j, m
         cdef int* index
         cdef double* values
@@ -266,7 +266,7 @@ cdef class Stepper:
         return 0
 
     cdef int evaluate(self, int k, double x, double* fx) except -2:
-        """`evaluate` of `Master._solve_loop`: set the torn inputs to x, run the loop, read."""
+        """`evaluate` of `CommunicationPoint.solve_loop`: torn inputs := x, run the loop, read."""
         cdef int j
         for j in range(self.loop_sets_n[k]):
             if self.set_real(self.ix[self.loop_sets_at[k] + j], &x, &self.zeros[0]) == FAILED:
@@ -277,8 +277,9 @@ cdef class Stepper:
         return 0
 
     cdef int solve_loop(self, int k) except -2:
-        """`Master._solve_loop` on one torn connection: Newton and fixed point from the values
-        held over the step, "none" from the sources' current values (one evaluation)."""
+        """`CommunicationPoint.solve_loop` on one torn connection: Newton and fixed point
+        from the values held over the step, "none" from the sources' current values (one
+        evaluation)."""
         cdef double x, fx, error
         cdef int iterations = 0, evaluations = 1
         if self.solver == NONE:  # loops.single_pass
@@ -372,11 +373,11 @@ cdef class Stepper:
         x_io[0], fx_io[0] = x, fx
         return 0
 
-    # -- Master._step ----------------------------------------------------------------------
+    # -- CommunicationStep.step ------------------------------------------------------------
 
     cdef int step(self, double t, double t_new) except -2:
-        """`Master._step` without strong coupling and input tables (`_predict`, `_pass`,
-        the communication point from the held inputs)."""
+        """`CommunicationStep.step` without strong coupling and input tables (`predict`,
+        `run_pass`, the communication point from the held inputs)."""
         cdef double h = t_new - t
         cdef double factor
         cdef int i, g, wi, j, s, b, n
@@ -386,14 +387,14 @@ cdef class Stepper:
         cdef int* inputs
         for i in range(nsrc):
             self.y0[i] = self.y[i]
-        if self.extrapolation == 0 or not self.has_prev:  # _predict
+        if self.extrapolation == 0 or not self.has_prev:  # predict
             for i in range(nsrc):
                 self.held[i] = self.y[i]
         else:
             factor = 0.5 * h / (self.t - self.t_prev)
             for i in range(nsrc):
                 self.held[i] = self.y[i] + (self.y[i] - self.y_prev[i]) * factor
-        for i in range(nsrc):  # _pass: y_end = list(y0)
+        for i in range(nsrc):  # run_pass: y_end = list(y0)
             self.y_end[i] = self.y0[i]
         for g in range(self.nstages):
             for wi in range(self.stage_at[g], self.stage_at[g] + self.stage_n[g]):
@@ -438,7 +439,7 @@ cdef class Stepper:
         return 0
 
     cdef int record(self, double* row) except -2:
-        """`Master._read_record` into row."""
+        """`Recording.read_record` into row."""
         cdef int e, j, b, column = 0
         cdef double* values
         for e in range(self.rec_buf.shape[0]):
@@ -451,12 +452,12 @@ cdef class Stepper:
                 column += 1
         return 0
 
-    # -- Master._advance_fixed ----------------------------------------------------------------
+    # -- FixedStepping.advance -------------------------------------------------------------
 
     def advance(
         self, double stop_time, progress, on_loop, double[::1] times, double[:, ::1] rows
     ):
-        """Steps to `stop_time` as `Master._advance_fixed`; accepted points go to times/rows.
+        """Steps to `stop_time` as `FixedStepping.advance`; accepted points go to times/rows.
 
         Returns DONE, OFF_GRID, FMI_ERROR or FULL; `written` rows of times/rows are filled.
         """

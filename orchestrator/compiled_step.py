@@ -1,23 +1,28 @@
 """The compiled fixed-step hot path (`_step.pyx`): when it runs, how it is fed, its fallback.
 
-`Master._advance_fixed` is the reference: plain Python, every option. Where the compiled
-module `orchestrator._step` was built (``build_fmus.py``, with Cython and a C compiler) and a
-run uses only what it implements, `CompiledStep.advance` runs the same steps in C. It covers
-fixed steps, Gauss-Seidel and Jacobi, extrapolation 0 and 1, the three loop solvers on loops
-with one torn connection, and Real recording. It does not cover, and leaves to the Python
-path: adaptive steps, strong coupling, retry_discards, input tables, Integer/Boolean/String
-connections or recorded signals, fixed-step FMUs stepped several times per master step, and
-loops with more than one torn connection (`unsupported`
-names the first that applies; `Master.summary()["hot_path"]` says which path ran).
+The Python step (`fixed_step`, `communication_step`, `communication_point`, `recording`) is
+the reference: plain Python, every option. Where the compiled module `orchestrator._step` was
+built (``build_fmus.py``, with Cython and a C compiler) and a run uses only what it
+implements, `CompiledStep.advance` runs the same steps in C. It covers fixed steps,
+Gauss-Seidel and Jacobi, extrapolation 0 and 1, the three loop solvers on loops with one torn
+connection, and Real recording. It does not cover, and leaves to the Python path: adaptive
+steps, strong coupling, retry_discards, input tables, Integer/Boolean/String connections or
+recorded signals, fixed-step FMUs stepped several times per master step, and loops with more
+than one torn connection (`unsupported` names the first that applies;
+`Master.summary()["hot_path"]` says which path ran).
 
-The module mirrors `master.py`, `loops.py` and `slave.py`: the build stores their SHA-256
-next to it, and an edited source (or a module built for another Python, or none at all) makes
-the master fall back to Python, which it says once per process in the log of this module.
+The module mirrors the Python step's modules, `loops.py` and `slave.py` (`MIRRORED`): the
+build stores their SHA-256 next to it, and an edited source (or a module built for another
+Python, or none at all) makes the master fall back to Python, which it says once per process
+in the log of this module.
 
-State crosses over at the start and the end of `advance` only: the master's time, grid index,
-coupling values and loop inverse Jacobians, the slaves' input caches (`_last_input`) and read
-buffers (`_Buffer.fresh`; the values stay in the buffers' ctypes arrays, which both paths
-share), the call statistics and counters, and the recorded rows. A failed FMI call is raised
+It is given what it reads and writes, not the `Master`: the `Plan` (stages, schedule, loops,
+recording), the `RunState`, the options, the step, the `Recorder` and the callback that
+reports a loop that did not converge. State crosses over at the start and the end of
+`advance` only: the run's time, grid index, coupling values and loop inverse Jacobians, the
+slaves' input caches (`_last_input`) and read buffers (`_Buffer.fresh`; the values stay in
+the buffers' ctypes arrays, which both paths share), the call statistics and counters, and
+the recorded rows. A failed FMI call is raised
 after that copy, by the same `Slave` code as on the Python path, so the exception, its
 message and the caches it clears are the same.
 """
@@ -28,16 +33,19 @@ import ctypes
 import hashlib
 import json
 import logging
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from .loops import FD_STEP
+from .options import MasterOptions
+from .plan import Plan
+from .results import Recorder
+from .run_state import RunState
 
 if TYPE_CHECKING:
-    from .master import Master
     from .slave import Slave, _Buffer
 
 log = logging.getLogger(__name__)
@@ -45,7 +53,15 @@ log = logging.getLogger(__name__)
 HERE = Path(__file__).parent
 SOURCE = HERE / "_step.pyx"
 MANIFEST = HERE / "_step.json"
-MIRRORED = ("_step.pyx", "master.py", "loops.py", "slave.py")
+MIRRORED = (
+    "_step.pyx",
+    "fixed_step.py",
+    "communication_step.py",
+    "communication_point.py",
+    "recording.py",
+    "loops.py",
+    "slave.py",
+)
 """The sources the compiled module implements: it is used only while they are unchanged."""
 CHUNK = 4096  # rows recorded per call of the compiled loop before they are flushed
 FUNCTIONS = ("fmi2SetReal", "fmi2GetReal", "fmi2DoStep")  # columns of Stepper.calls/seconds
@@ -86,25 +102,24 @@ def unavailable() -> str | None:
     return _UNAVAILABLE
 
 
-def unsupported(master: Master) -> str | None:
-    """The first option or feature of `master` the compiled step does not implement, or None."""
-    opts = master.options
+def unsupported(plan: Plan, state: RunState, opts: MasterOptions) -> str | None:
+    """The first option or feature of a run the compiled step does not implement, or None."""
     reasons = (
-        (any(s.fmi_version != "2.0" for s in master.slaves.values()), "FMI 3.0 components"),
+        (any(s.fmi_version != "2.0" for s in plan.slaves.values()), "FMI 3.0 components"),
         (opts.adaptive, "adaptive steps"),
         (opts.strong_coupling, "strong coupling"),
         (opts.retry_discards, "retry_discards"),
-        (bool(master._inputs), "input tables"),
-        (bool(master._discrete), "Integer/Boolean/String connections"),
-        (bool(master._record_discrete or master._record_strings), "non-Real recording"),
-        (any(s.substeps != 1 for s in master.slaves.values()), "fixed-step substeps"),
-        (any(len(p.tear_src) != 1 for p in master._loop_plans), "loops with several tears"),
+        (bool(state.inputs), "input tables"),
+        (bool(plan.discrete), "Integer/Boolean/String connections"),
+        (bool(plan.record.discrete or plan.record.strings), "non-Real recording"),
+        (any(s.substeps != 1 for s in plan.slaves.values()), "fixed-step substeps"),
+        (any(len(p.tear_src) != 1 for p in plan.loops), "loops with several tears"),
     )
     return next((why for applies, why in reasons if applies), None)
 
 
-def reason(master: Master) -> str | None:
-    """Why `master`'s next run cannot take the compiled step, or None if it can.
+def reason(plan: Plan, state: RunState, opts: MasterOptions) -> str | None:
+    """Why the next run of `plan` cannot take the compiled step, or None if it can.
 
     The first time in a process that the module is unavailable, this is logged (one line).
     """
@@ -114,9 +129,9 @@ def reason(master: Master) -> str | None:
             log.info("compiled master step unavailable, running the Python step: %s", _UNAVAILABLE)
             _said = True
         return _UNAVAILABLE
-    if not master.options.compiled_step:
+    if not opts.compiled_step:
         return "MasterOptions.compiled_step is False"
-    return unsupported(master)
+    return unsupported(plan, state, opts)
 
 
 def _address(ctypes_object: Any) -> int:
@@ -131,12 +146,27 @@ def _ints(values: list[int]) -> np.ndarray:
     return np.array(values, dtype=np.intc)
 
 
-class CompiledStep:
-    """A `Master`'s plans flattened into the arrays of `_step.Stepper` (built once)."""
+LoopReport = Callable[[int, float, int, Sequence[float], Sequence[float]], None]
+"""`CommunicationPoint.loop_not_converged(k, error, iterations, x, fx)`: raises or warns."""
 
-    def __init__(self, master: Master) -> None:
-        self.master = master
-        slaves = tuple(master.slaves.values())
+
+class CompiledStep:
+    """A `Plan` flattened into the arrays of `_step.Stepper` (built once per master)."""
+
+    def __init__(
+        self,
+        plan: Plan,
+        state: RunState,
+        options: MasterOptions,
+        step_size: float,
+        recorder: Recorder,
+        on_loop: LoopReport,
+    ) -> None:
+        self.state = state
+        self.step_size = step_size
+        self.recorder = recorder
+        self.report_loop = on_loop
+        slaves = tuple(plan.slaves.values())
         self.slaves = slaves
         index = {id(s): i for i, s in enumerate(slaves)}
         self.ix: list[int] = []
@@ -164,7 +194,7 @@ class CompiledStep:
         stage_at, stage_n = [], []
         w: dict[str, list[int]] = {k: [] for k in ("slave", "in_buf", "in_at", "in_n")}
         w |= {k: [] for k in ("read_buf", "out_at", "out_n")}
-        for stage in master._stages:
+        for stage in plan.stages:
             stage_at.append(len(w["slave"]))
             stage_n.append(len(stage))
             for wiring in stage:
@@ -198,21 +228,21 @@ class CompiledStep:
                     ops["n"].append(0)
             return first, len(ops["kind"]) - first
 
-        main_at, main_n = operations(master._operations)
+        main_at, main_n = operations(plan.operations)
         loops: dict[str, list[int]] = {k: [] for k in ("ops_at", "ops_n", "sets_at", "sets_n")}
         loops |= {"src": [], "conn": []}
-        for k, plan in enumerate(master._loop_plans):
-            first, n = operations(plan.operations)
+        for k, loop in enumerate(plan.loops):
+            first, n = operations(loop.operations)
             loops["ops_at"].append(first)
             loops["ops_n"].append(n)
-            sets = [buffer(s, vrs, True) for s, vrs, _ in plan.tear_sets]
+            sets = [buffer(s, vrs, True) for s, vrs, _ in loop.tear_sets]
             loops["sets_at"].append(at(sets))
             loops["sets_n"].append(len(sets))
-            loops["src"].append(plan.tear_src[0])
-            loops["conn"].append(master.graph.loops[k].tears[0])
+            loops["src"].append(loop.tear_src[0])
+            loops["conn"].append(plan.graph.loops[k].tears[0])
 
         rec: dict[str, list[int]] = {"buf": [], "at": [], "n": []}
-        for slave, vrs, positions in master._record_plan:
+        for slave, vrs, positions in plan.record.real:
             rec["buf"].append(buffer(slave, vrs, False))
             rec["at"].append(at(list(positions)))
             rec["n"].append(len(positions))
@@ -242,8 +272,8 @@ class CompiledStep:
         slave_buffers_n = [len(bs) for bs in per_slave]
         slave_buffers_at = [at(bs) for bs in per_slave]
 
-        ns, nsrc = len(slaves), len(master._y)
-        plan: dict[str, Any] = {
+        ns, nsrc = len(slaves), len(state.y)
+        arrays: dict[str, Any] = {
             "component": np.array([s._component or 0 for s in slaves], dtype=np.uintp),
             "set_fn": np.array([_function(s, "fmi2SetReal") for s in slaves], dtype=np.uintp),
             "get_fn": np.array([_function(s, "fmi2GetReal") for s in slaves], dtype=np.uintp),
@@ -293,32 +323,32 @@ class CompiledStep:
             "y0": np.zeros(nsrc),
             "held": np.zeros(nsrc),
             "y_end": np.zeros(nsrc),
-            "used": np.zeros(len(master.graph.connections)),
+            "used": np.zeros(len(plan.graph.connections)),
             "counters": np.zeros(5, dtype=np.int_),
-            "fixed_grid": master._fixed_grid,
-            "extrapolation": master.options.extrapolation,
-            "max_iterations": master.options.loop_max_iterations,
-            "solver": SOLVERS.index(master.options.loop_solver),
-            "rtol": master.options.loop_tolerance.rtol,
-            "atol": master.options.loop_tolerance.atol,
+            "fixed_grid": plan.fixed_grid,
+            "extrapolation": options.extrapolation,
+            "max_iterations": options.loop_max_iterations,
+            "solver": SOLVERS.index(options.loop_solver),
+            "rtol": options.loop_tolerance.rtol,
+            "atol": options.loop_tolerance.atol,
             "fd_step": FD_STEP,
         }
-        self.arrays = plan  # the Stepper views these arrays: keep them alive with it
-        self.stepper = _MODULE.Stepper(plan, slaves)
+        self.arrays = arrays  # the Stepper views these arrays: keep them alive with it
+        self.stepper = _MODULE.Stepper(arrays, slaves)
 
     # -- state in and out ------------------------------------------------------------------
 
     def _load(self) -> None:
-        """Copy the master's and slaves' state into the stepper's arrays."""
-        m, a, st = self.master, self.arrays, self.stepper
-        a["y"][:] = m._y
-        st.has_prev = m._y_prev is not None
-        if m._y_prev is not None:
-            a["y_prev"][:] = m._y_prev
-            st.t_prev = m._t_prev
-        st.t, st.k, st.h, st.start_time = m._t, m._k, m.step_size, m._start_time
+        """Copy the run's and slaves' state into the stepper's arrays."""
+        m, a, st = self.state, self.arrays, self.stepper
+        a["y"][:] = m.y
+        st.has_prev = m.y_prev is not None
+        if m.y_prev is not None:
+            a["y_prev"][:] = m.y_prev
+            st.t_prev = m.t_prev
+        st.t, st.k, st.h, st.start_time = m.t, m.k, self.step_size, m.start_time
         for k in range(len(a["inverse"])):
-            inverse = m._jacobians.get(k)
+            inverse = m.jacobians.get(k)
             a["has_inverse"][k] = inverse is not None
             a["inverse"][k] = 0.0 if inverse is None else float(inverse[0, 0])
         for b, (_, buf) in enumerate(self.buffers):
@@ -330,20 +360,20 @@ class CompiledStep:
         a["counters"][:] = 0
         a["calls"][:] = 0
         a["seconds"][:] = 0.0
-        a["slave_time"][:] = [m._t if s.time is None else s.time for s in self.slaves]
+        a["slave_time"][:] = [m.t if s.time is None else s.time for s in self.slaves]
 
     def _store(self, times: np.ndarray, rows: np.ndarray, stepped: bool) -> None:
-        """Copy the stepper's state back into the master and slaves; record the rows."""
-        m, a, st = self.master, self.arrays, self.stepper
-        m._t, m._k = st.t, st.k
-        m._y = a["y"].tolist()
+        """Copy the stepper's state back into the run and slaves; record the rows."""
+        m, a, st = self.state, self.arrays, self.stepper
+        m.t, m.k = st.t, st.k
+        m.y = a["y"].tolist()
         if st.has_prev:
-            m._t_prev, m._y_prev = st.t_prev, a["y_prev"].tolist()
+            m.t_prev, m.y_prev = st.t_prev, a["y_prev"].tolist()
         for k in range(len(a["inverse"])):
             if a["has_inverse"][k]:
-                m._jacobians[k] = np.array([[a["inverse"][k]]])
+                m.jacobians[k] = np.array([[a["inverse"][k]]])
             else:
-                m._jacobians.pop(k, None)
+                m.jacobians.pop(k, None)
         kernel = {id(buf) for _, buf in self.buffers}
         if stepped:  # a doStep made every buffer the stepper does not know stale
             for slave in self.slaves:
@@ -358,7 +388,7 @@ class CompiledStep:
             if a["known"][slot]:
                 slave._last_input[vr] = float(a["last"][slot])
         *sums, most = a["counters"].tolist()  # the order of Stepper.counters
-        counters = m._counters
+        counters = m.counters
         for name, value in zip(SUMMED, sums, strict=True):
             counters[name] += value
         counters["max_loop_iterations"] = max(counters["max_loop_iterations"], most)
@@ -368,15 +398,14 @@ class CompiledStep:
                     slave._calls[function] += int(a["calls"][i, j])
                     slave._time[function] += float(a["seconds"][i, j])
             slave.time = float(a["slave_time"][i])
-        m._recorder.extend(times, rows)
+        self.recorder.extend(times, rows)
 
     # -- running ---------------------------------------------------------------------------
 
     def advance(self, stop_time: float, progress: Callable[[float, float], None] | None) -> bool:
-        """`Master._advance_fixed` in C; False if it stopped before an off-grid stop time."""
-        m = self.master
+        """`FixedStepping.advance` in C; False if it stopped before an off-grid stop time."""
         st = self.stepper
-        n = min(CHUNK, int((stop_time - m._t) / m.step_size) + 2)
+        n = min(CHUNK, int((stop_time - self.state.t) / self.step_size) + 2)
         times, rows = np.empty(max(n, 1)), np.empty((max(n, 1), self.width))
         outcome = _MODULE.Outcome.FULL
         while outcome == _MODULE.Outcome.FULL:
@@ -393,8 +422,8 @@ class CompiledStep:
     def _on_loop(
         self, k: int, error: float, iterations: int, x: float, fx: float, t: float
     ) -> None:
-        self.master._t = t
-        self.master._loop_not_converged(k, error, iterations, [x], [fx])
+        self.state.t = t
+        self.report_loop(k, error, iterations, [x], [fx])
 
     def _raise(self, s: int, call: int, status: int, t: float, h: float, errors: int) -> None:
         slave = self.slaves[s]

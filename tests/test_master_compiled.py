@@ -49,7 +49,7 @@ def both(system, stop: float, parameters=None, **options):
     results = []
     for compiled in (False, True):
         with Master(system, MasterOptions(compiled_step=compiled, **options)) as m:
-            results.append((m.run(stop, parameters=parameters), dict(m._jacobians)))
+            results.append((m.run(stop, parameters=parameters), dict(m._state.jacobians)))
     (python, j_python), (fast, j_fast) = results
     assert python.summary["hot_path"] == "python: MasterOptions.compiled_step is False"
     assert fast.summary["hot_path"] == "compiled"
@@ -205,11 +205,11 @@ def test_options_it_does_not_cover_take_the_python_step(master_fmus):
 
 
 def test_an_edited_mirrored_source_is_not_shadowed(monkeypatch):
-    edited = compiled_step.digests() | {"master.py": "0" * 64}
+    edited = compiled_step.digests() | {"communication_step.py": "0" * 64}
     monkeypatch.setattr(compiled_step, "digests", lambda: edited)
     module, why = compiled_step._load()
     assert module is None
-    assert why == "master.py changed since orchestrator._step was built"
+    assert why == "communication_step.py changed since orchestrator._step was built"
 
     def unreadable() -> dict[str, str]:
         raise FileNotFoundError("_step.pyx")

@@ -237,7 +237,8 @@ def test_fmi3_stair_keeps_its_final_point(reference_fmus, tmp_path) -> None:
     assert (float(ours["time"][-2]), int(ours["Stair.counter"][-2])) == (8.8, 9)
     with Master(System("Stair", [Component("Stair", fmu)])) as master:
         summary = master.run().summary
-        assert compiled_step.unsupported(master) == "FMI 3.0 components"
+    if compiled_step.unavailable() is None:  # else the missing module is the reason given
+        assert summary["hot_path"] == "python: FMI 3.0 components"
     assert summary["termination"]["component"] == "Stair"
     assert summary["termination"]["time"] == 9.0
     assert summary["hot_path"].startswith("python: ")

@@ -100,9 +100,9 @@ MUTANTS: tuple[Mutant, ...] = (
     Mutant(
         "gauss-seidel-declaration-order",
         "master",
-        "orchestrator/master.py",
-        "            self._stages = tuple((wiring[n],) for n in self.order)",
-        "            self._stages = tuple((wiring[n],) for n in self.slaves)",
+        "orchestrator/plan.py",
+        "        stages = tuple((wiring[n],) for n in order)",
+        "        stages = tuple((wiring[n],) for n in slaves)",
         (MASTER,),
         "Gauss-Seidel steps the FMUs in declaration order instead of the computed order",
     ),
@@ -231,9 +231,9 @@ MUTANTS: tuple[Mutant, ...] = (
     Mutant(
         "extrapolation-to-step-end",
         "master",
-        "orchestrator/master.py",
-        "        factor = 0.5 * h / (self._t - self._t_prev)",
-        "        factor = h / (self._t - self._t_prev)",
+        "orchestrator/communication_step.py",
+        "        factor = 0.5 * h / (state.t - state.t_prev)",
+        "        factor = h / (state.t - state.t_prev)",
         (IND, "tests/test_cosim_cranking.py"),
         "second-order extrapolation predicts the step end instead of its midpoint",
         "cosimulation or error_falls",
@@ -511,10 +511,10 @@ MUTANTS: tuple[Mutant, ...] = (
     Mutant(
         "termination-retried",
         "master",
-        "orchestrator/master.py",
-        "                if e.terminated or self._fixed_grid or 0.5 * (t_new - t) < self.options"
+        "orchestrator/fixed_step.py",
+        "                if e.terminated or self.fixed_grid or 0.5 * (t_new - t) < self.options"
         ".h_min:",
-        "                if self._fixed_grid or 0.5 * (t_new - t) < self.options.h_min:",
+        "                if self.fixed_grid or 0.5 * (t_new - t) < self.options.h_min:",
         ("tests/test_master_types.py",),
         "with retry_discards an FMU that asks to terminate is retried with half steps",
         "termination_in_a_system",
