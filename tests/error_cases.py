@@ -1510,6 +1510,21 @@ CASES: tuple[Case, ...] = (
         program="orchestrator",
     ),
     Case(
+        "fmi3-invalid-model-description",
+        15,
+        "`python -m orchestrator run Feedthrough.fmu` whose FMI 3.0 modelDescription.xml names "
+        "two variables Int8_input",
+        ("run", "Feedthrough.fmu", "--stop", "1"),
+        'modelDescription.xml breaks an FMI 3.0 rule: The variable name "Int8_input" (line '
+        "55) is not unique; --no-validate (MasterOptions.validate=False) runs it anyway",
+        "fmpy validates FMI 3.0 model descriptions against the FMI 3.0 schema and rules as it "
+        "does FMI 2.0 ones; the first rule broken is named.",
+        reference_fmu(
+            3, "Feedthrough", lambda text: text.replace('name="Int8_output"', 'name="Int8_input"')
+        ),
+        program="orchestrator",
+    ),
+    Case(
         "fmi3-whole-array-parameter",
         15,
         "`python -m orchestrator run StateSpace.fmu --param u=5` (FMI 3.0, u is an array)",
