@@ -100,25 +100,32 @@ nav:
           - canlog: api/estimation.canlog.md
           - checks: api/estimation.checks.md
           - execution: api/estimation.execution.md
+          - final_estimate: api/estimation.final_estimate.md
+          - fit_tasks: api/estimation.fit_tasks.md
           - figures: api/estimation.figures.md
           - formats: api/estimation.formats.md
           - identifiability: api/estimation.identifiability.md
           - joint: api/estimation.joint.md
+          - joint_fit: api/estimation.joint_fit.md
           - model_error: api/estimation.model_error.md
           - multistart: api/estimation.multistart.md
           - onboard: api/estimation.onboard.md
           - optimiser: api/estimation.optimiser.md
           - outputs: api/estimation.outputs.md
+          - progress: api/estimation.progress.md
           - record: api/estimation.record.md
           - report: api/estimation.report.md
           - residuals: api/estimation.residuals.md
           - sensors: api/estimation.sensors.md
           - space: api/estimation.space.md
           - speed_sensor: api/estimation.speed_sensor.md
+          - stage_inputs: api/estimation.stage_inputs.md
+          - stage_result: api/estimation.stage_result.md
           - stages: api/estimation.stages.md
           - structure: api/estimation.structure.md
           - tables: api/estimation.tables.md
           - uncertainty: api/estimation.uncertainty.md
+          - verification: api/estimation.verification.md
           - weighting: api/estimation.weighting.md
           - window: api/estimation.window.md
       - diagnosis:

@@ -301,26 +301,26 @@ def cpu_per_simulation(record: Path, repetitions: int) -> dict[str, float]:
     fit costs on a free core.
     """
     from crank import artifacts
-    from estimation import stages
+    from estimation import stage_inputs
     from estimation.space import ParameterSpace
     from fmus.parameters import load
 
-    (rec,) = stages.prepare([record], "battery", 0.0)
+    (rec,) = stage_inputs.prepare([record], "battery", 0.0)
     out = {}
     battery_fmu = (artifacts.ssp_path(2).parent / "fmus" / "Battery.fmu").resolve()
     kinds = {
-        "battery": (stages.StageOptions(stage="battery"), {"fmu": battery_fmu}),
+        "battery": (stage_inputs.StageOptions(stage="battery"), {"fmu": battery_fmu}),
         "cranking": (
-            stages.StageOptions(
-                stage="cranking", model=2, free=stages.CRANKING_FREE[2], outputs=("rpm",),
+            stage_inputs.StageOptions(
+                stage="cranking", model=2, free=stage_inputs.CRANKING_FREE[2], outputs=("rpm",),
                 battery=load(BUNDLED / "truth.json"),
             ),
             {"ssp": artifacts.ssp_path(2).resolve()},
         ),
     }  # fmt: skip
     for kind, (options, paths) in kinds.items():
-        space = ParameterSpace.from_keys(options.free, stages.base_parameters(options, rec))
-        residuals = stages.make_residuals(options, rec, space, paths)
+        space = ParameterSpace.from_keys(options.free, stage_inputs.base_parameters(options, rec))
+        residuals = stage_inputs.make_residuals(options, rec, space, paths)
         u = space.x0()
         residuals(u)  # instantiation and first run outside the timing
         t0 = time.process_time()

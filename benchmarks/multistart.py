@@ -46,7 +46,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
 from benchlib import DEFAULT_OUT, REPO, load_note, log, machine_info, median, write_json
 
-from estimation import execution, stages
+from estimation import execution, stage_inputs
 from estimation.multistart import MultiStart, tolerance
 from estimation.optimiser import FD_STEP, fit
 from estimation.space import FreeParameter, ParameterSpace
@@ -152,16 +152,16 @@ def part1(seeds: int) -> dict[str, Any]:
 
 
 def _battery_residuals(record: Path = RECORD):
-    (rec,) = stages.prepare([record], "battery", 0.0)
-    options = stages.StageOptions(stage="battery")
-    base = stages.base_parameters(options, rec)
+    (rec,) = stage_inputs.prepare([record], "battery", 0.0)
+    options = stage_inputs.StageOptions(stage="battery")
+    base = stage_inputs.base_parameters(options, rec)
     space = ParameterSpace.from_keys(options.free, base)
     paths = {"fmu": (REPO / "build" / "fmus" / "Battery.fmu").resolve()}
     if not paths["fmu"].exists():
         from crank import artifacts
 
         paths = {"fmu": artifacts.fmu_path("Battery").resolve()}
-    return stages.make_residuals(options, rec, space, paths), paths
+    return stage_inputs.make_residuals(options, rec, space, paths), paths
 
 
 def part2() -> dict[str, Any]:
@@ -201,7 +201,7 @@ def part3(rounds: int) -> dict[str, Any]:
     walls: dict[int, list[float]] = {1: [], 2: []}
     for r in range(rounds):
         for n in (1, 2) if r % 2 == 0 else (2, 1):
-            warm = stages.warm_up(stages.StageOptions(stage="battery"), paths)
+            warm = stage_inputs.warm_up(stage_inputs.StageOptions(stage="battery"), paths)
             with execution.executor(n, None, warm) as ex:
                 if ex is not None:  # let the workers start before the timing
                     list(ex.map(_noop, range(n)))
@@ -274,7 +274,7 @@ def part5(out: Path, n: int) -> dict[str, Any]:
     from fmus.parameters import physical_defaults, save
 
     files, battery, truth = _campaign_and_battery(out, 2)
-    space = ParameterSpace.from_keys(stages.CRANKING_FREE[2], physical_defaults())
+    space = ParameterSpace.from_keys(stage_inputs.CRANKING_FREE[2], physical_defaults())
     lo, hi = space.bounds
     rng = np.random.default_rng(2026)
     runs = []
@@ -298,7 +298,7 @@ def part6(names: list[str]) -> dict[str, Any]:
     paths = None
     for name in names:
         residuals, paths = _battery_residuals(REPO / "data" / "default_campaign" / name)
-        warm = stages.warm_up(stages.StageOptions(stage="battery"), paths)
+        warm = stage_inputs.warm_up(stage_inputs.StageOptions(stage="battery"), paths)
         with execution.executor(2, None, warm) as ex:
             default = fit(residuals, max_nfev=30, multistart=MultiStart(), executor=ex)
             many = MultiStart(starts=50, batch=10, refine=3, hits=999)

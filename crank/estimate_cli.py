@@ -270,35 +270,37 @@ def _accuracy_option(text: str | None) -> dict[str, float] | None:
 
 
 def _checked_inputs(files: list[Path], options, verify_share: float) -> list:
-    """The records loaded, checked, windowed and split (``stages.prepare``), and the free
+    """The records loaded, checked, windowed and split (``stage_inputs.prepare``), and the free
     parameters checked against the first one's parameter set; one-line errors."""
-    from estimation import stages
+    from estimation import stage_inputs
     from estimation.space import ParameterSpace
 
     try:
-        inputs = stages.prepare(
+        inputs = stage_inputs.prepare(
             files, options.stage, verify_share, options.sensor_accuracy, options.outputs
         )
-        ParameterSpace.from_keys(options.free, stages.base_parameters(options, inputs[0]))
-    except (stages.StageError, ParameterError) as e:
+        ParameterSpace.from_keys(options.free, stage_inputs.base_parameters(options, inputs[0]))
+    except (stage_inputs.StageError, ParameterError) as e:
         raise _fail(str(e)) from None
     return inputs
 
 
 def run(args: argparse.Namespace) -> int:
-    from estimation import execution, stages, structure
+    from estimation import execution, progress, stage_inputs, stages, structure
 
     from . import artifacts
 
     try:
-        start, start_label = stages.start_set(args.start)
+        start, start_label = stage_inputs.start_set(args.start)
     except ParameterError as e:
         raise _fail(f"--start: {e}") from None
     model = getattr(args, "model", None)
     stage = args.stage
     battery = _battery_file(args.battery) if stage == "cranking" else None
-    free = args.free or (stages.BATTERY_FREE if stage == "battery" else stages.CRANKING_FREE[model])
-    options = stages.StageOptions(
+    free = args.free or (
+        stage_inputs.BATTERY_FREE if stage == "battery" else stage_inputs.CRANKING_FREE[model]
+    )
+    options = stage_inputs.StageOptions(
         stage=stage,
         model=model if stage == "cranking" else None,
         free=tuple(free),
@@ -316,7 +318,7 @@ def run(args: argparse.Namespace) -> int:
         fix_undetermined=args.fix_undetermined,
         sensor_accuracy=_accuracy_option(args.sensor_accuracy),
     )
-    components = stages._components(options) if stage == "cranking" else ("Battery",)
+    components = stage_inputs.components(options) if stage == "cranking" else ("Battery",)
     for key in options.free:
         fmu = key.partition(".")[0]
         if fmu not in components:
@@ -325,8 +327,8 @@ def run(args: argparse.Namespace) -> int:
                 f"(its FMUs: {', '.join(components)})"
             )
     try:
-        files = stages.collect_files(args.data)
-    except stages.StageError as e:
+        files = stage_inputs.collect_files(args.data)
+    except stage_inputs.StageError as e:
         raise _fail(str(e)) from None
     if stage == "battery":
         paths = {"fmu": artifacts.fmu_path("Battery").resolve()}
@@ -354,11 +356,13 @@ def run(args: argparse.Namespace) -> int:
         # start (and make their FMU instances) while this process loads the records.
         with (
             InterruptGuard(),
-            execution.executor(args.workers, args.scheduler, stages.warm_up(options, paths)) as ex,
+            execution.executor(
+                args.workers, args.scheduler, stage_inputs.warm_up(options, paths)
+            ) as ex,
         ):
             inputs = _checked_inputs(files, options, args.verify_share)
             n_est = sum(i.role == "estimation" for i in inputs)
-            reporter = stages.Reporter(
+            reporter = progress.Reporter(
                 f"estimate {stage}" + (f" (Model {model})" if model else ""),
                 n_est + int(args.joint and n_est >= 2),
             )

@@ -99,7 +99,7 @@ def _fail(text: str) -> PipelineError:
 def cranking_records(data: Path, temperatures: tuple[float, ...] | None) -> list[Path]:
     """The records of ``data`` whose T_amb is one of ``temperatures`` (all if None)."""
     from estimation import DataError, load_record
-    from estimation.stages import collect_files
+    from estimation.stage_inputs import collect_files
     from fmus.physics.units import T_ZERO_CELSIUS
 
     files = collect_files([data])
@@ -153,7 +153,7 @@ def _stage(argv: list[str]) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from estimation.report import write_report
-    from estimation.stages import StageError
+    from estimation.stage_inputs import StageError
 
     if not args.data.is_dir():
         raise _fail(f"--data {args.data}: not a folder")

@@ -35,7 +35,10 @@ import numpy as np
 from fmus.parameters import merge
 
 from .model_error import widen
-from .stages import RecordInput, Reporter, StageOptions, StageResult, run_stage
+from .progress import Reporter
+from .stage_inputs import RecordInput, StageOptions
+from .stage_result import StageResult
+from .stages import run_stage
 
 TAU_AVG = 25.0
 """[s] The kinetic candidates' capacity lag (B4′): tau_1 of thesis Table 4.2 (24.99 s) and of

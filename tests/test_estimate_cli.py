@@ -109,8 +109,8 @@ def test_bad_input_is_one_line_exit_2_nothing_written(records, tmp_path) -> None
 
 
 def test_thesis_start_is_accepted_for_the_battery(records) -> None:
-    from estimation import stages
+    from estimation import stage_inputs
 
-    start, label = stages.start_set("thesis")
+    start, label = stage_inputs.start_set("thesis")
     assert start["Battery"]["R_00"] == 0.0005 and "thesis" in label
     assert physical_defaults()["Battery"]["R_00"] == 0.006

@@ -17,8 +17,9 @@ import pytest
 from estimation_synth import make_records
 
 from crank import artifacts
-from estimation import stages
+from estimation import final_estimate, fit_tasks, progress, stage_inputs, stages
 from estimation.identifiability import assess
+from estimation.joint import JointResiduals
 from estimation.optimiser import covariance, fit
 from estimation.residuals import Evaluation, fit_figures
 from estimation.space import ParameterSpace
@@ -35,8 +36,8 @@ POINTS = [(-20.0, 1.0), (-20.0, 0.6), (10.0, 1.0), (10.0, 0.7)]
 def battery_run(tmp_path_factory: pytest.TempPathFactory):
     folder = tmp_path_factory.mktemp("battery")
     files = make_records(folder / "data", POINTS, sample_rate=500.0)
-    inputs = stages.prepare(files, "battery", 0.5)
-    options = stages.StageOptions(stage="battery", max_nfev=15)
+    inputs = stage_inputs.prepare(files, "battery", 0.5)
+    options = stage_inputs.StageOptions(stage="battery", max_nfev=15)
     paths = {"fmu": artifacts.fmu_path("Battery").resolve()}
     out = folder / "out"
     result = stages.run_stage(inputs, options, out, paths)
@@ -195,9 +196,9 @@ def test_at_bound_parameter_is_undetermined() -> None:
 def test_fix_undetermined_refits_with_them_at_their_start_values(tmp_path) -> None:
     base = {"Battery": {"R_00": 0.004, "R_10": 0.01, "tau_1": 25.0}}
     space = ParameterSpace.from_keys(["Battery.R_00", "Battery.R_10", "Battery.tau_1"], base)
-    options = stages.StageOptions(stage="battery", max_nfev=30)
-    task = stages.FitTask("line", _Line(space, 1e-5), options, tmp_path / "line.evals", True)
-    outcome = stages.run_task(task)
+    options = stage_inputs.StageOptions(stage="battery", max_nfev=30)
+    task = fit_tasks.FitTask("line", _Line(space, 1e-5), options, tmp_path / "line.evals", True)
+    outcome = fit_tasks.run_task(task)
     assert outcome["fixed"] == ["Battery.R_10", "Battery.tau_1"]
     refit = outcome["result"]
     assert refit.names == ["Battery.R_00"] and refit.identifiable.tolist() == [True]
@@ -222,7 +223,7 @@ def test_joint_fit_determines_what_single_records_cannot() -> None:
     parts = [_Shifted(space, 1.0, 1), _Shifted(space, -1.0, 2)]
     alone = fit(parts[0], space, max_nfev=30)
     assert not alone.identifiable.any()
-    joint = fit(stages.JointResiduals(parts, space), space, max_nfev=30)
+    joint = fit(JointResiduals(parts, space), space, max_nfev=30)
     assert joint.identifiable.all()
     assert joint.values["Battery.R_00"] == pytest.approx(0.006, rel=0.01)
     assert joint.values["Battery.R_10"] == pytest.approx(0.01, rel=0.01)
@@ -246,12 +247,12 @@ def test_final_value_of_an_undetermined_parameter_comes_from_the_records() -> No
         ],
         space.names,
     )
-    final = stages._final_values(space, weighted, None, tables)
+    final = final_estimate.final_values(space, weighted, None, tables)
     assert final["Battery.K_E"]["source"] == "weighted (4.1)"
     assert final["Battery.R_10"]["value"] == pytest.approx(0.01)  # median of 0.01, 0.012, 0.009
     assert "undetermined" in final["Battery.R_10"]["source"]
     joint = {"parameters": {"Battery.R_10": {"value": 0.0101, "std": None, "identifiable": False}}}
-    with_joint = stages._final_values(space, weighted, joint, tables)
+    with_joint = final_estimate.final_values(space, weighted, joint, tables)
     assert with_joint["Battery.R_10"]["value"] == 0.0101
     assert with_joint["Battery.K_E"]["source"] == "weighted (4.1)"  # not in the joint fit
 
@@ -271,8 +272,8 @@ def offset_run(tmp_path_factory: pytest.TempPathFactory):
 
     folder = tmp_path_factory.mktemp("offsets")
     files = make_cell_records(folder / "data", OFFSET_POINTS, seed=12)
-    inputs = stages.prepare(files, "battery", 0.0)
-    options = stages.StageOptions(
+    inputs = stage_inputs.prepare(files, "battery", 0.0)
+    options = stage_inputs.StageOptions(
         stage="battery", free=("Battery.K_E", "Battery.R_00"), max_nfev=15
     )
     paths = {"fmu": artifacts.fmu_path("Battery").resolve()}
@@ -318,7 +319,7 @@ def test_a_failing_final_refit_is_reported_and_keeps_the_values(tmp_path, monkey
     import types
 
     base = {"Battery": dict(TRUTH)}
-    space = ParameterSpace.from_keys(stages.BATTERY_FREE, base)
+    space = ParameterSpace.from_keys(stage_inputs.BATTERY_FREE, base)
     final = {
         n: {"value": v, "std": None, "source": "start"}
         for n, v in zip(space.names, space.start, strict=True)
@@ -328,13 +329,13 @@ def test_a_failing_final_refit_is_reported_and_keeps_the_values(tmp_path, monkey
     part = types.SimpleNamespace(space=space, outputs=("U_b",))
 
     def fails(*args, **kwargs):
-        raise stages.RecordError("the simulation fails even at the best point: battery empty")
+        raise fit_tasks.RecordError("the simulation fails even at the best point: battery empty")
 
-    monkeypatch.setattr(stages, "_timed_task", fails)
+    monkeypatch.setattr(final_estimate, "timed_task", fails)
     out = io.StringIO()
-    entry = stages._refit_undetermined(
-        space, final, [part], stages.StageOptions(stage="battery"), tmp_path, None,
-        stages.Reporter("battery", 1, out),
+    entry = final_estimate.refit_undetermined(
+        space, final, [part], stage_inputs.StageOptions(stage="battery"), tmp_path, None,
+        progress.Reporter("battery", 1, out),
     )  # fmt: skip
     assert entry["status"] == "failed" and "battery empty" in entry["error"]
     assert final == before
@@ -346,12 +347,12 @@ def test_a_model_battery_that_runs_empty_is_a_penalised_fit_with_a_reason(tmp_pa
     #20's "battery empty" records): the residual is finite (U_b = 0 V once empty), larger
     than at the truth, and the Fit figures say why; the next simulation starts afresh."""
     (file,) = make_records(tmp_path / "data", [(10.0, 0.4)], sample_rate=250.0)
-    (rec,) = stages.prepare([file], "battery", 0.0)
-    options = stages.StageOptions(stage="battery")
-    base = stages.base_parameters(options, rec)
+    (rec,) = stage_inputs.prepare([file], "battery", 0.0)
+    options = stage_inputs.StageOptions(stage="battery")
+    base = stage_inputs.base_parameters(options, rec)
     space = ParameterSpace.from_keys(("Battery.tau_1",), base)
     paths = {"fmu": artifacts.fmu_path("Battery").resolve()}
-    res = stages.make_residuals(options, rec, space, paths)
+    res = stage_inputs.make_residuals(options, rec, space, paths)
     fast, truth = space.scale([0.2]), space.scale([TRUTH["tau_1"]])
     ev = res.evaluate(fast)
     assert ev.error is None and np.all(np.isfinite(ev.r))
@@ -378,8 +379,8 @@ def test_selection_keeps_the_thesis_structure_on_thesis_truth(tmp_path) -> None:
     from estimation.report import write_report
 
     files = make_records(tmp_path / "data", POINTS, sample_rate=250.0)
-    inputs = stages.prepare(files, "battery", 0.5)
-    options = stages.StageOptions(stage="battery", max_nfev=15)
+    inputs = stage_inputs.prepare(files, "battery", 0.5)
+    options = stage_inputs.StageOptions(stage="battery", max_nfev=15)
     paths = {"fmu": artifacts.fmu_path("Battery").resolve()}
     out = tmp_path / "out"
     names = [c.name for c in structure.CANDIDATES]
@@ -389,7 +390,7 @@ def test_selection_keeps_the_thesis_structure_on_thesis_truth(tmp_path) -> None:
     assert sel["structure"] == "thesis", sel
     rows = sel["candidates"]
     assert set(rows) == set(names)
-    assert rows["kinetic"]["free"] == [*stages.BATTERY_FREE, "Battery.I_k0", "Battery.A_k"]
+    assert rows["kinetic"]["free"] == [*stage_inputs.BATTERY_FREE, "Battery.I_k0", "Battery.A_k"]
     for row in rows.values():
         assert row["records_failed"] == 0 and row["battery_empty"] == []
         assert row["fit_mean"] > 95.0 and row["held_out_fit_mean"] > 95.0

@@ -10,7 +10,8 @@ import pytest
 from estimation_synth import make_records
 
 from crank import artifacts
-from estimation import stages
+from estimation import stage_inputs, stages
+from estimation.space import ParameterSpace
 from fmus.parameters import physical_defaults
 
 TRUTH = physical_defaults()
@@ -29,8 +30,8 @@ def cranking_run(tmp_path_factory: pytest.TempPathFactory):
         sample_rate=200.0,
         dwell=0.4,
     )
-    inputs = stages.prepare(files, "cranking", 0.5)
-    options = stages.StageOptions(
+    inputs = stage_inputs.prepare(files, "cranking", 0.5)
+    options = stage_inputs.StageOptions(
         stage="cranking",
         model=2,
         free=FREE,
@@ -81,10 +82,12 @@ def test_model_1_stage_fits_its_inertia(tmp_path) -> None:
         sample_rate=1000.0,
         dwell=0.3,
     )
-    inputs = stages.prepare(files, "cranking", 0.0)
-    base = stages.base_parameters(stages.StageOptions(stage="cranking", model=1), inputs[0])
-    assert stages.ParameterSpace.from_keys(stages.CRANKING_FREE[1], base).p == 14
-    options = stages.StageOptions(
+    inputs = stage_inputs.prepare(files, "cranking", 0.0)
+    base = stage_inputs.base_parameters(
+        stage_inputs.StageOptions(stage="cranking", model=1), inputs[0]
+    )
+    assert ParameterSpace.from_keys(stage_inputs.CRANKING_FREE[1], base).p == 14
+    options = stage_inputs.StageOptions(
         stage="cranking", model=1, free=("Engine1.J_e",), max_nfev=6, fd_step=1e-2
     )
     paths = {"ssp": artifacts.ssp_path(1).resolve()}

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 from curve_problem import CurveProblem
 
-from estimation import stages
-from estimation.joint import choose_start, information_combination
+from estimation import final_estimate, joint_fit, progress, stage_inputs, stage_result
+from estimation.joint import JointResiduals, choose_start, information_combination
 from estimation.optimiser import fit
 from estimation.space import ParameterSpace
 from estimation.weighting import combine
@@ -86,7 +86,7 @@ def test_gls_keeps_the_start_where_no_record_sees_a_parameter(two_records) -> No
 
 def test_joint_fit_starts_from_the_best_candidate_and_recovers_both(two_records, tmp_path):
     space, parts = two_records
-    joint = stages.JointResiduals(parts, space)
+    joint = JointResiduals(parts, space)
     fits = [fit(p, space, max_nfev=20) for p in parts]
     candidates = {"start values": space.x0(), **{f"r{k}": r.u for k, r in enumerate(fits)}}
     gls, _ = information_combination(space, fits)
@@ -110,7 +110,7 @@ def test_final_set_with_a_joint_fit_that_fixed_a_parameter_keeps_its_start() -> 
         "parameters": {"Battery.A_0": {"value": 0.9, "std": 0.02, "identifiable": True}},
         "fixed_undetermined": ["Battery.E_m0"],
     }
-    final = stages._final_values(space, weighted, joint, tables)
+    final = final_estimate.final_values(space, weighted, joint, tables)
     assert final["Battery.A_0"] == {"value": 0.9, "std": 0.02, "source": "joint fit"}
     # the joint fit ran with E_m0 at its start: the weighted 25.0 would break the set
     assert final["Battery.E_m0"]["value"] == 25.6
@@ -155,7 +155,7 @@ def test_stage_verdict_with_a_joint_fit_is_the_joint_fits() -> None:
         stem = "r1"
 
     entries = {"r1": record}
-    verdict = stages._stage_identifiability(space, entries, [_Rec()], joint)
+    verdict = stage_result.stage_identifiability(space, entries, [_Rec()], joint)
     assert verdict["source"] == "joint fit"
     assert verdict["undetermined"] == ["Battery.A_0"]
     assert verdict["undetermined_by_records"] == ["Battery.E_m0"]
@@ -177,20 +177,20 @@ class _Blind(_Combination):
 def test_fix_undetermined_refits_the_joint_fit_without_them(tmp_path) -> None:
     base = {"Battery": {"A_0": 0.5, "E_m0": 25.6, "SOC_0": 0.9}}
     space = ParameterSpace.from_keys(["Battery.A_0", "Battery.E_m0", "Battery.SOC_0"], base)
-    joint = stages.JointResiduals([_Blind(space, 1.0, 1), _Blind(space, -1.0, 2)], space)
-    options = stages.StageOptions(stage="battery", max_nfev=20, fix_undetermined=True)
+    joint = JointResiduals([_Blind(space, 1.0, 1), _Blind(space, -1.0, 2)], space)
+    options = stage_inputs.StageOptions(stage="battery", max_nfev=20, fix_undetermined=True)
 
     class _Rec:
         file = tmp_path / "r.csv"
 
-    entry = stages._joint_fit(
+    entry = joint_fit.joint_fit(
         joint,
         [_Rec(), _Rec()],
         {"start values": space.x0()},
         options,
         tmp_path,
         None,
-        stages.Reporter("test", 1),
+        progress.Reporter("test", 1),
     )
     assert entry["status"] == "ok" and entry["fixed_undetermined"] == ["Battery.SOC_0"]
     assert "Battery.SOC_0" in entry["first_pass"]["identifiability"]["undetermined"]

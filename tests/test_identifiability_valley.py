@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from curve_problem import CurveProblem
 
-from estimation import stages
+from estimation import joint_fit, progress, stage_inputs
 from estimation.identifiability import (
     EQUAL_COST,
     JACOBIAN,
@@ -25,6 +25,7 @@ from estimation.identifiability import (
     record_disagreement,
     valley_verdict,
 )
+from estimation.joint import JointResiduals
 from estimation.space import ParameterSpace
 
 A, S = "Battery.A_0", "Battery.SOC_0"
@@ -65,11 +66,11 @@ def space() -> ParameterSpace:
 
 
 def _joint(space, kind, tmp_path, candidates):
-    joint = stages.JointResiduals([kind(space, 1), kind(space, 2)], space)
-    options = stages.StageOptions(stage="battery", max_nfev=30)
+    joint = JointResiduals([kind(space, 1), kind(space, 2)], space)
+    options = stage_inputs.StageOptions(stage="battery", max_nfev=30)
     points = {k: space.scale(list(v)) for k, v in candidates.items()}
-    return stages._joint_fit(
-        joint, [_Rec(), _Rec()], points, options, tmp_path, None, stages.Reporter("test", 1)
+    return joint_fit.joint_fit(
+        joint, [_Rec(), _Rec()], points, options, tmp_path, None, progress.Reporter("test", 1)
     )
 
 
@@ -148,14 +149,14 @@ class _ValleyAndOffset(_Valley):
 def test_fix_undetermined_fixes_what_the_equal_cost_minima_find(tmp_path):
     base = {"Battery": {"A_0": 0.5, "SOC_0": 0.4, "E_m0": 25.6}}
     space = ParameterSpace.from_keys([A, S, "Battery.E_m0"], base)
-    joint = stages.JointResiduals([_ValleyAndOffset(space, 1), _ValleyAndOffset(space, 2)], space)
-    options = stages.StageOptions(stage="battery", max_nfev=30, fix_undetermined=True)
+    joint = JointResiduals([_ValleyAndOffset(space, 1), _ValleyAndOffset(space, 2)], space)
+    options = stage_inputs.StageOptions(stage="battery", max_nfev=30, fix_undetermined=True)
     points = {
         "near truth": space.scale([0.78, 0.2475, 25.01]),
         "far": space.scale([0.21, 0.5075, 24.99]),
     }
-    entry = stages._joint_fit(
-        joint, [_Rec(), _Rec()], points, options, tmp_path, None, stages.Reporter("test", 1)
+    entry = joint_fit.joint_fit(
+        joint, [_Rec(), _Rec()], points, options, tmp_path, None, progress.Reporter("test", 1)
     )
     assert entry["fixed_undetermined"] == [A, S]
     assert entry["first_pass"]["identifiability"]["methods"] == {A: [EQUAL_COST], S: [EQUAL_COST]}

@@ -15,7 +15,7 @@ import numpy as np
 import pytest
 
 from estimation import model_error, structure
-from estimation.stages import BATTERY_FREE, StageOptions
+from estimation.stage_inputs import BATTERY_FREE, StageOptions
 
 
 def row(aic, held, failed=0, fit=99.0):

@@ -162,7 +162,7 @@ def test_a_joint_fit_keeps_each_records_offset_to_its_own_samples():
     """Two records of a shared mean: the joint estimate is the sample-weighted mean of the
     records, so an offset δ_i of record i moves it by n_i δ_i/(n_1 + n_2) and the variance is
     Σ (n_i σ_i/N)² — not (σ_1 + σ_2)², which a shared offset would give."""
-    from estimation.stages import JointResiduals
+    from estimation.joint import JointResiduals
 
     joint = JointResiduals([_Part(30, 0.01), _Part(10, 0.04)], space=None)
     S, sigma, described = joint.offset_sensitivities(np.zeros(1))

@@ -382,7 +382,7 @@ MUTANTS: tuple[Mutant, ...] = (
     Mutant(
         "same-record-fitted-twice",
         "data",
-        "estimation/stages.py",
+        "estimation/stage_inputs.py",
         "        if digest in seen:",
         "        if False:",
         ("tests/test_errors.py",),
@@ -392,7 +392,7 @@ MUTANTS: tuple[Mutant, ...] = (
     Mutant(
         "damaged-checkpoint-crashes",
         "data",
-        "estimation/stages.py",
+        "estimation/fit_tasks.py",
         "    except (OSError, EOFError, pickle.UnpicklingError, ValueError, TypeError, "
         "AttributeError) as e:",
         "    except (OSError, pickle.UnpicklingError, ValueError, TypeError, AttributeError) as e:",
