@@ -112,6 +112,7 @@ nav:
           - onboard: api/estimation.onboard.md
           - optimiser: api/estimation.optimiser.md
           - outputs: api/estimation.outputs.md
+          - pickle_log: api/estimation.pickle_log.md
           - progress: api/estimation.progress.md
           - record: api/estimation.record.md
           - report: api/estimation.report.md

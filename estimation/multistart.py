@@ -40,6 +40,7 @@ from typing import Any
 import numpy as np
 
 from .identifiability import equal_cost_tolerance
+from .pickle_log import read_records
 
 HITS = 2
 """Starts that must reach the best cost before the search stops: one more than the fit that
@@ -112,16 +113,11 @@ class Ledger:
         self.elapsed = 0.0
         self._lock = threading.Lock()
         self._good_end = 0
-        if path is not None and path.exists():
-            with path.open("rb") as f:
-                while True:
-                    try:
-                        kind, run, elapsed = pickle.load(f)
-                    except (EOFError, pickle.UnpicklingError, ValueError, TypeError):
-                        break
-                    (self.refined if kind == "refined" else self.short)[run.index] = run
-                    self.elapsed = max(self.elapsed, elapsed)
-                    self._good_end = f.tell()
+        if path is not None:
+            records, self._good_end = read_records(path, 3)
+            for kind, run, elapsed in records:
+                (self.refined if kind == "refined" else self.short)[run.index] = run
+                self.elapsed = max(self.elapsed, elapsed)
         self.resumed = len(self.short) + len(self.refined)
 
     def add(self, kind: str, run: Run, elapsed: float) -> None:

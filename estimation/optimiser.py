@@ -39,6 +39,7 @@ import numpy as np
 from .execution import map_interruptible
 from .identifiability import Verdict, assess
 from .multistart import MultiStart, search
+from .pickle_log import read_records
 from .residuals import Evaluation
 from .space import ParameterSpace
 from .uncertainty import offset_covariance
@@ -71,15 +72,10 @@ class EvaluationCache:
         self.loaded = 0
         self._good_end = 0
         self._lock = threading.Lock()  # the starts of a multi-start share one cache
-        if path is not None and path.exists():
-            with path.open("rb") as f:
-                while True:
-                    try:
-                        key, r, error = pickle.load(f)
-                    except (EOFError, pickle.UnpicklingError, ValueError, TypeError):
-                        break
-                    self.entries[key] = Evaluation(r, error)
-                    self._good_end = f.tell()
+        if path is not None:
+            records, self._good_end = read_records(path, 3)
+            for key, r, error in records:
+                self.entries[key] = Evaluation(r, error)
             self.loaded = len(self.entries)
         self._file = None
 
