@@ -261,13 +261,43 @@ def find_cranking_window(
     if k_ign is not None:
         k = _event_onset(w_f, k_ign, +1, fs, k_peak, opts)
         ends.append((float(t[k]), "ignition"))
+    return _window(
+        t,
+        ends,
+        k_ign is not None,
+        t_onset - pre_roll,
+        t_onset=t_onset,
+        clipped=clipped,
+        I_baseline=baseline,
+        I_peak=I_peak,
+        omega_crank=omega_crank,
+    )
+
+
+def _window(
+    t: np.ndarray,
+    ends: list[tuple[float, Reason]],
+    ignition: bool,
+    t_start: float,
+    *,
+    t_onset: float,
+    clipped: bool,
+    I_baseline: float | None,
+    I_peak: float | None,
+    omega_crank: float,
+    method: Method = "current",
+) -> CrankingWindow:
+    """The window from the candidate ends its detector found (time, reason): it ends at the
+    earliest, for the reason ``"ignition"`` whenever the speed jumped (even after the
+    current collapsed), else that end's reason, else at the last sample ("end of record");
+    it starts at ``t_start`` (the onset less the pre-roll), not before the first sample.
+    The other fields are the detector's, as :class:`CrankingWindow` describes them."""
     if ends:
         t_end = min(end for end, _ in ends)
-        reason: Reason = "ignition" if k_ign is not None else "current collapse"
+        reason: Reason = "ignition" if ignition else min(ends)[1]
     else:
         t_end, reason = float(t[-1]), "end of record"
-
-    t_start = max(float(t[0]), t_onset - pre_roll)
+    t_start = max(float(t[0]), t_start)
     return CrankingWindow(
         t_start=t_start,
         t_end=t_end,
@@ -276,9 +306,10 @@ def find_cranking_window(
         i_end=int(np.searchsorted(t, t_end, side="right")) - 1,
         t_onset=t_onset,
         clipped=clipped,
-        I_baseline=baseline,
+        I_baseline=I_baseline,
         I_peak=I_peak,
         omega_crank=omega_crank,
+        method=method,
     )
 
 
@@ -376,18 +407,11 @@ def _speed_window(record: CrankingRecord, pre_roll: float, opts: WindowOptions) 
         ends.append((float(t[k_rel]), "starter released"))
     if k_off is not None and k_ign is None:
         ends.append((float(t[_event_onset(w_f, k_off, -1, fs, k_turn, opts)]), "speed collapse"))
-    if ends:
-        t_end = min(end for end, _ in ends)
-        reason: Reason = "ignition" if k_ign is not None else min(ends)[1]
-    else:
-        t_end, reason = float(t[-1]), "end of record"
-    t_start = max(float(t[0]), t_onset - pre_roll)
-    return CrankingWindow(
-        t_start=t_start,
-        t_end=t_end,
-        reason=reason,
-        i_start=int(np.searchsorted(t, t_start, side="left")),
-        i_end=int(np.searchsorted(t, t_end, side="right")) - 1,
+    return _window(
+        t,
+        ends,
+        k_ign is not None,
+        t_onset - pre_roll,
         t_onset=t_onset,
         clipped=clipped,
         I_baseline=None,
