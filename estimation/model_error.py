@@ -112,7 +112,7 @@ def between_records_variance(pairs: list[tuple[float, float]]) -> float:
 
 
 def widen(result: Any, folder: Path) -> dict[str, Any]:
-    """Judge the estimation records of a battery ``result`` (a ``stages.StageResult`` whose
+    """Judge the estimation records of a battery ``result`` (a ``stage_result.StageResult`` whose
     signals are in ``folder/signals``) and, where they misfit, widen ``result.final``'s σ in
     place (the noise-only σ kept as ``std_without_model_error``).  The entry for
     estimates.json."""
