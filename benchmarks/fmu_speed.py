@@ -74,7 +74,7 @@ from crank.systems import full_parameters, operating_point
 from fmus import native
 from fmus.parameters import physical_defaults
 from fmus.physics import battery, engine
-from fmus.slaves import SLAVES
+from fmus.slaves.fmi2 import SLAVES
 
 FMUS = ("Battery", "StarterMotor1", "StarterMotor2", "Engine1", "Engine2")
 SPEED_STEPS = (1e-3, 10e-3)

@@ -98,8 +98,8 @@ def test_fmpy_validation_reports_no_problem(fmu_dir: Path, name: str) -> None:
 
 MAX_FMU_BYTES = 600_000
 """Issue 23 asks for at most 0.6 MB per FMU (deflated), with the compiled twins for four CPython
-versions (3.10-3.13; docs/using-fmus.md) inside: measured 24 Dec 2026 Battery 0.513 MB,
-starters 0.411 MB, engines 0.583 MB (pure builds 0.27 MB)."""
+versions (3.10-3.13; docs/using-fmus.md) inside: measured 24 Dec 2026 Battery 0.517 MB,
+starters 0.414 MB, engines 0.586 MB (pure builds 0.27 MB)."""
 
 
 @pytest.mark.parametrize("name", NAMES)

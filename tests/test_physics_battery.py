@@ -15,7 +15,7 @@ import pytest
 from fmus.consistency import battery_problems
 from fmus.parameters import ParameterSet
 from fmus.physics import battery
-from fmus.slaves import SLAVES
+from fmus.slaves.fmi2 import SLAVES
 
 K_C, C_0, I_STAR, DELTA = 1.2, 603000.0, 67.5, 0.73
 E_M0, K_E, R_00, A_0, R_10, TAU_1 = 25.6, 0.0072, 0.006, 0.5, 0.01, 25.0

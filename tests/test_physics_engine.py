@@ -16,7 +16,7 @@ import pytest
 
 from fmus.parameters import ParameterSet
 from fmus.physics import engine, geometry
-from fmus.slaves import SLAVES
+from fmus.slaves.fmi2 import SLAVES
 
 # §3.1 defaults, typed in by hand (the tests below check the parameter file agrees).
 A = 0.07  # crank radius S/2 [m]

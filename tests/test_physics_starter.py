@@ -14,7 +14,7 @@ import pytest
 
 from fmus.parameters import ParameterSet
 from fmus.physics import starter
-from fmus.slaves import SLAVES
+from fmus.slaves.fmi2 import SLAVES
 
 R_EM, L_EM, KAPPA1 = 0.008, 5e-5, 1.975e-3
 KAPPA2, K_G, T_FRIC, OMEGA_S = 1.5e-4, 158.0 / 12.0, 3.0, 0.5

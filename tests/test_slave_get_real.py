@@ -1,4 +1,4 @@
-"""`CrankSlave.get_real` (the fast read) answers and acts exactly as pythonfmu's generic one.
+"""`Fmi2Plumbing.get_real` (the fast read) answers and acts exactly as pythonfmu's generic one.
 
 Two instances of each slave are driven identically; one is read with the override, the other
 with pythonfmu's `Fmi2Slave.get_real`, at moments where the outputs are fresh and where an
@@ -11,7 +11,7 @@ from __future__ import annotations
 import pytest
 from pythonfmu import Fmi2Slave, Real
 
-from fmus.slaves import SLAVES
+from fmus.slaves.fmi2 import SLAVES
 
 INPUTS = {
     "Battery": {"I": 300.0},

@@ -474,8 +474,20 @@ def _physics_source(modules: tuple[ModuleType, ...]) -> str:
     return "".join(parts)
 
 
-def render(spec: FmuSpec) -> str:
-    """The complete HTML page for one FMU."""
+FMI3_NOTE = """<p><b>This is the FMI 3.0 Co-Simulation build</b> (pythonfmu3), of the same
+slave, physics and variables as the FMI 2.0 build this page was first written for: read
+fmi2SetReal/GetReal as fmi3SetFloat64/GetFloat64, Integer as Int32, and fmi2X as fmi3X. What
+differs: the binaries are <code>binaries/x86_64-linux</code> and
+<code>binaries/x86_64-windows</code>, pythonfmu3's own, with no status shim; the independent
+variable <code>time</code> is added (value reference after the others). A failed step (empty
+battery, diverging state) returns fmi3Error from fmi3DoStep with a log message. A bad parameter
+is logged with status error when initialization ends, but pythonfmu3 cannot return an error
+from fmi3ExitInitializationMode (a Python exception there would be fmi3Fatal): the first
+fmi3DoStep returns fmi3Error with the same message.</p>"""
+
+
+def render(spec: FmuSpec, fmi: int = 2) -> str:
+    """The complete HTML page for one FMU (of its FMI `fmi` build, 2 or 3)."""
     defaults = physical_defaults()[spec.name]
     preset = thesis_preset().get(spec.name, {})
     return f"""<!DOCTYPE html>
@@ -484,6 +496,7 @@ def render(spec: FmuSpec) -> str:
 <p>{_e(spec.description)}</p>
 <p>From Andersson, <i>Modelling of Cranking Behaviour in Heavy Duty Truck Engines</i>
 (Link&ouml;ping 2014) and the project's equation-level specification MODEL.md.</p>
+{FMI3_NOTE if fmi == 3 else ""}
 <p>Contents: <a href="#use">how to use</a> &middot; <a href="#equations">equations</a>
 &middot; <a href="#variables">variables</a> &middot; <a href="#notes">conventions and errata</a>
 &middot; <a href="#source">source</a></p>

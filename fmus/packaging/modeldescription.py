@@ -10,6 +10,11 @@ algebraic loop of Model 2.  This module adds, per FMI 2.0:
   round-trip safe: 13.166666666666666 became 13.16666666666667);
 * ``<Outputs>`` with the true direct-feedthrough ``dependencies`` (MODEL.md §A);
 * ``<InitialUnknowns>``: every output, depending on its feedthrough inputs and the parameters.
+
+pythonfmu3 (FMI 3.0) leaves out the same, and the same is added to its XML in FMI 3.0's form:
+typed elements (``Float64``, ``Int32``, ``Boolean``) instead of ``ScalarVariable``, and
+``<Output>``/``<InitialUnknown>`` elements whose dependencies are value references, not
+indices.
 """
 
 from __future__ import annotations
@@ -82,8 +87,9 @@ def _unit_definitions(units: set[str]) -> ET.Element:
     return node
 
 
-def complete(xml_text: bytes, spec: FmuSpec) -> bytes:
-    """Return the completed modelDescription.xml for ``spec`` (input: pythonfmu's XML)."""
+def complete(xml_text: bytes, spec: FmuSpec, fmi: int = 2) -> bytes:
+    """Return the completed modelDescription.xml for ``spec`` (input: pythonfmu's XML, or
+    pythonfmu3's with `fmi` 3)."""
     root = ET.fromstring(xml_text)
     variables = root.find("ModelVariables")
     if variables is None:
@@ -91,13 +97,20 @@ def complete(xml_text: bytes, spec: FmuSpec) -> bytes:
     index: dict[str, int] = {}
     used_units: set[str] = set()
     defaults = physical_defaults()[spec.name]
-    for i, sv in enumerate(variables.findall("ScalarVariable"), start=1):
+    # FMI 2.0: ScalarVariable elements with the type inside, referred to by position (from 1);
+    # FMI 3.0: the typed elements themselves, referred to by value reference.
+    elements = variables.findall("ScalarVariable") if fmi == 2 else list(variables)
+    for i, sv in enumerate(elements, start=1):
         name = sv.get("name", "")
+        if fmi == 3 and sv.get("causality") == "independent":
+            sv.set("unit", "s")  # the time (``fmus.slaves.fmi3``), not a variable of the table
+            used_units.add("s")
+            continue
         var = spec.by_name.get(name)
         if var is None:
             raise ValueError(f"{spec.name}: variable {name!r} is not in fmus.spec")
-        index[name] = i
-        typed = sv[0]
+        index[name] = i if fmi == 2 else int(sv.get("valueReference", ""))
+        typed = sv[0] if fmi == 2 else sv
         if var.type == "Real":
             if var.kind == "parameter":
                 typed.set("start", _fmt(defaults[var.name]))
@@ -126,12 +139,22 @@ def complete(xml_text: bytes, spec: FmuSpec) -> bytes:
         root.remove(structure)
     structure = ET.SubElement(root, "ModelStructure")
     parameters = sorted(index[v.name] for v in spec.of_kind("parameter"))
-    outputs = ET.SubElement(structure, "Outputs")
-    initial = ET.SubElement(structure, "InitialUnknowns")
-    for var in spec.of_kind("output"):
-        deps = sorted(index[n] for n in var.depends_on)
-        ET.SubElement(outputs, "Unknown", _unknown(index[var.name], deps))
-        ET.SubElement(initial, "Unknown", _unknown(index[var.name], sorted(deps + parameters)))
+    outputs = [
+        (index[v.name], sorted(index[n] for n in v.depends_on)) for v in spec.of_kind("output")
+    ]
+    if fmi == 2:
+        output_list = ET.SubElement(structure, "Outputs")
+        initial_list = ET.SubElement(structure, "InitialUnknowns")
+        for i, deps in outputs:
+            ET.SubElement(output_list, "Unknown", _unknown("index", i, deps))
+        for i, deps in outputs:
+            ET.SubElement(initial_list, "Unknown", _unknown("index", i, sorted(deps + parameters)))
+    else:
+        for i, deps in outputs:
+            ET.SubElement(structure, "Output", _unknown("valueReference", i, deps))
+        for i, deps in outputs:
+            unknown = _unknown("valueReference", i, sorted(deps + parameters))
+            ET.SubElement(structure, "InitialUnknown", unknown)
     pretty = minidom.parseString(ET.tostring(root, encoding="unicode"))
     text = "\n".join(line for line in pretty.toprettyxml(indent="  ").splitlines() if line.strip())
     return (
@@ -141,9 +164,9 @@ def complete(xml_text: bytes, spec: FmuSpec) -> bytes:
     )
 
 
-def _unknown(index: int, deps: list[int]) -> dict[str, str]:
+def _unknown(key: str, index: int, deps: list[int]) -> dict[str, str]:
     return {
-        "index": str(index),
+        key: str(index),
         "dependencies": " ".join(map(str, deps)),
         "dependenciesKind": " ".join("dependent" for _ in deps),
     }

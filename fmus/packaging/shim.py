@@ -160,7 +160,7 @@ def install_shim(fmu_path: Path, model_identifier: str, shim_so: Path) -> None:
                     dst.writestr(info, src.read(info), compress_type=zipfile.ZIP_DEFLATED)
                 # The pythonfmu wrapper: the FMU's original front library, unless an
                 # earlier install already moved it aside.
-                core_bytes = _stripped(src.read(core_name if already_shimmed else front_name))
+                core_bytes = stripped(src.read(core_name if already_shimmed else front_name))
                 _write_library(dst, core_name, core_bytes)
                 _write_library(dst, front_name, shim_bytes)
         tmp_path.replace(fmu_path)
@@ -168,7 +168,7 @@ def install_shim(fmu_path: Path, model_identifier: str, shim_so: Path) -> None:
         tmp_path.unlink(missing_ok=True)
 
 
-def _stripped(library: bytes) -> bytes:
+def stripped(library: bytes) -> bytes:
     """`library` without its symbol table and debug sections (``strip --strip-unneeded``:
     the dynamic symbols, the FMI functions, stay). pythonfmu ships its wrapper unstripped;
     stripped it is 13 kB smaller in the FMU. Unchanged where ``strip`` is missing or fails.

@@ -1,7 +1,9 @@
-"""pythonfmu classes of the five FMUs; the FMI plumbing is in ``base.py``.
+"""The five slaves: physics classes on the shared plumbing of ``base.py``.
 
-``SLAVES`` maps FMU name to its class, for running a slave in this process (tests) and for
-the build, whose generated entry scripts import the same classes.
+``PHYSICS`` maps FMU name to its class, which no FMI library knows: ``fmi2.SLAVES`` (pythonfmu,
+FMI 2.0) and ``fmi3.SLAVES`` (pythonfmu3, FMI 3.0) are the same classes as slaves of either
+version, for running a slave in this process (tests) and for the build, whose generated entry
+scripts use the same classes.
 """
 
 from __future__ import annotations
@@ -11,8 +13,8 @@ from .battery import Battery
 from .engine import Engine1, Engine2
 from .starter import StarterMotor1, StarterMotor2
 
-SLAVES: dict[str, type[CrankSlave]] = {
+PHYSICS: dict[str, type[CrankSlave]] = {
     c.spec.name: c for c in (Battery, StarterMotor1, StarterMotor2, Engine1, Engine2)
 }
 
-__all__ = ["SLAVES", "CrankSlave"]
+__all__ = ["PHYSICS", "CrankSlave"]

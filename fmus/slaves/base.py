@@ -1,57 +1,47 @@
-"""All FMI plumbing of the package, written once: registration, sub-stepping, state, checks.
+"""The FMI plumbing of the package, written once for FMI 2.0 and 3.0: sub-stepping, state, checks.
 
 A concrete slave only says *what* its physics is (``derivatives``, ``compute_outputs``,
 ``initial_state`` ...); this base class does the rest from the variable table in
-``fmus.spec``:
+``fmus.spec``, for either FMI version: ``fmi2.py`` (pythonfmu) and ``fmi3.py`` (pythonfmu3)
+put a small class in front of it that turns each variable into that library's variable
+object (`_register`) and supplies its status enum (`_status`) and ``DefaultExperiment``
+(`_experiment`). This module imports neither library, so an FMU carries only its own.
 
-* registers every variable with pythonfmu, in table order (value reference = position);
+* registers every variable, in table order (value reference = position);
 * keeps inputs and tunable parameters "dirty" so that outputs with direct feedthrough are
   recomputed when read after a ``setReal`` (a master can then solve the Model 2 loop at a
   communication point without stepping);
 * integrates the states over ``doStep`` with the embedded RK5(4) of ``fmus.integrator``;
 * registers every state (and the integrator's next substep) so that get/set/serialize FMU
   state restores a run bit for bit (pythonfmu saves registered variables only);
-* never raises into pythonfmu: pythonfmu turns any Python exception into fmi2Fatal, so
-  problems are logged with status error and the call returns normally; the status shim in
-  the FMU binary (``fmus/shim``) then returns fmi2Error for that call.
+* never raises into pythonfmu: pythonfmu turns any Python exception into fmi2Fatal
+  (pythonfmu3: fmi3Fatal), so problems are logged with status error and the call returns
+  normally; the status shim in the FMI 2 binary (``fmus/shim``) then returns fmi2Error for
+  that call, and an FMI 3 ``do_step`` returns fmi3Error (``fmi3.py``).
 """
 
 from __future__ import annotations
 
 import math
-import sys
-from collections.abc import Iterator
-from pathlib import Path
+from collections.abc import Callable, Iterator
 from typing import Any, ClassVar
-
-from pythonfmu import Boolean, DefaultExperiment, Fmi2Slave, Integer, Real
-from pythonfmu.enums import Fmi2Causality, Fmi2Initial, Fmi2Status, Fmi2Variability
 
 from .. import native
 from ..integrator import IntegrationError, integrate
 from ..parameters import physical_defaults
 from ..spec import FmuSpec, Var
 
-_TYPES = {"Real": Real, "Integer": Integer, "Boolean": Boolean}
-
-_ENTRY_NAMESPACE_REFS: list[dict[str, Any]] = []
-"""One reference to the FMU entry module's namespace per constructed instance.
-
-pythonfmu 0.7.0's loader (``findClass`` in its wrapper binary) releases the entry module's
-``__dict__``, a borrowed reference, once per ``fmi2Instantiate``.  Without a compensating
-reference the namespace is freed after a few instances and the next instantiate crashes
-(segfault inside ``PyEval_EvalCode``, seen with fmpy).  The generated entry script holds one
-reference for the first instantiate; each constructor call (exactly once per instantiate, and
-once per ``fmi2Reset``, which only adds a harmless extra reference) holds one for the next.
-"""
-
 
 class SlaveError(Exception):
-    """A condition the FMU reports as fmi2Error (bad parameter, empty battery, divergence)."""
+    """A condition the FMU reports as an error (bad parameter, empty battery, divergence)."""
 
 
-class CrankSlave(Fmi2Slave):
-    """FMI plumbing of the five cranking FMUs; subclasses set ``spec`` and the physics hooks."""
+class CrankSlave:
+    """FMI plumbing of the five cranking FMUs; subclasses set ``spec`` and the physics hooks.
+
+    Not a slave by itself: ``fmi2.slave_class`` / ``fmi3.slave_class`` (and the FMUs' entry
+    scripts) combine a subclass with the FMI version's plumbing and pythonfmu base class.
+    """
 
     spec: ClassVar[FmuSpec]
     states: ClassVar[tuple[str, ...]] = ()
@@ -63,16 +53,30 @@ class CrankSlave(Fmi2Slave):
     license = "MIT"
     version = "0.1.0"
 
+    # Supplied by the FMI version's plumbing class (fmi2.py, fmi3.py) and its pythonfmu base.
+    _status: ClassVar[Any]
+    """The library's status enum (members ``warning``, ``error``)."""
+    _experiment: ClassVar[Callable[..., Any]]
+    """The library's ``DefaultExperiment``."""
+    instance_name: str
+    vars: dict[int, Any]
+    log: Callable[..., None]
+    register_variable: Callable[..., None]
+
+    def _register(self, var: Var) -> None:
+        """Register `var` with the FMI library (its getter and setter: `_accessors`)."""
+        raise NotImplementedError
+
     def __init__(self, **kwargs: Any) -> None:
         super().__init__(**kwargs)
-        self._hold_entry_namespace()
         self._report_python_fallback()
         self.description = self.spec.description
-        self.default_experiment = DefaultExperiment(
+        self.default_experiment = self._experiment(
             start_time=0.0, stop_time=self.spec.stop_time, step_size=self.spec.step_size
         )
         defaults = physical_defaults()[self.spec.name]
         self._failed = False
+        self._failure = ""
         self._params_dirty = True
         self._outputs_dirty = True
         self._in_init = False
@@ -85,45 +89,6 @@ class CrankSlave(Fmi2Slave):
             elif not hasattr(self, var.name):
                 setattr(self, var.name, var.start)
             self._register(var)
-        reals = [v for v in self.vars.values() if isinstance(v, Real)]
-        self._real_names = {v.value_reference: v.name for v in reals}
-        # Outputs and locals: read through `_output_getter`, which refreshes them first.
-        computed = (Fmi2Causality.output, Fmi2Causality.local)
-        self._computed = frozenset(v.value_reference for v in reals if v.causality in computed)
-
-    def get_real(self, vrs: list[int]) -> list[float]:
-        """pythonfmu's ``get_real`` with the same effects in the same order, a third of its cost.
-
-        A master reads outputs several times per step (≈ 19 values per Model 2 step), and
-        pythonfmu's version looks up each variable object, checks its type and calls its
-        getter closure: 1.6 µs for five outputs against 0.75 µs here (measured 18 Dec 2026).
-        Outputs and locals are still refreshed first when stale (`_output_getter`); a
-        value reference that is not Real goes to pythonfmu, which raises its TypeError.
-        """
-        names, computed = self._real_names, self._computed
-        values = []
-        for vr in vrs:
-            name = names.get(vr)
-            if name is None:
-                return super().get_real(vrs)
-            if self._outputs_dirty and vr in computed:
-                self._guarded(self._refresh)
-            values.append(float(getattr(self, name)))
-        return values
-
-    def _hold_entry_namespace(self) -> None:
-        """Compensate pythonfmu's extra release of the entry module's namespace (see above).
-
-        The entry module is named in ``resources/slavemodule.txt``; outside an FMU (tests,
-        the build) there is no such file and nothing needs holding.
-        """
-        try:
-            name = Path(str(self.resources), "slavemodule.txt").read_text().strip()
-        except (OSError, TypeError):
-            return
-        entry = sys.modules.get(name)
-        if entry is not None:
-            _ENTRY_NAMESPACE_REFS.append(vars(entry))
 
     def _report_python_fallback(self) -> None:
         """One warning if this FMU ships compiled physics that this Python cannot use.
@@ -137,37 +102,18 @@ class CrankSlave(Fmi2Slave):
             self.log(
                 f"{self.spec.name} '{self.instance_name}': compiled physics not used, running "
                 f"the Python modules ({detail})",
-                Fmi2Status.warning,
+                self._status.warning,
             )
 
     # ----------------------------------------------------------------- registration
-    def _register(self, var: Var) -> None:
+    def _accessors(self, var: Var) -> tuple[Callable[[], Any], Callable[[Any], None]]:
+        """The getter and setter a variable is registered with, by its kind."""
         name = var.name
-        kwargs: dict[str, Any] = {"description": var.description}
         if var.kind == "parameter":
-            kwargs["causality"] = Fmi2Causality.parameter
-            kwargs["variability"] = (
-                Fmi2Variability.tunable if var.tunable else Fmi2Variability.fixed
-            )
-            setter = self._parameter_setter(name)
-            getter = self._attribute_getter(name)
-        elif var.kind == "input":
-            kwargs["causality"] = Fmi2Causality.input
-            kwargs["variability"] = Fmi2Variability.continuous
-            setter = self._input_setter(name)
-            getter = self._attribute_getter(name)
-        else:
-            kwargs["causality"] = (
-                Fmi2Causality.output if var.kind == "output" else Fmi2Causality.local
-            )
-            # FMI 2.0: only Real variables may be continuous.
-            kwargs["variability"] = (
-                Fmi2Variability.continuous if var.type == "Real" else Fmi2Variability.discrete
-            )
-            kwargs["initial"] = Fmi2Initial.calculated
-            setter = self._state_setter(name)
-            getter = self._output_getter(name)
-        self.register_variable(_TYPES[var.type](name, getter=getter, setter=setter, **kwargs))
+            return self._attribute_getter(name), self._parameter_setter(name)
+        if var.kind == "input":
+            return self._attribute_getter(name), self._input_setter(name)
+        return self._output_getter(name), self._state_setter(name)
 
     def _attribute_getter(self, name: str):
         return lambda: getattr(self, name)
@@ -211,12 +157,13 @@ class CrankSlave(Fmi2Slave):
 
     # ----------------------------------------------------------------- error handling
     def _fail(self, message: str) -> None:
-        """Log ``message`` as an fmi2Error and refuse further steps until reset/restore."""
+        """Log ``message`` as an error and refuse further steps until reset/restore."""
         self._failed = True
-        self.log(f"{self.spec.name} '{self.instance_name}': {message}", Fmi2Status.error)
+        self._failure = message
+        self.log(f"{self.spec.name} '{self.instance_name}': {message}", self._status.error)
 
     def _guarded(self, action, *args: Any) -> bool:
-        """Run ``action``; convert any problem into an fmi2Error log.  True on success."""
+        """Run ``action``; convert any problem into an error log.  True on success."""
         try:
             action(*args)
             return True
@@ -226,7 +173,7 @@ class CrankSlave(Fmi2Slave):
             self._fail(f"integration failed: {e}")
         except (ArithmeticError, ValueError) as e:
             self._fail(f"numerical failure ({type(e).__name__}: {e})")
-        except Exception as e:  # a bug: still an fmi2Error with a message, never fmi2Fatal
+        except Exception as e:  # a bug: still an error with a message, never fatal
             self._fail(f"internal error ({type(e).__name__}: {e})")
         return False
 
@@ -281,9 +228,9 @@ class CrankSlave(Fmi2Slave):
     def do_step(self, current_time: float, step_size: float) -> bool:
         if self._failed:
             self.log(
-                f"{self.spec.name} '{self.instance_name}': in error state since an earlier call; "
-                "reset or restore a saved FMU state",
-                Fmi2Status.error,
+                f"{self.spec.name} '{self.instance_name}': in error state since an earlier call "
+                f"({self._failure}); reset or restore a saved FMU state",
+                self._status.error,
             )
             return False
         return self._guarded(self._step, current_time, step_size)
