@@ -9,7 +9,7 @@ Measured side by side in this one process (interleaved repetitions, medians):
   1 s of simulated time with cranking-like inputs at communication steps 1 ms and 10 ms:
   wall time per simulated second and real-time factor; every step sets the inputs, does the
   step and reads the outputs plus ``h_sub`` (the integrator's next substep), as a master would;
-* the same slave class run in this process without FMI (``fmus.slaves.SLAVES``), timed, and
+* the same slave class run in this process without FMI (``fmus.slaves.fmi2.SLAVES``), timed, and
   once more instrumented to count the attempted internal substeps and right-hand-side
   evaluations (the FMUs do not expose a substep counter; see the README);
 * ``fmpy.simulate_fmu`` end to end (extract + instantiate + run) at 1 ms;
