@@ -218,11 +218,14 @@ def test_models_coupled_by_the_master_equal_the_fmi2_builds(
     assert omega[-1] > 10.0  # the engine was cranked
 
 
+@pytest.mark.parametrize("model", [1, 2])
 def test_fmi3_ssp_runs_through_the_orchestrator_cli(
-    systems_dir: Path, fmi3_dir: Path, tmp_path: Path
+    systems_dir: Path, fmi3_dir: Path, tmp_path: Path, model: int
 ) -> None:
+    """``python -m orchestrator run fmi3/ModelN.ssp``: the FMI 2 SSP's result, 0.5 s."""
     tables = []
-    for tag, ssp in (("fmi2", systems_dir / "Model1.ssp"), ("fmi3", fmi3_dir / "Model1.ssp")):
+    ssps = (("fmi2", systems_dir / f"Model{model}.ssp"), ("fmi3", fmi3_dir / f"Model{model}.ssp"))
+    for tag, ssp in ssps:
         out = tmp_path / f"{tag}.csv"
         done = subprocess.run(
             [sys.executable, "-m", "orchestrator", "run", str(ssp), "--stop", "0.5", "--out", out],
