@@ -39,6 +39,10 @@ UNSUPPORTED = ("Clock",)
 INTEGER_RANGE = (-(2**31), 2**31 - 1)
 """fmi2Integer is a C int (32 bits): what an FMI 2.0 Integer or Enumeration can hold."""
 
+EXACT_INTEGERS = 2.0**53
+"""Every integer up to this magnitude is exact in a float64 (an input table's values, the
+result's matrix): an FMI 3 Int64/UInt64 beyond it is not."""
+
 FLOAT32_MAX = 3.4028234663852886e38
 """The largest finite fmi3Float32: a larger value would become infinite in the FMU."""
 

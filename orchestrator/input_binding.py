@@ -15,7 +15,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import ConfigurationError
-from .fmi_types import integer_range, integer_range_problem
+from .fmi_types import EXACT_INTEGERS, integer_range, integer_range_problem
 from .inputs import InputTable
 from .slave import Slave
 from .system import System
@@ -84,6 +84,14 @@ def bind_inputs(
                 k = int(outside[0])
                 problem = integer_range_problem(float(values[k]), *declared)
                 raise ConfigurationError(f"{where}: at t = {table.time[k]:g} s {problem}")
+            inexact = np.flatnonzero(np.abs(values) > EXACT_INTEGERS)
+            if inexact.size:  # an FMI 3 (U)Int64 beyond what a float64 table holds exactly
+                k = int(inexact[0])
+                raise ConfigurationError(
+                    f"{where}: at t = {table.time[k]:g} s {float(values[k])!r} is beyond "
+                    f"2**53, the integers an input table (float64) holds exactly; give the "
+                    "value as --param or an SSP parameter binding (exact)"
+                )
         if kind == "Boolean" and not np.all((values == 0) | (values == 1)):
             raise ConfigurationError(f"{where}: Boolean input with values other than 0/1")
         continuous = kind == "Real" and slave.variables[variable].variability == "continuous"

@@ -178,6 +178,16 @@ def reference_fmu(version: int, model: str, edit: Callable[[str], str] | None = 
     return setup
 
 
+def reference_file(member: str) -> Setup:
+    """A file of the Reference-FMUs' folder (``results/...``) copied into the case's folder."""
+
+    def setup(folder: Path, built: Path) -> None:
+        source = third_party(FMI_TEST_FMUS) / member
+        shutil.copy(source, folder / source.name)
+
+    return setup
+
+
 def _without_co_simulation(text: str) -> str:
     edited = re.sub(r"<CoSimulation[^>]*/>", "", text, count=1)
     assert edited != text
@@ -1582,6 +1592,19 @@ CASES: tuple[Case, ...] = (
             reference_fmu(3, "Feedthrough"),
             write_file("in.csv", "time,UInt8_input\n0,255\n0.5,256\n"),
         ),
+        program="orchestrator",
+    ),
+    Case(
+        "fmi3-int64-input-beyond-float64",
+        15,
+        "`python -m orchestrator run Feedthrough.fmu --input Feedthrough_in.csv`, the "
+        "Reference-FMUs' own input file (Int64 and UInt64 extremes)",
+        ("run", "Feedthrough.fmu", "--stop", "2", "--input", "Feedthrough_in.csv"),
+        "Feedthrough_in.csv: column 'Int64_input': at t = 0 s -9.223372036854776e+18 is beyond "
+        "2**53, the integers an input table (float64) holds exactly",
+        "An input table holds float64 values; an Int64 or UInt64 beyond 2**53 would reach the "
+        "FMU rounded. Such a value goes exactly as --param or an SSP binding.",
+        all_of(reference_fmu(3, "Feedthrough"), reference_file("results/Feedthrough_in.csv")),
         program="orchestrator",
     ),
     Case(
