@@ -29,7 +29,7 @@ import sys
 import time
 from pathlib import Path
 
-from crank.artifacts import build, write_systems
+from cranking.artifacts import build, write_systems
 from fmus.packaging import cythonize
 from fmus.packaging.build import FMI3_FOLDER, PACKAGE_ROOT, PURE_ENV, build_all, validate
 from fmus.packaging.crosscheck import write_crosscheck

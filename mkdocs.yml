@@ -95,6 +95,15 @@ nav:
           - step_control: api/orchestrator.step_control.md
           - system: api/orchestrator.system.md
           - validation: api/orchestrator.validation.md
+      - cranking:
+          - cranking (package): api/cranking.md
+          - artifacts: api/cranking.artifacts.md
+          - outputs: api/cranking.outputs.md
+          - plots: api/cranking.plots.md
+          - reference: api/cranking.reference.md
+          - simulate: api/cranking.simulate.md
+          - step_check: api/cranking.step_check.md
+          - systems: api/cranking.systems.md
       - estimation:
           - estimation (package): api/estimation.md
           - canlog: api/estimation.canlog.md

@@ -7,7 +7,7 @@ Three measurements, each side by side in one run (interleaved repetitions, media
 
 1. cost: Models 1 and 2 at -20, 0 and +20 degC (SOC 0.9, 3 s, step 1 ms) with the master's
    default options (Gauss-Seidel, Newton loop solver), against the monolithic reference
-   (``crank.reference.simulate_reference``) of the same crank: wall time, real-time factor,
+   (``cranking.reference.simulate_reference``) of the same crank: wall time, real-time factor,
    the master's own share of the wall time, the time per step in each FMU, and the ratio
    co-simulation / reference; once with build/'s FMUs (compiled physics, unless built
    --pure) and once with a --pure build of the same sources, interleaved;
@@ -70,10 +70,10 @@ from benchlib import (
     write_readme_table,
 )
 
-from crank import artifacts
-from crank.reference import simulate_reference
-from crank.simulate import signal_names
-from crank.systems import full_parameters, operating_point
+from cranking import artifacts
+from cranking.reference import simulate_reference
+from cranking.simulate import signal_names
+from cranking.systems import full_parameters, operating_point
 from fmus import native
 from fmus.packaging.build import source_hash
 from orchestrator import Master, MasterError, MasterOptions, read_ssp
@@ -616,7 +616,11 @@ def extract_baseline(rev: str, into: Path) -> Path:
     import subprocess
 
     into.mkdir(parents=True, exist_ok=True)
-    packages = ["orchestrator", "crank", "fmus", "estimation", "testcell"]
+    wanted = ("orchestrator", "cranking", "crank", "fmus", "estimation", "testcell")
+    tree = subprocess.run(
+        ["git", "-C", str(REPO), "ls-tree", "--name-only", rev], capture_output=True, check=True
+    ).stdout.decode()
+    packages = [p for p in wanted if p in tree.split()]  # cranking/ exists from issue 25 on
     archive = subprocess.run(
         ["git", "-C", str(REPO), "archive", rev, *packages], capture_output=True, check=True
     ).stdout

@@ -850,7 +850,7 @@ def main() -> int:
     ap.add_argument("--timed", action="store_true", help="--onboard: also time one diagnosis")
     args = ap.parse_args()
 
-    from crank.systems import full_parameters
+    from cranking.systems import full_parameters
     from diagnosis.calibration import Calibration
     from estimation.execution import executor
 

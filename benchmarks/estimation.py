@@ -300,7 +300,7 @@ def cpu_per_simulation(record: Path, repetitions: int) -> dict[str, float]:
     than about the fit; the CPU time per simulation does not.  nfev x this is what a record's
     fit costs on a free core.
     """
-    from crank import artifacts
+    from cranking import artifacts
     from estimation import stage_inputs
     from estimation.space import ParameterSpace
     from fmus.parameters import load

@@ -68,9 +68,9 @@ from fmpy.fmi2 import FMU2Slave
 from scipy.integrate import solve_ivp
 
 import fmus.slaves.base as slave_base
-from crank.artifacts import ssp_path
-from crank.reference import simulate_reference
-from crank.systems import full_parameters, operating_point
+from cranking.artifacts import ssp_path
+from cranking.reference import simulate_reference
+from cranking.systems import full_parameters, operating_point
 from fmus import native
 from fmus.parameters import physical_defaults
 from fmus.physics import battery, engine

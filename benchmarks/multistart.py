@@ -158,7 +158,7 @@ def _battery_residuals(record: Path = RECORD):
     space = ParameterSpace.from_keys(options.free, base)
     paths = {"fmu": (REPO / "build" / "fmus" / "Battery.fmu").resolve()}
     if not paths["fmu"].exists():
-        from crank import artifacts
+        from cranking import artifacts
 
         paths = {"fmu": artifacts.fmu_path("Battery").resolve()}
     return stage_inputs.make_residuals(options, rec, space, paths), paths

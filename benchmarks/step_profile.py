@@ -45,7 +45,7 @@ from benchlib import (
 )
 from cosim import flavour, parameters, pure_ssp, ssp
 
-from crank.simulate import signal_names
+from cranking.simulate import signal_names
 from orchestrator import Master, MasterOptions, compiled_step, read_ssp
 
 TEMPERATURE_C = -20.0

@@ -1,5 +1,6 @@
-"""The cranking application: system wiring, monolithic reference, commands (``crank``).
+"""The ``crank`` command line: ``crank simulate|campaign|estimate|diagnose`` (``python -m crank``).
 
-``fmus`` holds the physics and the FMUs, ``orchestrator`` a master that knows nothing about
-batteries; this package knows both and puts them together for the user.
+The top layer: it parses and checks the options (`options`), turns errors into one line
+(`cli_errors`) and calls the packages below it: ``cranking`` (the cranking system),
+``estimation``, ``testcell`` and ``diagnosis``.  Nothing below imports it.
 """

@@ -11,127 +11,53 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import math
 import os
 import sys
 from pathlib import Path
 
+from cranking.outputs import check_output_dir, summary_owned_by
+from cranking.simulate import (
+    OWNER,
+    RESULT_FILES,
+    compare_with_record,
+    select_parameters,
+    simulate,
+    ssp_bindings,
+    switch_on_time,
+    write_run,
+)
+from cranking.step_check import StepError, check_budget, check_step, refuse_step_before
+from estimation import find_cranking_window, load_record
 from fmus.parameters import load
 from fmus.physics.units import T_ZERO_CELSIUS
 from orchestrator.console import OneLineParser
+from testcell.campaign import CampaignOptions, run_campaign
+from testcell.cell import THESIS_TEMPERATURES_C, CellSettings
 
+from . import diagnose_cli, estimate_cli, pipeline_cli
 from .cli_errors import Interrupted, InterruptGuard, run_command
-from .outputs import check_output_dir, summary_owned_by
-from .progress import Progress
-from .step_check import StepError, check_budget, check_step, refuse_step_before
-
-
-def _number(option: str, ok, requirement: str):
-    """An argparse type for a float option that must satisfy ``ok``; messages name the option."""
-
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{option} must be a number, got {text!r}") from None
-        if not (math.isfinite(value) and ok(value)):
-            raise argparse.ArgumentTypeError(f"{option} must be {requirement}, got {text!r}")
-        return value
-
-    return parse
-
-
-def _positive(option: str):
-    return _number(option, lambda v: v > 0, "> 0")
-
-
-_soc = _number("--soc", lambda v: 0.0 < v <= 1.0, "in (0, 1]")
-_temperature = _number(
-    "--temperature", lambda v: -40.0 < v < 80.0, "in °C within the model's range (-40, 80)"
+from .options import (
+    compression_spread,
+    count,
+    non_negative,
+    positive,
+    state_of_charge,
+    temperature,
+    temperatures,
+    workers,
 )
-
-
-def _count(name: str, minimum: int = 1, maximum: tuple[int, str] | None = None):
-    """An integer option of at least ``minimum``; ``maximum`` = (limit, why) bounds it."""
-
-    def parse(text: str) -> int:
-        try:
-            value = int(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{name} must be an integer, got {text!r}") from None
-        if value < minimum:
-            raise argparse.ArgumentTypeError(f"{name} must be >= {minimum}, got {text!r}")
-        if maximum is not None and value > maximum[0]:
-            raise argparse.ArgumentTypeError(f"{name} {text}: at most {maximum[0]} ({maximum[1]})")
-        return value
-
-    return parse
-
-
-MAX_WORKERS = 4 * (os.cpu_count() or 1)
-"""Most worker processes: 4 per CPU.  More only compete for the CPUs while each takes its
-interpreter and FMU instances (about 100 MB); ``--workers 1000`` would spawn 1000 of them."""
-
-
-def _workers(name: str):
-    """``--workers`` / ``--jobs``: worker processes, 1 … `MAX_WORKERS`."""
-    cpus = os.cpu_count() or 1
-    why = f"4 per CPU of this machine, which has {cpus}: more processes only compete for them"
-    return _count(name, 1, (MAX_WORKERS, why))
-
-
-def _non_negative(option: str):
-    return _number(option, lambda v: v >= 0, ">= 0")
-
-
-def _temperatures(text: str) -> tuple[float, ...]:
-    values = []
-    for item in text.split(","):
-        try:
-            value = float(item)
-        except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"--temperatures must be comma-separated °C values (e.g. --temperatures=-20,0,20), "
-                f"got {item.strip()!r} in {text!r}"
-            ) from None
-        if not -40.0 < value < 80.0:
-            raise argparse.ArgumentTypeError(
-                f"--temperatures: {item.strip()!r} °C is outside the model's range (-40, 80) °C"
-            )
-        if value in values:
-            raise argparse.ArgumentTypeError(f"--temperatures: {item.strip()!r} °C is repeated")
-        values.append(value)
-    return tuple(values)
-
-
-def _spread(text: str) -> tuple[float, ...]:
-    """--compression-spread: per-cylinder relative deviations of r_c, e.g. 0.03,-0.02,0,0,0."""
-    values = []
-    for item in text.split(","):
-        try:
-            value = float(item)
-        except ValueError:
-            raise argparse.ArgumentTypeError(
-                f"--compression-spread must be comma-separated numbers (one per cylinder, e.g. "
-                f"--compression-spread=0.03,-0.02,0,0.01,-0.02), got {item.strip()!r} in {text!r}"
-            ) from None
-        if not (math.isfinite(value) and -0.2 <= value <= 0.2):
-            raise argparse.ArgumentTypeError(
-                f"--compression-spread: {item.strip()!r} is outside [-0.2, 0.2]"
-            )
-        values.append(value)
-    return tuple(values)
+from .progress import Progress
 
 
 def _add_simulate(sub) -> None:
     p = sub.add_parser("simulate", help="simulate one crank (co-simulation or reference)")
     p.add_argument("--model", type=int, choices=(1, 2), default=2, help="thesis model")
-    p.add_argument("--temperature", type=_temperature, help="ambient temperature [°C]")
-    p.add_argument("--soc", type=_soc, help="state of charge at the start (0, 1]")
+    p.add_argument("--temperature", type=temperature(), help="ambient temperature [°C]")
+    p.add_argument("--soc", type=state_of_charge, help="state of charge at the start (0, 1]")
     p.add_argument(
-        "--duration", type=_positive("--duration"), help="[s] (default 3, or the record's window)"
+        "--duration", type=positive("--duration"), help="[s] (default 3, or the record's window)"
     )
-    p.add_argument("--step", type=_positive("--step"), default=1e-3, help="communication step [s]")
+    p.add_argument("--step", type=positive("--step"), default=1e-3, help="communication step [s]")
     p.add_argument(
         "--master", choices=("gauss-seidel", "jacobi", "reference"), default="gauss-seidel"
     )
@@ -163,16 +89,6 @@ def _add_simulate(sub) -> None:
 
 
 def _run_simulate(args: argparse.Namespace) -> int:
-    from .simulate import (
-        OWNER,
-        RESULT_FILES,
-        select_parameters,
-        simulate,
-        ssp_bindings,
-        switch_on_time,
-        write_run,
-    )
-
     given = {"--params": args.params, "--compare": args.compare, "--ssp": args.ssp}
     check_output_dir(args.out, RESULT_FILES, "--out", summary_owned_by(*OWNER), given)
     duration_given = args.duration is not None
@@ -180,8 +96,6 @@ def _run_simulate(args: argparse.Namespace) -> int:
         args.duration = 3.0
     record = window = None
     if args.compare is not None:
-        from estimation import find_cranking_window, load_record
-
         record = load_record(args.compare)
         window = find_cranking_window(record)
         t_switch = switch_on_time(record, window)
@@ -261,8 +175,6 @@ def _run_simulate(args: argparse.Namespace) -> int:
     if interrupted is not None:
         title += f", interrupted at t = {interrupted:.4g} s"
     if record is not None:
-        from .simulate import compare_with_record
-
         run.summary["comparison"] = {
             "record": str(args.compare),
             "window_s": [window.t_start, window.t_end],
@@ -312,8 +224,6 @@ def _run_simulate(args: argparse.Namespace) -> int:
 
 
 def _add_campaign(sub) -> None:
-    from testcell.cell import THESIS_TEMPERATURES_C
-
     p = sub.add_parser(
         "campaign",
         help="virtual test cell: series of cold starts at several temperatures",
@@ -339,7 +249,7 @@ def _add_campaign(sub) -> None:
     p.add_argument("--truth", type=Path, help="true parameters (default: physical defaults)")
     p.add_argument(
         "--compression-spread",
-        type=_spread,
+        type=compression_spread,
         default=(),
         help="true engine with cylinder-to-cylinder spread: relative deviation of each "
         "cylinder's compression ratio, in firing-phase order, e.g. =0.03,-0.02,0,0.01,-0.02 "
@@ -347,32 +257,32 @@ def _add_campaign(sub) -> None:
     )
     p.add_argument(
         "--temperatures",
-        type=_temperatures,
+        type=temperatures(),
         default=THESIS_TEMPERATURES_C,
         help=f"comma-separated [°C], write with '=' for negative values (default: {thesis})",
     )
     p.add_argument(
         "--max-per-temperature",
-        type=_count("--max-per-temperature"),
+        type=count("--max-per-temperature"),
         default=40,
         help="most starts per series (a series normally ends with its failed start)",
     )
-    p.add_argument("--sample-rate", type=_positive("--sample-rate"), default=5000.0, help="[Hz]")
-    p.add_argument("--seed", type=_count("--seed", 0), default=0, help="random seed (>= 0)")
+    p.add_argument("--sample-rate", type=positive("--sample-rate"), default=5000.0, help="[Hz]")
+    p.add_argument("--seed", type=count("--seed", 0), default=0, help="random seed (>= 0)")
     p.add_argument(
         "--drain",
-        type=_non_negative("--drain"),
+        type=non_negative("--drain"),
         default=20.0,
         help="charge drained between starts [A·h] (default 20)",
     )
     p.add_argument(
         "--noise",
-        type=_non_negative("--noise"),
+        type=non_negative("--noise"),
         default=1.0,
         help="scale of sensor noise and offsets (0: ideal sensors; default 1)",
     )
     p.add_argument(
-        "--adc-bits", type=_count("--adc-bits", 0), default=12, help="quantiser bits (0: none)"
+        "--adc-bits", type=count("--adc-bits", 0), default=12, help="quantiser bits (0: none)"
     )
     p.add_argument(
         "--sensors",
@@ -384,28 +294,28 @@ def _add_campaign(sub) -> None:
     )
     p.add_argument(
         "--bus-period",
-        type=_positive("--bus-period"),
+        type=positive("--bus-period"),
         default=0.02,
         help="on-board: EEC1 broadcast period [s] (default 0.02)",
     )
     p.add_argument(
         "--dwell",
-        type=_positive("--dwell"),
+        type=positive("--dwell"),
         default=1.0,
         help="time the start speed must be held for ignition [s]",
     )
     p.add_argument(
-        "--max-crank", type=_positive("--max-crank"), default=3.0, help="give up after [s]"
+        "--max-crank", type=positive("--max-crank"), default=3.0, help="give up after [s]"
     )
     p.add_argument(
         "--cosim-step",
-        type=_positive("--cosim-step"),
+        type=positive("--cosim-step"),
         default=1e-3,
         help="communication step of --simulator cosim and of --battery pybamm [s]",
     )
     p.add_argument(
         "--jobs",
-        type=_workers("--jobs"),
+        type=workers("--jobs"),
         default=os.cpu_count() or 1,
         help="worker processes (default: number of CPUs)",
     )
@@ -414,9 +324,6 @@ def _add_campaign(sub) -> None:
 
 
 def _run_campaign(args: argparse.Namespace) -> int:
-    from testcell.campaign import CampaignOptions, run_campaign
-    from testcell.cell import CellSettings
-
     if args.sample_rate < 10 or args.sample_rate > 100_000:
         raise ValueError(f"--sample-rate {args.sample_rate:g} Hz: use 10 … 100000")
     if args.adc_bits > 24:
@@ -475,12 +382,9 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
     _add_simulate(sub)
     _add_campaign(sub)
-    from .estimate_cli import add_parser as add_estimate
-
-    add_estimate(sub)
-    from .diagnose_cli import add_parser as add_diagnose
-
-    add_diagnose(sub)
+    estimate_stages = estimate_cli.add_parser(sub)
+    pipeline_cli.add_parser(estimate_stages)
+    diagnose_cli.add_parser(sub)
     return parser
 
 

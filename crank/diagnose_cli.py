@@ -18,9 +18,22 @@ import sys
 import time
 from pathlib import Path
 
+from cranking.outputs import atomic_path, check_output_dir, write_text_atomic
+from cranking.systems import system
+from diagnosis import DEFAULT_FORECAST_TEMPERATURES_C, SENSORS
+from diagnosis.calibration import load_calibration
+from diagnosis.condition import prepare_record
+from diagnosis.pipeline import diagnose
+from diagnosis.report import diagnosis_json, figure, summary_text
+from estimation import load_record
+from estimation.checks import require_signals
+from estimation.execution import executor
+from estimation.onboard import OnboardOptions
+from estimation.speed_sensor import sensor_from_text
+
 from .cli_errors import InterruptGuard
 from .diagnose_fleet_cli import add_fleet_options, run_fleet
-from .outputs import atomic_path, check_output_dir, write_text_atomic
+from .options import count, temperature, temperatures, workers
 
 OUTPUTS = ("diagnosis.json", "diagnosis.png", "summary.txt")
 TOOL = "crank diagnose"
@@ -28,11 +41,6 @@ TOOL = "crank diagnose"
 
 
 def add_parser(sub) -> None:
-    from diagnosis import DEFAULT_FORECAST_TEMPERATURES_C as DEFAULT_TEMPERATURES_C
-    from diagnosis import SENSORS
-
-    from .cli import _count, _temperature, _temperatures, _workers
-
     p = sub.add_parser(
         "diagnose",
         help="battery state of charge and health from one cranking record, with a forecast",
@@ -59,7 +67,7 @@ def add_parser(sub) -> None:
     )
     p.add_argument(
         "--crank",
-        type=_count("--crank"),
+        type=count("--crank"),
         help="which crank of an on-board log (1 = the first; needed when it holds several)",
     )
     p.add_argument(
@@ -80,7 +88,7 @@ def add_parser(sub) -> None:
     p.add_argument("--model", type=int, choices=(1, 2), help="default: from the calibration")
     p.add_argument("--sensors", choices=tuple(SENSORS), default="speed", help="signals fitted")
     p.add_argument(
-        "--temperature", type=_temperature, help="ambient temperature [°C] (default: record's)"
+        "--temperature", type=temperature(), help="ambient temperature [°C] (default: record's)"
     )
     p.add_argument(
         "--speed-sensor",
@@ -90,26 +98,26 @@ def add_parser(sub) -> None:
         "'NAME; period T s; window N firings|instantaneous; resolution Q rpm' (default: the "
         "record's metadata 'speed_sensor', else the test-cell sensor)",
     )
-    default = ",".join(f"{t:+g}" for t in DEFAULT_TEMPERATURES_C)
+    default = ",".join(f"{t:+g}" for t in DEFAULT_FORECAST_TEMPERATURES_C)
     p.add_argument(
         "--forecast-temperatures",
-        type=_temperatures,
-        default=DEFAULT_TEMPERATURES_C,
+        type=temperatures("--forecast-temperatures"),
+        default=DEFAULT_FORECAST_TEMPERATURES_C,
         help=f"comma-separated [°C], with '=' for negative values (default: {default})",
     )
     p.add_argument(
         "--samples",
-        type=_count("--samples", 0, (MAX_SAMPLES, "each draw is a co-simulation per temperature")),
+        type=count("--samples", 0, (MAX_SAMPLES, "each draw is a co-simulation per temperature")),
         default=16,
         help="draws from the estimate's covariance per forecast temperature (0: none)",
     )
     p.add_argument(
         "--workers",
-        type=_workers("--workers"),
+        type=workers("--workers"),
         default=os.cpu_count() or 1,
         help="worker processes (default: number of CPUs)",
     )
-    p.add_argument("--seed", type=_count("--seed", 0), default=0, help="seed of the draws")
+    p.add_argument("--seed", type=count("--seed", 0), default=0, help="seed of the draws")
     add_fleet_options(p)
     p.add_argument("--out", type=Path, required=True, help="output folder")
     p.set_defaults(func=run)
@@ -122,8 +130,6 @@ MAX_SAMPLES = 1000
 
 def _speed_sensor(text: str):
     """``--speed-sensor``: a preset or a description (argparse's one-line error otherwise)."""
-    from estimation.speed_sensor import sensor_from_text
-
     try:
         return sensor_from_text(text)
     except ValueError as e:
@@ -162,17 +168,6 @@ def run(args: argparse.Namespace) -> int:
     ):
         if value is not None:
             raise ValueError(f"{option} is for --records (a fleet's batch)")
-    from diagnosis import SENSORS
-    from diagnosis.calibration import load_calibration
-    from diagnosis.condition import prepare_record
-    from diagnosis.pipeline import diagnose
-    from diagnosis.report import diagnosis_json, figure, summary_text
-    from estimation import load_record
-    from estimation.checks import require_signals
-    from estimation.execution import executor
-    from estimation.onboard import OnboardOptions
-
-    from .systems import system
 
     given = {"--record": args.record, "--calibration": args.calibration, "--battery": args.battery}
     check_output_dir(args.out, OUTPUTS, "--out", _owned, given)

@@ -8,8 +8,7 @@ Everything that would stop the whole batch (no records, a manifest's missing col
 type without calibration, a bad calibration file, a foreign --out) is refused before the first
 diagnosis with one line (exit 2); a record that cannot be diagnosed is a row with its reason.
 The work is in ``diagnosis.batch`` (tasks, rows, table), ``diagnosis.trend`` and
-``diagnosis.fleet_report``, imported when the command runs (as ``crank diagnose`` does: the
-parser is built for every ``crank`` command).
+``diagnosis.fleet_report``.
 """
 
 from __future__ import annotations
@@ -23,8 +22,14 @@ import time
 from pathlib import Path
 from typing import Any
 
+from cranking.outputs import check_output_dir, write_text_atomic
+from diagnosis import batch, trend
+from diagnosis.calibration import load_calibration
+from diagnosis.fleet_report import write_fleet_report
+from estimation.execution import executor, map_interruptible
+
 from .cli_errors import InterruptGuard
-from .outputs import check_output_dir, write_text_atomic
+from .options import number, temperature
 
 TOOL = "crank diagnose --records"
 """batch.json's "tool": marks a folder this command may resume and replace files in."""
@@ -40,8 +45,6 @@ OUTPUTS = (
 
 def add_fleet_options(p: argparse.ArgumentParser) -> None:
     """The options only --records uses (``crank diagnose`` keeps one parser)."""
-    from .cli import _number
-
     p.add_argument(
         "--scheduler",
         help="with --records: Dask scheduler address, or 'local' for a LocalCluster of "
@@ -49,13 +52,13 @@ def add_fleet_options(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--design-temperature",
-        type=_number("--design-temperature", lambda v: -40.0 < v < 80.0, "in (-40, 80) °C"),
+        type=temperature("--design-temperature"),
         help="with --records: the fleet's design start [°C] (default: the first forecast "
         "temperature); forecast there too",
     )
     p.add_argument(
         "--p-start-min",
-        type=_number("--p-start-min", lambda v: 0.0 < v < 1.0, "in (0, 1)"),
+        type=number("--p-start-min", lambda v: 0.0 < v < 1.0, "in (0, 1)"),
         default=0.9,
         help="with --records: a battery needs this start probability at the design "
         "temperature (default 0.9)",
@@ -85,9 +88,6 @@ def _refuse_single_record_options(args: argparse.Namespace) -> None:
 
 
 def _options(args: argparse.Namespace):
-    from diagnosis import batch
-    from diagnosis.calibration import load_calibration
-
     calibrations: dict[str, Path] = {}
     for vtype, path in args.calibration:
         if vtype in calibrations:
@@ -135,10 +135,6 @@ def trends_of(
 ) -> dict[str, dict[str, Any]]:
     """Per vehicle: its trend (``diagnosis.trend.vehicle_trend``); the critical ratios of all
     vehicles simulated in parallel on ``ex``."""
-    from diagnosis import batch, trend
-    from diagnosis.calibration import load_calibration
-    from estimation.execution import map_interruptible
-
     by_vehicle: dict[str, list[dict[str, Any]]] = {}
     for r in rows:
         if r.get("vehicle"):
@@ -175,10 +171,6 @@ def _path(text: str | None) -> Path | None:
 
 
 def run_fleet(args: argparse.Namespace) -> int:
-    from diagnosis import batch
-    from diagnosis.fleet_report import write_fleet_report
-    from estimation.execution import executor
-
     _refuse_single_record_options(args)
     options, design_C = _options(args)
     batch.pyarrow()

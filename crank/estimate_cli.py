@@ -18,18 +18,24 @@ import os
 from pathlib import Path
 from typing import Any
 
+from cranking import artifacts
+from estimation import execution, progress, stage_inputs, stages, structure
+from estimation.checks import DataError
+from estimation.identifiability import JACOBIAN
 from estimation.multistart import HITS, MAX_STARTS, MultiStart
+from estimation.report import write_report
 from estimation.sensors import DEFAULT_ACCURACY, format_accuracy, parse_accuracy
+from estimation.space import ParameterSpace
 from fmus.parameters import ParameterError, load
 
-from .cli import _count, _number, _workers
 from .cli_errors import InterruptGuard
+from .options import count, number, workers
 
 RUN_FILE = "run.json"
 
 
 def _share(text: str) -> float:
-    return _number("--verify-share", lambda v: 0.0 <= v < 1.0, "in [0, 1)")(text)
+    return number("--verify-share", lambda v: 0.0 <= v < 1.0, "in [0, 1)")(text)
 
 
 def _names(text: str) -> tuple[str, ...]:
@@ -49,16 +55,18 @@ def _outputs(text: str) -> tuple[str, ...]:
     return names
 
 
-def add_parser(sub) -> None:
+def add_parser(sub):
+    """Add ``estimate battery|cranking`` to ``sub``; returns the stages' sub-parsers (where
+    ``crank estimate pipeline`` goes, `pipeline_cli.add_parser`)."""
     p = sub.add_parser(
         "estimate",
         help="fit FMU parameters to cranking records (battery, then cranking stage)",
         description="Prediction-error fits per record with standard deviations, thesis "
         "(4.1)/(4.2) weighting, identifiability report and verification on held-out records.",
     )
-    stages = p.add_subparsers(dest="stage", required=True)
+    stage_parsers = p.add_subparsers(dest="stage", required=True)
     for stage in ("battery", "cranking"):
-        s = stages.add_parser(
+        s = stage_parsers.add_parser(
             stage, help=f"the {stage} stage (thesis §4.{2 if stage == 'battery' else 3})"
         )
         if stage == "cranking":
@@ -100,13 +108,13 @@ def add_parser(sub) -> None:
         )
         s.add_argument(
             "--max-nfev",
-            type=_count("--max-nfev"),
+            type=count("--max-nfev"),
             default=30 if stage == "battery" else 25,
             help="most least-squares iterations (function evaluations) per fit",
         )
         s.add_argument(
             "--starts",
-            type=_count("--starts", 1, (MAX_STARTS, "each start is a local fit")),
+            type=count("--starts", 1, (MAX_STARTS, "each start is a local fit")),
             default=MultiStart.starts,
             help="most starts of each fit's multi-start phase: the start values and "
             "scrambled-Sobol points within the bounds; it stops earlier once the best cost is "
@@ -114,7 +122,7 @@ def add_parser(sub) -> None:
         )
         s.add_argument(
             "--budget-s",
-            type=_number("--budget-s", lambda v: v > 0, "> 0"),
+            type=number("--budget-s", lambda v: v > 0, "> 0"),
             help="wall-time budget [s] of each fit's multi-start phase (default: none)",
         )
         s.add_argument(
@@ -130,10 +138,10 @@ def add_parser(sub) -> None:
             action="store_true",
             help="refit each record with its undetermined parameters fixed at the start values",
         )
-        s.add_argument("--seed", type=_count("--seed", 0), default=0, help="multi-start seed")
+        s.add_argument("--seed", type=count("--seed", 0), default=0, help="multi-start seed")
         s.add_argument(
             "--workers",
-            type=_workers("--workers"),
+            type=workers("--workers"),
             default=os.cpu_count() or 1,
             help="worker processes (default: number of CPUs)",
         )
@@ -152,9 +160,7 @@ def add_parser(sub) -> None:
             "--no-report", action="store_true", help="do not write report.html at the end"
         )
         s.set_defaults(func=run)
-    from .pipeline_cli import add_parser as add_pipeline
-
-    add_pipeline(stages)
+    return stage_parsers
 
 
 class EstimateError(ValueError):
@@ -259,8 +265,6 @@ def _battery_file(path: Path):
 
 
 def _accuracy_option(text: str | None) -> dict[str, float] | None:
-    from estimation.checks import DataError
-
     if text is None:
         return None
     try:
@@ -272,9 +276,6 @@ def _accuracy_option(text: str | None) -> dict[str, float] | None:
 def _checked_inputs(files: list[Path], options, verify_share: float) -> list:
     """The records loaded, checked, windowed and split (``stage_inputs.prepare``), and the free
     parameters checked against the first one's parameter set; one-line errors."""
-    from estimation import stage_inputs
-    from estimation.space import ParameterSpace
-
     try:
         inputs = stage_inputs.prepare(
             files, options.stage, verify_share, options.sensor_accuracy, options.outputs
@@ -286,10 +287,6 @@ def _checked_inputs(files: list[Path], options, verify_share: float) -> list:
 
 
 def run(args: argparse.Namespace) -> int:
-    from estimation import execution, progress, stage_inputs, stages, structure
-
-    from . import artifacts
-
     try:
         start, start_label = stage_inputs.start_set(args.start)
     except ParameterError as e:
@@ -395,15 +392,11 @@ def run(args: argparse.Namespace) -> int:
 
 def _write_report(out: Path) -> None:
     """The report: tables, figures and report.html (estimation.report)."""
-    from estimation.report import write_report
-
     path = write_report(out)
     print(f"  wrote {path}")
 
 
 def _print_result(result, out: Path) -> None:
-    from estimation.identifiability import JACOBIAN
-
     d = result.to_dict()
     print(f"{d['stage']} stage" + (f", Model {d['model']}" if d["model"] else ""))
     print("  parameter                 estimate        std     records  source")

@@ -21,21 +21,18 @@ import os
 import sys
 from pathlib import Path
 
+from estimation import DataError, load_record
 from estimation.multistart import MAX_STARTS
+from estimation.report import write_report
+from estimation.stage_inputs import StageError, collect_files
+from fmus.physics.units import T_ZERO_CELSIUS
+from orchestrator.console import OneLineParser
 
-from .cli import _count, _number, _temperatures, _workers
+from . import estimate_cli
+from .options import count, number, temperatures, workers
 
 MARKER = "pipeline.json"
 QUICK_TEMPERATURES = (-20.0, 10.0)
-
-
-def _cranking_temperatures(text: str) -> tuple[float, ...]:
-    """``crank campaign``'s --temperatures parser, its messages naming this option."""
-    try:
-        return _temperatures(text)
-    except argparse.ArgumentTypeError as e:
-        message = str(e).replace("--temperatures", "--cranking-temperatures")
-        raise argparse.ArgumentTypeError(message) from None
 
 
 def add_parser(stages) -> None:
@@ -49,7 +46,7 @@ def add_parser(stages) -> None:
     p.add_argument("--out", type=Path, required=True, help="output folder (resumed)")
     p.add_argument(
         "--cranking-temperatures",
-        type=_cranking_temperatures,
+        type=temperatures("--cranking-temperatures"),
         default=QUICK_TEMPERATURES,
         help="records of these temperatures [°C] enter the cranking stage "
         "(default -20,10; write with '=' for negative values)",
@@ -59,12 +56,12 @@ def add_parser(stages) -> None:
     )
     p.add_argument(
         "--starts",
-        type=_count("--starts", 1, (MAX_STARTS, "each start is a local fit")),
+        type=count("--starts", 1, (MAX_STARTS, "each start is a local fit")),
         help="most starts of each fit's multi-start phase, both stages (default: the stages')",
     )
     p.add_argument(
         "--budget-s",
-        type=_number("--budget-s", lambda v: v > 0, "> 0"),
+        type=number("--budget-s", lambda v: v > 0, "> 0"),
         help="wall-time budget [s] of each fit's multi-start phase (default: none)",
     )
     p.add_argument(
@@ -81,7 +78,7 @@ def add_parser(stages) -> None:
     )
     p.add_argument(
         "--workers",
-        type=_workers("--workers"),
+        type=workers("--workers"),
         default=os.cpu_count() or 1,
         help="worker processes (default: number of CPUs)",
     )
@@ -98,10 +95,6 @@ def _fail(text: str) -> PipelineError:
 
 def cranking_records(data: Path, temperatures: tuple[float, ...] | None) -> list[Path]:
     """The records of ``data`` whose T_amb is one of ``temperatures`` (all if None)."""
-    from estimation import DataError, load_record
-    from estimation.stage_inputs import collect_files
-    from fmus.physics.units import T_ZERO_CELSIUS
-
     files = collect_files([data])
     if temperatures is None:
         return files
@@ -144,17 +137,16 @@ def _check_out(out: Path, settings: dict) -> None:
 
 
 def _stage(argv: list[str]) -> None:
-    """Run one ``crank estimate`` stage through the real command line parser."""
-    from .cli import build_parser
-
-    args = build_parser().parse_args(["estimate", *argv])
+    """Run one ``crank estimate`` stage through that command's own parser (its checks and
+    defaults, exactly as ``crank estimate battery|cranking`` on the command line)."""
+    parser = OneLineParser(prog="crank")
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
+    estimate_cli.add_parser(sub)
+    args = parser.parse_args(["estimate", *argv])
     args.func(args)
 
 
 def run(args: argparse.Namespace) -> int:
-    from estimation.report import write_report
-    from estimation.stage_inputs import StageError
-
     if not args.data.is_dir():
         raise _fail(f"--data {args.data}: not a folder")
     temperatures = None if args.full else args.cranking_temperatures

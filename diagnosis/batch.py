@@ -38,8 +38,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, TextIO
 
-from crank.outputs import atomic_path
-from crank.systems import system
+from cranking.outputs import atomic_path
+from cranking.systems import system
 from estimation.canlog import ONBOARD_SUFFIXES, read_log
 from estimation.checks import DataError, require_signals
 from estimation.execution import completed_interruptibly

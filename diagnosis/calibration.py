@@ -15,7 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from crank.systems import full_parameters, system
+from cranking.systems import full_parameters, system
 from fmus.parameters import ParameterError, ParameterSet, load
 
 from .uncertainty import CalibrationUncertainty, calibration_uncertainty

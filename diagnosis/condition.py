@@ -46,7 +46,10 @@ from typing import Any
 
 import numpy as np
 
-from crank.systems import operating_point, system
+from cranking import artifacts
+from cranking.simulate import switch_on_time
+from cranking.systems import operating_point, system
+from estimation import find_cranking_window
 from estimation.checks import DataError
 from estimation.identifiability import assess
 from estimation.optimiser import Evaluator, FitResult, covariance, fit, null_directions
@@ -300,9 +303,6 @@ def prepare_record(
     else the test-cell sensor).  ``n_cyl``: the engine's cylinders (calibration; default
     ``LAG_N_CYL``): the angle an angle-window speed averages over (``switch_on_bounds``,
     ``fit_window_end``)."""
-    from crank.simulate import switch_on_time
-    from estimation import find_cranking_window
-
     if temperature_C is None:
         if record.meta.T_amb is None:
             raise DataError(
@@ -389,7 +389,7 @@ def condition_space(
     battery_C: float | None = None,
 ) -> ParameterSpace:
     """The free battery-condition parameters over the calibration at the record's temperature
-    (oil and battery apart where given: ``crank.systems.operating_point``), and the switch-on
+    (oil and battery apart where given: ``cranking.systems.operating_point``), and the switch-on
     instant ``Record.t_0`` when ``switch_on`` (start, bounds) is given."""
     nb = cal.new_battery
     bounds = {
@@ -587,8 +587,6 @@ def fit_condition(
     the record's declared accuracy, see ``estimation.sensors``); it and the calibration's own
     uncertainty enter the covariance (``diagnosis.uncertainty``).
     """
-    from crank import artifacts
-
     t0 = time.perf_counter()
     outputs = SENSORS[sensors]
     ssp_file = artifacts.ssp_path(cal.model, ssp)

@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from crank.outputs import write_text_atomic
+from cranking.outputs import write_text_atomic
 
 from .trend import LineFit, date_of, risk_key
 

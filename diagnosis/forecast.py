@@ -38,6 +38,7 @@ from estimation.execution import map_interruptible
 from fmus.parameters import ParameterSet, merge
 from fmus.physics import battery
 from fmus.physics.units import RPM_PER_RAD_S, T_ZERO_CELSIUS
+from testcell.cell import CellSettings, attempt_start, start_speed
 
 from . import DEFAULT_FORECAST_TEMPERATURES_C as DEFAULT_TEMPERATURES_C
 
@@ -112,8 +113,6 @@ def simulate_start(
     cosim_step: float = 1e-3,
 ) -> StartResult:
     """Crank once at ``temperature_C`` from ``SOC_0`` and summarise (runs in a worker)."""
-    from testcell.cell import CellSettings, attempt_start, start_speed
-
     cell = CellSettings(model=model, sample_rate=1000.0, simulator=simulator, cosim_step=cosim_step)
     n_start = start_speed(temperature_C) * RPM_PER_RAD_S
     try:

@@ -24,7 +24,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy import stats
 
 from fmus.parameters import merge
 
@@ -66,6 +65,8 @@ class LineFit:
         """|b|/σ_b above the two-sided t quantile of n − 2 degrees of freedom."""
         if self.dof < 1 or not self.b_std > 0:
             return False
+        from scipy import stats  # 0.8 s of every ``crank`` command's start-up if at the top
+
         return abs(self.b) / self.b_std > stats.t.ppf(1.0 - SIGNIFICANCE / 2.0, self.dof)
 
     def at(self, t: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -99,6 +100,8 @@ def p_start(line: LineFit, t: float | np.ndarray, R_crit: float) -> np.ndarray:
     if not math.isfinite(R_crit):
         return np.ones_like(mean)
     z = (R_crit - mean) / np.where(std > 0, std, np.finfo(float).tiny)
+    from scipy import stats  # here, not at the top: see LineFit.significant
+
     return stats.norm.cdf(z)
 
 

@@ -31,11 +31,14 @@ from typing import Any
 
 import numpy as np
 
+from cranking.systems import system
 from fmus.parameters import ParameterSet
 from fmus.physics.battery import EMPTY
 from fmus.physics.units import RPM_PER_RAD_S
+from orchestrator import Master, MasterOptions, read_ssp
 from orchestrator.console import check_interrupt, one_line
 from orchestrator.errors import FMUError
+from orchestrator.slave import Slave
 
 from .record import CrankingRecord
 from .sensors import CHANNELS, SensorAccuracy
@@ -91,8 +94,6 @@ class BatterySimulator:
 
     def __init__(self, fmu: Path) -> None:
         from fmpy import extract
-
-        from orchestrator.slave import Slave
 
         self._dir = tempfile.mkdtemp(prefix="crank-battery-")
         self.slave = Slave("Battery", Path(extract(str(fmu), unzipdir=self._dir)), False)
@@ -197,9 +198,6 @@ def _drop_simulator(key: tuple) -> None:
 
 def _make_master(model: int, ssp: Path, step: float):
     """The co-simulation master of Model ``model`` as the cranking stage runs it."""
-    from crank.systems import system
-    from orchestrator import Master, MasterOptions, read_ssp
-
     s = system(model)
     names = (f"{s.engine}.omega", f"{s.engine}.theta", f"{s.starter}.I", f"{s.battery}.U_b")
     options = MasterOptions(
@@ -479,8 +477,6 @@ class CrankingResiduals(_Residuals):
         return cosim_key(self.model, self.ssp, self.step)
 
     def _simulate(self, parameters: ParameterSet) -> dict[str, np.ndarray]:
-        from crank.systems import system
-
         s = system(self.model)
         master = _simulator(self._key(), lambda: _make_master(self.model, self.ssp, self.step))
         params = {c: parameters[c] for c in s.components}

@@ -17,7 +17,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fmus.parameters import ParameterError, ParameterSet, merge
+from fmus.parameters import ParameterError, ParameterSet, merge, physical_defaults
 from fmus.spec import SPECS
 
 # (lower, upper, log) for the parameters that are fitted by default (MODEL.md §1.5, §2.3, §3.6).
@@ -122,8 +122,6 @@ def free_parameter(key: str, start: float) -> FreeParameter:
 @functools.cache
 def _physical_default(fmu: str, name: str) -> float | None:
     """The physical default of ``fmu.name`` (MODEL.md), None if it has none."""
-    from fmus.parameters import physical_defaults
-
     value = physical_defaults().get(fmu, {}).get(name)
     return float(value) if isinstance(value, (int, float)) else None
 

@@ -24,6 +24,9 @@ from typing import Any
 
 import numpy as np
 
+from cranking.simulate import switch_on_time
+from cranking.systems import full_parameters, system
+from cranking.systems import operating_point as system_operating_point
 from fmus.parameters import ParameterSet, load, thesis_preset
 from fmus.parameters.files import InputFileError, regular_file
 from fmus.physics.units import T_ZERO_CELSIUS
@@ -207,8 +210,6 @@ def prepare(
     take the sensors' remaining offset uncertainty (``estimation.sensors``); split them.
     StageError before any fitting.  The battery stage needs current and voltage (the current
     drives Battery.fmu); the cranking stage needs speed and whatever else ``outputs`` fits."""
-    from crank.simulate import switch_on_time
-
     if stage == "battery":
         needed = ("I", "U_b")
     else:
@@ -285,15 +286,11 @@ def split(inputs: list[RecordInput], share: float) -> None:
 
 def operating_point(model: int, rec: RecordInput) -> ParameterSet:
     """The record's own T_amb and SOC_0 as parameters of the ``model``'s FMUs."""
-    from crank.systems import operating_point as op
-
-    return op(model, rec.temperature_C, rec.SOC_0)
+    return system_operating_point(model, rec.temperature_C, rec.SOC_0)
 
 
 def base_parameters(options: StageOptions, rec: RecordInput) -> ParameterSet:
     """Defaults < --start < --battery < the record's operating point."""
-    from crank.systems import full_parameters
-
     model = options.model or 2
     start = {k: v for k, v in options.start.items() if k in components(options)}
     if options.stage == "battery":
@@ -304,8 +301,6 @@ def base_parameters(options: StageOptions, rec: RecordInput) -> ParameterSet:
 
 def components(options: StageOptions) -> tuple[str, ...]:
     """The FMUs whose parameters the stage takes from --start (Battery alone, or the model's)."""
-    from crank.systems import system
-
     if options.stage == "battery":
         return ("Battery",)
     return system(options.model).components

@@ -5,7 +5,7 @@ and still describe no battery: ``K_E = 1 V/K`` (inside [0, 1]) makes the EMF of 
 negative at −20 °C and SOC 0.9, and the simulated crank then runs on a negative current with
 exit status 0.  These checks need the operating point (T_amb, SOC), so they run at
 initialization — in the Battery and Engine FMUs (``fmus.slaves``), in the monolithic
-reference (``crank.reference``) and, over the whole SOC range of a campaign, in
+reference (``cranking.reference``) and, over the whole SOC range of a campaign, in
 ``testcell.campaign``.  Each problem is one line naming the parameters, their values and the
 equation.
 """

@@ -58,12 +58,19 @@ from typing import Any, TextIO
 
 import numpy as np
 
+from cranking.outputs import check_output_dir
+from cranking.step_check import StepError, refuse_step_before
+from cranking.systems import full_parameters, system
+from estimation.formats import load_record, save_record
 from estimation.record import RPM_PER_RAD_S, T_ZERO_CELSIUS, RecordMeta
-from orchestrator.console import start_worker, stop_workers
+from fmus.consistency import battery_problems
+from fmus.parameters import save
+from fmus.physics import battery
+from orchestrator.console import Interrupted, start_worker, stop_workers
 
 from .bus import write_logs
 from .cell import THESIS_TEMPERATURES_C, CellSettings, make_cranking, start_speed
-from .pybamm_battery import PreparationError
+from .pybamm_battery import PreparationError, PybammMissingError, description, require, soc_capacity
 
 FORMAT = "crank-campaign 1"
 """Version of the campaign layout; part of the campaign key."""
@@ -188,8 +195,6 @@ def generation(options: CampaignOptions, truth: dict[str, dict[str, Any]]) -> di
     if options.cell.battery == "model":
         cell.pop("battery")  # the key of every campaign made before the option existed
     else:
-        from .pybamm_battery import description
-
         cell["pybamm"] = description()
     if options.cell.sensors == "test cell":  # the keys of campaigns made before on-board records
         cell.pop("sensors")
@@ -210,8 +215,6 @@ def campaign_key(gen: dict[str, Any]) -> str:
 def truth_parameters(model: int, overrides: dict[str, dict[str, Any]] | None) -> tuple[dict, list]:
     """Physical defaults of Model ``model`` with ``overrides``; FMUs of the other model are
     ignored and returned (a parameter file may cover both models)."""
-    from crank.systems import full_parameters, system
-
     s = system(model)
     given = dict(overrides or {})
     ignored = sorted(k for k in given if k not in s.components)
@@ -225,13 +228,8 @@ def _capacity_As(truth: dict, cell: CellSettings, temperature_C: float) -> float
     or PyBaMM's acid capacity for its own SOC (`testcell.pybamm_battery.soc_capacity`)."""
     from types import SimpleNamespace
 
-    from crank.systems import system
-    from fmus.physics import battery
-
     T = temperature_C + T_ZERO_CELSIUS
     if cell.battery == "pybamm":
-        from .pybamm_battery import soc_capacity
-
         return soc_capacity(T)
     pb = SimpleNamespace(**truth[system(cell.model).battery])
     return battery.capacity(0.0, T, pb)
@@ -302,8 +300,6 @@ def _check_out_folder(out: Path) -> None:
     key.  In our folder, a file with a record's name that is no record of ours would be
     overwritten, so it is refused too.  Other files of the user are never touched.
     """
-    from crank.outputs import check_output_dir
-
     check_output_dir(out, (), "--out")  # a file, under a file, unwritable
     if not out.is_dir() or not any(out.iterdir()):
         return
@@ -335,8 +331,6 @@ def _read_header_safely(path: Path) -> dict[str, str]:
 
 def _loads_completely(path: Path, entry: dict[str, Any]) -> bool:
     """Whether a record found without a manifest entry loads and has all its samples."""
-    from estimation.formats import load_record
-
     try:
         record = load_record(path)
     except Exception:  # any damage (DataError, OSError, ValueError …): make it again
@@ -407,8 +401,6 @@ def make_record(
 ) -> dict[str, Any]:
     """Simulate start ``lapse`` of the series at ``temperature_C`` from ``SOC_0``, write its file
     (atomically) and return its manifest entry."""
-    from estimation.formats import save_record
-
     cell = options.cell
     rng = np.random.default_rng(record_seed(options.seed, temperature_C, lapse))
     how = cell.simulator if cell.battery == "model" else "PyBaMM battery in the loop"
@@ -495,8 +487,6 @@ def _check_truth(truth: dict, options: CampaignOptions) -> None:
     campaign: every series runs from SOC 1 down to at most SOC_FLOOR (fmus.consistency)."""
     from types import SimpleNamespace
 
-    from fmus.consistency import battery_problems
-
     spread = options.cell.compression_spread
     engine = truth[f"Engine{options.cell.model}"]
     if spread and len(spread) != engine["n_cyl"]:
@@ -524,15 +514,11 @@ def run_campaign(
     """Make (or complete) the campaign in ``out_dir``; progress lines go to ``stream`` (stderr).
 
     ``interrupt()`` is called between records (and every 0.5 s while workers run); if it
-    raises ``KeyboardInterrupt`` (``crank.cli_errors.InterruptGuard.check`` does after Ctrl-C)
+    raises ``KeyboardInterrupt`` (``orchestrator.console.InterruptGuard.check`` does after Ctrl-C)
     the workers are stopped, the manifest lists the records made, and `Interrupted` says so.
     """
-    from fmus.parameters import save
-
     options.check()
     if options.cell.battery == "pybamm":
-        from .pybamm_battery import PybammMissingError, require
-
         try:
             require()
         except PybammMissingError as e:
@@ -544,8 +530,6 @@ def run_campaign(
         say(f"campaign: note: truth FMUs not in Model {options.cell.model} ignored: {ignored}")
     _check_truth(truth, options)
     if options.cell.simulator == "cosim":  # the step check of crank simulate, before any record
-        from crank.step_check import StepError, refuse_step_before
-
         try:
             refuse_step_before(options.cell.model, truth, options.cell.cosim_step)
         except StepError as e:
@@ -658,8 +642,6 @@ def run_campaign(
         else:
             _run_parallel(out, options, truth, key, series, finish, check)
     except KeyboardInterrupt:
-        from crank.cli_errors import Interrupted
-
         write()
         shutil.rmtree(partial, ignore_errors=True)
         done = sum(len(s.entries) for s in series)

@@ -7,8 +7,8 @@ failed attempt). :func:`make_cranking` produces such a record from known ("true"
 1. **Rest** (``t_pre``, 0.2–0.5 s drawn per record): starter off, I = 0, ω = 0, U_b = the
    open-circuit voltage E_m(SOC_0) of the rested battery.
 2. **Crank**: the starter is engaged at ``t_pre`` and the coupled battery–starter–engine
-   physics runs — by default the monolithic reference (:class:`crank.reference.ReferenceModel`,
-   DOP853 at the tolerances of :func:`crank.reference.simulate_reference`), or the FMU
+   physics runs — by default the monolithic reference (:class:`cranking.reference.ReferenceModel`,
+   DOP853 at the tolerances of :func:`cranking.reference.simulate_reference`), or the FMU
    co-simulation (``simulator="cosim"``, :class:`orchestrator.Master`, Gauss–Seidel with
    Newton loop solves, linearly interpolated onto the sample grid if its step differs).
    With ``battery="pybamm"`` the battery is PyBaMM's lead-acid string instead
@@ -55,11 +55,19 @@ from typing import Any, Literal
 
 import numpy as np
 
+from cranking import artifacts
+from cranking.reference import ReferenceModel
+from cranking.step_check import check_step
+from cranking.systems import full_parameters, operating_point, system
 from estimation.formats import UNITS
 from estimation.record import RPM_PER_RAD_S, T_ZERO_CELSIUS, CrankingRecord, RecordMeta
 from estimation.sensors import META_KEY as ACCURACY_KEY
 from estimation.sensors import format_accuracy
 from estimation.speed_sensor import EEC1_PERIOD, angle_window_mean, j1939_eec1
+from fmus.physics import battery, engine
+from orchestrator import Master, MasterOptions, read_ssp
+
+from .foreign_crank import PybammCrank
 
 Outcome = Literal["ignition", "battery exhausted", "too slow"]
 
@@ -280,11 +288,9 @@ class _ReferenceCrank:
     def __init__(self, cell: CellSettings, parameters: dict[str, Any]) -> None:
         from scipy.integrate import DOP853
 
-        from crank.reference import ReferenceModel
-
         self.m = ReferenceModel(cell.model, parameters, cell.compression_spread)
         x0 = self.m.initial_state()
-        # The tolerances of crank.reference.simulate_reference (converged, see its docstring).
+        # The tolerances of cranking.reference.simulate_reference (converged, see its docstring).
         atol = self.m.atol()
         self.solver = DOP853(
             self.m.rhs, 0.0, x0, t_bound=cell.max_crank + 1.0, rtol=1e-10, atol=atol
@@ -337,10 +343,6 @@ class _CosimCrank:
     """The FMU co-simulation, advanced in chunks and interpolated onto the sample grid."""
 
     def __init__(self, cell: CellSettings, parameters: dict[str, Any]) -> None:
-        from crank import artifacts
-        from crank.systems import system
-        from orchestrator import Master, MasterOptions, read_ssp
-
         s = system(cell.model)
         self.names = {
             "I": f"{s.starter}.I",
@@ -385,8 +387,6 @@ class _CosimCrank:
 
 def _driver(cell: CellSettings) -> type:
     if cell.battery == "pybamm":
-        from .foreign_crank import PybammCrank
-
         return PybammCrank
     return _ReferenceCrank if cell.simulator == "reference" else _CosimCrank
 
@@ -430,9 +430,6 @@ def _after(
     """
     from scipy.integrate import solve_ivp
 
-    from crank.reference import ReferenceModel
-    from fmus.physics import battery, engine
-
     m = ReferenceModel(cell.model, parameters, cell.compression_spread)
     pb = m.pb
     t_e = trace.t[k_end]
@@ -443,7 +440,7 @@ def _after(
     def current(t: float) -> float:
         return I_e * math.exp(-(t - t_e) / tau_I)
 
-    nb = m.n_battery  # I_1 a state only where it differs from I_avg (crank.reference)
+    nb = m.n_battery  # I_1 a state only where it differs from I_avg (cranking.reference)
 
     def rhs(t: float, y: np.ndarray) -> list[float]:
         y = y.tolist()
@@ -534,12 +531,10 @@ def sensor_accuracy(cell: CellSettings) -> dict[str, float]:
 def _check_cosim_step(
     cell: CellSettings, params: dict[str, Any], trace: _Trace, k_end: int, SOC_0: float
 ) -> None:
-    """The step check of ``crank simulate`` (crank.step_check.check_step) on the crank just
+    """The step check of ``crank simulate`` (cranking.step_check.check_step) on the crank just
     co-simulated: a record made at a step the check refuses is not written (--cosim-step
     0.05 made records cranking at 1466 rpm).  SOC is taken constant at SOC_0 (a crank uses
     about 0.1 % of the charge; it enters the check only through R_0)."""
-    from crank.step_check import check_step
-
     n = k_end + 1
     columns = {
         "time": np.asarray(trace.t[:n]),
@@ -562,9 +557,6 @@ def make_cranking(
 ) -> Cranking:
     """One cold start at ``temperature_C`` °C from ``SOC_0``; ``parameters`` is the complete
     truth set of Model ``cell.model`` (its T_amb/SOC_0 are replaced by the operating point)."""
-    from crank.systems import full_parameters, operating_point, system
-    from fmus.physics import battery
-
     cell.check()
     s = system(cell.model)
     params = full_parameters(
@@ -751,8 +743,6 @@ def attempt_start(
     """The crank part of :func:`make_cranking`: the same physics and end-of-crank rules, so a
     forecast or a "truth" check asks exactly the question the test cell answers — does this
     battery start this engine at ``temperature_C`` from ``SOC_0``?"""
-    from crank.systems import full_parameters, operating_point, system
-
     cell.check()
     s = system(cell.model)
     params = full_parameters(

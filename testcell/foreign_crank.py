@@ -6,7 +6,7 @@ points t_k = k·h (h = ``CellSettings.cosim_step``):
 * the **battery**, :class:`testcell.pybamm_battery.PybammBattery` (PyBaMM's DAE, its own IDAKLU
   solver and state);
 * the **drivetrain**, starter and engine of Model 1 or 2: the same ``fmus.physics`` functions as
-  the FMUs and the reference (:class:`crank.reference.ReferenceModel` supplies the parameters),
+  the FMUs and the reference (:class:`cranking.reference.ReferenceModel` supplies the parameters),
   integrated by DOP853 over each step.
 
 Why not a PyBaMM FMU under the package's master: the master couples FMI slaves only, and the
@@ -46,10 +46,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
-from crank.reference import ReferenceModel
-from crank.systems import system
+from cranking.reference import ReferenceModel
+from cranking.systems import system
 from fmus.physics import engine, starter
 
 from .pybamm_battery import PreparationError, PybammBattery, PybammError
@@ -119,6 +118,8 @@ class Drivetrain:
 
     def step(self, x: list[float], h: float, U_oc: float, r: float) -> tuple[list[float], float]:
         """State after h [s] and the charge [A·s] drawn over the step."""
+        from scipy.integrate import solve_ivp  # at the first step: not at every start-up
+
         atol = [*([1e-5] if self.model == 1 else []), 1e-9, 1e-7, 1e-6]
         sol = solve_ivp(
             lambda t, y: self.rhs(y.tolist()[:-1], U_oc, r),

@@ -55,13 +55,13 @@ class CrankRuns:
         return self._cache[key]
 
     def parameters(self, model: int, T: float) -> ParameterSet:
-        from crank.systems import full_parameters, operating_point
+        from cranking.systems import full_parameters, operating_point
 
         return full_parameters(model, operating_point(model, T, 0.9))
 
     def cosim(self, model: int, T: float, master: str = "gauss-seidel", loop: str = "newton"):
-        """``crank.simulate`` (extrapolation 1) through the SSP of the built FMUs."""
-        from crank.simulate import simulate
+        """``cranking.simulate`` (extrapolation 1) through the SSP of the built FMUs."""
+        from cranking.simulate import simulate
 
         ssp = self.systems_dir / f"Model{model}.ssp"
         p = self.parameters(model, T)
@@ -71,8 +71,8 @@ class CrankRuns:
         )
 
     def reference(self, model: int, T: float):
-        """``crank.reference`` at rtol 1e-10."""
-        from crank.reference import simulate_reference
+        """``cranking.reference`` at rtol 1e-10."""
+        from cranking.reference import simulate_reference
 
         p = self.parameters(model, T)
         return self._get(
@@ -84,7 +84,7 @@ class CrankRuns:
 @pytest.fixture(scope="session")
 def systems_dir(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """FMUs and Model1.ssp / Model2.ssp built once per session."""
-    from crank import artifacts
+    from cranking import artifacts
 
     out = tmp_path_factory.mktemp("systems")
     artifacts.build(out)

@@ -551,7 +551,7 @@ CASES: tuple[Case, ...] = (
         ),
         "steps per compression period at 790 rpm (needs >= 2): the result is meaningless",
         "The starter sees the engine speed only at communication points; fewer than 2 per "
-        "compression period alias the speed ripple (criterion: crank/step_check.py). Nothing is "
+        "compression period alias the speed ripple (criterion: cranking/step_check.py). Nothing is "
         "written; use the step the message suggests. Between 2 and 10 steps, a warning.",
     ),
     Case(

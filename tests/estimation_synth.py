@@ -40,7 +40,7 @@ def make_records(
         noise=0.0,
         adc_bits=0,
     )
-    from crank.systems import full_parameters
+    from cranking.systems import full_parameters
 
     params = full_parameters(model, truth or {})
     rng = np.random.default_rng(seed)
@@ -72,7 +72,7 @@ def make_cell_records(
     """Records as the test cell measures them: per-record sensor offsets, white noise and
     12-bit quantisation, the sensors' offset 1σ declared in the metadata (``sensor_accuracy``).
     The truth is the physical defaults (Model 2)."""
-    from crank.systems import full_parameters
+    from cranking.systems import full_parameters
 
     folder.mkdir(parents=True, exist_ok=True)
     cell = CellSettings(model=2, sample_rate=sample_rate, dwell=dwell, max_crank=dwell + 0.6)

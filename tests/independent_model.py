@@ -1,6 +1,6 @@
 """A second, independent implementation of Models 1 and 2, written from MODEL.md only.
 
-The project's monolithic reference (``crank.reference``) calls the same ``fmus.physics``
+The project's monolithic reference (``cranking.reference``) calls the same ``fmus.physics``
 functions as the FMUs, so a bug in the physics cancels out when the two are compared.  This
 module imports nothing from the package: every constant is typed from MODEL.md (§1.5, §2.3,
 §3.1, §3.6) and every equation is re-derived from its text, vectorised with numpy over a batch

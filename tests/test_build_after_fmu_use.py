@@ -2,9 +2,9 @@
 
 Each FMU carries pythonfmu's runtime under ``resources/`` without pythonfmu's binaries; once
 such an FMU is instantiated, ``import pythonfmu`` may find that copy.  An on-demand build in
-the same process (``crank.artifacts``: an installed ``crank`` run outside the repository, or
+the same process (``cranking.artifacts``: an installed ``crank`` run outside the repository, or
 the estimation and then the test fixtures) then wrote FMUs without ``binaries/linux64``
-(``crank.artifacts.build_in_fresh_interpreter`` now builds in a child process).
+(``cranking.artifacts.build_in_fresh_interpreter`` now builds in a child process).
 The scenario runs in a fresh interpreter, so that pythonfmu is not imported beforehand.
 """
 
@@ -22,7 +22,7 @@ SCRIPT = """
 import sys
 from pathlib import Path
 from orchestrator import Master, MasterOptions, read_ssp
-from crank import artifacts
+from cranking import artifacts
 with Master(read_ssp(sys.argv[1]), MasterOptions(step=1e-3)) as m:
     m.run(0.005)
     ssp = artifacts.ssp_path(2, build_dir=Path(sys.argv[2]) / "no-build")

@@ -8,8 +8,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from crank import artifacts
 from crank.cli import main
+from cranking import artifacts
 
 DATA = Path(__file__).resolve().parent.parent / "data" / "default_campaign"
 

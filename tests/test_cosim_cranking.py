@@ -1,7 +1,7 @@
 """The master on the real cranking FMUs against the monolithic reference (issue "master").
 
 Two independent paths compute the same crank: the co-simulation of Battery + StarterMotorN +
-EngineN FMUs through ``orchestrator.Master``, and ``crank.reference`` integrating the same
+EngineN FMUs through ``orchestrator.Master``, and ``cranking.reference`` integrating the same
 physics functions as one ODE at rtol 1e-10.  Their difference is the coupling error.
 """
 
@@ -13,9 +13,9 @@ import numpy as np
 import pytest
 from scipy.integrate import solve_ivp
 
-from crank.reference import ReferenceModel, simulate_reference
-from crank.simulate import signal_names, simulate
-from crank.systems import full_parameters, operating_point
+from cranking.reference import ReferenceModel, simulate_reference
+from cranking.simulate import signal_names, simulate
+from cranking.systems import full_parameters, operating_point
 from fmus.physics import engine
 from orchestrator import FMUError, Master, MasterOptions, live_instances, read_ssp
 
@@ -50,7 +50,7 @@ def test_cosimulation_matches_reference(runs: dict, model: int, T: int) -> None:
     rpm_error = rms_error(c["rpm"], ref["rpm"]) / np.mean(ref["rpm"])
     current_error = rms_error(c["I"], ref["I"]) / np.sqrt(np.mean(ref["I"] ** 2))
     # Measured with extrapolation 0: rpm 0.22-0.55 %, current 0.33-0.58 % at h = 1 ms;
-    # extrapolation 1 (the default of crank.simulate) is several times better.
+    # extrapolation 1 (the default of cranking.simulate) is several times better.
     assert rpm_error < 0.01, f"rpm RMS error {rpm_error:.2%} of mean rpm"
     assert current_error < 0.02, f"current RMS error {current_error:.2%}"
 

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from crank.systems import full_parameters
+from cranking.systems import full_parameters
 from diagnosis.calibration import Calibration
 from diagnosis.condition import condition_space, fit_condition, prepare_record
 from diagnosis.uncertainty import _column, calibration_uncertainty, central_jacobian
@@ -74,7 +74,7 @@ def test_offset_column_is_the_change_of_a_shifted_signal(ideal_record) -> None:
     """δr of +0.01 V on the measured U_b and +0.3 rpm on the speed, simulated both ways."""
     cal, prep = ideal_record
     space = condition_space(cal, prep.temperature_C, ("Battery.SOC_0", "Battery.R_00"))
-    from crank import artifacts
+    from cranking import artifacts
 
     def residuals(record) -> CrankingResiduals:
         return CrankingResiduals(

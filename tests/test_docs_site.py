@@ -4,8 +4,8 @@ The README is the five-minute introduction: short, its test command exactly the 
 no dated measurements (those live in ``benchmarks/README.md``, the history in
 ``CHANGELOG.md``), every image it shows present and small. The site (``mkdocs.yml``) must
 build with ``mkdocs build --strict`` and its API reference must have a page for every module
-of ``orchestrator``, ``estimation`` and ``diagnosis``, on which every public name the module
-defines appears, so that a new module or name is not silently left out. CI sets
+of ``orchestrator``, ``cranking``, ``estimation`` and ``diagnosis``, on which every public
+name the module defines appears, so that a new module or name is not silently left out. CI sets
 ``CRANK_REQUIRE_DOCS=1`` (``.ci/run``), so a missing mkdocs fails there instead of skipping.
 """
 
@@ -23,7 +23,7 @@ import pytest
 
 ROOT = Path(__file__).resolve().parent.parent
 README = ROOT / "README.md"
-API_PACKAGES = ("orchestrator", "estimation", "diagnosis")
+API_PACKAGES = ("orchestrator", "cranking", "estimation", "diagnosis")
 MAX_README_LINES = 150
 MAX_IMAGE_BYTES = 200_000
 

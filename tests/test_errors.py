@@ -22,7 +22,7 @@ from pathlib import Path
 import pytest
 from error_cases import CASES, Case, render_markdown
 
-from crank import artifacts
+from cranking import artifacts
 
 ROOT = Path(__file__).resolve().parent.parent
 KEPT_TMP = {"orchestrator-ssp"}
@@ -303,7 +303,8 @@ def test_memory_refusal_bounds_a_run_by_the_free_memory() -> None:
 def test_counts_are_bounded_before_anything_starts(argv: list[str], capsys) -> None:
     """The bounds of issue #22 class 7 in the parser (the CLI cases would spawn the processes
     or simulations if a bound were missing, so they are checked here without running)."""
-    from crank.cli import MAX_WORKERS, build_parser
+    from crank.cli import build_parser
+    from crank.options import MAX_WORKERS
 
     if argv[-1] == "--samples":
         argv = [*argv, "1000000"]
@@ -465,7 +466,7 @@ def test_physics_departures_name_reversal_and_chattering() -> None:
     """The two departures of class 1, on hand-made runs: a healthy crank has none."""
     import numpy as np
 
-    from crank.step_check import physics_departures
+    from cranking.step_check import physics_departures
 
     t = np.linspace(0.0, 1.0, 1001)
     healthy = {"time": t, "omega": 20.0 * (1 - np.exp(-t / 0.1)), "T_em": 500.0 + 0 * t}

@@ -16,7 +16,7 @@ import numpy as np
 import pytest
 from estimation_synth import make_records
 
-from crank import artifacts
+from cranking import artifacts
 from estimation import final_estimate, fit_tasks, progress, stage_inputs, stages
 from estimation.identifiability import assess
 from estimation.joint import JointResiduals

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 from estimation_synth import make_records
 
-from crank import artifacts
+from cranking import artifacts
 from estimation import stage_inputs, stages
 from estimation.space import ParameterSpace
 from fmus.parameters import physical_defaults

@@ -28,7 +28,7 @@ from fmpy.fmi1 import FMICallException
 from fmpy.fmi3 import FMU3Slave
 from fmpy.validation import validate_fmu
 
-from crank.artifacts import write_systems
+from cranking.artifacts import write_systems
 from fmus.packaging.build import FMI3_FOLDER, build_all
 from fmus.packaging.crosscheck import input_signals, simulate
 from fmus.spec import SPECS

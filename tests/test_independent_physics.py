@@ -15,7 +15,7 @@ import independent_model as im
 import numpy as np
 import pytest
 
-from crank.systems import full_parameters, operating_point
+from cranking.systems import full_parameters, operating_point
 from fmus.physics import battery, engine, starter
 from orchestrator import Master, MasterOptions, read_ssp
 
@@ -138,8 +138,8 @@ def test_kinetic_term_cosimulation_and_reference_match_independent_model(
 ) -> None:
     """The FMUs through the master (the Model 2 loop now nonlinear in I) and the monolithic
     reference (its own Newton on the loop) against the independent model's bisection."""
-    from crank.reference import simulate_reference
-    from crank.simulate import simulate
+    from cranking.reference import simulate_reference
+    from cranking.simulate import simulate
 
     p = full_parameters(model, operating_point(model, T, KINETIC_SOC), {"Battery": KINETIC})
     ind = independent_kinetic[model, T]

@@ -1,6 +1,6 @@
 """Interoperability: Model1.ssp and Model2.ssp run in ecospy and libcosimpy, against our master.
 
-Both tools import the SSP files that ``crank.artifacts.build`` writes and run them with the
+Both tools import the SSP files that ``cranking.artifacts.build`` writes and run them with the
 same step (1 ms), duration (1 s) and parameters (the SSP's own: physical defaults, 20 °C,
 SOC_0 = 0.9). Their algorithm is plain Jacobi *without* re-evaluating feedthrough outputs at
 the communication point (tests/interop_support.py; ``plain_jacobi`` re-implements it on
@@ -30,10 +30,10 @@ from interop_support import (
     ssp_parameters,
 )
 
-from crank import artifacts
-from crank.reference import simulate_reference
-from crank.simulate import simulate
-from crank.systems import full_parameters, operating_point
+from cranking import artifacts
+from cranking.reference import simulate_reference
+from cranking.simulate import simulate
+from cranking.systems import full_parameters, operating_point
 from orchestrator import read_ssp, write_ssp
 
 DURATION = 1.0

@@ -23,9 +23,9 @@ from master_fmus import master_fmus_fixture  # noqa: F401  (pytest fixture)
 from test_master_errors import DISCARD, FATAL, faulty_system
 from test_master_loops import RECORD, loop_system
 
-from crank.artifacts import write_systems
-from crank.simulate import signal_names
-from crank.systems import full_parameters, operating_point
+from cranking.artifacts import write_systems
+from cranking.simulate import signal_names
+from cranking.systems import full_parameters, operating_point
 from orchestrator import FMUError, Master, MasterOptions, compiled_step, read_ssp
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -72,7 +72,7 @@ def assert_same_run(python, fast) -> None:
     "options",
     [
         {},  # the defaults: Gauss-Seidel, extrapolation 0, Newton
-        {"extrapolation": 1},  # crank.simulate's choice
+        {"extrapolation": 1},  # cranking.simulate's choice
         {"algorithm": "jacobi", "extrapolation": 1},
         {"loop_solver": "fixed-point"},
         {"algorithm": "jacobi", "loop_solver": "none"},  # the loop closed with a delay

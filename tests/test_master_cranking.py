@@ -15,8 +15,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from crank.simulate import signal_names
-from crank.systems import full_parameters, operating_point
+from cranking.simulate import signal_names
+from cranking.systems import full_parameters, operating_point
 from orchestrator import Master, MasterOptions, read_ssp
 from orchestrator.slave import Slave
 

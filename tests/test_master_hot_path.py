@@ -15,8 +15,8 @@ import numpy as np
 import pytest
 from fmpy import extract
 
-from crank.artifacts import write_systems
-from crank.simulate import signal_names
+from cranking.artifacts import write_systems
+from cranking.simulate import signal_names
 from orchestrator import Master, MasterOptions, read_ssp
 from orchestrator import compiled_step as compiled_step_module
 from orchestrator.slave import Slave

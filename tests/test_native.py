@@ -19,8 +19,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from crank.simulate import signal_names
-from crank.systems import full_parameters, operating_point
+from cranking.simulate import signal_names
+from cranking.systems import full_parameters, operating_point
 from fmus import native
 from fmus.packaging import cythonize
 from orchestrator import Master, MasterOptions, read_ssp
@@ -68,7 +68,7 @@ TWIN_OF = {  # module below the package -> an FMU that runs it
 BUILD = """
 import sys
 from pathlib import Path
-from crank.artifacts import build
+from cranking.artifacts import build
 build(Path(sys.argv[1]), pure=sys.argv[2] == "pure")
 """
 

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from crank.systems import full_parameters, operating_point
+from cranking.systems import full_parameters, operating_point
 from diagnosis.calibration import Calibration
 from diagnosis.condition import condition_space, prepare_record
 from estimation.record import CrankingRecord

@@ -1,7 +1,7 @@
 """`python -m orchestrator run` through the real command line, in a subprocess.
 
 Good runs are checked against independent paths: the `crank` application's own simulation
-of Model 2 (its parameters from `crank.systems`, not from the SSP's bindings) and
+of Model 2 (its parameters from `cranking.systems`, not from the SSP's bindings) and
 `fmpy.simulate_fmu` on single test FMUs. Bad input must end with exit status 2 and one line
 on stderr, without traceback, leaving existing files alone.
 """
@@ -21,8 +21,8 @@ import numpy as np
 import pytest
 from typed_fmus import typed_fmus_fixture  # noqa: F401  (pytest fixture)
 
-from crank.artifacts import ssp_path
-from crank.simulate import select_parameters, signal_names, simulate
+from cranking.artifacts import ssp_path
+from cranking.simulate import select_parameters, signal_names, simulate
 
 ROOT = Path(__file__).resolve().parent.parent
 

@@ -1,7 +1,7 @@
 """``crank simulate``'s files against the in-memory result, both models, every master (#13).
 
 The CLI writes ``result.csv``, ``summary.json`` and ``parameters.json``; the same crank is run
-in memory with ``crank.simulate.simulate``.  Checked here: every CSV column by its header name
+in memory with ``cranking.simulate.simulate``.  Checked here: every CSV column by its header name
 and unit (typed below, not taken from the writer's table), its values against the in-memory
 column of that name, the summary figures recomputed here from the in-memory columns, and the
 parameter file against the parameters the run was asked for (and that re-running from it
@@ -17,8 +17,8 @@ import numpy as np
 import pytest
 
 from crank.cli import main
-from crank.simulate import simulate
-from crank.systems import full_parameters, operating_point
+from cranking.simulate import simulate
+from cranking.systems import full_parameters, operating_point
 from fmus.parameters import load
 
 HEADER = (

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from crank.systems import full_parameters, operating_point
+from cranking.systems import full_parameters, operating_point
 from fmus.physics import starter
 from testcell.cell import CellSettings
 

@@ -12,8 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from crank import artifacts
-from crank.systems import full_parameters
+from cranking import artifacts
+from cranking.systems import full_parameters
 from diagnosis.calibration import Calibration
 from diagnosis.condition import T0_UNIT, prepare_record
 from estimation.optimiser import fit

@@ -71,7 +71,7 @@ EQUATIONS["Engine2"] = EQUATIONS["Engine1"]
 SYSTEMS: dict[int, tuple[str, str, str]] = {
     n: ("Battery", f"StarterMotor{n}", f"Engine{n}") for n in (1, 2)
 }
-"""Members of Model 1 and Model 2 (MODEL.md §A, thesis Fig. 3.1; ``crank.systems``).  The
+"""Members of Model 1 and Model 2 (MODEL.md §A, thesis Fig. 3.1; ``cranking.systems``).  The
 connections follow from the names: every input is fed by the equally named output of another
 member of the same model."""
 

@@ -42,7 +42,7 @@ MUTANTS: tuple[Mutant, ...] = (
     Mutant(
         "csv-columns-swapped",
         "CLI",
-        "crank/simulate.py",
+        "cranking/simulate.py",
         "table = np.column_stack([run.columns[c] for c in COLUMNS])",
         "table = np.column_stack([run.columns[c] for c in (*COLUMNS[:1], *COLUMNS[2:3], "
         "*COLUMNS[1:2], *COLUMNS[3:])])",
@@ -263,7 +263,7 @@ MUTANTS: tuple[Mutant, ...] = (
     Mutant(
         "summary-mean-window",
         "CLI",
-        "crank/simulate.py",
+        "cranking/simulate.py",
         "    late = t >= 0.5 * t[-1]",
         "    late = t >= 0.4 * t[-1]",
         (OUTPUTS,),
@@ -322,7 +322,7 @@ MUTANTS: tuple[Mutant, ...] = (
     Mutant(
         "count-maximum-ignored",
         "CLI",
-        "crank/cli.py",
+        "crank/options.py",
         "        if maximum is not None and value > maximum[0]:",
         "        if False:",
         ("tests/test_errors.py",),
@@ -362,7 +362,7 @@ MUTANTS: tuple[Mutant, ...] = (
     Mutant(
         "comparison-past-the-window",
         "CLI",
-        "crank/simulate.py",
+        "cranking/simulate.py",
         "    inside = (record.t >= t_sim[0]) & (record.t <= min(t_sim[-1], t_end))",
         "    inside = (record.t >= t_sim[0]) & (record.t <= t_sim[-1])",
         ("tests/test_errors.py",),
@@ -480,7 +480,7 @@ MUTANTS: tuple[Mutant, ...] = (
     Mutant(
         "physics-departures-ignored",
         "CLI",
-        "crank/step_check.py",
+        "cranking/step_check.py",
         "    check.reasons.extend(physics_departures(columns))",
         "    pass",
         ("tests/test_errors.py",),

@@ -83,7 +83,7 @@ def environment(copy: Path) -> dict[str, str]:
 
 
 def check_imports(copy: Path) -> None:
-    code = "import crank, estimation, fmus, orchestrator, testcell; print(fmus.__file__)"
+    code = "import crank, cranking, estimation, fmus, orchestrator, testcell; print(fmus.__file__)"
     out = subprocess.run(
         [sys.executable, "-c", code],
         cwd=copy,

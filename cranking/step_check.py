@@ -77,7 +77,7 @@ class StepCheck:
     reasons: list[str] = field(default_factory=list)
 
     def summary(self) -> dict:
-        return {"criterion": "crank.step_check (docs/errors.md, class 3)", **asdict(self)}
+        return {"criterion": "cranking.step_check (docs/errors.md, class 3)", **asdict(self)}
 
 
 def check_step(model: int, parameters: dict, columns: dict[str, np.ndarray], step: float):

@@ -17,10 +17,11 @@ import numpy as np
 from fmus.parameters import ParameterSet, save
 from fmus.physics.units import T_ZERO_CELSIUS
 from orchestrator import ConfigurationError, Master, MasterOptions, read_ssp
-from orchestrator.console import json_text
+from orchestrator.archive import inspect_fmu
+from orchestrator.console import Interrupted, json_text
+from orchestrator.validation import validate_system
 
 from . import artifacts, plots
-from .cli_errors import Interrupted
 from .outputs import atomic_path, write_text_atomic
 from .reference import simulate_reference
 from .systems import full_parameters, operating_point, system
@@ -113,9 +114,6 @@ def ssp_bindings(model: int, ssp: Path) -> ParameterSet:
     T_em undriven would crank at 0 rpm and exit 0.  Variable-level checks (types, causality,
     ranges of the bindings) are `orchestrator.validation`'s, run here before any FMU starts.
     """
-    from orchestrator.archive import inspect_fmu
-    from orchestrator.validation import validate_system
-
     sys_ = read_ssp(ssp)
     s = system(model)
     names = [c.name for c in sys_.components]
@@ -267,7 +265,7 @@ def write_run(run: CrankRun, out_dir: Path, title: str) -> list[Path]:
     """Write result.csv (SI columns + rpm), result.png, summary.json and parameters.json.
 
     Each file is written under a temporary name and renamed into place, so an interrupted or
-    failed write never leaves a half-written result (crank.outputs).
+    failed write never leaves a half-written result (cranking.outputs).
     """
     out_dir.mkdir(parents=True, exist_ok=True)
     csv, png, summary, params = (out_dir / name for name in RESULT_FILES)

@@ -97,7 +97,7 @@ def build_in_fresh_interpreter(out_dir: Path) -> None:
     import subprocess
     import sys
 
-    code = "import sys, pathlib, crank.artifacts as a; a.build(pathlib.Path(sys.argv[1]))"
+    code = "import sys, pathlib, cranking.artifacts as a; a.build(pathlib.Path(sys.argv[1]))"
     done = subprocess.run(
         [sys.executable, "-c", code, str(out_dir)], capture_output=True, text=True, check=False
     )

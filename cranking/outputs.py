@@ -4,7 +4,7 @@ A run that fails only after it has worked for minutes, because ``--out`` is a fi
 half-written ``result.csv`` behind when it is interrupted, costs the user the run and their
 trust in the folder.  Every command that writes results does two things::
 
-    from crank.outputs import atomic_path, check_output_dir
+    from cranking.outputs import atomic_path, check_output_dir
 
     check_output_dir(args.out, RESULT_FILES, "--out", owner="summary.json")  # before the work
     ...

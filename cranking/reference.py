@@ -25,7 +25,6 @@ from dataclasses import dataclass, field
 from types import SimpleNamespace
 
 import numpy as np
-from scipy.integrate import solve_ivp
 
 from fmus.consistency import battery_problems, engine_problems
 from fmus.parameters import ParameterSet
@@ -167,6 +166,9 @@ def simulate_reference(
     both models), at a fifth of the cost.  Raises RuntimeError if the solver fails or the
     battery runs empty.
     """
+    # scipy.integrate costs every ``crank`` command ~0.3 s of start-up: only a run needs it.
+    from scipy.integrate import solve_ivp
+
     m = ReferenceModel(model, parameters)
     n = round(duration / step)
     t_eval = np.linspace(0.0, n * step, n + 1)
