@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import importlib.util
 import re
+import sys
 from pathlib import Path
 
 import pytest
@@ -70,8 +71,14 @@ def test_benchmarks_readme_has_each_block_once() -> None:
         assert (ROOT / "benchmarks" / f"{name}.py").exists(), name
 
 
-def test_main_job_benchmark_times_the_readme_command(tmp_path: Path) -> None:
+def test_main_job_benchmark_times_the_readme_command(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     """benchmarks/main_job.py runs exactly the README's main job, only into another folder."""
+    # main_job.py puts benchmarks/ first on sys.path (for benchlib): kept, it would make
+    # benchmarks/estimation.py the ``estimation`` of every worker process spawned later
+    # (test_campaign's workers then die with "'estimation' is not a package").
+    monkeypatch.setattr(sys, "path", list(sys.path))
     spec = importlib.util.spec_from_file_location("main_job", ROOT / "benchmarks" / "main_job.py")
     module = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(module)
