@@ -60,12 +60,6 @@ FUNCTION_LEVEL: dict[tuple[str, str], str] = {
 }
 """(importer, imported) pairs allowed inside a function, and why.  Not for dodging a cycle."""
 
-KNOWN_CYCLES: tuple[frozenset[str], ...] = (
-    # The master and its compiled step import each other; being removed (issue 25).
-    frozenset({"orchestrator.master", "orchestrator.compiled_step"}),
-)
-"""Import cycles not yet removed; an entry that no longer exists fails the test."""
-
 
 @dataclass(frozen=True)
 class Import:
@@ -238,9 +232,7 @@ def test_no_module_imports_a_higher_layer(edges: list[Import]) -> None:
 
 
 def test_no_import_cycle(edges: list[Import]) -> None:
-    found = set(cycles(edges))
-    assert found - set(KNOWN_CYCLES) == set()
-    assert set(KNOWN_CYCLES) - found == set(), "a known cycle is gone: remove it from the list"
+    assert cycles(edges) == []
 
 
 def test_no_function_level_project_import(edges: list[Import]) -> None:
