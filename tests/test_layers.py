@@ -44,19 +44,10 @@ LAYER_LINE = "fmus, orchestrator < cranking < estimation < testcell < diagnosis 
 """`LAYERS` as docs/architecture.md states it (checked: the document stays the truth)."""
 
 FUNCTION_LEVEL: dict[tuple[str, str], str] = {
-    ("fmus.packaging.build", "fmus.slaves"): (
-        "imports pythonfmu (~40 ms) only when an FMU is built: cranking.artifacts imports "
-        "fmus.packaging.build for source_hash in every run"
-    ),
     ("orchestrator.compiled_step", "orchestrator._step"): (
         "the optional compiled step (Cython, built by build_fmus.py): an ImportError means "
         "the Python step runs instead"
     ),
-    # estimation/stages.py is being split (issue 25); these go to the top of the new modules.
-    ("estimation.stages", "estimation"): "to the top with the split of stages.py",
-    ("estimation.stages", "estimation.checks"): "to the top with the split of stages.py",
-    ("estimation.stages", "estimation.residuals"): "to the top with the split of stages.py",
-    ("estimation.stages", "fmus.parameters"): "to the top with the split of stages.py",
 }
 """(importer, imported) pairs allowed inside a function, and why.  Not for dodging a cycle."""
 
@@ -221,7 +212,7 @@ def test_the_graph_is_read(edges: list[Import]) -> None:
     """Spot checks that the reader sees what the code does (top level, relative, package)."""
     seen = {(e.importer, e.imported) for e in edges}
     assert ("crank.cli", "cranking.simulate") in seen
-    assert ("estimation.stages", "cranking.systems") in seen
+    assert ("estimation.stage_inputs", "cranking.systems") in seen
     assert ("cranking.simulate", "cranking.artifacts") in seen  # from . import artifacts
     assert ("diagnosis.batch", "diagnosis") in seen  # from . import SENSORS
     assert len(edges) > 300
