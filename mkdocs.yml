@@ -108,6 +108,7 @@ nav:
           - estimation (package): api/estimation.md
           - canlog: api/estimation.canlog.md
           - checks: api/estimation.checks.md
+          - csv_format: api/estimation.csv_format.md
           - execution: api/estimation.execution.md
           - final_estimate: api/estimation.final_estimate.md
           - fit_tasks: api/estimation.fit_tasks.md
@@ -116,6 +117,7 @@ nav:
           - identifiability: api/estimation.identifiability.md
           - joint: api/estimation.joint.md
           - joint_fit: api/estimation.joint_fit.md
+          - mat_format: api/estimation.mat_format.md
           - model_error: api/estimation.model_error.md
           - multistart: api/estimation.multistart.md
           - onboard: api/estimation.onboard.md
@@ -124,6 +126,8 @@ nav:
           - pickle_log: api/estimation.pickle_log.md
           - progress: api/estimation.progress.md
           - record: api/estimation.record.md
+          - record_columns: api/estimation.record_columns.md
+          - record_metadata: api/estimation.record_metadata.md
           - report: api/estimation.report.md
           - residuals: api/estimation.residuals.md
           - sensors: api/estimation.sensors.md
@@ -135,6 +139,7 @@ nav:
           - structure: api/estimation.structure.md
           - tables: api/estimation.tables.md
           - uncertainty: api/estimation.uncertainty.md
+          - units: api/estimation.units.md
           - verification: api/estimation.verification.md
           - weighting: api/estimation.weighting.md
           - window: api/estimation.window.md

@@ -59,11 +59,11 @@ from cranking import artifacts
 from cranking.reference import ReferenceModel
 from cranking.step_check import check_step
 from cranking.systems import full_parameters, operating_point, system
-from estimation.formats import UNITS
 from estimation.record import RPM_PER_RAD_S, T_ZERO_CELSIUS, CrankingRecord, RecordMeta
 from estimation.sensors import META_KEY as ACCURACY_KEY
 from estimation.sensors import format_accuracy
 from estimation.speed_sensor import EEC1_PERIOD, angle_window_mean, j1939_eec1
+from estimation.units import UNITS
 from fmus.physics import battery, engine
 from orchestrator import Master, MasterOptions, read_ssp
 

@@ -254,7 +254,7 @@ MUTANTS: tuple[Mutant, ...] = (
     Mutant(
         "rpm-unit-1-percent",
         "data",
-        "estimation/formats.py",
+        "estimation/units.py",
         '        Unit("rpm", "speed", 1.0 / RPM_PER_RAD_S),',
         '        Unit("rpm", "speed", 1.01 / RPM_PER_RAD_S),',
         ("tests/test_record_formats.py",),
