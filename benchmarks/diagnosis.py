@@ -223,8 +223,9 @@ def onboard_entry(entry: dict, case: str, samples: int, cal, ex) -> dict:
     forecast judged against the true battery (as ``diagnose_entry``) and the truth of the
     determined combination and of the switch-on instant."""
     from diagnosis.condition import prepare_record
-    from diagnosis.forecast import simulate_start, soc_when_cooled
+    from diagnosis.forecast import BatteryCondition, simulate_start, soc_when_cooled
     from diagnosis.pipeline import diagnose
+    from fmus.parameters import merge
 
     sensors, period, _ = ONBOARD_CASES[case]
     made, record, phase = onboard_made(entry, cal, period)
@@ -234,12 +235,25 @@ def onboard_entry(entry: dict, case: str, samples: int, cal, ex) -> dict:
     d = diagnose(prep, cal, sensors, FORECAST_C, samples, ex)
     wall, cpu = time.perf_counter() - t0, cpu_seconds(ex) - c0
     truth = true_battery(entry, cal.new_battery)
+    est = d["estimates"]
+    c0_ratio = est["C_0_ratio"]["value"] if est["C_0_ratio"]["identifiable"] else 1.0
+    estimated = merge(
+        cal.parameters,
+        {
+            "Battery": BatteryCondition(
+                est["SOC_0"]["value"], est["R_00_ratio"]["value"], c0_ratio
+            ).parameters(cal.new_battery)
+        },
+    )
     forecast = []
     for f in d["forecast"]:
         soc = soc_when_cooled(
             entry["SOC_0"], entry["temperature_C"], f["temperature_C"], cal.new_battery
         )
         ref = simulate_start(2, truth, f["temperature_C"], soc, simulator="reference")
+        # the forecast's own simulator error: the reference at the estimate (forecast.py
+        # cranks it through the co-simulation)
+        at_estimate = simulate_start(2, estimated, f["temperature_C"], f["SOC_0"], "reference")
         forecast.append(
             {
                 "temperature_C": f["temperature_C"],
@@ -248,12 +262,13 @@ def onboard_entry(entry: dict, case: str, samples: int, cal, ex) -> dict:
                 "mean_rpm": f["mean_rpm"],
                 "mean_rpm_interval_95": f["mean_rpm_interval_95"],
                 "mean_rpm_std_linear": f["mean_rpm_std_linear"],
+                "mean_rpm_std_parts": f.get("mean_rpm_std_parts"),
+                "reference_at_estimate_mean_rpm": at_estimate.mean_rpm,
                 "true_starts": ref.starts,
                 "true_outcome": ref.outcome,
                 "true_mean_rpm": ref.mean_rpm,
             }
         )
-    est = d["estimates"]
     keep = ("value", "std", "interval_2sigma", "interval_method")
     sep = d["separability"]
     comb = sep.get("combination", {})

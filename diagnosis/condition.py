@@ -85,6 +85,15 @@ FD_STEP = 3e-3
 the estimation core's default: the FMUs' adaptive sub-steps (rtol 1e-6) make the speed a
 slightly rough function of the parameters, and along the SOC_0–R_00 valley the signal changes
 so little that a small step measures mostly that roughness, and the fit creeps."""
+FD_SCHEME = "central"
+"""The fit's Jacobian is a central difference.  With a forward one, least squares stalled in
+the narrow SOC_0–R_00 valley: its error, half the second derivative across the valley times
+the step, is larger than the Gauss–Newton step still to go, so the steps shrink and the
+tolerance ends the fit far from the minimum.  Measured on the on-board fleet (EEC1 20 ms,
+benchmarks/README.md): new battery at 0 °C stopped at SOC_0 0.731 (true 0.70) with the cost
+28.6 s² above the truth's, R × 2.0 SOC 0.6 at −10 °C at 0.655 with 39.7 s² above; from the
+same starts the central fit ends at 0.704 and 0.594.  Twice the simulations per Jacobian,
+about 25 more per fit."""
 MAX_NFEV = 60
 TOLERANCE = 1e-4
 """ftol and xtol of the local fit.  Moving an estimate by one standard deviation changes the
@@ -565,10 +574,11 @@ def _reasons(verdict, name: str) -> list[str]:
 
 
 def _local_fit(res, space: ParameterSpace, u0: np.ndarray, executor) -> FitResult:
-    """The estimation core's least squares with this module's step and tolerances."""
+    """The estimation core's least squares with this module's step, tolerances and central
+    differences (``FD_SCHEME``)."""
     return fit(
         res, space, u0, executor=executor, max_nfev=MAX_NFEV, fd_step=FD_STEP,
-        ftol=TOLERANCE, xtol=TOLERANCE,
+        ftol=TOLERANCE, xtol=TOLERANCE, fd_scheme=FD_SCHEME,
     )  # fmt: skip
 
 

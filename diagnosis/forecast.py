@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from estimation.execution import map_interruptible
+from estimation.speed_sensor import angle_window_mean
 from fmus.parameters import ParameterSet, merge
 from fmus.physics import battery
 from fmus.physics.units import RPM_PER_RAD_S, T_ZERO_CELSIUS
@@ -90,7 +91,8 @@ class StartResult:
     outcome: str
     """"ignition", "battery exhausted", "too slow", or "failed: …" (a simulation error)."""
     mean_rpm: float
-    """Mean speed over the second half of the crank [rpm] (as the campaign manifest)."""
+    """Mean over the second half of the crank of the firing-interval mean speed [rpm]
+    (``firing_mean_rpm``)."""
     min_rpm: float
     """Lowest speed over the second half of the crank [rpm]: the compression troughs."""
     crank_time_s: float
@@ -126,13 +128,28 @@ def simulate_start(
         temperature_C=temperature_C,
         SOC_0=SOC_0,
         outcome=a.outcome,
-        mean_rpm=float(np.mean(rpm[late])),
+        mean_rpm=firing_mean_rpm(a.t, a.theta, a.firing_interval),
         min_rpm=float(np.min(rpm[late])),
         crank_time_s=float(a.t[-1]),
         start_speed_rpm=n_start,
         time=a.t if keep_trace else None,
         rpm=rpm if keep_trace else None,
     )
+
+
+def firing_mean_rpm(t: np.ndarray, theta: np.ndarray, interval: float) -> float:
+    """The forecast's mean cranking speed [rpm]: the mean over the second half of the crank
+    (t ≥ t_end/2) of the speed averaged over the last firing interval, (N1) — the speed a
+    J1939 EEC1 reading gives (docs/onboard.md, (N6)).
+
+    Not the mean of the instantaneous speed: a window whose ends fall on the 1 ms sample grid
+    cuts the compression ripple (±30–40 rpm at one firing per 0.15 s) at an arbitrary phase, so
+    that mean jumps by up to 0.05 rpm whenever the end of the crank moves by one sample — with
+    the step size or a small change of the battery — which neither the ±1σ runs nor step
+    halving can measure.  The firing-interval mean has no ripple: its mean moves smoothly."""
+    late = t >= 0.5 * t[-1]
+    n = angle_window_mean(t, theta, interval, partial=True)
+    return float(np.mean(n[late]) * RPM_PER_RAD_S)
 
 
 def _start_task(args: tuple) -> StartResult:
@@ -246,20 +263,27 @@ def _linearised(
     central: StartResult, on_axes: list[StartResult], half: StartResult | None = None
 ) -> dict[str, Any]:
     """σ of the forecast mean speed (docs/onboard.md, (N5)): from the ±1σ runs along the
-    principal axes, σ_c² = Σ_i ((n(+e_i) − n(−e_i))/2)², and the co-simulation's step error
-    from one run at half the step, σ_h = |n_h − n_{h/2}|·2^p/(2^p − 1); the 95 % interval is
-    mean ± 1.96·√(σ_c² + σ_h²)."""
+    principal axes the first-order term σ_c² = Σ_i a_i², a_i = (n(+e_i) − n(−e_i))/2, and the
+    second-order one σ_2² = ½ Σ_i b_i², b_i = n(+e_i) + n(−e_i) − 2 n(x̂) (GUM 5.1.2, normal
+    inputs: the curvature along each axis, which the central difference a_i cancels); the
+    co-simulation's step error from one run at half the step, σ_h = |n_h − n_{h/2}|·2^p/(2^p − 1);
+    the 95 % interval is n(x̂) ± 1.96·√(σ_c² + σ_2² + σ_h²)."""
     if not on_axes:
         return {"mean_rpm_std_linear": None, "mean_rpm_interval_95": None}
     plus = np.array([r.mean_rpm for r in on_axes[0::2]])
     minus = np.array([r.mean_rpm for r in on_axes[1::2]])
     std_condition = float(np.sqrt(np.sum(((plus - minus) / 2.0) ** 2)))
+    std_curvature = float(np.sqrt(0.5 * np.sum((plus + minus - 2.0 * central.mean_rpm) ** 2)))
     q = 2.0**COSIM_ORDER / (2.0**COSIM_ORDER - 1.0)
     std_step = 0.0 if half is None else q * abs(central.mean_rpm - half.mean_rpm)
-    std = math.hypot(std_condition, std_step)
+    std = math.sqrt(std_condition**2 + std_curvature**2 + std_step**2)
     return {
         "mean_rpm_std_linear": std,
-        "mean_rpm_std_parts": {"condition": std_condition, "time_step": std_step},
+        "mean_rpm_std_parts": {
+            "condition": std_condition,
+            "curvature": std_curvature,
+            "time_step": std_step,
+        },
         "mean_rpm_interval_95": [
             central.mean_rpm - INTERVAL_K * std,
             central.mean_rpm + INTERVAL_K * std,

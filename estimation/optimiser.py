@@ -193,9 +193,32 @@ class Evaluator:
     def one(self, u: np.ndarray) -> Evaluation:
         return self.many([u])[0]
 
-    def jacobian(self, u: np.ndarray, lower: np.ndarray, upper: np.ndarray, step: float):
-        """Forward differences in the scaled space; a step that would cross a bound goes back."""
+    def jacobian(
+        self,
+        u: np.ndarray,
+        lower: np.ndarray,
+        upper: np.ndarray,
+        step: float,
+        central: bool = False,
+    ):
+        """Forward differences in the scaled space; a step that would cross a bound goes back.
+
+        ``central``: (r(u + h e_j) − r(u − h e_j)) / 2h, each side cut at its bound (one-sided
+        at a bound): twice the simulations, but no error of the second derivative — which
+        across a narrow curved valley is larger than the step the fit still has to make
+        (``fit``'s ``fd_scheme``)."""
         u = np.asarray(u, float)
+        if central:
+            lo, hi = np.maximum(u - step, lower), np.minimum(u + step, upper)
+            points = []
+            for j in range(u.size):
+                a, b = u.copy(), u.copy()
+                a[j], b[j] = lo[j], hi[j]
+                points += [a, b]
+            out = self.many(points)
+            return np.column_stack(
+                [(out[2 * j + 1].r - out[2 * j].r) / (hi[j] - lo[j]) for j in range(u.size)]
+            )
         steps = np.where(u + step <= upper, step, -step)
         points = [u.copy() for _ in range(u.size)]
         for j, p in enumerate(points):
@@ -337,8 +360,12 @@ def fit(
     xtol: float = 1e-8,
     rel_std_max: float = 1.0,
     corr_max: float = 0.95,
+    fd_scheme: str = "forward",
 ) -> FitResult:
     """Fit ``residuals`` (``.evaluate(u)``, ``.fit(u)``, ``.space``) and return a FitResult.
+
+    ``fd_scheme`` ("forward" or "central") is the finite-difference Jacobian of the least
+    squares and of the covariance at the end (``Evaluator.jacobian``).
 
     ``x0`` is a scaled start (default: the space's start).  With ``multistart`` (more than
     one start) the multi-start phase runs first and the fit continues from its best end
@@ -348,6 +375,9 @@ def fit(
     """
     from scipy.optimize import least_squares
 
+    if fd_scheme not in ("forward", "central"):
+        raise ValueError(f"fd_scheme {fd_scheme!r}: 'forward' or 'central'")
+    central = fd_scheme == "central"
     t0 = time.perf_counter()
     space = space or residuals.space
     lower, upper = space.bounds
@@ -361,7 +391,7 @@ def fit(
                 return least_squares(
                     lambda u: evaluator.one(u).r,
                     u_start,
-                    jac=lambda u: evaluator.jacobian(u, lower, upper, fd_step),
+                    jac=lambda u: evaluator.jacobian(u, lower, upper, fd_step, central),
                     bounds=(lower, upper),
                     method="trf",
                     x_scale=1.0,
@@ -401,7 +431,7 @@ def fit(
             )
         res = local(u0, max_nfev)
         u = res.x
-        J = ev.jacobian(u, lower, upper, fd_step)
+        J = ev.jacobian(u, lower, upper, fd_step, central)
         r = ev.one(u).r
         ssr = float(r @ r)
         N, p = J.shape

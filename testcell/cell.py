@@ -731,6 +731,10 @@ class StartAttempt:
     outcome: Outcome
     omega_start: float
     """The start speed [rad/s] the engine had to hold (:func:`start_speed`)."""
+    theta: np.ndarray
+    """Crank angle [rad] at ``t``."""
+    firing_interval: float
+    """The crank angle of one firing interval, 4π/n_cyl [rad] (the start rule's window)."""
 
     @property
     def ignition(self) -> bool:
@@ -760,4 +764,6 @@ def attempt_start(
         DOC=np.asarray(trace.DOC[:k]),
         outcome=outcome,
         omega_start=omega_start,
+        theta=np.asarray(trace.theta[:k]),
+        firing_interval=interval,
     )
