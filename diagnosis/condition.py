@@ -682,13 +682,21 @@ def fit_condition(
     else:
         final, space, res = fit2, space2, res2
 
-    r = res(final.u)
+    # The residuals and the signals at the estimate, simulated by a worker (whose FMUs are
+    # made) rather than here; the same deterministic simulation wherever it runs.
+    at_estimate, sim = Evaluator(res, executor).calls(
+        [("evaluate", final.u), ("simulate", final.u)]
+    )
+    r = at_estimate.r
     blocks = len(outputs)
     lag = _firing_lag(prep, int(space.base[s.engine]["n_cyl"]))
-    jac, n_jac = uncertainty.central_jacobian(
-        res, final.u, space.bounds, FD_STEP, executor, r0=r, fallback=final.jac
-    )
-    nfev += n_jac
+    if final.failures == 0:  # the fit's closing Jacobian is central at the estimate (FD_SCHEME)
+        jac = final.jac
+    else:  # a simulation failed in the fit: one-sided columns where a side fails
+        jac, n_jac = uncertainty.central_jacobian(
+            res, final.u, space.bounds, FD_STEP, executor, r0=r, fallback=final.jac
+        )
+        nfev += n_jac
     cov_u = hac_covariance(jac, r, blocks, lag)
     white_u, _ = covariance(jac, float(r @ r))
     g = _to_reported(space, cal, final.u)
@@ -749,7 +757,6 @@ def fit_condition(
                 f"The record declares no accuracy for {output}; a 1σ offset of "
                 f"{used['sigma']:.3g} was assumed (metadata 'sensor_accuracy')."
             )
-    sim = res.simulate(final.u)
     measured = res.measured()
     signals = {"time_s": measured["time"] - prep.t_switch}
     for key in outputs:
