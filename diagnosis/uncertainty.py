@@ -36,7 +36,11 @@ Sources (keys of ``Budget.terms``):
   measured 1.85–2.39 in benchmarks/cosim.py) y_h − y ≈ (y_h − y_{h/2})·2^p/(2^p − 1); one
   simulation at h/2 (twice the cost of one at h);
 * ``convergence``: the Gauss–Newton step still left at the end of the fit, −J⁺r (the fit stops
-  at a relative cost change of 1e-4; along the valley that can leave a fraction of σ); free;
+  at a relative cost change of 1e-4; with its central differences, ``condition.FD_SCHEME``,
+  that leaves a fraction of σ — σ(SOC_0) 0.0005–0.0018 of 0.003–0.006 on seven of the eight
+  EEC1 fleet records; 0.017 of 0.020 on the C_0 × 0.7 one, whose fade the fit cannot
+  describe — where the forward-difference fit had stalled, e.g. 0.018 of 0.020 on a new
+  battery); free;
 * ``calibration``: the engine and starter parameters are estimates; each one whose standard
   deviation the calibration reports (``estimates.json`` beside its ``parameters.json``) is
   moved by +1σ in one simulation, and the change of the residuals is propagated, combined
