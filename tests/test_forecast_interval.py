@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from crank.systems import full_parameters
+from cranking.systems import full_parameters
 from diagnosis.calibration import Calibration
 from diagnosis.condition import prepare_record
 from diagnosis.forecast import (
