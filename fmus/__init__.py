@@ -1,4 +1,4 @@
-"""The three cranking subsystems as FMI 2.0 Co-Simulation slaves.
+"""The three cranking subsystems as FMI 2.0 and FMI 3.0 Co-Simulation slaves.
 
 Layout (see docs/architecture.md):
 
@@ -8,13 +8,14 @@ Layout (see docs/architecture.md):
   time, and ``fmus.native`` loads those twins where they fit (see there);
 * ``fmus.integrator`` -- the embedded Runge-Kutta method every slave uses inside ``doStep``;
 * ``fmus.spec``     -- one table per FMU: every variable with causality, unit, range, description;
-* ``fmus.slaves``   -- the pythonfmu classes; all FMI plumbing lives once in ``slaves/base.py``;
+* ``fmus.slaves``   -- the slave classes; the FMI plumbing lives once in ``slaves/base.py``, the
+  FMI 2.0 (pythonfmu) and FMI 3.0 (pythonfmu3) sides in ``slaves/fmi2.py`` and ``fmi3.py``;
 * ``fmus.parameters`` -- the parameter files (physical defaults, thesis preset) and their loader;
 * ``fmus.packaging`` -- build-time only: modelDescription post-processing, status shim, staging.
 
 Nothing in this package may import numpy or other third-party code at module level except
-``fmus.slaves`` (pythonfmu) and ``fmus.packaging`` (build tools): the physics is copied into
-every FMU.
+``fmus.slaves.fmi2`` (pythonfmu), ``fmus.slaves.fmi3`` (pythonfmu3) and ``fmus.packaging``
+(build tools): the physics is copied into every FMU.
 """
 
 from pathlib import Path as _Path

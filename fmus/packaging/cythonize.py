@@ -110,7 +110,8 @@ fast paths for Python ints, str internals and cached global lookups, which the p
 does not take (its arithmetic is on C doubles, the names it uses are C-level): 4 %. With the
 docstrings left out (`_to_c`: the .py next to each twin has them) and readonly attributes,
 the twins of an engine FMU are 11 kB per CPython version smaller, at the same speed
-(benchmarks/README.md, `fmu_pythons.py`)."""
+(benchmarks/README.md, `fmu_pythons.py`). -O2, not -O3: -O3 made Engine2.fmu 0.623 MB and
+sped up 3.11 (5 %) more than 3.12/3.13 (2 %, -1 %); -Os was 13 % slower on every version."""
 
 
 @dataclass(frozen=True)
