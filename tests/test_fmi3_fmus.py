@@ -8,8 +8,9 @@ Outputs and InitialUnknowns dependencies); each FMU on its own through ``fmpy.si
 with the cross-check inputs equal to the FMI 2 build (1e-12); state save/restore bit for bit;
 a bad parameter reported as fmi3Error naming it; the compiled twins inside and used; Model 1
 and Model 2 coupled by the master and the FMI 3 SSPs through ``python -m orchestrator run``
-equal to the FMI 2 builds (1e-12). Without pythonfmu3 (extra ``fmi3``) these tests skip,
-unless CRANK_REQUIRE_FMI3=1 (CI) makes a missing pythonfmu3 a failure.
+equal to the FMI 2 builds (1e-12). The FMU Compliance Checker does not read FMI 3.0 (held too).
+Without pythonfmu3 (extra ``fmi3``) these tests skip, unless CRANK_REQUIRE_FMI3=1 (CI) makes a
+missing pythonfmu3 a failure.
 """
 
 from __future__ import annotations
@@ -27,6 +28,7 @@ from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi3 import FMU3Slave
 from fmpy.validation import validate_fmu
+from third_party import FMUCHECK, third_party
 
 from cranking.artifacts import write_systems
 from fmus.packaging.build import FMI3_FOLDER, build_all
@@ -270,3 +272,18 @@ def test_build_fmus_fmi_option_refuses_bad_values(tmp_path: Path) -> None:
         .endswith("--fmi 3: pythonfmu3 is not installed (pip install 'crank-cosim[fmi3]')")
     )
     assert not any(tmp_path.iterdir())  # nothing built
+
+
+def test_compliance_checker_does_not_read_fmi3(fmi3_dir: Path, tmp_path: Path) -> None:
+    """What docs/using-fmus.md says: the FMU Compliance Checker CI runs on the FMI 2 builds
+    stops at fmiVersion 3.0 (should a newer one read it, run it on these builds as well)."""
+    log = tmp_path / "check.log"
+    done = subprocess.run(
+        [str(third_party(FMUCHECK)), "-e", str(log), str(fmi3_dir / "fmus" / "Battery.fmu")],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    text = log.read_text() + done.stdout + done.stderr
+    assert "This version of FMI standard is not supported (fmiVersion=3.0)" in text
+    assert done.returncode != 0
