@@ -151,17 +151,18 @@ def failure_line(e: BaseException) -> str:
     return f"{type(e).__name__}: {text[0] if text else ''}"
 
 
-def saved_result(done: Path, reporter: Reporter) -> tuple[dict[str, Any], float] | None:
-    """A fit's finished result from its checkpoint ``done`` (outcome, wall time), or None
-    when there is none.  A damaged one (empty or truncated by a kill or a full disk, or not a
-    pair) is said and redone: its evaluations are in the ``*.evals`` file beside it, so the
-    refit replays them instead of simulating again."""
+def saved_result(done: Path, reporter: Reporter, width: int = 2) -> tuple[Any, ...] | None:
+    """A fit's finished result from its checkpoint ``done`` (outcome, wall time, and for the
+    joint fit its start and the candidates' costs: ``width`` fields), or None when there is
+    none.  A damaged one (empty or truncated by a kill or a full disk, or not such a tuple)
+    is said and redone: its evaluations are in the ``*.evals`` file beside it, so the refit
+    replays them instead of simulating again."""
     if not done.exists():
         return None
     try:
         saved = pickle.loads(done.read_bytes())
-        if not (isinstance(saved, tuple) and len(saved) == 2 and isinstance(saved[0], dict)):
-            raise TypeError(f"holds a {type(saved).__name__}, not (outcome, wall)")
+        if not (isinstance(saved, tuple) and len(saved) == width and isinstance(saved[0], dict)):
+            raise TypeError(f"holds a {type(saved).__name__}, not (outcome, wall, …)")
     except (OSError, EOFError, pickle.UnpicklingError, ValueError, TypeError, AttributeError) as e:
         reporter.note(f"checkpoint {done} is damaged ({type(e).__name__}); redoing that fit")
         return None

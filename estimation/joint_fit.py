@@ -56,7 +56,7 @@ def joint_fit(joint, fitted, candidates, options, ckpt, executor, reporter, reco
     ``fix_undetermined`` it is refitted with its undetermined parameters at the start."""
     done = ckpt / "joint.result.pkl"
     evals = ckpt / "joint.evals"
-    saved = saved_result(done, reporter)
+    saved = saved_result(done, reporter, width=4)
     if saved is not None and "valley" not in saved[0]:
         saved = None  # written before the equal-cost check: redo it (the fits' evals remain)
     if saved is not None:

@@ -9,6 +9,8 @@ both recover the truth, and the joint fit starts from the best candidate by join
 
 from __future__ import annotations
 
+import io
+
 import numpy as np
 import pytest
 from curve_problem import CurveProblem
@@ -198,3 +200,29 @@ def test_fix_undetermined_refits_the_joint_fit_without_them(tmp_path) -> None:
     assert entry["parameters"]["Battery.A_0"]["value"] == pytest.approx(TRUE_A, abs=2e-3)
     assert all(p["identifiable"] for p in entry["parameters"].values())
     assert (tmp_path / "joint.result.pkl").is_file()  # a rerun resumes it
+
+
+def test_a_rerun_resumes_the_joint_fit_from_its_checkpoint(tmp_path) -> None:
+    """joint.result.pkl holds (outcome, wall, chosen start, costs): a rerun takes it whole
+    instead of calling it damaged and fitting again."""
+    base = {"Battery": {"A_0": 0.5, "E_m0": 25.6, "SOC_0": 0.9}}
+    space = ParameterSpace.from_keys(["Battery.A_0", "Battery.E_m0"], base)
+    joint = JointResiduals([_Blind(space, 1.0, 1), _Blind(space, -1.0, 2)], space)
+    options = stage_inputs.StageOptions(stage="battery", max_nfev=20)
+
+    class _Rec:
+        file = tmp_path / "r.csv"
+
+    def run(stream: io.StringIO) -> dict:
+        reporter = progress.Reporter("test", 1, stream)
+        points = {"start values": space.x0()}
+        return joint_fit.joint_fit(
+            joint, [_Rec(), _Rec()], points, options, tmp_path, None, reporter
+        )
+
+    first, again = io.StringIO(), io.StringIO()
+    entry = run(first)
+    assert entry["status"] == "ok" and "resumed" not in first.getvalue()
+    assert run(again) == entry
+    assert "joint: resumed from checkpoint" in again.getvalue()
+    assert "damaged" not in again.getvalue()
