@@ -223,7 +223,7 @@ def onboard_entry(entry: dict, case: str, samples: int, cal, ex) -> dict:
     forecast judged against the true battery (as ``diagnose_entry``) and the truth of the
     determined combination and of the switch-on instant."""
     from diagnosis.condition import prepare_record
-    from diagnosis.forecast import BatteryCondition, simulate_start, soc_when_cooled
+    from diagnosis.forecast import BatteryCondition
     from diagnosis.pipeline import diagnose
     from fmus.parameters import merge
 
@@ -245,30 +245,15 @@ def onboard_entry(entry: dict, case: str, samples: int, cal, ex) -> dict:
             ).parameters(cal.new_battery)
         },
     )
-    forecast = []
-    for f in d["forecast"]:
-        soc = soc_when_cooled(
-            entry["SOC_0"], entry["temperature_C"], f["temperature_C"], cal.new_battery
-        )
-        ref = simulate_start(2, truth, f["temperature_C"], soc, simulator="reference")
-        # the forecast's own simulator error: the reference at the estimate (forecast.py
-        # cranks it through the co-simulation)
-        at_estimate = simulate_start(2, estimated, f["temperature_C"], f["SOC_0"], "reference")
-        forecast.append(
-            {
-                "temperature_C": f["temperature_C"],
-                "starts": f["starts"],
-                "p_start": f["p_start"],
-                "mean_rpm": f["mean_rpm"],
-                "mean_rpm_interval_95": f["mean_rpm_interval_95"],
-                "mean_rpm_std_linear": f["mean_rpm_std_linear"],
-                "mean_rpm_std_parts": f.get("mean_rpm_std_parts"),
-                "reference_at_estimate_mean_rpm": at_estimate.mean_rpm,
-                "true_starts": ref.starts,
-                "true_outcome": ref.outcome,
-                "true_mean_rpm": ref.mean_rpm,
-            }
-        )
+    forecast = forecast_against_truth(
+        d["forecast"],
+        entry,
+        truth,
+        cal,
+        ("mean_rpm_interval_95", "mean_rpm_std_linear"),
+        ("mean_rpm_std_parts",),
+        estimated,
+    )
     keep = ("value", "std", "interval_2sigma", "interval_method")
     sep = d["separability"]
     comb = sep.get("combination", {})
@@ -499,8 +484,44 @@ def cpu_seconds(ex) -> float:
     return total
 
 
-def diagnose_entry(entry: dict, sensors: str, samples: int, cal, ex) -> dict:
+def forecast_against_truth(
+    forecast: list[dict],
+    entry: dict,
+    truth: dict,
+    cal,
+    shown: tuple[str, ...],
+    optional: tuple[str, ...] = (),
+    estimated: dict | None = None,
+    speed: bool = False,
+) -> list[dict]:
+    """Each forecast temperature of a diagnosis beside what the true battery does there: the
+    reference model started at the SOC the record's battery has once cooled to it.
+    ``shown``: the forecast's own fields kept beyond its outcome and mean speed (``optional``
+    ones None where the forecast lacks them); ``estimated``: also the
+    reference at these parameters (the forecast's own simulator error: forecast.py cranks
+    the estimate through the co-simulation); ``speed``: also the true start speed."""
     from diagnosis.forecast import simulate_start, soc_when_cooled
+
+    rows = []
+    for f in forecast:
+        soc = soc_when_cooled(
+            entry["SOC_0"], entry["temperature_C"], f["temperature_C"], cal.new_battery
+        )
+        ref = simulate_start(2, truth, f["temperature_C"], soc, simulator="reference")
+        row = {k: f[k] for k in ("temperature_C", "starts", "p_start", "mean_rpm")}
+        row.update({k: f[k] for k in shown})
+        row.update({k: f.get(k) for k in optional})
+        if estimated is not None:
+            at_estimate = simulate_start(2, estimated, f["temperature_C"], f["SOC_0"], "reference")
+            row["reference_at_estimate_mean_rpm"] = at_estimate.mean_rpm
+        row.update(true_starts=ref.starts, true_outcome=ref.outcome, true_mean_rpm=ref.mean_rpm)
+        if speed:
+            row["start_speed_rpm"] = ref.start_speed_rpm
+        rows.append(row)
+    return rows
+
+
+def diagnose_entry(entry: dict, sensors: str, samples: int, cal, ex) -> dict:
     from diagnosis.pipeline import diagnose
 
     truth = true_battery(entry, cal.new_battery)
@@ -509,25 +530,9 @@ def diagnose_entry(entry: dict, sensors: str, samples: int, cal, ex) -> dict:
     t0, c0 = time.perf_counter(), cpu_seconds(ex)
     d = diagnose(prep, used, sensors, FORECAST_C, samples, ex)
     wall, cpu = time.perf_counter() - t0, cpu_seconds(ex) - c0
-    forecast = []
-    for f in d["forecast"]:
-        soc = soc_when_cooled(
-            entry["SOC_0"], entry["temperature_C"], f["temperature_C"], cal.new_battery
-        )
-        ref = simulate_start(2, truth, f["temperature_C"], soc, simulator="reference")
-        forecast.append(
-            {
-                "temperature_C": f["temperature_C"],
-                "starts": f["starts"],
-                "p_start": f["p_start"],
-                "mean_rpm": f["mean_rpm"],
-                "mean_rpm_std": f["mean_rpm_std"],
-                "true_starts": ref.starts,
-                "true_outcome": ref.outcome,
-                "true_mean_rpm": ref.mean_rpm,
-                "start_speed_rpm": ref.start_speed_rpm,
-            }
-        )
+    forecast = forecast_against_truth(
+        d["forecast"], entry, truth, cal, ("mean_rpm_std",), speed=True
+    )
     est = d["estimates"]
     keys = (
         "value", "std", "identifiable", "std_noise", "std_white_residuals", "interval_2sigma",
