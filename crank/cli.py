@@ -11,11 +11,10 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import os
 import sys
 from pathlib import Path
 
-from cranking.outputs import check_output_dir, summary_owned_by
+from cranking.outputs import check_output_dir, owned_by
 from cranking.simulate import (
     OWNER,
     RESULT_FILES,
@@ -37,6 +36,7 @@ from testcell.cell import THESIS_TEMPERATURES_C, CellSettings
 from . import diagnose_cli, estimate_cli, pipeline_cli
 from .cli_errors import Interrupted, InterruptGuard, run_command
 from .options import (
+    add_workers,
     compression_spread,
     count,
     non_negative,
@@ -44,7 +44,6 @@ from .options import (
     state_of_charge,
     temperature,
     temperatures,
-    workers,
 )
 from .progress import Progress
 
@@ -90,7 +89,7 @@ def _add_simulate(sub) -> None:
 
 def _run_simulate(args: argparse.Namespace) -> int:
     given = {"--params": args.params, "--compare": args.compare, "--ssp": args.ssp}
-    check_output_dir(args.out, RESULT_FILES, "--out", summary_owned_by(*OWNER), given)
+    check_output_dir(args.out, RESULT_FILES, "--out", owned_by("summary.json", *OWNER), given)
     duration_given = args.duration is not None
     if not duration_given:
         args.duration = 3.0
@@ -313,12 +312,7 @@ def _add_campaign(sub) -> None:
         default=1e-3,
         help="communication step of --simulator cosim and of --battery pybamm [s]",
     )
-    p.add_argument(
-        "--jobs",
-        type=workers("--jobs"),
-        default=os.cpu_count() or 1,
-        help="worker processes (default: number of CPUs)",
-    )
+    add_workers(p, "--jobs")
     p.add_argument("--out", type=Path, required=True, help="output folder (resumed if it exists)")
     p.set_defaults(func=_run_campaign)
 

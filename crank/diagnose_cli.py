@@ -12,13 +12,11 @@ field and value (exit status 2) and nothing in ``--out`` is touched.
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
 import time
 from pathlib import Path
 
-from cranking.outputs import atomic_path, check_output_dir, write_text_atomic
+from cranking.outputs import atomic_path, check_output_dir, owned_by, write_text_atomic
 from cranking.systems import system
 from diagnosis import DEFAULT_FORECAST_TEMPERATURES_C, SENSORS
 from diagnosis.calibration import load_calibration
@@ -33,11 +31,12 @@ from estimation.speed_sensor import sensor_from_text
 
 from .cli_errors import InterruptGuard
 from .diagnose_fleet_cli import add_fleet_options, run_fleet
-from .options import count, temperature, temperatures, workers
+from .options import add_workers, count, temperature, temperatures
 
 OUTPUTS = ("diagnosis.json", "diagnosis.png", "summary.txt")
 TOOL = "crank diagnose"
 """Value of diagnosis.json's "tool" key: marks a folder whose files this command may replace."""
+_owned = owned_by("diagnosis.json", "tool", TOOL)
 
 
 def add_parser(sub) -> None:
@@ -111,12 +110,7 @@ def add_parser(sub) -> None:
         default=16,
         help="draws from the estimate's covariance per forecast temperature (0: none)",
     )
-    p.add_argument(
-        "--workers",
-        type=workers("--workers"),
-        default=os.cpu_count() or 1,
-        help="worker processes (default: number of CPUs)",
-    )
+    add_workers(p, "--workers")
     p.add_argument("--seed", type=count("--seed", 0), default=0, help="seed of the draws")
     add_fleet_options(p)
     p.add_argument("--out", type=Path, required=True, help="output folder")
@@ -134,15 +128,6 @@ def _speed_sensor(text: str):
         return sensor_from_text(text)
     except ValueError as e:
         raise argparse.ArgumentTypeError(str(e)) from None
-
-
-def _owned(out: Path) -> bool:
-    """Whether ``out`` holds an earlier diagnosis (only then are its files replaced)."""
-    try:
-        doc = json.loads((out / "diagnosis.json").read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, ValueError):
-        return False
-    return isinstance(doc, dict) and doc.get("tool") == TOOL
 
 
 def _calibration(text: str) -> tuple[str, Path]:

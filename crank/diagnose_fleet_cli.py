@@ -22,7 +22,7 @@ import time
 from pathlib import Path
 from typing import Any
 
-from cranking.outputs import check_output_dir, write_text_atomic
+from cranking.outputs import check_output_dir, owned_by, write_text_atomic
 from diagnosis import batch, trend
 from diagnosis.calibration import load_calibration
 from diagnosis.fleet_report import write_fleet_report
@@ -33,6 +33,7 @@ from .options import number, temperature
 
 TOOL = "crank diagnose --records"
 """batch.json's "tool": marks a folder this command may resume and replace files in."""
+_owned = owned_by("batch.json", "tool", TOOL)
 OUTPUTS = (
     "batch.json",
     "diagnoses.jsonl",
@@ -63,14 +64,6 @@ def add_fleet_options(p: argparse.ArgumentParser) -> None:
         help="with --records: a battery needs this start probability at the design "
         "temperature (default 0.9)",
     )
-
-
-def _owned(out: Path) -> bool:
-    try:
-        doc = json.loads((out / "batch.json").read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError, ValueError):
-        return False
-    return isinstance(doc, dict) and doc.get("tool") == TOOL
 
 
 def _refuse_single_record_options(args: argparse.Namespace) -> None:

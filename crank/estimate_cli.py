@@ -29,7 +29,7 @@ from estimation.space import ParameterSpace
 from fmus.parameters import ParameterError, load
 
 from .cli_errors import InterruptGuard
-from .options import count, number, workers
+from .options import add_workers, count, number
 
 RUN_FILE = "run.json"
 
@@ -139,12 +139,7 @@ def add_parser(sub):
             help="refit each record with its undetermined parameters fixed at the start values",
         )
         s.add_argument("--seed", type=count("--seed", 0), default=0, help="multi-start seed")
-        s.add_argument(
-            "--workers",
-            type=workers("--workers"),
-            default=os.cpu_count() or 1,
-            help="worker processes (default: number of CPUs)",
-        )
+        add_workers(s, "--workers")
         s.add_argument(
             "--scheduler",
             help="Dask scheduler address, or 'local' for a LocalCluster of --workers processes",

@@ -87,6 +87,17 @@ def workers(name: str) -> Callable[[str], int]:
     return count(name, 1, (MAX_WORKERS, why))
 
 
+def add_workers(parser: argparse.ArgumentParser, name: str = "--workers") -> None:
+    """The worker-processes option of a sub-command (``--workers``, ``crank campaign``'s
+    ``--jobs``): one per CPU by default, at most `MAX_WORKERS`."""
+    parser.add_argument(
+        name,
+        type=workers(name),
+        default=os.cpu_count() or 1,
+        help="worker processes (default: number of CPUs)",
+    )
+
+
 def number_list(
     option: str,
     what: str,

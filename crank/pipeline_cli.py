@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import os
 import sys
 from pathlib import Path
 
@@ -29,7 +28,7 @@ from fmus.physics.units import T_ZERO_CELSIUS
 from orchestrator.console import OneLineParser
 
 from . import estimate_cli
-from .options import count, number, temperatures, workers
+from .options import add_workers, count, number, temperatures
 
 MARKER = "pipeline.json"
 QUICK_TEMPERATURES = (-20.0, 10.0)
@@ -76,12 +75,7 @@ def add_parser(stages) -> None:
         help="the cranking stage's joint fit of its records, which parameters.json then "
         "holds (default on; --no-joint keeps the thesis's (4.1) weighting and saves its cost)",
     )
-    p.add_argument(
-        "--workers",
-        type=workers("--workers"),
-        default=os.cpu_count() or 1,
-        help="worker processes (default: number of CPUs)",
-    )
+    add_workers(p, "--workers")
     p.set_defaults(func=run)
 
 

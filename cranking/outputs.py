@@ -97,12 +97,14 @@ def check_output_dir(
         )
 
 
-def summary_owned_by(key: str, value: str) -> Callable[[Path], bool]:
-    """An ``owned`` test for `check_output_dir`: ``summary.json`` has ``key == value``."""
+def owned_by(name: str, key: str, value: str) -> Callable[[Path], bool]:
+    """An ``owned`` test for `check_output_dir`: the folder's JSON file ``name`` (what an
+    earlier run wrote: ``summary.json``, ``diagnosis.json``, ``batch.json``) is an object with
+    ``key == value``."""
 
     def owned(out: Path) -> bool:
         try:
-            doc = json.loads((out / "summary.json").read_text(encoding="utf-8"))
+            doc = json.loads((out / name).read_text(encoding="utf-8"))
         except (OSError, UnicodeDecodeError, ValueError):
             return False
         return isinstance(doc, dict) and doc.get(key) == value
