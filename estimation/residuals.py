@@ -17,6 +17,14 @@ an exception, so one bad trial point cannot end a fit.  A model battery that run
 within a battery-stage record (a trial point with a sub-second tau_1 at low SOC) is not a
 failure: it delivers U_b = 0 V from that sample on, so the residual grows with how early it
 empties, and the Fit figures name the reason (``battery_empty``).
+
+No simulation of a fit runs without bound: a trial point can make the FMUs stiff (a starter
+inductance L_em = 1e-7 H at the edge of a multi-start's box made one Model 1 simulation run
+longer than 12 minutes), and each communication step then takes thousands of internal
+substeps.  ``SimulationBudget`` stops such a simulation once its CPU time exceeds a bound
+relative to the record's duration (``CPU_FLOOR_S`` + ``CPU_PER_SIMULATED_S`` per simulated
+second, about 100 times what a simulation normally takes); it counts as a failed simulation,
+a penalised residual with the reason, like any other.
 """
 
 from __future__ import annotations
@@ -25,6 +33,7 @@ import atexit
 import math
 import tempfile
 import threading
+import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -60,6 +69,13 @@ the FMUs' sections."""
 PENALTY = 10.0
 """A failed simulation's residual: PENALTY·(signal scale) on every sample, far above any fit."""
 
+CPU_FLOOR_S = 10.0
+CPU_PER_SIMULATED_S = 10.0
+"""A fit's simulation may use ``CPU_FLOOR_S + CPU_PER_SIMULATED_S·duration`` seconds of CPU
+time (``SimulationBudget``): 40 s for a 3 s cranking record, where a Model 2 co-simulation
+takes 0.3-1 s (compiled or pure FMUs at h = 1 ms) and the battery stage's 0.1 s.  CPU time,
+not wall time, so that a loaded machine does not stop healthy simulations."""
+
 _SIMULATORS: dict[tuple, Any] = {}
 """Per process: FMU instances keyed by what they are (battery FMU path, or model + SSP + step)."""
 
@@ -75,6 +91,43 @@ def _close_simulators() -> None:
 
 
 atexit.register(_close_simulators)
+
+
+class SimulationTooSlowError(RuntimeError):
+    """A fit's simulation stopped by its ``SimulationBudget`` (a penalised residual)."""
+
+
+class SimulationBudget:
+    """Progress callback of one simulation of a fit: raises `SimulationTooSlowError` once the
+    calling thread's CPU time since the start exceeds ``floor + per_s·duration`` seconds.
+
+    Called after each communication point (``Master.run(progress=...)``) or sample (the
+    battery stage); the clock is read every ``EVERY`` calls, so it costs nothing measurable
+    next to a step (about 100 µs).  One doStep is bounded by the FMUs' own substep limit
+    (``fmus.integrator.MAX_SUBSTEPS``), so the simulation ends within one step of the bound.
+    """
+
+    EVERY = 32
+
+    def __init__(
+        self, duration: float, floor: float = CPU_FLOOR_S, per_s: float = CPU_PER_SIMULATED_S
+    ) -> None:
+        self.limit = floor + per_s * max(float(duration), 0.0)
+        self.floor, self.per_s = floor, per_s
+        self._calls = 0
+        self._t0 = time.thread_time()
+
+    def __call__(self, t: float, stop_time: float) -> None:
+        self._calls += 1
+        if self._calls % self.EVERY:
+            return
+        used = time.thread_time() - self._t0
+        if used > self.limit:
+            raise SimulationTooSlowError(
+                f"simulation stopped at t = {t:.4g} s of {stop_time:.4g} s after {used:.1f} s "
+                f"of CPU time (bound {self.limit:.3g} s = {self.floor:g} s + {self.per_s:g} s "
+                "per simulated second): the trial point makes the model too stiff to simulate"
+            )
 
 
 def fit_figures(measured: np.ndarray, simulated: np.ndarray) -> dict[str, float]:
@@ -102,7 +155,13 @@ class BatterySimulator:
         self.exhausted: str | None = None
         """Why the last ``run`` ended early (the FMU's "battery empty" message), else None."""
 
-    def run(self, parameters: dict[str, Any], t: np.ndarray, I: np.ndarray) -> np.ndarray:
+    def run(
+        self,
+        parameters: dict[str, Any],
+        t: np.ndarray,
+        I: np.ndarray,
+        budget: SimulationBudget | None = None,
+    ) -> np.ndarray:
         """U_b on the samples ``t``, the current held at the step's end sample over each step.
 
         Holding the end sample (backward rectangle) instead of the step mean changes the
@@ -110,7 +169,7 @@ class BatterySimulator:
         telescope), and it needs one setReal per sample: U_b at t_k is then read with I_k,
         as the feedthrough demands.  Where the model battery runs empty (the FMU's fmi2Error
         "battery empty ...") U_b is 0 V from that sample on and ``exhausted`` says why; any
-        other failure raises.
+        other failure raises, as does ``budget`` (`SimulationTooSlowError`) after a sample.
         """
         self.exhausted = None
         s = self.slave
@@ -138,6 +197,8 @@ class BatterySimulator:
                 out[k:] = 0.0
                 break
             out[k] = get_U(vr_U)[0]
+            if budget is not None:
+                budget(tk[k], tk[-1])
         return out
 
     def close(self) -> None:
@@ -221,7 +282,10 @@ class Evaluation:
 
 class _Residuals:
     """What both kinds share: measured data on the fit window, penalty, evaluate/__call__,
-    the sensitivities to the sensors' constant offsets."""
+    the sensitivities to the sensors' constant offsets, the CPU-time bound of a simulation."""
+
+    cpu_budget: tuple[float, float] = (CPU_FLOOR_S, CPU_PER_SIMULATED_S)
+    """(floor [s], per simulated second [s/s]) of each simulation's `SimulationBudget`."""
 
     outputs: tuple[str, ...]
     space: ParameterSpace
@@ -308,6 +372,11 @@ class _Residuals:
             "role": role,
         }
 
+    def _budget(self) -> SimulationBudget:
+        """A fresh CPU-time bound for one simulation of this record's fit window."""
+        t = self.measured()["time"]
+        return SimulationBudget(float(t[-1] - t[0]) if t.size else 0.0, *self.cpu_budget)
+
     def _input_offsets(self, u: np.ndarray) -> dict[str, np.ndarray]:
         """Hook: ∂r/∂δ of the measured inputs that drive the simulation (none by default)."""
         return {}
@@ -377,7 +446,7 @@ class BatteryResiduals(_Residuals):
         sim = _simulator(self._key(), lambda: BatterySimulator(self.fmu))
         out: dict[str, Any] = {
             "time": self.t,
-            "U_b": sim.run(parameters["Battery"], self.t, self.I),
+            "U_b": sim.run(parameters["Battery"], self.t, self.I, self._budget()),
         }
         if sim.exhausted is not None:
             out["battery_empty"] = sim.exhausted
@@ -403,8 +472,8 @@ class BatteryResiduals(_Residuals):
         with _IN_PROCESS:
             try:
                 sim = _simulator(self._key(), lambda: BatterySimulator(self.fmu))
-                base = sim.run(battery, self.t, self.I)
-                shifted = sim.run(battery, self.t, self.I + CURRENT_PROBE)
+                base = sim.run(battery, self.t, self.I, self._budget())
+                shifted = sim.run(battery, self.t, self.I + CURRENT_PROBE, self._budget())
             except Exception:  # the estimate itself simulated; a failure here leaves I out
                 self._on_failure()
                 return {}
@@ -481,7 +550,7 @@ class CrankingResiduals(_Residuals):
         master = _simulator(self._key(), lambda: _make_master(self.model, self.ssp, self.step))
         params = {c: parameters[c] for c in s.components}
         t_0 = self.switch_on(parameters)
-        res = master.run(float(self.t[-1] - t_0), parameters=params)
+        res = master.run(float(self.t[-1] - t_0), parameters=params, progress=self._budget())
         t_sim = res.time + t_0
         speed = self.speed_sensor.mean_speed(
             t_sim,

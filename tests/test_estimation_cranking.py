@@ -138,3 +138,41 @@ def test_thesis_start_moves_the_parameters_and_improves_the_fit(tmp_path) -> Non
     assert rows[0].split(",")[:7] == [
         "file", "temperature_C", "SOC_0", "status", "error", "rpm fit [%]", "rpm fit start [%]"
     ]  # fmt: skip
+
+
+def test_a_simulation_beyond_its_cpu_bound_is_stopped_and_penalised() -> None:
+    """Issue #22 class 7 (found by issue 21): a multi-start trial point with a tiny starter
+    inductance made one simulation of a fit run for more than 12 minutes.  Every simulation
+    of a fit has a CPU-time bound relative to the record's duration; beyond it the run stops
+    at the next communication point and counts as a penalised residual with its reason.
+    Here the bound is lowered so that the stiff point (L_em = 1e-7 H: the inrush's time
+    constant 5 µs, thousands of internal substeps) exceeds it while the default point does
+    not; the master stays usable and gives the same residual as before."""
+    from pathlib import Path
+
+    from estimation.residuals import PENALTY, SimulationBudget
+    from estimation.space import ParameterSpace
+
+    record = Path(__file__).resolve().parent.parent / "data" / "default_campaign"
+    (rec,) = stages.prepare([record / "crank_-20C_01.csv"], "cranking", 0.0)
+    options = stages.StageOptions(
+        stage="cranking", model=1, free=("StarterMotor1.L_em",), outputs=("rpm",)
+    )
+    space = ParameterSpace.from_keys(options.free, stages.base_parameters(options, rec))
+    res = stages.make_residuals(options, rec, space, {"ssp": artifacts.ssp_path(1).resolve()})
+    default, stiff = space.scale([5e-5]), space.scale([1e-7])
+    before = res.evaluate(default)
+    assert before.error is None
+    duration = res.t[-1] - res.t[0]  # 1.199 s: the cranking window of the record
+    assert SimulationBudget(duration).limit == pytest.approx(10.0 + 10.0 * duration)
+    res.cpu_budget = (0.02, 0.0)  # 20 ms of CPU: the stiff point needs about 20 times more
+    ev = res.evaluate(stiff)
+    assert ev.error is not None and ev.error.startswith("SimulationTooSlowError: simulation ")
+    assert "of CPU time (bound 0.02 s = 0.02 s + 0 s per simulated second)" in ev.error
+    spread = float(np.std(res.measured()["rpm"]))
+    weight = res._weights()["rpm"]
+    assert np.allclose(ev.r, PENALTY * weight * spread)  # the penalty of a failed simulation
+    res.cpu_budget = (10.0, 10.0)
+    assert res.evaluate(stiff).error is None  # within the default bound it runs to the end
+    after = res.evaluate(default)
+    assert after.error is None and np.array_equal(after.r, before.r)

@@ -520,6 +520,16 @@ MUTANTS: tuple[Mutant, ...] = (
         "termination_in_a_system",
     ),
     Mutant(
+        "simulation-cpu-bound-ignored",
+        "estimation",
+        "estimation/residuals.py",
+        "        if used > self.limit:",
+        "        if False:",
+        ("tests/test_estimation_cranking.py", "tests/test_estimation_battery.py"),
+        "a fit's simulation runs on past its CPU-time bound (a stiff trial point runs for minutes)",
+        "cpu_bound",
+    ),
+    Mutant(
         "multistart-hits-exact-only",
         "estimation",
         "estimation/multistart.py",
