@@ -226,3 +226,39 @@ def test_a_rerun_resumes_the_joint_fit_from_its_checkpoint(tmp_path) -> None:
     assert run(again) == entry
     assert "joint: resumed from checkpoint" in again.getvalue()
     assert "damaged" not in again.getvalue()
+
+
+def test_joint_fit_through_the_cli_leaves_the_held_out_records_out(tmp_path) -> None:
+    """Issue #22 class 10, a mutant the suite missed: the joint fit made over the held-out
+    records too (no test ran a joint fit with records held out).  Two temperatures with two
+    records each and ``--verify-share 0.5``: one record per temperature is held out, and the
+    joint fit's residuals are exactly those of the other two (1619 + 1582 samples on the
+    bundled records), never the verification records' as well."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    campaign = Path(__file__).resolve().parent.parent / "data" / "default_campaign"
+    data = [str(campaign / f"crank_{t}_{k}.csv") for t in ("-20C", "+10C") for k in ("01", "02")]
+    argv = ["estimate", "battery", "--structure", "thesis", "--starts", "1", "--max-nfev", "3"]
+    argv += ["--joint", "--verify-share", "0.5", "--workers", "1", "--no-report"]
+    result = subprocess.run(
+        [sys.executable, "-m", "crank", *argv, "--data", *data, "--out", str(tmp_path / "est")],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert result.returncode == 0, result.stderr
+    doc = json.loads((tmp_path / "est" / "estimates.json").read_text())
+    by_role: dict[str, list[dict]] = {"estimation": [], "verification": []}
+    for record in doc["records"]:
+        by_role[record["role"]].append(record)
+    estimation, held_out = by_role["estimation"], by_role["verification"]
+    assert len(estimation) == len(held_out) == 2
+    assert {r["temperature_C"] for r in held_out} == {-20.0, 10.0}  # one per temperature
+    joint = doc["joint"]
+    assert joint["status"] == "ok"
+    assert sorted(joint["files"]) == sorted(r["file"] for r in estimation)
+    assert joint["samples"] == sum(r["samples"] for r in estimation)
+    assert joint["samples"] < sum(r["samples"] for r in doc["records"])

@@ -520,6 +520,16 @@ MUTANTS: tuple[Mutant, ...] = (
         "termination_in_a_system",
     ),
     Mutant(
+        "joint-fit-over-held-out-records",
+        "estimation",
+        "estimation/stages.py",
+        "JointResiduals([residuals[i.stem] for i in fitted], space)",
+        "JointResiduals([residuals[i.stem] for i in inputs], space)",
+        ("tests/test_estimation_joint.py",),
+        "the joint fit made over the held-out records too (issue 22's fifth surviving mutant)",
+        "held_out",
+    ),
+    Mutant(
         "simulation-cpu-bound-ignored",
         "estimation",
         "estimation/residuals.py",
