@@ -397,75 +397,115 @@ BO_ 2566843904 ET1: 8 Engine
  SG_ EngCoolantTemp : 0|8@1+ (1,-40) [-40|210] "degC" Vector__XXX
 """
 
+# --------------------------------------------------------------------------------------------
+# Command lines and cases of a repeated shape
+
+
+def cli(*words: str, **options: str) -> tuple[str, ...]:
+    """A command line: ``words`` as given, then ``--name value`` per option in the order
+    given (``_`` in a name is ``-``)."""
+    argv = list(words)
+    for name, value in options.items():
+        argv += ["--" + name.replace("_", "-"), value]
+    return tuple(argv)
+
+
+M1, M2 = "{built}/Model1.ssp", "{built}/Model2.ssp"
+SIM = ("simulate", "--temperature", "-20", "--soc", "0.9")
+SHORT = (*SIM, "--duration", "0.05", "--ssp", M2)
 DIAGNOSE_LOG = ("diagnose", "--record", "truck.log", "--calibration", "cal.json", "--out", "diag")
 
-SIM = ("simulate", "--temperature", "-20", "--soc", "0.9")
-SHORT = (*SIM, "--duration", "0.05", "--ssp", "{built}/Model2.ssp")
+
+def diagnose(*extra: str, record: str = "rec.csv") -> tuple[str, ...]:
+    """``crank diagnose`` of ``record`` with the calibration ``cal.json`` into ``diag``."""
+    return ("diagnose", *extra, "--record", record, "--calibration", "cal.json", "--out", "diag")
+
+
+def estimate_battery(*extra: str, data: str = "rec.csv") -> tuple[str, ...]:
+    """``crank estimate battery`` of ``data`` into ``est``."""
+    return ("estimate", "battery", *extra, "--data", data, "--out", "est")
+
+
+BUNDLED = write_file("rec.csv", RECORD.read_bytes())
+"""The bundled record as ``rec.csv``."""
+CAL = write_file("cal.json", CALIBRATION)
+"""The calibration of `crank diagnose` as ``cal.json``."""
+BUNDLED_AND_CAL = all_of(BUNDLED, CAL)
+
+
+def short_run(
+    id: str, cls: int, what: str, ssp: str, message: str, meaning: str, setup: Setup
+) -> Case:
+    """A 50 ms ``crank simulate`` of the system file ``ssp`` that ``setup`` makes (a broken
+    FMU inside it, an edited wiring)."""
+    argv = (*SIM, "--duration", "0.05", "--ssp", ssp, "--out", "run")
+    return Case(id, cls, what, argv, message, meaning, setup)
+
 
 CASES: tuple[Case, ...] = (
     # 1 -------------------------------------------------------------------------------------
-    Case(
+    short_run(
         "fmu-truncated",
         1,
         "an FMU inside the SSP is truncated (half of the file)",
-        (*SIM, "--duration", "0.05", "--ssp", "broken.ssp", "--out", "run"),
+        "broken.ssp",
         "component 'Engine2' (resources/Engine2.fmu): not a readable zip archive",
         "The FMU file is damaged (an interrupted copy or download): rebuild or copy it again.",
         broken_engine(lambda data: data[: len(data) // 2]),
     ),
-    Case(
+    short_run(
         "fmu-empty",
         1,
         "an FMU inside the SSP is an empty file",
-        (*SIM, "--duration", "0.05", "--ssp", "broken.ssp", "--out", "run"),
+        "broken.ssp",
         "(resources/Engine2.fmu): the file is empty",
         "The FMU file has no content: rebuild it (`python build_fmus.py`).",
         broken_engine(lambda data: b""),
     ),
-    Case(
+    short_run(
         "fmu-not-zip",
         1,
         "an FMU inside the SSP is some other file renamed to .fmu",
-        (*SIM, "--duration", "0.05", "--ssp", "broken.ssp", "--out", "run"),
+        "broken.ssp",
         "(resources/Engine2.fmu): not a readable zip archive",
         "An FMU is a zip archive; this file is not one.",
         broken_engine(lambda data: b"not an FMU\n" * 20),
     ),
-    Case(
+    short_run(
         "fmu-no-model-description",
         1,
         "an FMU without modelDescription.xml",
-        (*SIM, "--duration", "0.05", "--ssp", "broken.ssp", "--out", "run"),
+        "broken.ssp",
         "no modelDescription.xml in the archive",
         "Every FMU must carry modelDescription.xml at its root; the archive is incomplete.",
         broken_engine(_drop_from_fmu(lambda n: n != "modelDescription.xml")),
     ),
-    Case(
+    short_run(
         "fmu-bad-model-description",
         1,
         "an FMU whose modelDescription.xml is not well-formed XML",
-        (*SIM, "--duration", "0.05", "--ssp", "broken.ssp", "--out", "run"),
+        "broken.ssp",
         "modelDescription.xml cannot be read",
         "The model description is damaged; rebuild the FMU.",
         broken_engine(
             lambda data: _replace_in_fmu(data, "modelDescription.xml", b"<fmiModelDescription")
         ),
     ),
-    Case(
+    short_run(
         "fmu-no-binary",
         1,
         "an FMU without a binary for this platform (only win64)",
-        (*SIM, "--duration", "0.05", "--ssp", "broken.ssp", "--out", "run"),
+        "broken.ssp",
         "no binary for this platform (binaries/linux64/Engine2.so missing; platforms in the "
         "archive: win64)",
         "The FMU was built for other platforms; build it on (or for) this one.",
         broken_engine(_drop_from_fmu(lambda n: not n.startswith("binaries/linux64/"))),
     ),
-    Case(
+    short_run(
         "fmu-no-resources",
         1,
         "a pythonfmu FMU without its resources/ folder (used to be a segmentation fault)",
-        (*SIM, "--duration", "0.05", "--ssp", "broken.ssp", "--out", "run"),
+        "broken.ssp",
         "pythonfmu FMU without its resources/ folder",
         "The Python slave lives in resources/; without it the FMU cannot run.",
         broken_engine(_drop_from_fmu(lambda n: not n.startswith("resources/"))),
@@ -480,21 +520,21 @@ CASES: tuple[Case, ...] = (
         write_file("system.ssp", "hello"),
     ),
     # 2 -------------------------------------------------------------------------------------
-    Case(
+    short_run(
         "ssp-input-undriven",
         2,
         "an SSP whose engine input T_em is not connected (used to crank at 0 rpm, exit 0)",
-        (*SIM, "--duration", "0.05", "--ssp", "edited.ssp", "--out", "run"),
+        "edited.ssp",
         "input Engine2.T_em is not driven by StarterMotor2.T_em",
         "The system file is not wired as the model needs (thesis Fig. 3.1); the message lists "
         "the inputs left at their start values.",
         edited_system(_connection("StarterMotor2", "T_em", "Engine2", "T_em"), ""),
     ),
-    Case(
+    short_run(
         "ssp-self-connection",
         2,
         "an SSP that feeds the starter's current output into its own voltage input",
-        (*SIM, "--duration", "0.05", "--ssp", "edited.ssp", "--out", "run"),
+        "edited.ssp",
         "connects StarterMotor2 to its own input",
         "Each problem of the wiring is listed (here also the unit clash A -> V).",
         edited_system(
@@ -502,21 +542,21 @@ CASES: tuple[Case, ...] = (
             _connection("StarterMotor2", "I", "StarterMotor2", "U_b"),
         ),
     ),
-    Case(
+    short_run(
         "ssp-binding-out-of-range",
         2,
         "an SSP parameter binding outside the variable's range (K_E = 5 V/K)",
-        (*SIM, "--duration", "0.05", "--ssp", "edited.ssp", "--out", "run"),
+        "edited.ssp",
         "parameter Battery.K_E = 5.0 V/K is outside its range [0, 1]",
         "SSP bindings are applied (after the defaults, before --params and the operating "
         "point) and checked against the FMU's model description first.",
         edited_system('<ssv:Real value="0.0072" />', '<ssv:Real value="5.0" />'),
     ),
-    Case(
+    short_run(
         "ssp-binding-wrong-type",
         2,
         "an SSP binding of the Integer rc_form given as a Real 0.5",
-        (*SIM, "--duration", "0.05", "--ssp", "edited.ssp", "--out", "run"),
+        "edited.ssp",
         "parameter Battery.rc_form is Integer; got 0.5",
         "A binding must have the variable's type.",
         edited_system('<ssv:Integer value="0" />', '<ssv:Real value="0.5" />'),
@@ -534,21 +574,7 @@ CASES: tuple[Case, ...] = (
         "step-too-large",
         3,
         "`--step 0.05` for Model 1 at +20 °C (used to give 790 rpm against 298 rpm, exit 0)",
-        (
-            "simulate",
-            "--model",
-            "1",
-            "--temperature",
-            "20",
-            "--soc",
-            "0.9",
-            "--step",
-            "0.05",
-            "--ssp",
-            "{built}/Model1.ssp",
-            "--out",
-            "run",
-        ),
+        cli("simulate", model="1", temperature="20", soc="0.9", step="0.05", ssp=M1, out="run"),
         "steps per compression period at 790 rpm (needs >= 2): the result is meaningless",
         "The starter sees the engine speed only at communication points; fewer than 2 per "
         "compression period alias the speed ripple (criterion: cranking/step_check.py). Nothing is "
@@ -566,17 +592,7 @@ CASES: tuple[Case, ...] = (
         "stiff-coupling",
         3,
         "an engine inertia of 0.01 kg·m² at the default step (diverged from the reference)",
-        (
-            *SHORT[:-2],
-            "--duration",
-            "1",
-            "--ssp",
-            "{built}/Model2.ssp",
-            "--params",
-            "params.json",
-            "--out",
-            "run",
-        ),
+        (*SIM, *cli(duration="1", ssp=M2, params="params.json", out="run")),
         "mechanical coupling h·k/J = ",
         "The torque is held over a step while the speed it depends on moves: beyond h·k/J = 2 "
         "the explicit coupling is unstable (beyond 0.5 a warning). Use a smaller --step.",
@@ -586,18 +602,8 @@ CASES: tuple[Case, ...] = (
         "duration-beyond-memory",
         3,
         "`--duration 1e9` (used to ask for 7 TiB and die with a traceback)",
-        (
-            "simulate",
-            "--master",
-            "reference",
-            "--temperature",
-            "-20",
-            "--soc",
-            "0.9",
-            "--duration",
-            "1e9",
-            "--out",
-            "run",
+        cli(
+            "simulate", master="reference", temperature="-20", soc="0.9", duration="1e9", out="run"
         ),
         "of memory is free: shorten --duration or enlarge --step",
         "The results would not fit in memory; refused before any work.",
@@ -606,19 +612,7 @@ CASES: tuple[Case, ...] = (
         "battery-empty-reference",
         3,
         "a reference run longer than the battery lasts (SOC 0.02)",
-        (
-            "simulate",
-            "--master",
-            "reference",
-            "--temperature",
-            "-20",
-            "--soc",
-            "0.02",
-            "--duration",
-            "5",
-            "--out",
-            "run",
-        ),
+        cli("simulate", master="reference", temperature="-20", soc="0.02", duration="5", out="run"),
         "reference: battery empty at t = ",
         "The battery ran empty before --duration; shorten it or start fuller.",
     ),
@@ -626,20 +620,14 @@ CASES: tuple[Case, ...] = (
         "cosim-chatters-in-range",
         3,
         "T_fric_em = 1000 N·m (its declared maximum): the co-simulation chatters",
-        (
+        cli(
             "simulate",
-            "--model",
-            "2",
-            "--temperature",
-            "-20",
-            "--soc",
-            "0.9",
-            "--duration",
-            "1",
-            "--params",
-            "params.json",
-            "--out",
-            "run",
+            model="2",
+            temperature="-20",
+            soc="0.9",
+            duration="1",
+            params="params.json",
+            out="run",
         ),
         "the starter torque T_em chatters: it changes sign in",
         "A result that departs from physics (T_em switching sign every step, the engine "
@@ -652,20 +640,14 @@ CASES: tuple[Case, ...] = (
         "emf-negative",
         4,
         "`K_E = 1 V/K` (inside its range) at +20 °C: negative EMF (used to run with I < 0)",
-        (
+        cli(
             "simulate",
-            "--temperature",
-            "20",
-            "--soc",
-            "0.9",
-            "--duration",
-            "0.05",
-            "--ssp",
-            "{built}/Model2.ssp",
-            "--params",
-            "params.json",
-            "--out",
-            "run",
+            temperature="20",
+            soc="0.9",
+            duration="0.05",
+            ssp=M2,
+            params="params.json",
+            out="run",
         ),
         "EMF E_m = E_m0 - K_E·T·(1 - SOC) = -3.715 V is not > 0 (B1)",
         "Each parameter is in range but together they describe no battery; checked at "
@@ -676,20 +658,14 @@ CASES: tuple[Case, ...] = (
         "emf-negative-reference",
         4,
         "the same with `--master reference`",
-        (
+        cli(
             "simulate",
-            "--master",
-            "reference",
-            "--temperature",
-            "20",
-            "--soc",
-            "0.9",
-            "--duration",
-            "0.05",
-            "--params",
-            "params.json",
-            "--out",
-            "run",
+            master="reference",
+            temperature="20",
+            soc="0.9",
+            duration="0.05",
+            params="params.json",
+            out="run",
         ),
         "Battery: parameters E_m0 = 25.6 V, K_E = 1 V/K",
         "The monolithic reference applies the same cross-checks (fmus/consistency.py).",
@@ -781,7 +757,7 @@ CASES: tuple[Case, ...] = (
         "sensor-accuracy-metadata",
         6,
         "a record whose `sensor_accuracy` metadata holds a negative σ",
-        ("estimate", "battery", "--workers", "1", "--data", "acc.csv", "--out", "est"),
+        estimate_battery("--workers", "1", data="acc.csv"),
         "acc.csv: metadata 'sensor_accuracy': U_b = '-0.01' is not a finite number ≥ 0",
         "The record declares its sensors' 1σ constant offsets (SI: U_b in V, I in A, omega in "
         "rad/s) as `channel=value,…`; fix the line or override it with --sensor-accuracy.",
@@ -791,20 +767,20 @@ CASES: tuple[Case, ...] = (
         "sensor-accuracy-option",
         6,
         "`--sensor-accuracy` naming a channel that has none",
-        ("estimate", "battery", "--data", "rec.csv", "--out", "est", "--sensor-accuracy", "T=1"),
+        cli("estimate", "battery", data="rec.csv", out="est", sensor_accuracy="T=1"),
         "--sensor-accuracy: 'T=1' is not 'channel=value' with channel one of U_b, I, omega",
         "Give the sensors' 1σ constant offsets in SI, e.g. U_b=0.01,I=2 (V, A; omega in rad/s).",
-        write_file("rec.csv", RECORD.read_bytes()),
+        BUNDLED,
     ),
     Case(
         "battery-structure-option",
         6,
         "`crank estimate battery --structure` naming no battery structure",
-        ("estimate", "battery", "--data", "rec.csv", "--out", "est", "--structure", "rc2"),
+        cli("estimate", "battery", data="rec.csv", out="est", structure="rc2"),
         "argument --structure: invalid choice: 'rc2'",
         "The battery stage fits select (all three, one kept), thesis, kinetic or kinetic+E_m0 "
         "(docs/battery.md, docs/estimation.md §7a).",
-        write_file("rec.csv", RECORD.read_bytes()),
+        BUNDLED,
     ),
     Case(
         "record-huge",
@@ -819,17 +795,7 @@ CASES: tuple[Case, ...] = (
         "record-no-temperature",
         6,
         "`--compare` with a record that does not state its temperature",
-        (
-            "simulate",
-            "--soc",
-            "0.9",
-            "--ssp",
-            "{built}/Model2.ssp",
-            "--compare",
-            "r.csv",
-            "--out",
-            "run",
-        ),
+        cli("simulate", soc="0.9", ssp=M2, compare="r.csv", out="run"),
         "the record does not give its ambient temperature (T_amb); give --temperature",
         "A fit at a guessed operating point would mislead; without a record, `crank simulate` "
         "names the defaults it uses (stderr and summary.json: operating_point_defaults).",
@@ -839,7 +805,7 @@ CASES: tuple[Case, ...] = (
         "record-battery-stage-no-current",
         6,
         "`crank estimate battery` on a record without current and voltage (an on-board log)",
-        ("estimate", "battery", "--data", "r.csv", "--out", "est"),
+        estimate_battery(data="r.csv"),
         "r.csv: no battery current (I) in the record; the battery stage needs battery current "
         "(I) and battery voltage (U_b)",
         "The battery stage drives Battery.fmu with the measured current and fits the voltage; "
@@ -851,17 +817,7 @@ CASES: tuple[Case, ...] = (
         "record-diagnose-voltage-missing",
         6,
         "`crank diagnose --sensors speed+voltage` on a record without voltage",
-        (
-            "diagnose",
-            "--record",
-            "r.csv",
-            "--calibration",
-            "cal.json",
-            "--sensors",
-            "speed+voltage",
-            "--out",
-            "diag",
-        ),
+        diagnose("--sensors", "speed+voltage", record="r.csv"),
         "r.csv: no battery voltage (U_b) in the record; crank diagnose --sensors speed+voltage "
         "needs engine speed (omega) and battery voltage (U_b)",
         "Choose the sensor case the record has: `--sensors speed` needs the engine speed and a "
@@ -872,7 +828,7 @@ CASES: tuple[Case, ...] = (
         "record-diagnose-speed-sensor-metadata",
         6,
         "a speed-only record whose metadata names a speed sensor the package does not know",
-        ("diagnose", "--record", "r.csv", "--calibration", "cal.json", "--out", "diag"),
+        diagnose(record="r.csv"),
         "r.csv: metadata speed_sensor 'EEC2' is neither a preset ('J1939 EEC1', '1 kHz test-cell "
         "sensor') nor 'NAME; period T s; window N firings|instantaneous; resolution Q rpm'",
         "The fit compares the measured speed with the simulated one as that sensor reports it "
@@ -889,16 +845,10 @@ CASES: tuple[Case, ...] = (
         "diagnose-speed-sensor-option",
         6,
         "`crank diagnose --speed-sensor` with a period that is not a positive number",
-        (
-            "diagnose",
-            "--record",
-            "r.csv",
-            "--calibration",
-            "cal.json",
+        diagnose(
             "--speed-sensor",
             "EEC1; period -0.02 s; window 1 firings; resolution 0.125 rpm",
-            "--out",
-            "diag",
+            record="r.csv",
         ),
         "speed sensor period must be > 0 s, got -0.02",
         "A sensor reads every `period` seconds (J1939 EEC1: 0.01–0.02 s) the mean speed over "
@@ -942,19 +892,14 @@ CASES: tuple[Case, ...] = (
         "campaign-worker-fmu-error",
         7,
         "an FMU error inside a worker process (`--simulator cosim --jobs 2`)",
-        (
+        cli(
             "campaign",
-            "--simulator",
-            "cosim",
-            "--jobs",
-            "2",
             "--temperatures=20,0",
-            "--max-per-temperature",
-            "1",
-            "--truth",
-            "params.json",
-            "--out",
-            "camp",
+            simulator="cosim",
+            jobs="2",
+            max_per_temperature="1",
+            truth="params.json",
+            out="camp",
         ),
         "FMU 'Engine2': fmi2GetReal returned error at t = 0 s: Engine2 'Engine2': parameter l",
         "The worker's error arrives with its cause (it used to be BrokenProcessPool).",
@@ -964,7 +909,7 @@ CASES: tuple[Case, ...] = (
         "campaign-bus-period",
         7,
         "`crank campaign --sensors on-board --bus-period 0.5`",
-        ("campaign", "--sensors", "on-board", "--bus-period", "0.5", "--out", "camp"),
+        cli("campaign", sensors="on-board", bus_period="0.5", out="camp"),
         "bus period must be 0.001 … 0.1 s, got 0.5",
         "J1939 broadcasts EEC1 every 10–20 ms; the option takes 1 ms to 100 ms.",
     ),
@@ -980,21 +925,15 @@ CASES: tuple[Case, ...] = (
         "campaign-cosim-step-coarse",
         7,
         "`crank campaign --simulator cosim --cosim-step 0.05 --model 1`",
-        (
+        cli(
             "campaign",
-            "--simulator",
-            "cosim",
-            "--cosim-step",
-            "0.05",
-            "--model",
-            "1",
             "--temperatures=20",
-            "--max-per-temperature",
-            "1",
-            "--jobs",
-            "1",
-            "--out",
-            "camp",
+            simulator="cosim",
+            cosim_step="0.05",
+            model="1",
+            max_per_temperature="1",
+            jobs="1",
+            out="camp",
         ),
         "--cosim-step 0.05 s gives 0.33 steps per compression period at 1466 rpm",
         "The campaign applies the step check of `crank simulate` to every co-simulated record "
@@ -1004,7 +943,7 @@ CASES: tuple[Case, ...] = (
         "campaign-cosim-step-meaningless",
         7,
         "`crank campaign --simulator cosim --cosim-step 0.5`",
-        ("campaign", "--simulator", "cosim", "--cosim-step", "0.5", "--out", "camp"),
+        cli("campaign", simulator="cosim", cosim_step="0.5", out="camp"),
         "--cosim-step 0.5 s is longer than half a compression period even at 50 rpm",
         "Refused before any record, as `crank simulate --step 0.5` is.",
     ),
@@ -1037,11 +976,11 @@ CASES: tuple[Case, ...] = (
         "interrupt-estimate",
         8,
         "Ctrl-C during `crank estimate battery`",
-        ("estimate", "battery", "--workers", "1", "--data", "rec.csv", "--out", "est"),
+        estimate_battery("--workers", "1"),
         "interrupted",
         "Ctrl-C is honoured between two simulations, never inside an FMU call; every finished "
         "evaluation stays in --out/checkpoints and the same command resumes from there.",
-        write_file("rec.csv", RECORD.read_bytes()),
+        BUNDLED,
         interrupt_on=r"^estimate battery( \[[\w+-]+\])?: \[0/1\] rec: ",  # a fit is under way
         exit_code=130,
         kept=("est/checkpoints/run.json",),
@@ -1050,10 +989,10 @@ CASES: tuple[Case, ...] = (
         "interrupt-diagnose",
         8,
         "Ctrl-C during `crank diagnose`",
-        ("diagnose", "--record", "rec.csv", "--calibration", "cal.json", "--out", "diag"),
+        diagnose(),
         "interrupted",
         "Ctrl-C is honoured between two simulations (fit and forecast); no result file is written.",
-        all_of(write_file("rec.csv", RECORD.read_bytes()), write_file("cal.json", CALIBRATION)),
+        BUNDLED_AND_CAL,
         interrupt_on=r"^diagnose .*: speed: least squares",  # the fit has started
         exit_code=130,
     ),
@@ -1061,11 +1000,11 @@ CASES: tuple[Case, ...] = (
         "terminate-estimate",
         8,
         "SIGTERM (`kill PID`) to `crank estimate battery --workers 2`",
-        ("estimate", "battery", "--workers", "2", "--data", "rec.csv", "--out", "est"),
+        estimate_battery("--workers", "2"),
         "interrupted by SIGTERM",
         "Ended like Ctrl-C: the worker processes (and multiprocessing's resource tracker) are "
         "stopped, the checkpoints stay in --out/checkpoints and the same command resumes.",
-        write_file("rec.csv", RECORD.read_bytes()),
+        BUNDLED,
         interrupt_on=r"^estimate battery( \[[\w+-]+\])?: \[0/1\] rec: ",
         signum=signal.SIGTERM,
         exit_code=143,
@@ -1075,20 +1014,10 @@ CASES: tuple[Case, ...] = (
         "hangup-diagnose",
         8,
         "SIGHUP (the terminal closed) to `crank diagnose --workers 2`",
-        (
-            "diagnose",
-            "--workers",
-            "2",
-            "--record",
-            "rec.csv",
-            "--calibration",
-            "cal.json",
-            "--out",
-            "diag",
-        ),
+        diagnose("--workers", "2"),
         "interrupted by SIGHUP",
         "Ended like Ctrl-C: the worker processes stop; no result file is written.",
-        all_of(write_file("rec.csv", RECORD.read_bytes()), write_file("cal.json", CALIBRATION)),
+        BUNDLED_AND_CAL,
         interrupt_on=r"^diagnose .*: speed: least squares",
         signum=signal.SIGHUP,
         exit_code=129,
@@ -1241,7 +1170,7 @@ CASES: tuple[Case, ...] = (
         "onboard-mdf-no-speed",
         9,
         "an MDF 4 file without a speed channel (and no raw CAN frames)",
-        ("diagnose", "--record", "truck.mf4", "--calibration", "cal.json", "--out", "diag"),
+        diagnose(record="truck.mf4"),
         "truck.mf4: EngSpeed: no engine speed channel (names tried: EEC1.EngSpeed, EngSpeed",
         "An MDF 4 file needs the decoded speed channel or the raw bus logging (CAN_DataFrame) "
         "to decode with the DBC.",
@@ -1252,7 +1181,7 @@ CASES: tuple[Case, ...] = (
         "record-fifo",
         10,
         "a named pipe (FIFO) called `rec.csv` given as a record (`--data`)",
-        ("estimate", "battery", "--data", "rec.csv", "--out", "est"),
+        estimate_battery(),
         "--data rec.csv: is a named pipe (FIFO), not a record file",
         "Only regular files are read: a pipe would block the command forever, a device "
         "(/dev/zero) read without end.",
@@ -1263,7 +1192,7 @@ CASES: tuple[Case, ...] = (
         "record-fifo-in-folder",
         10,
         "a folder given to `--data` that holds a FIFO named `*.csv`",
-        ("estimate", "battery", "--data", "recs", "--out", "est"),
+        estimate_battery(data="recs"),
         "--data recs/b.csv: is a named pipe (FIFO), not a record file",
         "Every record of a folder is checked before the run starts.",
         all_of(write_file("recs/a.csv", RECORD.read_bytes()), fifo("recs/b.csv")),
@@ -1273,7 +1202,7 @@ CASES: tuple[Case, ...] = (
         "record-device",
         10,
         "`crank diagnose --record` of a link to /dev/zero named `zero.csv`",
-        ("diagnose", "--record", "zero.csv", "--calibration", "cal.json", "--out", "diag"),
+        diagnose(record="zero.csv"),
         "zero.csv: is a character device, not a record file",
         "A device has no end; give the record file.",
         all_of(symlink("zero.csv", "/dev/zero"), write_file("cal.json", CALIBRATION)),
@@ -1311,48 +1240,28 @@ CASES: tuple[Case, ...] = (
         "workers-too-many",
         10,
         "`crank estimate battery --workers 1000`",
-        ("estimate", "battery", "--workers", "1000", "--data", "rec.csv", "--out", "est"),
+        estimate_battery("--workers", "1000"),
         "--workers 1000: at most ",
         "At most 4 worker processes per CPU: more only compete for the CPUs while each holds "
         "an interpreter and FMU instances (the same bound for `diagnose`, `campaign --jobs`).",
-        write_file("rec.csv", RECORD.read_bytes()),
+        BUNDLED,
     ),
     Case(
         "diagnose-samples-too-many",
         10,
         "`crank diagnose --samples 1000000`",
-        (
-            "diagnose",
-            "--samples",
-            "1000000",
-            "--record",
-            "rec.csv",
-            "--calibration",
-            "cal.json",
-            "--out",
-            "diag",
-        ),
+        diagnose("--samples", "1000000"),
         "--samples 1000000: at most 1000",
         "Each draw is a co-simulation per forecast temperature; 1000 give the probability of "
         "a start to about ±1.5 points.",
-        all_of(write_file("rec.csv", RECORD.read_bytes()), write_file("cal.json", CALIBRATION)),
+        BUNDLED_AND_CAL,
     ),
     # 11 ------------------------------------------------------------------------------------
     Case(
         "orchestrator-out-is-input",
         11,
         "`python -m orchestrator run … --input in.csv --out in.csv --overwrite`",
-        (
-            "run",
-            "{built}/Model2.ssp",
-            "--stop",
-            "0.01",
-            "--input",
-            "in.csv",
-            "--out",
-            "in.csv",
-            "--overwrite",
-        ),
+        (*cli("run", M2, stop="0.01", input="in.csv", out="in.csv"), "--overwrite"),
         "--out in.csv: is the --input file this run reads",
         "--overwrite replaces earlier results, never a file the run reads (the same for "
         "--plot, and for the model file).",
@@ -1386,7 +1295,7 @@ CASES: tuple[Case, ...] = (
         "estimate-out-holds-data",
         11,
         "`crank estimate battery --data est/rec.csv --out est`",
-        ("estimate", "battery", "--data", "est/rec.csv", "--out", "est"),
+        estimate_battery(data="est/rec.csv"),
         "--out est: holds the --data file est/rec.csv this run reads",
         "A stage writes parameters.json, tables and signals/*.csv into --out; the records and "
         "start files it reads must lie elsewhere.",
@@ -1445,7 +1354,7 @@ CASES: tuple[Case, ...] = (
         "record-nul-bytes",
         13,
         "a record file of NUL bytes",
-        ("estimate", "battery", "--data", "rec.csv", "--out", "est"),
+        estimate_battery(),
         "rec.csv: binary data (NUL bytes), not a CSV text file",
         "The file's content is not echoed into the message.",
         write_file("rec.csv", bytes(4096)),
@@ -1463,7 +1372,7 @@ CASES: tuple[Case, ...] = (
         "record-current-a-as-ma",
         14,
         "`crank diagnose` a record whose current in A is labelled mA",
-        ("diagnose", "--record", "rec.csv", "--calibration", "cal.json", "--out", "diag"),
+        diagnose(),
         "rec.csv: column 'I [mA]': peak current 1416.5 mA (1.4165 A) is orders of magnitude off "
         "a cranking's 100–5000 A; the values look like A",
         "A cranking has a known scale (hundreds of A, a crank of seconds, 50–400 rpm); a "
@@ -1477,7 +1386,7 @@ CASES: tuple[Case, ...] = (
         "record-time-ms-as-s",
         14,
         "`crank estimate battery` a record whose time in ms is labelled s (no fs metadata)",
-        ("estimate", "battery", "--data", "rec.csv", "--out", "est"),
+        estimate_battery(),
         "rec.csv: column 'time [s]': the cranking current flows for 1210 s",
         "The fit would simulate a 1210 s crank; the message says the values look like ms.",
         write_file("rec.csv", _scaled_column(0, 1e3)),
@@ -1486,7 +1395,7 @@ CASES: tuple[Case, ...] = (
         "record-speed-rad-as-rpm",
         14,
         "`crank diagnose` a record whose speed in rad/s is labelled rpm",
-        ("diagnose", "--record", "rec.csv", "--calibration", "cal.json", "--out", "diag"),
+        diagnose(),
         "rec.csv: column 'speed [rpm]': median speed 18.3",
         "Was a warning, then a confident diagnosis (R 4.5 × new, will not start) of a new "
         "battery; now refused before the fit.",
@@ -1499,7 +1408,7 @@ CASES: tuple[Case, ...] = (
         "diagnose-mid-crank",
         14,
         "`crank diagnose` a record that starts mid-crank (no standstill before it)",
-        ("diagnose", "--record", "rec.csv", "--calibration", "cal.json", "--out", "diag"),
+        diagnose(),
         "omega: the engine already turns at 153 rpm at the switch-on found at t = 0.500 s: the "
         "record starts mid-crank",
         "The fit starts the engine at rest; a record cut after the starter engaged gave "
