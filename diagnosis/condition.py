@@ -293,6 +293,21 @@ def operating_temperatures(
     return out
 
 
+MAX_TEMPERATURE_MISMATCH_K = 10.0
+"""Largest difference between ``--temperature`` and the ambient temperature the record states
+(metadata ``T_amb``, or its ``T_amb`` channel) [K].  The option may correct a record's
+reading (a truck's ambient sensor in the sun, a test cell's set point against its air), by
+a few kelvin; beyond this the two contradict each other, and a fit at the option's
+temperature explains a cold crank with a battery of the wrong condition: ``--temperature 30``
+on a −10 °C record gave "SOC −50 % … will not start" (issue #22, class 3)."""
+
+REFUSED_FIT_PERCENT = 50.0
+"""Below this Fit % of a fitted output after the least-squares fit, no diagnosis is given: the
+record does not match the calibration at the operating point (another temperature than the
+one used, another engine, a damaged record), and an estimate of the battery from it would
+only absorb the mismatch.  Fits of the fleet's records are 96–98 %; on-board J1939 speeds of
+the same cranks 67 % and more (``fit_window_end``); the −10 °C record at +30 °C 46 %."""
+
 MAX_SPEED_AT_SWITCH_ON_RPM = 30.0
 """Largest engine speed at the starter's switch-on of a crank from standstill [rpm]: a
 speed sensor's noise and offset stay well below; a crank under way is at 100-300 rpm."""
@@ -321,6 +336,8 @@ def prepare_record(
                 column="T_amb",
             )
         temperature_C = record.meta.T_amb - T_ZERO_CELSIUS
+    else:
+        _check_temperature_option(record, path, float(temperature_C))
     if not np.any(np.abs(record.rpm) > 5.0):
         peak = float(np.max(np.abs(record.rpm))) if len(record) else 0.0
         raise DataError(
@@ -387,6 +404,47 @@ def prepare_record(
         switch_on,
         operating_temperatures(record, float(temperature_C), switch_on["first_sample"], t_end),
     )
+
+
+def _check_temperature_option(record: CrankingRecord, path: Path, temperature_C: float) -> None:
+    """Refuse a ``--temperature`` that contradicts the record's own ambient temperature by
+    more than ``MAX_TEMPERATURE_MISMATCH_K`` (a record that states none is checked after the
+    fit: ``REFUSED_FIT_PERCENT``)."""
+    stated, where = record.meta.T_amb, "metadata 'T_amb [K]'"
+    if stated is None and "T_amb" in record.channels:
+        values = record.channels["T_amb"]
+        if np.any(np.isfinite(values)):
+            stated, where = float(np.nanmedian(values)), "channel T_amb"
+    if stated is None:
+        return
+    stated_C = stated - T_ZERO_CELSIUS
+    if abs(temperature_C - stated_C) > MAX_TEMPERATURE_MISMATCH_K:
+        raise DataError(
+            f"--temperature {temperature_C:+g} °C: the record {path} was taken at "
+            f"{stated_C:+.1f} °C ({where}), {abs(temperature_C - stated_C):.0f} K apart (at "
+            f"most {MAX_TEMPERATURE_MISMATCH_K:g} K): drop --temperature to use the record's, "
+            "or correct the record",
+            file=str(path),
+            column="T_amb",
+            value=temperature_C,
+        )
+
+
+def _check_plausible_fit(prep: PreparedRecord, fit: FitResult, sensors: str) -> None:
+    """Refuse a diagnosis whose least-squares fit does not explain the record
+    (``REFUSED_FIT_PERCENT``), before its uncertainty and forecast are computed."""
+    for output, figures in fit.fit.items():
+        if figures["fit_percent"] < REFUSED_FIT_PERCENT:
+            raise DataError(
+                f"{prep.path}: {output}: the model fits the measured {output} only to "
+                f"{figures['fit_percent']:.0f} % (at least {REFUSED_FIT_PERCENT:g} % needed) at "
+                f"{prep.temperature_C:+g} °C with the calibration (--sensors {sensors}): the "
+                "record does not match it (another temperature, another engine, a damaged "
+                "record); no diagnosis is given",
+                file=str(prep.path),
+                column=output,
+                value=figures["fit_percent"],
+            )
 
 
 def condition_space(
@@ -643,6 +701,7 @@ def fit_condition(
         )
     fit2 = _local_fit(res2, space2, u0, executor)
     nfev += fit2.nfev
+    _check_plausible_fit(prep, fit2, sensors)
 
     # Can this record tell the capacity?  Extend the Jacobian by C_0 at the estimate: a
     # secant over the fleet's capacity fade (C_0 × CAPACITY_PROBE), because a finite

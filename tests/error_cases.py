@@ -40,6 +40,7 @@ CLASSES = {
     13: "Inputs that are something else",
     14: "Records off a cranking's scale",
     15: "FMI 3.0 FMUs: interfaces, arrays, structural parameters and integer ranges",
+    16: "Options that contradict the record",
 }
 
 Setup = Callable[[Path, Path], None]
@@ -213,6 +214,8 @@ def int32_into_int8(folder: Path, built: Path) -> None:
 
 
 RECORD = Path(__file__).resolve().parent.parent / "data" / "default_campaign" / "crank_-20C_01.csv"
+RECORD_M10 = RECORD.with_name("crank_-10C_01.csv")
+"""A record of the bundled campaign at −10 °C."""
 
 
 CALIBRATION = json.dumps(
@@ -1527,6 +1530,35 @@ CASES: tuple[Case, ...] = (
         "input's type cannot hold stops the run at the time it occurs.",
         int32_into_int8,
         program="orchestrator",
+    ),
+    # 16 ------------------------------------------------------------------------------------
+    Case(
+        "diagnose-temperature-contradicts-record",
+        16,
+        "`crank diagnose --temperature 30` on a record taken at −10 °C",
+        diagnose("--temperature", "30"),
+        "--temperature +30 °C: the record rec.csv was taken at -10.0 °C (metadata 'T_amb [K]'), "
+        "40 K apart (at most 10 K)",
+        'Was a diagnosis "SOC −50 % … will not start, 0 rpm" from a fit at the wrong '
+        "temperature. The option may correct the record's reading by a few kelvin; more "
+        "contradicts it (the record's T_amb metadata, else its T_amb channel).",
+        all_of(write_file("rec.csv", RECORD_M10.read_bytes()), CAL),
+    ),
+    Case(
+        "diagnose-fit-implausible",
+        16,
+        "the same on a record that does not state its temperature",
+        diagnose("--temperature", "30"),
+        "rec.csv: rpm: the model fits the measured rpm only to 46 % (at least 50 % needed) at "
+        "+30 °C",
+        "Nothing to check the option against before the fit: after the least squares a fit "
+        "below 50 % (the fleet's fit 96–98 %) means the record does not match the calibration "
+        "at that operating point, and no diagnosis is given.",
+        all_of(
+            write_file("rec.csv", RECORD_M10.read_bytes()),
+            edited_record_into("rec.csv", "# T_amb [K]: 263.15\n", ""),
+            CAL,
+        ),
     ),
 )
 
