@@ -6,10 +6,21 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+import pythonfmu  # noqa: F401  (see below)
 from fmi_support import LOG, LogCapture, install_log_proxy
 
 from fmus.packaging.build import build_all
 from fmus.parameters import ParameterSet, physical_defaults
+
+# The installed pythonfmu is imported above, before any test runs an FMU in this process: a
+# pythonfmu FMU puts its own copy of pythonfmu's runtime (without pythonfmu's binaries) on
+# sys.path when it is instantiated, and a build in the same process that imported pythonfmu
+# only then (`fmus.packaging.build` imports it lazily) wrote FMUs without binaries/linux64
+# and failed ("has no binaries/linux64/StarterMotor2.so").  Every in-process build of the
+# tests (the session fixtures, test_documentation, test_crosscheck, test_c_host) depended on
+# an earlier test having imported it: `pytest tests/test_estimation_cranking.py
+# tests/test_documentation.py` failed, the default (alphabetical) order passed.  The
+# package's own on-demand build runs in a fresh interpreter (crank.artifacts).
 
 
 @pytest.fixture(scope="session")
