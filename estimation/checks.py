@@ -197,11 +197,19 @@ def validate_record(
     if opts.sampling_tolerance is not None:
         _check_sampling(ctx, opts.sampling_tolerance)
     if record.duration < opts.min_duration:
+        col = ctx.columns["t"]
+        factor = _TIME_UNITS.get(col.unit)
+        likely = (
+            _likely_unit(record.duration, (opts.min_duration, 600.0), factor, _TIME_UNITS)
+            if factor
+            else ""
+        )
         raise DataError(
-            f"{ctx.file}: record too short: duration {num(record.duration)} s "
-            f"(t = {num(record.t[0])} … {num(record.t[-1])} s), "
-            f"at least {num(opts.min_duration)} s needed",
+            f"{ctx.file}: column {col.label!r}: record too short: duration "
+            f"{num(record.duration)} s (t = {num(record.t[0])} … {num(record.t[-1])} s), "
+            f"at least {num(opts.min_duration)} s needed{likely}",
             file=ctx.file,
+            column=col.label,
             value=record.duration,
         )
     if opts.plausibility:
@@ -413,17 +421,26 @@ SIGNAL_WORDS = {
 """How messages name the signals a computation may need."""
 
 
+_NEGATIVE_CRANK_REFUSED = 0.9
+"""Share of the cranking samples with negative current beyond which the record is refused
+(a cranking discharges the battery throughout: the clamp was the wrong way round); between
+half and this a warning."""
+
+
 def _warn_current_sign(ctx: _Context, mask: np.ndarray) -> None:
     current = ctx.record.I[mask]
     negative = float(np.mean(current < 0.0))
     if negative > 0.5:
         col = ctx.columns["I"]
-        _warn(
+        message = (
             f"{ctx.file}: column {col.label!r}: current is negative in {negative:.0%} of the "
             f"{ctx.span(mask)}, median {num(col.from_si(float(np.median(current))))} {col.unit}; "
             "the package expects discharge-positive current (out of the battery): negate the "
             "column or check the clamp direction"
         )
+        if negative > _NEGATIVE_CRANK_REFUSED:
+            raise DataError(message, file=ctx.file, column=col.label, value=negative)
+        _warn(message)
 
 
 def _inside(x: float, band: tuple[float, float]) -> bool:
@@ -439,6 +456,18 @@ def _check_speed_unit(ctx: _Context, mask: np.ndarray) -> None:
     as_labelled = median_si * RPM_PER_RAD_S
     other = "rad/s" if col.unit == "rpm" else "rpm"
     as_other = in_file * RPM_PER_RAD_S if other == "rad/s" else in_file
+    if as_labelled > _SPEED_OK_RPM[1] * _ORDERS:
+        # No diesel turns at this speed (it is not rad/s read as rpm either): a scaled column.
+        raise DataError(
+            f"{ctx.file}: column {col.label!r}: median speed {num(in_file)} {col.unit}"
+            f"{'' if col.unit == 'rpm' else f' ({as_labelled:.0f} rpm)'} over the "
+            f"{ctx.span(mask)} is orders of magnitude off a "
+            f"cranking's {_CRANK_BAND_RPM[0]:.0f}–{_CRANK_BAND_RPM[1]:.0f} rpm: fix the "
+            "column's unit or scale",
+            file=ctx.file,
+            column=col.label,
+            value=in_file,
+        )
     if not _inside(as_labelled, _SPEED_OK_RPM) and _inside(as_other, _CRANK_BAND_RPM):
         # An error, not a warning: a fit of a speed off by 9.55 gives confident nonsense
         # (a new battery diagnosed at 4.5 times its resistance).
@@ -458,7 +487,48 @@ def _check_speed_unit(ctx: _Context, mask: np.ndarray) -> None:
 _STANDARD_VOLTAGES = (12.0, 24.0, 48.0)
 
 
+_VOLTAGE_UNITS = {"V": 1.0, "mV": 1e-3, "kV": 1e3}
+
+
+def _check_voltage_magnitude(ctx: _Context) -> None:
+    """Refuse a battery voltage that is not positive or orders of magnitude off the nominal
+    (metadata U_nom, else the nearest of 12/24/48 V): millivolts labelled V made the battery
+    stage fit U_b to -1465 %.  Inside a factor ``_ORDERS`` of the nominal band it is a
+    warning (``_warn_voltage``)."""
+    col = ctx.columns["U_b"]
+    rest = float(np.quantile(ctx.record.U_b, 0.95))
+    if rest <= 0.0:
+        raise DataError(
+            f"{ctx.file}: column {col.label!r}: the battery voltage is not positive (95th "
+            f"percentile {num(col.from_si(rest))} {col.unit} of all {len(ctx.record)} samples): "
+            "swapped leads or another signal; the package expects the battery's terminal "
+            "voltage (> 0)",
+            file=ctx.file,
+            column=col.label,
+            value=col.from_si(rest),
+        )
+    u_nom = ctx.record.meta.U_nom
+    ref = u_nom or min(_STANDARD_VOLTAGES, key=lambda v: abs(np.log(rest / v)))
+    if _VOLT_OK[0] * ref / _ORDERS <= rest <= _VOLT_OK[1] * ref * _ORDERS:
+        return
+    factor = _VOLTAGE_UNITS.get(col.unit)
+    likely = ""
+    for nominal in (u_nom,) if u_nom else _STANDARD_VOLTAGES:
+        band = (_VOLT_OK[0] * nominal, _VOLT_OK[1] * nominal)
+        likely = likely or (_likely_unit(rest, band, factor, _VOLTAGE_UNITS) if factor else "")
+    said = "the nominal {0:g} V of metadata U_nom" if u_nom else "a {0:g} V battery's voltage"
+    raise DataError(
+        f"{ctx.file}: column {col.label!r}: resting voltage {num(col.from_si(rest))} "
+        f"{col.unit} (95th percentile of all {len(ctx.record)} samples) is orders of "
+        f"magnitude off {said.format(ref)}{likely}",
+        file=ctx.file,
+        column=col.label,
+        value=col.from_si(rest),
+    )
+
+
 def _warn_voltage(ctx: _Context) -> None:
+    _check_voltage_magnitude(ctx)
     u_nom = ctx.record.meta.U_nom
     if u_nom is None:
         return

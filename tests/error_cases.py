@@ -1418,6 +1418,39 @@ CASES: tuple[Case, ...] = (
         "'SOC 56 % ± 300 points'. Give the record from before the crank.",
         all_of(write_file("rec.csv", _from_time(0.5)), write_file("cal.json", CALIBRATION)),
     ),
+    Case(
+        "record-voltage-mv-as-v",
+        14,
+        "`crank estimate battery` a record whose voltage in mV is labelled V",
+        estimate_battery(),
+        "rec.csv: column 'U_b [V]': resting voltage 25625 V (95th percentile of all 2196 "
+        "samples) is orders of magnitude off the nominal 24 V of metadata U_nom; the values "
+        "look like mV",
+        "Was a warning, then a fit of U_b to -1465 %. Also a voltage that is not positive "
+        "(swapped leads) is refused.",
+        write_file("rec.csv", _scaled_column(2, 1e3)),
+    ),
+    Case(
+        "record-current-reversed",
+        14,
+        "`crank estimate battery` a record whose current sensor was clamped the wrong way round",
+        estimate_battery(),
+        "rec.csv: column 'I [A]': current is negative in 100% of the 1211 cranking samples",
+        'A cranking discharges the battery throughout; was a warning and then "no cranking '
+        'found". Above half of the cranking samples negative a warning, above 90 % an error.',
+        write_file("rec.csv", _scaled_column(1, -1.0)),
+    ),
+    Case(
+        "record-speed-scaled",
+        14,
+        "`crank estimate battery` a record whose speed column is 1000 times too large",
+        estimate_battery(),
+        "rec.csv: column 'speed [rpm]': median speed 175500 rpm over the 1211 cranking samples "
+        "252…1462 (t = 0.252 … 1.462 s) is orders of magnitude off a cranking's 50–400 rpm",
+        "Neither rpm nor rad/s: a scaled column is refused, also by the battery stage that "
+        "does not fit the speed (the record is broken).",
+        write_file("rec.csv", _scaled_column(3, 1e3)),
+    ),
     # 15 ------------------------------------------------------------------------------------
     Case(
         "fmi3-model-exchange-only",

@@ -399,7 +399,7 @@ CASES: list[Case] = [
         "current negative while cranking",
         lambda: write_csv("current_sign.csv", *replaced("I [A]", -_c()["I [A]"])),
         ("'I [A]'", "100%", "samples 100…999", "discharge-positive"),
-        DataWarning,
+        DataError,
     ),
     Case(
         "voltage-12",
@@ -416,8 +416,36 @@ CASES: list[Case] = [
         lambda: write_csv(
             "voltage_mv.csv", *replaced("U_b [V]", _c()["U_b [V]"] * 1e3), meta=("U_nom [V]: 24",)
         ),
-        ("'U_b [V]'", "25393 V", "millivolts"),
-        DataWarning,
+        ("'U_b [V]'", "25393 V", "orders of magnitude off the nominal 24 V", "look like mV"),
+        DataError,
+    ),
+    Case(
+        "voltage-kv",
+        "kilovolts labelled V, no U_nom metadata",
+        lambda: write_csv("voltage_kv.csv", *replaced("U_b [V]", _c()["U_b [V]"] * 1e-3)),
+        ("'U_b [V]'", "0.025393 V", "orders of magnitude off a 12 V battery's", "look like kV"),
+        DataError,
+    ),
+    Case(
+        "voltage-negative",
+        "battery voltage negative (leads swapped)",
+        lambda: write_csv("voltage_negative.csv", *replaced("U_b [V]", -_c()["U_b [V]"])),
+        ("'U_b [V]'", "not positive", "swapped leads"),
+        DataError,
+    ),
+    Case(
+        "speed-scaled-1000",
+        "speed column 1000 times too large (neither rpm nor rad/s)",
+        lambda: write_csv("speed_scaled.csv", *replaced("speed [rpm]", _c()["speed [rpm]"] * 1e3)),
+        ("'speed [rpm]'", "orders of magnitude off a cranking's 50–400 rpm", "samples 100…999"),
+        DataError,
+    ),
+    Case(
+        "time-minutes-as-s",
+        "time in minutes labelled s (a record of a few hundredths of a second)",
+        lambda: write_csv("time_min_as_s.csv", *replaced("time [s]", _c()["time [s]"] / 60.0)),
+        ("'time [s]'", "record too short", "look like minutes"),
+        DataError,
     ),
     Case(
         "temperature-k-as-c",
