@@ -21,13 +21,14 @@ the master's fixed step (``orchestrator/_step.pyx``, see ``orchestrator/compiled
 
 from __future__ import annotations
 
-import argparse
 import importlib.util
 import json
 import os
+import shutil
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 from cranking.artifacts import build, write_systems
 from fmus.packaging import cythonize
@@ -35,10 +36,13 @@ from fmus.packaging.build import FMI3_FOLDER, PACKAGE_ROOT, PURE_ENV, build_all,
 from fmus.packaging.crosscheck import write_crosscheck
 from fmus.spec import SPECS
 from orchestrator import compiled_step
+from orchestrator.console import OneLineParser, disk_full, run_command
+
+PROG = "build_fmus.py"
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser = OneLineParser(prog=PROG, description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("build"), help="output folder")
     parser.add_argument("--only", default="", help="comma-separated FMU names (default: all)")
     parser.add_argument(
@@ -58,6 +62,24 @@ def main(argv: list[str] | None = None) -> int:
     fmi_versions = _versions(args.fmi)
     if fmi_versions is None:
         parser.error("--fmi 3: pythonfmu3 is not installed (pip install 'crank-cosim[fmi3]')")
+    args.names, args.fmi_versions = names, fmi_versions
+    return run_command(PROG, _build_into_new_or_own_folder, args, "CRANK_DEBUG")
+
+
+def _build_into_new_or_own_folder(args: Any) -> int:
+    """``_build``; a folder this run made is removed again when the disk fills up (an empty
+    or half-built output folder would pass for a build)."""
+    made = not args.out.exists()
+    try:
+        return _build(args)
+    except OSError as e:
+        if made and disk_full(e):
+            shutil.rmtree(args.out, ignore_errors=True)
+        raise
+
+
+def _build(args: Any) -> int:
+    names, fmi_versions = args.names, args.fmi_versions
     t0 = time.perf_counter()
     if not args.pure and os.environ.get(PURE_ENV) != "1" and cythonize.unavailable() is None:
         twins = cythonize.compile_package(PACKAGE_ROOT, every_python=False)

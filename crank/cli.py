@@ -29,7 +29,7 @@ from cranking.step_check import StepError, check_budget, check_step, refuse_step
 from estimation import find_cranking_window, load_record
 from fmus.parameters import load
 from fmus.physics.units import T_ZERO_CELSIUS
-from orchestrator.console import OneLineParser
+from orchestrator.console import OneLineParser, refuse_nesting
 from testcell.campaign import CampaignOptions, run_campaign
 from testcell.cell import THESIS_TEMPERATURES_C, CellSettings
 
@@ -350,6 +350,7 @@ def _run_campaign(args: argparse.Namespace) -> int:
         seed=args.seed,
         jobs=args.jobs,
     )
+    refuse_nesting(args.out, "--out", {"--truth": args.truth}, ValueError)
     truth = load(args.truth) if args.truth else None
     # Ctrl-C must not reach FMUs (cli_errors): it is honoured between records instead.
     with InterruptGuard() as guard:

@@ -51,5 +51,7 @@ __all__ = [
 
 
 def run_command(command: str, func: Callable[[Any], int], args: Any) -> int:
-    """Run ``func(args)`` as ``crank <command>`` (see `orchestrator.console.run_command`)."""
-    return console.run_command(f"crank {command}", func, args, "CRANK_DEBUG")
+    """Run ``func(args)`` as ``crank <command>`` (see `orchestrator.console.run_command`); an
+    ``--out`` folder the command made is removed again if the disk fills up."""
+    guarded = console.removed_when_disk_full(func, lambda a: [getattr(a, "out", None)])
+    return console.run_command(f"crank {command}", guarded, args, "CRANK_DEBUG")

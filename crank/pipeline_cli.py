@@ -25,7 +25,7 @@ from estimation.multistart import MAX_STARTS
 from estimation.report import write_report
 from estimation.stage_inputs import StageError, collect_files
 from fmus.physics.units import T_ZERO_CELSIUS
-from orchestrator.console import OneLineParser
+from orchestrator.console import OneLineParser, refuse_nesting
 
 from . import estimate_cli
 from .options import add_workers, count, number, temperatures
@@ -143,6 +143,11 @@ def _stage(argv: list[str]) -> None:
 def run(args: argparse.Namespace) -> int:
     if not args.data.is_dir():
         raise _fail(f"--data {args.data}: not a folder")
+    start = Path(args.start) if args.start not in (None, "thesis") else None
+    try:
+        refuse_nesting(args.out, "--out", {"--data": args.data, "--start": start}, ValueError)
+    except ValueError as e:
+        raise _fail(str(e)) from None
     temperatures = None if args.full else args.cranking_temperatures
     try:
         crank_files = cranking_records(args.data, temperatures)

@@ -12,7 +12,8 @@ the run, where ``crank_summary`` takes its means):
   (warning).
 * **mechanical coupling** ``ε_m = h·k / J``: the torque T_em is held over a step while the speed
   it depends on moves; ``k = -∂T_em/∂ω = 2·κ²·K_g²·I² / R`` (differentiating S2/S4 with
-  I = E/(R_0 + R_em + κ·K_g·ω)) is the feedback gain, ``J`` the engine inertia.  The explicit
+  I = E/(R_0 + R_em + κ·K_g·ω)) is the feedback gain, its largest over the run (the inrush
+  at standstill, not only the late crank), ``J`` the engine inertia.  The explicit
   coupling of a first-order lag is unstable beyond ε_m = 2 (refused) and inaccurate beyond
   0.5 (warning); a tiny inertia shows here.
 * **electrical coupling** (Model 1) ``ε_e = h·R_0 / L_em``: the battery's voltage drop R_0·I is
@@ -91,8 +92,15 @@ def check_step(model: int, parameters: dict, columns: dict[str, np.ndarray], ste
     soc = float(np.mean(columns["SOC"][late]))
     K_g = st.get("K_g", 1.0)  # Model 1's kappa_em is crank-referred (gear folded in)
     kappa = st["kappa_em"]
-    R = battery.R_0(soc, _Params(b)) + st["R_em"] + kappa * K_g * omega
+    R_0 = battery.R_0(soc, _Params(b))
+    R = R_0 + st["R_em"] + kappa * K_g * omega
     k = 2.0 * (kappa * K_g * current) ** 2 / R
+    # The gain is largest at the inrush (standstill, peak current): a motor constant at its
+    # declared maximum (Model 1, kappa_em = 10 H) is stable on the late crank and unstable
+    # there: 448 rpm against the reference's 3.9 with the late-crank check "ok".
+    omega_t, current_t = np.abs(columns["omega"]), np.abs(columns["I"])
+    k_t = 2.0 * (kappa * K_g * current_t) ** 2 / (R_0 + st["R_em"] + kappa * K_g * omega_t)
+    k = max(k, float(np.max(k_t)) if k_t.size else 0.0)
     J = e["J"] if model == 2 else e["J_e"]
     period = 4.0 * math.pi / (e["n_cyl"] * omega) if omega > 1e-9 else math.inf
     check = StepCheck(

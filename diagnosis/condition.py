@@ -37,6 +37,7 @@ optimiser.  What this module adds, and why:
 from __future__ import annotations
 
 import math
+import re
 import time
 from collections.abc import Callable
 from concurrent.futures import Executor
@@ -48,6 +49,7 @@ import numpy as np
 
 from cranking import artifacts
 from cranking.simulate import switch_on_time
+from cranking.step_check import check_step
 from cranking.systems import operating_point, system
 from estimation import find_cranking_window
 from estimation.checks import DataError
@@ -65,7 +67,7 @@ from estimation.space import FreeParameter, ParameterSpace
 from estimation.speed_sensor import SpeedSensor, sensor_of
 from estimation.window import STARTER_ENGAGED
 from fmus.parameters import merge
-from fmus.physics.units import T_ZERO_CELSIUS
+from fmus.physics.units import RPM_PER_RAD_S, T_ZERO_CELSIUS
 
 from . import SENSORS, profile, uncertainty
 from .calibration import Calibration
@@ -430,6 +432,33 @@ def _check_temperature_option(record: CrankingRecord, path: Path, temperature_C:
         )
 
 
+def _check_calibration_step(
+    res: CrankingResiduals, space: ParameterSpace, u: np.ndarray, cal: Calibration
+) -> None:
+    """The step check of ``crank simulate`` (``cranking.step_check.check_step``) on one
+    simulation of the record at the start of the fit: a calibration the co-simulation cannot
+    follow at the fit's step (an engine inertia of 0.01 kg·m²: h·k/J = 14) is refused before
+    the fit, which would otherwise run on a diverging model (issue #22 class 2)."""
+    sim = res.simulate(u)
+    parameters = space.to_parameters(u)
+    soc = float(parameters["Battery"]["SOC_0"])
+    columns = {
+        "time": sim["time"],
+        "omega": sim["rpm"] / RPM_PER_RAD_S,
+        "I": sim.get("I", np.zeros_like(sim["time"])),
+        "SOC": np.full(sim["time"].size, soc),
+    }
+    check = check_step(cal.model, parameters, columns, res.step)
+    if check.verdict == "refused":
+        reason = re.sub(r"; use --step <= \S+ s$", "", check.reasons[0])
+        reason = reason.replace(f"--step {res.step:g} s", f"the fit's step {res.step:g} s")
+        raise DataError(
+            f"calibration {cal.sources.get('engine', 'parameters')}: {reason}; the calibration "
+            "describes an engine and starter the diagnosis cannot simulate",
+            column="calibration",
+        )
+
+
 def _check_plausible_fit(prep: PreparedRecord, fit: FitResult, sensors: str) -> None:
     """Refuse a diagnosis whose least-squares fit does not explain the record
     (``REFUSED_FIT_PERCENT``), before its uncertainty and forecast are computed."""
@@ -685,6 +714,7 @@ def fit_condition(
         progress(f"{sensors}: start grid")
     u0, grid = _grid_start(start, space2, cal, executor)
     nfev = grid["points"]
+    _check_calibration_step(res2, space2, u0, cal)
     if long_crank:
         if progress:
             progress(f"{sensors}: least squares on the first {START_WINDOW:g} s")

@@ -96,8 +96,11 @@ class EvaluationCache:
                 self._file = self.path.open("r+b" if self.path.exists() else "wb")
                 self._file.seek(self._good_end)
                 self._file.truncate()
-            pickle.dump((key, ev.r, ev.error), self._file)
-            self._file.flush()
+            try:
+                pickle.dump((key, ev.r, ev.error), self._file)
+                self._file.flush()
+            except OSError as e:  # a write to an open file names none: say which (disk full)
+                raise OSError(e.errno, e.strerror or str(e), str(self.path)) from e
 
     def close(self) -> None:
         with self._lock:

@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import atexit
 import math
+import shutil
 import tempfile
 import threading
 import time
@@ -45,7 +46,7 @@ from fmus.parameters import ParameterSet
 from fmus.physics.battery import EMPTY
 from fmus.physics.units import RPM_PER_RAD_S
 from orchestrator import Master, MasterOptions, read_ssp
-from orchestrator.console import check_interrupt, one_line
+from orchestrator.console import check_interrupt, disk_full, one_line
 from orchestrator.errors import FMUError
 from orchestrator.slave import Slave
 
@@ -149,7 +150,14 @@ class BatterySimulator:
         from fmpy import extract
 
         self._dir = tempfile.mkdtemp(prefix="crank-battery-")
-        self.slave = Slave("Battery", Path(extract(str(fmu), unzipdir=self._dir)), False)
+        try:
+            unzipped = Path(extract(str(fmu), unzipdir=self._dir))
+        except OSError as e:  # zipfile's write names no path (a full disk)
+            shutil.rmtree(self._dir, ignore_errors=True)
+            raise OSError(
+                e.errno, f"{fmu.name} cannot be extracted there: {e.strerror}", self._dir
+            ) from e
+        self.slave = Slave("Battery", unzipped, False)
         self.vr_I = (self.slave.real_vr("I"),)
         self.vr_U = (self.slave.real_vr("U_b"),)
         self.exhausted: str | None = None
@@ -202,8 +210,6 @@ class BatterySimulator:
         return out
 
     def close(self) -> None:
-        import shutil
-
         self.slave.close()
         shutil.rmtree(self._dir, ignore_errors=True)
 
@@ -322,6 +328,8 @@ class _Residuals:
             return Evaluation(r)
         except Exception as e:  # any failure of the FMUs or the master is a penalty
             check_interrupt()  # ... unless it was the user's Ctrl-C
+            if disk_full(e):  # ... or a full disk (extracting the FMUs): no trial point's fault
+                raise
             self._on_failure()
             n = sum(measured[k].size for k in self.outputs)
             scale = [PENALTY * weights[k] * self.spread[k] for k in self.outputs]

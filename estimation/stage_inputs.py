@@ -199,6 +199,15 @@ def collect_files(paths: Sequence[Path]) -> list[Path]:
     return files
 
 
+def _samples_digest(record) -> str:
+    """A digest of a record's samples (time, current, voltage, speed as loaded, in SI)."""
+    h = hashlib.sha256()
+    for name in ("t", "I", "U_b", "omega"):
+        values = getattr(record, name, None)
+        h.update(b"-" if values is None else np.ascontiguousarray(values, float).tobytes())
+    return h.hexdigest()
+
+
 def prepare(
     files: Sequence[Path],
     stage: str,
@@ -215,11 +224,21 @@ def prepare(
     else:
         needed = ("omega", *(k for k in ("I", "U_b") if k in outputs))
     inputs = []
+    samples: dict[str, Path] = {}
     for f in files:
         try:
             record = load_record(f)
             if not record.meta.source:
                 record.meta.source = str(f)
+            # The same samples in another file (line endings, separators, CSV and .mat):
+            # the byte comparison of ``record_files`` cannot see it.
+            digest = _samples_digest(record)
+            if digest in samples:
+                raise DataError(
+                    f"--data {f}: the same samples as {samples[digest]} (another file of the "
+                    "same record); give each record once"
+                )
+            samples[digest] = f
             require_signals(record, needed, f"the {stage} stage", file=str(f))
             window = find_cranking_window(record)
             declared = accuracy_of(record, sensor_accuracy)

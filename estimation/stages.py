@@ -22,6 +22,8 @@ from concurrent.futures import Executor, ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
+from orchestrator.console import disk_full
+
 from .execution import completed_interruptibly, map_interruptible
 from .final_estimate import (
     final_values,
@@ -107,6 +109,8 @@ def run_stage(
                     outcome, wall = fut.result()
                     finish(i, outcome, None, wall)
                 except Exception as e:
+                    if disk_full(e):
+                        raise
                     finish(i, None, failure_line(e), 0.0)
     else:
         for i in todo:
@@ -114,6 +118,8 @@ def run_stage(
                 outcome, wall = timed_task(task(i), executor, reporter.live(i.stem))
                 finish(i, outcome, None, wall)
             except Exception as e:
+                if disk_full(e):  # every later write would fail too: the stage ends here
+                    raise
                 finish(i, None, failure_line(e), 0.0)
 
     tables = [entries[i.stem]["parameters"] for i in estimation if i.stem in outcomes]

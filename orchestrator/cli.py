@@ -30,6 +30,7 @@ from .console import (
     Progress,
     atomic_path,
     refuse_replacing_inputs,
+    removed_when_disk_full,
     run_command,
 )
 from .errors import ConfigurationError
@@ -151,9 +152,16 @@ def load_system(path: Path) -> System:
 def _parameters(master: Master, assignments: list[tuple[str, str]]) -> dict[str, dict]:
     """--param values converted to each variable's type; errors name the option."""
     parameters: dict[str, dict[str, Any]] = {}
+    given: dict[tuple[str, str], str] = {}
     for name, text in assignments:
         where = f"--param {name}={text}"
         component, variable = master.locate(name, where)
+        if (component, variable) in given:  # the last would win silently
+            raise ConfigurationError(
+                f"--param {component}.{variable}: given twice ({given[component, variable]} and "
+                f"{text}); give each parameter once"
+            )
+        given[component, variable] = text
         kind = master.slaves[component].kind(variable)
         try:
             if kind == "Real":
@@ -336,7 +344,8 @@ def _run(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    return run_command(f"{PROG} {args.command}", args.func, args, "ORCHESTRATOR_DEBUG")
+    func = removed_when_disk_full(args.func, lambda a: [a.out, a.plot])
+    return run_command(f"{PROG} {args.command}", func, args, "ORCHESTRATOR_DEBUG")
 
 
 if __name__ == "__main__":

@@ -23,10 +23,12 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import errno
 import json
 import math
 import os
 import secrets
+import shutil
 import signal
 import sys
 import tempfile
@@ -328,6 +330,31 @@ def refuse_replacing_inputs(
                 )
 
 
+def refuse_nesting(
+    out: Path, option: str, inputs: dict[str, Path | None], error: type[Exception]
+) -> None:
+    """Raise ``error`` if an input of ``inputs`` ({option: path}) lies inside the output
+    folder ``out``, or ``out`` inside an input folder: the run would write over what it reads
+    (``crank campaign --truth out/truth.json --out out``), or its results would be read as
+    inputs by the next run (``crank estimate pipeline --data camp --out camp/est``)."""
+    here = Path(out).resolve()
+    for source_option, source in inputs.items():
+        if source is None:
+            continue
+        there = Path(source).resolve()
+        if there == here or here in there.parents:
+            raise error(
+                f"{source_option} {source}: lies inside the {option} folder {out}, which this "
+                "run writes; give an output folder apart from the inputs"
+            )
+        if there.is_dir() and there in here.parents:
+            raise error(
+                f"{option} {out}: lies inside the {source_option} folder {source}, which this "
+                "run reads (its results would be taken as inputs); give an output folder "
+                "apart from the inputs"
+            )
+
+
 @contextlib.contextmanager
 def atomic_path(path: Path) -> Iterator[Path]:
     """A temporary path next to ``path`` (same suffix, so writers pick the right format) that
@@ -341,6 +368,47 @@ def atomic_path(path: Path) -> Iterator[Path]:
     try:
         yield tmp
         os.replace(tmp, path)
+    except OSError as e:
+        if e.filename is None or disk_full(e):  # a write to an open file names no path
+            raise OSError(e.errno, e.strerror or str(e), str(path)) from e
+        raise
     finally:
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
+
+
+DISK_FULL = (errno.ENOSPC, errno.EFBIG, errno.EDQUOT)
+"""No space left on the device, a file beyond the size limit, the disk quota exceeded."""
+
+
+def removed_when_disk_full(
+    func: Callable[[Any], int], outputs: Callable[[Any], Iterable[Path | None]]
+) -> Callable[[Any], int]:
+    """``func`` that, when the disk fills up, removes the outputs (``outputs(args)``: folders
+    or files) that did not exist before it ran: no empty or partial output folder is left.
+    An output that existed (an earlier result being resumed or replaced) stays."""
+
+    def run(args: Any) -> int:
+        made = [Path(p) for p in outputs(args) if p is not None and not Path(p).exists()]
+        try:
+            return func(args)
+        except OSError as e:
+            if disk_full(e):
+                for path in made:
+                    if path.is_dir():
+                        shutil.rmtree(path, ignore_errors=True)
+                    else:
+                        path.unlink(missing_ok=True)
+            raise
+
+    return run
+
+
+def disk_full(e: BaseException) -> bool:
+    """Whether ``e`` is (or was caused by) a write that found no room: every later write of
+    the run would fail too, so it ends the command instead of being one task's failure."""
+    while e is not None:
+        if isinstance(e, OSError) and e.errno in DISK_FULL:
+            return True
+        e = e.__cause__ or e.__context__
+    return False

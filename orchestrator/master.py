@@ -119,7 +119,12 @@ class Master:
             fmu = component.fmu.resolve()
             if fmu not in unzipped:
                 target = self._workdir / f"{len(unzipped)}_{fmu.stem}"
-                unzipped[fmu] = Path(extract(str(fmu), unzipdir=str(target)))
+                try:
+                    unzipped[fmu] = Path(extract(str(fmu), unzipdir=str(target)))
+                except OSError as e:  # zipfile's write names no path: a full disk said only
+                    raise OSError(  # "[Errno 28] No space left on device"
+                        e.errno, f"{fmu.name} cannot be extracted there: {e.strerror}", str(target)
+                    ) from e
             self.slaves[component.name] = open_slave(
                 component.name, unzipped[fmu], self.options.logging, described[fmu]
             )

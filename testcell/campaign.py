@@ -66,7 +66,7 @@ from estimation.record import RPM_PER_RAD_S, T_ZERO_CELSIUS, RecordMeta
 from fmus.consistency import battery_problems
 from fmus.parameters import save
 from fmus.physics import battery
-from orchestrator.console import Interrupted, start_worker, stop_workers
+from orchestrator.console import Interrupted, disk_full, start_worker, stop_workers
 
 from .bus import write_logs
 from .cell import THESIS_TEMPERATURES_C, CellSettings, make_cranking, start_speed
@@ -138,6 +138,11 @@ class CampaignOptions:
             raise CampaignError(str(e)) from None
         if not self.temperatures_C:
             raise CampaignError("temperatures: at least one temperature is needed")
+        if len(self.temperatures_C) > MAX_TEMPERATURES:
+            raise CampaignError(
+                f"temperatures: {len(self.temperatures_C)} given, at most {MAX_TEMPERATURES} "
+                "(each is a series of cold starts; the thesis's campaign has 7)"
+            )
         if len(set(self.temperatures_C)) != len(self.temperatures_C):
             raise CampaignError(f"temperatures: repeated value in {list(self.temperatures_C)}")
         for T in self.temperatures_C:
@@ -147,12 +152,26 @@ class CampaignOptions:
             raise CampaignError(
                 f"max_per_temperature must be >= 1, got {self.max_per_temperature!r}"
             )
+        if self.max_per_temperature > MAX_STARTS_PER_SERIES:
+            raise CampaignError(
+                f"max_per_temperature {self.max_per_temperature}: at most "
+                f"{MAX_STARTS_PER_SERIES} starts per series (a series of 2 x 12 V, 167 A·h "
+                "drained by 20 A·h ends within 10 starts; with --drain 0 it would run on for "
+                "about 900)"
+            )
         if not (math.isfinite(self.drain_Ah) and self.drain_Ah >= 0):
             raise CampaignError(f"drain must be >= 0 A·h, got {self.drain_Ah!r}")
         if not (isinstance(self.seed, int) and 0 <= self.seed < 2**63):
             raise CampaignError(f"seed must be an integer >= 0, got {self.seed!r}")
         if not (isinstance(self.jobs, int) and self.jobs >= 1):
             raise CampaignError(f"jobs must be >= 1, got {self.jobs!r}")
+
+
+MAX_TEMPERATURES = 50
+"""Most temperatures (series) of one campaign: each is a series of cold starts."""
+MAX_STARTS_PER_SERIES = 1000
+"""Most starts of one series (``max_per_temperature``): a bound on the work of a series whose
+battery is hardly drained (``drain_Ah`` 0: each start takes only its crank's 0.18 A·h)."""
 
 
 @dataclass
@@ -251,8 +270,18 @@ def _sha256(path: Path) -> str:
 
 def _atomic_write(path: Path, text: str) -> None:
     tmp = path.with_name(f".{path.name}.partial")
-    tmp.write_text(text, encoding="utf-8")
-    os.replace(tmp, path)
+    try:
+        tmp.write_text(text, encoding="utf-8")
+        os.replace(tmp, path)
+    except OSError as e:
+        tmp.unlink(missing_ok=True)
+        raise _naming(e, path) from e
+
+
+def _naming(e: OSError, path: Path) -> OSError:
+    """``e`` with the file it was writing (a write to an open file names none: a full disk
+    said only "[Errno 28] No space left on device")."""
+    return OSError(e.errno, e.strerror or str(e), str(path)) if e.filename is None else e
 
 
 def _read_header(path: Path) -> dict[str, str]:
@@ -452,10 +481,13 @@ def make_record(
     partial = Path(out_dir) / ".partial"
     partial.mkdir(exist_ok=True)
     tmp = partial / name
-    if cell.sensors == "on-board":  # the logs first: a record's CSV means its logs are there
-        write_logs(rec, path.with_suffix(""), partial)
-    save_record(rec, tmp, units={"omega": "rpm"})
-    os.replace(tmp, path)
+    try:
+        if cell.sensors == "on-board":  # the logs first: a record's CSV means its logs are there
+            write_logs(rec, path.with_suffix(""), partial)
+        save_record(rec, tmp, units={"omega": "rpm"})
+        os.replace(tmp, path)
+    except OSError as e:
+        raise _naming(e, path) from e
     entry["sha256"] = _sha256(path)
     return entry
 
@@ -504,6 +536,33 @@ def _check_truth(truth: dict, options: CampaignOptions) -> None:
 
 
 def run_campaign(
+    out_dir: str | Path,
+    options: CampaignOptions,
+    truth_overrides: dict[str, dict[str, Any]] | None = None,
+    *,
+    stream: TextIO | None = None,
+    interrupt: Callable[[], None] | None = None,
+) -> CampaignResult:
+    """``_run_campaign``; a folder this run made is removed again when the run fails before
+    its first record (a refused step, a worker's FMU error: truth.json alone is no campaign)
+    or when the disk fills up (its records may be cut short).  In an earlier campaign's folder
+    the complete records and the manifest stay, the half-written ones go: the same command
+    resumes."""
+    out = Path(out_dir)
+    made = not out.exists()
+    try:
+        return _run_campaign(out_dir, options, truth_overrides, stream=stream, interrupt=interrupt)
+    except Exception as e:
+        if isinstance(e, OSError) and disk_full(e):
+            shutil.rmtree(out / ".partial", ignore_errors=True)
+            if made:
+                shutil.rmtree(out, ignore_errors=True)
+        elif made and out.is_dir() and not any(out.glob("crank_*.csv")):
+            shutil.rmtree(out, ignore_errors=True)
+        raise
+
+
+def _run_campaign(
     out_dir: str | Path,
     options: CampaignOptions,
     truth_overrides: dict[str, dict[str, Any]] | None = None,

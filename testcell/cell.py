@@ -534,7 +534,8 @@ def _check_cosim_step(
     """The step check of ``crank simulate`` (cranking.step_check.check_step) on the crank just
     co-simulated: a record made at a step the check refuses is not written (--cosim-step
     0.05 made records cranking at 1466 rpm).  SOC is taken constant at SOC_0 (a crank uses
-    about 0.1 % of the charge; it enters the check only through R_0)."""
+    about 0.1 % of the charge; it enters the check only through R_0).  A warning refuses the
+    record too: the records are truth data."""
     n = k_end + 1
     columns = {
         "time": np.asarray(trace.t[:n]),
@@ -545,6 +546,15 @@ def _check_cosim_step(
     check = check_step(cell.model, params, columns, cell.cosim_step)
     if check.verdict == "refused":
         raise ValueError(check.reasons[0].replace("--step", "--cosim-step"))
+    if check.verdict == "warning":
+        # What `crank simulate` only warns about makes no truth: at --cosim-step 0.02 Model 1
+        # records cranked at 458 rpm against the reference's 287 (2.6 steps per compression).
+        raise ValueError(
+            f"--cosim-step {cell.cosim_step:g} s: "
+            + check.reasons[0].replace("--step", "--cosim-step")
+            + "; a campaign's records are the truth later fits are held to, so its step "
+            "must pass the step check without a warning"
+        )
 
 
 def make_cranking(

@@ -20,7 +20,7 @@ from fmus.parameters import ParameterSet, physical_defaults
 # tests (the session fixtures, test_documentation, test_crosscheck, test_c_host) depended on
 # an earlier test having imported it: `pytest tests/test_estimation_cranking.py
 # tests/test_documentation.py` failed, the default (alphabetical) order passed.  The
-# package's own on-demand build runs in a fresh interpreter (crank.artifacts).
+# package's own on-demand build runs in a fresh interpreter (cranking.artifacts).
 
 
 @pytest.fixture(scope="session")

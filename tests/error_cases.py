@@ -41,6 +41,7 @@ CLASSES = {
     14: "Records off a cranking's scale",
     15: "FMI 3.0 FMUs: interfaces, arrays, structural parameters and integer ranges",
     16: "Options that contradict the record",
+    17: "A full disk",
 }
 
 Setup = Callable[[Path, Path], None]
@@ -74,6 +75,11 @@ class Case:
     """The command run as ``python -m <program>``: ``crank`` or ``orchestrator``."""
     kept: tuple[str, ...] = ()
     """Files that must exist in the folder afterwards (e.g. a partial result)."""
+    fsize: int | None = None
+    """The run's RLIMIT_FSIZE [bytes], SIGXFSZ ignored: a write beyond it fails with EFBIG as
+    one on a full disk fails with ENOSPC (class 17; tested everywhere, no mount needed)."""
+    absent: tuple[str, ...] = ()
+    """Paths that must not exist afterwards (no empty or partial output folder)."""
 
 
 # --------------------------------------------------------------------------------------------
@@ -638,6 +644,25 @@ CASES: tuple[Case, ...] = (
         "14.9 rpm against 2.3 rpm from --master reference.",
         params({"StarterMotor2": {"T_fric_em": 1000.0}}),
     ),
+    Case(
+        "cosim-inrush-unstable",
+        3,
+        "Model 1 with kappa_em = 10 H (its declared maximum): stable late, unstable at the inrush",
+        cli(
+            "simulate",
+            model="1",
+            temperature="-20",
+            soc="0.9",
+            duration="1",
+            params="params.json",
+            out="run",
+        ),
+        "--step 0.001 s: mechanical coupling h·k/J = 4.06 > 2",
+        "The coupling gain k = 2·κ²·K_g²·I²/R is largest at standstill with the inrush current; "
+        "judged on the late crank alone the check said ok and the run gave 448 rpm against "
+        "3.9 rpm from --master reference.",
+        params({"StarterMotor1": {"kappa_em": 10.0}}),
+    ),
     # 4 -------------------------------------------------------------------------------------
     Case(
         "emf-negative",
@@ -950,6 +975,47 @@ CASES: tuple[Case, ...] = (
         "--cosim-step 0.5 s is longer than half a compression period even at 50 rpm",
         "Refused before any record, as `crank simulate --step 0.5` is.",
     ),
+    Case(
+        "campaign-cosim-step-warned",
+        7,
+        "`crank campaign --simulator cosim --cosim-step 0.02 --model 1`: a step simulate warns of",
+        cli(
+            "campaign",
+            "--temperatures=20",
+            simulator="cosim",
+            cosim_step="0.02",
+            model="1",
+            max_per_temperature="1",
+            jobs="1",
+            out="camp",
+        ),
+        "--cosim-step 0.02 s: only 2.62 steps per compression period at 458 rpm",
+        "The records cranked at 458 rpm against the reference's 287: what `crank simulate` "
+        "only warns about is refused for a campaign, whose records are the truth of later "
+        "fits; the folder it made is removed again.",
+        absent=("camp",),
+    ),
+    Case(
+        "diagnose-calibration-unsimulable",
+        7,
+        "`crank diagnose` with a calibration whose engine inertia is 0.01 kg·m²",
+        diagnose(),
+        "calibration cal.json: the fit's step 0.001 s: mechanical coupling h·k/J = 14.9 > 2",
+        "The diagnosis applies the step check of `crank simulate` to its first simulation; it "
+        "used to fit on a diverging co-simulation for minutes.",
+        all_of(
+            BUNDLED,
+            write_file(
+                "cal.json",
+                json.dumps(
+                    {
+                        k: {**v, "J": 0.01} if k == "Engine2" else v
+                        for k, v in json.loads(CALIBRATION).items()
+                    }
+                ),
+            ),
+        ),
+    ),
     # 8 -------------------------------------------------------------------------------------
     Case(
         "interrupt-simulate",
@@ -1259,6 +1325,15 @@ CASES: tuple[Case, ...] = (
         "a start to about ±1.5 points.",
         BUNDLED_AND_CAL,
     ),
+    Case(
+        "campaign-starts-too-many",
+        10,
+        "`crank campaign --max-per-temperature 1000000`",
+        cli("campaign", max_per_temperature="1000000", out="camp"),
+        "max_per_temperature 1000000: at most 1000 starts per series",
+        "A series ends at its failed start; a battery hardly drained (--drain 0) would take "
+        "about 900 starts to fail. Likewise at most 50 temperatures.",
+    ),
     # 11 ------------------------------------------------------------------------------------
     Case(
         "orchestrator-out-is-input",
@@ -1304,6 +1379,26 @@ CASES: tuple[Case, ...] = (
         "start files it reads must lie elsewhere.",
         write_file("est/rec.csv", RECORD.read_bytes()),
     ),
+    Case(
+        "pipeline-out-inside-data",
+        11,
+        "`crank estimate pipeline --data camp --out camp/est`",
+        cli("estimate", "pipeline", data="camp", out="camp/est"),
+        "--out camp/est: lies inside the --data folder camp, which this run reads",
+        "Its results (signals/*.csv) would be taken as records by the next run; it used to "
+        "start fitting. The same for --data inside --out.",
+        write_file("camp/crank_-20C_01.csv", RECORD.read_bytes()),
+    ),
+    Case(
+        "campaign-truth-inside-out",
+        11,
+        "`crank campaign --truth camp/truth.json --out camp` (an earlier campaign's truth)",
+        cli("campaign", "--temperatures=20", truth="camp/truth.json", out="camp"),
+        "--truth camp/truth.json: lies inside the --out folder camp, which this run writes",
+        "The campaign writes truth.json and the records into --out; the truth it reads must "
+        "lie elsewhere (copy it out first).",
+        write_file("camp/truth.json", json.dumps({"Battery": {"R_00": 0.007}})),
+    ),
     # 12 ------------------------------------------------------------------------------------
     Case(
         "params-duplicate-key",
@@ -1323,6 +1418,28 @@ CASES: tuple[Case, ...] = (
         "--data b.csv: the same record as a.csv (identical content)",
         "A record fitted twice counts as two independent cranks and shrinks σ by 1/√2.",
         all_of(write_file("a.csv", RECORD.read_bytes()), write_file("b.csv", RECORD.read_bytes())),
+    ),
+    Case(
+        "orchestrator-param-twice",
+        12,
+        "`python -m orchestrator run … --param Battery.R_00=0.006 --param Battery.R_00=0.007`",
+        (*cli("run", M2, stop="0.01", param="Battery.R_00=0.006"), "--param", "Battery.R_00=0.007"),
+        "--param Battery.R_00: given twice (0.006 and 0.007)",
+        "The last value used to win silently.",
+        program="orchestrator",
+    ),
+    Case(
+        "data-same-samples-other-file",
+        12,
+        "the same record once with Windows line endings in `--data`",
+        ("estimate", "battery", "--data", "a.csv", "b.csv", "--out", "est"),
+        "--data b.csv: the same samples as a.csv (another file of the same record)",
+        "The files differ byte for byte (CRLF, separators, CSV against .mat), the samples do "
+        "not: fitted twice it would count as two cranks.",
+        all_of(
+            write_file("a.csv", RECORD.read_bytes()),
+            write_file("b.csv", RECORD.read_text(encoding="utf-8").replace("\n", "\r\n")),
+        ),
     ),
     # 13 ------------------------------------------------------------------------------------
     Case(
@@ -1592,6 +1709,52 @@ CASES: tuple[Case, ...] = (
             edited_record_into("rec.csv", "# T_amb [K]: 263.15\n", ""),
             CAL,
         ),
+    ),
+    # 17 ------------------------------------------------------------------------------------
+    Case(
+        "disk-full-simulate",
+        17,
+        "the disk fills up while `crank simulate` writes its results",
+        (*SIM, "--duration", "10", "--out", "run"),
+        "run/result.csv: File too large",
+        'The message names the file that did not fit (ENOSPC: "No space left on device"); '
+        "an output folder the run made is removed, and an earlier result stays as it was.",
+        fsize=800_000,
+        absent=("run",),
+    ),
+    Case(
+        "disk-full-campaign",
+        17,
+        "the disk fills up while `crank campaign` writes a record",
+        cli("campaign", "--temperatures=20", max_per_temperature="2", jobs="1", out="camp"),
+        "camp/crank_+20C_01.csv: File too large",
+        "Half-written records are removed, and the campaign folder the run made with them; in "
+        "an earlier campaign's folder the complete records stay and the same command resumes.",
+        fsize=50_000,
+        absent=("camp",),
+    ),
+    Case(
+        "disk-full-estimate",
+        17,
+        "the disk fills up while `crank estimate battery` writes its checkpoints",
+        estimate_battery("--workers", "1", "--starts", "1"),
+        "checkpoints/rec.evals: File too large",
+        "A full disk ends the stage (it used to mark the record's fit FAILED and exit 0, and "
+        "the message named no file).",
+        BUNDLED,
+        fsize=20_000,
+        absent=("est",),
+    ),
+    Case(
+        "disk-full-orchestrator",
+        17,
+        "the disk fills up while `python -m orchestrator run … --out r.csv` writes",
+        cli("run", M2, stop="8", out="r.csv"),
+        "r.csv: File too large",
+        'Was "[Errno 27] File too large" without the file; nothing is left of r.csv.',
+        fsize=800_000,
+        absent=("r.csv",),
+        program="orchestrator",
     ),
 )
 

@@ -11,12 +11,15 @@ from __future__ import annotations
 import hashlib
 import os
 import re
+import resource
 import signal
 import subprocess
 import sys
 import threading
 import time
 import uuid
+from collections.abc import Iterator
+from functools import partial
 from pathlib import Path
 
 import pytest
@@ -73,15 +76,23 @@ def run_cli(
     signum: int = signal.SIGINT,
     program: str = "crank",
     timeout: float = 300.0,
+    fsize: int | None = None,
 ) -> subprocess.CompletedProcess:
     """Run ``crank argv`` in ``cwd``; with ``interrupt_on``, send ``signum`` as soon as a line
-    on stderr matches that regular expression."""
+    on stderr matches that regular expression; with ``fsize``, no file of the run may grow
+    beyond it (a write fails with EFBIG, as one on a full disk with ENOSPC)."""
     env = dict(os.environ, TMPDIR=str(cwd / ".tmp"), CRANK_TEST_TAG=tag)
     (cwd / ".tmp").mkdir(exist_ok=True)
     cmd = [sys.executable, "-m", program, *argv]
     if interrupt_on is None:
         return subprocess.run(
-            cmd, cwd=cwd, env=env, capture_output=True, text=True, timeout=timeout
+            cmd,
+            cwd=cwd,
+            env=env,
+            capture_output=True,
+            text=True,
+            timeout=timeout,
+            preexec_fn=None if fsize is None else partial(limit_file_size, fsize),
         )
     proc = subprocess.Popen(
         cmd, cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
@@ -118,6 +129,12 @@ def run_cli(
     return subprocess.CompletedProcess(cmd, proc.returncode, out, "".join(err_chunks))
 
 
+def limit_file_size(size: int) -> None:
+    """In the child before exec: files beyond ``size`` bytes cannot be written (EFBIG)."""
+    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # the write fails instead of killing it
+    resource.setrlimit(resource.RLIMIT_FSIZE, (size, size))
+
+
 def check_clean_failure(case: Case, result: subprocess.CompletedProcess, folder: Path, tag: str):
     prefix = {"crank": "crank", "orchestrator": "python -m orchestrator"}[case.program]
     lines = [line for line in result.stderr.replace("\r", "\n").splitlines() if line.strip()]
@@ -145,9 +162,11 @@ def test_error_case(case: Case, built: Path, tmp_path: Path) -> None:
     argv = [a.replace("{built}", str(built)) for a in case.argv]
     tag = uuid.uuid4().hex
     result = run_cli(
-        argv, tmp_path, tag, case.interrupt_on, case.signum, case.program, case.timeout
+        argv, tmp_path, tag, case.interrupt_on, case.signum, case.program, case.timeout, case.fsize
     )
     check_clean_failure(case, result, tmp_path, tag)
+    left = [name for name in case.absent if (tmp_path / name).exists()]
+    assert not left, f"left behind: {left}"
     after = snapshot(tmp_path)
     changed = [name for name, digest in before.items() if after.get(name) != digest]
     assert not changed, f"user files changed: {changed}"
@@ -513,3 +532,54 @@ def test_master_refuses_a_non_integer_value_for_an_integer_parameter(built: Path
         assert "5.5" in str(refused.value), refused.value
         result = master.run(0.002, {"Engine2": {"n_cyl": 5.0}})  # an integral float is fine
         assert result.time[-1] == pytest.approx(0.002)
+
+
+@pytest.fixture
+def small_disk(tmp_path: Path) -> Iterator[Path]:
+    """A 400 kB tmpfs at ``tmp_path/disk`` (a real ENOSPC); skipped where mounting is not
+    allowed (the disk-full cases of class 17 test the same through RLIMIT_FSIZE anywhere)."""
+    disk = tmp_path / "disk"
+    disk.mkdir()
+    mounted = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=400k", "tmpfs", str(disk)],
+        capture_output=True,
+        text=True,
+    )
+    if mounted.returncode != 0:
+        pytest.skip(f"cannot mount a small tmpfs here: {mounted.stderr.strip()}")
+    try:
+        yield disk
+    finally:
+        subprocess.run(["umount", "--lazy", str(disk)], check=False)
+
+
+@pytest.mark.parametrize(
+    "program, argv, written",
+    [
+        ("crank", ["simulate", "--duration", "10", "--out", "run"], "run/result.csv"),
+        ("crank", ["campaign", "--temperatures=20", "--jobs", "1", "--out", "camp"], "camp/"),
+        ("orchestrator", ["run", "{ssp}", "--stop", "8", "--out", "r.csv"], "r.csv"),
+    ],
+    ids=["simulate", "campaign", "orchestrator"],
+)
+def test_a_full_disk_names_the_file_and_leaves_no_output(
+    small_disk: Path, built: Path, tmp_path: Path, program: str, argv: list[str], written: str
+) -> None:
+    """Issue #22 class 9: "No space left on device" with the path, and no empty or partial
+    output folder, on a real full file system (the temporary files of the run elsewhere)."""
+    ssp = str(built / "Model2.ssp")
+    (tmp_path / "tmp").mkdir()
+    env = dict(os.environ, TMPDIR=str(tmp_path / "tmp"))
+    done = subprocess.run(
+        [sys.executable, "-m", program, *(a.replace("{ssp}", ssp) for a in argv)],
+        cwd=small_disk,
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    lines = [line for line in done.stderr.splitlines() if ": error: " in line]
+    assert done.returncode == 2 and len(lines) == 1, done.stderr
+    assert "No space left on device" in lines[0] and written in lines[0], lines[0]
+    assert "Traceback" not in done.stderr
+    assert not list(small_disk.iterdir()), "output left on the full disk"

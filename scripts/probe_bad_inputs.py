@@ -1,0 +1,1533 @@
+"""A probe of bad inputs through the real CLI, as a new user would try them (issue #22).
+
+Every probe makes its files in an empty folder, runs one command (``python -m crank …``,
+``python -m orchestrator run …`` or ``build_fmus.py``) in a subprocess with its own TMPDIR, a
+per-case timeout and an environment tag, and is classified by what happened:
+
+    refusal       exit 2, exactly one ``<command>: error:`` line naming what the probe
+                  expects it to name (the file, option or value), no usage block
+    correct       a result where one is right (checked where a check is given: against the
+                  reference, a strict JSON, a plausible diagnosis), or a signal that ended
+                  the run cleanly (exit 128 + signal, one line, no process left)
+    traceback     a Python traceback on stderr
+    crash         killed by a signal, or an exit status a CLI never returns
+    silent-wrong  exit 0 where the input should have been refused, a result that fails its
+                  check, or a file of the user's changed
+    unbounded     still running at the case's timeout (killed then)
+    unclear       exit 1 (internal error), a refusal without the one line, with a usage
+                  block, or not naming what it should
+    stray         a process of the run still alive after it ended (killed by the probe)
+
+The instances are new ones of the ten defect classes of issue #22 (other values, commands and
+files than the issue and ``tests/error_cases.py`` list).  Run it on a quiet machine::
+
+    nice -n 10 python scripts/probe_bad_inputs.py --out probe.json      # all cases
+    python scripts/probe_bad_inputs.py --only 'disk-full|dup-'          # a selection
+
+It prints one line per case and the tally as a markdown table (benchmarks/README.md, issue 22).
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import hashlib
+import json
+import os
+import re
+import resource
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import uuid
+from collections import Counter
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(ROOT / "tests"))
+
+from error_cases import (  # noqa: E402  (the shared fixture builders of the CLI tests)
+    CALIBRATION,
+    RECORD,
+    Setup,
+    all_of,
+    edited_system,
+    fifo,
+    make_dir,
+    symlink,
+    write_file,
+)
+
+CAMPAIGN = RECORD.parent
+REC_M10 = CAMPAIGN / "crank_-10C_01.csv"
+REC_P35 = CAMPAIGN / "crank_+35C_01.csv"
+
+OUTCOMES = (
+    "refusal",
+    "correct",
+    "traceback",
+    "crash",
+    "silent-wrong",
+    "unbounded",
+    "unclear",
+    "stray",
+)
+
+Check = Callable[[Path, "Run"], str | None]
+"""``check(folder, run)``: why a result (exit 0) is wrong, or None if it is right."""
+
+
+@dataclass(frozen=True)
+class Probe:
+    id: str
+    cls: int
+    """Defect class of issue #22 (1 unstable co-simulation … 9 unclear refusals; 10, the
+    mutants, is not probed here; 11 is the disk-full part of class 9)."""
+    argv: tuple[str, ...]
+    expect: str = "refuse"
+    """``refuse`` (one-line exit 2), ``ok`` (a result), ``either`` (a refusal or a result
+    that passes ``check``), ``signal`` (a clean stop by ``signum``)."""
+    names: str = ""
+    """What the refusal line must contain (a file, option or value)."""
+    setup: Setup | None = None
+    program: str = "crank"
+    timeout: float = 90.0
+    check: Check | None = None
+    signal_on: str | None = None
+    """For ``expect="signal"``: send ``signum`` when a stderr line matches this regex."""
+    signum: int = signal.SIGTERM
+    fsize: int | None = None
+    """RLIMIT_FSIZE [bytes] of the run with SIGXFSZ ignored: writes beyond it fail (EFBIG),
+    as on a full disk (the SSPs are then extracted beforehand into a shared TMPDIR)."""
+    absent: tuple[str, ...] = ()
+    """Paths that must not exist after a refusal (no empty or partial output folder)."""
+
+
+@dataclass
+class Run:
+    returncode: int | None
+    stdout: str
+    stderr: str
+    seconds: float
+    stray: int = 0
+
+
+# --------------------------------------------------------------------------------------------
+# Record edits
+
+
+def record_text(src: Path = RECORD) -> str:
+    return src.read_text(encoding="utf-8")
+
+
+def rows_edited(
+    name: str,
+    row: Callable[[list[float]], list[float] | None] | None = None,
+    meta: Callable[[str], str | None] | None = None,
+    header: Callable[[str], str] | None = None,
+    src: Path = RECORD,
+) -> Setup:
+    """A bundled record with each data row, metadata line or the header transformed (a row
+    or metadata line mapped to None is dropped)."""
+
+    def setup(folder: Path, built: Path) -> None:
+        out = []
+        for line in record_text(src).splitlines():
+            if line.startswith("#"):
+                line = meta(line) if meta else line
+            elif line.startswith("time"):
+                line = header(line) if header else line
+            elif line and row is not None:
+                cells = row([float(c) for c in line.split(",")])
+                line = None if cells is None else ",".join(repr(c) for c in cells)
+            if line is not None:
+                out.append(line)
+        path = folder / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_text("\n".join(out) + "\n", encoding="utf-8")
+
+    return setup
+
+
+def scaled(name: str, column: int, factor: float, drop_fs: bool = True, src: Path = RECORD):
+    def row(cells: list[float]) -> list[float]:
+        cells[column] *= factor
+        return cells
+
+    return rows_edited(
+        name, row, meta=(lambda m: None if drop_fs and m.startswith("# fs") else m), src=src
+    )
+
+
+def copy(name: str, src: Path = RECORD) -> Setup:
+    return write_file(name, src.read_bytes())
+
+
+def text_record(name: str, transform: Callable[[str], str], src: Path = RECORD) -> Setup:
+    return write_file(name, transform(record_text(src)).encode("utf-8"))
+
+
+def cal(doc: dict | None = None, name: str = "cal.json") -> Setup:
+    return write_file(name, CALIBRATION if doc is None else json.dumps(doc))
+
+
+def params(doc: dict, name: str = "p.json") -> Setup:
+    return write_file(name, json.dumps(doc))
+
+
+DIAG = ("diagnose", "--samples", "0", "--workers", "1", "--calibration", "cal.json")
+"""`crank diagnose` without forecast draws, one process (the probe's cost bound)."""
+EST = ("estimate", "battery", "--structure", "thesis", "--starts", "1", "--max-nfev", "3")
+EST = (*EST, "--no-report", "--workers", "1")
+SIM = ("simulate", "--temperature", "-20", "--soc", "0.9", "--duration", "1")
+CAMP1 = ("campaign", "--temperatures=20", "--max-per-temperature", "1", "--jobs", "1")
+ORCH = ("run", "{built}/Model2.ssp")
+
+
+# --------------------------------------------------------------------------------------------
+# Checks of results
+
+
+def _python() -> str:
+    return str(ROOT / ".venv" / "bin" / "python") if (ROOT / ".venv").exists() else sys.executable
+
+
+def strict_json(path: Path) -> dict:
+    def refuse(constant: str) -> None:
+        raise ValueError(f"{path.name} holds {constant} (not JSON)")
+
+    return json.loads(path.read_text(encoding="utf-8"), parse_constant=refuse)
+
+
+def agrees_with_reference(folder: Path, run: Run) -> str | None:
+    """A co-simulation result must crank like ``--master reference`` with the same input."""
+    summary = strict_json(folder / "out" / "summary.json")
+    argv = list(json.loads((folder / ".argv").read_text()))
+    argv = [a for a in argv if a not in ("--ssp", "{built}/Model1.ssp", "{built}/Model2.ssp")]
+    k = argv.index("--out")
+    argv[k + 1] = "ref"
+    for opt in ("--master", "--extrapolation", "--loop-solver", "--step"):
+        if opt in argv:
+            i = argv.index(opt)
+            del argv[i : i + 2]
+    ref = subprocess.run(
+        [_python(), "-m", "crank", *argv, "--master", "reference"],
+        cwd=folder,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    if ref.returncode != 0:
+        return f"cosim gave a result, the reference refused: {ref.stderr.strip()[-200:]}"
+    a = summary["mean_cranking_rpm"]
+    b = strict_json(folder / "ref" / "summary.json")["mean_cranking_rpm"]
+    if abs(a - b) > max(5.0, 0.1 * abs(b)):
+        return f"mean speed {a:.1f} rpm against the reference's {b:.1f} rpm"
+    return None
+
+
+def campaign_agrees_with_reference(folder: Path, run: Run) -> str | None:
+    """A co-simulated campaign record must crank like the reference campaign's."""
+    argv = list(json.loads((folder / ".argv").read_text()))
+    k = argv.index("--out")
+    argv[k + 1] = "ref"
+    for opt in ("--simulator", "--cosim-step"):
+        if opt in argv:
+            i = argv.index(opt)
+            del argv[i : i + 2]
+    ref = subprocess.run(
+        [_python(), "-m", "crank", *argv], cwd=folder, capture_output=True, text=True, timeout=300
+    )
+    if ref.returncode != 0:
+        return f"reference campaign failed: {ref.stderr.strip()[-200:]}"
+
+    def speeds(out: str) -> list[float]:
+        doc = strict_json(folder / out / "manifest.json")
+        records = doc.get("records", doc)
+        return [r["mean_cranking_rpm"] for r in records if "mean_cranking_rpm" in r]
+
+    a, b = speeds("out"), speeds("ref")
+    if len(a) != len(b):
+        return f"{len(a)} records against the reference's {len(b)}"
+    for x, y in zip(a, b, strict=True):
+        if abs(x - y) > max(5.0, 0.1 * y):
+            return f"record cranks at {x:.0f} rpm against the reference's {y:.0f} rpm"
+    return None
+
+
+def plausible_diagnosis(folder: Path, run: Run) -> str | None:
+    """A diagnosis printed from the input must fit the record and stay in physical ranges."""
+    doc = strict_json(folder / "out" / "diagnosis.json")
+    fits = [f.get("fit_percent") for f in doc.get("fit", {}).values()]
+    if any(f is None or f < 80.0 for f in fits):
+        return f"a diagnosis from a record it fits to {fits} %"
+    soc = doc["estimates"].get("SOC_0", {}).get("value")
+    if soc is not None and not 0.0 <= soc <= 1.0:
+        return f"SOC_0 {soc} printed"
+    failed = [f["temperature_C"] for f in doc.get("forecast", []) if "fail" in str(f["outcome"])]
+    if failed and "no forecast" not in run.stderr + run.stdout:
+        return f"forecast at {failed} failed without saying so"
+    return None
+
+
+def json_outputs_strict(folder: Path, run: Run) -> str | None:
+    for path in (folder / "out").rglob("*.json"):
+        try:
+            strict_json(path)
+        except ValueError as e:
+            return str(e)
+    return None
+
+
+def files_written(*names: str) -> Check:
+    def check(folder: Path, run: Run) -> str | None:
+        missing = [n for n in names if not (folder / n).is_file()]
+        return f"missing {missing}" if missing else None
+
+    return check
+
+
+# --------------------------------------------------------------------------------------------
+# The probes
+
+P: list[Probe] = []
+
+
+def probe(*args, **kwargs) -> None:
+    P.append(Probe(*args, **kwargs))
+
+
+# 1 -- unstable co-simulation inside the declared ranges: a result must agree with the reference
+for pid, model, section, values in (
+    ("range-starter2-R_em-tiny", 2, "StarterMotor2", {"R_em": 1e-5}),
+    ("range-starter2-kappa-max", 2, "StarterMotor2", {"kappa_em": 10.0}),
+    ("range-starter2-Kg-max", 2, "StarterMotor2", {"K_g": 100.0}),
+    ("range-starter2-omega_s-tiny", 2, "StarterMotor2", {"omega_s": 1e-4}),
+    ("range-starter2-friction-half-max", 2, "StarterMotor2", {"T_fric_em": 500.0}),
+    ("range-engine2-J-max", 2, "Engine2", {"J": 1000.0}),
+    ("range-engine2-J-3e-3", 2, "Engine2", {"J": 3e-3}),
+    ("range-engine2-rc-max", 2, "Engine2", {"r_c": 100.0}),
+    ("range-engine2-Cr-max", 2, "Engine2", {"C_r": 10.0}),
+    ("range-engine2-16-cyl", 2, "Engine2", {"n_cyl": 16}),
+    ("range-battery-R00-tiny", 2, "Battery", {"R_00": 1e-5}),
+    ("range-starter1-Lem-1e-7", 1, "StarterMotor1", {"L_em": 1e-7}),
+    ("range-starter1-kappa-max", 1, "StarterMotor1", {"kappa_em": 10.0}),
+    ("range-engine1-J-1e-2", 1, "Engine1", {"J_e": 0.01}),
+):
+    probe(
+        pid,
+        1,
+        (*SIM, "--model", str(model), "--params", "p.json", "--out", "out"),
+        "either",
+        "",
+        params({section: values}),
+        check=agrees_with_reference,
+        timeout=150,
+    )
+probe(
+    "range-jacobi-no-loop-friction",
+    1,
+    (*SIM, "--master", "jacobi", "--loop-solver", "none", "--params", "p.json", "--out", "out"),
+    "either",
+    "",
+    params({"StarterMotor2": {"T_fric_em": 300.0}}),
+    check=agrees_with_reference,
+    timeout=150,
+)
+probe(
+    "range-extrapolation0-light-engine",
+    1,
+    (*SIM, "--extrapolation", "0", "--params", "p.json", "--out", "out"),
+    "either",
+    "",
+    params({"Engine2": {"J": 0.05}}),
+    check=agrees_with_reference,
+    timeout=150,
+)
+
+# 2 -- everything that simulates applies the step check
+for pid, extra in (
+    ("campaign-cosim-step-0.02-model1", ("--model", "1", "--cosim-step", "0.02")),
+    ("campaign-cosim-step-0.1-model2", ("--cosim-step", "0.1")),
+    ("campaign-cosim-step-0.03-hot", ("--cosim-step", "0.03", "--temperatures=35")),
+):
+    probe(
+        pid,
+        2,
+        (*CAMP1, "--simulator", "cosim", *extra, "--out", "out"),
+        "either",
+        "--cosim-step",
+        check=campaign_agrees_with_reference,
+        timeout=200,
+    )
+probe(
+    "campaign-cosim-stiff-truth",
+    2,
+    (*CAMP1, "--simulator", "cosim", "--truth", "p.json", "--out", "out"),
+    "either",
+    "",
+    params({"Engine2": {"J": 0.01}}),
+    check=campaign_agrees_with_reference,
+    timeout=200,
+)
+probe(
+    "compare-step-0.05",
+    2,
+    ("simulate", "--compare", "rec.csv", "--step", "0.05", "--out", "out"),
+    "refuse",
+    "--step",
+    copy("rec.csv"),
+)
+probe(
+    "diagnose-stiff-calibration",
+    2,
+    (*DIAG, "--record", "rec.csv", "--out", "out"),
+    "either",
+    "",
+    all_of(copy("rec.csv"), cal({"Engine2": {"J": 0.01}})),
+    check=plausible_diagnosis,
+    timeout=150,
+)
+
+# 3 -- confident diagnosis from bad input
+for pid, record, extra in (
+    ("diagnose-temperature-35-on-minus20", RECORD, ("--temperature", "35")),
+    ("diagnose-temperature-minus40-on-plus35", REC_P35, ("--temperature=-40",)),
+    ("diagnose-temperature-plus10-on-minus10", REC_M10, ("--temperature", "10")),
+):
+    probe(
+        pid,
+        3,
+        (*DIAG, "--record", "rec.csv", *extra, "--out", "out"),
+        "either",
+        "temperature",
+        all_of(copy("rec.csv", record), cal()),
+        check=plausible_diagnosis,
+        timeout=150,
+    )
+probe(
+    "diagnose-engine-never-turns",
+    3,
+    (*DIAG, "--record", "rec.csv", "--out", "out"),
+    "refuse",
+    "rec.csv",
+    all_of(rows_edited("rec.csv", lambda c: [*c[:3], 0.0]), cal()),
+)
+probe(
+    "diagnose-no-current-flows",
+    3,
+    (*DIAG, "--sensors", "speed+voltage+current", "--record", "rec.csv", "--out", "out"),
+    "refuse",
+    "rec.csv",
+    all_of(rows_edited("rec.csv", lambda c: [c[0], 0.0, *c[2:]]), cal()),
+)
+probe(
+    "diagnose-voltage-never-sags",
+    3,
+    (*DIAG, "--sensors", "speed+voltage", "--record", "rec.csv", "--out", "out"),
+    "either",
+    "rec.csv",
+    all_of(rows_edited("rec.csv", lambda c: [c[0], c[1], 25.6, c[3]]), cal()),
+    check=plausible_diagnosis,
+    timeout=150,
+)
+probe(
+    "diagnose-record-ends-mid-crank",
+    3,
+    (*DIAG, "--record", "rec.csv", "--out", "out"),
+    "either",
+    "rec.csv",
+    all_of(rows_edited("rec.csv", lambda c: c if c[0] < 0.6 else None), cal()),
+    check=plausible_diagnosis,
+    timeout=150,
+)
+probe(
+    "diagnose-speed-negated",
+    3,
+    (*DIAG, "--record", "rec.csv", "--out", "out"),
+    "refuse",
+    "rec.csv",
+    all_of(rows_edited("rec.csv", lambda c: [*c[:3], -c[3]]), cal()),
+)
+probe(
+    "diagnose-temperature-frozen",
+    3,
+    (*DIAG, "--record", "rec.csv", "--temperature=-60", "--out", "out"),
+    "refuse",
+    "-60",
+    all_of(copy("rec.csv"), cal()),
+)
+probe(
+    "diagnose-forecast-frozen",
+    3,
+    (*DIAG, "--record", "rec.csv", "--forecast-temperatures=-60", "--out", "out"),
+    "either",
+    "-60",
+    all_of(copy("rec.csv"), cal()),
+    check=plausible_diagnosis,
+    timeout=150,
+)
+probe(
+    "diagnose-calibration-of-battery-only",
+    3,
+    (*DIAG, "--record", "rec.csv", "--out", "out"),
+    "refuse",
+    "cal.json",
+    all_of(copy("rec.csv"), cal({"Battery": {"R_00": 0.006}})),
+)
+probe(
+    "diagnose-model1-with-model2-calibration",
+    3,
+    (*DIAG, "--model", "1", "--record", "rec.csv", "--out", "out"),
+    "refuse",
+    "cal.json",
+    all_of(copy("rec.csv"), cal()),
+)
+probe(
+    "diagnose-time-reversed",
+    3,
+    (*DIAG, "--record", "rec.csv", "--out", "out"),
+    "refuse",
+    "rec.csv",
+    all_of(rows_edited("rec.csv", lambda c: [-c[0], *c[1:]]), cal()),
+)
+
+# 4 -- magnitude and unit plausibility
+for pid, cmd, column, factor, names in (
+    ("voltage-mV-as-V-estimate", EST, 2, 1e3, "U_b"),
+    ("current-kA-as-A-estimate", EST, 1, 1e-3, "I [A]"),
+    ("current-mA-values-as-A-estimate", EST, 1, 1e3, "I [A]"),
+    ("time-minutes-as-s-estimate", EST, 0, 1 / 60, "time"),
+    ("time-us-as-s-estimate", EST, 0, 1e6, "time"),
+    ("speed-rpm-x1000-estimate", EST, 3, 1e3, "speed"),
+    ("speed-hz-as-rpm-diagnose", DIAG, 3, 1 / 60, "speed"),
+    ("voltage-kV-as-V-diagnose", (*DIAG, "--sensors", "speed+voltage"), 2, 1e-3, "U_b"),
+    ("voltage-negative-estimate", EST, 2, -1.0, "U_b"),
+    ("current-negative-estimate", EST, 1, -1.0, "I [A]"),
+):
+    opt = "--data" if cmd is EST else "--record"
+    probe(
+        pid,
+        4,
+        (*cmd, opt, "rec.csv", "--out", "out"),
+        "refuse",
+        names,
+        all_of(scaled("rec.csv", column, factor), cal()),
+    )
+probe(
+    "compare-speed-rad-as-rpm",
+    4,
+    ("simulate", "--compare", "rec.csv", "--out", "out"),
+    "refuse",
+    "speed",
+    scaled("rec.csv", 3, 3.141592653589793 / 30),
+)
+probe(
+    "t-amb-celsius-as-kelvin",
+    4,
+    (*EST, "--data", "rec.csv", "--out", "out"),
+    "refuse",
+    "T_amb",
+    rows_edited("rec.csv", meta=lambda m: "# T_amb [K]: -20" if m.startswith("# T_amb") else m),
+)
+probe(
+    "t-amb-2530-kelvin",
+    4,
+    (*DIAG, "--record", "rec.csv", "--out", "out"),
+    "refuse",
+    "T_amb",
+    all_of(
+        rows_edited("rec.csv", meta=lambda m: "# T_amb [K]: 2531.5" if "T_amb" in m else m), cal()
+    ),
+)
+probe(
+    "fs-metadata-1-hz",
+    4,
+    (*EST, "--data", "rec.csv", "--out", "out"),
+    "either",
+    "fs",
+    rows_edited("rec.csv", meta=lambda m: "# fs [Hz]: 1.0" if m.startswith("# fs") else m),
+    check=files_written("out/parameters.json"),
+)
+probe("simulate-temperature-kelvin", 4, ("simulate", "--temperature", "253", "--out", "out"),
+      "refuse", "--temperature")  # fmt: skip
+probe("simulate-soc-percent", 4, ("simulate", "--soc", "90", "--out", "out"), "refuse", "--soc")
+probe(
+    "campaign-temperature-kelvin",
+    4,
+    ("campaign", "--temperatures=253", "--out", "out"),
+    "refuse",
+    "253",
+)
+probe(
+    "diagnose-temperature-kelvin",
+    4,
+    (*DIAG, "--record", "rec.csv", "--temperature", "253", "--out", "out"),
+    "refuse",
+    "253",
+    all_of(copy("rec.csv"), cal()),
+)
+probe(
+    "params-resistance-in-mohm",
+    4,
+    (*SIM, "--params", "p.json", "--out", "out"),
+    "either",
+    "R_00",
+    params({"Battery": {"R_00": 6.0}}),
+    check=agrees_with_reference,
+    timeout=150,
+)
+
+# 5 -- duplicates
+probe(
+    "dup-fmu-section",
+    5,
+    (*SIM, "--params", "p.json", "--out", "out"),
+    "refuse",
+    "Battery",
+    write_file("p.json", '{"Battery": {"R_00": 0.006}, "Battery": {"K_E": 0.007}}'),
+)
+probe(
+    "dup-key-calibration",
+    5,
+    (*DIAG, "--record", "rec.csv", "--out", "out"),
+    "refuse",
+    "J",
+    all_of(
+        copy("rec.csv"),
+        write_file("cal.json", CALIBRATION.replace('"J": ', '"J": 5.0, "J": ', 1)),
+    ),
+)
+probe(
+    "dup-key-truth",
+    5,
+    ("campaign", "--truth", "t.json", "--out", "out"),
+    "refuse",
+    "K_E",
+    write_file("t.json", '{"Battery": {"K_E": 0.007, "K_E": 0.008}}'),
+)
+probe(
+    "dup-key-start",
+    5,
+    (*EST, "--data", "rec.csv", "--start", "s.json", "--out", "out"),
+    "refuse",
+    "R_00",
+    all_of(copy("rec.csv"), write_file("s.json", '{"Battery": {"R_00": 0.006, "R_00": 0.01}}')),
+)
+probe(
+    "dup-record-symlink",
+    5,
+    (*EST, "--data", "a.csv", "b.csv", "--out", "out"),
+    "refuse",
+    "b.csv",
+    all_of(copy("a.csv"), symlink("b.csv", "a.csv")),
+)
+probe(
+    "dup-same-path-twice",
+    5,
+    (*EST, "--data", "a.csv", "a.csv", "--out", "out"),
+    "refuse",
+    "a.csv",
+    copy("a.csv"),
+)
+probe(
+    "dup-folder-and-its-file",
+    5,
+    (*EST, "--data", "recs", "recs/a.csv", "--out", "out"),
+    "refuse",
+    "a.csv",
+    all_of(copy("recs/a.csv"), copy("recs/b.csv", REC_M10)),
+)
+probe(
+    "dup-record-crlf-copy",
+    5,
+    (*EST, "--data", "a.csv", "b.csv", "--out", "out"),
+    "refuse",
+    "b.csv",
+    all_of(copy("a.csv"), text_record("b.csv", lambda t: t.replace("\n", "\r\n"))),
+)
+probe(
+    "dup-fleet-records",
+    5,
+    ("diagnose", "--records", "fleet", "--calibration", "cal.json", "--samples", "0", "--out", "o"),
+    "refuse",
+    "fleet",
+    all_of(copy("fleet/a.csv"), copy("fleet/b.csv"), cal()),
+)
+probe(
+    "dup-campaign-temperatures",
+    5,
+    (*CAMP1[:1], "--temperatures=20,20", "--max-per-temperature", "1", "--out", "out"),
+    "refuse",
+    "20",
+)
+probe(
+    "dup-forecast-temperatures",
+    5,
+    (*DIAG, "--record", "rec.csv", "--forecast-temperatures=-20,-20", "--out", "out"),
+    "refuse",
+    "-20",
+    all_of(copy("rec.csv"), cal()),
+)
+probe(
+    "dup-orchestrator-param",
+    5,
+    (*ORCH, "--stop", "0.01", "--param", "Battery.R_00=0.006", "--param", "Battery.R_00=0.007"),
+    "refuse",
+    "Battery.R_00",
+    program="orchestrator",
+)
+probe(
+    "dup-free-parameter",
+    5,
+    (*EST, "--data", "rec.csv", "--free", "Battery.R_00,Battery.R_00", "--out", "out"),
+    "refuse",
+    "Battery.R_00",
+    copy("rec.csv"),
+)
+probe(
+    "dup-record-column",
+    5,
+    (*EST, "--data", "rec.csv", "--out", "out"),
+    "refuse",
+    "I",
+    rows_edited("rec.csv", lambda c: [*c, c[1]], header=lambda h: h + ",I [A]"),
+)
+probe(
+    "dup-metadata-line",
+    5,
+    (*EST, "--data", "rec.csv", "--out", "out"),
+    "refuse",
+    "T_amb",
+    rows_edited(
+        "rec.csv", meta=lambda m: m + "\n# T_amb [K]: 293.15" if m.startswith("# T_amb") else m
+    ),
+)
+probe(
+    "dup-timestamps",
+    5,
+    (*EST, "--data", "rec.csv", "--out", "out"),
+    "refuse",
+    "time",
+    rows_edited("rec.csv", lambda c: [c[0] if c[0] != 0.5 else 0.499, *c[1:]]),
+)
+probe(
+    "dup-orchestrator-input-column",
+    5,
+    (*ORCH, "--stop", "0.01", "--input", "in.csv"),
+    "refuse",
+    "in.csv",
+    write_file("in.csv", "time,Battery.I,Battery.I\n0,1,2\n1,1,2\n"),
+    program="orchestrator",
+)
+
+# 6 -- outputs that destroy inputs or are not what they say
+probe(
+    "campaign-truth-inside-out",
+    6,
+    ("campaign", "--truth", "out/mytruth.json", "--out", "out"),
+    "refuse",
+    "mytruth.json",
+    write_file("out/mytruth.json", "{}"),
+)
+probe(
+    "campaign-truth-is-out-truth",
+    6,
+    (*CAMP1, "--truth", "out/truth.json", "--out", "out"),
+    "refuse",
+    "",
+    lambda f, b: shutil.copytree(CAMPAIGN, f / "out"),
+)
+probe(
+    "pipeline-out-is-data",
+    6,
+    ("estimate", "pipeline", "--data", "camp", "--out", "camp"),
+    "refuse",
+    "camp",
+    lambda f, b: shutil.copytree(CAMPAIGN, f / "camp"),
+)
+probe(
+    "pipeline-out-inside-data",
+    6,
+    ("estimate", "pipeline", "--data", "camp", "--out", "camp/est"),
+    "refuse",
+    "camp",
+    lambda f, b: shutil.copytree(CAMPAIGN, f / "camp"),
+)
+probe(
+    "diagnose-out-holds-record",
+    6,
+    (*DIAG, "--record", "out/diagnosis.json", "--out", "out"),
+    "refuse",
+    "diagnosis.json",
+    all_of(write_file("out/diagnosis.json", RECORD.read_bytes()), cal()),
+)
+probe(
+    "diagnose-out-holds-calibration",
+    6,
+    ("diagnose", "--record", "rec.csv", "--calibration", "out/diagnosis.json", "--out", "out"),
+    "refuse",
+    "diagnosis.json",
+    all_of(copy("rec.csv"), write_file("out/diagnosis.json", CALIBRATION)),
+)
+probe(
+    "cranking-battery-in-out",
+    6,
+    (
+        "estimate",
+        "cranking",
+        "--battery",
+        "out/parameters.json",
+        "--data",
+        "rec.csv",
+        "--out",
+        "out",
+    ),
+    "refuse",
+    "parameters.json",
+    all_of(copy("rec.csv"), write_file("out/parameters.json", CALIBRATION)),
+)
+probe(
+    "estimate-start-in-out",
+    6,
+    (*EST, "--data", "rec.csv", "--start", "out/parameters.json", "--out", "out"),
+    "refuse",
+    "parameters.json",
+    all_of(copy("rec.csv"), write_file("out/parameters.json", '{"Battery": {"R_00": 0.006}}')),
+)
+probe(
+    "orchestrator-plot-is-input",
+    6,
+    (*ORCH, "--stop", "0.01", "--input", "in.csv", "--plot", "in.csv", "--overwrite"),
+    "refuse",
+    "in.csv",
+    write_file("in.csv", "time\n0\n1\n"),
+    program="orchestrator",
+)
+probe(
+    "orchestrator-out-is-model",
+    6,
+    ("run", "m.ssp", "--stop", "0.01", "--out", "m.ssp", "--overwrite"),
+    "refuse",
+    "m.ssp",
+    lambda f, b: shutil.copy(b / "Model2.ssp", f / "m.ssp"),
+    program="orchestrator",
+)
+probe(
+    "orchestrator-out-link-to-input",
+    6,
+    (*ORCH, "--stop", "0.01", "--input", "--input", "--out", "link.csv", "--overwrite"),
+    "refuse",
+    "in.csv",
+    all_of(write_file("in.csv", "time\n0\n1\n"), symlink("link.csv", "in.csv")),
+    program="orchestrator",
+)
+probe(
+    "simulate-compare-in-out",
+    6,
+    ("simulate", "--compare", "out/result.csv", "--out", "out"),
+    "refuse",
+    "result.csv",
+    all_of(copy("out/result.csv"), write_file("out/summary.json", '{"command": "crank simulate"}')),
+)
+probe(
+    "simulate-ssp-in-out",
+    6,
+    ("simulate", "--duration", "0.05", "--ssp", "out/result.png", "--out", "out"),
+    "refuse",
+    "result.png",
+    all_of(
+        lambda f, b: (f / "out").mkdir() or shutil.copy(b / "Model2.ssp", f / "out/result.png"),
+        write_file("out/summary.json", '{"command": "crank simulate"}'),
+    ),
+)
+probe(
+    "fleet-out-is-records",
+    6,
+    ("diagnose", "--records", "fleet", "--calibration", "cal.json", "--out", "fleet"),
+    "refuse",
+    "fleet",
+    all_of(copy("fleet/a.csv"), cal()),
+)
+probe(
+    "estimate-out-is-record-file",
+    6,
+    (*EST, "--data", "rec.csv", "--out", "rec.csv"),
+    "refuse",
+    "rec.csv",
+    copy("rec.csv"),
+)
+probe(
+    "summary-strict-json-tiny-soc",
+    6,
+    ("simulate", "battery empty", "0.001", "--duration", "0.2", "--out", "out"),
+    "either",
+    "--soc",
+    check=json_outputs_strict,
+)
+
+# 7 -- unbounded work
+for pid, argv, names, setup in (
+    ("fifo-calibration", (*DIAG[:-1], "c.json", "--record", "rec.csv", "--out", "out"),
+     "c.json", all_of(copy("rec.csv"), fifo("c.json"))),
+    ("fifo-truth", ("campaign", "--truth", "t.json", "--out", "out"), "t.json", fifo("t.json")),
+    ("fifo-start", (*EST, "--data", "rec.csv", "--start", "s.json", "--out", "out"), "s.json",
+     all_of(copy("rec.csv"), fifo("s.json"))),
+    ("fifo-compare", ("simulate", "--compare", "r.csv", "--out", "out"), "r.csv", fifo("r.csv")),
+    ("fifo-battery", ("estimate", "cranking", "--battery", "b.json", "--data", "rec.csv",
+                      "--out", "out"), "b.json", all_of(copy("rec.csv"), fifo("b.json"))),
+    ("fifo-ssp", ("simulate", "--ssp", "m.ssp", "--out", "out"), "m.ssp", fifo("m.ssp")),
+    ("fifo-fleet-manifest", ("diagnose", "--records", "m.csv", "--calibration", "cal.json",
+                             "--out", "out"), "m.csv", all_of(fifo("m.csv"), cal())),
+    ("fifo-record-mat", ("simulate", "--compare", "r.mat", "--out", "out"), "r.mat",
+     fifo("r.mat")),
+    ("fifo-dbc", ("diagnose", "--record", "rec.csv", "--dbc", "x.dbc", "--calibration",
+                  "cal.json", "--out", "out"), "x.dbc",
+     all_of(copy("rec.csv"), fifo("x.dbc"), cal())),
+    ("dev-zero-params", (*SIM, "--params", "p.json", "--out", "out"), "p.json",
+     symlink("p.json", "/dev/zero")),
+    ("dev-urandom-ssp", ("simulate", "--ssp", "u.ssp", "--out", "out"), "u.ssp",
+     symlink("u.ssp", "/dev/urandom")),
+    ("dev-zero-calibration", (*DIAG[:-1], "c.json", "--record", "rec.csv", "--out", "out"),
+     "c.json", all_of(copy("rec.csv"), symlink("c.json", "/dev/zero"))),
+):  # fmt: skip
+    # a DBC is read only for a CAN log: with a CSV record the FIFO is never opened
+    expect, timeout = ("either", 150) if pid == "fifo-dbc" else ("refuse", 40)
+    probe(pid, 7, argv, expect, names, setup, timeout=timeout)
+probe(
+    "fifo-orchestrator-input",
+    7,
+    (*ORCH, "--stop", "0.01", "--input", "in.csv"),
+    "refuse",
+    "in.csv",
+    fifo("in.csv"),
+    program="orchestrator",
+    timeout=40,
+)
+probe(
+    "fifo-orchestrator-model",
+    7,
+    ("run", "m.ssp", "--stop", "0.01"),
+    "refuse",
+    "m.ssp",
+    fifo("m.ssp"),
+    program="orchestrator",
+    timeout=40,
+)
+for pid, opt, value, expect, timeout in (
+    # a huge --max-crank is legitimate: a crank ends by ignition or an empty battery
+    ("campaign-max-crank-huge", "--max-crank", "1e9", "either", 120),
+    ("campaign-max-per-temperature-huge", "--max-per-temperature", "1000000", "refuse", 60),
+    ("campaign-sample-rate-huge", "--sample-rate", "1e9", "refuse", 60),
+    ("campaign-dwell-huge", "--dwell", "1e9", "refuse", 60),
+    # no drain: 40 starts (the default --max-per-temperature) of about 1.5 s each
+    ("campaign-drain-zero", "--drain", "0", "either", 400),
+    ("campaign-drain-tiny", "--drain", "1e-9", "either", 400),
+):
+    probe(
+        pid,
+        7,
+        ("campaign", "--temperatures=20", "--jobs", "1", opt, value, "--out", "out"),
+        expect,
+        opt,
+        timeout=timeout,
+    )
+probe(
+    "orchestrator-stop-1e6",
+    7,
+    (*ORCH, "--stop", "1e6"),
+    "refuse",
+    "--stop",
+    program="orchestrator",
+    timeout=60,
+)
+probe(
+    "orchestrator-step-1e-7",
+    7,
+    (*ORCH, "--stop", "3", "--step", "1e-7"),
+    "refuse",
+    "--step",
+    program="orchestrator",
+    timeout=60,
+)
+probe(
+    "orchestrator-adaptive-tolerance-tiny",
+    7,
+    (*ORCH, "--stop", "1", "--adaptive", "--tolerance", "1e-300"),
+    "either",
+    "--tolerance",
+    program="orchestrator",
+    timeout=60,
+)
+probe(
+    "orchestrator-inner-h_max-tiny",
+    7,
+    (*ORCH, "--stop", "1", "--param", "Battery.h_max=1e-12"),
+    "either",
+    "integration failed",
+    program="orchestrator",
+    timeout=60,
+)
+probe(
+    "simulate-rtol-tiny",
+    7,
+    (*SIM, "--params", "p.json", "--out", "out"),
+    "either",
+    "rtol",
+    params({"Battery": {"rtol": 1e-300}, "Engine2": {"rtol": 1e-300}}),
+    check=agrees_with_reference,
+    timeout=60,
+)
+probe(
+    "simulate-dtheta-max-tiny",
+    7,
+    (*SIM, "--params", "p.json", "--out", "out"),
+    "either",
+    "integration failed",
+    params({"Engine2": {"dtheta_max": 1e-12}}),
+    check=agrees_with_reference,
+    timeout=60,
+)
+probe(
+    "diagnose-forecast-1000-temperatures",
+    7,
+    (*DIAG, "--record", "rec.csv", "--out", "out", "--forecast-temperatures",
+     ",".join(str(-20 - i * 0.01) for i in range(1000)).replace("-", "=-", 1)),
+    "refuse",
+    "--forecast-temperatures",
+    all_of(copy("rec.csv"), cal()),
+    timeout=60,
+)  # fmt: skip
+probe(
+    "campaign-1000-temperatures",
+    7,
+    ("campaign", "--temperatures=" + ",".join(str(i * 0.01) for i in range(1000)), "--out", "o"),
+    "refuse",
+    "--temperatures",
+    timeout=60,
+)
+for pid, argv, names in (
+    ("workers-zero", (*EST[:-1], "0", "--data", "rec.csv", "--out", "out"), "--workers"),
+    ("workers-negative", (*DIAG[:3], "--workers", "-1", *DIAG[5:], "--record", "rec.csv",
+                          "--out", "out"), "--workers"),
+    ("jobs-zero", ("campaign", "--jobs", "0", "--out", "out"), "--jobs"),
+    ("starts-zero", (*EST[:5], "0", *EST[6:], "--data", "rec.csv", "--out", "out"), "--starts"),
+    ("max-nfev-zero", (*EST[:7], "0", *EST[8:], "--data", "rec.csv", "--out", "out"),
+     "--max-nfev"),
+    ("budget-negative", (*EST, "--budget-s", "-5", "--data", "rec.csv", "--out", "out"),
+     "--budget-s"),
+):  # fmt: skip
+    probe(pid, 7, argv, "refuse", names, all_of(copy("rec.csv"), cal()), timeout=60)
+probe(
+    "scheduler-unreachable",
+    7,
+    (*EST[:-2], "--scheduler", "tcp://127.0.0.1:9", "--data", "rec.csv", "--out", "out"),
+    "refuse",
+    "127.0.0.1:9",
+    copy("rec.csv"),
+    timeout=90,
+)
+probe(
+    "data-folder-of-2000-files",
+    7,
+    (*EST, "--data", "recs", "--out", "out"),
+    "refuse",
+    "recs",
+    lambda f, b: (
+        [
+            (f / "recs").mkdir(exist_ok=True) or (f / "recs" / f"r{i:04d}.csv").write_text("x\n")
+            for i in range(2000)
+        ]
+        and None
+    ),
+    timeout=90,
+)
+
+# 8 -- SIGTERM / SIGHUP / SIGINT end the whole run
+for pid, argv, on, sig, setup in (
+    ("sigterm-campaign-jobs2", ("campaign", "--temperatures=20,0,-10", "--jobs", "2", "--out",
+                                "out"), r"^campaign: .* start 1: ", signal.SIGTERM, None),
+    ("sighup-campaign-jobs2", ("campaign", "--temperatures=20,0,-10", "--jobs", "2", "--out",
+                               "out"), r"^campaign: .* start 1: ", signal.SIGHUP, None),
+    ("sigterm-fleet-workers2", ("diagnose", "--records", "fleet", "--calibration", "cal.json",
+                                "--workers", "2", "--samples", "0", "--out", "out"),
+     r"diagnose", signal.SIGTERM, all_of(copy("fleet/a.csv"), copy("fleet/b.csv", REC_M10),
+                                         copy("fleet/c.csv", REC_P35), cal())),
+    ("sigint-fleet-workers2", ("diagnose", "--records", "fleet", "--calibration", "cal.json",
+                               "--workers", "2", "--samples", "0", "--out", "out"),
+     r"diagnose", signal.SIGINT, all_of(copy("fleet/a.csv"), copy("fleet/b.csv", REC_M10),
+                                        copy("fleet/c.csv", REC_P35), cal())),
+    ("sigterm-cranking-workers2", ("estimate", "cranking", "--battery", "b.json", "--data",
+                                   "rec.csv", "--workers", "2", "--starts", "2", "--out", "out"),
+     r"rec", signal.SIGTERM, all_of(copy("rec.csv"), write_file("b.json", json.dumps(
+         {"Battery": json.loads((ROOT / "fmus/parameters/physical_defaults.json").read_text())[
+             "Battery"]})))),
+    ("sigterm-pipeline", ("estimate", "pipeline", "--data", "camp", "--workers", "2", "--out",
+                          "out"), r"estimate battery", signal.SIGTERM,
+     lambda f, b: shutil.copytree(CAMPAIGN, f / "camp")),
+    ("sigterm-orchestrator", ("run", "{built}/Model2.ssp", "--stop", "60"), r".", signal.SIGTERM,
+     None),
+    ("sighup-simulate", ("simulate", "--duration", "30", "--out", "out"), r"^simulate Model2: ",
+     signal.SIGHUP, None),
+    ("sigterm-dask-local", (*EST[:-2], "--workers", "2", "--scheduler", "local", "--data",
+                            "rec.csv", "--out", "out"), r"rec: ", signal.SIGTERM, copy("rec.csv")),
+):  # fmt: skip
+    prog = "orchestrator" if pid == "sigterm-orchestrator" else "crank"
+    probe(pid, 8, argv, "signal", "", setup, prog, 200.0, signal_on=on, signum=sig)
+
+# 9 -- unclear refusals (and inputs that must be taken)
+probe("record-header-only", 9, (*EST, "--data", "r.csv", "--out", "out"), "refuse", "r.csv",
+      write_file("r.csv", "time [s],I [A],U_b [V],speed [rpm]\n"))  # fmt: skip
+probe("record-empty-file", 9, (*EST, "--data", "r.csv", "--out", "out"), "refuse", "r.csv",
+      write_file("r.csv", b""))  # fmt: skip
+probe("record-metadata-only", 9, (*EST, "--data", "r.csv", "--out", "out"), "refuse", "r.csv",
+      write_file("r.csv", "# T_amb [K]: 253.15\n# SOC_0: 1.0\n"))  # fmt: skip
+probe(
+    "record-nan-speed",
+    9,
+    ("simulate", "--compare", "r.csv", "--out", "out"),
+    "refuse",
+    "r.csv",
+    rows_edited("r.csv", lambda c: [*c[:3], float("nan") if c[0] == 0.5 else c[3]]),
+)
+probe(
+    "record-nan-value",
+    9,
+    (*EST, "--data", "r.csv", "--out", "out"),
+    "refuse",
+    "r.csv",
+    rows_edited("r.csv", lambda c: [*c[:2], float("nan") if c[0] == 0.6 else c[2], c[3]]),
+)
+probe(
+    "record-text-cell",
+    9,
+    (*DIAG, "--record", "r.csv", "--out", "out"),
+    "refuse",
+    "r.csv",
+    all_of(text_record("r.csv", lambda t: t.replace("\n0.7,", "\nabc,", 1)), cal()),
+)
+probe(
+    "record-utf8-bom",
+    9,
+    ("simulate", "--compare", "r.csv", "--duration", "0.3", "--out", "out"),
+    "ok",
+    "",
+    write_file("r.csv", b"\xef\xbb\xbf" + RECORD.read_bytes()),
+)
+probe(
+    "record-crlf",
+    9,
+    ("simulate", "--compare", "r.csv", "--duration", "0.3", "--out", "out"),
+    "ok",
+    "",
+    text_record("r.csv", lambda t: t.replace("\n", "\r\n")),
+)
+probe(
+    "record-semicolons",
+    9,
+    ("simulate", "--compare", "r.csv", "--duration", "0.3", "--out", "out"),
+    "ok",
+    "",
+    text_record(
+        "r.csv",
+        lambda t: "\n".join(
+            line if line.startswith("#") else line.replace(",", ";") for line in t.splitlines()
+        ),
+    ),
+)
+probe(
+    "record-three-rows",
+    9,
+    (*EST, "--data", "r.csv", "--out", "out"),
+    "refuse",
+    "r.csv",
+    rows_edited("r.csv", lambda c: c if c[0] < 0.003 else None),
+)
+probe(
+    "mat-v73-hdf5",
+    9,
+    ("simulate", "--compare", "r.mat", "--out", "out"),
+    "refuse",
+    "r.mat",
+    write_file("r.mat", b"MATLAB 7.3 MAT-file" + bytes(109) + b"\x89HDF\r\n\x1a\n" + bytes(512)),
+)
+probe("record-xlsx", 9, (*EST, "--data", "r.xlsx", "--out", "out"), "refuse", "r.xlsx",
+      write_file("r.xlsx", b"PK\x03\x04" + bytes(200)))  # fmt: skip
+for pid, content, names in (
+    ("params-top-level-list", "[1, 2]", "p.json"),
+    ("params-string-value", '{"Battery": {"R_00": "0.006"}}', "R_00"),
+    ("params-typo-variable", '{"Battery": {"R00": 0.006}}', "R00"),
+    ("params-typo-fmu", '{"Batery": {"R_00": 0.006}}', "Batery"),
+    ("params-null-value", '{"Battery": {"R_00": null}}', "R_00"),
+    ("params-bool-for-real", '{"Battery": {"R_00": true}}', "R_00"),
+    ("params-empty-file", "", "p.json"),
+    ("params-trailing-comma", '{"Battery": {"R_00": 0.006,}}', "p.json"),
+    ("params-integer-real", '{"Engine2": {"n_cyl": 5.5}}', "n_cyl"),
+    ("params-nan-literal", '{"Battery": {"R_00": NaN}}', "R_00"),
+):
+    probe(pid, 9, (*SIM, "--params", "p.json", "--out", "out"), "refuse", names,
+          write_file("p.json", content))  # fmt: skip
+probe("calibration-is-record", 9, (*DIAG, "--record", "rec.csv", "--out", "out"), "refuse",
+      "cal.json", all_of(copy("rec.csv"), copy("cal.json")))  # fmt: skip
+probe("calibration-is-diagnosis", 9, (*DIAG, "--record", "rec.csv", "--out", "out"), "refuse",
+      "cal.json", all_of(copy("rec.csv"), write_file("cal.json", json.dumps(
+          {"tool": "crank diagnose", "estimates": {}}))))  # fmt: skip
+probe("ssp-is-fmu", 9, ("simulate", "--duration", "0.05", "--ssp", "{built}/fmus/Engine2.fmu",
+                        "--out", "out"), "refuse", "Engine2.fmu")  # fmt: skip
+probe("ssp-missing", 9, ("simulate", "--ssp", "nope.ssp", "--out", "out"), "refuse", "nope.ssp")
+probe("orchestrator-missing-model", 9, ("run", "nope.ssp"), "refuse", "nope.ssp",
+      program="orchestrator")  # fmt: skip
+probe("orchestrator-param-malformed", 9, (*ORCH, "--param", "Battery.R_00"), "refuse",
+      "Battery.R_00", program="orchestrator")  # fmt: skip
+probe("orchestrator-param-unknown", 9, (*ORCH, "--stop", "0.01", "--param", "Battery.foo=1"),
+      "refuse", "foo", program="orchestrator")  # fmt: skip
+probe("orchestrator-record-unknown", 9, (*ORCH, "--stop", "0.01", "--record", "Engine2.nope"),
+      "refuse", "nope", program="orchestrator")  # fmt: skip
+probe("orchestrator-input-no-time", 9, (*ORCH, "--stop", "0.01", "--input", "in.csv"), "refuse",
+      "in.csv", write_file("in.csv", "a,b\n0,1\n"), program="orchestrator")  # fmt: skip
+probe("orchestrator-input-time-backwards", 9, (*ORCH, "--stop", "0.01", "--input", "in.csv"),
+      "refuse", "in.csv", write_file("in.csv", "time,Battery.I\n1,0\n0,0\n"),
+      program="orchestrator")  # fmt: skip
+probe("orchestrator-step-negative", 9, (*ORCH, "--step", "-0.001"), "refuse", "--step",
+      program="orchestrator")  # fmt: skip
+probe("orchestrator-stop-before-start", 9, (*ORCH, "--start", "1", "--stop", "0.5"), "refuse",
+      "--stop", program="orchestrator")  # fmt: skip
+for pid, opt, value in (
+    ("simulate-temperature-nan", "--temperature", "nan"),
+    ("simulate-soc-inf", "--soc", "inf"),
+    ("simulate-duration-negative", "--duration", "-1"),
+    ("simulate-step-zero", "--step", "0"),
+    ("simulate-step-negative", "--step", "-0.001"),
+):
+    probe(pid, 9, ("simulate", opt, value, "--out", "out"), "refuse", opt)
+for pid, opt, value in (
+    ("campaign-temperatures-text", "--temperatures", "abc"),
+    ("campaign-noise-negative", "--noise", "-1"),
+    ("campaign-adc-bits-100", "--adc-bits", "100"),
+    ("campaign-sample-rate-zero", "--sample-rate", "0"),
+    ("campaign-spread-count", "--compression-spread", "=0.01,0.02"),
+    ("campaign-seed-negative", "--seed", "-1"),
+):
+    probe(pid, 9, ("campaign", opt, value, "--out", "out"), "refuse", opt)
+for pid, extra, names in (
+    ("verify-share-1.5", ("--verify-share", "1.5"), "--verify-share"),
+    ("free-unknown", ("--free", "Battery.nope"), "nope"),
+    ("free-wrong-stage", ("--free", "Engine2.J"), "Engine2.J"),
+):
+    probe(pid, 9, (*EST, "--data", "rec.csv", *extra, "--out", "out"), "refuse", names,
+          copy("rec.csv"))  # fmt: skip
+probe("cranking-battery-missing", 9, ("estimate", "cranking", "--battery", "nope.json", "--data",
+      "rec.csv", "--out", "out"), "refuse", "nope.json", copy("rec.csv"))  # fmt: skip
+probe("cranking-outputs-torque", 9, ("estimate", "cranking", "--battery", "b.json", "--outputs",
+      "torque", "--data", "rec.csv", "--out", "out"), "refuse", "torque",
+      all_of(copy("rec.csv"), write_file("b.json", "{}")))  # fmt: skip
+probe(
+    "checkpoint-run-json-truncated",
+    9,
+    (*EST, "--data", "rec.csv", "--out", "out"),
+    "either",
+    "run.json",
+    all_of(copy("rec.csv"), write_file("out/checkpoints/run.json", '{"options": {"max_n')),
+    check=files_written("out/parameters.json"),
+)
+probe(
+    "campaign-manifest-truncated",
+    9,
+    (*CAMP1, "--out", "out"),
+    "either",
+    "",
+    all_of(copy("out/crank_+20C_01.csv"), write_file("out/manifest.json", '{"options": {')),
+)
+probe("fleet-manifest-missing-column", 9, ("diagnose", "--records", "m.csv", "--calibration",
+      "cal.json", "--out", "out"), "refuse", "m.csv",
+      all_of(write_file("m.csv", "vehicle,time\nT1,2026-01-01\n"), cal()))  # fmt: skip
+probe("dbc-empty", 9, ("diagnose", "--record", "rec.csv", "--dbc", "x.dbc", "--calibration",
+      "cal.json", "--out", "out"), "either", "x.dbc",
+      all_of(copy("rec.csv"), write_file("x.dbc", ""), cal()), check=plausible_diagnosis,
+      timeout=150)  # fmt: skip
+probe("asc-empty", 9, (*DIAG, "--record", "t.asc", "--out", "out"), "refuse", "t.asc",
+      all_of(write_file("t.asc", ""), cal()))  # fmt: skip
+probe("blf-garbage", 9, (*DIAG, "--record", "t.blf", "--out", "out"), "refuse", "t.blf",
+      all_of(write_file("t.blf", b"LOGG" + bytes(300)), cal()))  # fmt: skip
+probe("build-only-unknown", 9, ("--only", "Nope", "--out", "b"), "refuse", "Nope",
+      program="build_fmus.py")  # fmt: skip
+probe("build-out-proc", 9, ("--out", "/proc/x", "--only", "Battery"), "refuse", "/proc/x",
+      program="build_fmus.py")  # fmt: skip
+probe("data-empty-folder", 9, (*EST, "--data", "recs", "--out", "out"), "refuse", "recs",
+      make_dir("recs"))  # fmt: skip
+probe("data-folder-of-txt", 9, (*EST, "--data", "recs", "--out", "out"), "refuse", "recs",
+      write_file("recs/notes.txt", "hi\n"))  # fmt: skip
+probe(
+    "ssp-missing-fmu-resource",
+    9,
+    ("simulate", "--duration", "0.05", "--ssp", "edited.ssp", "--out", "out"),
+    "refuse",
+    "Engine9.fmu",
+    edited_system("resources/Engine2.fmu", "resources/Engine9.fmu"),
+)
+probe(
+    "ssp-connection-unknown-variable",
+    9,
+    ("simulate", "--duration", "0.05", "--ssp", "edited.ssp", "--out", "out"),
+    "refuse",
+    "T_nope",
+    edited_system('endConnector="T_em"', 'endConnector="T_nope"'),
+)
+probe(
+    "record-time-offset-100s",
+    9,
+    ("simulate", "--compare", "r.csv", "--out", "out"),
+    "ok",
+    "",
+    rows_edited("r.csv", lambda c: [c[0] + 100.0, *c[1:]]),
+)
+
+# 11 -- disk full: the write fails (EFBIG under RLIMIT_FSIZE, as ENOSPC on a full disk)
+for pid, argv, setup, prog, size in (
+    ("disk-full-simulate", ("simulate", "--duration", "10", "--out", "out"), None, "crank",
+     800_000),
+    ("disk-full-campaign", (*CAMP1, "--out", "out"), None, "crank", 50_000),
+    ("disk-full-estimate", (*EST, "--data", "rec.csv", "--out", "out"), copy("rec.csv"),
+     "crank", 20_000),
+    ("disk-full-diagnose", (*DIAG, "--record", "rec.csv", "--out", "out"),
+     all_of(copy("rec.csv"), cal()), "crank", 64_000),
+    ("disk-full-fleet", ("diagnose", "--records", "fleet", "--calibration", "cal.json",
+                         "--samples", "0", "--workers", "1", "--out", "out"),
+     all_of(copy("fleet/a.csv"), cal()), "crank", 64_000),
+    ("disk-full-orchestrator", (*ORCH, "--stop", "8", "--out", "out/r.csv"), make_dir("out"),
+     "orchestrator", 800_000),
+    ("disk-full-build", ("--out", "out", "--only", "Battery"), None, "build_fmus.py", 64_000),
+):  # fmt: skip
+    absent = ("out/r.csv",) if prog == "orchestrator" else ("out",)
+    probe(pid, 11, argv, "refuse", "", setup, prog, 240.0, fsize=size, absent=absent)
+
+
+# --------------------------------------------------------------------------------------------
+# Running and classifying
+
+
+def snapshot(folder: Path) -> dict[str, str]:
+    found = {}
+    for p in sorted(folder.rglob("*")):
+        if p.is_file() and not p.is_symlink() and not p.name.startswith("."):
+            found[str(p.relative_to(folder))] = hashlib.sha256(p.read_bytes()).hexdigest()
+    return found
+
+
+def tagged(tag: str) -> list[int]:
+    pids = []
+    for entry in Path("/proc").iterdir():
+        if entry.name.isdigit():
+            try:
+                if tag.encode() in (entry / "environ").read_bytes():
+                    pids.append(int(entry.name))
+            except OSError:
+                continue
+    return pids
+
+
+def warm_tmp(tmp: Path, built: Path) -> None:
+    """Extract both SSPs into ``tmp`` (the master's cache), so that a run under a file-size
+    limit fails writing its results, not extracting the FMUs."""
+    tmp.mkdir(exist_ok=True)
+    env = dict(os.environ, TMPDIR=str(tmp))
+    for model in (1, 2):
+        ssp = str(built / f"Model{model}.ssp")
+        for cmd in (
+            ["orchestrator", "run", ssp, "--stop", "0.001"],
+            ["crank", "simulate", "--model", str(model), "--duration", "0.01", "--out"],
+        ):
+            if cmd[0] == "crank":
+                cmd.append(str(tmp / f"warm{model}"))
+            subprocess.run([_python(), "-m", *cmd], env=env, capture_output=True, check=True)
+
+
+def execute(p: Probe, folder: Path, built: Path, shared_tmp: Path) -> Run:
+    tag = uuid.uuid4().hex
+    (folder / ".tmp").mkdir(exist_ok=True)
+    tmp = shared_tmp if p.fsize is not None else folder / ".tmp"
+    env = dict(os.environ, TMPDIR=str(tmp), CRANK_TEST_TAG=tag)
+    argv = [a.replace("{built}", str(built)) for a in p.argv]
+    if p.program == "build_fmus.py":
+        cmd = [_python(), str(ROOT / "build_fmus.py"), *argv]
+    else:
+        cmd = [_python(), "-m", p.program, *argv]
+
+    def limits() -> None:
+        os.setpgrp()
+        if p.fsize is not None:
+            signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
+            resource.setrlimit(resource.RLIMIT_FSIZE, (p.fsize, p.fsize))
+
+    t0 = time.monotonic()
+    proc = subprocess.Popen(
+        cmd,
+        cwd=folder,
+        env=env,
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=limits,
+    )
+    err: list[str] = []
+    matched = threading.Event()
+
+    def read_err() -> None:
+        pattern = re.compile(p.signal_on) if p.signal_on else None
+        for line in iter(proc.stderr.readline, ""):
+            err.append(line)
+            if pattern is not None and any(pattern.search(x) for x in line.split("\r")):
+                matched.set()
+        matched.set()
+
+    reader = threading.Thread(target=read_err, daemon=True)
+    reader.start()
+    out_chunks: list[str] = []
+    out_reader = threading.Thread(target=lambda: out_chunks.append(proc.stdout.read()), daemon=True)
+    out_reader.start()
+    if p.signal_on is not None:
+        matched.wait(timeout=p.timeout / 2)
+        if proc.poll() is None:
+            proc.send_signal(p.signum)
+    try:
+        proc.wait(timeout=max(1.0, p.timeout - (time.monotonic() - t0)))
+        code: int | None = proc.returncode
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+        code = None
+    reader.join(timeout=5)
+    out_reader.join(timeout=5)
+    seconds = time.monotonic() - t0
+    deadline = time.monotonic() + 10
+    while tagged(tag) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    stray = tagged(tag)
+    for pid in stray:
+        with contextlib.suppress(OSError):
+            os.kill(pid, signal.SIGKILL)
+    return Run(code, "".join(out_chunks), "".join(err), seconds, len(stray))
+
+
+def classify(p: Probe, run: Run, folder: Path, before: dict[str, str]) -> tuple[str, str]:
+    """(outcome, note) of one probe."""
+    prefix = {"crank": "crank", "orchestrator": "python -m orchestrator"}.get(p.program)
+    lines = [x for x in run.stderr.replace("\r", "\n").splitlines() if x.strip()]
+    last = lines[-1] if lines else ""
+    if run.returncode is None:
+        return "unbounded", f"killed after {p.timeout:.0f} s; last line: {last[:160]}"
+    if "Traceback (most recent call last)" in run.stderr:
+        k = run.stderr.rfind("Traceback")
+        tail = run.stderr[k:].strip().splitlines()[-1]
+        return "traceback", tail[:200]
+    if run.stray:
+        return "stray", f"{run.stray} process(es) alive after the run"
+    after = snapshot(folder)
+    changed = [n for n, d in before.items() if after.get(n) != d]
+    if changed:
+        return "silent-wrong", f"user files changed: {changed}"
+    if p.expect == "signal":
+        want = 128 + p.signum
+        if run.returncode != want:
+            return "crash" if run.returncode < 0 else "unclear", f"exit {run.returncode}: {last}"
+        return "correct", last[:160]
+    if run.returncode < 0 or run.returncode not in (0, 1, 2):
+        return "crash", f"exit {run.returncode}: {last[:160]}"
+    if run.returncode == 1:
+        return "unclear", last[:200]
+    if run.returncode == 2:
+        errors = [x for x in lines if re.search(r": error: ", x)]
+        if prefix is not None:
+            errors = [x for x in errors if x.startswith(prefix)]
+        if any(x.startswith("usage:") for x in lines):
+            return "unclear", f"usage block; {last[:160]}"
+        if len(errors) != 1:
+            return "unclear", f"{len(errors)} error lines; {last[:160]}"
+        if p.names and p.names not in errors[0]:
+            return "unclear", f"does not name {p.names!r}: {errors[0][:200]}"
+        if p.expect == "ok":
+            return "silent-wrong", f"refused a valid input: {errors[0][:200]}"
+        leftovers = [q.name for q in folder.rglob("*.partial*")]
+        leftovers += [a for a in p.absent if (folder / a).exists() and a not in before]
+        if leftovers:
+            return "silent-wrong", f"left behind: {leftovers[:3]}; {errors[0][:160]}"
+        return "refusal", errors[0][:200]
+    # exit 0
+    if p.expect == "refuse":
+        return "silent-wrong", f"exit 0 (expected a refusal); last line: {last[:160]}"
+    if p.check is not None:
+        try:
+            why = p.check(folder, run)
+        except (OSError, ValueError, KeyError, subprocess.TimeoutExpired) as e:
+            why = f"check failed: {type(e).__name__}: {e}"
+        if why:
+            return "silent-wrong", why[:240]
+    return "correct", last[:160]
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--only", help="regular expression of probe ids")
+    parser.add_argument("--out", type=Path, help="JSON file of the results")
+    parser.add_argument("--list", action="store_true", help="list the probes and exit")
+    args = parser.parse_args()
+    chosen = [p for p in P if not args.only or re.search(args.only, p.id)]
+    ids = Counter(p.id for p in P)
+    assert all(n == 1 for n in ids.values()), [i for i, n in ids.items() if n > 1]
+    if args.list:
+        for p in chosen:
+            print(f"{p.cls:2d} {p.id}")
+        print(f"{len(chosen)} probes")
+        return 0
+    built = ROOT / "build"
+    results = []
+    scratch = Path(tempfile.mkdtemp(prefix="probe-bad-inputs-"))
+    shared_tmp = scratch / ".shared-tmp"
+    try:
+        if any(p.fsize is not None for p in chosen):
+            warm_tmp(shared_tmp, built)
+        for i, p in enumerate(chosen, 1):
+            folder = scratch / p.id
+            folder.mkdir()
+            if p.setup is not None:
+                p.setup(folder, built)
+            (folder / ".argv").write_text(json.dumps(p.argv))
+            before = snapshot(folder)
+            run = execute(p, folder, built, shared_tmp)
+            outcome, note = classify(p, run, folder, before)
+            results.append(
+                {"id": p.id, "class": p.cls, "outcome": outcome, "note": note,
+                 "exit": run.returncode, "seconds": round(run.seconds, 1)}
+            )  # fmt: skip
+            print(f"[{i}/{len(chosen)}] {p.id}: {outcome} ({run.seconds:.1f} s) {note}", flush=True)
+            shutil.rmtree(folder, ignore_errors=True)
+            if args.out:
+                args.out.write_text(json.dumps(results, indent=1))
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    print()
+    print(tally(results))
+    return 0
+
+
+def tally(results: list[dict]) -> str:
+    classes = sorted({r["class"] for r in results})
+    head = "| class | " + " | ".join(OUTCOMES) + " | cases |"
+    lines = [head, "|" + "---|" * (len(OUTCOMES) + 2)]
+    for c in [*classes, "all"]:
+        rows = [r for r in results if c == "all" or r["class"] == c]
+        counts = Counter(r["outcome"] for r in rows)
+        cells = " | ".join(str(counts.get(o, 0)) for o in OUTCOMES)
+        lines.append(f"| {c} | {cells} | {len(rows)} |")
+    return "\n".join(lines)
+
+
+if __name__ == "__main__":
+    sys.exit(main())
