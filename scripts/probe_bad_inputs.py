@@ -166,7 +166,13 @@ def scaled(name: str, column: int, factor: float, drop_fs: bool = True, src: Pat
 
 
 def copy(name: str, src: Path = RECORD) -> Setup:
-    return write_file(name, src.read_bytes())
+    """A bundled record as ``name``; in a fleet folder with the vehicle metadata that
+    ``crank diagnose --records`` needs (one vehicle per file)."""
+    if not name.startswith("fleet/"):
+        return write_file(name, src.read_bytes())
+    lines = record_text(src).splitlines(keepends=True)
+    vehicle = f"# vehicle: T{Path(name).stem}\n"
+    return write_file(name, "".join([lines[0], vehicle, *lines[1:]]).encode("utf-8"))
 
 
 def text_record(name: str, transform: Callable[[str], str], src: Path = RECORD) -> Setup:

@@ -1000,7 +1000,7 @@ CASES: tuple[Case, ...] = (
         7,
         "`crank diagnose` with a calibration whose engine inertia is 0.01 kg·m²",
         diagnose(),
-        "calibration cal.json: the fit's step 0.001 s: mechanical coupling h·k/J = 14.9 > 2",
+        "calibration cal.json: the fit's step 0.001 s: mechanical coupling h·k/J = 21.7 > 2",
         "The diagnosis applies the step check of `crank simulate` to its first simulation; it "
         "used to fit on a diverging co-simulation for minutes.",
         all_of(
@@ -1736,11 +1736,12 @@ CASES: tuple[Case, ...] = (
     Case(
         "disk-full-estimate",
         17,
-        "the disk fills up while `crank estimate battery` writes its checkpoints",
+        "the disk fills up while `crank estimate battery` extracts its FMU",
         estimate_battery("--workers", "1", "--starts", "1"),
-        "checkpoints/rec.evals: File too large",
-        "A full disk ends the stage (it used to mark the record's fit FAILED and exit 0, and "
-        "the message named no file).",
+        "Battery.fmu cannot be extracted there: File too large",
+        "A full disk ends the stage, with the folder it could not write: it used to be a "
+        "penalised trial point, then the record's fit FAILED and exit 0; a checkpoint that "
+        "does not fit is named the same way (…/checkpoints/rec.evals).",
         BUNDLED,
         fsize=20_000,
         absent=("est",),

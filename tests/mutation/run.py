@@ -10,12 +10,12 @@ For each mutant: the pristine copy's file gets the one replacement (the pattern 
 exactly once, else the run stops with the mutant's name: the code moved and the list must
 follow), the FMUs are rebuilt if the mutant touches ``fmus/``, the mutant's target tests run
 with ``PYTHONPATH`` pointing at the copy (checked: the copy's packages are the ones imported),
-and the failing tests are recorded.  Before the mutants the same targets run on the unmutated
-copy and must pass, or the table would mean nothing.  Not part of the default test run (it
-takes minutes); run it before every release.  Chosen over mutmut: mutmut generates thousands
-of anonymous operator mutants and reruns the suite per mutant, while the issue asks for a
-small, named, reviewed list of physically meaningful bugs, each with the tests meant to catch
-it, and for FMU rebuilds that mutmut knows nothing about.
+and the failing tests are recorded. Before the mutants the same tests (each mutant's targets
+with its ``-k``) run on the unmutated copy and must pass, or the table would mean nothing. Not
+part of the default test run (it takes minutes); run it before every release. Chosen over
+mutmut: mutmut generates thousands of anonymous operator mutants and reruns the suite per
+mutant, while the issue asks for a small, named, reviewed list of physically meaningful bugs,
+each with the tests meant to catch it, and for FMU rebuilds that mutmut knows nothing about.
 """
 
 from __future__ import annotations
@@ -182,11 +182,14 @@ def main(argv: list[str] | None = None) -> int:
         check_imports(copy)
         print("building the FMUs of the unmutated copy ...", file=sys.stderr)
         build(copy)
-        targets = sorted({t for m in chosen for t in m.targets})
         print("baseline: the targets on the unmutated copy ...", file=sys.stderr)
-        code, failed, _ = run_tests(copy, () if args.full else tuple(targets), "")
-        if code != 0:
-            raise SystemExit(f"baseline fails (exit {code}): {failed[:5]}; fix that first")
+        # The tests each mutant runs (its targets with its -k), once per distinct set: all of
+        # tests/test_errors.py for a mutant that needs two of its cases would take minutes.
+        runs = [()] if args.full else sorted({(m.targets, m.keyword) for m in chosen})
+        for targets, keyword in runs:
+            code, failed, _ = run_tests(copy, targets, keyword)
+            if code != 0:
+                raise SystemExit(f"baseline fails (exit {code}): {failed[:5]}; fix that first")
         rows = []
         for k, m in enumerate(chosen, 1):
             print(f"[{k}/{len(chosen)}] {m.name} ...", file=sys.stderr, end=" ", flush=True)
