@@ -393,12 +393,16 @@ def removed_when_disk_full(
         try:
             return func(args)
         except OSError as e:
-            if disk_full(e):
-                for path in made:
-                    if path.is_dir():
-                        shutil.rmtree(path, ignore_errors=True)
-                    else:
-                        path.unlink(missing_ok=True)
+            if not disk_full(e):
+                raise
+            for path in made:
+                if path.is_dir():
+                    shutil.rmtree(path, ignore_errors=True)
+                else:
+                    path.unlink(missing_ok=True)
+            if e.filename is None:  # a write no layer named: say at least where the run wrote
+                where = ", ".join(str(p) for p in outputs(args) if p is not None) or "output"
+                raise OSError(e.errno, e.strerror, where) from e
             raise
 
     return run

@@ -417,10 +417,10 @@ def test_a_battery_simulation_beyond_its_cpu_bound_is_stopped_and_penalised(tmp_
     from estimation.residuals import PENALTY
 
     (file,) = make_records(tmp_path / "data", [(10.0, 0.9)], sample_rate=250.0)
-    (rec,) = stages.prepare([file], "battery", 0.0)
-    options = stages.StageOptions(stage="battery")
-    space = ParameterSpace.from_keys(("Battery.R_00",), stages.base_parameters(options, rec))
-    res = stages.make_residuals(options, rec, space, {"fmu": artifacts.fmu_path("Battery")})
+    (rec,) = stage_inputs.prepare([file], "battery", 0.0)
+    options = stage_inputs.StageOptions(stage="battery")
+    space = ParameterSpace.from_keys(("Battery.R_00",), stage_inputs.base_parameters(options, rec))
+    res = stage_inputs.make_residuals(options, rec, space, {"fmu": artifacts.fmu_path("Battery")})
     u = space.scale([TRUTH["R_00"]])
     good = res.evaluate(u)
     res.cpu_budget = (0.0, 0.0)

@@ -154,12 +154,12 @@ def test_a_simulation_beyond_its_cpu_bound_is_stopped_and_penalised() -> None:
     from estimation.space import ParameterSpace
 
     record = Path(__file__).resolve().parent.parent / "data" / "default_campaign"
-    (rec,) = stages.prepare([record / "crank_-20C_01.csv"], "cranking", 0.0)
-    options = stages.StageOptions(
+    (rec,) = stage_inputs.prepare([record / "crank_-20C_01.csv"], "cranking", 0.0)
+    options = stage_inputs.StageOptions(
         stage="cranking", model=1, free=("StarterMotor1.L_em",), outputs=("rpm",)
     )
-    space = ParameterSpace.from_keys(options.free, stages.base_parameters(options, rec))
-    res = stages.make_residuals(options, rec, space, {"ssp": artifacts.ssp_path(1).resolve()})
+    space = ParameterSpace.from_keys(options.free, stage_inputs.base_parameters(options, rec))
+    res = stage_inputs.make_residuals(options, rec, space, {"ssp": artifacts.ssp_path(1).resolve()})
     default, stiff = space.scale([5e-5]), space.scale([1e-7])
     before = res.evaluate(default)
     assert before.error is None
