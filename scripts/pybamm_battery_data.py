@@ -15,9 +15,14 @@ based "State of Charge" at the crank goes into the manifest). The records writte
 source's time, current (its clamp offset, the median over the rest before the crank, removed)
 and speed, and PyBaMM's U_b; metadata T_amb, SOC_0, series and lapse are the source's. Same
 format as every record (``estimation.formats`` CSV, speed in rpm), plus ``manifest.json``
-(source file, minimum and rest voltage of PyBaMM and of the source). PyBaMM's lead-acid model
-is isothermal and the Sulzer2019 parameters have no temperature dependence, so T_amb only
-labels the record. For a PyBaMM battery *in* the loop (not a replayed current) see
+(source file, minimum and rest voltage of PyBaMM and of the source). PyBaMM runs at the
+record's T_amb ("Ambient temperature [K]" = "Initial temperature [K]" = T_amb): its lead-acid
+model is isothermal and in the Sulzer2019 set temperature enters only the thermal voltage RT/F
+of its kinetics and concentration overpotential, as in the test cell's in-loop PyBaMM battery
+(``testcell.pybamm_battery``). (Earlier versions left PyBaMM at the set's 294.85 K and T_amb a
+mere label, which the battery stage's physics, b = n_s·2RT/F of (B12) among them, took at its
+word: benchmarks/README.md, issue 20.) For a PyBaMM battery *in* the loop (not a replayed
+current) see
 ``crank campaign --battery pybamm`` (docs/foreign-battery.md).
 
 PyBaMM is an optional extra of the package (``pybamm``: it pulls in CasADi, SymPy and
@@ -80,10 +85,12 @@ def _pybamm():
     return pybamm
 
 
-def cell_voltage(t: np.ndarray, I_cell: np.ndarray, SOC_0: float) -> tuple[np.ndarray, float]:
+def cell_voltage(
+    t: np.ndarray, I_cell: np.ndarray, SOC_0: float, T_amb: float
+) -> tuple[np.ndarray, float]:
     """PyBaMM lead_acid.Full (Sulzer2019) cell voltage [V] on the grid ``t`` [s] for the cell
-    current I_cell(t) [A] (discharge positive), and PyBaMM's own state of charge [%] when the
-    profile starts.
+    current I_cell(t) [A] (discharge positive) at the temperature ``T_amb`` [K], and PyBaMM's
+    own state of charge [%] when the profile starts.
 
     PyBaMM's lead-acid models start from a full cell ("Initial State of Charge" is not used by
     them), so a cell at ``SOC_0`` < 1 is first discharged by (1 - SOC_0) x 17 A·h at C/5 and
@@ -91,7 +98,13 @@ def cell_voltage(t: np.ndarray, I_cell: np.ndarray, SOC_0: float) -> tuple[np.nd
     """
     pybamm = _pybamm()
     values = pybamm.ParameterValues("Sulzer2019")
-    values.update({"Lower voltage cut-off [V]": CUT_OFF_V})
+    values.update(
+        {
+            "Lower voltage cut-off [V]": CUT_OFF_V,
+            "Ambient temperature [K]": T_amb,
+            "Initial temperature [K]": T_amb,
+        }
+    )
     steps: list = []
     if SOC_0 < 1.0:
         current = SULZER_CAPACITY_AH / 5.0
@@ -125,7 +138,7 @@ def convert(source: Path, out: Path, capacity_Ah: float, cells: int) -> dict:
     rest = rec.t < rec.t[0] + 0.1
     I_string = rec.I - float(np.median(rec.I[rest]))
     scale = SULZER_CAPACITY_AH / capacity_Ah
-    V, pybamm_soc = cell_voltage(rec.t, I_string * scale, rec.meta.SOC_0)
+    V, pybamm_soc = cell_voltage(rec.t, I_string * scale, rec.meta.SOC_0, rec.meta.T_amb)
     U_b = cells * V
     meta = RecordMeta(
         T_amb=rec.meta.T_amb,
@@ -137,8 +150,8 @@ def convert(source: Path, out: Path, capacity_Ah: float, cells: int) -> dict:
         lapse=rec.meta.lapse,
         notes=(
             f"U_b from PyBaMM lead_acid.Full, Sulzer2019 ({cells} cells; cell current = string "
-            f"current x {SULZER_CAPACITY_AH:g}/{capacity_Ah:g}); current and speed from "
-            f"{source.name}"
+            f"current x {SULZER_CAPACITY_AH:g}/{capacity_Ah:g}; isothermal at T_amb); current "
+            f"and speed from {source.name}"
         ),
         extra={"source": source.name, "current_scale": repr(scale)},
     )
