@@ -72,13 +72,25 @@ The lower-cost fit of the two is the record's."""
 class Candidate:
     """One battery structure: what it frees beyond the stage's free set, and the values it
     puts into the start set (switches, fixed values, the start of a freed parameter);
-    ``other_starts``: further local starts of each record's fit."""
+    ``other_starts``: further local starts of each record's fit; ``joint``: its final set is
+    the joint fit of all estimation records (``stages`` ``--joint``), whatever the option.
+
+    The kinetic candidates fit jointly.  One crank determines 1-3 of their 7-8 parameters
+    (one SOC_0, one temperature: R_00 and A_0, I_k0 and A_k, E_m0 and K_E trade off), so each
+    record's fit sits elsewhere along its valley, and the (4.1) values of what some record
+    determines plus a refit of the rest fit no record: on the 15 PyBaMM records of
+    scripts/pybamm_battery_data.py that mixture fitted the 9 estimation records themselves at
+    64-97 % (their own fits 99.0-99.8 %), on the 12 in-loop records at 85-93 % (own fits
+    97.0-97.4 %).  The thesis candidate keeps the thesis's (4.1) combination: its records
+    determine K_E, A_0, R_00 and R_10/tau_1 (benchmarks/README.md, issue 20, "Why the
+    held-out Fit fell short")."""
 
     name: str
     description: str
     extra_free: tuple[str, ...]
     fixed: dict[str, Any]
     other_starts: tuple[dict[str, float], ...] = ()
+    joint: bool = False
 
 
 CANDIDATES = (
@@ -95,6 +107,7 @@ CANDIDATES = (
         ("Battery.I_k0", "Battery.A_k"),
         {"charge_transfer": True, "tau_avg": TAU_AVG, "I_k0": KINETIC_START_I_K0},
         KINETIC_OTHER_STARTS,
+        joint=True,
     ),
     Candidate(
         "kinetic+E_m0",
@@ -102,6 +115,7 @@ CANDIDATES = (
         ("Battery.I_k0", "Battery.A_k", "Battery.E_m0"),
         {"charge_transfer": True, "tau_avg": TAU_AVG, "I_k0": KINETIC_START_I_K0},
         KINETIC_OTHER_STARTS,
+        joint=True,
     ),
 )
 BY_NAME = {c.name: c for c in CANDIDATES}
@@ -111,10 +125,16 @@ SELECT = "select"
 
 def candidate_options(options: StageOptions, candidate: Candidate) -> StageOptions:
     """The stage options of ``candidate``: its extra parameters free, its switches in the
-    start set (so that they reach every simulation and parameters.json)."""
+    start set (so that they reach every simulation and parameters.json), its joint fit."""
     free = tuple(dict.fromkeys((*options.free, *candidate.extra_free)))
     start = merge(options.start, {"Battery": dict(candidate.fixed)})
-    return replace(options, free=free, start=start, extra_starts=candidate.other_starts)
+    return replace(
+        options,
+        free=free,
+        start=start,
+        extra_starts=candidate.other_starts,
+        joint=options.joint or candidate.joint,
+    )
 
 
 def run_structure(
@@ -141,12 +161,13 @@ def run_structure(
         if reporter is not None:
             reporter.note(f"structure {c.name}: {c.description}")
         label = f"{reporter.label if reporter is not None else 'battery'} [{c.name}]"
+        own = candidate_options(options, c)
         sub_reporter = Reporter(
-            label, n_est + int(options.joint and n_est >= 2), reporter.stream if reporter else None
+            label, n_est + int(own.joint and n_est >= 2), reporter.stream if reporter else None
         )
         results[c.name] = run_stage(
             inputs,
-            candidate_options(options, c),
+            own,
             out_dir / "structures" / c.name,
             paths,
             executor,

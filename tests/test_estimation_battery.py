@@ -429,3 +429,44 @@ def test_a_battery_simulation_beyond_its_cpu_bound_is_stopped_and_penalised(tmp_
     assert np.allclose(ev.r, PENALTY * float(np.std(res.measured()["U_b"])))
     res.cpu_budget = (10.0, 10.0)
     assert np.array_equal(res.evaluate(u).r, good.r)
+
+
+KINETIC_TRUTH = {
+    "Battery": {
+        "charge_transfer": True,
+        "I_k0": 150.0,
+        "A_k": 0.3,
+        "tau_avg": 25.0,
+        "E_m0": 25.95,
+        "R_00": 0.002,
+    }
+}
+"""A battery with the charge-transfer term (B12): the structure of the kinetic candidates."""
+
+
+def test_kinetic_final_set_fits_the_records_it_comes_from(tmp_path) -> None:
+    """Issue #20: one crank determines few of the kinetic structure's 8 parameters, so each
+    record's fit lies elsewhere in its valley; the final set must still fit the estimation
+    records about as well as their own fits do (a mixture of their values fitted 64-97 %
+    against 99-99.8 % on PyBaMM's records), and the held-out ones as well: it is the joint
+    fit of all estimation records."""
+    from estimation import structure
+
+    files = make_records(tmp_path / "data", POINTS, truth=KINETIC_TRUTH, sample_rate=250.0)
+    inputs = stages.prepare(files, "battery", 0.5)
+    options = stages.StageOptions(stage="battery", max_nfev=15)
+    paths = {"fmu": artifacts.fmu_path("Battery").resolve()}
+    result = structure.run_structure(inputs, options, tmp_path / "out", paths, ["kinetic+E_m0"])
+    assert result.joint["status"] == "ok"
+    assert {v["source"].split(" (")[0] for v in result.final.values()} == {"joint fit"}
+    final_u = result.space.scale([result.final[n]["value"] for n in result.space.names])
+    for rec in inputs:
+        entry = next(r for r in result.records if Path(r["file"]).stem == rec.stem)
+        residuals = stages.make_residuals(result.options, rec, result.space, paths)
+        at_final = residuals.fit(final_u)["U_b"]
+        assert "battery_empty" not in at_final
+        if rec.role == "estimation":
+            assert at_final["fit_percent"] > entry["fit"]["U_b"]["fit_percent"] - 1.0, rec.stem
+        else:
+            assert entry["fit"]["U_b"]["fit_percent"] == pytest.approx(at_final["fit_percent"])
+        assert at_final["fit_percent"] > 95.0, rec.stem

@@ -9,6 +9,7 @@ structure made runs in tests/test_estimation_battery.py.
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -82,9 +83,12 @@ def test_candidate_options_free_the_extra_parameters_and_set_the_switches() -> N
         "I_k0": structure.KINETIC_START_I_K0,
     }
     assert opts.extra_starts == structure.KINETIC_OTHER_STARTS  # the curved basin too
+    assert opts.joint and not base.joint  # its final set is the joint fit
     assert base.start == {"Battery": {"R_00": 0.007}}  # not changed in place
     thesis = structure.candidate_options(base, structure.BY_NAME["thesis"])
     assert thesis.free == BATTERY_FREE and thesis.extra_starts == ()
+    assert not thesis.joint  # the thesis's (4.1) combination, unless --joint asks
+    assert structure.candidate_options(replace(base, joint=True), structure.BY_NAME["thesis"]).joint
     assert structure.structure_names("select") == ORDER
     with pytest.raises(ValueError, match="--structure 'nope'"):
         structure.structure_names("nope")
