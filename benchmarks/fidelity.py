@@ -1,13 +1,18 @@
 """Estimation on data its own model did not make (issue 20, items 3 and 4): fits and held-out Fit.
 
-Two parts, each through the real ``crank`` commands in subprocesses, read back from the
+Three parts, each through the real ``crank`` commands in subprocesses, read back from the
 ``estimates.json`` they write (``--out``, default ``out/benchmarks/fidelity``):
 
 * **pybamm** — a small fleet with PyBaMM's lead-acid battery in the loop (``crank campaign
   --battery pybamm``: +25/0/−10/−20 °C, three starts each from PyBaMM SOC 1.0, 0.80, 0.61 —
   60 A·h drained between starts — at 1 kHz, seed 20; resumed if the folder holds it), then the
-  package's battery stage on it (``crank estimate battery``, default options): per-record U_b
-  Fit of the estimation records and the held-out U_b Fit, failures with their reason.
+  package's battery stage on it (``crank estimate battery``, default options: ``--structure
+  select``): per-record U_b Fit of the estimation records and the held-out U_b Fit at the
+  chosen structure's final set, failures with their reason, the structures' comparison.
+* **script** — the issue's 15 records: a campaign of the package's own model (+25/0/−20 °C,
+  five starts each, 25 A·h drained between starts, 1 kHz, seed 1), its currents replayed
+  through PyBaMM by ``scripts/pybamm_battery_data.py`` (PyBaMM at each record's temperature),
+  then the battery stage on those records, reported as the pybamm part.
 * **cross** — Model 1 and Model 2 campaigns with the same settings (+20/0/−20 °C, two starts
   each, 1 kHz, seed 5) and a Model 2 campaign whose engine has compression spread (``SPREAD``),
   then the cranking stage of the *other* model on each (``crank estimate cranking --model 2``
@@ -45,6 +50,10 @@ from estimation.outputs import OutputError, load_estimates, load_signals, signal
 FLEET = [
     "--battery", "pybamm", "--temperatures=25,0,-10,-20", "--max-per-temperature", "3",
     "--drain", "60", "--sample-rate", "1000", "--seed", "20",
+]  # fmt: skip
+SCRIPT_SOURCE = [
+    "--temperatures=25,0,-20", "--max-per-temperature", "5", "--drain", "25",
+    "--sample-rate", "1000", "--seed", "1",
 ]  # fmt: skip
 CROSS = [
     "--temperatures=20,0,-20", "--max-per-temperature", "2", "--drain", "60",
@@ -101,11 +110,25 @@ def stage_summary(folder: Path, output: str) -> dict[str, Any]:
                 "bias": _bias(folder, r, output) if output == "rpm" else math.nan,
             }
         )
-    return {"records": rows, "parameters": est.get("weighted"), "free": est["free"]}
+    selection = est.get("structure_selection") or {}
+    return {
+        "records": rows,
+        "parameters": est.get("final") or est.get("weighted"),
+        "free": est["free"],
+        "structure": selection.get("structure"),
+        "candidates": selection.get("candidates"),
+    }
 
 
 def print_stage(title: str, s: dict[str, Any], output: str) -> None:
     print(f"\n{title}")
+    for name, c in (s.get("candidates") or {}).items():
+        chosen = " (chosen)" if name == s.get("structure") else ""
+        print(
+            f"  {name}{chosen}: AIC {c['aic']:.6g}, mean Fit {c['fit_mean']:.2f} %, held out "
+            f"{c['held_out_fit_mean']:.2f} % (lowest {c['held_out_fit_min']:.2f} %), "
+            f"battery empty: {c['battery_empty'] or 'none'}"
+        )
     head = ["record", "role", "status", f"{output} Fit [%]", "bias [rpm]", "reason"]
     rows = [
         [r["file"], r["role"], r["status"], r["fit_percent"], r["bias"], r["reason"] or ""]
@@ -114,19 +137,46 @@ def print_stage(title: str, s: dict[str, Any], output: str) -> None:
     print(table(head, rows, ".4g"))
 
 
-def pybamm_part(out: Path) -> dict[str, Any]:
+def battery_stage(data: Path, folder: Path, workers: int, resume: bool) -> tuple[float, dict]:
+    """``crank estimate battery`` on ``data`` into ``folder`` (kept with ``resume``, so that
+    the stage resumes from its checkpoints): its wall time and ``stage_summary``."""
+    if not resume:
+        fresh(folder)
+    wall = crank(
+        "estimate", "battery", "--data", str(data), "--out", str(folder),
+        "--workers", str(workers),
+    )  # fmt: skip
+    return wall, stage_summary(folder, "U_b")
+
+
+def pybamm_part(out: Path, workers: int, resume: bool) -> dict[str, Any]:
     data = out / "pybamm_fleet"
     wall_campaign = crank("campaign", *FLEET, "--out", str(data))
-    folder = fresh(out / "pybamm_fleet_battery")
-    wall_fit = crank("estimate", "battery", "--data", str(data), "--out", str(folder))
+    wall_fit, stage = battery_stage(data, out / "pybamm_fleet_battery", workers, resume)
     manifest = json.loads((data / "manifest.json").read_text())
     return {
         "campaign": str(data),
         "campaign_wall_s": wall_campaign,
         "battery": manifest["generation"]["pybamm"],
         "stage_wall_s": wall_fit,
-        "stage": stage_summary(folder, "U_b"),
+        "stage": stage,
     }
+
+
+def script_part(out: Path, workers: int, resume: bool) -> dict[str, Any]:
+    source = out / "script_source"
+    crank("campaign", *SCRIPT_SOURCE, "--out", str(source))
+    data = out / "pybamm_script"
+    if not (data / "manifest.json").is_file():
+        log(f"$ python scripts/pybamm_battery_data.py --source {source} --out {data}")
+        script = REPO / "scripts" / "pybamm_battery_data.py"
+        done = subprocess.run(
+            [sys.executable, str(script), "--source", str(source), "--out", str(data)]
+        )
+        if done.returncode != 0:
+            raise SystemExit(f"fidelity: pybamm_battery_data.py failed (exit {done.returncode})")
+    wall_fit, stage = battery_stage(data, out / "pybamm_script_battery", workers, resume)
+    return {"records": str(data), "stage_wall_s": wall_fit, "stage": stage}
 
 
 def _battery_file(campaign: Path, out: Path) -> Path:
@@ -171,18 +221,27 @@ def cross_part(out: Path, matched: bool) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, default=DEFAULT_OUT / "fidelity")
-    p.add_argument("--parts", default="pybamm,cross", help="pybamm and/or cross")
+    p.add_argument("--parts", default="pybamm,cross", help="pybamm, script and/or cross")
     p.add_argument("--matched", action="store_true", help="cross: also the matched fits")
+    p.add_argument("--workers", type=int, default=2, help="battery stage worker processes")
+    p.add_argument(
+        "--resume", action="store_true", help="keep the battery stages' folders (resume them)"
+    )
     args = p.parse_args(argv)
     parts = {x.strip() for x in args.parts.split(",") if x.strip()}
-    if not parts or not parts <= {"pybamm", "cross"}:
-        p.error(f"--parts: pybamm and/or cross, got {args.parts!r}")
+    if not parts or not parts <= {"pybamm", "script", "cross"}:
+        p.error(f"--parts: pybamm, script and/or cross, got {args.parts!r}")
     args.out.mkdir(parents=True, exist_ok=True)
     results: dict[str, Any] = {"machine": machine_info()}
     if "pybamm" in parts:
-        results["pybamm"] = pybamm_part(args.out)
+        results["pybamm"] = pybamm_part(args.out, args.workers, args.resume)
+        print_stage("PyBaMM in the loop, battery stage", results["pybamm"]["stage"], "U_b")
+    if "script" in parts:
+        results["script"] = script_part(args.out, args.workers, args.resume)
         print_stage(
-            "PyBaMM fleet, battery stage (thesis structure)", results["pybamm"]["stage"], "U_b"
+            "PyBaMM records of scripts/pybamm_battery_data.py, battery stage",
+            results["script"]["stage"],
+            "U_b",
         )
     if "cross" in parts:
         results["cross"] = cross_part(args.out, args.matched)
