@@ -457,8 +457,6 @@ def test_kinetic_final_set_fits_the_records_it_comes_from(tmp_path) -> None:
     options = stages.StageOptions(stage="battery", max_nfev=15)
     paths = {"fmu": artifacts.fmu_path("Battery").resolve()}
     result = structure.run_structure(inputs, options, tmp_path / "out", paths, ["kinetic+E_m0"])
-    assert result.joint["status"] == "ok"
-    assert {v["source"].split(" (")[0] for v in result.final.values()} == {"joint fit"}
     final_u = result.space.scale([result.final[n]["value"] for n in result.space.names])
     for rec in inputs:
         entry = next(r for r in result.records if Path(r["file"]).stem == rec.stem)
@@ -470,3 +468,5 @@ def test_kinetic_final_set_fits_the_records_it_comes_from(tmp_path) -> None:
         else:
             assert entry["fit"]["U_b"]["fit_percent"] == pytest.approx(at_final["fit_percent"])
         assert at_final["fit_percent"] > 95.0, rec.stem
+    assert result.joint["status"] == "ok"
+    assert {v["source"].split(" (")[0] for v in result.final.values()} == {"joint fit"}
