@@ -2,7 +2,7 @@
 
 On records a battery structure can follow, a set of parameters that fits the estimation
 records should fit the held-out ones about as well.  This script takes the battery stage's
-records as ``crank estimate battery`` splits them (``stages.prepare``), one candidate
+records as ``crank estimate battery`` splits them (``stage_inputs.prepare``), one candidate
 structure (``estimation.structure``, default kinetic+E_m0) and compares, record by record:
 
 * **stage**: a ``parameters.json`` the stage wrote (``--stage``), simulated on every record;
@@ -38,7 +38,7 @@ REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
 from crank import artifacts  # noqa: E402
-from estimation import stages, structure  # noqa: E402
+from estimation import stage_inputs, structure  # noqa: E402
 from estimation.space import ParameterSpace  # noqa: E402
 
 SOC_0 = "Battery.SOC_0"
@@ -145,17 +145,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", type=Path, help="write the figures here")
     args = p.parse_args(argv)
     files = sorted(f for f in args.data.glob("*.csv") if not f.name.startswith("manifest"))
-    inputs = stages.prepare(files, "battery", 1.0 / 3.0)
+    inputs = stage_inputs.prepare(files, "battery", 1.0 / 3.0)
     if args.temperature is not None:
         for i in inputs:
             i.temperature_C = args.temperature
     options = structure.candidate_options(
-        stages.StageOptions("battery"), structure.BY_NAME[args.structure]
+        stage_inputs.StageOptions("battery"), structure.BY_NAME[args.structure]
     )
     keys = (*options.free, *((SOC_0,) if args.per_record_soc else ()))
-    space = ParameterSpace.from_keys(keys, stages.base_parameters(options, inputs[0]))
+    space = ParameterSpace.from_keys(keys, stage_inputs.base_parameters(options, inputs[0]))
     paths = {"fmu": artifacts.fmu_path("Battery").resolve()}
-    residuals = {i.stem: stages.make_residuals(options, i, space, paths) for i in inputs}
+    residuals = {i.stem: stage_inputs.make_residuals(options, i, space, paths) for i in inputs}
     stage_set = json.loads(args.stage.read_text())["Battery"]
 
     def point(rec, values: dict[str, float]) -> np.ndarray:

@@ -453,14 +453,14 @@ def test_kinetic_final_set_fits_the_records_it_comes_from(tmp_path) -> None:
     from estimation import structure
 
     files = make_records(tmp_path / "data", POINTS, truth=KINETIC_TRUTH, sample_rate=250.0)
-    inputs = stages.prepare(files, "battery", 0.5)
-    options = stages.StageOptions(stage="battery", max_nfev=15)
+    inputs = stage_inputs.prepare(files, "battery", 0.5)
+    options = stage_inputs.StageOptions(stage="battery", max_nfev=15)
     paths = {"fmu": artifacts.fmu_path("Battery").resolve()}
     result = structure.run_structure(inputs, options, tmp_path / "out", paths, ["kinetic+E_m0"])
     final_u = result.space.scale([result.final[n]["value"] for n in result.space.names])
     for rec in inputs:
         entry = next(r for r in result.records if Path(r["file"]).stem == rec.stem)
-        residuals = stages.make_residuals(result.options, rec, result.space, paths)
+        residuals = stage_inputs.make_residuals(result.options, rec, result.space, paths)
         at_final = residuals.fit(final_u)["U_b"]
         assert "battery_empty" not in at_final
         if rec.role == "estimation":
