@@ -37,7 +37,7 @@ from scipy.optimize import least_squares
 REPO = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(REPO))
 
-from crank import artifacts  # noqa: E402
+from cranking import artifacts  # noqa: E402
 from estimation import stage_inputs, structure  # noqa: E402
 from estimation.space import ParameterSpace  # noqa: E402
 
