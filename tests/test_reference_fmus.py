@@ -428,9 +428,10 @@ def test_fmi3_connections_follow_the_type_rules(reference_fmus) -> None:
         Connection("FT3", "Binary_output", "FT2", "String_input"),
         Connection("SS", "y", "FT2", "Float64_discrete_input"),
     ])  # fmt: skip
+    before = live_instances()  # earlier tests of the session may keep their own alive
     with pytest.raises(ConfigurationError) as refused:
         Master(bad)
     message = str(refused.value)
     assert "FT3.Binary_output is Binary but FT2.String_input is String" in message
     assert "SS.y is an array variable (FMI 3.0 Dimension): the master couples" in message
-    assert live_instances() == []
+    assert live_instances() == before  # refused before any FMU was instantiated
