@@ -266,11 +266,9 @@ def test_build_fmus_fmi_option_refuses_bad_values(tmp_path: Path) -> None:
         timeout=120,
     )
     assert missing.returncode == 2
-    assert (
-        missing.stderr.strip()
-        .splitlines()[-1]
-        .endswith("--fmi 3: pythonfmu3 is not installed (pip install 'crank-cosim[fmi3]')")
-    )
+    (line,) = missing.stderr.strip().splitlines()  # one line, no traceback
+    assert line.startswith("build_fmus.py: error: --fmi 3: pythonfmu3 is not installed")
+    assert "pip install 'crank-cosim[fmi3]'" in line
     assert not any(tmp_path.iterdir())  # nothing built
 
 
