@@ -9,36 +9,22 @@ point before it (and the summary's notes say so). The step is taken by the compi
 
 from __future__ import annotations
 
-from .communication_step import CommunicationStep
+from dataclasses import dataclass, field
+
 from .compiled_step import CompiledStep, reason
 from .errors import FMUError
-from .options import MasterOptions
-from .plan import Plan
-from .recording import Progress, Recording
-from .run_state import RunState, free_states, keeps_final_point, rollback, snapshot
+from .recording import Progress
+from .run_state import free_states, snapshot
+from .stepping import Stepping
 
 
-class FixedStepping:
+@dataclass(eq=False)
+class FixedStepping(Stepping):
     """Advances a run on the fixed grid of `step_size` (see the module docstring)."""
 
-    def __init__(
-        self,
-        plan: Plan,
-        state: RunState,
-        options: MasterOptions,
-        step: CommunicationStep,
-        recording: Recording,
-        step_size: float,
-    ) -> None:
-        self.plan = plan
-        self.state = state
-        self.options = options
-        self.step = step
-        self.recording = recording
-        self.step_size = step_size
-        self.fixed_grid = plan.fixed_grid
-        self.hot_path = "python"  # which step the last run took (the run summary's)
-        self._compiled: CompiledStep | None = None  # built at the first run that can use it
+    step_size: float
+    hot_path: str = field(init=False, default="python")  # which step the last run took
+    _compiled: CompiledStep | None = field(init=False, default=None)  # built when first usable
 
     def advance(self, stop_time: float, progress: Progress | None) -> None:
         """Step to `stop_time` (see the module docstring)."""
@@ -63,7 +49,7 @@ class FixedStepping:
         while stop_time - state.t > snap:
             grid = state.start_time + state.k * h
             on_grid = grid - stop_time <= snap
-            if not on_grid and self.fixed_grid:
+            if not on_grid and self.plan.fixed_grid:
                 state.notes.append(self.off_grid_note(stop_time))
                 break
             t_new = stop_time if abs(grid - stop_time) <= snap or not on_grid else grid
@@ -90,12 +76,8 @@ class FixedStepping:
                 self.step.step(t, t_new)
                 return
             except FMUError as e:
-                if not (e.retryable or e.terminated) or keeps_final_point(slaves, state, e):
-                    raise
-                rollback(slaves, state, snap)  # also a termination leaves a consistent system
-                if e.terminated or self.fixed_grid or 0.5 * (t_new - t) < self.options.h_min:
-                    raise
-            state.counters["discarded_steps"] += 1
+                can_halve = not self.plan.fixed_grid and 0.5 * (t_new - t) >= self.options.h_min
+                self.undo_discard(snap, e, can_halve)
         finally:
             free_states(slaves, snap.states)
         t_mid = t + 0.5 * (t_new - t)

@@ -13,30 +13,14 @@ from __future__ import annotations
 import numpy as np
 
 from .communication_point import worst_source
-from .communication_step import CommunicationStep
 from .errors import FMUError
-from .options import MasterOptions
-from .plan import Plan
-from .recording import Progress, Recording
-from .run_state import RunState, free_states, keeps_final_point, rollback, snapshot
+from .recording import Progress
+from .run_state import free_states, rollback, snapshot
+from .stepping import Stepping
 
 
-class AdaptiveStepping:
+class AdaptiveStepping(Stepping):
     """Advances a run with step-size control (see the module docstring)."""
-
-    def __init__(
-        self,
-        plan: Plan,
-        state: RunState,
-        options: MasterOptions,
-        step: CommunicationStep,
-        recording: Recording,
-    ) -> None:
-        self.plan = plan
-        self.state = state
-        self.options = options
-        self.step = step
-        self.recording = recording
 
     def advance(self, stop_time: float, progress: Progress | None) -> None:
         """Step to exactly `stop_time`, recording the midpoint and end of every kept step."""
@@ -63,12 +47,7 @@ class AdaptiveStepping:
                     row_mid = recording.read_row()
                     step(t_mid, t_new)
                 except FMUError as e:
-                    if not (e.retryable or e.terminated) or keeps_final_point(slaves, state, e):
-                        raise
-                    rollback(slaves, state, snap)
-                    if e.terminated or h <= opts.h_min:
-                        raise
-                    state.counters["discarded_steps"] += 1
+                    self.undo_discard(snap, e, h > opts.h_min)
                     state.counters["rejected_steps"] += 1
                     state.h = max(opts.h_min, 0.5 * h)
                     continue
