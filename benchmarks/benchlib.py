@@ -145,6 +145,34 @@ def write_json(path: Path, data: Any) -> Path:
     return path
 
 
+def jsonl_rows(path: Path) -> list[dict[str, Any]]:
+    """The rows of a benchmark's JSON-lines checkpoint (none if it does not exist yet); a
+    line cut short by a kill is skipped, so a rerun redoes only that row."""
+    if not path.exists():
+        return []
+    rows = []
+    for line in path.read_text().splitlines():
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return rows
+
+
+def script_module(name: str) -> Any:
+    """The benchmark script ``benchmarks/<name>.py`` as a module named ``<name>_benchmark``:
+    ``estimation.py`` and ``diagnosis.py`` carry their package's name, so ``import`` would
+    find the package (or shadow it), not the script whose helpers another benchmark reuses."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(
+        f"{name}_benchmark", Path(__file__).resolve().parent / f"{name}.py"
+    )
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
 def pyplot():
     """matplotlib.pyplot on the Agg backend (files only; CI has no display)."""
     import matplotlib

@@ -36,7 +36,17 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from benchlib import DEFAULT_OUT, load_note, log, machine_info, median, pyplot, table, write_json
+from benchlib import (
+    DEFAULT_OUT,
+    jsonl_rows,
+    load_note,
+    log,
+    machine_info,
+    median,
+    pyplot,
+    table,
+    write_json,
+)
 
 # This file is called diagnosis.py, like the package it measures: drop its folder from the
 # path again so that ``import diagnosis`` finds the package, not this script.
@@ -156,13 +166,15 @@ def true_battery(entry: dict, new: dict) -> dict:
     }
 
 
-def fleet_record(entry: dict, cal):
-    """The test cell's record of ``entry`` (monolithic reference, 1 kHz, sensor noise)."""
+def fleet_record(entry: dict, cal, cell=None):
+    """The test cell's record of ``entry`` (monolithic reference, 1 kHz, sensor noise);
+    ``cell``: another test cell (``testcell.cell.CellSettings``: the other model's engine and
+    starter, a compression-spread engine; benchmarks/fidelity.py)."""
     from diagnosis.condition import prepare_record
     from testcell.cell import CellSettings, make_cranking
 
     made = make_cranking(
-        CellSettings(sample_rate=1000.0),
+        cell or CellSettings(sample_rate=1000.0),
         true_battery(entry, cal.new_battery),
         entry["temperature_C"],
         entry["SOC_0"],
@@ -427,14 +439,7 @@ def onboard_main(args, cal) -> int:
 
     machine = machine_info()
     checkpoint = args.out / "diagnosis_onboard_v1.jsonl"
-    done = {}
-    if checkpoint.exists():
-        for line in checkpoint.read_text().splitlines():
-            try:
-                row = json.loads(line)
-            except json.JSONDecodeError:
-                continue
-            done[(row["id"], row["case"])] = row
+    done = {(row["id"], row["case"]): row for row in jsonl_rows(checkpoint)}
     by_id = {e["id"]: e for e in fleet(False)}
     cases = [c for c in ONBOARD_CASES if not args.case or c in args.case]
     todo = [(by_id[i], c) for c in cases for i in ONBOARD_CASES[c][2] if (i, c) not in done]
@@ -493,21 +498,30 @@ def forecast_against_truth(
     optional: tuple[str, ...] = (),
     estimated: dict | None = None,
     speed: bool = False,
+    cell=None,
 ) -> list[dict]:
     """Each forecast temperature of a diagnosis beside what the true battery does there: the
     reference model started at the SOC the record's battery has once cooled to it.
     ``shown``: the forecast's own fields kept beyond its outcome and mean speed (``optional``
     ones None where the forecast lacks them); ``estimated``: also the
     reference at these parameters (the forecast's own simulator error: forecast.py cranks
-    the estimate through the co-simulation); ``speed``: also the true start speed."""
+    the estimate through the co-simulation); ``speed``: also the true start speed.
+    ``cell``: the test cell whose start is the truth (default Model 2's reference); one with
+    PyBaMM's battery starts from the record's own SOC, since PyBaMM's SOC is the acid's
+    state, which cooling leaves alone (docs/foreign-battery.md), where the package battery's
+    SOC falls with K_t (MODEL.md §1.5)."""
     from diagnosis.forecast import simulate_start, soc_when_cooled
 
     rows = []
+    model = cell.model if cell is not None else 2
     for f in forecast:
-        soc = soc_when_cooled(
-            entry["SOC_0"], entry["temperature_C"], f["temperature_C"], cal.new_battery
-        )
-        ref = simulate_start(2, truth, f["temperature_C"], soc, simulator="reference")
+        if cell is not None and cell.battery == "pybamm":
+            soc = entry["SOC_0"]
+        else:
+            soc = soc_when_cooled(
+                entry["SOC_0"], entry["temperature_C"], f["temperature_C"], cal.new_battery
+            )
+        ref = simulate_start(model, truth, f["temperature_C"], soc, "reference", cell=cell)
         row = {k: f[k] for k in ("temperature_C", "starts", "p_start", "mean_rpm")}
         row.update({k: f[k] for k in shown})
         row.update({k: f.get(k) for k in optional})
@@ -521,17 +535,20 @@ def forecast_against_truth(
     return rows
 
 
-def diagnose_entry(entry: dict, sensors: str, samples: int, cal, ex) -> dict:
+def diagnose_entry(entry: dict, sensors: str, samples: int, cal, ex, cell=None) -> dict:
+    """One fleet record diagnosed with ``cal`` as the CLI does, its forecast against the
+    truth; ``cell``: the test cell that makes the record and the true starts (default: Model
+    2's; ``fleet_record``)."""
     from diagnosis.pipeline import diagnose
 
     truth = true_battery(entry, cal.new_battery)
-    made, prep = fleet_record(entry, cal)
+    made, prep = fleet_record(entry, cal, cell)
     used = perturbed_calibration(entry, cal) if "calibration_seed" in entry else cal
     t0, c0 = time.perf_counter(), cpu_seconds(ex)
     d = diagnose(prep, used, sensors, FORECAST_C, samples, ex)
     wall, cpu = time.perf_counter() - t0, cpu_seconds(ex) - c0
     forecast = forecast_against_truth(
-        d["forecast"], entry, truth, cal, ("mean_rpm_std",), speed=True
+        d["forecast"], entry, truth, cal, ("mean_rpm_std",), speed=True, cell=cell
     )
     est = d["estimates"]
     keys = (
@@ -610,7 +627,6 @@ def summary_of(sel: list[dict]) -> dict:
     cold = [r for r in sel if r["temperature_C"] <= 0.0]
     soc_err = np.array([_err(r, "SOC_0", "SOC_0")[0] for r in sel])
     r_err = np.array([_err(r, "R_00_ratio", "R_00_ratio")[0] / r["R_00_ratio"] for r in sel])
-    agree = [f["starts"] == f["true_starts"] for r in sel for f in r["forecast"]]
     z = [z_interval(r, n) for r in sel for n in ("SOC_0", "R_00_ratio") if r["estimates"][n]["std"]]
     z_std = [
         abs(_err(r, n, n)[0]) / r["estimates"][n]["std"]
@@ -655,6 +671,15 @@ def summary_of(sel: list[dict]) -> dict:
         ),
         "budget_std_median": budget,
         "c0_reported": int(sum(r["estimates"]["C_0_ratio"]["identifiable"] for r in sel)),
+        **forecast_and_cost(sel),
+    }
+
+
+def forecast_and_cost(sel: list[dict]) -> dict:
+    """How often the rows' forecasts agree with the truth's start/no-start, and the wall and
+    CPU time per diagnosis."""
+    agree = [f["starts"] == f["true_starts"] for r in sel for f in r["forecast"]]
+    return {
         "forecast_agreement": float(np.mean(agree)) if agree else np.nan,
         "forecast_cases": len(agree),
         "true_no_starts": int(sum(not f["true_starts"] for r in sel for f in r["forecast"])),
@@ -886,14 +911,7 @@ def main() -> int:
     checkpoint = args.out / (
         "diagnosis_fleet_quick_v3.jsonl" if args.quick else "diagnosis_fleet_v3.jsonl"
     )  # v3: the profile intervals (rows of v2 lack them; v1 lacked the uncertainty budget)
-    done = {}
-    if checkpoint.exists():
-        for line in checkpoint.read_text().splitlines():
-            try:
-                row = json.loads(line)
-            except json.JSONDecodeError:
-                continue  # a line cut short by a kill
-            done[(row["id"], row["sensors"])] = row
+    done = {(row["id"], row["sensors"]): row for row in jsonl_rows(checkpoint)}
     cal = Calibration(
         2, full_parameters(2), {"engine": "truth", "starter": "truth", "new_battery": "defaults"}
     )

@@ -19,6 +19,20 @@ Three parts, each through the real ``crank`` commands in subprocesses, read back
   on Model 1's records and the reverse; Model 2, uniform, on the spread engine's) with the true
   battery, and the matched fits beside them (``--matched``): held-out rpm Fit and the rpm bias
   (mean of measured − simulated rpm over the fit window).
+* **diagnosis** — ``crank diagnose`` (``diagnosis.pipeline.diagnose``, as the CLI runs it) on
+  records the calibration's model did not make, with known battery condition.  (a) The cross
+  part's calibrations (its ``fit_model<N>_on_<campaign>`` folders, their ``estimates.json``
+  giving the σ and the joint fit's correlations) on a small fleet (``CROSS_FLEET``: six
+  batteries at 0 °C and below) made by the *records'* test cell — Model 1's engine and
+  starter, Model 2's, Model 2's with compression spread (``benchmarks/diagnosis.py``'s
+  ``diagnose_entry``) — each mismatched calibration and the matched one as control; the
+  start/no-start truth is that test cell's own start.  (b) A fleet with PyBaMM's battery in
+  the loop at 0 °C and below (``PYBAMM_DIAGNOSIS``, ``crank campaign --battery pybamm``),
+  diagnosed with the battery stage's result on the pybamm part's campaign as the new battery
+  and that campaign's true engine and starter; the truth is PyBaMM's own SOC and a direct
+  in-loop PyBaMM start at each forecast temperature.  Reported: SOC_0 and R_00-ratio error,
+  the share of truths inside the reported interval, forecast agreement, and the coverage
+  with and without the σ terms that stand for the calibration's and the model's error.
 
 Nothing here asserts a number; the figures go to stdout and ``fidelity.json``.
 """
@@ -38,14 +52,35 @@ from typing import Any
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from benchlib import DEFAULT_OUT, REPO, log, machine_info, table, write_json
+from benchlib import (
+    DEFAULT_OUT,
+    REPO,
+    jsonl_rows,
+    load_note,
+    log,
+    machine_info,
+    pyplot,
+    script_module,
+    table,
+    write_json,
+)
 
 # benchmarks/estimation.py would shadow the package of that name: drop this folder from the
 # path again (as benchmarks/diagnosis.py does) and import the package's readers now.
 _HERE = Path(__file__).resolve().parent
 sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != _HERE]
 sys.path.insert(0, str(REPO))
+from cranking.systems import system  # noqa: E402
+from diagnosis.calibration import load_calibration  # noqa: E402
+from diagnosis.condition import prepare_record  # noqa: E402
+from diagnosis.pipeline import diagnose  # noqa: E402
+from estimation import load_record  # noqa: E402
+from estimation.execution import executor  # noqa: E402
 from estimation.outputs import OutputError, load_estimates, load_signals, signals_path  # noqa: E402
+from testcell.cell import CellSettings  # noqa: E402
+
+bench_diagnosis = script_module("diagnosis")
+"""benchmarks/diagnosis.py: its fleet records, diagnosis and forecast truth are reused."""
 
 FLEET = [
     "--battery", "pybamm", "--temperatures=25,0,-10,-20", "--max-per-temperature", "3",
@@ -179,11 +214,17 @@ def script_part(out: Path, workers: int, resume: bool) -> dict[str, Any]:
     return {"records": str(data), "stage_wall_s": wall_fit, "stage": stage}
 
 
-def _battery_file(campaign: Path, out: Path) -> Path:
-    """The campaign's true battery as a battery-stage parameter file (Battery only)."""
+def _truth_file(campaign: Path, out: Path, kind: str = "battery") -> Path:
+    """The campaign's true battery (``kind`` "battery": a battery-stage parameter file) or
+    true engine and starter ("calibration": a cranking-stage parameters.json without an
+    estimates.json beside it, so a diagnosis takes it as exact) as a parameter file."""
     truth = json.loads((campaign / "truth.json").read_text())
-    path = out / f"battery_truth_{campaign.name}.json"
-    doc = {"_comment": f"true battery of {campaign}", "Battery": truth["Battery"]}
+    if kind == "battery":
+        sections = ["Battery"]
+    else:
+        sections = [k for k in truth if k.startswith(("Engine", "StarterMotor"))]
+    path = out / f"{kind}_truth_{campaign.name}.json"
+    doc = {"_comment": f"true {kind} of {campaign}", **{k: truth[k] for k in sections}}
     path.write_text(json.dumps(doc, indent=1) + "\n")
     return path
 
@@ -209,7 +250,7 @@ def cross_part(out: Path, matched: bool) -> dict[str, Any]:
         folder = fresh(out / f"fit_model{fit_model}_on_{data_name}")
         wall = crank(
             "estimate", "cranking", "--model", str(fit_model), "--data", str(data),
-            "--battery", str(_battery_file(data, out)), "--out", str(folder), "--no-report",
+            "--battery", str(_truth_file(data, out)), "--out", str(folder), "--no-report",
         )  # fmt: skip
         results[f"model{fit_model}_on_{data_name}"] = {
             "wall_s": wall,
@@ -218,19 +259,352 @@ def cross_part(out: Path, matched: bool) -> dict[str, Any]:
     return results
 
 
+CROSS_FLEET = (
+    ("new", 1.0, 0.0, 0.9),
+    ("R×1.5", 1.5, 0.0, 0.6),
+    ("new", 1.0, -10.0, 0.7),
+    ("R×2.0", 2.0, -10.0, 0.6),
+    ("new", 1.0, -20.0, 0.5),
+    ("R×1.5", 1.5, -20.0, 0.8),
+)
+"""(battery, R_00 ratio, record temperature [°C], SOC_0) of the diagnosis part's fleet: new
+and worn batteries at 0 °C and below, part-charged (C_0 as new: one crank cannot see its
+fade); the R × 2.0 at −10 °C is one of benchmarks/diagnosis.py's borderline batteries."""
+
+CROSS_DIAGNOSES = (("model1", 2), ("model1", 1), ("model2", 1), ("model2", 2), ("model2_spread", 2))
+"""(campaign whose test cell makes the records, model of the calibration): each mismatched
+calibration of the cross part, then the matched one as its control; the spread engine's
+control is the uniform engine's matched case (the same batteries and seeds)."""
+
+PYBAMM_DIAGNOSIS = [
+    "--battery", "pybamm", "--temperatures=0,-10,-20", "--max-per-temperature", "3",
+    "--drain", "80", "--sample-rate", "1000", "--seed", "21",
+]  # fmt: skip
+"""The in-loop PyBaMM fleet the diagnosis is judged on: at 0/−10/−20 °C three starts each
+from PyBaMM SOC 1.0, 0.74, 0.47 (80 A·h drained between starts), another seed than the
+pybamm part's estimation campaign (seed 20, SOC 1.0/0.80/0.61)."""
+
+DIAGNOSIS_SENSORS = ("speed", "speed+voltage")
+PYBAMM_CELL = CellSettings(sample_rate=1000.0, battery="pybamm")
+
+
+def _record_cell(campaign: str) -> CellSettings:
+    """The test cell of a cross campaign (``CAMPAIGNS``): its model, and the spread engine."""
+    argv = CAMPAIGNS[campaign]
+    spread = () if "spread" not in campaign else tuple(float(x) for x in SPREAD.split(","))
+    return CellSettings(model=int(argv[1]), sample_rate=1000.0, compression_spread=spread)
+
+
+def _cross_fleet() -> list[dict]:
+    return [
+        bench_diagnosis._entry(label, r, 1.0, T, soc, 400 + j, "cross")
+        for j, (label, r, T, soc) in enumerate(CROSS_FLEET)
+    ]
+
+
+def _without(row: dict, name: str, source: str) -> float:
+    """σ of ``name`` without the budget term ``source`` (the terms add as variances)."""
+    std, part = row["estimates"][name]["std"], row["budget"][source][name]
+    return math.sqrt(max(std * std - part * part, 0.0))
+
+
+def _inside(rows: list[dict], names: tuple[str, ...], sigma=None) -> float:
+    """Share of (record, quantity) truths inside the reported interval_2sigma, or inside
+    value ± 2·``sigma(row, name)``."""
+    hits = []
+    for r in rows:
+        for n in names:
+            e = r["estimates"][n]
+            if e["value"] is None or not math.isfinite(r[n]):
+                continue
+            if sigma is None:
+                lo, hi = e["interval_2sigma"]
+                hits.append(lo <= r[n] <= hi)
+            else:
+                hits.append(abs(e["value"] - r[n]) <= 2.0 * sigma(r, n))
+    return float(np.mean(hits)) if hits else math.nan
+
+
+def _coverage(rows: list[dict], names: tuple[str, ...]) -> dict[str, float]:
+    """Coverage with the whole budget and without the σ terms of the errors the records'
+    foreign model brings: the calibration's σ, and all but the noise."""
+    return {
+        "reported_interval": _inside(rows, names),
+        "value_pm_2std": _inside(rows, names, lambda r, n: r["estimates"][n]["std"]),
+        "without_calibration_term": _inside(
+            rows, names, lambda r, n: _without(r, n, "calibration")
+        ),
+        "noise_term_only": _inside(rows, names, lambda r, n: r["estimates"][n]["std_noise"]),
+    }
+
+
+def _soc_figures(rows: list[dict]) -> dict[str, Any]:
+    err = np.array([r["estimates"]["SOC_0"]["value"] - r["SOC_0"] for r in rows])
+    return {
+        "records": len(rows),
+        "soc_within_0.1": float(np.mean(np.abs(err) <= 0.1)),
+        "soc_error_mean": float(np.mean(err)),
+        "soc_abs_error_median": float(np.median(np.abs(err))),
+        "soc_abs_error_max": float(np.max(np.abs(err))),
+        "soc_std_median": float(np.median([r["estimates"]["SOC_0"]["std"] for r in rows])),
+        "fit_rpm_median": float(np.median([r["fit_rpm"] for r in rows])),
+        **bench_diagnosis.forecast_and_cost(rows),
+    }
+
+
+def _run_rows(checkpoint: Path, todo: list[tuple[tuple, Any]], workers: int) -> dict:
+    """Rows of the diagnosis part by key: those in the JSON-lines ``checkpoint``, then each
+    ``(key, make_row(ex))`` of ``todo`` not yet there (written as it is made: resumable)."""
+    done = {tuple(r["key"]): r for r in jsonl_rows(checkpoint)}
+    todo = [(k, make) for k, make in todo if k not in done]
+    log(f"diagnosis part: {len(done)} rows in {checkpoint}, {len(todo)} to go")
+    with executor(workers) as ex, checkpoint.open("a") as fh:
+        for i, (key, make) in enumerate(todo, 1):
+            row = {**make(ex), "key": list(key)}
+            fh.write(json.dumps(row) + "\n")
+            fh.flush()
+            done[key] = row
+            soc = row["estimates"]["SOC_0"]
+            log(
+                f"[{i}/{len(todo)}] {' '.join(map(str, key))}: SOC {soc['value']:.3f} ± "
+                f"{soc['std']:.3f} (true {row['SOC_0']:.3f}), {row['wall_s']:.0f} s"
+            )
+    return done
+
+
+def cross_diagnosis(out: Path, samples: int, workers: int) -> dict[str, Any]:
+    """(a) of the diagnosis part: the cross part's calibrations on the other model's records."""
+    fleet, todo, cases = _cross_fleet(), [], {}
+    for campaign, model in CROSS_DIAGNOSES:
+        folder = out / f"fit_model{model}_on_{campaign}"
+        cal = load_calibration(folder / "parameters.json", _truth_file(out / campaign, out), model)
+        case = f"Model {model} calibration on {campaign}'s records"
+        cases[case] = {
+            "calibration": str(folder),
+            "records_made_by": campaign,
+            "calibration_correlations": cal.uncertainty.correlation is not None,
+            "calibration_sigmas": len(cal.uncertainty.sigma),
+        }
+        cell = _record_cell(campaign)
+        for e in fleet:
+            todo.append(
+                (
+                    (case, e["id"]),
+                    lambda ex, e=e, cal=cal, cell=cell: bench_diagnosis.diagnose_entry(
+                        e, "speed", samples, cal, ex, cell
+                    ),
+                )
+            )
+    done = _run_rows(out / "diagnosis_cross.jsonl", todo, workers)
+    for case, info in cases.items():
+        rows = [done[(case, e["id"])] for e in fleet if (case, e["id"]) in done]
+        if rows:
+            s = bench_diagnosis.summary_of(rows)
+            info.update(summary=s, coverage=_coverage(rows, ("SOC_0", "R_00_ratio")))
+            info["r_error_mean"] = float(
+                np.mean([r["estimates"]["R_00_ratio"]["value"] / r["R_00_ratio"] - 1 for r in rows])
+            )
+            info.update(_soc_figures(rows))
+        info["rows"] = rows
+    return cases
+
+
+def pybamm_diagnosis(out: Path, samples: int, workers: int) -> dict[str, Any]:
+    """(b) of the diagnosis part: the in-loop PyBaMM fleet diagnosed with the battery stage's
+    result on the pybamm part's campaign (``out/pybamm_fleet_battery``) and that campaign's
+    true engine and starter."""
+    data = out / "pybamm_diagnosis"
+    wall_campaign = crank("campaign", *PYBAMM_DIAGNOSIS, "--out", str(data))
+    stage = out / "pybamm_fleet_battery"
+    cal = load_calibration(
+        _truth_file(out / "pybamm_fleet", out, "calibration"), stage / "parameters.json", 2
+    )
+    n_cyl = cal.parameters[system(2).engine]["n_cyl"]
+    truth = json.loads((data / "truth.json").read_text())
+    manifest = json.loads((data / "manifest.json").read_text())
+    entries = [
+        {
+            "id": Path(m["file"]).stem,
+            "file": m["file"],
+            "temperature_C": m["temperature_C"],
+            "SOC_0": m["SOC_start"],
+            "R_00_ratio": math.nan,  # PyBaMM's battery has no R_00: no truth
+            "outcome": m["outcome"],
+        }
+        for m in manifest["records"]
+        if m["temperature_C"] <= 0.0
+    ]
+
+    def row(entry: dict, sensors: str, ex) -> dict:
+        path = data / entry["file"]
+        t0, c0 = time.perf_counter(), bench_diagnosis.cpu_seconds(ex)
+        prep = prepare_record(load_record(path), path, None, sensors, None, n_cyl)
+        d = diagnose(prep, cal, sensors, bench_diagnosis.FORECAST_C, samples, ex)
+        wall, cpu = time.perf_counter() - t0, bench_diagnosis.cpu_seconds(ex) - c0
+        keep = ("value", "std", "std_noise", "interval_2sigma", "interval_method")
+        return {
+            **entry,
+            "sensors": sensors,
+            "estimates": {k: {kk: v.get(kk) for kk in keep} for k, v in d["estimates"].items()},
+            "budget": {k: v["std"] for k, v in d["uncertainty"].items()},
+            "fit_rpm": d["fit"]["rpm"]["fit_percent"],
+            "fit_U_b": (d["fit"].get("U_b") or {}).get("fit_percent"),
+            "warnings": d["warnings"],
+            "forecast": bench_diagnosis.forecast_against_truth(
+                d["forecast"], entry, truth, cal, ("mean_rpm_std",), cell=PYBAMM_CELL
+            ),
+            "wall_s": wall,
+            "cpu_s": cpu,
+        }
+
+    todo = [
+        ((sensors, e["id"]), lambda ex, e=e, sensors=sensors: row(e, sensors, ex))
+        for sensors in DIAGNOSIS_SENSORS
+        for e in entries
+    ]
+    done = _run_rows(out / "diagnosis_pybamm.jsonl", todo, workers)
+    stage_est = load_estimates(stage)
+    result: dict[str, Any] = {
+        "campaign": str(data),
+        "campaign_wall_s": wall_campaign,
+        "calibration": cal.sources,
+        "battery_model_error": {
+            k: v for k, v in (stage_est.get("model_error") or {}).items() if k != "records"
+        },
+        "cases": {},
+    }
+    for sensors in DIAGNOSIS_SENSORS:
+        rows = [done[(sensors, e["id"])] for e in entries if (sensors, e["id"]) in done]
+        if rows:
+            result["cases"][sensors] = {
+                **_soc_figures(rows),
+                "coverage": _coverage(rows, ("SOC_0",)),
+                "rows": rows,
+            }
+    return result
+
+
+def print_diagnosis(results: dict[str, Any]) -> None:
+    def line(name: str, c: dict) -> None:
+        cov = c["coverage"]
+        print(
+            f"{name}: {c['records']} records; SOC error mean {c['soc_error_mean']:+.3f}, |…| "
+            f"median {c['soc_abs_error_median']:.3f}, max {c['soc_abs_error_max']:.3f}, within "
+            f"±0.1 {c['soc_within_0.1']:.0%}; median σ {c['soc_std_median']:.4f}; truth inside: "
+            f"reported interval {cov['reported_interval']:.0%}, value ± 2σ "
+            f"{cov['value_pm_2std']:.0%}, without the calibration term "
+            f"{cov['without_calibration_term']:.0%}, noise term only "
+            f"{cov['noise_term_only']:.0%}; forecast agrees {c['forecast_agreement']:.0%} of "
+            f"{c['forecast_cases']} ({c['true_no_starts']} true no-starts); rpm Fit median "
+            f"{c['fit_rpm_median']:.1f} %; wall median {c['wall_s_median']:.0f} s, CPU "
+            f"{c['cpu_s_median']:.0f} s"
+        )
+
+    def rows_table(rows: list[dict]) -> str:
+        body = []
+        for r in rows:
+            s, q = r["estimates"]["SOC_0"], r["estimates"]["R_00_ratio"]
+            fc = " ".join(
+                f"{f['temperature_C']:+.0f}:{'S' if f['starts'] else 'n'}/"
+                f"{'S' if f['true_starts'] else 'n'}"
+                for f in r["forecast"]
+            )
+            body.append(
+                [r["id"], f"{r['SOC_0']:.3f}", f"{s['value']:.3f} ± {s['std']:.3f}",
+                 f"[{s['interval_2sigma'][0]:.3f}, {s['interval_2sigma'][1]:.3f}]",
+                 f"{r['R_00_ratio']:.2f}", f"{q['value']:.3f} ± {q['std']:.3f}",
+                 f"{r['fit_rpm']:.1f}", fc]
+            )  # fmt: skip
+        head = ["record", "SOC true", "SOC est ± σ", "interval", "R true", "R est ± σ",
+                "rpm Fit", "start fc/true"]  # fmt: skip
+        return table(head, body)
+
+    for case, c in (results.get("cross") or {}).items():
+        if c.get("rows"):
+            print(f"\n## {case}\n\n{rows_table(c['rows'])}")
+            line(case, c)
+            cov = c["coverage"]
+            print(
+                f"  R_00 ratio: error mean {100 * c['r_error_mean']:+.1f} %, |…| median "
+                f"{100 * c['summary']['r_rel_error_median']:.1f} %, max "
+                f"{100 * c['summary']['r_rel_error_max']:.1f} %; SOC ±0.1 and R ±20 %: "
+                f"{c['summary']['share_within_soc_0.1_and_r_20pct_cold']:.0%}; (coverage of "
+                f"SOC_0 and R_00 together, {cov['reported_interval']:.0%} reported)"
+            )
+    pb = results.get("pybamm")
+    for sensors, c in (pb or {}).get("cases", {}).items():
+        print(f"\n## PyBaMM in the loop, sensors {sensors}\n\n{rows_table(c['rows'])}")
+        line(f"PyBaMM, {sensors}", c)
+
+
+def plot_diagnosis(results: dict[str, Any], path: Path) -> Path:
+    """Estimated against true SOC_0 with the reported interval: per cross case, and the PyBaMM
+    fleet per sensor case (the ±0.1 band shaded)."""
+    plt = pyplot()
+    panels = [(c, v["rows"]) for c, v in (results.get("cross") or {}).items() if v.get("rows")]
+    panels += [
+        (f"PyBaMM in the loop, {s}", v["rows"])
+        for s, v in ((results.get("pybamm") or {}).get("cases") or {}).items()
+    ]
+    cols = 3
+    nrows = max(1, math.ceil(len(panels) / cols))
+    fig, axes = plt.subplots(nrows, cols, figsize=(5 * cols, 4.4 * nrows), squeeze=False)
+    for ax, (title, rows) in zip(axes.flat, panels, strict=False):
+        x = np.array([r["SOC_0"] for r in rows])
+        y = np.array([r["estimates"]["SOC_0"]["value"] for r in rows])
+        lo = np.array([r["estimates"]["SOC_0"]["interval_2sigma"][0] for r in rows])
+        hi = np.array([r["estimates"]["SOC_0"]["interval_2sigma"][1] for r in rows])
+        T = np.array([r["temperature_C"] for r in rows])
+        ax.fill_between([0.3, 1.05], [0.2, 0.95], [0.4, 1.15], color="C2", alpha=0.12)
+        ax.plot([0.3, 1.05], [0.3, 1.05], "k:", lw=1)
+        ax.errorbar(x, y, yerr=[y - lo, hi - y], fmt="none", ecolor="0.5", zorder=2)
+        sc = ax.scatter(x, y, c=T, cmap="coolwarm", vmin=-25, vmax=5, edgecolors="k", zorder=3)
+        ax.set(xlabel="true SOC_0", ylabel="estimated SOC_0 (reported interval)", ylim=(0, 1.1))
+        ax.set_title(title, fontsize=9)
+        ax.grid(alpha=0.3)
+    for ax in list(axes.flat)[len(panels) :]:
+        ax.axis("off")
+    if panels:
+        fig.colorbar(sc, ax=axes, label="record temperature [°C]", shrink=0.6)
+    fig.suptitle("crank diagnose on records its calibration's model did not make (green: ±0.1)")
+    fig.savefig(path, dpi=100)
+    plt.close(fig)
+    return path
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, default=DEFAULT_OUT / "fidelity")
-    p.add_argument("--parts", default="pybamm,cross", help="pybamm, script and/or cross")
+    p.add_argument(
+        "--parts",
+        default="pybamm,cross",
+        help="pybamm, script, cross and/or diagnosis (the last reads the pybamm part's "
+        "battery stage and the cross part's --matched calibrations from --out)",
+    )
     p.add_argument("--matched", action="store_true", help="cross: also the matched fits")
-    p.add_argument("--workers", type=int, default=2, help="battery stage worker processes")
+    p.add_argument("--workers", type=int, default=2, help="worker processes of the battery stage and the diagnosis")
     p.add_argument(
         "--resume", action="store_true", help="keep the battery stages' folders (resume them)"
     )
+    p.add_argument(
+        "--samples",
+        type=int,
+        default=0,
+        help="diagnosis: forecast draws per temperature (default 0: the run at the estimate "
+        "decides start/no-start)",
+    )
+    p.add_argument(
+        "--diagnosis",
+        default="pybamm,cross",
+        help="which diagnosis fleets of the diagnosis part: pybamm and/or cross",
+    )
     args = p.parse_args(argv)
     parts = {x.strip() for x in args.parts.split(",") if x.strip()}
-    if not parts or not parts <= {"pybamm", "script", "cross"}:
-        p.error(f"--parts: pybamm, script and/or cross, got {args.parts!r}")
+    if not parts or not parts <= {"pybamm", "script", "cross", "diagnosis"}:
+        p.error(f"--parts: pybamm, script, cross and/or diagnosis, got {args.parts!r}")
+    fleets = {x.strip() for x in args.diagnosis.split(",") if x.strip()}
+    if not fleets or not fleets <= {"pybamm", "cross"}:
+        p.error(f"--diagnosis: pybamm and/or cross, got {args.diagnosis!r}")
     args.out.mkdir(parents=True, exist_ok=True)
     results: dict[str, Any] = {"machine": machine_info()}
     if "pybamm" in parts:
@@ -247,7 +621,17 @@ def main(argv: list[str] | None = None) -> int:
         results["cross"] = cross_part(args.out, args.matched)
         for name, r in results["cross"].items():
             print_stage(f"cranking stage {name}", r["stage"], "rpm")
-    write_json(args.out / "fidelity.json", results)
+    if "diagnosis" in parts:
+        results["diagnosis"] = {}
+        if "pybamm" in fleets:
+            results["diagnosis"]["pybamm"] = pybamm_diagnosis(args.out, args.samples, args.workers)
+        if "cross" in fleets:
+            results["diagnosis"]["cross"] = cross_diagnosis(args.out, args.samples, args.workers)
+        print_diagnosis(results["diagnosis"])
+        print("\n" + load_note(results["machine"]))
+        log(f"wrote {plot_diagnosis(results['diagnosis'], args.out / 'diagnosis.png')}")
+    name = "fidelity.json" if parts != {"diagnosis"} else "fidelity_diagnosis.json"
+    write_json(args.out / name, results)
     return 0
 
 

@@ -44,7 +44,16 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
-from benchlib import DEFAULT_OUT, REPO, load_note, log, machine_info, median, write_json
+from benchlib import (
+    DEFAULT_OUT,
+    REPO,
+    load_note,
+    log,
+    machine_info,
+    median,
+    script_module,
+    write_json,
+)
 
 from estimation import execution, stage_inputs
 from estimation.multistart import MultiStart, tolerance
@@ -214,23 +223,11 @@ def part3(rounds: int) -> dict[str, Any]:
     }
 
 
-def _estimation_benchmark():
-    """benchmarks/estimation.py as a module (its name would shadow the package)."""
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location(
-        "estimation_benchmark", Path(__file__).resolve().parent / "estimation.py"
-    )
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def _campaign_and_battery(out: Path, model: int) -> tuple[list[Path], Path, dict[str, float]]:
     """The perturbed-truth campaign's two 0 °C records, a file of its true battery, the truth."""
     from fmus.parameters import load, save
 
-    eb = _estimation_benchmark()
+    eb = script_module("estimation")
     if model == 2:
         truth_path = eb.truth_file(out)
     else:
@@ -249,7 +246,7 @@ def _campaign_and_battery(out: Path, model: int) -> tuple[list[Path], Path, dict
 
 
 def _cranking(out: Path, model: int, files, battery, truth, *extra) -> dict[str, Any]:
-    eb = _estimation_benchmark()
+    eb = script_module("estimation")
     result = eb.cranking_part(out, model, files, battery, truth, *extra)
     est = eb.load_estimates(out)
     (rec,) = [r for r in est["records"] if r.get("role") == "estimation"]

@@ -113,9 +113,19 @@ def simulate_start(
     simulator: str = "cosim",
     keep_trace: bool = False,
     cosim_step: float = 1e-3,
+    cell: CellSettings | None = None,
 ) -> StartResult:
-    """Crank once at ``temperature_C`` from ``SOC_0`` and summarise (runs in a worker)."""
-    cell = CellSettings(model=model, sample_rate=1000.0, simulator=simulator, cosim_step=cosim_step)
+    """Crank once at ``temperature_C`` from ``SOC_0`` and summarise (runs in a worker).
+
+    ``cell``: the test cell that cranks, when the truth is not the package's uniform engine
+    and battery (a compression-spread engine, PyBaMM's battery: benchmarks/fidelity.py); its
+    model must be ``model``.  Default: Model ``model``'s cell at 1 kHz with ``simulator``."""
+    if cell is None:
+        cell = CellSettings(
+            model=model, sample_rate=1000.0, simulator=simulator, cosim_step=cosim_step
+        )
+    elif cell.model != model:
+        raise ValueError(f"simulate_start: a Model {cell.model} cell for Model {model}")
     n_start = start_speed(temperature_C) * RPM_PER_RAD_S
     try:
         a = attempt_start(cell, parameters, temperature_C, SOC_0)

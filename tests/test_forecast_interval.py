@@ -32,7 +32,7 @@ from diagnosis.pipeline import diagnose
 from estimation.optimiser import Evaluator, fit
 from estimation.residuals import Evaluation
 from fmus.physics.units import RPM_PER_RAD_S
-from testcell.cell import CellSettings, make_cranking
+from testcell.cell import CellSettings, attempt_start, make_cranking
 
 
 def test_firing_interval_mean_removes_the_ripple_at_any_end_phase() -> None:
@@ -51,6 +51,25 @@ def test_firing_interval_mean_removes_the_ripple_at_any_end_phase() -> None:
         sample.append(float(np.mean(omega[t >= 0.5 * t[-1]])) * RPM_PER_RAD_S)
     assert firing == pytest.approx([w0 * RPM_PER_RAD_S] * 4, rel=1e-4)
     assert max(sample) - min(sample) > 1.0  # 152.3 … 153.5 rpm: the end phase's share
+
+
+def test_simulate_start_cranks_the_test_cell_it_is_given() -> None:
+    """A truth that is not the package's uniform engine (here ±3 % compression spread, E2 of
+    docs/compression-spread.md): ``simulate_start`` cranks the given cell, and its summary is
+    that cell's own start attempt; the spread (mean zero) moves the mean speed a little, not
+    by per cents.  A cell of the other model is refused."""
+    spread = CellSettings(
+        model=2, sample_rate=1000.0, compression_spread=(0.03, -0.02, 0.0, 0.01, -0.02)
+    )
+    got = simulate_start(2, {}, -20.0, 0.7, "reference", cell=spread)
+    a = attempt_start(spread, full_parameters(2), -20.0, 0.7)
+    assert got.outcome == a.outcome
+    assert got.mean_rpm == firing_mean_rpm(a.t, a.theta, a.firing_interval)
+    uniform = simulate_start(2, {}, -20.0, 0.7, "reference")
+    assert got.mean_rpm != pytest.approx(uniform.mean_rpm, rel=1e-6)
+    assert got.mean_rpm == pytest.approx(uniform.mean_rpm, rel=0.02)
+    with pytest.raises(ValueError, match="Model 1 cell for Model 2"):
+        simulate_start(2, {}, -20.0, 0.7, cell=CellSettings(model=1))
 
 
 def _run(mean_rpm: float) -> StartResult:
