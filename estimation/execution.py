@@ -11,6 +11,7 @@ of ``workers`` single-threaded worker processes, anything else is a scheduler ad
 from __future__ import annotations
 
 import contextlib
+import logging
 import multiprocessing
 import os
 import shutil
@@ -104,6 +105,7 @@ def executor(
             shutil.rmtree(scratch, ignore_errors=True)
         return
     try:
+        import dask
         from distributed import Client, LocalCluster
     except ImportError:
         raise SchedulerError(
@@ -112,12 +114,21 @@ def executor(
         ) from None
     with contextlib.ExitStack() as stack:
         if scheduler == "local":
+            # The workers' files (Dask's scratch space) go into a folder removed at the end,
+            # also after an interrupt (as the process pool's).
+            scratch = tempfile.mkdtemp(prefix="estimation-dask-")
+            stack.callback(shutil.rmtree, scratch, ignore_errors=True)
+            stack.enter_context(dask.config.set({"temporary-directory": scratch}))
             cluster = stack.enter_context(
                 LocalCluster(
                     n_workers=max(workers, 1),
                     threads_per_worker=1,
                     processes=True,
                     dashboard_address=None,
+                    # Distributed's own log lines (a task cancelled by an interrupt, a worker
+                    # stopped with its nanny) are no message for the user: a task's failure
+                    # reaches the caller as its exception, an interrupt as one line.
+                    silence_logs=logging.CRITICAL,
                 )
             )
             client = stack.enter_context(Client(cluster))

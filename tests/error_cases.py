@@ -1080,6 +1080,21 @@ CASES: tuple[Case, ...] = (
         kept=("est/checkpoints/run.json",),
     ),
     Case(
+        "terminate-estimate-dask-local",
+        8,
+        "SIGTERM to `crank estimate battery --workers 2 --scheduler local` (a Dask LocalCluster)",
+        estimate_battery("--workers", "2", "--scheduler", "local"),
+        "interrupted by SIGTERM",
+        "Ended like Ctrl-C: the cluster's scheduler, nannies and workers stop without their own "
+        "log lines (a cancelled task used to print Dask's warnings before the one line); the "
+        "checkpoints stay in --out/checkpoints.",
+        BUNDLED,
+        interrupt_on=r"^estimate battery( \[[\w+-]+\])?: \[0/1\] rec: ",
+        signum=signal.SIGTERM,
+        exit_code=143,
+        kept=("est/checkpoints/run.json",),
+    ),
+    Case(
         "hangup-diagnose",
         8,
         "SIGHUP (the terminal closed) to `crank diagnose --workers 2`",

@@ -28,6 +28,8 @@ from error_cases import CASES, Case, render_markdown
 from cranking import artifacts
 
 ROOT = Path(__file__).resolve().parent.parent
+LOG_RECORD = re.compile(r"^\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d+ - ")
+"""The line of a record of Python's logging in its default format with the time."""
 KEPT_TMP = {"orchestrator-ssp"}
 """The SSP extraction cache (``orchestrator.ssp.default_cache_dir``), reused across runs."""
 
@@ -144,6 +146,9 @@ def check_clean_failure(case: Case, result: subprocess.CompletedProcess, folder:
     report = re.compile(rf"^{re.escape(prefix)} {case.argv[0]}( [a-z]+)?: ")
     reports = [line for line in lines if report.match(line)]
     assert not [line for line in lines if line.startswith("usage:")], result.stderr
+    # A library's own log records (Dask's "2026-12-24 14:11:37,632 - distributed... - WARNING")
+    # are no message for the user either.
+    assert not [line for line in lines if LOG_RECORD.match(line)], result.stderr
     assert len(reports) == 1, result.stderr
     assert case.message in reports[0], reports[0]
     leftovers = {p.name for p in (folder / ".tmp").iterdir()} - KEPT_TMP
