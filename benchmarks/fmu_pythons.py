@@ -8,16 +8,19 @@ warning (its compiled physics load there) and is within 1.3x of 3.11's time.
 
 Each interpreter gets a virtual environment of its own with fmpy only (``<out>/venvs/``, made
 once with pip from the configured index) and runs the same driver (`DRIVER`) in a
-subprocess: fmpy's ``FMU2Slave`` on one extraction of the FMU, per repetition fmi2Reset,
-initialization with T_em = 1500 N·m from rest, then ``--seconds`` of 1 ms steps, each one
-setReal of T_em, doStep and getReal of the outputs, as a master would (only the stepping is
-timed; CPU time of the process, so that other load on the shared machine counts less). The
-driver reports its median, whether the compiled twins were used (every module of the FMU's
-``_compiled/`` folder that its Python imported from a ``.so``) and every message the FMU
-logged. Interpreters run side by side: in every round each interpreter runs once, in rotated
-order (`benchlib.interleaved`); the result is the median over rounds and its ratio to 3.11
-with the first FMU. Several ``--fmu`` files (builds of the same FMU, e.g. one with a stable-ABI
-twin) run side by side the same way, every file on every interpreter.
+subprocess: fmpy's ``FMU2Slave`` (an FMI 2.0 build, ``binaries/linux64``) or ``FMU3Slave``
+(an FMI 3.0 build, ``binaries/x86_64-linux``, by the model description's ``fmiVersion``) on one
+extraction of the FMU, per repetition a reset, initialization with T_em = 1500 N·m from rest,
+then ``--seconds`` of 1 ms steps, each one setReal/setFloat64 of T_em, doStep and
+getReal/getFloat64 of the outputs, as a master would (only the stepping is timed; CPU time
+of the process, so that other load on the shared machine counts less). The driver reports
+its median, whether the compiled twins were used (every module of the FMU's ``_compiled/``
+folder that its Python imported from a ``.so``) and every message the FMU logged.
+Interpreters run side by side: in every round each interpreter runs once, in rotated order
+(`benchlib.interleaved`); the result is the median over rounds, its ratio to 3.11 with the
+same FMU (the acceptance figure) and to 3.11 with the first FMU. Several ``--fmu`` files
+(builds of the same FMU: FMI 2 and FMI 3, or one with a stable-ABI twin) run side by side the
+same way, every file on every interpreter.
 
 Interpreters: ``--python`` paths, else every ``~/.pyenv/versions/3.1[0-9]*`` CPython >= 3.10.
 Writes ``fmu_pythons.json`` into --out and prints a table.
@@ -39,6 +42,7 @@ import ctypes, json, statistics, sys, time
 from fmpy import calloc, extract, free, read_model_description
 from fmpy.fmi2 import FMU2Slave, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
 from fmpy.fmi2 import fmi2CallbackAllocateMemoryTYPE, fmi2CallbackFreeMemoryTYPE
+from fmpy.fmi3 import FMU3Slave
 from fmpy.logging import addLoggerProxy
 
 fmu, seconds, reps = sys.argv[1], float(sys.argv[2]), int(sys.argv[3])
@@ -46,31 +50,43 @@ md = read_model_description(fmu)
 vr = {v.name: v.valueReference for v in md.modelVariables}
 outputs = [vr[v.name] for v in md.modelVariables if v.causality == "output"]
 messages = []
-
-def logger(component, instance, status, category, message):
-    messages.append((int(status), message.decode("utf-8", "replace")))
-
-callbacks = fmi2CallbackFunctions()
-callbacks.logger = fmi2CallbackLoggerTYPE(logger)
-callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
-callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
-addLoggerProxy(ctypes.byref(callbacks))
-slave = FMU2Slave(guid=md.guid, unzipDirectory=extract(fmu),
-                  modelIdentifier=md.coSimulation.modelIdentifier, instanceName="e")
-slave.instantiate(callbacks=callbacks, loggingOn=True)
+fmi3 = md.fmiVersion.startswith("3.")
+slave = (FMU3Slave if fmi3 else FMU2Slave)(
+    guid=md.guid, unzipDirectory=extract(fmu),
+    modelIdentifier=md.coSimulation.modelIdentifier, instanceName="e")
+if fmi3:  # fmi3InstantiateCoSimulation, binaries/x86_64-linux
+    def log_message(env, status, category, message):
+        messages.append((int(status), message.decode("utf-8", "replace")))
+    slave.instantiate(loggingOn=True, logMessage=log_message)
+    set_input, get_outputs = slave.setFloat64, slave.getFloat64
+    def initialize():
+        slave.enterInitializationMode(startTime=0.0)
+        slave.exitInitializationMode()
+else:  # fmi2Instantiate, binaries/linux64
+    def logger(component, instance, status, category, message):
+        messages.append((int(status), message.decode("utf-8", "replace")))
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = fmi2CallbackLoggerTYPE(logger)
+    callbacks.allocateMemory = fmi2CallbackAllocateMemoryTYPE(calloc)
+    callbacks.freeMemory = fmi2CallbackFreeMemoryTYPE(free)
+    addLoggerProxy(ctypes.byref(callbacks))
+    slave.instantiate(callbacks=callbacks, loggingOn=True)
+    set_input, get_outputs = slave.setReal, slave.getReal
+    def initialize():
+        slave.setupExperiment(startTime=0.0)
+        slave.enterInitializationMode()
+        slave.exitInitializationMode()
 h, n = 1e-3, round(seconds / 1e-3)
 times, final = [], None
 for r in range(reps):
     if r:
         slave.reset()
-    slave.setupExperiment(startTime=0.0)
-    slave.enterInitializationMode()
-    slave.exitInitializationMode()
+    initialize()
     t, t0 = 0.0, time.process_time()
     for k in range(n):
-        slave.setReal([vr["T_em"]], [1500.0])
+        set_input([vr["T_em"]], [1500.0])
         slave.doStep(t, h)
-        values = slave.getReal(outputs)
+        values = get_outputs(outputs)
         t = (k + 1) * h
     times.append(time.process_time() - t0)
     final = values
@@ -78,9 +94,9 @@ files = {m: getattr(module, "__file__", None) or "" for m, module in sys.modules
 compiled = sorted(m for m, f in files.items() if "_compiled" in f)
 slave.terminate()
 slave.freeInstance()
-print(json.dumps({"python": sys.version.split()[0], "cpu": statistics.median(times),
-                  "times": times, "compiled": compiled, "messages": messages,
-                  "final": final}))
+print(json.dumps({"python": sys.version.split()[0], "fmi": md.fmiVersion,
+                  "cpu": statistics.median(times), "times": times, "compiled": compiled,
+                  "messages": messages, "final": final}))
 """
 
 
@@ -150,17 +166,22 @@ def main() -> int:
     named = {f"{fmu} on {version}": task for (fmu, version), task in tasks.items()}
     measured = interleaved(named, args.reps, "fmu_pythons: ")
     results = {key: measured[f"{key[0]} on {key[1]}"] for key in tasks}
-    base_runs = results.get((fmus[0], "3.11"))
-    base = median(r["cpu"] for r in base_runs) if base_runs else None
+    on_311 = {
+        f: median(r["cpu"] for r in results[f, "3.11"]) for f in fmus if (f, "3.11") in results
+    }
+    base = on_311.get(fmus[0])
     table = []
     for (fmu, _), runs in results.items():
         cpu = median(r["cpu"] for r in runs)
+        own = on_311.get(fmu)
         table.append(
             {
                 "fmu": str(fmu),
                 "fmu_bytes": fmu.stat().st_size,
+                "fmi": runs[0]["fmi"],
                 "python": runs[0]["python"],
                 "cpu_median_s": cpu,
+                "ratio_to_3.11": ratio(cpu, own) if own else None,
                 "ratio_to_first_fmu_on_3.11": ratio(cpu, base) if base else None,
                 "compiled_modules": runs[0]["compiled"],
                 "warnings": sorted({m for r in runs for s, m in r["messages"] if s >= 1}),
@@ -181,12 +202,12 @@ def main() -> int:
     print(f"{args.seconds:g} s of Engine2 at 1 ms, CPU time, median of {args.reps} rounds x "
           f"{args.inner}; {load_note(machine)}")  # fmt: skip
     for r in table:
-        rel = r["ratio_to_first_fmu_on_3.11"]
+        own, rel = r["ratio_to_3.11"], r["ratio_to_first_fmu_on_3.11"]
         print(
-            f"  {Path(r['fmu']).parent.name}/{Path(r['fmu']).name} ({r['fmu_bytes'] / 1e6:.3f} MB)"
+            f"  {Path(r['fmu']).name} FMI {r['fmi']} ({r['fmu_bytes']} bytes)"
             f" CPython {r['python']:8s} {r['cpu_median_s'] * 1e3:8.1f} ms "
-            f"{f'{rel:.2f}x' if rel else '-':>6s}  compiled modules "
-            f"{len(r['compiled_modules'])}  warnings {len(r['warnings'])}"
+            f"{f'{own:.2f}x' if own else '-':>6s} {f'({rel:.2f}x)' if rel else '':>8s}"
+            f"  compiled modules {len(r['compiled_modules'])}  warnings {len(r['warnings'])}"
         )
         for w in r["warnings"]:
             print(f"      warning: {w}")
