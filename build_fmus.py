@@ -82,10 +82,9 @@ def _build(args: Any) -> int:
     names, fmi_versions = args.names, args.fmi_versions
     t0 = time.perf_counter()
     if not args.pure and os.environ.get(PURE_ENV) != "1" and cythonize.unavailable() is None:
-        twins = cythonize.compile_package(PACKAGE_ROOT, every_python=False)
-        print(f"{PACKAGE_ROOT / cythonize.FOLDER}: {len(twins)} compiled module(s)")
-        versions = ", ".join(t.version for t in cythonize.targets())
-        print(f"FMUs: compiled physics for CPython {versions}")
+        twins = cythonize.compile_package(PACKAGE_ROOT, target=cythonize.OWN)
+        print(f"{twins}: {len(cythonize.COMPILED)} compiled module(s), {cythonize.OWN.abi}")
+        print(f"FMUs: compiled physics for {cythonize.STABLE.abi}")
         step = cythonize.compile_extension(compiled_step.SOURCE, "orchestrator._step")
         compiled_step.MANIFEST.write_text(json.dumps(compiled_step.digests(), indent=1) + "\n")
         print(f"{step}: compiled master step")

@@ -6,9 +6,11 @@ file next to each) into ``<package>/_compiled/``, with a manifest holding the SH
 every source it compiled. `install` puts a finder in front of Python's import system that
 loads ``<package>.physics.engine`` from its compiled twin only if
 
-* a twin exists for *this* interpreter (the file name carries the ABI tag, e.g.
-  ``engine.cpython-311-x86_64-linux-gnu.so``): an FMU imported into another Python, or whose
-  twin was removed or renamed, finds none;
+* a twins file exists that *this* interpreter loads: ``twins<ABI tag>.so``, one file holding
+  every compiled module of the package, for this interpreter's own ABI
+  (``twins.cpython-311-x86_64-linux-gnu.so``: the source tree's) or CPython's stable ABI
+  (``twins.abi3.so``: an FMU's, for every CPython >= 3.10); a Python that loads neither (3.9,
+  or a file removed or renamed) finds none;
 * the source is still the one compiled (an edited or mutated ``.py`` is never shadowed);
 * it loads (an ImportError from the twin is caught).
 
@@ -31,6 +33,12 @@ FOLDER = "_compiled"
 MANIFEST = "manifest.json"
 SUFFIX = importlib.machinery.EXTENSION_SUFFIXES[0]
 """The extension-module suffix of this interpreter (ABI tag included)."""
+STABLE_SUFFIX = ".abi3.so"
+"""The suffix of an extension module for CPython's stable ABI (every CPython >= its version)."""
+TWINS = "twins"
+"""All compiled modules of a package are in one extension file, ``twins<suffix>`` (each module
+has its own ``PyInit_<name>`` in it): one file instead of one per module saves each module's
+copy of the linking overhead."""
 
 _FINDERS: dict[str, _Finder] = {}
 
@@ -60,6 +68,10 @@ class _Finder(importlib.abc.MetaPathFinder):
         self.loaded: dict[str, Path] = {}
         self.fallbacks: dict[str, str] = {}
 
+    def _twins(self) -> list[Path]:
+        """The files that may hold this interpreter's twins: its own ABI's, the stable ABI's."""
+        return [self.root / FOLDER / f"{TWINS}{suffix}" for suffix in (SUFFIX, STABLE_SUFFIX)]
+
     def find_spec(
         self, fullname: str, path: object = None, target: object = None
     ) -> importlib.machinery.ModuleSpec | None:
@@ -67,10 +79,10 @@ class _Finder(importlib.abc.MetaPathFinder):
         if package != self.package or name not in self.manifest:
             return None
         relative = name.replace(".", "/")
-        twin = self.root / FOLDER / f"{relative}{SUFFIX}"
+        twin = next((t for t in self._twins() if t.is_file()), None)
         source = self.root / f"{relative}.py"
-        if not twin.is_file():
-            self.fallbacks[name] = f"no {twin.name} for this Python"
+        if twin is None:
+            self.fallbacks[name] = f"no {' or '.join(t.name for t in self._twins())}"
             return None
         if not source.is_file() or source_digest(source) != self.manifest[name]:
             self.fallbacks[name] = f"{source.name} changed since it was compiled"

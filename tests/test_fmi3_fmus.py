@@ -28,6 +28,7 @@ from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.fmi3 import FMU3Slave
 from fmpy.validation import validate_fmu
+from test_fmus import assert_deflated_and_small
 from third_party import FMUCHECK, third_party
 
 from cranking.artifacts import write_systems
@@ -186,6 +187,13 @@ def test_state_save_restore_and_serialization_bit_for_bit(fmi3_dir: Path) -> Non
 
 
 @pytest.mark.parametrize("name", NAMES)
+def test_every_member_deflated_and_fmu_small(fmi3_dir: Path, name: str) -> None:
+    """pythonfmu3's binaries are larger than pythonfmu's (its Windows DLL 178 kB deflated
+    against 88 kB): the bound of the FMI 2 builds, MAX_FMU_BYTES, holds for these too."""
+    assert_deflated_and_small(fmi3_dir / "fmus" / f"{name}.fmu")
+
+
+@pytest.mark.parametrize("name", NAMES)
 def test_compiled_twins_inside_as_in_the_fmi2_build(
     fmu_dir: Path, fmi3_dir: Path, name: str
 ) -> None:
@@ -199,7 +207,7 @@ def test_compiled_twins_inside_as_in_the_fmi2_build(
     manifest3, files3 = twins(fmi3_dir / "fmus" / f"{name}.fmu")
     assert files3 == files2
     assert manifest3 == manifest2  # same CPython versions, same sources
-    assert len(manifest3["pythons"]) >= 1 and any(f.endswith(".so") for f in files3)
+    assert manifest3["abi"] and any(f.endswith(".so") for f in files3)
 
 
 @pytest.mark.parametrize("model", [1, 2])

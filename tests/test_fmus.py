@@ -98,13 +98,18 @@ def test_fmpy_validation_reports_no_problem(fmu_dir: Path, name: str) -> None:
 
 MAX_FMU_BYTES = 600_000
 """Issue 23 asks for at most 0.6 MB per FMU (deflated), with the compiled twins for four CPython
-versions (3.10-3.13; docs/using-fmus.md) inside: measured 24 Dec 2026 Battery 0.517 MB,
-starters 0.414 MB, engines 0.586 MB (pure builds 0.27 MB)."""
+versions (3.10-3.13; docs/using-fmus.md) inside. 1 MB = 10^6 bytes here, so the bound also
+holds for 1 MB = 2^20 bytes. For both builds, FMI 2 here and FMI 3 in test_fmi3_fmus.py
+(measured in benchmarks/README.md, issue 23)."""
 
 
 @pytest.mark.parametrize("name", NAMES)
 def test_every_member_deflated_and_fmu_small(fmu_dir: Path, name: str) -> None:
-    path = fmu_dir / f"{name}.fmu"
+    assert_deflated_and_small(fmu_dir / f"{name}.fmu")
+
+
+def assert_deflated_and_small(path: Path) -> None:
+    """Every member of FMU `path` deflated, the FMU at most `MAX_FMU_BYTES`."""
     with zipfile.ZipFile(path) as z:
         stored = [i.filename for i in z.infolist() if i.compress_type != zipfile.ZIP_DEFLATED]
         unpacked = sum(i.file_size for i in z.infolist())

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import subprocess
 import sys
 import zipfile
@@ -49,21 +50,13 @@ print(json.dumps({"output": slave.get_real((slave.real_vr(output),))[0], "log": 
 slave.close()
 """
 
-# (FMU, input, value, output) that exercises each compiled module: the engine at 600 N.m
+# (FMU, input, value, output) whose run exercises its compiled modules: the engine at 600 N.m
 # turns the crank in 0.2 s; the battery delivers 400 A (its U_b depends on every state).
 RUNS = {
     "Engine2": ("T_em", 600.0, "omega"),
     "Battery": ("I", 400.0, "U_b"),
     "StarterMotor1": ("U_b", 22.0, "I"),
 }
-TWIN_OF = {  # module below the package -> an FMU that runs it
-    "physics.engine": "Engine2",
-    "physics.geometry": "Engine2",
-    "integrator": "Engine2",
-    "physics.battery": "Battery",
-    "physics.starter": "StarterMotor1",
-}
-
 
 BUILD = """
 import sys
@@ -96,21 +89,21 @@ def builds(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
 
 
 def test_compiled_build_ships_twins_and_the_python_modules(builds: dict[str, Path]) -> None:
-    """Each FMU: the twins of the modules its slave computes with, for every CPython found."""
-    suffixes = {t.suffix for t in cythonize.targets()}
-    assert native.SUFFIX in suffixes
+    """Each FMU: one stable-ABI twins file holding the modules its slave computes with (the
+    manifest's), and the Python modules beside them."""
     for fmu, modules in cythonize.MODULES_OF.items():
         with zipfile.ZipFile(builds["compiled"] / "fmus" / f"{fmu}.fmu") as z:
             names = z.namelist()
-        twins = {
-            (n.split("/_compiled/", 1)[1].split(".", 1)[0].replace("/", "."), s)
-            for n in names
-            for s in suffixes
-            if "/_compiled/" in n and n.endswith(s)
-        }
-        assert twins == {(m, s) for m in modules for s in suffixes}, fmu
+            folder = f"/{native.FOLDER}/"
+            manifest = json.loads(
+                z.read(next(n for n in names if n.endswith(folder + "manifest.json")))
+            )
+        twins = [n.split(folder, 1)[1] for n in names if folder in n and n.endswith(".so")]
+        assert twins == [f"{native.TWINS}{native.STABLE_SUFFIX}"], fmu
+        assert sorted(manifest["modules"]) == sorted(modules), fmu
+        assert manifest["abi"] == cythonize.STABLE.abi, fmu
         assert any(n.endswith("/physics/engine.py") for n in names)
-    assert set(TWIN_OF) == set(cythonize.COMPILED)
+    assert set().union(*cythonize.MODULES_OF.values()) == set(cythonize.COMPILED)
     with zipfile.ZipFile(builds["pure"] / "fmus" / "Engine2.fmu") as z:
         assert not [n for n in z.namelist() if native.FOLDER in n]
 
@@ -135,18 +128,17 @@ print(json.dumps({
 
 
 def test_twins_load_on_every_cpython_found(builds: dict[str, Path], tmp_path: Path) -> None:
-    """Every interpreter the build compiled for loads Engine2's twins (no fallback) and
+    """Every CPython >= 3.10 of this machine loads Engine2's one twins file (no fallback) and
     computes the same bits; the interpreters need nothing installed."""
-    targets = cythonize.targets()
-    if len(targets) < 2:
+    pythons = _pythons()
+    if len(pythons) < 2:
         pytest.skip("only the building CPython on this machine")
     with zipfile.ZipFile(builds["compiled"] / "fmus" / "Engine2.fmu") as z:
         z.extractall(tmp_path)
     resources = tmp_path / "resources"
     package = next(p.name for p in resources.iterdir() if p.name.startswith("crankfmu_"))
     seen = {}
-    for python in {t.version: t for t in targets}:
-        exe = sys.executable if python == targets[0].version else _python(python)
+    for version, exe in pythons.items():
         done = subprocess.run(
             [exe, "-I", "-c", IMPORT_TWINS, str(resources), package],
             capture_output=True,
@@ -154,20 +146,29 @@ def test_twins_load_on_every_cpython_found(builds: dict[str, Path], tmp_path: Pa
             timeout=120,
             check=True,
         )
-        seen[python] = json.loads(done.stdout.strip().splitlines()[-1])
-    for python, run in seen.items():
-        assert run["compiled"] == ["integrator", "physics.engine", "physics.geometry"], python
-        assert run["fallbacks"] == {}, python
+        seen[version] = json.loads(done.stdout.strip().splitlines()[-1])
+    for version, run in seen.items():
+        assert run["compiled"] == ["integrator", "physics.engine", "physics.geometry"], version
+        assert run["fallbacks"] == {}, version
     assert len({run["mu"] for run in seen.values()}) == 1, seen
 
 
-def _python(version: str) -> str:
-    """The interpreter `cythonize` found for `version`."""
-    for candidate in cythonize._candidates():
-        target = cythonize._describe(candidate)
-        if target is not None and target.version == version:
-            return candidate
-    raise AssertionError(f"no interpreter for CPython {version}")
+def _pythons() -> dict[str, str]:
+    """This interpreter and every other CPython >= 3.10 on PATH or under pyenv, by version."""
+    found = {"{}.{}".format(*sys.version_info[:2]): sys.executable}
+    candidates = [shutil.which(f"python3.{minor}") for minor in range(10, 20)]
+    pyenv = Path(os.environ.get("PYENV_ROOT") or Path.home() / ".pyenv") / "versions"
+    candidates += [str(p / "bin" / "python") for p in sorted(pyenv.glob("3.[1-9][0-9]*"))]
+    code = "import sys; print(sys.implementation.name, '%d.%d' % sys.version_info[:2])"
+    for exe in filter(None, candidates):
+        try:
+            done = subprocess.run([exe, "-c", code], capture_output=True, text=True, timeout=30)
+            name, version = done.stdout.split()
+        except (OSError, subprocess.SubprocessError, ValueError):
+            continue
+        if name == "cpython" and tuple(map(int, version.split("."))) >= (3, 10):
+            found.setdefault(version, exe)
+    return found
 
 
 @pytest.mark.parametrize("model", [1, 2])
@@ -203,41 +204,42 @@ def _run(fmu: Path) -> dict:
 _FAST: dict[Path, dict] = {}  # FMU with all its twins -> its run (the same for every case)
 
 
-def _without_twin(fmu: Path, module: str, out: Path, rename: str | None) -> Path:
-    """A copy of `fmu` whose compiled `module` is removed, or renamed to `rename`."""
-    twin = "/" + module.replace(".", "/") + native.SUFFIX
+def _without_twin(fmu: Path, out: Path, rename: str | None) -> Path:
+    """A copy of `fmu` whose twins file is removed, or renamed to `rename`."""
+    twins = f"/{native.FOLDER}/{native.TWINS}{native.STABLE_SUFFIX}"
     with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(out, "w", zipfile.ZIP_DEFLATED) as dst:
         for info in src.infolist():
             name = info.filename
-            if name.endswith(twin):
+            if name.endswith(twins):
                 if rename is None:
                     continue
-                name = name.replace(native.SUFFIX, rename)
+                name = name.replace(native.STABLE_SUFFIX, rename)
             dst.writestr(name, src.read(info.filename))
     return out
 
 
 @pytest.mark.parametrize(
-    ("module", "rename"),
+    ("fmu", "rename"),
     [
-        ("physics.engine", None),
-        ("physics.engine", ".cpython-39-x86_64-linux-gnu.so"),
-        ("integrator", None),
-        ("physics.battery", None),
-        ("physics.starter", ".cpython-39-x86_64-linux-gnu.so"),
+        ("Engine2", None),
+        ("Engine2", ".cpython-39-x86_64-linux-gnu.so"),
+        ("Battery", None),
+        ("StarterMotor1", ".cpython-39-x86_64-linux-gnu.so"),
     ],
 )
 def test_fmu_without_a_usable_twin_runs_python_and_says_so_once(
-    builds: dict[str, Path], tmp_path: Path, module: str, rename: str | None
+    builds: dict[str, Path], tmp_path: Path, fmu: str, rename: str | None
 ) -> None:
-    fmu = builds["compiled"] / "fmus" / f"{TWIN_OF[module]}.fmu"
-    if fmu not in _FAST:
-        _FAST[fmu] = _run(fmu)
-    fast = _FAST[fmu]
+    """Every module of the FMU's twins file falls back, named in the one warning."""
+    path = builds["compiled"] / "fmus" / f"{fmu}.fmu"
+    if path not in _FAST:
+        _FAST[path] = _run(path)
+    fast = _FAST[path]
     assert fast["log"] == []
-    slow = _run(_without_twin(fmu, module, tmp_path / fmu.name, rename))
+    slow = _run(_without_twin(path, tmp_path / path.name, rename))
     assert len(slow["log"]) == 1
-    short = module.rpartition(".")[2]
-    assert f"{module}: no {short}" in slow["log"][0]
+    for module in cythonize.MODULES_OF[fmu]:
+        why = f"{module}: no {native.TWINS}{native.SUFFIX} or {native.TWINS}{native.STABLE_SUFFIX}"
+        assert why in slow["log"][0]
     assert slow["output"] == pytest.approx(fast["output"], rel=1e-9)
     assert abs(fast["output"]) > 1.0  # the crank has turned / the battery has a voltage

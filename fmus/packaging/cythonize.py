@@ -12,15 +12,16 @@ modules its slave computes with (`MODULES_OF`). Results are cached per (name, so
 Cython, interpreter) in ``$XDG_CACHE_HOME/crank-cosim/compiled``, so only the first build of
 a source version pays for the C compiler.
 
-**Every CPython of the build machine.** Cython's C file is one for all CPython versions (it
-selects the API of each with ``#if PY_VERSION_HEX``); only the C compiler needs the headers of
-the version it compiles for. So each module is translated once, by the building interpreter,
-and compiled once per interpreter that `targets` finds (the building one, ``python3.1N`` on
-``PATH``, pyenv's ``~/.pyenv/versions/3.1N*``, or the list in ``$CRANK_FMU_PYTHONS``; 3.10 or
-newer, with their ``Python.h``): no Cython and no build environment in the others. A
-stable-ABI (limited API) twin would be one file for all, but measured it runs Engine2 1.24x
-slower on 3.11 and 1.5x slower on 3.12/3.13 than these per-version twins
-(benchmarks/README.md, ``fmu_pythons.py``).
+**Every CPython >= 3.10, one file.** The twins of an FMU are compiled for CPython's stable
+ABI (the limited API of 3.10, ``Py_LIMITED_API``; Cython's C file selects it with ``#if``): one
+``twins.abi3.so`` (`STABLE`) that every CPython from 3.10 on loads, so the FMU needs no twin per
+version. Measured side by side (benchmarks/README.md, ``fmu_pythons.py``), Engine2 steps
+1.16-1.26x slower with it than with a twin compiled for each version (the limited API has no
+vectorcall before 3.12, no inline list/float access), and 3.10/3.12/3.13 stay within
+1.08-1.28x of 3.11; the FMI 3.0 engines are 0.41 MB instead of 0.62 MB with four per-version
+twins. The source tree's own twins (``fmus/_compiled``, for the monolithic reference and the
+test cell in the building interpreter) are compiled for the building interpreter's ABI (`OWN`),
+at full speed.
 
 `unavailable` says why nothing can be compiled here (no Cython, no C compiler); the build is
 then pure Python, and says so.
@@ -28,7 +29,6 @@ then pure Python, and says so.
 
 from __future__ import annotations
 
-import functools
 import hashlib
 import json
 import os
@@ -41,7 +41,7 @@ from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..native import FOLDER, MANIFEST, SUFFIX, source_digest
+from ..native import FOLDER, MANIFEST, STABLE_SUFFIX, SUFFIX, TWINS, source_digest
 
 COMPILED = (
     "physics.geometry",
@@ -61,12 +61,8 @@ MODULES_OF = {
 }
 """The compiled modules each FMU ships: those its slave computes with (a module not listed runs
 as Python, without a fallback note: the Engine FMUs import ``physics.battery`` only for the
-battery's consistency checks, which they never call). Leaving the others out keeps an FMU with
-twins for four CPython versions small."""
-
-PYTHONS_ENV = "CRANK_FMU_PYTHONS"
-"""Environment variable: interpreters (os.pathsep-separated) to compile the twins for, besides
-the building one, instead of those found on PATH and under pyenv."""
+battery's consistency checks, which they never call). Leaving the others out keeps an FMU
+small."""
 
 DIRECTIVES = {
     "language_level": 3,
@@ -88,7 +84,6 @@ fast path at each Python method call (the physics makes none per step), 1 kB per
 CFLAGS = (
     "-O2",
     "-fPIC",
-    "-shared",
     "-ffp-contract=off",
     "-fno-strict-aliasing",
     "-fno-asynchronous-unwind-tables",
@@ -100,68 +95,40 @@ CFLAGS = (
     "-DCYTHON_USE_PYLONG_INTERNALS=0",
     "-DCYTHON_USE_UNICODE_INTERNALS=0",
     "-DCYTHON_USE_DICT_VERSIONS=0",
-    "-s",
 )
-"""-ffp-contract=off: no fused multiply-add, so the twins compute what Python computes.
--s and no unwind tables (C code, nothing unwinds through it): 17 % smaller, which matters as
-each FMU carries a twin per CPython version; -fno-plt (calls into libpython through the GOT,
-no PLT stubs) another 2 %, no alignment padding 3 %. The CYTHON_* switches drop Cython's
-fast paths for Python ints, str internals and cached global lookups, which the per-step code
-does not take (its arithmetic is on C doubles, the names it uses are C-level): 4 %. With the
-docstrings left out (`_to_c`: the .py next to each twin has them) and readonly attributes,
-the twins of an engine FMU are 11 kB per CPython version smaller, at the same speed
-(benchmarks/README.md, `fmu_pythons.py`). -O2, not -O3: -O3 made Engine2.fmu 0.623 MB and
-sped up 3.11 (5 %) more than 3.12/3.13 (2 %, -1 %); -Os was 13 % slower on every version."""
+"""-ffp-contract=off: no fused multiply-add, so the twins compute what Python computes. -s
+(`LDFLAGS`) and no unwind tables (C code, nothing unwinds through it): 17 % smaller (measured
+when each FMU carried a twin per CPython version, as are the figures below); -fno-plt (calls
+into libpython through the GOT, no PLT stubs) another 2 %, no alignment padding 3 %. The
+CYTHON_* switches drop Cython's fast paths for Python ints, str internals and cached global
+lookups, which the per-step code does not take (its arithmetic is on C doubles, the names it
+uses are C-level): 4 %. With the docstrings left out (`_to_c`: the .py next to each twin has
+them) and readonly attributes, the twins of an engine FMU are 11 kB per CPython version smaller,
+at the same speed (benchmarks/README.md, `fmu_pythons.py`). -O2, not -O3: -O3 made Engine2.fmu
+0.623 MB and sped up 3.11 (5 %) more than 3.12/3.13 (2 %, -1 %); -Os was 13 % slower on every
+version. -ffunction-sections -fdata-sections -Wl,--gc-sections, and gold's identical-code
+folding on top, took 0.1-0.6 kB off 66-69 kB per version: not used."""
+
+LDFLAGS = ("-shared", "-s")
+"""Linking a package's object files into its one twins file per ABI (``fmus.native.TWINS``):
+stripped (-s). One file for the modules of an FMU instead of one each: 12 kB deflated less
+per file for an engine FMU (three modules), the same machine code."""
 
 
 @dataclass(frozen=True)
 class Target:
-    """A CPython to compile for: its extension suffix (ABI tag) and header folder."""
+    """An ABI to compile for: its extension suffix, the C defines that select it, its name."""
 
     suffix: str
-    include: str
-    version: str
+    defines: tuple[str, ...]
+    abi: str
 
 
-def _describe(python: str) -> Target | None:
-    """The Target of interpreter `python`, or None if it is no CPython >= 3.10 with headers."""
-    code = (
-        "import sys, sysconfig; print(sys.implementation.name, '%d.%d' % sys.version_info[:2], "
-        "sysconfig.get_config_var('EXT_SUFFIX'), sysconfig.get_paths()['include'], sep='|')"
-    )
-    try:
-        done = subprocess.run(
-            [python, "-c", code], capture_output=True, text=True, timeout=30, check=True
-        )
-        name, version, suffix, include = done.stdout.strip().split("|")
-    except (OSError, subprocess.SubprocessError, ValueError):
-        return None
-    major, minor = map(int, version.split("."))
-    if name != "cpython" or (major, minor) < (3, 10) or not Path(include, "Python.h").is_file():
-        return None
-    return Target(suffix, include, version)
+OWN = Target(SUFFIX, (), "CPython {}.{}".format(*sys.version_info[:2]))
+"""The building interpreter's own ABI (the source tree's twins)."""
 
-
-def _candidates() -> list[str]:
-    given = os.environ.get(PYTHONS_ENV)
-    if given is not None:
-        return [p for p in given.split(os.pathsep) if p]
-    found = [shutil.which(f"python3.{minor}") for minor in range(10, 20)]
-    pyenv = Path(os.environ.get("PYENV_ROOT") or Path.home() / ".pyenv") / "versions"
-    found += [str(p / "bin" / "python") for p in sorted(pyenv.glob("3.[1-9][0-9]*"))]
-    return [p for p in found if p]
-
-
-@functools.cache
-def targets() -> tuple[Target, ...]:
-    """The building interpreter first, then one per other CPython version found."""
-    own = Target(SUFFIX, sysconfig.get_paths()["include"], "{}.{}".format(*sys.version_info[:2]))
-    chosen = {own.suffix: own}
-    for python in _candidates():
-        target = _describe(python)
-        if target is not None and target.suffix not in chosen:
-            chosen[target.suffix] = target
-    return tuple(chosen.values())
+STABLE = Target(STABLE_SUFFIX, ("-DPy_LIMITED_API=0x030A0000",), "CPython >= 3.10 (stable ABI)")
+"""CPython's stable ABI of 3.10: one file for every CPython >= 3.10 (the FMUs' twins)."""
 
 
 def unavailable() -> str | None:
@@ -190,14 +157,16 @@ def _sources(root: Path, module: str) -> list[Path]:
     return [root / f"{relative}.py", *sorted(root.rglob("*.pxd"))]
 
 
-def _key(package: str, module: str, root: Path, suffix: str = SUFFIX) -> str:
+def _key(package: str, modules: tuple[str, ...], root: Path, target: Target) -> str:
+    """Cache key of the twins file of `modules` of `package` for `target`."""
     import Cython
 
-    digest = hashlib.sha256(f"{package}.{module}|{Cython.__version__}|{suffix}".encode())
+    head = f"{package}|{','.join(modules)}|{Cython.__version__}|{target.suffix}|{target.defines}"
+    digest = hashlib.sha256(f"{head}|{sys.version_info[:2]}".encode())
     digest.update(repr(sorted(DIRECTIVES.items())).encode() + b"|docstrings=False")
-    for path in _sources(root, module):
+    for path in sorted({p for module in modules for p in _sources(root, module)}):
         digest.update(path.read_bytes())
-    digest.update(" ".join(CFLAGS).encode())
+    digest.update(" ".join((*CFLAGS, *LDFLAGS)).encode())
     return digest.hexdigest()[:24]
 
 
@@ -220,62 +189,66 @@ def _to_c(package: str, module: str, root: Path, c_file: Path) -> None:
         raise RuntimeError(f"Cython failed on {package}.{module}")
 
 
-def _to_binary(c_file: Path, target: Path, include: str | None = None) -> None:
-    """C compiler step (a subprocess: runs in parallel); `include`: the Python headers (by
-    default the building interpreter's)."""
-    include = include or sysconfig.get_paths()["include"]
+def _include() -> str:
+    """The building interpreter's Python headers (the stable ABI's are the same headers)."""
+    return sysconfig.get_paths()["include"]
+
+
+def _to_binary(sources: list[Path], target: Path) -> None:
+    """C compiler step, `sources` (C or object files) into the extension file `target` (a
+    subprocess: runs in parallel)."""
     tmp = target.with_suffix(".tmp")
     subprocess.run(
-        [*_compiler(), *CFLAGS, f"-I{include}", str(c_file), "-o", str(tmp)],
+        [*_compiler(), *CFLAGS, *LDFLAGS, f"-I{_include()}", *map(str, sources), "-o", str(tmp)],
         check=True,
         capture_output=True,
     )
     tmp.replace(target)
 
 
-def compile_package(
-    root: Path, modules: tuple[str, ...] = COMPILED, every_python: bool = True
-) -> list[Path]:
-    """Compile `modules` of the package folder `root` into ``root/_compiled`` (+ manifest),
-    for every interpreter of `targets` (only the building one unless `every_python`).
+def _to_object(c_file: Path, target: Path, defines: tuple[str, ...]) -> None:
+    """C compiler step without linking (a subprocess: runs in parallel)."""
+    subprocess.run(
+        [*_compiler(), *CFLAGS, *defines, "-c", f"-I{_include()}", str(c_file), "-o", str(target)],
+        check=True,
+        capture_output=True,
+    )
 
-    The package name is the folder's name. Cached twins are copied; the others are
-    translated by Cython one by one (once for all interpreters) and C-compiled two at a
-    time. Raises CalledProcessError/RuntimeError if a module does not compile.
+
+def compile_package(
+    root: Path, modules: tuple[str, ...] = COMPILED, target: Target = STABLE
+) -> Path:
+    """Compile `modules` of the package folder `root` into one twins file for `target`,
+    ``root/_compiled/twins<suffix>`` (``fmus.native.TWINS``), with the manifest; return it.
+
+    The package name is the folder's name. A cached file is copied; otherwise each module is
+    translated by Cython, C-compiled (two at a time) and the objects linked into one file.
+    Raises CalledProcessError/RuntimeError if a module does not compile.
     """
     package = root.name
-    pythons = targets() if every_python else targets()[:1]
-    wanted = [(m, t) for m in modules for t in pythons]
-    cached = {
-        (m, t): _cache_dir() / f"{package}.{m}.{_key(package, m, root, t.suffix)}{t.suffix}"
-        for m, t in wanted
-    }
-    missing = [(m, t) for m, t in wanted if not cached[m, t].is_file()]
-    if missing:
+    cached = (
+        _cache_dir() / f"{package}.{TWINS}.{_key(package, modules, root, target)}{target.suffix}"
+    )
+    if not cached.is_file():
         _cache_dir().mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(prefix="crank_cython_") as tmp:
-            c_files = {m: Path(tmp) / f"{package}.{m}.c" for m, _ in missing}
-            for m, c_file in c_files.items():
+            c_files = [Path(tmp) / f"{package}.{m}.c" for m in modules]
+            for m, c_file in zip(modules, c_files, strict=True):
                 _to_c(package, m, root, c_file)
+            objects = [c.with_suffix(".o") for c in c_files]
             with ThreadPoolExecutor(max_workers=2) as pool:
-                list(
-                    pool.map(
-                        lambda mt: _to_binary(c_files[mt[0]], cached[mt], mt[1].include), missing
-                    )
-                )
-    twins = []
-    for m, t in wanted:
-        target = root / FOLDER / f"{m.replace('.', '/')}{t.suffix}"
-        target.parent.mkdir(parents=True, exist_ok=True)
-        # A new file, renamed over the old: this process may have the old one mapped.
-        tmp = target.with_suffix(".tmp")
-        shutil.copy2(cached[m, t], tmp)
-        tmp.replace(target)
-        twins.append(target)
+                list(pool.map(lambda c, o: _to_object(c, o, target.defines), c_files, objects))
+            _to_binary(objects, cached)
+    folder = root / FOLDER
+    # A new folder: no stale twins of another layout, and a process that has the old file
+    # mapped keeps it (it is unlinked, not overwritten).
+    shutil.rmtree(folder, ignore_errors=True)
+    folder.mkdir(parents=True)
+    twins = folder / f"{TWINS}{target.suffix}"
+    shutil.copy2(cached, twins)
     manifest = {m: source_digest(root / f"{m.replace('.', '/')}.py") for m in modules}
-    versions = {t.version: t.suffix for t in pythons}
-    (root / FOLDER / MANIFEST).write_text(
-        json.dumps({"pythons": versions, "modules": manifest}, indent=1) + "\n", encoding="utf-8"
+    (folder / MANIFEST).write_text(
+        json.dumps({"abi": target.abi, "modules": manifest}, indent=1) + "\n", encoding="utf-8"
     )
     return twins
 
@@ -292,7 +265,7 @@ def compile_extension(source: Path, full_name: str) -> Path:
 
     digest = hashlib.sha256(f"{full_name}|{Cython.__version__}|{SUFFIX}".encode())
     digest.update(source.read_bytes())
-    digest.update(" ".join(CFLAGS).encode())
+    digest.update(" ".join((*CFLAGS, *LDFLAGS)).encode())
     cached = _cache_dir() / f"{full_name}.{digest.hexdigest()[:24]}{SUFFIX}"
     if not cached.is_file():
         _cache_dir().mkdir(parents=True, exist_ok=True)
@@ -301,7 +274,7 @@ def compile_extension(source: Path, full_name: str) -> Path:
             options = CompilationOptions(output_file=str(c_file), language_level=3)
             if cython_compile(str(source), options, full_module_name=full_name).num_errors:
                 raise RuntimeError(f"Cython failed on {full_name}")
-            _to_binary(c_file, cached)
+            _to_binary([c_file], cached)
     target = source.with_name(f"{source.stem}{SUFFIX}")
     tmp = target.with_suffix(".tmp")
     shutil.copy2(cached, tmp)
