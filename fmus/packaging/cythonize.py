@@ -107,7 +107,7 @@ them) and readonly attributes, the twins of an engine FMU are 11 kB per CPython 
 at the same speed (benchmarks/README.md, `fmu_pythons.py`). -O2, not -O3: -O3 made Engine2.fmu
 0.623 MB and sped up 3.11 (5 %) more than 3.12/3.13 (2 %, -1 %); -Os was 13 % slower on every
 version. -ffunction-sections -fdata-sections -Wl,--gc-sections, and gold's identical-code
-folding on top, took 0.1-0.6 kB off 66-69 kB per version: not used."""
+folding on top, took 0.0-0.7 kB off 63-69 kB per version: not used."""
 
 LDFLAGS = ("-shared", "-s")
 """Linking a package's object files into its one twins file per ABI (``fmus.native.TWINS``):

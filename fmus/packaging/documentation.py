@@ -82,9 +82,9 @@ REQUIREMENTS = """
 physics is pure Python with the standard library's <code>math</code>; the FMU's own code and
 pythonfmu's runtime <code>.py</code> files are in <code>resources/</code> and are put on
 <code>sys.path</code> by the FMU itself. Unless it was built with <code>--pure</code>, the FMU
-also carries compiled twins of its engine physics (<code>resources/*/_compiled/</code>) for the
-CPython version it was built with; under any other Python it runs the <code>.py</code> modules
-(same results, slower) and says so once in its log.</li>
+also carries compiled twins of its physics (<code>resources/*/_compiled/twins.abi3.so</code>,
+CPython's stable ABI: every CPython &ge; 3.10 loads it); under any other Python it runs the
+<code>.py</code> modules (same results, slower) and says so once in its log.</li>
 <li><b>Python hosts</b> (fmpy, ecospy, libcosimpy, ...): nothing else; the FMU runs in the
 host's interpreter and shares its GIL (use processes, not threads, for parallel runs).</li>
 <li><b>Non-Python hosts on Linux</b> (C/C++ simulators): the wrapper in
