@@ -35,7 +35,7 @@ from __future__ import annotations
 import ctypes
 from collections.abc import Sequence
 from time import perf_counter
-from typing import Any
+from typing import Any, ClassVar
 
 from fmpy.fmi3 import (
     FMU3Slave,
@@ -44,7 +44,6 @@ from fmpy.fmi3 import (
     fmi3Error,
     fmi3Float32,
     fmi3Float64,
-    fmi3FMUState,
     fmi3Int8,
     fmi3Int16,
     fmi3Int32,
@@ -89,6 +88,13 @@ class Fmi3Slave(Slave):
     """An instantiated FMI 3.0 Co-Simulation FMU; see the module docstring."""
 
     fmi_version = "3.0"
+    state_functions: ClassVar[dict[str, str]] = {
+        "get": "fmi3GetFMUState",
+        "set": "fmi3SetFMUState",
+        "free": "fmi3FreeFMUState",
+        "serialize": "fmi3SerializeFMUState",
+        "deserialize": "fmi3DeserializeFMUState",
+    }
 
     def _instantiate(self, md: Any, logging_on: bool) -> None:
         cs = md.coSimulation
@@ -491,33 +497,6 @@ class Fmi3Slave(Slave):
         elif name != "String":
             raise ConfigurationError(f"{self.name}: {type_name} values cannot be set")
         self._call(f"fmi3Set{name}", getattr(fmu, f"set{name}"), vrs, values)
-
-    # -- FMU state ---------------------------------------------------------------------------
-
-    def get_state(self) -> fmi3FMUState:
-        return self._call("fmi3GetFMUState", self._fmu.getFMUState)
-
-    def set_state(self, state: fmi3FMUState) -> None:
-        self._forget_values()
-        self._call("fmi3SetFMUState", self._fmu.setFMUState, state)
-
-    def free_state(self, state: fmi3FMUState) -> None:
-        if self._fmu is not None and self._worst_status < fmi3Error:
-            self._call("fmi3FreeFMUState", self._fmu.freeFMUState, state)
-
-    def serialize_state(self) -> bytes:
-        state = self.get_state()
-        try:
-            return self._call("fmi3SerializeFMUState", self._fmu.serializeFMUState, state)
-        finally:
-            self.free_state(state)
-
-    def deserialize_state(self, data: bytes) -> None:
-        state = self._call("fmi3DeserializeFMUState", self._fmu.deserializeFMUState, data)
-        try:
-            self.set_state(state)
-        finally:
-            self.free_state(state)
 
 
 def _parse_start(type_name: str, text: str) -> Any:

@@ -30,7 +30,7 @@ from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from time import perf_counter
-from typing import Any, TypeVar
+from typing import Any, ClassVar, TypeVar
 
 import numpy as np
 from fmpy import calloc, free, read_model_description
@@ -44,7 +44,6 @@ from fmpy.fmi2 import (
     fmi2Discard,
     fmi2Error,
     fmi2Fatal,
-    fmi2FMUstate,
     fmi2LastSuccessfulTime,
     fmi2Real,
     fmi2Terminated,
@@ -115,6 +114,16 @@ class Slave:
     """An instantiated FMU; see the module docstring for what it adds to fmpy."""
 
     fmi_version = "2.0"
+    state_functions: ClassVar[dict[str, str]] = {
+        "get": "fmi2GetFMUstate",
+        "set": "fmi2SetFMUstate",
+        "free": "fmi2FreeFMUstate",
+        "serialize": "fmi2SerializeFMUstate",
+        "deserialize": "fmi2DeSerializeFMUstate",
+    }
+    """The FMI functions of the FMU-state plumbing (`get_state` ... `deserialize_state`), the
+    only part of it that differs between FMI versions (`Fmi3Slave` has FMI 3.0's). fmpy's
+    method of each is its name without the ``fmi2``/``fmi3`` prefix (``getFMUstate``)."""
 
     def __init__(
         self,
@@ -578,30 +587,37 @@ class Slave:
 
     # -- FMU state ---------------------------------------------------------------------------
 
-    def get_state(self) -> fmi2FMUstate:
-        """A new FMU state handle (free it with `free_state`)."""
-        return self._call("fmi2GetFMUstate", self._fmu.getFMUstate)
+    def _state_call(self, operation: str, *args: Any) -> Any:
+        """`operation` of `state_functions` through fmpy, timed and checked like every call."""
+        function = self.state_functions[operation]
+        method = getattr(self._fmu, function[4].lower() + function[5:])
+        return self._call(function, method, *args)
 
-    def set_state(self, state: fmi2FMUstate) -> None:
+    def get_state(self) -> ctypes.c_void_p:
+        """A new FMU state handle (fmi2FMUstate/fmi3FMUState; free it with `free_state`)."""
+        return self._state_call("get")
+
+    def set_state(self, state: ctypes.c_void_p) -> None:
         self._forget_values()
-        self._call("fmi2SetFMUstate", self._fmu.setFMUstate, state)
+        self._state_call("set", state)
 
-    def free_state(self, state: fmi2FMUstate) -> None:
-        """Free a state handle; skipped after fmi2Error/fmi2Fatal, when freeInstance follows."""
+    def free_state(self, state: ctypes.c_void_p) -> None:
+        """Free a state handle; skipped after an error or fatal status (FMI 2 and 3 number
+        them alike), when freeInstance follows."""
         if self._fmu is not None and self._worst_status < fmi2Error:
-            self._call("fmi2FreeFMUstate", self._fmu.freeFMUstate, state)
+            self._state_call("free", state)
 
     def serialize_state(self) -> bytes:
-        """The current FMU state as bytes (fmi2SerializeFMUstate)."""
+        """The current FMU state as bytes."""
         state = self.get_state()
         try:
-            return self._call("fmi2SerializeFMUstate", self._fmu.serializeFMUstate, state)
+            return self._state_call("serialize", state)
         finally:
             self.free_state(state)
 
     def deserialize_state(self, data: bytes) -> None:
         """Make the bytes from `serialize_state` the current FMU state."""
-        state = self._call("fmi2DeSerializeFMUstate", self._fmu.deSerializeFMUstate, data)
+        state = self._state_call("deserialize", data)
         try:
             self.set_state(state)
         finally:
