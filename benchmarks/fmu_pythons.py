@@ -19,8 +19,8 @@ folder that its Python imported from a ``.so``) and every message the FMU logged
 Interpreters run side by side: in every round each interpreter runs once, in rotated order
 (`benchlib.interleaved`); the result is the median over rounds, its ratio to 3.11 with the
 same FMU (the acceptance figure) and to 3.11 with the first FMU. Several ``--fmu`` files
-(builds of the same FMU: FMI 2 and FMI 3, or one with a stable-ABI twin) run side by side the
-same way, every file on every interpreter.
+(builds of the same FMU: FMI 2 and FMI 3, or one with twins of another kind) run side by side
+the same way, every file on every interpreter.
 
 Interpreters: ``--python`` paths, else every ``~/.pyenv/versions/3.1[0-9]*`` CPython >= 3.10.
 Writes ``fmu_pythons.json`` into --out and prints a table.
