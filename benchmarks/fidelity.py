@@ -400,7 +400,11 @@ def cross_diagnosis(out: Path, samples: int, workers: int) -> dict[str, Any]:
         rows = [done[(case, e["id"])] for e in fleet if (case, e["id"]) in done]
         if rows:
             s = bench_diagnosis.summary_of(rows)
-            info.update(summary=s, coverage=_coverage(rows, ("SOC_0", "R_00_ratio")))
+            info.update(
+                summary=s,
+                coverage=_coverage(rows, ("SOC_0",)),
+                coverage_soc_and_r=_coverage(rows, ("SOC_0", "R_00_ratio")),
+            )
             info["r_error_mean"] = float(
                 np.mean([r["estimates"]["R_00_ratio"]["value"] / r["R_00_ratio"] - 1 for r in rows])
             )
@@ -490,10 +494,10 @@ def print_diagnosis(results: dict[str, Any]) -> None:
         print(
             f"{name}: {c['records']} records; SOC error mean {c['soc_error_mean']:+.3f}, |…| "
             f"median {c['soc_abs_error_median']:.3f}, max {c['soc_abs_error_max']:.3f}, within "
-            f"±0.1 {c['soc_within_0.1']:.0%}; median σ {c['soc_std_median']:.4f}; truth inside: "
-            f"reported interval {cov['reported_interval']:.0%}, value ± 2σ "
+            f"±0.1 {c['soc_within_0.1']:.0%}; median σ {c['soc_std_median']:.4f}; true SOC_0 "
+            f"inside: reported interval {cov['reported_interval']:.0%}, value ± 2σ "
             f"{cov['value_pm_2std']:.0%}, without the calibration term "
-            f"{cov['without_calibration_term']:.0%}, noise term only "
+            f"{cov['without_calibration_term']:.0%}, noise term (with t_0) only "
             f"{cov['noise_term_only']:.0%}; forecast agrees {c['forecast_agreement']:.0%} of "
             f"{c['forecast_cases']} ({c['true_no_starts']} true no-starts); rpm Fit median "
             f"{c['fit_rpm_median']:.1f} %; wall median {c['wall_s_median']:.0f} s, CPU "
@@ -523,13 +527,16 @@ def print_diagnosis(results: dict[str, Any]) -> None:
         if c.get("rows"):
             print(f"\n## {case}\n\n{rows_table(c['rows'])}")
             line(case, c)
-            cov = c["coverage"]
+            both = c["coverage_soc_and_r"]
             print(
                 f"  R_00 ratio: error mean {100 * c['r_error_mean']:+.1f} %, |…| median "
                 f"{100 * c['summary']['r_rel_error_median']:.1f} %, max "
                 f"{100 * c['summary']['r_rel_error_max']:.1f} %; SOC ±0.1 and R ±20 %: "
-                f"{c['summary']['share_within_soc_0.1_and_r_20pct_cold']:.0%}; (coverage of "
-                f"SOC_0 and R_00 together, {cov['reported_interval']:.0%} reported)"
+                f"{c['summary']['share_within_soc_0.1_and_r_20pct_cold']:.0%}; SOC_0 and R_00 "
+                f"truths inside: reported {both['reported_interval']:.0%}, value ± 2σ "
+                f"{both['value_pm_2std']:.0%}, without the calibration term "
+                f"{both['without_calibration_term']:.0%}, noise term only "
+                f"{both['noise_term_only']:.0%}"
             )
     pb = results.get("pybamm")
     for sensors, c in (pb or {}).get("cases", {}).items():
@@ -548,7 +555,9 @@ def plot_diagnosis(results: dict[str, Any], path: Path) -> Path:
     ]
     cols = 3
     nrows = max(1, math.ceil(len(panels) / cols))
-    fig, axes = plt.subplots(nrows, cols, figsize=(5 * cols, 4.4 * nrows), squeeze=False)
+    fig, axes = plt.subplots(
+        nrows, cols, figsize=(5 * cols, 4.4 * nrows), squeeze=False, layout="constrained"
+    )
     for ax, (title, rows) in zip(axes.flat, panels, strict=False):
         x = np.array([r["SOC_0"] for r in rows])
         y = np.array([r["estimates"]["SOC_0"]["value"] for r in rows])
@@ -582,7 +591,12 @@ def main(argv: list[str] | None = None) -> int:
         "battery stage and the cross part's --matched calibrations from --out)",
     )
     p.add_argument("--matched", action="store_true", help="cross: also the matched fits")
-    p.add_argument("--workers", type=int, default=2, help="worker processes of the battery stage and the diagnosis")
+    p.add_argument(
+        "--workers",
+        type=int,
+        default=2,
+        help="worker processes of the battery stage and the diagnosis",
+    )
     p.add_argument(
         "--resume", action="store_true", help="keep the battery stages' folders (resume them)"
     )
