@@ -97,8 +97,8 @@ def test_fmpy_validation_reports_no_problem(fmu_dir: Path, name: str) -> None:
 
 
 MAX_FMU_BYTES = 600_000
-"""Issue 23 asks for at most 0.6 MB per FMU (deflated), with the compiled twins for four CPython
-versions (3.10-3.13; docs/using-fmus.md) inside. 1 MB = 10^6 bytes here, so the bound also
+"""Issue 23 asks for at most 0.6 MB per FMU (deflated), with compiled twins for CPython 3.10-3.13
+(one stable-ABI file; docs/using-fmus.md) inside. 1 MB = 10^6 bytes here, so the bound also
 holds for 1 MB = 2^20 bytes. For both builds, FMI 2 here and FMI 3 in test_fmi3_fmus.py
 (measured in benchmarks/README.md, issue 23)."""
 
