@@ -131,40 +131,42 @@ class CampaignOptions:
     """Worker processes (1: in this process)."""
 
     def check(self) -> None:
-        """CampaignError naming the option if one is out of range."""
+        """CampaignError naming the option of `crank campaign` and its value if one is out of
+        range (the settings' fields are the options' names without the dashes)."""
         try:
             self.cell.check()
         except ValueError as e:
             raise CampaignError(str(e)) from None
         if not self.temperatures_C:
-            raise CampaignError("temperatures: at least one temperature is needed")
+            raise CampaignError("--temperatures: at least one temperature is needed")
         if len(self.temperatures_C) > MAX_TEMPERATURES:
             raise CampaignError(
-                f"temperatures: {len(self.temperatures_C)} given, at most {MAX_TEMPERATURES} "
+                f"--temperatures: {len(self.temperatures_C)} given, at most {MAX_TEMPERATURES} "
                 "(each is a series of cold starts; the thesis's campaign has 7)"
             )
         if len(set(self.temperatures_C)) != len(self.temperatures_C):
-            raise CampaignError(f"temperatures: repeated value in {list(self.temperatures_C)}")
+            given = ",".join(f"{T:g}" for T in self.temperatures_C)
+            raise CampaignError(f"--temperatures: repeated value in {given}")
         for T in self.temperatures_C:
             if not -40.0 < T < 80.0:
-                raise CampaignError(f"temperature {T:g} °C is outside the model's range (-40, 80)")
+                raise CampaignError(
+                    f"--temperatures: {T:g} °C is outside the model's range (-40, 80)"
+                )
         if not (isinstance(self.max_per_temperature, int) and self.max_per_temperature >= 1):
-            raise CampaignError(
-                f"max_per_temperature must be >= 1, got {self.max_per_temperature!r}"
-            )
+            raise CampaignError(f"--max-per-temperature {self.max_per_temperature!r}: must be >= 1")
         if self.max_per_temperature > MAX_STARTS_PER_SERIES:
             raise CampaignError(
-                f"max_per_temperature {self.max_per_temperature}: at most "
+                f"--max-per-temperature {self.max_per_temperature}: at most "
                 f"{MAX_STARTS_PER_SERIES} starts per series (a series of 2 x 12 V, 167 A·h "
                 "drained by 20 A·h ends within 10 starts; with --drain 0 it would run on for "
                 "about 900)"
             )
         if not (math.isfinite(self.drain_Ah) and self.drain_Ah >= 0):
-            raise CampaignError(f"drain must be >= 0 A·h, got {self.drain_Ah!r}")
+            raise CampaignError(f"--drain {self.drain_Ah!r} A·h: must be >= 0")
         if not (isinstance(self.seed, int) and 0 <= self.seed < 2**63):
-            raise CampaignError(f"seed must be an integer >= 0, got {self.seed!r}")
+            raise CampaignError(f"--seed {self.seed!r}: use an integer 0 … 2**63 - 1")
         if not (isinstance(self.jobs, int) and self.jobs >= 1):
-            raise CampaignError(f"jobs must be >= 1, got {self.jobs!r}")
+            raise CampaignError(f"--jobs {self.jobs!r}: must be >= 1")
 
 
 MAX_TEMPERATURES = 50
@@ -523,7 +525,7 @@ def _check_truth(truth: dict, options: CampaignOptions) -> None:
     engine = truth[f"Engine{options.cell.model}"]
     if spread and len(spread) != engine["n_cyl"]:
         raise CampaignError(
-            f"compression spread: {len(spread)} values for the truth engine's "
+            f"--compression-spread: {len(spread)} values for the truth engine's "
             f"{engine['n_cyl']} cylinders"
         )
     if options.cell.battery == "pybamm":

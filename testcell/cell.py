@@ -154,57 +154,60 @@ class CellSettings:
     sensors only)."""
 
     def check(self) -> None:
-        """ValueError naming the setting if one is out of range."""
+        """ValueError naming the setting if one is out of range: as the option of `crank
+        campaign` that sets it (the field's name with dashes), since that is what a user typed."""
         if self.model not in (1, 2):
-            raise ValueError(f"model must be 1 or 2, got {self.model!r}")
+            raise ValueError(f"--model {self.model!r}: use 1 or 2")
         if self.simulator not in ("reference", "cosim"):
-            raise ValueError(f"simulator must be reference or cosim, got {self.simulator!r}")
+            raise ValueError(f"--simulator {self.simulator!r}: use reference or cosim")
         if self.battery not in ("model", "pybamm"):
-            raise ValueError(f"battery must be model or pybamm, got {self.battery!r}")
+            raise ValueError(f"--battery {self.battery!r}: use model or pybamm")
         if not all(
             isinstance(d, float) and math.isfinite(d) and -0.2 <= d <= 0.2
             for d in self.compression_spread
         ):
             raise ValueError(
-                f"compression spread must be per-cylinder values in [-0.2, 0.2], got "
-                f"{list(self.compression_spread)!r}"
+                f"--compression-spread {list(self.compression_spread)!r}: use per-cylinder "
+                "values in [-0.2, 0.2]"
             )
         if self.compression_spread and self.simulator != "reference":
             raise ValueError(
-                "compression spread: the FMUs have no per-cylinder compression; it needs "
-                f"simulator reference, not {self.simulator!r}"
+                "--compression-spread: the FMUs have no per-cylinder compression; it needs "
+                f"--simulator reference, not {self.simulator!r}"
             )
         if self.battery == "pybamm" and self.simulator != "reference":
             raise ValueError(
-                "battery pybamm has its own coupling (testcell.foreign_crank); simulator "
+                "--battery pybamm has its own coupling (testcell.foreign_crank); --simulator "
                 f"{self.simulator!r} is not used with it: leave it at reference"
             )
         if not (math.isfinite(self.sample_rate) and 10.0 <= self.sample_rate <= 100_000.0):
-            raise ValueError(f"sample rate must be 10 … 100000 Hz, got {self.sample_rate!r}")
+            raise ValueError(f"--sample-rate {self.sample_rate!r} Hz: use 10 … 100000")
         for name in ("dwell", "max_crank", "cosim_step"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
-                raise ValueError(f"{name} must be > 0 s, got {value!r}")
+                option = "--" + name.replace("_", "-")
+                raise ValueError(f"{option} {value!r} s: must be > 0")
         if self.dwell >= self.max_crank:
             raise ValueError(
-                f"dwell {self.dwell} s must be shorter than max_crank {self.max_crank} s"
+                f"--dwell {self.dwell:g} s must be shorter than --max-crank {self.max_crank:g} s"
             )
         if not (math.isfinite(self.noise) and self.noise >= 0):
-            raise ValueError(f"noise must be >= 0, got {self.noise!r}")
+            raise ValueError(f"--noise {self.noise!r}: must be >= 0")
         if not (isinstance(self.adc_bits, int) and 0 <= self.adc_bits <= 24):
-            raise ValueError(f"adc_bits must be an integer 0 … 24, got {self.adc_bits!r}")
+            raise ValueError(f"--adc-bits {self.adc_bits!r}: use an integer 0 … 24")
         if self.sensors not in ("test cell", "on-board"):
-            raise ValueError(f"sensors must be 'test cell' or 'on-board', got {self.sensors!r}")
+            raise ValueError(f"--sensors {self.sensors!r}: use test-cell or on-board")
         if not (math.isfinite(self.bus_period) and 0.001 <= self.bus_period <= 0.1):
-            raise ValueError(f"bus period must be 0.001 … 0.1 s, got {self.bus_period!r}")
+            raise ValueError(f"--bus-period {self.bus_period!r} s: use 0.001 … 0.1")
         if not (math.isfinite(self.switch_phase) and 0.0 <= self.switch_phase < 1.0):
             raise ValueError(f"switch_phase must be in [0, 1), got {self.switch_phase!r}")
         if self.switch_phase and (self.simulator != "reference" or self.sensors != "test cell"):
             raise ValueError("switch_phase needs the reference simulator and test-cell sensors")
         if self.sensors == "on-board" and self.bus_period * self.sample_rate < 1.0:
             raise ValueError(
-                f"bus period {self.bus_period} s is shorter than the sample interval "
-                f"{1.0 / self.sample_rate:g} s it is read from"
+                f"--bus-period {self.bus_period:g} s is shorter than the sample interval "
+                f"{1.0 / self.sample_rate:g} s (--sample-rate {self.sample_rate:g} Hz) it is "
+                "read from"
             )
 
 

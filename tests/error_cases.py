@@ -938,7 +938,7 @@ CASES: tuple[Case, ...] = (
         7,
         "`crank campaign --sensors on-board --bus-period 0.5`",
         cli("campaign", sensors="on-board", bus_period="0.5", out="camp"),
-        "bus period must be 0.001 … 0.1 s, got 0.5",
+        "--bus-period 0.5 s: use 0.001 … 0.1",
         "J1939 broadcasts EEC1 every 10–20 ms; the option takes 1 ms to 100 ms.",
     ),
     Case(
@@ -1345,9 +1345,19 @@ CASES: tuple[Case, ...] = (
         10,
         "`crank campaign --max-per-temperature 1000000`",
         cli("campaign", max_per_temperature="1000000", out="camp"),
-        "max_per_temperature 1000000: at most 1000 starts per series",
+        "--max-per-temperature 1000000: at most 1000 starts per series",
         "A series ends at its failed start; a battery hardly drained (--drain 0) would take "
         "about 900 starts to fail. Likewise at most 50 temperatures.",
+    ),
+    Case(
+        "campaign-temperatures-too-many",
+        10,
+        "`crank campaign --temperatures=` with 60 temperatures",
+        ("campaign", "--temperatures=" + ",".join(str(T) for T in range(-30, 30)), "--out", "c"),
+        "--temperatures: 60 given, at most 50",
+        "Each temperature is a series of cold starts (the thesis's campaign has 7); the message "
+        "names the option typed, not the campaign's internal field.",
+        absent=("c",),
     ),
     # 11 ------------------------------------------------------------------------------------
     Case(

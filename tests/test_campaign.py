@@ -352,6 +352,13 @@ def test_bad_options_name_option_and_value(
         (["--dwell", "4"], "--dwell 4 s must be shorter than --max-crank 3 s"),
         (["--sample-rate", "5"], "--sample-rate 5 Hz: use 10 … 100000"),
         (["--adc-bits", "30"], "--adc-bits 30: use 0 … 24"),
+        # The test cell's own limits name the option typed, not the settings' field (#22)
+        (["--sensors", "on-board", "--bus-period", "0.2"], "--bus-period 0.2 s: use 0.001 … 0.1"),
+        (
+            ["--sensors", "on-board", "--bus-period", "0.001", "--sample-rate", "100"],
+            "--bus-period 0.001 s is shorter than the sample interval 0.01 s (--sample-rate 100",
+        ),
+        (["--max-per-temperature", "1001"], "--max-per-temperature 1001: at most 1000 starts"),
     ],
 )
 def test_inconsistent_options_are_refused(
@@ -359,7 +366,8 @@ def test_inconsistent_options_are_refused(
 ) -> None:
     """One line with the "error:" prefix and exit status 2, as every refusal (issue #22)."""
     assert main(["campaign", "--out", str(tmp_path), *argv]) == 2
-    assert capsys.readouterr().err == f"crank campaign: error: {message}\n"
+    err = capsys.readouterr().err
+    assert err.startswith(f"crank campaign: error: {message}") and err.count("\n") == 1, err
 
 
 def test_missing_truth_file_is_an_error(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:

@@ -108,7 +108,10 @@ def test_spread_crank_differs_from_the_uniform_crank_by_firing() -> None:
     [
         (["--compression-spread=0.03,x"], "--compression-spread must be comma-separated"),
         (["--compression-spread=0.5,0,0,0,0"], "'0.5' is outside [-0.2, 0.2]"),
-        (["--compression-spread=0.03,0"], "compression spread: 2 values for the truth engine's 5"),
+        (
+            ["--compression-spread=0.03,0"],
+            "--compression-spread: 2 values for the truth engine's 5",
+        ),
         (
             ["--compression-spread=0.03,0,0,0,0", "--simulator", "cosim"],
             "the FMUs have no per-cylinder compression",
