@@ -125,6 +125,9 @@ def executor(
                     threads_per_worker=1,
                     processes=True,
                     dashboard_address=None,
+                    # The scheduler's HTTP server (metrics) listens anyway, by default on the
+                    # dashboard's 8787: a free port instead, not a warning when it is taken.
+                    scheduler_kwargs={"dashboard_address": "127.0.0.1:0"},
                     # Distributed's own log lines (a task cancelled by an interrupt, a worker
                     # stopped with its nanny) are no message for the user: a task's failure
                     # reaches the caller as its exception, an interrupt as one line.

@@ -99,10 +99,7 @@ def test_thesis_preset_for_the_other_model_is_reported_not_rejected(
     ssp_dir: Path, tmp_path: Path, capsys
 ) -> None:
     preset = Path(__file__).resolve().parent.parent / "fmus" / "parameters" / "thesis_preset.json"
-    # The preset's Model 2 values make a stiff mechanical coupling at the standstill inrush
-    # (h·k/J = 60.6 at h = 1 ms: the step check refuses it), hence the step it asks for.
-    argv = ["simulate", "--model", "2", "--params", str(preset), "--duration", "0.01"]
-    argv += ["--step", "5e-06"]
+    argv = ["simulate", "--model", "2", "--params", str(preset), "--duration", "0.2"]
     argv += ["--ssp", str(ssp_dir / "Model2.ssp"), "--out", str(tmp_path / "preset")]
     assert main(argv) == 0
     assert "ignored FMUs not in Model 2: Engine1, StarterMotor1" in capsys.readouterr().out
