@@ -50,6 +50,7 @@ nav:
   - Tutorial: tutorial.md
   - Guide:
       - Commands and models: commands.md
+      - The step check: step-check.md
       - Architecture: architecture.md
       - Battery model extensions: battery.md
       - Data formats: data-format.md

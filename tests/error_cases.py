@@ -602,9 +602,11 @@ CASES: tuple[Case, ...] = (
         3,
         "an engine inertia of 0.01 kg·m² at the default step (diverged from the reference)",
         (*SIM, *cli(duration="1", ssp=M2, params="params.json", out="run")),
-        "mechanical coupling h·k/J = ",
-        "The torque is held over a step while the speed it depends on moves: beyond h·k/J = 2 "
-        "the explicit coupling is unstable (beyond 0.5 a warning). Use a smaller --step.",
+        "sustained mechanical coupling h·k/J = 3.9 > 0.9 at the quasi-steady crank of 175 rpm",
+        "Judged from the parameters before the run: the engine is stepped on the torque "
+        "extrapolated from the last two points while the speed it depends on moves; beyond "
+        "h·k/J = 0.9 at the quasi-steady crank that coupling is unstable (beyond 0.25 a "
+        "warning; docs/step-check.md). Use the --step the message names.",
         params({"Engine2": {"J": 0.01}}),
     ),
     Case(
@@ -628,7 +630,7 @@ CASES: tuple[Case, ...] = (
     Case(
         "cosim-chatters-in-range",
         3,
-        "T_fric_em = 1000 N·m (its declared maximum): the co-simulation chatters",
+        "T_fric_em = 1000 N·m (its declared maximum): the co-simulation chattered",
         cli(
             "simulate",
             model="2",
@@ -638,16 +640,18 @@ CASES: tuple[Case, ...] = (
             params="params.json",
             out="run",
         ),
-        "the starter torque T_em chatters: it changes sign in",
-        "A result that departs from physics (T_em switching sign every step, the engine "
-        "turning backwards) is refused, not written: the step check said ok, the run gave "
-        "14.9 rpm against 2.3 rpm from --master reference.",
+        "times its quasi-steady crawl of 2.25 rpm (more than 1",
+        "The first step throws the engine to 11.7 rpm, 5.2 times the crawl the motor friction "
+        "leaves; at 1 ms the run chattered (T_em ±1e4 N·m, 14.9 rpm against 2.3 rpm from "
+        "--master reference). Refused before the run; at the step the message names (0.1 ms) "
+        "it agrees (2.2 rpm). A result that departs from physics all the same (T_em "
+        "switching sign every step, the engine turning backwards) is refused after the run.",
         params({"StarterMotor2": {"T_fric_em": 1000.0}}),
     ),
     Case(
         "cosim-inrush-unstable",
         3,
-        "Model 1 with kappa_em = 10 H (its declared maximum): stable late, unstable at the inrush",
+        "Model 1 with kappa_em = 10 H (its declared maximum): the first step overshoots",
         cli(
             "simulate",
             model="1",
@@ -657,10 +661,11 @@ CASES: tuple[Case, ...] = (
             params="params.json",
             out="run",
         ),
-        "--step 0.001 s: mechanical coupling h·k/J = 4.06 > 2",
-        "The coupling gain k = 2·κ²·K_g²·I²/R is largest at standstill with the inrush current; "
-        "judged on the late crank alone the check said ok and the run gave 448 rpm against "
-        "3.9 rpm from --master reference.",
+        "throws the engine to 3.67e+03 rpm, 641 times its quasi-steady crawl of 5.72 rpm",
+        "The first step, taken on the starter torque at standstill, throws the engine far past "
+        "the speed its starter can hold; it coasts back on its load alone (448 rpm against "
+        "3.9 rpm from --master reference). Refused from the parameters before any simulation "
+        "(docs/step-check.md); at the step the message names (0.1 ms) the run agrees.",
         params({"StarterMotor1": {"kappa_em": 10.0}}),
     ),
     # 4 -------------------------------------------------------------------------------------
@@ -1000,7 +1005,7 @@ CASES: tuple[Case, ...] = (
         7,
         "`crank diagnose` with a calibration whose engine inertia is 0.01 kg·m²",
         diagnose(),
-        "calibration cal.json: the fit's step 0.001 s: mechanical coupling h·k/J = 21.7 > 2",
+        "calibration cal.json: the fit's step 0.001 s: sustained mechanical coupling h·k/J = 3.91",
         "The diagnosis applies the step check of `crank simulate` to its first simulation; it "
         "used to fit on a diverging co-simulation for minutes.",
         all_of(

@@ -504,6 +504,24 @@ def test_physics_departures_name_reversal_and_chattering() -> None:
     assert "changes sign in 1000 of 1001 steps" in reason
 
 
+def test_step_check_refuses_a_run_that_departs_from_physics() -> None:
+    """`check_step` on a finished run whose coupling figures pass (the defaults at 1 ms) but
+    whose torque chatters: refused for that reason (the CLI's last guard of class 1)."""
+    import numpy as np
+
+    from cranking.simulate import select_parameters
+    from cranking.step_check import check_step
+
+    parameters, _ = select_parameters(2, None, -20.0, 0.9)
+    t = np.linspace(0.0, 1.0, 1001)
+    run = {"time": t, "omega": 18.0 + 0 * t, "I": 500.0 + 0 * t, "SOC": 0.9 + 0 * t}
+    assert check_step(2, parameters, {**run, "T_em": 300.0 + 0 * t}, 1e-3).verdict == "ok"
+    chatter = {**run, "T_em": np.where(np.arange(t.size) % 2, 1e4, -1e4)}
+    check = check_step(2, parameters, chatter, 1e-3)
+    assert check.verdict == "refused"
+    assert "the starter torque T_em chatters" in check.reasons[0]
+
+
 def test_full_battery_soc_is_reported_though_at_its_upper_bound() -> None:
     """Issue #22 class 10, a surviving mutant: the diagnosis withholds an estimate for the
     identifiability verdict's reasons, but SOC_0 at its bound (a full battery) is an answer.
