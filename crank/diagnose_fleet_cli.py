@@ -14,6 +14,7 @@ The work is in ``diagnosis.batch`` (tasks, rows, table), ``diagnosis.trend`` and
 from __future__ import annotations
 
 import argparse
+import glob
 import json
 import math
 import statistics
@@ -22,11 +23,12 @@ import time
 from pathlib import Path
 from typing import Any
 
-from cranking.outputs import check_output_dir, owned_by, write_text_atomic
+from cranking.outputs import OutputError, check_output_dir, owned_by, write_text_atomic
 from diagnosis import batch, trend
 from diagnosis.calibration import load_calibration
 from diagnosis.fleet_report import write_fleet_report
 from estimation.execution import executor, map_interruptible
+from orchestrator.console import refuse_nesting
 
 from .cli_errors import InterruptGuard
 from .options import number, temperature
@@ -163,6 +165,17 @@ def _path(text: str | None) -> Path | None:
     return Path(text) if text else None
 
 
+def _records_folder(records: str) -> Path | None:
+    """The folder ``--records`` reads: the folder itself, or a glob pattern's folder up to
+    its first wildcard (``fleet/**/*.csv``: ``fleet``); None for a manifest, whose rows name
+    their files (the manifest itself is guarded as an input file)."""
+    path = Path(records)
+    if glob.has_magic(records):
+        first = next(i for i, part in enumerate(path.parts) if glob.has_magic(part))
+        return Path(*path.parts[:first])
+    return path if path.is_dir() else None
+
+
 def run_fleet(args: argparse.Namespace) -> int:
     _refuse_single_record_options(args)
     options, design_C = _options(args)
@@ -170,6 +183,10 @@ def run_fleet(args: argparse.Namespace) -> int:
     records = Path(args.records)
     given = {"--records": records if records.is_file() else None}
     given |= {f"--calibration {t}".strip(): p for t, p in args.calibration}
+    # --out in (or equal to) the records' folder: the next run's --records would take the
+    # results for records (diagnoses.csv is one by its name); --records in --out: the batch
+    # would write amid the fleet's data.  Refused before anything is written.
+    refuse_nesting(args.out, "--out", {"--records": _records_folder(args.records)}, OutputError)
     check_output_dir(args.out, OUTPUTS, "--out", _owned, given)
     tasks = batch.plan(args.records, options)
     _check_resumable(args.out, options)

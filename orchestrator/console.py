@@ -342,6 +342,11 @@ def refuse_nesting(
         if source is None:
             continue
         there = Path(source).resolve()
+        if there == here and there.is_dir():
+            raise error(
+                f"{option} {out}: is the {source_option} folder this run reads; give an output "
+                "folder apart from the inputs"
+            )
         if there == here or here in there.parents:
             raise error(
                 f"{source_option} {source}: lies inside the {option} folder {out}, which this "

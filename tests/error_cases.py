@@ -1366,6 +1366,36 @@ CASES: tuple[Case, ...] = (
     ),
     # 11 ------------------------------------------------------------------------------------
     Case(
+        "fleet-out-is-records",
+        11,
+        "`crank diagnose --records fleet --out fleet`",
+        ("diagnose", "--records", "fleet", "--calibration", "cal.json", "--out", "fleet"),
+        "--out fleet: is the --records folder this run reads",
+        "The batch's tables would land among the records (diagnoses.csv would be read as a "
+        "record by the next run): refused before anything is written; the folder is unchanged.",
+        all_of(write_file("fleet/a.csv", RECORD.read_bytes()), CAL),
+    ),
+    Case(
+        "fleet-out-inside-records",
+        11,
+        "`crank diagnose --records 'fleet/*.csv' --out fleet/results`",
+        ("diagnose", "--records", "fleet/*.csv", "--calibration", "cal.json", "--out", "fleet/r"),
+        "--out fleet/r: lies inside the --records folder fleet, which this run reads",
+        "The results inside the records' folder would be taken as records by the next run (a "
+        "glob's folder is the part before its first wildcard); refused, nothing written.",
+        all_of(write_file("fleet/a.csv", RECORD.read_bytes()), CAL),
+        absent=("fleet/r",),
+    ),
+    Case(
+        "fleet-records-inside-out",
+        11,
+        "`crank diagnose --records out/fleet --out out`",
+        ("diagnose", "--records", "out/fleet", "--calibration", "cal.json", "--out", "out"),
+        "--records out/fleet: lies inside the --out folder out, which this run writes",
+        "The batch would write amid the fleet's data; give an output folder apart from it.",
+        all_of(write_file("out/fleet/a.csv", RECORD.read_bytes()), CAL),
+    ),
+    Case(
         "orchestrator-out-is-input",
         11,
         "`python -m orchestrator run … --input in.csv --out in.csv --overwrite`",
