@@ -77,6 +77,7 @@ from diagnosis.pipeline import diagnose  # noqa: E402
 from estimation import load_record  # noqa: E402
 from estimation.execution import executor  # noqa: E402
 from estimation.outputs import OutputError, load_estimates, load_signals, signals_path  # noqa: E402
+from fmus.parameters import load as load_parameters  # noqa: E402
 from testcell.cell import CellSettings  # noqa: E402
 
 bench_diagnosis = script_module("diagnosis")
@@ -424,7 +425,7 @@ def pybamm_diagnosis(out: Path, samples: int, workers: int) -> dict[str, Any]:
         _truth_file(out / "pybamm_fleet", out, "calibration"), stage / "parameters.json", 2
     )
     n_cyl = cal.parameters[system(2).engine]["n_cyl"]
-    truth = json.loads((data / "truth.json").read_text())
+    truth = load_parameters(data / "truth.json")
     manifest = json.loads((data / "manifest.json").read_text())
     entries = [
         {
