@@ -379,16 +379,32 @@ def _warn_units(ctx: _Context) -> None:
         _warn_current_sign(ctx, mask)
         _check_speed_unit(ctx, mask)
     elif rec.I is None and np.any(rec.omega):
-        # A speed-only record (on-board logs): its turning samples stand in for the cranking
-        # phase; a factor of 9.55 stays visible whether the engine cranks or idles after.
-        turning = np.abs(rec.omega) >= 0.25 * float(np.quantile(np.abs(rec.omega), 0.99))
-        _check_speed_unit(ctx, turning)
+        _check_speed_unit(ctx, _speed_only_cranking(rec))
     if rec.U_b is not None:
         _warn_voltage(ctx)
     for name, unit in rec.channel_units.items():
         if unit == "K":
             _warn_temperature(ctx, name)
     _warn_meta_temperature(ctx)
+
+
+_SPEED_ONLY_CRANK_S = 0.5
+"""[s] of a speed-only record from the speed's onset judged as its cranking phase."""
+
+
+def _speed_only_cranking(rec: CrankingRecord) -> np.ndarray:
+    """The samples of a speed-only record (an on-board log) that stand in for its cranking
+    phase: the first ``_SPEED_ONLY_CRANK_S`` from the speed's onset (above 5 % of its 99th
+    percentile).  A crank comes first and lasts at least that long (a diagnosis needs 0.3 s).
+    After an ignition the engine runs 4-6 times faster than it cranked, so a share of the
+    top speed does not find the crank: the samples above a quarter of the 99th percentile,
+    as this was judged before, were the run-up's alone on the on-board campaign's -25 °C
+    logs (1.1 s at 144 rpm, then 0.4 s up to 740 rpm: "734 rpm ... the values look like
+    rpm", refused)."""
+    speed = np.abs(rec.omega)
+    turning = speed >= 0.05 * float(np.quantile(speed, 0.99))
+    t_on = float(rec.t[int(np.argmax(turning))])
+    return turning & (rec.t <= t_on + _SPEED_ONLY_CRANK_S)
 
 
 def require_signals(

@@ -562,6 +562,21 @@ def test_in_memory_records_are_named_by_field() -> None:
         validate_record(_memory_record(omega=base_columns()["speed [rpm]"]))
 
 
+def test_speed_only_record_is_judged_on_its_crank_not_its_run_up() -> None:
+    """An on-board log (speed only, SI): 2 s at rest, 1.1 s cranking at 144 rpm, then the
+    ignition's run-up to 740 rpm for 0.4 s (the campaign's -25 °C EEC1 logs).  A share of the
+    top speed (a quarter of 740 = 185 rpm) found only the run-up: 734 rpm, 'look like rpm',
+    refused.  Judged on its first 0.5 s of turning it loads; the same crank in rpm labelled
+    rad/s (144 "rad/s" = 1375 rpm) is still refused."""
+    t = np.arange(0.0, 3.5, 0.02)
+    rpm = np.where(t < 2.0, 0.0, np.where(t < 3.1, 144.0, 740.0))
+    record = CrankingRecord(t, None, None, rpm * np.pi / 30.0, meta=RecordMeta())
+    validate_record(record, CheckOptions(sampling_tolerance=None))
+    scaled = CrankingRecord(t, None, None, rpm, meta=RecordMeta())
+    with pytest.raises(DataError, match=r"median speed 144 rad/s \(1375 rpm\).*look like rpm"):
+        validate_record(scaled, CheckOptions(sampling_tolerance=None))
+
+
 def test_options_are_configurable(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     monkeypatch.chdir(tmp_path)
     jitter = write_csv("jitter.csv", rows=patched(700, 0, repr(700.03 / FS)))
