@@ -54,7 +54,7 @@ from cranking.systems import operating_point, system
 from estimation import find_cranking_window
 from estimation.checks import DataError
 from estimation.identifiability import assess
-from estimation.optimiser import Evaluator, FitResult, covariance, fit, null_directions
+from estimation.optimiser import Evaluator, FitResult, covariance, fit, null_directions, run_calls
 from estimation.record import CrankingRecord
 from estimation.residuals import RECORD, CrankingResiduals
 from estimation.sensors import (
@@ -433,13 +433,18 @@ def _check_temperature_option(record: CrankingRecord, path: Path, temperature_C:
 
 
 def _check_calibration_step(
-    res: CrankingResiduals, space: ParameterSpace, u: np.ndarray, cal: Calibration
+    res: CrankingResiduals,
+    space: ParameterSpace,
+    u: np.ndarray,
+    cal: Calibration,
+    executor: Executor | None = None,
 ) -> None:
     """The step check of ``crank simulate`` (``cranking.step_check.check_step``) on one
     simulation of the record at the start of the fit: a calibration the co-simulation cannot
     follow at the fit's step (an engine inertia of 0.01 kg·m²: h·k/J = 14) is refused before
-    the fit, which would otherwise run on a diverging model (issue #22 class 2)."""
-    sim = res.simulate(u)
+    the fit, which would otherwise run on a diverging model (issue #22 class 2).  Simulated on
+    a worker (whose FMUs the start grid made), not here."""
+    (sim,) = run_calls(executor, [(res, "simulate", u)])
     parameters = space.to_parameters(u)
     soc = float(parameters["Battery"]["SOC_0"])
     columns = {
@@ -714,7 +719,7 @@ def fit_condition(
         progress(f"{sensors}: start grid")
     u0, grid = _grid_start(start, space2, cal, executor)
     nfev = grid["points"]
-    _check_calibration_step(res2, space2, u0, cal)
+    _check_calibration_step(res2, space2, u0, cal, executor)
     if long_crank:
         if progress:
             progress(f"{sensors}: least squares on the first {START_WINDOW:g} s")
@@ -771,10 +776,16 @@ def fit_condition(
     else:
         final, space, res = fit2, space2, res2
 
-    # The residuals and the signals at the estimate, simulated by a worker (whose FMUs are
-    # made) rather than here; the same deterministic simulation wherever it runs.
-    at_estimate, sim = Evaluator(res, executor).calls(
-        [("evaluate", final.u), ("simulate", final.u)]
+    # The residuals and the signals at the estimate, and the residuals at half the step (the
+    # budget's discretisation term), simulated by the workers (whose FMUs are made) at once
+    # rather than here; the same deterministic simulations wherever they run.
+    at_estimate, sim, at_half = run_calls(
+        executor,
+        [
+            (res, "evaluate", final.u),
+            (res, "simulate", final.u),
+            (uncertainty.half_step(res), "evaluate", final.u),
+        ],
     )
     r = at_estimate.r
     blocks = len(outputs)
@@ -801,7 +812,7 @@ def fit_condition(
         known_t0 = np.zeros_like(cov_u)
         known_t0[np.ix_(keep, keep)] = hac_covariance(jac[:, keep], r, blocks, lag)
     budget = uncertainty.budget(
-        res, final.u, r, jac, cov_u, accuracy, cal, executor, cov_noise_known_t0=known_t0
+        res, final.u, r, jac, cov_u, accuracy, cal, executor, known_t0, at_half
     )
     nfev += budget.details["discretisation"].get("simulations", 1)
     nfev += budget.details["calibration"]["simulations"]

@@ -67,7 +67,7 @@ import numpy as np
 from estimation.checks import DataError
 from estimation.execution import map_interruptible
 from estimation.optimiser import Evaluator
-from estimation.residuals import CrankingResiduals
+from estimation.residuals import CrankingResiduals, Evaluation
 from estimation.sensors import SensorAccuracy
 from estimation.uncertainty import offset_covariance
 from fmus.parameters import ParameterError, merge
@@ -182,13 +182,26 @@ def _shift(jac: np.ndarray, dr: np.ndarray) -> np.ndarray:
     return -np.linalg.lstsq(jac, dr, rcond=None)[0]
 
 
-def discretisation_term(
-    res: CrankingResiduals, u: np.ndarray, r_h: np.ndarray, jac: np.ndarray
-) -> tuple[np.ndarray, dict[str, Any]]:
-    """Richardson estimate of the co-simulation's error at h, propagated (module docstring)."""
+def half_step(res: CrankingResiduals) -> CrankingResiduals:
+    """The same residuals through the co-simulation at half its communication step."""
     half = copy.copy(res)
     half.step = res.step / 2.0
-    ev = half.evaluate(u)
+    return half
+
+
+def discretisation_term(
+    res: CrankingResiduals,
+    u: np.ndarray,
+    r_h: np.ndarray,
+    jac: np.ndarray,
+    ev: Evaluation | None = None,
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """Richardson estimate of the co-simulation's error at h, propagated (module docstring).
+
+    ``ev``: ``half_step(res).evaluate(u)`` where the caller has run it already (on a worker,
+    beside the simulations at the estimate); else it runs here."""
+    if ev is None:
+        ev = half_step(res).evaluate(u)
     if ev.error is not None:  # not counted, and said so (the report warns)
         return np.zeros((u.size, u.size)), {"step_s": res.step, "failed": ev.error}
     q = 2.0**COSIM_ORDER / (2.0**COSIM_ORDER - 1.0)
@@ -362,13 +375,15 @@ def budget(
     cal,
     executor: Executor | None = None,
     cov_noise_known_t0: np.ndarray | None = None,
+    half: Evaluation | None = None,
 ) -> Budget:
     """Every source of the module docstring at the estimate ``u`` (residuals ``r``, Jacobian
     ``jac``, noise covariance ``cov_noise``; ``cal`` a ``diagnosis.calibration.Calibration``).
 
     ``cov_noise_known_t0``: the noise covariance had the switch-on instant been known (t_0's
     row and column zero); given, the noise term is split into it and the ``switch-on
-    instant`` term, their difference."""
+    instant`` term, their difference.  ``half``: the residuals at ``u`` at half the step
+    (``discretisation_term``), if already simulated."""
     terms = {"noise": cov_noise}
     details: dict[str, dict[str, Any]] = {"noise": {"method": "Newey–West HAC"}}
     if cov_noise_known_t0 is not None:
@@ -380,7 +395,7 @@ def budget(
             "(its positive semi-definite part)"
         }
     terms["sensor offsets"], details["sensor offsets"] = offset_term(res, jac, accuracy)
-    terms["discretisation"], details["discretisation"] = discretisation_term(res, u, r, jac)
+    terms["discretisation"], details["discretisation"] = discretisation_term(res, u, r, jac, half)
     details["discretisation"]["simulations"] = 1
     terms["convergence"], details["convergence"] = convergence_term(jac, r)
     terms["calibration"], details["calibration"] = calibration_term(

@@ -28,7 +28,7 @@ import math
 import pickle
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -57,6 +57,15 @@ RANK_RCOND = 1e-9
 def _call(residuals: Any, method: str, u: np.ndarray) -> Any:
     """Worker entry point (module level, so that it pickles): ``residuals.<method>(u)``."""
     return getattr(residuals, method)(u)
+
+
+def run_calls(executor: Executor | None, calls: Sequence[tuple[Any, str, np.ndarray]]) -> list:
+    """``residuals.<method>(u)`` for each (residuals, method, u) of ``calls``, all submitted
+    at once: in the executor's workers, whose FMU instances are made, rather than here,
+    where a first simulation makes its own (``Evaluator.calls`` for one residuals)."""
+    return map_interruptible(
+        executor, _call, [c[0] for c in calls], [c[1] for c in calls], [c[2] for c in calls]
+    )
 
 
 class EvaluationCache:
@@ -175,13 +184,7 @@ class Evaluator:
         the same deterministic code, and the joins are those of the serial methods."""
         parts = getattr(self.residuals, "parts", None)
         if self.executor is None or not parts:
-            return map_interruptible(
-                self.executor,
-                _call,
-                [self.residuals] * len(calls),
-                [m for m, _ in calls],
-                [u for _, u in calls],
-            )
+            return run_calls(self.executor, [(self.residuals, m, u) for m, u in calls])
         k = len(parts)
         split = [self.residuals.split(m) for m, _ in calls]
         flat = map_interruptible(

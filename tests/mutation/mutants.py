@@ -564,7 +564,7 @@ MUTANTS: tuple[Mutant, ...] = (
         "calibration-step-unchecked",
         "data",
         "diagnosis/condition.py",
-        "    _check_calibration_step(res2, space2, u0, cal)\n",
+        "    _check_calibration_step(res2, space2, u0, cal, executor)\n",
         "",
         ("tests/test_errors.py",),
         "crank diagnose fits with a calibration the co-simulation cannot follow (J = 0.01)",
