@@ -106,6 +106,7 @@ def machine_info() -> dict[str, Any]:
         if hasattr(os, "sched_getaffinity")
         else os.cpu_count(),
         "load_average_1_5_15": list(os.getloadavg()) if hasattr(os, "getloadavg") else None,
+        "master_step": master_step(),
         "python": sys.version.split()[0],
         "platform": platform.platform(),
         "packages": {
@@ -115,13 +116,28 @@ def machine_info() -> dict[str, Any]:
     }
 
 
+def master_step() -> str:
+    """Which fixed step the co-simulation master runs: "compiled", or "Python (why)".  The
+    Python step costs about twice the CPU (one on-board diagnosis through the CLI, load 14:
+    29.5 against 15.0 CPU-s), and it runs whenever ``orchestrator/_step`` is older than the
+    sources it mirrors (a checkout or rebase without ``build_fmus.py``), which the master
+    only logs: a timing that does not say so cannot be compared."""
+    from orchestrator import compiled_step
+
+    why = compiled_step.unavailable()
+    return "compiled" if why is None else f"Python ({why})"
+
+
 def load_note(machine: dict[str, Any]) -> str:
-    """One line on how busy the machine was (the numbers are only as quiet as it was)."""
+    """One line on how busy the machine was (the numbers are only as quiet as it was), and
+    the master's step where it is not the compiled one."""
     start = machine.get("load_average_1_5_15") or [math.nan]
     end = os.getloadavg()[0] if hasattr(os, "getloadavg") else math.nan
+    step = machine.get("master_step", "compiled")
     return (
         f"load average (1 min) {start[0]:.2f} at start, {end:.2f} at end, "
         f"on {machine.get('cpus_available')} CPUs"
+        + ("" if step == "compiled" else f"; master step: {step}")
     )
 
 

@@ -42,6 +42,7 @@ from benchlib import (
     load_note,
     log,
     machine_info,
+    master_step,
     median,
     pyplot,
     table,
@@ -404,32 +405,61 @@ def print_onboard(rows: list[dict], summary: dict) -> None:
         print(json.dumps(s, indent=1))
 
 
-def timed_onboard(cal, workers: int, samples: int) -> dict:
-    """One diagnosis of an EEC1 record as `crank diagnose` runs it (forecast at −20/−25 °C
-    with ``samples`` draws; the worker pool's start-up included)."""
+def timed_onboard(cal, workers: int, samples: int, out: Path) -> dict:
+    """One diagnosis of an EEC1 record exactly as a user runs it: the fleet record R × 1.5 at
+    −25 °C written as a candump log (``testcell.bus``, as `crank campaign --sensors on-board`
+    writes it) and the calibration as a parameters.json, then `crank diagnose --record
+    X.log --calibration cal.json` in a subprocess (forecast at −20/−25 °C with ``samples``
+    draws, ``workers`` workers).  Wall time of the command; CPU time of the command and its
+    worker processes (getrusage of the reaped child: the pool has ended when it exits);
+    the load average before and after (a shared machine).  Files in ``out``/timed."""
     import resource
+    import shutil
+    import subprocess
 
-    from diagnosis.condition import prepare_record
-    from diagnosis.pipeline import diagnose
-    from estimation.execution import executor
+    from testcell.bus import write_logs
 
     entry = next(e for e in fleet(False) if e["id"] == "Rx1.5_-25C")
     _, record, _ = onboard_made(entry, cal, 0.02)
-    t0, c0 = time.perf_counter(), time.process_time()
+    folder = out / "timed"  # the log, the calibration and the command's --out: made afresh
+    shutil.rmtree(folder, ignore_errors=True)
+    folder.mkdir(parents=True)
+    log_file = write_logs(record, folder / "crank_Rx1p5_-25C", folder)[0]
+    calibration = folder / "cal.json"
+    calibration.write_text(json.dumps({k: cal.parameters[k] for k in ("Engine2", "StarterMotor2")}))
+    crank = Path(sys.executable).with_name("crank")
+    command = [str(crank)] if crank.is_file() else [sys.executable, "-m", "crank"]
+    command += [
+        "diagnose", "--record", str(log_file), "--calibration", str(calibration),
+        "--samples", str(samples), "--workers", str(workers), "--out", str(folder / "out"),
+    ]  # fmt: skip
+    load_before = list(os.getloadavg())
     children0 = resource.getrusage(resource.RUSAGE_CHILDREN)
-    with executor(workers) as ex:
-        prep = prepare_record(record, Path("onboard.csv"), None, "speed", None, 5)
-        d = diagnose(prep, cal, "speed", FORECAST_C, samples, ex)
-    children = resource.getrusage(resource.RUSAGE_CHILDREN)  # the pool has ended: counted
-    child_cpu = (children.ru_utime + children.ru_stime) - (children0.ru_utime + children0.ru_stime)
+    t0 = time.perf_counter()
+    done = subprocess.run(command, capture_output=True, text=True, check=False)
+    wall = time.perf_counter() - t0
+    if done.returncode != 0:
+        raise SystemExit(f"the timed `crank diagnose` failed: {done.stderr.strip()[-500:]}")
+    children = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (children.ru_utime + children.ru_stime) - (children0.ru_utime + children0.ru_stime)
+    d = json.loads((folder / "out" / "diagnosis.json").read_text())
     return {
         "record": entry["id"],
+        "file": log_file.name,
+        "command": " ".join(
+            ["crank", *(a.replace(f"{folder}/", "") for a in command[command.index("diagnose") :])]
+        ),
         "samples": samples,
-        "wall_s": time.perf_counter() - t0,
-        "cpu_s": time.process_time() - c0 + child_cpu,
+        "workers": workers,
+        "wall_s": wall,
+        "cpu_s": cpu,
         "fit_s": d["wall_time_s"]["fit"],
         "simulations": d["optimiser"]["simulations"],
+        "SOC_0": d["estimates"]["SOC_0"]["value"],
+        "R_00_ratio": d["estimates"]["R_00_ratio"]["value"],
+        "load_average_before": load_before,
         "load_average_after": list(os.getloadavg()),
+        "master_step": master_step(),
     }
 
 
@@ -458,15 +488,16 @@ def onboard_main(args, cal) -> int:
             )
     rows = [done[(i, c)] for c in cases for i in ONBOARD_CASES[c][2] if (i, c) in done]
     summary = onboard_summary(rows)
-    timing = timed_onboard(cal, args.workers, 16) if args.timed else None
+    timing = timed_onboard(cal, args.workers, 16, args.out) if args.timed else None
     print_onboard(rows, summary)
     print("\n" + load_note(machine))
     if timing:
         print(
-            f"one EEC1 diagnosis as `crank diagnose` runs it (speed only, forecast at "
-            f"-20/-25 °C with 16 draws, {args.workers} workers): {timing['wall_s']:.1f} s wall, "
-            f"{timing['cpu_s']:.1f} CPU-s (fit {timing['fit_s']:.1f} s wall), "
-            f"{timing['simulations']} fit simulations"
+            f"one EEC1 diagnosis through the CLI ({timing['command']}; speed only, forecast at "
+            f"-20/-25 °C): {timing['wall_s']:.1f} s wall, {timing['cpu_s']:.1f} CPU-s (command "
+            f"and workers; fit {timing['fit_s']:.1f} s wall), {timing['simulations']} fit "
+            f"simulations; load average {timing['load_average_before'][0]:.2f} before, "
+            f"{timing['load_average_after'][0]:.2f} after; master step {timing['master_step']}"
         )
     write_json(
         args.out / "diagnosis_onboard.json",
@@ -892,7 +923,11 @@ def main() -> int:
         "--onboard", action="store_true", help="the on-board fleet of issue #19 instead"
     )
     ap.add_argument("--case", action="append", help="--onboard: only this case (repeatable)")
-    ap.add_argument("--timed", action="store_true", help="--onboard: also time one diagnosis")
+    ap.add_argument(
+        "--timed",
+        action="store_true",
+        help="--onboard: also time one `crank diagnose` of an EEC1 candump log (subprocess)",
+    )
     args = ap.parse_args()
 
     from cranking.systems import full_parameters
