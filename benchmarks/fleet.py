@@ -1,7 +1,8 @@
 """A virtual fleet through ``crank diagnose --records`` (issue #24): ageing batteries, a season.
 
     .venv/bin/python benchmarks/fleet.py [--trucks 6] [--cranks 3] [--months 5] [--workers 2]
-        [--samples 4] [--sensors speed] [--out out/benchmarks/fleet] [--write-readme]
+        [--scheduler local] [--samples N] [--sensors speed] [--out out/benchmarks/fleet]
+        [--compare] [--kill-after N] [--profile] [--write-readme]
 
 The fleet: ``--trucks`` trucks, each cranked ``--cranks`` times on random days over
 ``--months`` months from 1 October 2026.  Every truck's battery ages at a known rate: the
@@ -15,13 +16,31 @@ quantisation), i.e. not the co-simulation the diagnosis fits with; they carry ``
 (the physical defaults), so what is measured is the diagnosis and the trend.
 
 The batch is the real CLI in a subprocess (``crank diagnose --records manifest.csv``, design
-temperature −20 °C, p_start ≥ 0.9).  The truth of each truck's trend: the true R_00 line and
-the critical ratio of a start at −20 °C from its true mean charge (the same
-``diagnosis.trend.critical_ratio`` on the true battery), hence the true day p_start falls
-below 0.9.  Printed: per truck the true and estimated ageing, significance, the predicted and
-true days; the CPU per record (from the rows: the worker's CPU time), the memory per worker
-(peak RSS), the wall time.  The figures of a run go to ``fleet.json`` in --out (and with
-``--write-readme`` to benchmarks/README.md's ``current:fleet`` block).
+temperature −20 °C, p_start ≥ 0.9, the command's default draws and forecast temperatures
+unless ``--samples`` is given).  Each batch starts in an empty folder and is measured from the
+outside:
+
+* **CPU**: all processes of the batch (the command, its pool or Dask workers and nannies),
+  from ``os.wait4``'s resource usage of the command (its reaped descendants included) and,
+  independently, the sum of per-process CPU times sampled with psutil every 0.5 s; records per
+  CPU-hour = 3600 × records / that CPU.  Beside it the median of the tasks' own CPU time (the
+  worker's ``process_time`` over one record: load, fit, σ budget, profile intervals, forecast).
+* **Memory per worker**: the peak RSS of every worker process over the whole batch, sampled
+  with psutil, and the workers' own ``getrusage`` peak in their last row.
+* **Accuracy**: each record's SOC_0 and R_00 ratio against the truth, and whether the truth
+  lies in the reported 2σ intervals.
+* **Trend**: per truck the true and estimated ageing, significance, the predicted and true
+  days (the true R_00 line and the critical ratio of a start at −20 °C from its true mean
+  charge, ``diagnosis.trend.critical_ratio`` on the true battery); the truly crossing trucks
+  found and the false alarms.
+
+``--compare`` runs the same fleet three times side by side — a process pool of 1 worker, of 2,
+and a Dask ``LocalCluster`` of 2 — and checks that the three tables (diagnoses.jsonl without the
+workers' own timing and memory columns, trends.json) are identical.  ``--kill-after N`` kills
+the batch's whole process group with SIGKILL once N rows are on disk, starts it again on the
+same folder and checks that it ends with every record once and did not repeat the N.  The
+figures of a run go to ``fleet.json`` in --out (and with ``--write-readme`` to
+benchmarks/README.md's ``current:fleet`` block).
 """
 
 from __future__ import annotations
@@ -31,13 +50,18 @@ import csv
 import datetime as dt
 import json
 import math
+import os
+import shutil
+import signal
 import statistics
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
 import numpy as np
+import psutil  # with the dask extra (distributed needs it)
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from benchlib import (
@@ -184,17 +208,382 @@ def profile_one(record: Path, calibration: Path, args: argparse.Namespace) -> li
     return out
 
 
+TIMING_COLUMNS = ("cpu_s", "wall_s", "worker_pid", "rss_mb", "peak_rss_mb")
+"""A row's columns about the worker that made it, not about the record: left out when the
+tables of two runs are compared."""
+SAMPLE_S = 0.5
+"""Interval of the psutil sampling of the batch's processes."""
+
+
+def batch_argv(
+    folder: Path,
+    calibration: Path,
+    out: Path,
+    args: argparse.Namespace,
+    workers: int,
+    scheduler: str | None,
+) -> list[str]:
+    """The ``crank diagnose --records`` command of one batch."""
+    argv = [
+        sys.executable,
+        "-m",
+        "crank",
+        "diagnose",
+        "--records",
+        str(folder / "manifest.csv"),
+        "--calibration",
+        str(calibration),
+        "--sensors",
+        args.sensors,
+        f"--design-temperature={DESIGN_C:g}",
+        "--workers",
+        str(workers),
+        "--out",
+        str(out),
+    ]
+    if args.samples is not None:
+        argv += ["--samples", str(args.samples)]
+    if scheduler:
+        argv += ["--scheduler", scheduler]
+    return argv
+
+
+class Sampler(threading.Thread):
+    """Every ``SAMPLE_S``: RSS and CPU time of the process ``root`` and all its descendants,
+    kept per process (peak RSS, last CPU time, what it is)."""
+
+    def __init__(self, root: int) -> None:
+        super().__init__(daemon=True)
+        self.root = psutil.Process(root)
+        self.peak: dict[int, float] = {}
+        self.cpu: dict[int, float] = {}
+        self.what: dict[int, str] = {}
+        self.stop = threading.Event()
+
+    def _sample(self) -> None:
+        try:
+            procs = [self.root, *self.root.children(recursive=True)]
+        except psutil.Error:
+            return
+        for proc in procs:
+            try:
+                with proc.oneshot():
+                    rss = proc.memory_info().rss / 1e6
+                    t = proc.cpu_times()
+                    if proc.pid not in self.what:
+                        self.what[proc.pid] = " ".join(proc.cmdline()[1:4])[:80]
+            except psutil.Error:
+                continue
+            self.peak[proc.pid] = max(self.peak.get(proc.pid, 0.0), rss)
+            self.cpu[proc.pid] = t.user + t.system
+
+    def run(self) -> None:
+        while not self.stop.wait(SAMPLE_S):
+            self._sample()
+
+
+def journal_rows(out: Path) -> list[dict]:
+    path = out / "diagnoses.jsonl"
+    if not path.is_file():
+        return []
+    return [json.loads(x) for x in path.read_text().splitlines() if x.strip()]
+
+
+def run_measured(argv: list[str], out: Path, kill_after: int | None = None) -> dict:
+    """Run one batch command; its wall time, CPU of all its processes (wait4 and psutil),
+    the sampled peak RSS per process and the load.  With ``kill_after``: SIGKILL to the whole
+    process group once that many rows are in the journal."""
+    load0 = os.getloadavg()[0]
+    t0 = time.perf_counter()
+    logs = out.parent / f"{out.name}.log"
+    with logs.open("a") as log_file:
+        p = subprocess.Popen(
+            argv, cwd=REPO, stdout=log_file, stderr=log_file, start_new_session=True
+        )
+        sampler = Sampler(p.pid)
+        sampler.start()
+        killed = False
+        try:
+            while True:
+                pid, status, usage = os.wait4(p.pid, os.WNOHANG)
+                if pid:
+                    break
+                if kill_after is not None and not killed and len(journal_rows(out)) >= kill_after:
+                    os.killpg(p.pid, signal.SIGKILL)  # the command and its workers: a crash
+                    killed = True
+                time.sleep(0.2)
+        finally:
+            sampler.stop.set()
+            sampler.join()
+    p.returncode = os.waitstatus_to_exitcode(status)
+    return {
+        "returncode": p.returncode,
+        "killed": killed,
+        "log": str(logs),
+        "wall_s": time.perf_counter() - t0,
+        "cpu_s_wait4": usage.ru_utime + usage.ru_stime,
+        "cpu_s_sampled": sum(sampler.cpu.values()),
+        "peak_rss_mb_sampled": sampler.peak,
+        "processes": sampler.what,
+        "load_start": load0,
+        "load_end": os.getloadavg()[0],
+    }
+
+
+def comparable(rows: list[dict]) -> dict[str, dict]:
+    """The rows by key without the worker's timing/memory columns (what must not depend on
+    where a record ran)."""
+    return {r["key"]: {k: v for k, v in r.items() if k not in TIMING_COLUMNS} for r in rows}
+
+
+def differences(a: dict[str, dict], b: dict[str, dict]) -> list[str]:
+    """Where two tables differ (cells compared exactly; NaN equals NaN)."""
+    out = [f"key {k} in one table only" for k in sorted(set(a) ^ set(b))]
+    for k in sorted(set(a) & set(b)):
+        for c in sorted(set(a[k]) | set(b[k])):
+            x, y = a[k].get(c), b[k].get(c)
+            same = x == y or (isinstance(x, float) and isinstance(y, float) and x != x and y != y)
+            if not same:
+                out.append(f"{k}: {c}: {x!r} against {y!r}")
+    return out
+
+
+def accuracy(rows: list[dict], fleet: list[dict]) -> dict:
+    """Each diagnosed record against its truth: SOC_0 and R_00 ratio errors, 2σ coverage."""
+    truth = {c["file"]: c for t in fleet for c in t["cranks"]}
+    d_soc, d_R, in_soc, in_R = [], [], [], []
+    for r in rows:
+        c = truth.get(r["key"])
+        if r["status"] != "ok" or c is None:
+            continue
+        d_soc.append(r["SOC_0"] - c["SOC_0"])
+        d_R.append(r["R_00_ratio"] / c["R_00_ratio"] - 1.0)
+        for name, hits in (("SOC_0", in_soc), ("R_00_ratio", in_R)):
+            lo, hi = r.get(f"{name}_lo"), r.get(f"{name}_hi")
+            if lo is not None and hi is not None:
+                hits.append(lo <= c[name] <= hi)
+    n = len(d_soc)
+    return {
+        "records": n,
+        "SOC_0_abs_error_median": statistics.median(abs(x) for x in d_soc) if n else None,
+        "SOC_0_abs_error_max": max(abs(x) for x in d_soc) if n else None,
+        "SOC_0_within_0.05": sum(abs(x) <= 0.05 for x in d_soc),
+        "R_00_ratio_rel_error_median": statistics.median(abs(x) for x in d_R) if n else None,
+        "R_00_ratio_rel_error_max": max(abs(x) for x in d_R) if n else None,
+        "SOC_0_truth_in_2sigma": f"{sum(in_soc)}/{len(in_soc)}",
+        "R_00_ratio_truth_in_2sigma": f"{sum(in_R)}/{len(in_R)}",
+    }
+
+
+def trend_check(fleet: list[dict], trends: dict, cal) -> tuple[list[list], dict]:
+    """Per truck the trend against its truth; the counts of the acceptance (found, missed,
+    false alarms) and of significant slopes among the fast-ageing and flat trucks."""
+    from diagnosis.trend import HORIZON_DAYS
+
+    table, c = (
+        [],
+        dict.fromkeys(
+            (
+                "at_risk",
+                "at_risk_found",
+                "false_alarms",
+                "not_at_risk",
+                "ageing",
+                "ageing_found_significant",
+                "flat",
+                "flat_found_significant",
+            ),
+            0,
+        ),
+    )
+    for truck in fleet:
+        v = trends.get(truck["vehicle"], {})
+        truth = true_trend(truck, cal)
+        last = max(x["day"] for x in truck["cranks"])
+        at_risk = truth["day"] - last <= HORIZON_DAYS  # the true battery stops starting
+        flagged = v.get("replace_within_days") is not None
+        c["at_risk"] += at_risk
+        c["at_risk_found"] += at_risk and flagged
+        c["not_at_risk"] += not at_risk
+        c["false_alarms"] += flagged and not at_risk
+        fast = truck["R_per_year"] >= FAST_AGEING
+        c["ageing"] += fast
+        c["ageing_found_significant"] += fast and bool(v.get("significant"))
+        c["flat"] += not fast
+        c["flat_found_significant"] += (not fast) and bool(v.get("significant"))
+        table.append(
+            [
+                truck["vehicle"],
+                truck["R_per_year"],
+                v.get("R_00_ratio_per_year"),
+                v.get("R_00_ratio_per_year_std"),
+                "yes" if v.get("significant") else "no",
+                truth["R_crit"],
+                v.get("R_crit"),
+                truth["day"] - last,
+                v.get("replace_within_days"),
+                "yes" if at_risk else "no",
+            ]
+        )
+    c["found_fraction"] = c["at_risk_found"] / c["at_risk"] if c["at_risk"] else None
+    c["false_alarm_fraction"] = c["false_alarms"] / c["not_at_risk"] if c["not_at_risk"] else None
+    return table, c
+
+
+TREND_HEADERS = [
+    "truck",
+    "true R/yr",
+    "est. R/yr",
+    "σ",
+    "significant",
+    "true R_crit",
+    "est. R_crit",
+    "true days left",
+    "replace within [d]",
+    "at risk",
+]
+
+
+def batch_figures(label: str, run: dict, rows: list[dict]) -> dict:
+    """One batch's throughput and memory figures from its measurement and rows."""
+    ok = [r for r in rows if r["status"] == "ok"]
+    task_cpu = [r["cpu_s"] for r in ok]
+    workers = sorted({r["worker_pid"] for r in rows})
+    rows_peak = {}
+    for r in rows:
+        rows_peak[r["worker_pid"]] = max(rows_peak.get(r["worker_pid"], 0.0), r["peak_rss_mb"])
+    sampled = run["peak_rss_mb_sampled"]
+    cpu = run["cpu_s_wait4"]
+    busy: dict[int, float] = {}  # wall time inside tasks, per worker
+    for r in rows:
+        busy[r["worker_pid"]] = busy.get(r["worker_pid"], 0.0) + r["wall_s"]
+    task_wall = sum(r["wall_s"] for r in ok)
+    return {
+        "run": label,
+        "records": len(rows),
+        "diagnosed": len(ok),
+        "load_start": run["load_start"],
+        "load_end": run["load_end"],
+        "wall_s": run["wall_s"],
+        "cpu_s_all_processes": cpu,
+        "cpu_s_all_processes_sampled": run["cpu_s_sampled"],
+        "cpu_s_tasks": sum(task_cpu),
+        "cpu_s_per_task_median": statistics.median(task_cpu) if task_cpu else None,
+        "records_per_cpu_hour": 3600.0 * len(rows) / cpu if cpu else None,
+        "records_per_cpu_hour_tasks": 3600.0 * len(ok) / sum(task_cpu) if task_cpu else None,
+        "workers": len(workers),
+        "worker_busy_fraction": {str(w): busy[w] / run["wall_s"] for w in workers},
+        "task_cpu_per_wall": sum(task_cpu) / task_wall if task_wall else None,
+        "peak_rss_mb_per_worker_sampled": {str(w): sampled.get(w) for w in workers},
+        "peak_rss_mb_per_worker_getrusage": {str(w): rows_peak[w] for w in workers},
+        "peak_rss_mb_all_processes_sampled": {
+            f"{pid} {run['processes'].get(pid, '')}": mb for pid, mb in sampled.items()
+        },
+    }
+
+
+FIGURE_HEADERS = [
+    "run",
+    "load start→end",
+    "wall [s]",
+    "CPU all processes [s]",
+    "records / CPU-h",
+    "task CPU median [s]",
+    "workers busy",
+    "CPU / wall in tasks",
+    "peak RSS per worker [MB]",
+    "speed-up vs 1 worker",
+    "table as pool 2",
+]
+
+
+def figure_row(f: dict, base_wall: float | None, same: str) -> list:
+    sampled = [v for v in f["peak_rss_mb_per_worker_sampled"].values() if v is not None]
+    rusage = list(f["peak_rss_mb_per_worker_getrusage"].values())
+    peak = f"{max(sampled):.0f} (getrusage {max(rusage):.0f})" if sampled else "–"
+    return [
+        f["run"],
+        f"{f['load_start']:.1f}→{f['load_end']:.1f}",
+        f["wall_s"],
+        f["cpu_s_all_processes"],
+        f["records_per_cpu_hour"],
+        f["cpu_s_per_task_median"],
+        " / ".join(f"{b:.0%}" for b in f["worker_busy_fraction"].values()),
+        f["task_cpu_per_wall"],
+        peak,
+        base_wall / f["wall_s"] if base_wall else None,
+        same,
+    ]
+
+
+def measure(label: str, argv: list[str], out: Path) -> tuple:
+    """A batch from an empty folder: (figures, rows, trends)."""
+    shutil.rmtree(out, ignore_errors=True)
+    (out.parent / f"{out.name}.log").unlink(missing_ok=True)
+    log(f"batch {label}: " + " ".join(argv[3:]))
+    run = run_measured(argv, out)
+    if run["returncode"] != 0:
+        raise SystemExit(f"batch {label} failed ({run['returncode']}): see {out}.log")
+    rows = journal_rows(out)
+    trends = json.loads((out / "trends.json").read_text())
+    figures = batch_figures(label, run, rows)
+    log(
+        f"batch {label}: {figures['records']} records, wall {figures['wall_s']:.0f} s, "
+        f"CPU {figures['cpu_s_all_processes']:.0f} s, "
+        f"{figures['records_per_cpu_hour']:.0f} records/CPU-h"
+    )
+    return figures, rows, trends
+
+
+def kill_and_resume(argv: list[str], out: Path, kill_after: int) -> dict:
+    """SIGKILL the batch's process group after ``kill_after`` rows, start it again, check
+    that every record is there once and the rows written before the kill are untouched."""
+    shutil.rmtree(out, ignore_errors=True)
+    log(f"kill-resume: SIGKILL after {kill_after} rows")
+    first = run_measured(argv, out, kill_after=kill_after)
+    before = (out / "diagnoses.jsonl").read_bytes()
+    n_before = len(journal_rows(out))
+    cut = before[: before.rfind(b"\n") + 1]  # what the resumed batch keeps
+    second = run_measured(argv, out)
+    rows = journal_rows(out)
+    keys = [r["key"] for r in rows]
+    after = (out / "diagnoses.jsonl").read_bytes()
+    return {
+        "killed": first["killed"],
+        "returncode_killed": first["returncode"],
+        "rows_at_kill": n_before,
+        "returncode_resumed": second["returncode"],
+        "rows_after_resume": len(rows),
+        "distinct_keys": len(set(keys)),
+        "rows_before_kill_unchanged": after.startswith(cut),
+        "diagnosed_in_resumed_run": len(rows) - len(cut.splitlines()),
+        "wall_s_killed_run": first["wall_s"],
+        "wall_s_resumed_run": second["wall_s"],
+    }
+
+
 def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--trucks", type=int, default=6)
     ap.add_argument("--cranks", type=int, default=3)
     ap.add_argument("--months", type=float, default=5.0)
     ap.add_argument("--workers", type=int, default=2)
-    ap.add_argument("--samples", type=int, default=4)
+    ap.add_argument("--scheduler", help="'local' (a Dask LocalCluster) or a scheduler address")
+    ap.add_argument("--samples", type=int, help="forecast draws (default: the command's)")
     ap.add_argument("--sensors", default="speed")
     ap.add_argument("--seed", type=int, default=24)
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT / "fleet")
     ap.add_argument("--write-readme", action="store_true")
+    ap.add_argument(
+        "--compare",
+        action="store_true",
+        help="pool of 1, pool of 2 and Dask LocalCluster of 2 side by side",
+    )
+    ap.add_argument(
+        "--kill-after",
+        type=int,
+        help="SIGKILL the batch after N rows, resume it, check (then stop)",
+    )
     ap.add_argument(
         "--profile",
         action="store_true",
@@ -203,7 +592,6 @@ def main() -> int:
     args = ap.parse_args()
 
     from diagnosis.calibration import load_calibration
-    from diagnosis.trend import HORIZON_DAYS
     from fmus.parameters import physical_defaults, save
 
     machine = machine_info()
@@ -221,93 +609,92 @@ def main() -> int:
             args.out / "profile.json", {"machine": machine, "record": str(first), "rows": rows}
         )
         return 0
-    out = args.out / f"batch_{args.trucks}x{args.cranks}_w{args.workers}"
-    argv = [sys.executable, "-m", "crank", "diagnose", "--records", str(folder / "manifest.csv"),
-            "--calibration", str(calibration), "--sensors", args.sensors,
-            "--samples", str(args.samples), f"--forecast-temperatures={DESIGN_C:g}",
-            "--workers", str(args.workers), "--out", str(out)]  # fmt: skip
-    log("batch: " + " ".join(argv[3:]))
-    t0 = time.perf_counter()
-    p = subprocess.run(argv, cwd=REPO, text=True, capture_output=True)
-    wall = time.perf_counter() - t0
-    sys.stderr.write(p.stderr[-3000:])
-    print(p.stdout)
-    if p.returncode != 0:
-        return p.returncode
-    rows = [json.loads(x) for x in (out / "diagnoses.jsonl").read_text().splitlines() if x]
-    trends = json.loads((out / "trends.json").read_text())
+    name = f"batch_{args.trucks}x{args.cranks}"
+    if args.kill_after is not None:
+        out = args.out / f"{name}_kill"
+        argv = batch_argv(folder, calibration, out, args, args.workers, args.scheduler)
+        check = kill_and_resume(argv, out, args.kill_after)
+        print(json.dumps(check, indent=1))
+        write_json(args.out / "kill_resume.json", {"machine": machine, "check": check})
+        good = (
+            check["killed"]
+            and check["returncode_resumed"] == 0
+            and check["rows_after_resume"] == check["distinct_keys"]
+            and check["rows_before_kill_unchanged"]
+        )
+        return 0 if good else 1
+    if args.compare:
+        runs = [
+            ("pool, 1 worker", 1, None, "pool1"),
+            ("pool, 2 workers", 2, None, "pool2"),
+            ("Dask LocalCluster, 2 workers", 2, "local", "dask2"),
+        ]
+    else:
+        tag = f"{'dask' if args.scheduler else 'pool'}{args.workers}"
+        where = "Dask LocalCluster" if args.scheduler == "local" else args.scheduler or "pool"
+        runs = [(f"{where}, {args.workers} worker(s)", args.workers, args.scheduler, tag)]
+    results = {}
+    for label, workers, scheduler, tag in runs:
+        out = args.out / f"{name}_{tag}"
+        argv = batch_argv(folder, calibration, out, args, workers, scheduler)
+        results[tag] = measure(label, argv, out)
+    reference = "pool2" if "pool2" in results else next(iter(results))
+    ref_rows, ref_trends = comparable(results[reference][1]), results[reference][2]
+    base_wall = results["pool1"][0]["wall_s"] if "pool1" in results else None
+    figure_rows, sameness = [], {}
+    for tag, (figures, rows, trends) in results.items():
+        diff = differences(ref_rows, comparable(rows))
+        diff += [
+            f"trends.json of {v}"
+            for v in sorted(set(trends) | set(ref_trends))
+            if trends.get(v) != ref_trends.get(v)
+        ]
+        sameness[tag] = diff
+        same = "–" if tag == reference else ("identical" if not diff else f"{len(diff)} differ")
+        figure_rows.append(figure_row(figures, base_wall, same))
+    figures, rows, trends = results[reference]
     cal = load_calibration(calibration)
-    table_rows, hits, misses, false_alarms = [], 0, 0, 0
-    ageing_found, ageing, flat_flagged, flat = 0, 0, 0, 0
-    for truck in fleet:
-        v = trends.get(truck["vehicle"], {})
-        truth = true_trend(truck, cal)
-        last = max(c["day"] for c in truck["cranks"])
-        at_risk = truth["day"] - last <= HORIZON_DAYS  # the true battery stops starting
-        flagged = v.get("replace_within_days") is not None
-        hits += at_risk and flagged
-        misses += at_risk and not flagged
-        false_alarms += flagged and not at_risk
-        fast = truck["R_per_year"] >= FAST_AGEING
-        ageing += fast
-        ageing_found += fast and bool(v.get("significant"))
-        flat += not fast
-        flat_flagged += (not fast) and bool(v.get("significant"))
-        table_rows.append([
-            truck["vehicle"], truck["R_per_year"], v.get("R_00_ratio_per_year"),
-            v.get("R_00_ratio_per_year_std"), "yes" if v.get("significant") else "no",
-            truth["R_crit"], v.get("R_crit"), truth["day"] - last,
-            v.get("replace_within_days"), "yes" if at_risk else "no",
-        ])  # fmt: skip
-    ok = [r for r in rows if r["status"] == "ok"]
-    cpu = [r["cpu_s"] for r in ok]
-    peak = {}
-    for r in rows:
-        peak[r["worker_pid"]] = max(peak.get(r["worker_pid"], 0.0), r["peak_rss_mb"])
-    headers = ["truck", "true R/yr", "est. R/yr", "σ", "significant", "true R_crit",
-               "est. R_crit", "true days left", "replace within [d]", "at risk"]  # fmt: skip
-    md = markdown_table(headers, table_rows)
+    trend_rows, counts = trend_check(fleet, trends, cal)
+    acc = accuracy(rows, fleet)
     summary = {
         "trucks": args.trucks,
         "cranks_per_truck": args.cranks,
-        "records": len(rows),
-        "diagnosed": len(ok),
+        "samples": args.samples or "command default",
+        "batches": {tag: r[0] for tag, r in results.items()},
+        "differences_from_" + reference: {t: d[:20] for t, d in sameness.items()},
         "refused": [(r["key"], r["reason"]) for r in rows if r["status"] != "ok"],
-        "workers": args.workers,
-        "cpu_s_per_record_median": statistics.median(cpu) if cpu else None,
-        "cpu_s_per_record": cpu,
-        "records_per_cpu_hour": 3600.0 / statistics.median(cpu) if cpu else None,
-        "peak_rss_mb_per_worker": peak,
-        "wall_s": wall,
-        "at_risk_found": hits,
-        "at_risk_missed": misses,
-        "false_alarms": false_alarms,
-        "ageing_trucks": ageing,
-        "ageing_found_significant": ageing_found,
-        "flat_trucks": flat,
-        "flat_found_significant": flat_flagged,
+        "accuracy": acc,
+        "trend": counts,
         "load": load_note(machine),
     }
     write_json(
-        args.out / "fleet.json", {"machine": machine, "summary": summary, "table": table_rows}
+        args.out / "fleet.json", {"machine": machine, "summary": summary, "table": trend_rows}
     )
-    print(md)
-    print(json.dumps({k: v for k, v in summary.items() if k != "cpu_s_per_record"}, indent=1))
+    md_figures = markdown_table(FIGURE_HEADERS, figure_rows)
+    md_trends = markdown_table(TREND_HEADERS, trend_rows)
+    print(md_figures)
+    print()
+    print(md_trends)
+    print(json.dumps({k: v for k, v in summary.items() if k != "batches"}, indent=1))
     if args.write_readme:
-        figures = (
-            f"{len(rows)} records ({len(ok)} diagnosed), {args.workers} worker(s): CPU per record "
-            f"median {summary['cpu_s_per_record_median']:.0f} s, peak RSS per worker "
-            f"{max(peak.values()):.0f} MB, wall {wall / 60:.0f} min; significant ageing found "
-            f"in {ageing_found} of {ageing} fast-ageing trucks, in {flat_flagged} of {flat} "
-            f"flat ones; trucks whose true battery stops starting at −20 °C within the "
-            f"{HORIZON_DAYS:.0f}-day horizon: {hits + misses}, given a replacement day: {hits}; "
-            f"replacement days for others (false alarms): {false_alarms}"
+        text = (
+            f"{len(rows)} records ({len(rows) - len(summary['refused'])} diagnosed). "
+            f"Accuracy: SOC_0 error median {acc['SOC_0_abs_error_median']:.3f} "
+            f"(max {acc['SOC_0_abs_error_max']:.3f}), R_00 ratio median "
+            f"{100 * acc['R_00_ratio_rel_error_median']:.1f} % "
+            f"(max {100 * acc['R_00_ratio_rel_error_max']:.1f} %), truth inside the 2σ "
+            f"interval: SOC_0 {acc['SOC_0_truth_in_2sigma']}, R_00 ratio "
+            f"{acc['R_00_ratio_truth_in_2sigma']}. Trend: truly crossing trucks "
+            f"{counts['at_risk_found']} of {counts['at_risk']} found, false alarms "
+            f"{counts['false_alarms']} of {counts['not_at_risk']}; significant ageing in "
+            f"{counts['ageing_found_significant']} of {counts['ageing']} fast-ageing trucks, "
+            f"{counts['flat_found_significant']} of {counts['flat']} flat ones."
         )
         write_readme_table(
             "fleet",
             f"Virtual fleet {args.trucks} trucks × {args.cranks} cranks, {args.sensors}, "
-            f"{args.samples} draws",
-            md + "\n\n" + figures,
+            f"draws: {summary['samples']}",
+            md_figures + "\n\n" + md_trends + "\n\n" + text,
             machine,
         )
     return 0
