@@ -465,17 +465,19 @@ class Master:
 
     # -- results -----------------------------------------------------------------------------
 
-    def result(self) -> Result:
-        """The signals recorded so far and the run summary."""
+    def result(self, since: int = 0) -> Result:
+        """The signals recorded so far and the run summary; with ``since`` only the rows from
+        that one on (a caller that advances in chunks reads each chunk once, not the whole
+        recording again: ``testcell.cell``'s crank read it 28 times per start attempt)."""
         recorder = self._recording.recorder
-        time, values = recorder.arrays()
+        time, values = recorder.arrays(since)
         return Result(
             time,
             recorder.names,
             values,
             self.summary(),
             self._plan.record.types,
-            recorder.strings(),
+            recorder.strings(since),
         )
 
     def summary(self) -> dict[str, Any]:

@@ -140,19 +140,22 @@ class Recorder:
         if self.string_names:
             self._strings.pop()
 
-    def strings(self) -> dict[str, np.ndarray]:
-        """String signals by name, one object array each."""
-        columns = list(zip(*self._strings, strict=True)) or [()] * len(self.string_names)
+    def strings(self, since: int = 0) -> dict[str, np.ndarray]:
+        """String signals by name, one object array each (from row ``since`` on)."""
+        rows = self._strings[since:]
+        columns = list(zip(*rows, strict=True)) or [()] * len(self.string_names)
         return {
             n: np.array(c, dtype=object) for n, c in zip(self.string_names, columns, strict=True)
         }
 
-    def arrays(self) -> tuple[np.ndarray, np.ndarray]:
-        """Time and the float matrix of all names (NaN columns for the String signals)."""
-        time = np.array(self._time, dtype=float)
+    def arrays(self, since: int = 0) -> tuple[np.ndarray, np.ndarray]:
+        """Time and the float matrix of all names (NaN columns for the String signals), from
+        row ``since`` on."""
+        time = np.array(self._time[since:], dtype=float)
         width = len(self.names)
         numeric = width - len(self.string_names)
-        values = np.array(self._rows, dtype=float).reshape(len(self._rows), numeric)
+        rows = self._rows[since:]
+        values = np.array(rows, dtype=float).reshape(len(rows), numeric)
         if self.string_names:
             values = np.hstack([values, np.full((values.shape[0], width - numeric), np.nan)])
         return time, values

@@ -372,10 +372,15 @@ class _CosimCrank:
         self.master.start(parameters)
         self.fs = cell.sample_rate
         self.k = 0
+        self.row = 0
+        # the recording's row of the last chunk's end: the first row the next chunk reads
 
     def advance(self, trace: _Trace, t_stop: float) -> None:
         self.master.advance_to(t_stop)
-        res = self.master.result()
+        # Only this chunk's rows and the point before them, which brackets its first sample
+        # (interpolation between the same two points: the same values).
+        res = self.master.result(since=self.row)
+        self.row += res.time.size - 1
         n = math.floor(t_stop * self.fs + 1e-9)
         t_new = np.arange(self.k, n + 1) / self.fs
         cols = {k: np.interp(t_new, res.time, res[v]) for k, v in self.names.items()}

@@ -19,6 +19,7 @@ import pytest
 from golden import record_differences
 
 from crank.cli import main
+from cranking.systems import system
 from estimation import find_cranking_window, load_record
 from estimation.record import RPM_PER_RAD_S, T_ZERO_CELSIUS
 from fmus.parameters import load
@@ -31,7 +32,14 @@ from testcell.campaign import (
     run_campaign,
     truth_parameters,
 )
-from testcell.cell import THESIS_TEMPERATURES_C, CellSettings, start_speed
+from testcell.cell import (
+    _MASTERS,
+    CHECK_INTERVAL,
+    THESIS_TEMPERATURES_C,
+    CellSettings,
+    attempt_start,
+    start_speed,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 BUNDLED = ROOT / "data" / "default_campaign"
@@ -290,6 +298,26 @@ def test_model1_and_cosim_campaigns(argv: list[str], what: str, tmp_path: Path) 
         model = 1 if "--model" in argv else 2
         assert_window_at_sample_resolution(load_record(out / e["file"]), e, model)
         assert 140.0 < e["mean_cranking_rpm"] < 200.0
+
+
+def test_cosim_crank_in_chunks_samples_the_whole_recording() -> None:
+    """The co-simulated crank reads each chunk's rows once (``Master.result(since=…)``); its
+    samples are still the whole recording's, interpolated (to rounding: np.interp may take
+    the other interval at a sample on a point).  At 1.5 kHz the samples fall between the
+    1 ms communication points, so a chunk that lost its first bracketing point would clamp."""
+    cell = CellSettings(sample_rate=1500.0, simulator="cosim")
+    a = attempt_start(cell, {}, -10.0, 0.8)
+    assert a.t[-1] > 5 * CHECK_INTERVAL  # many chunks
+    whole = _MASTERS[(cell.model, cell.cosim_step)].result()
+    s = system(cell.model)
+    for column, signal in (
+        (f"{s.engine}.omega", a.omega),
+        (f"{s.engine}.theta", a.theta),
+        (f"{s.starter}.I", a.I),
+        (f"{s.battery}.U_b", a.U_b),
+    ):
+        expected = np.interp(a.t, whole.time, whole[column])
+        np.testing.assert_allclose(signal, expected, rtol=1e-13, atol=1e-12, err_msg=column)
 
 
 def test_cosim_matches_reference(small_run: Path, tmp_path: Path) -> None:

@@ -138,6 +138,20 @@ def test_adaptive_step_respects_h_max_and_intermediate_stops(master_fmus):
     assert 0.333 in result.time and result.time[-1] == 1.0
 
 
+def test_result_since_gives_the_rows_from_there_on(master_fmus):
+    """``result(since=k)``: row k onwards of the whole recording, the same values (a chunked
+    caller reads each chunk once)."""
+    with Master(linear_system(master_fmus), MasterOptions(step=0.05)) as m:
+        m.start()
+        m.advance_to(0.5)
+        k = m.result().time.size - 1  # the first chunk's end
+        m.advance_to(1.0)
+        chunk, whole = m.result(since=k), m.result()
+    assert chunk.time[0] == 0.5 and chunk.time.size == whole.time.size - k == 11
+    assert np.array_equal(chunk.values, whole.values[k:])
+    assert np.array_equal(chunk["A.x"], whole["A.x"][k:])
+
+
 def test_adaptive_step_at_h_min_raises_or_warns(master_fmus):
     strict = dict(adaptive=True, step=0.1, rtol=1e-12, atol=1e-12, h_min=0.05)
     with (
