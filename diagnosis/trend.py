@@ -158,7 +158,13 @@ def critical_ratio(
 
 def design_soc(rows: Sequence[dict[str, Any]], cal: Calibration, design_C: float) -> float:
     """The vehicle's usual charge at the design temperature: the σ-weighted mean of its SOC_0
-    estimates, each cooled from its record's temperature with the charge kept."""
+    estimates, each cooled from its record's temperature with the charge kept.
+
+    The rows are taken in record order (time, key), not in the order given: a batch hands
+    them over in the order its workers finished them, and the weighted sums would add the
+    same numbers in another order (a process pool's and a serial run's design SOC differed
+    in the last bit)."""
+    rows = sorted(rows, key=lambda r: (r["time"], r.get("key", "")))
     soc = np.array(
         [soc_when_cooled(r["SOC_0"], r["temperature_C"], design_C, cal.new_battery) for r in rows]
     )

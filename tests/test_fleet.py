@@ -11,6 +11,7 @@ good record's estimate near the truth.  Bad input ends with one line (exit 2) be
 from __future__ import annotations
 
 import datetime as dt
+import itertools
 import json
 import math
 import os
@@ -26,6 +27,7 @@ import pytest
 from j1939_frames import EPOCH, crank_frames, write_candump
 
 from diagnosis import batch, trend
+from diagnosis.forecast import soc_when_cooled
 from estimation.formats import load_record, save_record
 from estimation.onboard import OnboardOptions
 from estimation.record import RecordMeta
@@ -156,6 +158,29 @@ def test_a_flat_series_gives_no_date() -> None:
 def test_too_few_records_give_no_trend() -> None:
     v = trend.vehicle_trend(series(0.002, 0.02, n=2), 2.0, 0.9, -20.0)
     assert v["verdict"] == "2 usable record(s): a trend needs at least 3"
+
+
+def test_design_soc_does_not_depend_on_the_order_of_the_rows() -> None:
+    """A batch hands a vehicle's rows over in the order its workers finished them.  These three
+    (T002 of a 4-truck benchmark fleet) gave design SOCs 1 ulp apart in two of their orders,
+    so a serial run's trends.json differed from a process pool's; taken in record order, every
+    order gives the same bits, equal to the σ-weighted mean of the cooled SOCs."""
+    rows = [
+        {"key": "a", "time": "2026-10-23T16:36:16+00:00", "SOC_0": 0.7542027816407861,
+         "SOC_0_std": 0.00617545527225357, "temperature_C": 7.234883917920058},
+        {"key": "b", "time": "2026-11-11T01:35:44+00:00", "SOC_0": 0.7096920213252673,
+         "SOC_0_std": 0.006829129879480229, "temperature_C": 1.778600186357096},
+        {"key": "c", "time": "2026-11-15T01:53:01+00:00", "SOC_0": 0.8810270127777715,
+         "SOC_0_std": 0.0061069760074031545, "temperature_C": 0.03679087534192149},
+    ]  # fmt: skip
+    new = physical_defaults()["Battery"]
+    cal = SimpleNamespace(new_battery=new)  # all design_soc reads of a calibration
+    socs = {trend.design_soc(list(p), cal, -20.0) for p in itertools.permutations(rows)}
+    assert len(socs) == 1
+    cooled = [soc_when_cooled(r["SOC_0"], r["temperature_C"], -20.0, new) for r in rows]
+    w = [r["SOC_0_std"] ** -2 for r in rows]
+    expected = sum(wi * si for wi, si in zip(w, cooled, strict=True)) / sum(w)
+    assert socs.pop() == pytest.approx(expected, rel=1e-15)
 
 
 # -- planning -------------------------------------------------------------------------------------
