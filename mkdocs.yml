@@ -94,6 +94,7 @@ nav:
           - slave: api/orchestrator.slave.md
           - ssp: api/orchestrator.ssp.md
           - step_control: api/orchestrator.step_control.md
+          - stepping: api/orchestrator.stepping.md
           - system: api/orchestrator.system.md
           - validation: api/orchestrator.validation.md
       - cranking:
