@@ -373,11 +373,19 @@ def _run_rows(checkpoint: Path, todo: list[tuple[tuple, Any]], workers: int) -> 
     return done
 
 
+def _needs(*paths: Path, part: str) -> None:
+    """Stop in one line when the diagnosis part's inputs, another part's outputs, are missing."""
+    for path in paths:
+        if not path.exists():
+            raise SystemExit(f"fidelity: --parts diagnosis needs {path}: run --parts {part} first")
+
+
 def cross_diagnosis(out: Path, samples: int, workers: int) -> dict[str, Any]:
     """(a) of the diagnosis part: the cross part's calibrations on the other model's records."""
     fleet, todo, cases = _cross_fleet(), [], {}
     for campaign, model in CROSS_DIAGNOSES:
         folder = out / f"fit_model{model}_on_{campaign}"
+        _needs(folder / "parameters.json", out / campaign / "truth.json", part="cross --matched")
         cal = load_calibration(folder / "parameters.json", _truth_file(out / campaign, out), model)
         case = f"Model {model} calibration on {campaign}'s records"
         cases[case] = {
@@ -418,9 +426,9 @@ def pybamm_diagnosis(out: Path, samples: int, workers: int) -> dict[str, Any]:
     """(b) of the diagnosis part: the in-loop PyBaMM fleet diagnosed with the battery stage's
     result on the pybamm part's campaign (``out/pybamm_fleet_battery``) and that campaign's
     true engine and starter."""
-    data = out / "pybamm_diagnosis"
+    data, stage = out / "pybamm_diagnosis", out / "pybamm_fleet_battery"
+    _needs(stage / "parameters.json", out / "pybamm_fleet" / "truth.json", part="pybamm")
     wall_campaign = crank("campaign", *PYBAMM_DIAGNOSIS, "--out", str(data))
-    stage = out / "pybamm_fleet_battery"
     cal = load_calibration(
         _truth_file(out / "pybamm_fleet", out, "calibration"), stage / "parameters.json", 2
     )
