@@ -31,11 +31,9 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import hashlib
 import json
 import os
 import re
-import resource
 import shutil
 import signal
 import subprocess
@@ -52,6 +50,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tests"))
 
+from cli_checks import limit_file_size, processes_tagged, snapshot  # noqa: E402
 from error_cases import (  # noqa: E402  (the shared fixture builders of the CLI tests)
     CALIBRATION,
     RECORD,
@@ -181,6 +180,11 @@ def text_record(name: str, transform: Callable[[str], str], src: Path = RECORD) 
 
 def cal(doc: dict | None = None, name: str = "cal.json") -> Setup:
     return write_file(name, CALIBRATION if doc is None else json.dumps(doc))
+
+
+def merged(doc: dict, overrides: dict) -> dict:
+    """``doc`` (a parameter file's sections) with the values of ``overrides`` replaced."""
+    return {**doc, **{k: {**doc.get(k, {}), **v} for k, v in overrides.items()}}
 
 
 def params(doc: dict, name: str = "p.json") -> Setup:
@@ -1315,27 +1319,133 @@ for pid, argv, setup, prog, size in (
 
 
 # --------------------------------------------------------------------------------------------
+# Round 4 (24 Dec 2026): new instances of the same classes, after the sustained-gain step
+# criterion (docs/step-check.md), Dask's quiet SIGTERM, the campaign's option names and the
+# fleet's --out checks.  Run them alone with ``--only '^r4-'``.
+
+# 1 -- the step criterion near its limits and at other operating points, masters and steps
+for pid, extra, section, values in (
+    ("r4-starter2-kappa-1e-5", (), "StarterMotor2", {"kappa_em": 1e-5}),
+    ("r4-starter2-R_em-max", (), "StarterMotor2", {"R_em": 10.0}),
+    ("r4-starter2-Kg-1", (), "StarterMotor2", {"K_g": 1.0}),
+    ("r4-starter2-friction-100", (), "StarterMotor2", {"T_fric_em": 100.0}),
+    ("r4-starter2-omega_s-max", (), "StarterMotor2", {"omega_s": 100.0}),
+    ("r4-engine2-J-0.045", (), "Engine2", {"J": 0.045}),
+    ("r4-engine2-J-0.06", (), "Engine2", {"J": 0.06}),
+    ("r4-engine2-J-0.2-step-2ms", ("--step", "0.002"), "Engine2", {"J": 0.2}),
+    ("r4-engine2-J-0.1-hot", ("--temperature", "40"), "Engine2", {"J": 0.1}),
+    ("r4-engine2-J-0.1-jacobi", ("--master", "jacobi"), "Engine2", {"J": 0.1}),
+    ("r4-engine2-J-0.1-extrapolation0", ("--extrapolation", "0"), "Engine2", {"J": 0.1}),
+    ("r4-starter1-R_em-1e-5", ("--model", "1"), "StarterMotor1", {"R_em": 1e-5}),
+    ("r4-starter1-kappa-0.5", ("--model", "1"), "StarterMotor1", {"kappa_em": 0.5}),
+    ("r4-starter1-Lem-max", ("--model", "1"), "StarterMotor1", {"L_em": 1.0}),
+    ("r4-engine1-J-0.03", ("--model", "1"), "Engine1", {"J_e": 0.03}),
+):
+    argv = list(SIM)
+    if "--temperature" in extra:  # replaces the -20 °C of SIM
+        argv[argv.index("--temperature") + 1] = extra[extra.index("--temperature") + 1]
+        extra = ()
+    probe(
+        pid,
+        1,
+        (*argv, *extra, "--params", "p.json", "--out", "out"),
+        "either",
+        "--step",
+        params({section: values}),
+        check=agrees_with_reference,
+        timeout=150,
+    )
+
+# 2 -- every simulating command applies the new criterion
+probe(
+    "r4-campaign-cosim-light-engine",
+    2,
+    (*CAMP1, "--simulator", "cosim", "--truth", "p.json", "--out", "out"),
+    "either",
+    "--cosim-step",
+    params({"Engine2": {"J": 0.04}}),
+    check=campaign_agrees_with_reference,
+    timeout=200,
+)
+probe(
+    "r4-diagnose-calibration-kappa-0.03",
+    2,
+    (*DIAG, "--record", "rec.csv", "--out", "out"),
+    "either",
+    "calibration",
+    all_of(
+        copy("rec.csv"), cal(merged(json.loads(CALIBRATION), {"StarterMotor2": {"kappa_em": 0.03}}))
+    ),
+    check=plausible_diagnosis,
+    timeout=150,
+)
+probe(
+    "r4-compare-light-engine",
+    2,
+    ("simulate", "--compare", "rec.csv", "--params", "p.json", "--out", "out"),
+    "refuse",
+    "--step",
+    all_of(copy("rec.csv"), params({"Engine2": {"J": 0.03}})),
+)
+
+# 7 -- unbounded work, other options
+for pid, argv, names, prog in (
+    ("r4-simulate-step-1e-9", ("simulate", "--step", "1e-9", "--out", "out"), "--step", "crank"),
+    ("r4-orchestrator-stop-1e9", (*ORCH, "--stop", "1e9"), "--stop", "orchestrator"),
+    ("r4-campaign-starts-5000", (*CAMP1[:2], "--max-per-temperature", "5000", "--out", "out"),
+     "--max-per-temperature 5000", "crank"),
+    ("r4-campaign-temperatures-51",
+     ("campaign", "--temperatures=" + ",".join(str(t) for t in range(-30, 21)), "--out", "out"),
+     "--temperatures: 51 given", "crank"),
+    ("r4-diagnose-samples-5000", ("diagnose", "--samples", "5000", "--calibration", "cal.json",
+                                  "--record", "rec.csv", "--out", "out"), "--samples", "crank"),
+):  # fmt: skip
+    setup = all_of(copy("rec.csv"), cal()) if "diagnose" in argv else None
+    probe(pid, 7, argv, "refuse", names, setup, prog, 60.0, absent=("out",))
+
+# 8 -- signals to the Dask runs
+FLEET3 = all_of(copy("fleet/a.csv"), copy("fleet/b.csv", REC_M10), cal())
+for pid, argv, on, sig, setup in (
+    ("r4-sigterm-fleet-dask-local", ("diagnose", "--records", "fleet", "--calibration",
+     "cal.json", "--workers", "2", "--scheduler", "local", "--samples", "0", "--out", "out"),
+     r"diagnose", signal.SIGTERM, FLEET3),
+    ("r4-sighup-estimate-dask-local", (*EST[:-2], "--workers", "2", "--scheduler", "local",
+     "--data", "rec.csv", "--out", "out"), r"rec: ", signal.SIGHUP, copy("rec.csv")),
+    ("r4-sigint-estimate-dask-local", (*EST[:-2], "--workers", "2", "--scheduler", "local",
+     "--data", "rec.csv", "--out", "out"), r"rec: ", signal.SIGINT, copy("rec.csv")),
+):  # fmt: skip
+    probe(pid, 8, argv, "signal", "", setup, "crank", 200.0, signal_on=on, signum=sig)
+
+# 6 -- outputs in or around inputs
+for pid, argv, names, setup in (
+    ("r4-fleet-out-is-records", ("diagnose", "--records", "fleet", "--calibration", "cal.json",
+     "--out", "fleet"), "--records", FLEET3),
+    ("r4-fleet-out-in-glob-folder", ("diagnose", "--records", "fleet/*.csv", "--calibration",
+     "cal.json", "--out", "fleet/x"), "fleet", FLEET3),
+    ("r4-campaign-out-is-truth-folder", ("campaign", "--truth", "t/p.json", "--out", "t"),
+     "--truth", params({"Engine2": {"J": 5.0}}, "t/p.json")),
+    ("r4-estimate-out-is-data-folder", ("estimate", "pipeline", "--data", "camp", "--out",
+     "camp"), "camp", lambda f, b: shutil.copytree(CAMPAIGN, f / "camp")),
+):  # fmt: skip
+    probe(pid, 6, argv, "refuse", names, setup, timeout=60.0)
+
+# 9 -- refusals naming the option typed
+for pid, extra, names in (
+    ("r4-campaign-bus-period-0.2", ("--sensors", "on-board", "--bus-period", "0.2"),
+     "--bus-period 0.2"),
+    ("r4-campaign-bus-period-below-sample", ("--sensors", "on-board", "--bus-period", "0.001",
+     "--sample-rate", "100"), "--sample-rate"),
+    ("r4-campaign-spread-cosim", ("--compression-spread=0.01,0,0,0,0", "--simulator", "cosim"),
+     "--compression-spread"),
+    ("r4-campaign-pybamm-cosim", ("--battery", "pybamm", "--simulator", "cosim"), "--battery"),
+    ("r4-campaign-temperature-repeated", ("--temperatures=5,5",), "--temperatures"),
+    ("r4-campaign-dwell-long", ("--dwell", "5"), "--dwell 5"),
+):  # fmt: skip
+    probe(pid, 9, ("campaign", *extra, "--out", "out"), "refuse", names, absent=("out",))
+
+
+# --------------------------------------------------------------------------------------------
 # Running and classifying
-
-
-def snapshot(folder: Path) -> dict[str, str]:
-    found = {}
-    for p in sorted(folder.rglob("*")):
-        if p.is_file() and not p.is_symlink() and not p.name.startswith("."):
-            found[str(p.relative_to(folder))] = hashlib.sha256(p.read_bytes()).hexdigest()
-    return found
-
-
-def tagged(tag: str) -> list[int]:
-    pids = []
-    for entry in Path("/proc").iterdir():
-        if entry.name.isdigit():
-            try:
-                if tag.encode() in (entry / "environ").read_bytes():
-                    pids.append(int(entry.name))
-            except OSError:
-                continue
-    return pids
 
 
 def warm_tmp(tmp: Path, built: Path) -> None:
@@ -1368,8 +1478,7 @@ def execute(p: Probe, folder: Path, built: Path, shared_tmp: Path) -> Run:
     def limits() -> None:
         os.setpgrp()
         if p.fsize is not None:
-            signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
-            resource.setrlimit(resource.RLIMIT_FSIZE, (p.fsize, p.fsize))
+            limit_file_size(p.fsize)
 
     t0 = time.monotonic()
     proc = subprocess.Popen(
@@ -1413,9 +1522,9 @@ def execute(p: Probe, folder: Path, built: Path, shared_tmp: Path) -> Run:
     out_reader.join(timeout=5)
     seconds = time.monotonic() - t0
     deadline = time.monotonic() + 10
-    while tagged(tag) and time.monotonic() < deadline:
+    while processes_tagged(tag) and time.monotonic() < deadline:
         time.sleep(0.2)
-    stray = tagged(tag)
+    stray = processes_tagged(tag)
     for pid in stray:
         with contextlib.suppress(OSError):
             os.kill(pid, signal.SIGKILL)
@@ -1435,7 +1544,7 @@ def classify(p: Probe, run: Run, folder: Path, before: dict[str, str]) -> tuple[
         return "traceback", tail[:200]
     if run.stray:
         return "stray", f"{run.stray} process(es) alive after the run"
-    after = snapshot(folder)
+    after = snapshot(folder, hidden=False)
     changed = [n for n, d in before.items() if after.get(n) != d]
     if changed:
         return "silent-wrong", f"user files changed: {changed}"
@@ -1505,7 +1614,7 @@ def main() -> int:
             if p.setup is not None:
                 p.setup(folder, built)
             (folder / ".argv").write_text(json.dumps(p.argv))
-            before = snapshot(folder)
+            before = snapshot(folder, hidden=False)
             run = execute(p, folder, built, shared_tmp)
             outcome, note = classify(p, run, folder, before)
             results.append(

@@ -8,10 +8,8 @@ extraction cache excepted: it is reused on purpose) and no process of the run su
 
 from __future__ import annotations
 
-import hashlib
 import os
 import re
-import resource
 import signal
 import subprocess
 import sys
@@ -23,6 +21,7 @@ from functools import partial
 from pathlib import Path
 
 import pytest
+from cli_checks import limit_file_size, processes_tagged, snapshot
 from error_cases import CASES, Case, render_markdown
 
 from cranking import artifacts
@@ -39,28 +38,6 @@ def built(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("errors_built")
     artifacts.build(out)
     return out
-
-
-def snapshot(folder: Path) -> dict[str, str]:
-    return {
-        str(p.relative_to(folder)): hashlib.sha256(p.read_bytes()).hexdigest()
-        for p in sorted(folder.rglob("*"))
-        if p.is_file()
-    }
-
-
-def processes_tagged(tag: str) -> list[int]:
-    """PIDs whose environment carries ``tag`` (the run and anything it started)."""
-    found = []
-    for entry in Path("/proc").iterdir():
-        if not entry.name.isdigit():
-            continue
-        try:
-            if tag.encode() in (entry / "environ").read_bytes():
-                found.append(int(entry.name))
-        except OSError:
-            continue
-    return found
 
 
 def cmdline(pid: int) -> bytes:
@@ -129,12 +106,6 @@ def run_cli(
     proc.wait(timeout=120)
     reader.join(timeout=10)
     return subprocess.CompletedProcess(cmd, proc.returncode, out, "".join(err_chunks))
-
-
-def limit_file_size(size: int) -> None:
-    """In the child before exec: files beyond ``size`` bytes cannot be written (EFBIG)."""
-    signal.signal(signal.SIGXFSZ, signal.SIG_IGN)  # the write fails instead of killing it
-    resource.setrlimit(resource.RLIMIT_FSIZE, (size, size))
 
 
 def check_clean_failure(case: Case, result: subprocess.CompletedProcess, folder: Path, tag: str):
