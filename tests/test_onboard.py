@@ -331,6 +331,37 @@ def test_the_three_files_give_one_diagnosis(campaign: Path, tmp_path: Path) -> N
             assert other[key] == pytest.approx(value, rel=1e-6, abs=1e-12), (suffix, key)
 
 
+def test_a_cold_crank_that_ignites_is_read_through_the_cli(tmp_path: Path) -> None:
+    """A −25 °C on-board log cranks at about 150 rpm, then runs up to 740 rpm.  Its speed unit
+    was judged on the samples above a quarter of the top speed (185 rpm: the run-up's alone)
+    and `crank diagnose` refused every such log as "rpm labelled rad/s".  It is read now:
+    `--sensors speed+voltage` gets past the record's checks to the signals check, which
+    names the missing voltage (one line, exit 2), not the speed's unit."""
+    out = tmp_path / "camp"
+    crank("campaign", "--temperatures=-25", "--max-per-temperature", "1", "--sample-rate",
+          "1000", "--sensors", "on-board", "--jobs", "1", "--seed", "3",
+          "--out", str(out))  # fmt: skip
+    log = out / "crank_-25C_01.log"
+    record = load_record(log)
+    turning = np.flatnonzero(record.rpm > 30.0)
+    cranking = record.rpm[turning[0] : turning[0] + 25]  # its first 0.5 s of 20 ms readings
+    assert 100.0 < float(np.median(cranking)) < 0.25 * float(np.quantile(record.rpm, 0.99))
+    assert float(np.max(record.rpm)) > 600.0  # the run-up the old rule judged alone
+    cal = json.loads((ROOT / "fmus" / "parameters" / "physical_defaults.json").read_text())
+    calibration = tmp_path / "cal.json"
+    calibration.write_text(json.dumps({k: cal[k] for k in ("Engine2", "StarterMotor2")}))
+    done = subprocess.run(
+        [sys.executable, "-m", "crank", "diagnose", "--record", str(log), "--calibration",
+         str(calibration), "--sensors", "speed+voltage", "--out", str(tmp_path / "d")],
+        capture_output=True, text=True, timeout=600, check=False,
+    )  # fmt: skip
+    assert done.returncode == 2, done.stderr
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and "no battery voltage (U_b) in the record" in lines[0], lines
+    assert "look like" not in done.stderr
+    assert not (tmp_path / "d").exists()
+
+
 def test_another_dbc_by_signal_names(tmp_path: Path) -> None:
     """--dbc: a DBC without SPN attributes, its EEC1 defined for source address 0xFE, still
     decodes the engine's frames (matched by PGN, signals by their usual names)."""
