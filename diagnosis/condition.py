@@ -776,18 +776,14 @@ def fit_condition(
     else:
         final, space, res = fit2, space2, res2
 
-    # The residuals and the signals at the estimate, and the residuals at half the step (the
-    # budget's discretisation term), simulated by the workers (whose FMUs are made) at once
-    # rather than here; the same deterministic simulations wherever they run.
-    at_estimate, sim, at_half = run_calls(
+    # The signals at the estimate (and from them its residuals) and the residuals at half the
+    # step (the budget's discretisation term), simulated by the workers (whose FMUs are made)
+    # at once rather than here; the same deterministic simulations wherever they run.
+    sim, at_half = run_calls(
         executor,
-        [
-            (res, "evaluate", final.u),
-            (res, "simulate", final.u),
-            (uncertainty.half_step(res), "evaluate", final.u),
-        ],
+        [(res, "simulate", final.u), (uncertainty.half_step(res), "evaluate", final.u)],
     )
-    r = at_estimate.r
+    r = res.residuals_of(sim)
     blocks = len(outputs)
     lag = _firing_lag(prep, int(space.base[s.engine]["n_cyl"]))
     if final.failures == 0:  # the fit's closing Jacobian is central at the estimate (FD_SCHEME)

@@ -320,9 +320,7 @@ class _Residuals:
         weights = self._weights()
         check_interrupt()  # Ctrl-C between simulations, never inside an FMU call
         try:
-            sim = self.simulate(u)
-            parts = [weights[k] * (measured[k] - sim[k]) for k in self.outputs]
-            r = np.concatenate(parts)
+            r = self.residuals_of(self.simulate(u))
             if not np.all(np.isfinite(r)):
                 raise FloatingPointError("simulation produced non-finite values")
             return Evaluation(r)
@@ -338,6 +336,12 @@ class _Residuals:
             )
             assert r.size == n
             return Evaluation(r, f"{type(e).__name__}: {one_line(e)}")
+
+    def residuals_of(self, sim: dict[str, np.ndarray]) -> np.ndarray:
+        """The residual vector of a simulation (``simulate``): weight·(measured − simulated)
+        per output, the outputs one after the other (what ``evaluate`` returns for it)."""
+        measured, weights = self.measured(), self._weights()
+        return np.concatenate([weights[k] * (measured[k] - sim[k]) for k in self.outputs])
 
     def __call__(self, u: np.ndarray) -> np.ndarray:
         return self.evaluate(u).r
