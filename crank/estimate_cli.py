@@ -22,14 +22,13 @@ from cranking import artifacts
 from estimation import execution, progress, stage_inputs, stages, structure
 from estimation.checks import DataError
 from estimation.identifiability import JACOBIAN
-from estimation.multistart import HITS, MAX_STARTS, MultiStart
 from estimation.report import write_report
 from estimation.sensors import DEFAULT_ACCURACY, format_accuracy, parse_accuracy
 from estimation.space import ParameterSpace
 from fmus.parameters import ParameterError, load
 
 from .cli_errors import InterruptGuard
-from .options import add_workers, count, number
+from .options import add_multistart, add_workers, count, number
 
 RUN_FILE = "run.json"
 
@@ -112,19 +111,7 @@ def add_parser(sub):
             default=30 if stage == "battery" else 25,
             help="most least-squares iterations (function evaluations) per fit",
         )
-        s.add_argument(
-            "--starts",
-            type=count("--starts", 1, (MAX_STARTS, "each start is a local fit")),
-            default=MultiStart.starts,
-            help="most starts of each fit's multi-start phase: the start values and "
-            "scrambled-Sobol points within the bounds; it stops earlier once the best cost is "
-            f"reached by {HITS} starts (1: a local fit only; default {MultiStart.starts})",
-        )
-        s.add_argument(
-            "--budget-s",
-            type=number("--budget-s", lambda v: v > 0, "> 0"),
-            help="wall-time budget [s] of each fit's multi-start phase (default: none)",
-        )
+        add_multistart(s)
         s.add_argument(
             "--joint",
             action=argparse.BooleanOptionalAction,

@@ -13,6 +13,8 @@ import math
 import os
 from collections.abc import Callable
 
+from estimation.multistart import HITS, MAX_STARTS, MultiStart
+
 TEMPERATURE_RANGE_C = (-40.0, 80.0)
 """Ambient temperatures the models are parameterised for [°C] (open interval)."""
 
@@ -95,6 +97,26 @@ def add_workers(parser: argparse.ArgumentParser, name: str = "--workers") -> Non
         type=workers(name),
         default=os.cpu_count() or 1,
         help="worker processes (default: number of CPUs)",
+    )
+
+
+def add_multistart(parser: argparse.ArgumentParser, stage_default: bool = True) -> None:
+    """The multi-start phase's limits (``estimation.multistart``): ``--starts`` and
+    ``--budget-s``.  ``stage_default`` False leaves ``--starts`` unset (None) for a command
+    that hands it on to stages with their own default (``crank estimate pipeline``)."""
+    parser.add_argument(
+        "--starts",
+        type=count("--starts", 1, (MAX_STARTS, "each start is a local fit")),
+        default=MultiStart.starts if stage_default else None,
+        help="most starts of each fit's multi-start phase: the start values and "
+        "scrambled-Sobol points within the bounds; it stops earlier once the best cost is "
+        f"reached by {HITS} starts (1: a local fit only; default "
+        + (f"{MultiStart.starts})" if stage_default else "each stage's own)"),
+    )
+    parser.add_argument(
+        "--budget-s",
+        type=positive("--budget-s"),
+        help="wall-time budget [s] of each fit's multi-start phase (default: none)",
     )
 
 

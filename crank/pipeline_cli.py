@@ -21,14 +21,13 @@ import sys
 from pathlib import Path
 
 from estimation import DataError, load_record
-from estimation.multistart import MAX_STARTS
 from estimation.report import write_report
 from estimation.stage_inputs import StageError, collect_files
 from fmus.physics.units import T_ZERO_CELSIUS
 from orchestrator.console import OneLineParser, refuse_nesting
 
 from . import estimate_cli
-from .options import add_workers, count, number, temperatures
+from .options import add_multistart, add_workers, temperatures
 
 MARKER = "pipeline.json"
 QUICK_TEMPERATURES = (-20.0, 10.0)
@@ -53,16 +52,7 @@ def add_parser(stages) -> None:
     p.add_argument(
         "--full", action="store_true", help="cranking stage on every record (slow: minutes each)"
     )
-    p.add_argument(
-        "--starts",
-        type=count("--starts", 1, (MAX_STARTS, "each start is a local fit")),
-        help="most starts of each fit's multi-start phase, both stages (default: the stages')",
-    )
-    p.add_argument(
-        "--budget-s",
-        type=number("--budget-s", lambda v: v > 0, "> 0"),
-        help="wall-time budget [s] of each fit's multi-start phase (default: none)",
-    )
+    add_multistart(p, stage_default=False)
     p.add_argument(
         "--start",
         help="start values of both stages: a parameter file, or 'thesis' (Tables 4.2/4.4); "
