@@ -42,6 +42,9 @@ class FitTask:
     fix_undetermined: bool
     x0: np.ndarray | None = None
     """Scaled start (default: the space's start values)."""
+    own_fit: bool = False
+    """A record's own fit: ``options.extra_starts`` are tried too, over its start (joint fits
+    and refits start from one chosen point)."""
 
 
 def _fit_kwargs(options: StageOptions) -> dict[str, Any]:
@@ -72,7 +75,7 @@ def run_task(
         progress=progress,
         **kwargs,
     )
-    if task.x0 is None:  # a record's own fit (joint fits and refits bring their start)
+    if task.own_fit:
         first = _other_starts(task, first, kwargs, executor, progress)
     if not first.fit:
         raise RecordError(f"the simulation fails even at the best point: {first.last_error}")
@@ -82,11 +85,12 @@ def run_task(
 
 
 def _other_starts(task, first: FitResult, kwargs, executor, progress) -> FitResult:
-    """``first`` or the lowest-cost fit from ``options.extra_starts`` (each with its own
-    checkpoint), whichever simulates and has the lower cost."""
+    """``first`` or the lowest-cost fit from ``options.extra_starts`` over the task's start
+    (each with its own checkpoint), whichever simulates and has the lower cost."""
     space = task.residuals.space
+    own = space.start if task.x0 is None else space.unscale(task.x0)
     for k, values in enumerate(task.options.extra_starts, 1):
-        start = dict(zip(space.names, space.start.tolist(), strict=True))
+        start = dict(zip(space.names, np.asarray(own).tolist(), strict=True))
         start.update({n: v for n, v in values.items() if n in start})
         other = fit(
             task.residuals,

@@ -32,6 +32,7 @@ from .identifiability import RECORDS, floor_gap, record_disagreement, valley_ver
 from .joint import choose_start
 from .optimiser import RANK_RCOND, EvaluationCache, FitResult
 from .progress import outcome_summary
+from .stage_result import first_pass_entry
 
 JOINT_FTOL = 1e-4
 """The joint fit stops when an iteration lowers the cost by less than 0.01 %: it starts
@@ -102,9 +103,7 @@ def joint_fit(joint, fitted, candidates, options, ckpt, executor, reporter, reco
         "equal_cost_minima": outcome["valley"],
         "record_disagreement": outcome["records"],
     }
-    if outcome["first_pass"] is not None:
-        fp = outcome["first_pass"].to_dict()
-        entry["first_pass"] = {k: fp[k] for k in ("parameters", "identifiability", "fit")}
+    entry.update(first_pass_entry(outcome))
     return entry
 
 

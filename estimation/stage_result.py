@@ -21,6 +21,31 @@ from .space import ParameterSpace
 from .stage_inputs import OPERATING_POINT, RecordInput, StageOptions
 from .weighting import inverse_variance
 
+RECORD_FIT_FIELDS = (
+    "parameters",
+    "correlation",
+    "fit",
+    "start_fit",
+    "fpe",
+    "ssr",
+    "success",
+    "message",
+    "failed_simulations",
+    "identifiability",
+    "global_phase",
+    "uncertainty_sources",
+)
+"""The fields of ``FitResult.to_dict`` a record's entry in estimates.json keeps."""
+
+
+def first_pass_entry(outcome: dict[str, Any]) -> dict[str, Any]:
+    """{"first_pass": its parameters, verdict, Fit} of a fit refitted with its undetermined
+    parameters fixed (``--fix-undetermined``), or {} for a fit without a second pass."""
+    if outcome["first_pass"] is None:
+        return {}
+    fp = outcome["first_pass"].to_dict()
+    return {"first_pass": {k: fp[k] for k in ("parameters", "identifiability", "fit")}}
+
 
 def record_entry(rec: RecordInput, outcome: dict[str, Any] | None, error: str | None, wall: float):
     """A record's entry in estimates.json: what it is, and its fit (``outcome``) or failure."""
@@ -45,27 +70,10 @@ def record_entry(rec: RecordInput, outcome: dict[str, Any] | None, error: str | 
         entry.update(
             samples=res.N,
             nfev=res.nfev + (outcome["first_pass"].nfev if outcome["first_pass"] else 0),
-            parameters=d["parameters"],
-            correlation=d["correlation"],
-            fit=d["fit"],
-            start_fit=d["start_fit"],
-            fpe=d["fpe"],
-            ssr=d["ssr"],
-            success=d["success"],
-            message=d["message"],
-            failed_simulations=d["failed_simulations"],
-            identifiability=d["identifiability"],
-            global_phase=d["global_phase"],
+            **{k: d[k] for k in RECORD_FIT_FIELDS},
             fixed_undetermined=outcome["fixed"],
-            uncertainty_sources=d["uncertainty_sources"],
         )
-        if outcome["first_pass"] is not None:
-            fp = outcome["first_pass"].to_dict()
-            entry["first_pass"] = {
-                "parameters": fp["parameters"],
-                "identifiability": fp["identifiability"],
-                "fit": fp["fit"],
-            }
+        entry.update(first_pass_entry(outcome))
     return entry
 
 

@@ -19,6 +19,7 @@ from __future__ import annotations
 import pickle
 import time
 from concurrent.futures import Executor, ThreadPoolExecutor
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -54,7 +55,53 @@ def run_stage(
     reporter: Reporter | None = None,
 ) -> StageResult:
     """Fit, weight, (joint), verify; write the outputs into ``out_dir``; return the result."""
-    t0, cpu0 = time.perf_counter(), time.process_time()
+    fits = fit_records(inputs, options, out_dir, paths, executor, reporter)
+    return finish_stage(fits, out_dir, executor, workers)
+
+
+@dataclass
+class RecordFits:
+    """A stage after its records' own fits (``fit_records``), before the weighting, joint fit
+    and verification (``finish_stage``): what ``estimation.structure`` judges a candidate
+    structure on before it spends those."""
+
+    inputs: list[RecordInput]
+    options: StageOptions
+    space: ParameterSpace
+    residuals: dict[str, Any]
+    entries: dict[str, dict[str, Any]]
+    """estimates.json entry per record stem (the fitted ones so far)."""
+    outcomes: dict[str, dict[str, Any]]
+    """``run_task``'s outcome per fitted record stem."""
+    ckpt: Path
+    reporter: Reporter
+    clock: tuple[float, float]
+    """(wall, CPU) at the stage's start: ``perf_counter``, ``process_time``."""
+
+    @property
+    def estimation(self) -> list[RecordInput]:
+        return [i for i in self.inputs if i.role == "estimation"]
+
+    @property
+    def fitted(self) -> list[RecordInput]:
+        return [i for i in self.estimation if i.stem in self.outcomes]
+
+
+def fit_records(
+    inputs: list[RecordInput],
+    options: StageOptions,
+    out_dir: Path,
+    paths: dict[str, Path],
+    executor: Executor | None = None,
+    reporter: Reporter | None = None,
+    record_starts: dict[str, dict[str, float]] | None = None,
+) -> RecordFits:
+    """Every estimation record's own fit (resumed from its checkpoint where there is one).
+
+    ``record_starts``: start values of a record's fit ({"FMU.name": value} over the stage's
+    start set) by record stem, e.g. the optimum of a simpler structure nested in this one;
+    ``options.extra_starts`` then apply over them."""
+    clock = (time.perf_counter(), time.process_time())
     ckpt = out_dir / "checkpoints"
     ckpt.mkdir(parents=True, exist_ok=True)
     estimation = [i for i in inputs if i.role == "estimation"]
@@ -68,8 +115,20 @@ def run_stage(
     residuals = {i.stem: make_residuals(options, i, space, paths) for i in inputs}
 
     def task(i: RecordInput) -> FitTask:
+        own = (record_starts or {}).get(i.stem)
+        x0 = None
+        if own:
+            start = dict(zip(space.names, space.start.tolist(), strict=True))
+            start.update({n: v for n, v in own.items() if n in start})
+            x0 = space.scale([start[n] for n in space.names])
         return FitTask(
-            i.stem, residuals[i.stem], options, ckpt / f"{i.stem}.evals", options.fix_undetermined
+            i.stem,
+            residuals[i.stem],
+            options,
+            ckpt / f"{i.stem}.evals",
+            options.fix_undetermined,
+            x0,
+            own_fit=True,
         )
 
     def finish(i: RecordInput, outcome, error, wall):
@@ -122,14 +181,34 @@ def run_stage(
                     raise
                 finish(i, None, failure_line(e), 0.0)
 
-    tables = [entries[i.stem]["parameters"] for i in estimation if i.stem in outcomes]
+    return RecordFits(inputs, options, space, residuals, entries, outcomes, ckpt, reporter, clock)
+
+
+def finish_stage(
+    fits: RecordFits,
+    out_dir: Path,
+    executor: Executor | None = None,
+    workers: int = 1,
+    stopped: str | None = None,
+    extra: dict[str, Any] | None = None,
+) -> StageResult:
+    """The stage from its records' fits on: (4.1)/(4.2), the joint fit or the refit of the
+    undetermined parameters, the verification; written into ``out_dir``.
+
+    ``stopped`` (why) ends it after the (4.1) combination, which needs no simulation: no
+    joint fit, refit nor verification (``estimation.structure``: a candidate that can no
+    longer be chosen).  ``extra`` goes into estimates.json as it is (``StageResult.extra``)."""
+    inputs, options, space, residuals = fits.inputs, fits.options, fits.space, fits.residuals
+    entries, outcomes, ckpt, reporter = fits.entries, fits.outcomes, fits.ckpt, fits.reporter
+    estimation, fitted = fits.estimation, fits.fitted
+    tables = [entries[i.stem]["parameters"] for i in fitted]
     weighted = combine(tables, space.names)
 
-    fitted = [i for i in estimation if i.stem in outcomes]
     thesis_set = final_values(space, weighted, None, tables)
     gls_set = gls_combination(space, [outcomes[i.stem]["result"] for i in fitted])
     joint_entry = None
-    if options.joint and len(fitted) >= 2:  # of one record, its own fit is the joint fit
+    if options.joint and len(fitted) >= 2 and stopped is None:
+        # of one record, its own fit is the joint fit
         candidates = {
             "start values": space.x0(),
             "weighted (4.1)": table_point(space, thesis_set),
@@ -155,19 +234,52 @@ def run_stage(
         # One record: its own estimate is the one coherent set; mixing in start values for
         # what it leaves undetermined (a far-off start such as the thesis preset) is not.
         final = own_fit(space, outcomes[fitted[0].stem]["result"])
-    elif (joint_entry or {}).get("status") != "ok" and fitted:
+    elif (joint_entry or {}).get("status") != "ok" and fitted and stopped is None:
         refit_entry = refit_undetermined(
             space, final, [residuals[i.stem] for i in fitted], options, ckpt, executor, reporter
         )
-    final_u = table_point(space, final)
     compared = {"weighted (4.1)": table_point(space, thesis_set)}
     if gls_set is not None:
         compared["GLS"] = table_point(space, gls_set)
     verification = []
+    if stopped is None:
+        verification = _verify(fits, table_point(space, final), compared, out_dir, executor)
+    result = StageResult(
+        options=options,
+        space=space,
+        records=[entries[i.stem] for i in inputs if i.stem in entries],
+        weighted=weighted,
+        final=final,
+        joint=joint_entry,
+        verification=verification,
+        comparison={"weighted (4.1)": thesis_set, **({"GLS": gls_set} if gls_set else {})},
+        identifiability=stage_identifiability(space, entries, estimation, joint_entry, refit_entry),
+        wall_time=time.perf_counter() - fits.clock[0],
+        cpu_time=time.process_time() - fits.clock[1],
+        workers=workers,
+        final_refit=refit_entry,
+        extra={**(extra or {}), **({} if stopped is None else {"stopped": stopped})},
+    )
+    result.write(out_dir)
+    return result
+
+
+def _verify(
+    fits: RecordFits,
+    final_u: Any,
+    compared: dict[str, Any],
+    out_dir: Path,
+    executor: Executor | None,
+) -> list[dict[str, Any]]:
+    """The held-out records simulated at the final set ``final_u`` (and at the ``compared``
+    sets), their entries (also put into ``fits.entries``); ``signals/<record>.csv`` of every
+    record shown, the fitted ones at their own estimate too."""
+    inputs, outcomes, residuals = fits.inputs, fits.outcomes, fits.residuals
+    verification = []
     signals_dir = out_dir / "signals"
     signals_dir.mkdir(exist_ok=True)
     shown = [i for i in inputs if i.role == "verification" or i.stem in outcomes]
-    tail = tail_points(shown, outcomes, final_u, compared, space)
+    tail = tail_points(shown, outcomes, final_u, compared, fits.space)
     simulated = map_interruptible(
         executor,
         simulate_at,
@@ -181,22 +293,6 @@ def run_stage(
         if i.role == "verification":
             entry = verification_entry(i, residuals[i.stem], sims[i.stem], list(compared))
             verification.append(entry)
-            entries[i.stem] = entry
+            fits.entries[i.stem] = entry
         write_signals(signals_dir / f"{i.stem}.csv", residuals[i.stem], sims[i.stem])
-    result = StageResult(
-        options=options,
-        space=space,
-        records=[entries[i.stem] for i in inputs if i.stem in entries],
-        weighted=weighted,
-        final=final,
-        joint=joint_entry,
-        verification=verification,
-        comparison={"weighted (4.1)": thesis_set, **({"GLS": gls_set} if gls_set else {})},
-        identifiability=stage_identifiability(space, entries, estimation, joint_entry, refit_entry),
-        wall_time=time.perf_counter() - t0,
-        cpu_time=time.process_time() - cpu0,
-        workers=workers,
-        final_refit=refit_entry,
-    )
-    result.write(out_dir)
-    return result
+    return verification

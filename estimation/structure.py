@@ -38,7 +38,7 @@ from .model_error import widen
 from .progress import Reporter
 from .stage_inputs import RecordInput, StageOptions
 from .stage_result import StageResult
-from .stages import run_stage
+from .stages import RecordFits, finish_stage, fit_records, run_stage
 
 TAU_AVG = 25.0
 """[s] The kinetic candidates' capacity lag (B4′): tau_1 of thesis Table 4.2 (24.99 s) and of
@@ -91,6 +91,11 @@ class Candidate:
     fixed: dict[str, Any]
     other_starts: tuple[dict[str, float], ...] = ()
     joint: bool = False
+    nested_in: str | None = None
+    """The simpler candidate this one contains (its extra parameters at their start values
+    give nearly that model, ``KINETIC_START_I_K0``, or exactly it, E_m0): under ``--structure
+    select`` each record's fit starts from that candidate's optimum of the record, which its
+    multi-start found, and is local (``nested_options``)."""
 
 
 CANDIDATES = (
@@ -108,6 +113,7 @@ CANDIDATES = (
         {"charge_transfer": True, "tau_avg": TAU_AVG, "I_k0": KINETIC_START_I_K0},
         KINETIC_OTHER_STARTS,
         joint=True,
+        nested_in="thesis",
     ),
     Candidate(
         "kinetic+E_m0",
@@ -116,6 +122,7 @@ CANDIDATES = (
         {"charge_transfer": True, "tau_avg": TAU_AVG, "I_k0": KINETIC_START_I_K0},
         KINETIC_OTHER_STARTS,
         joint=True,
+        nested_in="kinetic",
     ),
 )
 BY_NAME = {c.name: c for c in CANDIDATES}
@@ -156,26 +163,31 @@ def run_structure(
         )
         return _finish(result, out_dir, {"structure": c.name, "candidates": None})
     n_est = sum(i.role == "estimation" for i in inputs)
+    fits: dict[str, RecordFits] = {}
     results: dict[str, StageResult] = {}
+    rows: dict[str, dict[str, Any]] = {}
+    chosen = names[0]
     for c in (BY_NAME[n] for n in names):
         if reporter is not None:
             reporter.note(f"structure {c.name}: {c.description}")
         label = f"{reporter.label if reporter is not None else 'battery'} [{c.name}]"
         own = candidate_options(options, c)
+        parent = fits.get(c.nested_in) if c.nested_in is not None else None
+        starts = None
+        if parent is not None:
+            own, starts = nested_options(own, parent)
         sub_reporter = Reporter(
             label, n_est + int(own.joint and n_est >= 2), reporter.stream if reporter else None
         )
-        results[c.name] = run_stage(
-            inputs,
-            own,
-            out_dir / "structures" / c.name,
-            paths,
-            executor,
-            workers,
-            sub_reporter,
-        )
-    rows = {name: compare(result) for name, result in results.items()}
-    chosen, why = choose(rows, list(names))
+        folder = out_dir / "structures" / c.name
+        fits[c.name] = fit_records(inputs, own, folder, paths, executor, sub_reporter, starts)
+        lost = None if c.name == names[0] else cannot_win(record_row(fits[c.name]), rows[chosen])
+        if lost is not None and reporter is not None:
+            reporter.note(f"structure {c.name} cannot be chosen ({lost}): no joint fit")
+        nested = {"nested_start": c.nested_in} if parent is not None else {}
+        results[c.name] = finish_stage(fits[c.name], folder, executor, workers, lost, nested)
+        rows[c.name] = {**compare(results[c.name]), "stopped": lost}
+        chosen, why = choose(rows, [n for n in names if n in rows])
     if reporter is not None:
         reporter.note(f"structure chosen: {chosen} ({why})")
     result = results[chosen]
@@ -185,6 +197,51 @@ def run_structure(
     shutil.copytree(out_dir / "structures" / chosen / "signals", signals)
     selection = {"structure": chosen, "reason": why, "candidates": rows}
     return _finish(result, out_dir, selection)
+
+
+def nested_options(
+    options: StageOptions, parent: RecordFits
+) -> tuple[StageOptions, dict[str, dict[str, float]]]:
+    """A nested candidate's options and its records' starts: each record's fit starts from
+    the ``parent`` candidate's optimum of that record (the parameters both have), the
+    candidate's own extra parameters at their start values, and is a local fit (``starts``
+    1) plus its ``extra_starts`` over that point.
+
+    Why no multi-start of its own: the parent's multi-start already searched the parameters
+    both share, and the extra parameters' own basins are what ``extra_starts`` cover (the
+    kinetic term's linear and curved I_k0); a Sobol design over the larger box spent 2 × 250–500
+    simulations per record and candidate (two phases: one per start) for the same minima
+    (benchmarks/README.md, issue 21, "Structure selection's cost").  The fits keep the
+    stage's ftol: a looser one (a step gaining less than 0.1 s²) left the bundled records'
+    kinetic fits up to 7 s² above the multi-start's in the records' ill-conditioned valleys."""
+    starts = {
+        stem: {n: v for n, v in outcome["result"].values.items() if n in options.free}
+        for stem, outcome in parent.outcomes.items()
+    }
+    return replace(options, starts=1), starts
+
+
+def record_row(fits: RecordFits) -> dict[str, Any]:
+    """What ``choose`` compares that the records' own fits already fix: the summed AIC and
+    the failed records (``compare`` over the records only)."""
+    return {
+        "aic": _aic([fits.entries[i.stem] for i in fits.fitted]) if fits.fitted else None,
+        "records_failed": sum(e["status"] != "ok" for e in fits.entries.values()),
+    }
+
+
+def cannot_win(new: dict[str, Any], current: dict[str, Any]) -> str | None:
+    """Why a candidate whose records' fits give ``new`` (``record_row``) cannot replace the
+    ``current`` choice, whatever its joint fit and held-out Fit would be, or None (``choose``'s
+    AIC and failed-records conditions: they depend on the records' own fits only)."""
+    if new["aic"] is None:
+        return "no record fitted"
+    if new["records_failed"] > current["records_failed"]:
+        return f"{new['records_failed']} records failed against {current['records_failed']}"
+    gain = (current["aic"] if current["aic"] is not None else math.inf) - new["aic"]
+    if not gain > AIC_MARGIN:
+        return f"AIC gain {gain:+.4g} on the current choice, not more than {AIC_MARGIN:g}"
+    return None
 
 
 def _finish(result: StageResult, out_dir: Path, selection: dict[str, Any]) -> StageResult:
@@ -200,10 +257,6 @@ def compare(result: StageResult) -> dict[str, Any]:
     mean FPE, held-out U_b Fit (mean, min; a failed record counts as 0 %), records whose model
     battery ran empty, parameters free."""
     fitted = [r for r in result.records if r["role"] == "estimation" and r["status"] == "ok"]
-    aic = 0.0
-    for r in fitted:
-        n, ssr, p = r["samples"], r["ssr"], len(r["parameters"])
-        aic += n * math.log(ssr / n) + 2 * p if ssr > 0 else -math.inf
     held = [
         (v.get("fit") or {}).get("U_b", {}).get("fit_percent", 0.0) if v["status"] == "ok" else 0.0
         for v in result.verification
@@ -218,13 +271,22 @@ def compare(result: StageResult) -> dict[str, Any]:
         "free": list(result.space.names),
         "records_fitted": len(fitted),
         "records_failed": sum(r["status"] != "ok" for r in result.records),
-        "aic": aic if fitted else None,
+        "aic": _aic(fitted) if fitted else None,
         "fpe_mean": float(np.mean([r["fpe"] for r in fitted])) if fitted else None,
         "fit_mean": float(np.mean(own)) if own else None,
         "held_out_fit_mean": float(np.mean(held)) if held else None,
         "held_out_fit_min": float(np.min(held)) if held else None,
         "battery_empty": empty,
     }
+
+
+def _aic(entries: list[dict[str, Any]]) -> float:
+    """Akaike's criterion summed over records' fits, N·ln(SSR/N) + 2p each."""
+    aic = 0.0
+    for r in entries:
+        n, ssr, p = r["samples"], r["ssr"], len(r["parameters"])
+        aic += n * math.log(ssr / n) + 2 * p if ssr > 0 else -math.inf
+    return aic
 
 
 def choose(rows: dict[str, dict[str, Any]], order: list[str]) -> tuple[str, str]:
@@ -236,7 +298,9 @@ def choose(rows: dict[str, dict[str, Any]], order: list[str]) -> tuple[str, str]
     why = f"{chosen}: the simplest"
     for name in order[1:]:
         new, cur = rows[name], rows[chosen]
-        if new["aic"] is None or new["records_failed"] > cur["records_failed"]:
+        if new.get("stopped") or new["aic"] is None:
+            continue
+        if new["records_failed"] > cur["records_failed"]:
             continue
         gain = (cur["aic"] if cur["aic"] is not None else math.inf) - new["aic"]
         held_new, held_cur = new["held_out_fit_mean"], cur["held_out_fit_mean"]

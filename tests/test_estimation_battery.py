@@ -371,9 +371,10 @@ def test_a_model_battery_that_runs_empty_is_a_penalised_fit_with_a_reason(tmp_pa
 
 def test_selection_keeps_the_thesis_structure_on_thesis_truth(tmp_path) -> None:
     """Records made by the thesis structure: the kinetic candidates fit about as well (their
-    extra term can go linear), gain less AIC than the margin or no held-out Fit, and the
-    thesis structure is kept; the comparison reaches estimates.json, parameters.json keeps
-    the thesis switches, and the report shows the table (issue #20 item 2)."""
+    extra term can go linear), gain less AIC than the margin (then they stop before their
+    joint fit) or no held-out Fit, and the thesis structure is kept; the comparison reaches
+    estimates.json, parameters.json keeps the thesis switches, and the report shows the
+    table (issue #20 item 2)."""
     from estimation import structure
     from estimation.outputs import load_estimates
     from estimation.report import write_report
@@ -391,9 +392,21 @@ def test_selection_keeps_the_thesis_structure_on_thesis_truth(tmp_path) -> None:
     rows = sel["candidates"]
     assert set(rows) == set(names)
     assert rows["kinetic"]["free"] == [*stage_inputs.BATTERY_FREE, "Battery.I_k0", "Battery.A_k"]
-    for row in rows.values():
+    for name, row in rows.items():
         assert row["records_failed"] == 0 and row["battery_empty"] == []
-        assert row["fit_mean"] > 95.0 and row["held_out_fit_mean"] > 95.0
+        assert row["fit_mean"] > 95.0
+        joint_done = (out / "structures" / name / "checkpoints" / "joint.result.pkl").exists()
+        if row["stopped"] is None:  # carried on to its final set and the held-out records
+            assert row["held_out_fit_mean"] > 95.0
+        else:  # lost on the records' AIC alone: no joint fit, no held-out Fit spent on it
+            assert "AIC" in row["stopped"] and row["held_out_fit_mean"] is None, row
+            assert not joint_done
+    assert rows["thesis"]["stopped"] is None
+    # the nested candidates start at the simpler one's optimum: a local fit, no Sobol design
+    for name, parent in (("kinetic", "thesis"), ("kinetic+E_m0", "kinetic")):
+        nested = load_estimates(out / "structures" / name)
+        assert nested["nested_start"] == parent and nested["settings"]["starts"] == 1
+        assert all(not r.get("global_phase") for r in nested["records"] if "nfev" in r)
     # a kinetic fit is no worse than the thesis's on the records' own data
     assert rows["kinetic"]["fit_mean"] > rows["thesis"]["fit_mean"] - 0.2
     for name in ("K_E", "R_00"):

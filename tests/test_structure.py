@@ -11,6 +11,7 @@ from __future__ import annotations
 import math
 from dataclasses import replace
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 import pytest
@@ -70,6 +71,47 @@ def test_lower_aic_refused_without_held_out_gain_or_with_failed_records() -> Non
     assert structure.choose(rows, ORDER)[0] == "thesis"
     rows["kinetic"] = row(-2000.0, 98.5)
     assert structure.choose(rows, ORDER)[0] == "kinetic"
+
+
+def test_a_candidate_that_cannot_win_is_told_from_its_records_alone() -> None:
+    """``cannot_win`` holds exactly choose's conditions that the records' own fits fix (AIC
+    gain > AIC_MARGIN, no more failed records): where it names a reason, no held-out Fit
+    makes ``choose`` pick the candidate; where it does not, a good enough one does."""
+    current = row(-1000.0, 98.0)
+    cases = [
+        (row(-1009.9, None), "AIC gain +9.9 on the current choice, not more than 10"),
+        (row(-995.0, None), "AIC gain -5 on"),
+        (row(-3000.0, None, failed=1), "1 records failed against 0"),
+        (row(None, None), "no record fitted"),
+        (row(-1010.1, None), None),
+    ]
+    for new, reason in cases:
+        why = structure.cannot_win(new, current)
+        assert (why is None) == (reason is None) and (reason is None or reason in why), why
+        for held in (0.0, 98.5, 100.0):
+            rows = {"thesis": current, "kinetic": {**new, "held_out_fit_mean": held}}
+            won = structure.choose(rows, ORDER[:2])[0] == "kinetic"
+            assert won == (why is None and held >= 98.5), (new, held)
+    # a stopped candidate's row (no held-out Fit) is never chosen, whatever its AIC says
+    stopped = {**row(-5000.0, None), "stopped": "AIC gain +0 on the current choice"}
+    assert structure.choose({"thesis": current, "kinetic": stopped}, ORDER[:2])[0] == "thesis"
+
+
+def test_a_nested_candidate_starts_each_record_at_its_parents_optimum() -> None:
+    """Under select, kinetic's records start from thesis's optimum of the same record (the
+    shared parameters), with a local fit only; its own I_k0, A_k keep their start values."""
+
+    values = {"Battery.K_E": 0.0071, "Battery.R_00": 0.0061, "Battery.tau_1": 30.0}
+    parent = SimpleNamespace(outcomes={"crank_a": {"result": SimpleNamespace(values=values)}})
+    base = StageOptions(stage="battery")
+    kinetic = structure.candidate_options(base, structure.BY_NAME["kinetic"])
+    opts, starts = structure.nested_options(kinetic, parent)
+    assert opts.starts == 1 and base.starts > 1 and opts.extra_starts == kinetic.extra_starts
+    assert opts.ftol == base.ftol  # to convergence, as the multi-start's refined fits
+    assert starts == {"crank_a": values}
+    assert structure.BY_NAME["kinetic"].nested_in == "thesis"
+    assert structure.BY_NAME["kinetic+E_m0"].nested_in == "kinetic"
+    assert structure.BY_NAME["thesis"].nested_in is None
 
 
 def test_candidate_options_free_the_extra_parameters_and_set_the_switches() -> None:
