@@ -7,7 +7,7 @@ is; this module only plans, runs and records.  Why it is built this way:
 
 * **One row per task, whatever happens.**  A record that cannot be diagnosed (unreadable, no
   temperature, a crank cut off at the log's end, an FMU failure) is a row with ``status``
-  ``failed`` and its one-line ``reason``; the batch goes on.
+  ``failed`` and its one-line ``reason``; the batch goes on (a full disk ends it).
 * **Resumable.**  Each finished row is appended to ``diagnoses.jsonl`` and flushed to disk
   (fsync) before the next one is counted, so a batch killed at any instant (even SIGKILL)
   restarts with the rows it has and repeats none of them; a half-written last line is
@@ -46,7 +46,7 @@ from estimation.execution import completed_interruptibly
 from estimation.formats import load_record
 from estimation.j1939 import load_dbc
 from estimation.onboard import OnboardOptions, find_cranks, log_record
-from orchestrator.console import check_interrupt, one_line
+from orchestrator.console import check_interrupt, disk_full_error, one_line
 
 from . import SENSORS
 from .calibration import load_calibration
@@ -332,7 +332,11 @@ def diagnose_task(task: Task, options: BatchOptions) -> dict[str, Any]:
         row["status"], row["reason"] = "ok", None
     except KeyboardInterrupt:
         raise
-    except Exception as e:  # any failure of one record is its row, never the batch's end
+    except Exception as e:  # any failure of one record is its row, never the batch's end ...
+        full = disk_full_error(e)
+        if full is not None:  # ... but a full disk: every later record would fail too
+            reason = full.strerror if full.filename else one_line(e)  # it names the file
+            raise OSError(full.errno, reason, full.filename) from None
         row["status"], row["reason"] = "failed", one_line(e)
     rss, peak = memory_mb()
     row.update(

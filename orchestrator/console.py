@@ -416,8 +416,14 @@ def removed_when_disk_full(
 def disk_full(e: BaseException) -> bool:
     """Whether ``e`` is (or was caused by) a write that found no room: every later write of
     the run would fail too, so it ends the command instead of being one task's failure."""
+    return disk_full_error(e) is not None
+
+
+def disk_full_error(e: BaseException | None) -> OSError | None:
+    """The OSError of a write that found no room in ``e`` or its causes, or None; re-raised as
+    itself by a worker process (its cause chain does not survive the pickling)."""
     while e is not None:
         if isinstance(e, OSError) and e.errno in DISK_FULL:
-            return True
+            return e
         e = e.__cause__ or e.__context__
-    return False
+    return None

@@ -155,6 +155,12 @@ def write_file(name: str, content: bytes | str) -> Setup:
     return setup
 
 
+def with_vehicle(text: str, vehicle: str = "T1") -> str:
+    """A record's text with the vehicle metadata ``crank diagnose --records`` needs."""
+    first, rest = text.split("\n", 1)
+    return f"{first}\n# vehicle: {vehicle}\n{rest}"
+
+
 def make_dir(name: str) -> Setup:
     def setup(folder: Path, built: Path) -> None:
         (folder / name).mkdir(parents=True)
@@ -1805,6 +1811,20 @@ CASES: tuple[Case, ...] = (
         BUNDLED,
         fsize=20_000,
         absent=("est",),
+    ),
+    Case(
+        "disk-full-fleet",
+        17,
+        "the disk fills up while `crank diagnose --records` extracts its FMUs",
+        cli(
+            "diagnose", records="fleet", calibration="cal.json", samples="0", workers="1", out="out"
+        ),
+        "File too large",
+        "A full disk ends the batch (it used to be one more failed record, exit 0: every later "
+        "record would fail the same way); the folder the run made is removed.",
+        all_of(write_file("fleet/a.csv", with_vehicle(RECORD.read_text())), CAL),
+        fsize=64_000,
+        absent=("out",),
     ),
     Case(
         "disk-full-orchestrator",
