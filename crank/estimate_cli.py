@@ -435,6 +435,8 @@ def _print_structure(d: dict[str, Any]) -> None:
             held_text = (
                 "-" if held is None else f"{held:.2f} % (min {row['held_out_fit_min']:.2f} %)"
             )
+            if row.get("stopped"):
+                held_text += f" (stopped: {row['stopped']})"
             print(f"    {name:14s} AIC {aic:>12s}  Fit {fit:>8s}  held-out {held_text}")
     me = d.get("model_error") or {}
     if me.get("misfit"):

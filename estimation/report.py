@@ -353,7 +353,7 @@ def _structure(est: dict[str, Any]) -> str:
                 "–" if r["aic"] is None else f"{r['aic']:.6g}",
                 "–" if r["fpe_mean"] is None else f"{r['fpe_mean']:.4g}",
                 "–" if r["fit_mean"] is None else f"{r['fit_mean']:.2f}",
-                "–" if r["held_out_fit_mean"] is None else f"{r['held_out_fit_mean']:.2f}",
+                _held_out(r),
                 "–" if r["held_out_fit_min"] is None else f"{r['held_out_fit_min']:.2f}",
                 str(r["records_failed"]),
                 html.escape(", ".join(r["battery_empty"])) or "–",
@@ -391,6 +391,15 @@ def _structure(est: dict[str, Any]) -> str:
                 + _table(["parameter", "σ (noise only)", "σ widened", "τ between records"], body)
             )
     return "\n".join(parts)
+
+
+def _held_out(row: dict[str, Any]) -> str:
+    """A candidate's mean held-out Fit, or why it has none (stopped before its final set)."""
+    if row["held_out_fit_mean"] is not None:
+        return f"{row['held_out_fit_mean']:.2f}"
+    if row.get("stopped"):
+        return f"– (not needed: {html.escape(row['stopped'])})"
+    return "–"
 
 
 def _table(head: list[str], body: list[str], cls: str = "") -> str:

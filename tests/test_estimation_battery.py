@@ -421,6 +421,8 @@ def test_selection_keeps_the_thesis_structure_on_thesis_truth(tmp_path) -> None:
     assert not est["model_error"]["misfit"], est["model_error"]
     page = write_report(out).read_text()
     assert "Battery structure" in page and "<code>kinetic+E_m0</code>" in page
+    for row in rows.values():  # a stopped candidate's row says why it has no held-out Fit
+        assert row["stopped"] is None or f"– (not needed: {row['stopped']})" in page
 
 
 def test_a_battery_simulation_beyond_its_cpu_bound_is_stopped_and_penalised(tmp_path) -> None:
