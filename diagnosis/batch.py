@@ -26,6 +26,7 @@ import csv
 import dataclasses
 import datetime as dt
 import glob
+import hashlib
 import json
 import math
 import os
@@ -132,7 +133,42 @@ def plan(records: str, options: BatchOptions) -> list[Task]:
             f"--records {records}: neither a folder, a manifest .csv nor a glob pattern "
             "matching record files"
         )
-    return _expand_cranks(tasks, options)
+    return _refuse_duplicates(records, _expand_cranks(tasks, options))
+
+
+def _refuse_duplicates(records: str, tasks: list[Task]) -> list[Task]:
+    """``tasks``, or BatchError if two of them are the same crank of identical files (a copy
+    under another name, perhaps with other line endings): it would be diagnosed twice and
+    counted twice in its vehicle's trend.  Files that differ in their metadata lines are
+    different records here (a test fleet's variants of one crank are).  A file that cannot
+    be read is left to its own row."""
+    digests: dict[Path, str | None] = {}
+    seen: dict[tuple[str, int | None], Task] = {}
+    for task in tasks:
+        if task.path not in digests:
+            try:
+                digests[task.path] = _content_digest(task.path)
+            except OSError:
+                digests[task.path] = None
+        digest = digests[task.path]
+        if digest is None:
+            continue
+        first = seen.setdefault((digest, task.crank), task)
+        if first is not task:
+            raise BatchError(
+                f"--records {records}: {task.key} is the same record as {first.key} "
+                "(identical content); give each record once"
+            )
+    return tasks
+
+
+def _content_digest(path: Path) -> str:
+    """SHA-256 of a record file, a CSV's line endings ignored: cheap for every file of a
+    fleet."""
+    data = path.read_bytes()
+    if path.suffix.lower() == ".csv":
+        data = b"\n".join(data.splitlines())
+    return hashlib.sha256(data).hexdigest()
 
 
 def _manifest(path: Path, options: BatchOptions) -> list[Task]:

@@ -1372,6 +1372,21 @@ CASES: tuple[Case, ...] = (
     ),
     # 11 ------------------------------------------------------------------------------------
     Case(
+        "fleet-same-record-twice",
+        5,
+        "`crank diagnose --records fleet` with the same record under two names",
+        cli("diagnose", records="fleet", calibration="cal.json", out="out"),
+        "--records fleet: b.csv is the same record as a.csv (identical content)",
+        "It would be diagnosed twice and counted twice in its vehicle's trend (here a copy "
+        "with CRLF line endings); refused before the first diagnosis, nothing written.",
+        all_of(
+            write_file("fleet/a.csv", with_vehicle(RECORD.read_text())),
+            write_file("fleet/b.csv", with_vehicle(RECORD.read_text()).replace("\n", "\r\n")),
+            CAL,
+        ),
+        absent=("out",),
+    ),
+    Case(
         "fleet-out-is-records",
         11,
         "`crank diagnose --records fleet --out fleet`",
