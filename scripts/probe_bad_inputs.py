@@ -832,9 +832,9 @@ probe(
 probe(
     "orchestrator-out-link-to-input",
     6,
-    (*ORCH, "--stop", "0.01", "--input", "--input", "--out", "link.csv", "--overwrite"),
+    (*ORCH, "--stop", "0.01", "--input", "in.csv", "--out", "link.csv", "--overwrite"),
     "refuse",
-    "in.csv",
+    "--input",
     all_of(write_file("in.csv", "time\n0\n1\n"), symlink("link.csv", "in.csv")),
     program="orchestrator",
 )
@@ -876,9 +876,9 @@ probe(
 probe(
     "summary-strict-json-tiny-soc",
     6,
-    ("simulate", "battery empty", "0.001", "--duration", "0.2", "--out", "out"),
+    ("simulate", "--soc", "0.001", "--duration", "0.2", "--out", "out"),
     "either",
-    "--soc",
+    "battery empty",
     check=json_outputs_strict,
 )
 
