@@ -591,6 +591,10 @@ def main() -> int:
     )
     args = ap.parse_args()
 
+    # everything this process needs, imported before the batches run: a checkout that moves
+    # during a long run must not leave this process mixing two versions of the package
+    import diagnosis.forecast
+    import diagnosis.trend  # noqa: F401  (trend_check)
     from diagnosis.calibration import load_calibration
     from fmus.parameters import physical_defaults, save
 
