@@ -179,10 +179,12 @@ def switch_on_bounds(
     residuals use (docs/onboard.md, (N3)).
 
     * A record with current (a test cell), unless only an angle-window speed is fitted:
-      ``t_switch`` is the first sample on the current's edge, so the circuit closed after the
-      sample before it: t_0 in (t_switch − 1/fs, t_switch]; the fit starts half-way.  The
-      residuals start at t_switch, after every admissible t_0 (the inrush is a step: a sample
-      before it would make the cost jump as t_0 passes it).
+      ``t_switch`` is the first sample on the current's edge (half-way to the inrush peak,
+      ``cranking.simulate.switch_on_time``), so the circuit closed after the last sample still
+      at rest: t_0 in (t_switch − n/fs, t_switch] with n = 1 for Model 2's step and more where
+      Model 1's inductance (S3) spreads the rise over milliseconds (``_periods_on_the_rise``);
+      the fit starts half-way.  The residuals start at t_switch, after every admissible t_0
+      (the inrush is a step: a sample before it would make the cost jump as t_0 passes it).
     * An angle-window speed (J1939 EEC1) alone: it reads 0 until the crank has turned one
       firing interval Δθ from rest, and its first reading above 0, n_1 at t_1, averages over
       the interval from (about) the onset.  The bounds are the starter mode's (the last
@@ -201,8 +203,16 @@ def switch_on_bounds(
     before = t < t_switch
     rest = float(np.median(record.rpm[before])) if before.any() else 0.0
     if has_current and not angle_only:
-        lo, hi, first, start = t_switch - period, t_switch, t_switch, t_switch - 0.5 * period
-        how = "first sample on the current's edge"
+        n = _periods_on_the_rise(record, t_switch)
+        lo, hi, first, start = (
+            t_switch - n * period,
+            t_switch,
+            t_switch,
+            t_switch - 0.5 * n * period,
+        )
+        how = "first sample on the current's edge" + (
+            f", its rise {n} samples long" if n > 1 else ""
+        )
     elif angle_only:
         moving = np.flatnonzero(record.rpm > rest + 0.5 * sensor.resolution_rpm)
         k = int(moving[0]) if moving.size else 0
@@ -233,6 +243,30 @@ def switch_on_bounds(
         "from": how,
         "first_sample": float(first),
     }
+
+
+RISE_LEVEL = 0.05
+"""Share of the inrush (peak less rest current) above which a sample counts as on the rise."""
+
+
+def _periods_on_the_rise(record: CrankingRecord, t_switch: float) -> int:
+    """Sample periods from the last current sample at rest to ``t_switch`` (at least 1).
+
+    Model 2's current steps at switch-on (L_em -> 0, (S4)): the sample before ``t_switch`` is
+    at rest and n = 1.  Model 1's L_em·dI/dt (S3) makes the current rise over milliseconds, so
+    the sample half-way to the peak comes 2 ms (two samples at 1 kHz) after the switch-on; a
+    range of one period would put the true t_0 outside the fit's bounds (the 0.05 low SOC of
+    benchmarks/README.md, issue 20's cross-model diagnosis).  Walking back over the samples
+    above ``RISE_LEVEL`` of the inrush finds where the rise began, whatever the model.
+    """
+    I = np.asarray(record.I, dtype=float)
+    k = int(np.searchsorted(record.t, t_switch))
+    rest = float(np.median(I[:k])) if k > 0 else 0.0
+    level = rest + RISE_LEVEL * (float(np.max(I[k:])) - rest) if k < I.size else rest
+    j = k - 1
+    while j >= 0 and I[j] > level:
+        j -= 1
+    return max(1, k - j)
 
 
 def _engaged(record: CrankingRecord) -> np.ndarray | None:

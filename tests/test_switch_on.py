@@ -25,15 +25,16 @@ from testcell.cell import CellSettings, make_cranking
 SOC, R_RATIO, T_C = 0.6, 1.5, -10.0
 
 
-def _crank(**settings):
-    cal = Calibration(2, full_parameters(2), {})
+def _crank(model: int = 2, **settings):
+    cal = Calibration(model, full_parameters(model), {})
     truth = {"Battery": {"R_00": R_RATIO * cal.new_battery["R_00"]}}
     made = make_cranking(
-        CellSettings(sample_rate=1000.0, noise=0.0, adc_bits=0, **settings),
+        CellSettings(model=model, sample_rate=1000.0, noise=0.0, adc_bits=0, **settings),
         truth, T_C, SOC, np.random.default_rng(5),
     )  # fmt: skip
-    base = merge(full_parameters(2, truth), {"Battery": {"SOC_0": SOC, "T_amb": 273.15 + T_C},
-                                              "Engine2": {"T_amb": 273.15 + T_C}})  # fmt: skip
+    engine = f"Engine{model}"
+    base = merge(full_parameters(model, truth), {"Battery": {"SOC_0": SOC, "T_amb": 273.15 + T_C},
+                                                  engine: {"T_amb": 273.15 + T_C}})  # fmt: skip
     return made, base
 
 
@@ -52,13 +53,13 @@ def onboard_crank():
     return _crank(sensors="on-board", bus_period=0.02)
 
 
-def _t0_only(prep, base, outputs) -> tuple[CrankingResiduals, ParameterSpace]:
+def _t0_only(prep, base, outputs, model: int = 2) -> tuple[CrankingResiduals, ParameterSpace]:
     lo, hi = prep.switch_on["bounds"]
     free = [FreeParameter(RECORD, "t_0", lo, hi, False, unit=T0_UNIT)]
     space = ParameterSpace(free, merge(base, {RECORD: {"t_0": prep.switch_on["start"]}}))
     res = CrankingResiduals(
-        prep.record, 2, space.base, space, t_switch=prep.t_switch, t_end=prep.t_end,
-        ssp=artifacts.ssp_path(2), outputs=outputs, speed_sensor=prep.speed_sensor,
+        prep.record, model, space.base, space, t_switch=prep.t_switch, t_end=prep.t_end,
+        ssp=artifacts.ssp_path(model), outputs=outputs, speed_sensor=prep.speed_sensor,
     )  # fmt: skip
     return res, space
 
@@ -81,6 +82,34 @@ def test_subsample_switch_on_recovered_at_1khz(cell_crank) -> None:
     best = int(np.argmin(cost))
     assert abs(grid[best] - made.t_switch_on) <= (hi - lo) / 6
     assert all(np.diff(cost[: best + 1]) < 0) and all(np.diff(cost[best:]) > 0)
+
+
+def test_model1_switch_on_inside_the_bounds_of_its_slower_rise() -> None:
+    """Model 1's starter inductance (S3) spreads the inrush over milliseconds: the sample
+    half-way to the peak comes 2 ms after the switch-on at 1 kHz, not within one period as
+    Model 2's step.  The bounds reach back to the last sample at rest, so the truth lies
+    inside them, and the fit of t_0 alone through Model 1's co-simulation recovers it within
+    0.1 ms (with one period's bounds it ended at the bound, 0.05 low in a diagnosis's SOC)."""
+    made, base = _crank(model=1, switch_phase=0.15)
+    prep = prepare_record(made.record, Path("cell.csv"), sensors="speed+voltage+current")
+    lo, hi = prep.switch_on["bounds"]
+    assert hi == prep.t_switch and hi - made.t_switch_on > 1e-3  # more than one period late
+    assert lo < made.t_switch_on < hi
+    assert "samples long" in prep.switch_on["from"]
+    res, space = _t0_only(prep, base, ("rpm", "U_b", "I"), model=1)
+    result = fit(res, space, space.x0(), max_nfev=20, fd_step=1e-3, ftol=1e-10, xtol=1e-10)
+    assert result.x[0] == pytest.approx(made.t_switch_on, abs=1e-4)
+    assert lo - 0.25e-3 < result.x[0] < hi  # inside, not at a bound
+
+
+def test_model2_step_keeps_one_period(cell_crank) -> None:
+    """Model 2's inrush is a step: the sample before the edge is at rest, the range one
+    period plus the margin, as before the rise was measured."""
+    made, _ = cell_crank
+    prep = prepare_record(made.record, Path("cell.csv"), sensors="speed+voltage+current")
+    lo, hi = prep.switch_on["bounds"]
+    assert hi - lo == pytest.approx(1.25e-3, abs=1e-12)
+    assert prep.switch_on["from"] == "first sample on the current's edge"
 
 
 def test_switch_on_recovered_from_eec1_speed_alone(onboard_crank) -> None:
