@@ -102,8 +102,9 @@ def _span(values: dict[str, float]) -> str:
 
 def readme_table(result: dict[str, Any]) -> str:
     f, t = result["figures"], result["timing"]
+    minutes, seconds = divmod(round(t["wall_s"]), 60)
     rows = [
-        ("wall", f"{t['wall_s'] / 60:.0f} min {t['wall_s'] % 60:.0f} s"),
+        ("wall", f"{minutes} min {seconds} s"),
         ("CPU (command and its workers)", f"{t['cpu_s']:.0f} s"),
         ("peak memory (max RSS of one process)", f"{t['max_rss_mb']:.0f} MB"),
         ("battery structure chosen", f["battery_structure"] or "–"),

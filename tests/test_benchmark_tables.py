@@ -91,3 +91,13 @@ def test_main_job_benchmark_times_the_readme_command(
     other.write_text("```bash\npip install x && pytest -q\n```\n", encoding="utf-8")
     with pytest.raises(SystemExit, match="does not end with a crank command"):
         module.main_command(other)
+    # the table's wall: whole minutes and the seconds left (829.4 s once read "14 min 49 s")
+    figures = {
+        "battery_structure": "thesis",
+        "battery_held_out_U_b_fit": {"a.csv": 97.5},
+        "cranking_held_out_rpm_fit": {"b.csv": 98.1},
+    }
+    for wall, shown in ((829.4, "13 min 49 s"), (59.6, "1 min 0 s"), (61.0, "1 min 1 s")):
+        timing = {"wall_s": wall, "cpu_s": 698.2, "max_rss_mb": 241.4}
+        table = module.readme_table({"figures": figures, "timing": timing})
+        assert f"| wall | {shown} |" in table, table
