@@ -13,7 +13,9 @@
   with the package's forward-difference Jacobian (same step), 8 starts.  Best cost, starts
   that reach it (equal-cost tolerance), simulations, CPU s.
 * **Part 3 — 1 → 2 workers on the multi-start phase** (same record and fit, the phase's wall
-  time from ``global_phase["wall_time_s"]``, process pool; rounds interleaved 1, 2 / 2, 1).
+  time from ``global_phase["wall_time_s"]``): process pool of 1 and 2 workers and a Dask
+  LocalCluster of 2, side by side (rounds interleaved, the order reversed every other round),
+  and their estimates compared with the 1-worker run's.
 * **Part 4 — thesis start, reduced** (``benchmarks/estimation.py`` part 6 on less): its
   perturbed-truth campaigns of Model 2 and Model 1, but only the two 0 °C records (one
   fitted, one held out) and the battery fixed at the campaign's true battery instead of a
@@ -204,22 +206,36 @@ def part2() -> dict[str, Any]:
     return out
 
 
+PART3_RUNS = {"pool 1": (1, None), "pool 2": (2, None), "dask 2": (2, "local")}
+"""Part 3's executors: (workers, scheduler) of ``execution.executor``."""
+
+
 def part3(rounds: int) -> dict[str, Any]:
     residuals, paths = _battery_residuals()
     settings = MultiStart(starts=16, batch=8, hits=99)  # all 16 starts: a fixed amount of work
-    walls: dict[int, list[float]] = {1: [], 2: []}
+    walls: dict[str, list[float]] = {k: [] for k in PART3_RUNS}
+    ends: dict[str, list[float]] = {}
+    order = list(PART3_RUNS)
     for r in range(rounds):
-        for n in (1, 2) if r % 2 == 0 else (2, 1):
+        for label in order if r % 2 == 0 else order[::-1]:
+            n, scheduler = PART3_RUNS[label]
             warm = stage_inputs.warm_up(stage_inputs.StageOptions(stage="battery"), paths)
-            with execution.executor(n, None, warm) as ex:
+            with execution.executor(n, scheduler, warm) as ex:
                 if ex is not None:  # let the workers start before the timing
                     list(ex.map(_noop, range(n)))
                 res = fit(residuals, max_nfev=30, multistart=settings, executor=ex)
-            walls[n].append(res.global_phase["wall_time_s"])
-            log(f"part 3 round {r}: {n} worker(s) {walls[n][-1]:.1f} s")
+            walls[label].append(res.global_phase["wall_time_s"])
+            ends[label] = [*res.x.tolist(), res.ssr]
+            log(f"part 3 round {r}: {label} {walls[label][-1]:.1f} s, SSR {res.ssr:.10g}")
+    ref = np.asarray(ends["pool 1"])
     return {
         "walls_s": walls,
-        "speed_up": median(walls[1]) / median(walls[2]),
+        "speed_up": median(walls["pool 1"]) / median(walls["pool 2"]),
+        "speed_up_dask": median(walls["pool 1"]) / median(walls["dask 2"]),
+        "estimates": ends,
+        "max_rel_difference": {
+            k: float(np.max(np.abs(np.asarray(v) - ref) / np.abs(ref))) for k, v in ends.items()
+        },
     }
 
 
@@ -369,9 +385,12 @@ def main(argv: list[str] | None = None) -> int:
             )
     if "workers" in results:
         w = results["workers"]
+        walls = {k: median(v) for k, v in w["walls_s"].items()}
         print(
-            f"  multi-start phase 1 -> 2 workers: {median(w['walls_s'][1]):.1f} -> "
-            f"{median(w['walls_s'][2]):.1f} s wall, {w['speed_up']:.2f}x"
+            f"  multi-start phase, pool 1 -> 2 workers: {walls['pool 1']:.1f} -> "
+            f"{walls['pool 2']:.1f} s wall, {w['speed_up']:.2f}x; Dask LocalCluster of 2: "
+            f"{walls['dask 2']:.1f} s, {w['speed_up_dask']:.2f}x; estimates and SSR against "
+            f"pool 1, largest relative difference: {w['max_rel_difference']}"
         )
     for model, r in (results.get("thesis_start") or {}).items():
         fits = [h["final"] for h in r["held_out"]]
