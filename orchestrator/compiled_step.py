@@ -14,7 +14,8 @@ than one torn connection (`unsupported` names the first that applies;
 The module mirrors the Python step's modules, `loops.py` and `slave.py` (`MIRRORED`): the
 build stores their SHA-256 next to it, and an edited source (or a module built for another
 Python, or none at all) makes the master fall back to Python, which it says once per process
-in the log of this module.
+in the log of this module: as a warning where a build exists but its sources changed since (a
+checkout or rebase without ``build_fmus.py``), else at INFO.
 
 It is given what it reads and writes, not the `Master`: the `Plan` (stages, schedule, loops,
 recording), the `RunState`, the options, the step, the `Recorder` and the callback that
@@ -93,6 +94,16 @@ def _load() -> tuple[Any, str | None]:
     return _step, None
 
 
+def _stale(why: str | None) -> bool:
+    """Whether a build exists but no longer matches its sources (a checkout without a rebuild).
+
+    Unlike a module never built (an installation without a compiler, which is allowed), this
+    is a mistake that costs twice the CPU of every co-simulation without changing a result,
+    so it is logged as a warning, which the command line shows.
+    """
+    return why is not None and why.endswith("changed since orchestrator._step was built")
+
+
 _MODULE, _UNAVAILABLE = _load()
 _said = False
 
@@ -126,7 +137,16 @@ def reason(plan: Plan, state: RunState, opts: MasterOptions) -> str | None:
     global _said
     if _UNAVAILABLE is not None:
         if not _said:
-            log.info("compiled master step unavailable, running the Python step: %s", _UNAVAILABLE)
+            if _stale(_UNAVAILABLE):
+                log.warning(
+                    "compiled master step out of date (%s): running the Python step, about 2x "
+                    "slower; run build_fmus.py",
+                    _UNAVAILABLE,
+                )
+            else:
+                log.info(
+                    "compiled master step unavailable, running the Python step: %s", _UNAVAILABLE
+                )
             _said = True
         return _UNAVAILABLE
     if not opts.compiled_step:

@@ -12,6 +12,7 @@ sources changed, the master falls back to Python and says so once.
 from __future__ import annotations
 
 import os
+import shutil
 import subprocess
 import sys
 import warnings
@@ -239,3 +240,36 @@ for _ in range(2):
     assert "orchestrator._step is not built for this Python" in said[0]
     printed = done.stdout.splitlines()
     assert len(printed) == 2 and all(p.startswith("python: orchestrator._step") for p in printed)
+
+
+def test_a_stale_build_is_a_warning_the_command_line_shows(systems, tmp_path):
+    """A build whose mirrored sources changed since (a checkout without `build_fmus.py`).
+
+    The package is copied with its built module and `slave.py` edited by one comment line;
+    without any logging set up (as under `crank`), the fallback must reach stderr once,
+    naming the file and the remedy. A module never built stays at INFO (tested above).
+    """
+    copy = tmp_path / "orchestrator"
+    shutil.copytree(ROOT / "orchestrator", copy)
+    with (copy / "slave.py").open("a", encoding="utf-8") as f:
+        f.write("# edited after the build\n")
+    script = f"""
+from orchestrator import Master, MasterOptions, read_ssp
+for _ in range(2):
+    with Master(read_ssp({str(systems[1])!r}), MasterOptions(step=1e-3)) as m:
+        print(m.run(0.01).summary["hot_path"])
+"""
+    done = subprocess.run(
+        [sys.executable, "-c", script],
+        cwd=tmp_path,
+        env={**os.environ, "PYTHONPATH": str(tmp_path)},
+        capture_output=True,
+        text=True,
+        check=True,
+    )
+    assert done.stderr.splitlines() == [
+        "compiled master step out of date (slave.py changed since orchestrator._step was "
+        "built): running the Python step, about 2x slower; run build_fmus.py"
+    ], done.stderr
+    printed = done.stdout.splitlines()
+    assert printed == ["python: slave.py changed since orchestrator._step was built"] * 2
