@@ -854,7 +854,7 @@ def fit_condition(
         res, final.u, r, space.bounds, cov_u, white_u,
         lambda u: _reported_values(space, cal, u), names,
         np.sqrt(np.diag(cov)), np.sqrt(np.diag(cov_noise)), FD_STEP,
-        hac_dof(r.size // blocks, lag), executor,
+        hac_dof(r.size // blocks, lag), executor, jac,
     )  # fmt: skip
     nfev += sum(v.get("simulations", 0) for v in intervals.values())
     reported = {n: not _reasons(final.verdict, k) for n, k in zip(names, space.names, strict=True)}

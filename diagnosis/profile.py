@@ -31,10 +31,15 @@ shifts along the linearised Jacobian, not part of the noise likelihood: each sid
 half-width h is combined with them as √(h² + (k σ_sys)²), σ_sys² = σ²_total − σ²_noise.
 Where the cost is a parabola this is value ± k·σ_total, the linearised interval.
 
-**Cost.**  Two independent chains (one per side), each three warm-started least-squares
-refits of the other coordinate(s) (start: the previous point moved along the valley's linear
-direction cov_jk/cov_kk), run in parallel on the diagnosis's executor: about 40 simulations
-per profile.  R_00's interval is read from SOC_0's profile path where the two correlate at
+**Cost.**  Two independent chains (one per side), each up to three warm-started refits of
+the other coordinate(s) (start: the previous point moved along the valley's linear direction
+cov_jk/cov_kk), run in parallel on the diagnosis's executor.  The refits are Gauss–Newton on
+a secant Jacobian that starts as the fit's own (``_refit_chain``), and a side whose rises at
+1σ and 2σ are a parabola's skips its 3σ point (``STRAIGHT_TOL``): 18–30 simulations per
+profile on three fleet records (1 kHz speed) where the forward-difference refits of
+``scipy.optimize.least_squares`` at all three points took 44–58, the intervals within
+0.04σ of theirs (benchmarks/README.md, issue 24).
+R_00's interval is read from SOC_0's profile path where the two correlate at
 |corr| ≥ VALLEY_CORR (speed only), else it has its own.  C_0, when it is fitted, keeps its
 linearised interval; each estimate in diagnosis.json names its ``interval_method``.
 """
@@ -53,12 +58,23 @@ from estimation.execution import map_interruptible
 
 STEPS_SIGMA = (1.0, 2.0, 3.0)
 """Profile points per side in units of the noise term's σ (the 2σ crossing lies inside
-unless the valley is strongly curved; beyond 3σ the signed root is extrapolated)."""
+unless the valley is strongly curved; beyond 3σ the signed root is extrapolated).  The last
+one is skipped where the side is straight (``STRAIGHT_TOL``)."""
+STRAIGHT_TOL = 0.05
+"""A side of a profile counts as straight when its rise from the estimate at 2σ is 4 times
+that at 1σ (a parabola's) to within this share: its signed root √D is then linear to within
+5 % of √D(1σ), and the crossing at k ≈ 2–2.3 (the coverage factor) is extrapolated from the
+1σ and 2σ points with an error below 0.03σ (a quadratic term of that size moves √D at 2.2σ
+by 0.24 of it), so the 3σ refit is not made.  A curved side (the README's flat lower SOC
+side: rise ratio 5.0) keeps it."""
 REFIT_NFEV = 12
 REFIT_TOL = 1e-5
-"""The one-dimensional refits are cheap (two simulations per iteration) and must resolve the
-profile to a small fraction of one unit of D (1e-5 of SSR ≈ 0.02 in D at N ≈ 1000):
-tighter than the main fit's 1e-4."""
+"""The refits must resolve the profile to a small fraction of one unit of D (1e-5 of SSR ≈
+0.02 in D at N ≈ 1000): tighter than the main fit's 1e-4."""
+TRUSTED_STEP = 0.5
+"""A Gauss–Newton step with the secant Jacobian is trusted when its SSR decrease is at least
+this share of the one it predicted; else the Jacobian is measured anew before the refit may
+stop (``_refit_chain``)."""
 COVERAGE = math.erf(2.0 / math.sqrt(2.0))
 """The level of a normal ±2σ interval (95.45 %), which ``interval_2sigma`` is meant to have."""
 
@@ -77,6 +93,11 @@ class _Chain:
 
     res: Any
     u_hat: np.ndarray
+    r_hat: np.ndarray
+    """The residuals at the estimate."""
+    jac: np.ndarray | None
+    """The fit's Jacobian at the estimate (scaled space, every coordinate): the refits'
+    first secant Jacobian (None: measured at the first point)."""
     k: int
     offsets: tuple[float, ...]
     """Signed offsets of u_k from û_k, outward."""
@@ -87,59 +108,114 @@ class _Chain:
     fd_step: float
 
 
+def _secant(J: np.ndarray, du: np.ndarray, dr: np.ndarray) -> None:
+    """Broyden's rank-one update of ``J`` in place, so that J·du = dr (the step just made)."""
+    n2 = float(du @ du)
+    if n2 > 0.0:
+        J += np.outer(dr - J @ du, du / n2)
+
+
+def _straight(ssr: list[float], ssr_hat: float) -> bool:
+    """Whether a side's rises at 1σ and 2σ are a parabola's (``STRAIGHT_TOL``)."""
+    q1, q2 = ssr[0] - ssr_hat, ssr[1] - ssr_hat
+    return q1 > 0.0 and abs(q2 / (4.0 * q1) - 1.0) <= STRAIGHT_TOL
+
+
 def _refit_chain(chain: _Chain) -> tuple[list[tuple[np.ndarray, float | None]], int]:
     """(u, SSR) at each offset of ``chain`` (SSR None where a simulation failed: the chain
     stops there, further out it fails too — a battery that runs empty) and the number of
-    simulations."""
-    from scipy.optimize import least_squares
+    simulations.
+
+    Each refit is a Gauss–Newton least squares of the free coordinates with u_k held, on a
+    secant (Broyden) Jacobian: it starts as the fit's own at the estimate and is updated by
+    every simulation of the chain, so a step costs one simulation, not one per coordinate
+    more (the forward differences of ``scipy.optimize.least_squares``, which also measured
+    a Jacobian after the last step that nothing used: 58 simulations for the six refits of a
+    fleet record, 1 kHz speed).  Where a secant step falls short of what it predicted
+    (``TRUSTED_STEP``) or raises the SSR, the free columns are measured by forward
+    differences before the refit may end, so it ends at a minimum of the true profile
+    (to ``REFIT_TOL``), not of the secant model."""
+    from scipy.optimize import lsq_linear
 
     k, h = chain.k, chain.fd_step
     free = np.array([j for j in range(chain.u_hat.size) if j != k])
-    lo, hi = chain.lower[free], chain.upper[free]
-    point = chain.u_hat.copy()  # the held u_k and the free coordinates being refitted
+    lo, hi = chain.lower, chain.upper
+    J = np.zeros((chain.r_hat.size, chain.u_hat.size)) if chain.jac is None else chain.jac.copy()
     count = 0
-    last: dict[bytes, Any] = {}  # the last point simulated: least_squares asks for it again
+    last = [chain.u_hat, chain.r_hat]  # the last point simulated and its residuals
 
     def evaluate(u: np.ndarray) -> Any:
         nonlocal count
-        key = u.tobytes()
-        if key not in last:
-            count += 1
-            last.clear()
-            last[key] = chain.res.evaluate(u.copy())
-        return last[key]
+        count += 1
+        ev = chain.res.evaluate(u.copy())
+        if ev.error is None:
+            _secant(J, u - last[0], ev.r - last[1])
+            last[:] = [u.copy(), ev.r]
+        return ev
 
-    def fun(w: np.ndarray) -> np.ndarray:
-        point[free] = w
-        return evaluate(point).r  # a failed simulation: the penalty
-
-    def jac(w: np.ndarray) -> np.ndarray:
-        r0 = fun(w)
-        cols = []
-        for i in range(w.size):
-            step = h if w[i] + h <= hi[i] else -h
-            cols.append((fun(w + step * np.eye(w.size)[i]) - r0) / step)
-        return np.column_stack(cols)
+    def measure_free(u: np.ndarray, r: np.ndarray) -> bool:
+        """Forward differences of the free columns at u; False where a simulation fails."""
+        for j in free:
+            step = h if u[j] + h <= hi[j] else -h
+            v = u.copy()
+            v[j] += step
+            ev = evaluate(v)
+            if ev.error is not None:
+                return False
+            J[:, j] = (ev.r - r) / step
+        last[:] = [u.copy(), r]
+        return True
 
     out: list[tuple[np.ndarray, float | None]] = []
+    ssr_hat = float(chain.r_hat @ chain.r_hat)
     prev, prev_off = chain.u_hat, 0.0
     for off in chain.offsets:
-        u_k = chain.u_hat[k] + off
-        if not chain.lower[k] <= u_k <= chain.upper[k]:
+        if len(out) == 2 and _straight([s for _, s in out], ssr_hat):
             break
-        start = np.clip(prev + chain.slope * (off - prev_off), chain.lower, chain.upper)
-        point[k] = u_k
-        sol = least_squares(
-            fun, start[free], jac=jac, bounds=(lo, hi), method="trf", x_scale=1.0,
-            max_nfev=REFIT_NFEV, ftol=REFIT_TOL, xtol=REFIT_TOL,
-        )  # fmt: skip
-        point[free] = sol.x
-        u = point.copy()
+        u_k = chain.u_hat[k] + off
+        if not lo[k] <= u_k <= hi[k]:
+            break
+        u = np.clip(prev + chain.slope * (off - prev_off), lo, hi)
+        u[k] = u_k
         ev = evaluate(u)
         if ev.error is not None:
             out.append((u, None))
             break
-        out.append((u, float(ev.r @ ev.r)))
+        r, ssr = ev.r, float(ev.r @ ev.r)
+        fresh = False  # whether J's free columns were measured at u
+        for _ in range(REFIT_NFEV):
+            Jf = J[:, free]
+            # the Gauss–Newton step within the bounds (t_0's are a few samples wide)
+            step = lsq_linear(Jf, -r, bounds=(lo[free] - u[free], hi[free] - u[free])).x
+            trial = u.copy()
+            trial[free] = np.clip(u[free] + step, lo[free], hi[free])
+            moved = trial[free] - u[free]
+            predicted = ssr - float(np.sum((r + Jf @ moved) ** 2))
+            small = np.linalg.norm(moved) <= REFIT_TOL * (REFIT_TOL + np.linalg.norm(u[free]))
+            if small or predicted <= 0.1 * REFIT_TOL * ssr:  # not worth a simulation
+                if fresh or not measure_free(u, r):
+                    break
+                fresh = True
+                continue
+            ev_t = evaluate(trial)  # (its secant update corrects J along the step)
+            if ev_t.error is not None:  # the point before it stands
+                break
+            ssr_t = float(ev_t.r @ ev_t.r)
+            if ssr_t < ssr:
+                gain = ssr - ssr_t
+                u, r, ssr = trial, ev_t.r, ssr_t
+                trusted = gain >= TRUSTED_STEP * predicted
+                if gain <= REFIT_TOL * (ssr + gain) and (trusted or fresh):
+                    break
+                fresh = False
+                if trusted:
+                    continue
+            elif fresh:  # a measured Jacobian's step overshot: the updated J steps shorter
+                continue
+            if not measure_free(u, r):
+                break
+            fresh = True
+        out.append((u.copy(), ssr))
         prev, prev_off = u, off
     return out, count
 
@@ -205,11 +281,13 @@ def profile_intervals(
     fd_step: float,
     noise_dof: float,
     executor: Executor | None = None,
+    jac: np.ndarray | None = None,
 ) -> dict[str, dict[str, Any]]:
     """Per reported quantity: ``interval_2sigma``, ``interval_method`` and, for the profiled
     ones, the profile itself (module docstring).  ``to_reported(u)`` maps a scaled point to
     the reported values; ``std_total``/``std_noise`` are the budget's σ in reported units;
-    ``noise_dof`` the degrees of freedom of the noise term (``coverage_factor``)."""
+    ``noise_dof`` the degrees of freedom of the noise term (``coverage_factor``); ``jac`` the
+    fit's Jacobian at ``u_hat`` (scaled space; None: measured here by forward differences)."""
     lower, upper = bounds
     p = u_hat.size
     s2 = float(r_hat @ r_hat) / max(r_hat.size - p, 1)
@@ -231,7 +309,7 @@ def profile_intervals(
         slope = cov_white_u[:, k] / cov_white_u[k, k]
         for side in (-1, 1):
             offsets = tuple(side * m * sigma for m in STEPS_SIGMA)
-            chains.append(_Chain(res, u_hat, k, offsets, slope, lower, upper, fd_step))
+            chains.append(_Chain(res, u_hat, r_hat, jac, k, offsets, slope, lower, upper, fd_step))
             owner.append((k, side))
     results = map_interruptible(executor, _refit_chain, chains) if chains else []
     v_hat = to_reported(u_hat)

@@ -43,8 +43,20 @@ class _Curved:
         return -self.A @ np.array([[1.0, 0.0], [-BETA, 1.0]])
 
 
-def _intervals(sigma: float, noise_dof: float = math.inf) -> tuple[dict, float]:
-    res = _Curved(sigma)
+class _Counted(_Curved):
+    """_Curved that counts its evaluations (the simulations of a real record)."""
+
+    calls = 0
+
+    def evaluate(self, u: np.ndarray) -> Evaluation:
+        self.calls += 1
+        return super().evaluate(u)
+
+
+def _intervals(
+    sigma: float, noise_dof: float = math.inf, with_jac: bool = False
+) -> tuple[dict, float]:
+    res = _Counted(sigma)
     J = res.jac()
     u = np.zeros(2)
     r = res.evaluate(u).r
@@ -54,8 +66,9 @@ def _intervals(sigma: float, noise_dof: float = math.inf) -> tuple[dict, float]:
     bounds = (np.full(2, -5.0), np.full(2, 5.0))
     out = profile_intervals(
         res, u, r, bounds, cov, cov, lambda x: np.asarray(x, float), ["SOC_0", "R_00_ratio"],
-        std, std, 1e-6, noise_dof,
+        std, std, 1e-6, noise_dof, None, J if with_jac else None,
     )  # fmt: skip
+    out["calls"] = res.calls
     return out, sigma
 
 
@@ -116,3 +129,32 @@ def test_linear_interval_where_the_profile_cannot_be_made() -> None:
     )  # fmt: skip
     assert out["SOC_0"]["interval_method"] == METHOD_LINEAR
     assert out["SOC_0"]["interval_2sigma"] == pytest.approx([u[0] - 2 * s[0], u[0] + 2 * s[0]])
+
+
+def test_secant_refits_reach_the_true_profile_with_fewer_evaluations() -> None:
+    """The refits start from the fit's Jacobian and update it by secants: on the curved
+    valley they reach the closed-form profile D(u₀) = g(u₀)²/σ² at every point to 0.01 of a
+    unit of D, with 61 evaluations for both quantities' profiles where the forward-difference
+    refits of least_squares took 105, and 28 for SOC_0's (38)."""
+    out, sigma = _intervals(0.1, with_jac=True)
+    assert out["calls"] <= 64
+    assert out["SOC_0"]["simulations"] <= 30
+    profile = out["SOC_0"]["profile"]
+    for v, deviance in zip(profile["values"], profile["deviance"], strict=True):
+        assert deviance == pytest.approx((v + ALPHA * v * v) ** 2 / sigma**2, abs=0.01)
+    without, _ = _intervals(0.1)  # no Jacobian given: measured at the first points, same ends
+    assert without["SOC_0"]["interval_2sigma"] == pytest.approx(
+        out["SOC_0"]["interval_2sigma"], abs=1e-3 * sigma
+    )
+
+
+def test_straight_side_skips_its_3_sigma_point() -> None:
+    """A parabola's sides are straight: 1σ and 2σ points only (5 of the 7), the interval
+    still ± 2σ; the curved valley keeps all three points on its curved lower side."""
+    straight, sigma = _intervals(1e-4, with_jac=True)
+    assert len(straight["SOC_0"]["profile"]["values"]) == 5
+    lo, hi = straight["SOC_0"]["interval_2sigma"]
+    assert lo == pytest.approx(-2 * sigma, rel=2e-3) and hi == pytest.approx(2 * sigma, rel=2e-3)
+    curved, sigma = _intervals(0.1, with_jac=True)
+    values = curved["SOC_0"]["profile"]["values"]
+    assert min(values) == pytest.approx(-3 * sigma, rel=1e-6)
