@@ -18,7 +18,7 @@ from pathlib import Path
 
 from cranking.outputs import atomic_path, check_output_dir, owned_by, write_text_atomic
 from cranking.systems import system
-from diagnosis import DEFAULT_FORECAST_TEMPERATURES_C, SENSORS
+from diagnosis import DEFAULT_FORECAST_TEMPERATURES_C, DEFAULT_SAMPLES, SENSORS
 from diagnosis.calibration import load_calibration
 from diagnosis.condition import prepare_record
 from diagnosis.pipeline import diagnose
@@ -107,8 +107,9 @@ def add_parser(sub) -> None:
     p.add_argument(
         "--samples",
         type=count("--samples", 0, (MAX_SAMPLES, "each draw is a co-simulation per temperature")),
-        default=16,
-        help="draws from the estimate's covariance per forecast temperature (0: none)",
+        default=DEFAULT_SAMPLES,
+        help="scrambled-Sobol draws from the estimate's covariance per forecast temperature "
+        f"(0: none; default {DEFAULT_SAMPLES})",
     )
     add_workers(p, "--workers")
     p.add_argument("--seed", type=count("--seed", 0), default=0, help="seed of the draws")

@@ -27,3 +27,10 @@ SENSOR_WORDS = {
 
 DEFAULT_FORECAST_TEMPERATURES_C = (-20.0, -25.0)
 """Forecast temperatures [°C] when none are given (issue #12)."""
+
+DEFAULT_SAMPLES = 8
+"""Forecast draws per temperature when none are given: 8 scrambled-Sobol draws
+(``forecast.draw_conditions``) have no larger Monte-Carlo error than the 16 independent ones
+that were the default before (issue 24, benchmarks/README.md): p_start RMS error 0.05–0.10
+against 0.07–0.13 at p = 0.5–0.9, the spread's σ 16–17 % against 18 %; only p ≈ 0.97 is
+resolved worse (0.053 against 0.042: steps of 1/8).  Half the forecast's simulations."""

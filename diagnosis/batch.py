@@ -49,7 +49,7 @@ from estimation.j1939 import load_dbc
 from estimation.onboard import OnboardOptions, find_cranks, log_record
 from orchestrator.console import check_interrupt, disk_full_error, one_line
 
-from . import SENSORS
+from . import DEFAULT_SAMPLES, SENSORS
 from .calibration import load_calibration
 from .condition import prepare_record
 from .pipeline import diagnose
@@ -95,7 +95,7 @@ class BatchOptions:
     model: int | None = None
     sensors: str = "speed"
     forecast_temperatures: tuple[float, ...] = (-20.0, -25.0)
-    samples: int = 16
+    samples: int = DEFAULT_SAMPLES
     seed: int = 0
     dbc: str | None = None
 

@@ -15,9 +15,10 @@ K_t(T) (B2).  A battery diagnosed at T_d with SOC_d has extracted Q_e = (1 − S
 C_0 cancels, which is one more reason why capacity fade hardly shows in a cranking.
 
 **Uncertainty** is propagated by sampling: the condition is drawn from the normal distribution
-of the estimate (clipped to the physical ranges), each draw is cranked at every forecast
-temperature in worker processes (pythonfmu FMUs share the GIL, so processes, not threads), and
-the spread of the outcomes is the band.  ``p_start`` is the share of the draws that start.
+of the estimate (scrambled Sobol points, ``draw_conditions``; clipped to the physical
+ranges), each draw is cranked at every forecast temperature in worker processes (pythonfmu
+FMUs share the GIL, so processes, not threads), and the spread of the outcomes is the band.
+``p_start`` is the share of the draws that start.
 Independently of the draws, the estimate is cranked ± 1σ along each principal axis of the
 covariance (``axis_conditions``): the linearised σ of the forecast mean speed and its 95 %
 interval (``mean_rpm_interval_95``) — the state of function, which stays determined when the
@@ -27,6 +28,7 @@ data cannot tell SOC_0 and R_00 apart (docs/onboard.md).
 from __future__ import annotations
 
 import math
+import warnings
 from collections.abc import Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass
@@ -42,6 +44,7 @@ from fmus.physics.units import RPM_PER_RAD_S, T_ZERO_CELSIUS
 from testcell.cell import CellSettings, attempt_start, start_speed
 
 from . import DEFAULT_FORECAST_TEMPERATURES_C as DEFAULT_TEMPERATURES_C
+from . import DEFAULT_SAMPLES
 
 SOC_RANGE = (0.02, 1.0)
 """Drawn SOC values are clipped to this range (the FMU accepts (0, 1])."""
@@ -173,15 +176,29 @@ def draw_conditions(
     samples: int,
     seed: int = 0,
 ) -> list[BatteryCondition]:
-    """``samples`` conditions from N(mean, cov) over the estimated ``names`` (others fixed)."""
+    """``samples`` conditions from N(mean, cov) over the estimated ``names`` (others fixed).
+
+    Randomised quasi-Monte Carlo: a scrambled Sobol sequence (seeded by ``seed``) through
+    the normal quantile and the covariance's eigen-decomposition, not independent draws.
+    Each draw is unbiased as before, but the points fill the distribution evenly, so the
+    share that starts (an outcome bounded by a smooth curve in the condition's plane) and
+    the spread of the speeds have the Monte-Carlo error of about twice as many independent
+    draws (``DEFAULT_SAMPLES``)."""
     if cov is None or samples == 0:
         return []
-    rng = np.random.default_rng(seed)
+    from scipy.stats import norm, qmc
+
     centre = np.array([getattr(mean, n) for n in names])
     cov = np.asarray(cov, dtype=float)
     if not np.all(np.isfinite(cov)):
         return []
-    draws = rng.multivariate_normal(centre, cov, size=samples, method="eigh")
+    lam, vec = np.linalg.eigh(cov)
+    root = vec * np.sqrt(np.clip(lam, 0.0, None))
+    sobol = qmc.Sobol(len(names), scramble=True, seed=seed)
+    with warnings.catch_warnings():  # a count that is no power of 2 is fine, if less even
+        warnings.filterwarnings("ignore", "The balance properties", UserWarning)
+        z = norm.ppf(sobol.random(samples))
+    draws = centre + z @ root.T
     out = []
     for row in draws:
         values = dict(zip(names, row.tolist(), strict=True))
@@ -201,7 +218,7 @@ def forecast(
     cov: np.ndarray | None,
     diagnosis_temperature_C: float,
     temperatures_C: Sequence[float] = DEFAULT_TEMPERATURES_C,
-    samples: int = 16,
+    samples: int = DEFAULT_SAMPLES,
     executor: Executor | None = None,
     seed: int = 0,
 ) -> list[dict[str, Any]]:

@@ -14,7 +14,7 @@ from typing import Any
 
 import numpy as np
 
-from . import SENSOR_WORDS
+from . import DEFAULT_SAMPLES, SENSOR_WORDS
 from .calibration import Calibration
 from .condition import ConditionFit, PreparedRecord, fit_condition
 from .forecast import DEFAULT_TEMPERATURES_C, BatteryCondition, forecast
@@ -74,7 +74,7 @@ def diagnose(
     cal: Calibration,
     sensors: str = "speed",
     forecast_temperatures: Sequence[float] = DEFAULT_TEMPERATURES_C,
-    samples: int = 16,
+    samples: int = DEFAULT_SAMPLES,
     executor: Executor | None = None,
     seed: int = 0,
     progress: Callable[[str], None] | None = None,
