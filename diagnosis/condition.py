@@ -701,10 +701,11 @@ def _reasons(verdict, name: str) -> list[str]:
 
 def _local_fit(res, space: ParameterSpace, u0: np.ndarray, executor) -> FitResult:
     """The estimation core's least squares with this module's step, tolerances and central
-    differences (``FD_SCHEME``)."""
+    differences (``FD_SCHEME``); without the Fit at the space's start, which no diagnosis
+    reports (two simulations)."""
     return fit(
         res, space, u0, executor=executor, max_nfev=MAX_NFEV, fd_step=FD_STEP,
-        ftol=TOLERANCE, xtol=TOLERANCE, fd_scheme=FD_SCHEME,
+        ftol=TOLERANCE, xtol=TOLERANCE, fd_scheme=FD_SCHEME, start_fit=False,
     )  # fmt: skip
 
 

@@ -367,11 +367,15 @@ def fit(
     rel_std_max: float = 1.0,
     corr_max: float = 0.95,
     fd_scheme: str = "forward",
+    start_fit: bool = True,
 ) -> FitResult:
     """Fit ``residuals`` (``.evaluate(u)``, ``.fit(u)``, ``.space``) and return a FitResult.
 
     ``fd_scheme`` ("forward" or "central") is the finite-difference Jacobian of the least
     squares and of the covariance at the end (``Evaluator.jacobian``).
+
+    ``start_fit``: whether the result holds the Fit at the space's start (two simulations, for
+    the estimation report's "fit at the start"; else ``FitResult.start_fit`` is {}).
 
     ``x0`` is a scaled start (default: the space's start).  With ``multistart`` (more than
     one start) the multi-start phase runs first and the fit continues from its best end
@@ -442,7 +446,7 @@ def fit(
         ssr = float(r @ r)
         N, p = J.shape
         cov_noise_u, sv = covariance(J, ssr)
-        fit_now, start_fit, offsets = _closing(ev, u, space.x0())
+        fit_now, fit_at_start, offsets = _closing(ev, u, space.x0() if start_fit else None)
         cov_offsets_u, sources = _offset_part(offsets, J)
         cov_u = cov_noise_u + cov_offsets_u
         sources["noise"] = math.sqrt(ssr / max(N - p, 1))
@@ -495,7 +499,7 @@ def fit(
             N=N,
             p=p,
             fit=fit_now,
-            start_fit=start_fit,
+            start_fit=fit_at_start,
             fpe=float(fpe),
             nfev=ev.nfev + phase.get("nfev", 0),
             success=bool(res.success),
@@ -513,7 +517,7 @@ def fit(
         cache.close()
 
 
-def _closing(ev: Evaluator, u: np.ndarray, u_start: np.ndarray) -> tuple[dict, dict, Any]:
+def _closing(ev: Evaluator, u: np.ndarray, u_start: np.ndarray | None) -> tuple[dict, dict, Any]:
     """(Fit at the estimate, Fit at the start, the offset sensitivities at the estimate or
     None), simulated at once on the evaluator's executor; a Fit where the simulation fails
     is {}.  Residuals without ``offset_sensitivities`` (test doubles) have no offset part."""
@@ -521,7 +525,7 @@ def _closing(ev: Evaluator, u: np.ndarray, u_start: np.ndarray) -> tuple[dict, d
     calls = {}
     if ev.one(u).error is None:
         calls["fit"] = ("fit", u)
-    if ev.one(u_start).error is None:
+    if u_start is not None and ev.one(u_start).error is None:
         calls["start_fit"] = ("fit", u_start)
     if all(hasattr(p, "offset_sensitivities") for p in parts):
         calls["offsets"] = ("offset_sensitivities", u)
