@@ -47,6 +47,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import datetime as dt
 import json
 import math
@@ -58,7 +59,9 @@ import subprocess
 import sys
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import psutil  # with the dask extra (distributed needs it)
@@ -166,45 +169,99 @@ def true_trend(truck: dict, cal) -> dict:
     return {"R_crit": R_crit, "day": day}
 
 
-PROFILED = (
-    ("fit: start grid", "condition.py", "_grid_start"),
-    ("fit: local least squares", "condition.py", "_local_fit"),
-    ("σ budget: central Jacobian", "uncertainty.py", "central_jacobian"),
-    ("σ budget: offsets, step halving, calibration", "uncertainty.py", "budget"),
-    ("profile-likelihood intervals", "profile.py", "profile_intervals"),
-    ("forecast (central + draws)", "forecast.py", "forecast"),
-    ("  one start attempt", "forecast.py", "simulate_start"),
-    ("co-simulation runs (Master.run)", "master.py", "run"),
-    ("  FMU doStep calls", "slave.py", "do_step"),
+STAGES = (
+    ("diagnosis.condition", "_grid_start", "fit: start grid"),
+    ("diagnosis.condition", "_check_calibration_step", "fit: calibration step check"),
+    ("diagnosis.condition", "_local_fit", "fit: least squares (central Jacobians)"),
+    ("diagnosis.condition", "fit_condition", "fit: C_0 probe, estimate, half step"),
+    ("diagnosis.uncertainty", "budget", "σ budget (offsets, calibration)"),
+    ("diagnosis.profile", "profile_intervals", "profile-likelihood intervals"),
+    ("diagnosis.forecast", "forecast", "forecast (estimate, half step, axes, draws)"),
 )
-"""Where a diagnosis's CPU goes: (label, file, function) of the profile's cumulative times."""
+"""Where a diagnosis's CPU goes: (module, function, label).  A simulation counts to the
+innermost of these stages it runs in (``fit_condition`` holds the others)."""
 
 
 def profile_one(record: Path, calibration: Path, args: argparse.Namespace) -> list[list]:
-    """One diagnosis of ``record`` in this process under cProfile (serial, like a worker's
-    task): CPU seconds and calls of the stages of ``PROFILED``."""
-    import cProfile
-    import pstats
+    """One diagnosis of ``record`` in this process (serial, like a worker's task, at the
+    command's defaults unless ``--samples``), counted rather than traced: per stage of
+    ``STAGES`` its co-simulations (``Master.start``), communication steps, and the CPU time
+    inside ``Master.start``/``advance_to``/``result``.  Counters change nothing that they
+    measure (cProfile inflated the Python calls about 8×); the steps do not depend on the
+    machine's load, the CPU seconds do."""
+    import importlib
+    from collections import defaultdict
 
     from diagnosis.batch import BatchOptions, Task, diagnose_task
+    from orchestrator.master import Master
 
-    options = BatchOptions(
-        calibrations=(("", str(calibration)),),
-        sensors=args.sensors,
-        forecast_temperatures=(DESIGN_C,),
-        samples=args.samples,
-    )
-    prof = cProfile.Profile(time.process_time)
-    row = prof.runcall(diagnose_task, Task(record.name, record), options)
-    stats = pstats.Stats(prof).stats
-    total = sum(v[2] for v in stats.values())  # every function's own time
-    out = [["whole diagnosis (task)", 1, row["cpu_s"], 100.0]]
-    for label, file, name in PROFILED:
-        hits = [v for (f, _, n), v in stats.items() if n == name and f.endswith(file)]
-        calls = sum(v[1] for v in hits)
-        cum = max((v[3] for v in hits), default=0.0)
-        out.append([label, calls, cum, 100.0 * cum / total if total else math.nan])
-    out.append(["simulations (diagnosis.json)", row.get("simulations"), None, None])
+    stack, stats = ["outside the stages"], defaultdict(lambda: defaultdict(float))
+    patched: list[tuple[Any, str, Any]] = []
+
+    def wrap(owner: Any, name: str, wrapper: Callable) -> None:
+        patched.append((owner, name, getattr(owner, name)))
+        setattr(owner, name, wrapper(getattr(owner, name)))
+
+    def staged(label: str) -> Callable:
+        def wrapper(f: Callable) -> Callable:
+            def run(*a: Any, **k: Any) -> Any:
+                stack.append(label)
+                try:
+                    return f(*a, **k)
+                finally:
+                    stack.pop()
+
+            return run
+
+        return wrapper
+
+    def counted(method: str) -> Callable:
+        def wrapper(f: Callable) -> Callable:
+            def run(self: Master, *a: Any, **k: Any) -> Any:
+                t0, cpu0 = self.time, time.process_time()
+                try:
+                    return f(self, *a, **k)
+                finally:
+                    s = stats[stack[-1]]
+                    s[f"{method} CPU"] += time.process_time() - cpu0
+                    s[method] += 1
+                    if method == "advance_to":
+                        s["steps"] += round((self.time - t0) / self.step_size)
+
+            return run
+
+        return wrapper
+
+    for module, name, label in STAGES:
+        mod = importlib.import_module(module)
+        wrap(mod, name, staged(label))
+        original, staged_f = patched[-1][2], getattr(mod, name)
+        for user in ("diagnosis.condition", "diagnosis.pipeline"):  # imported by name there
+            other = importlib.import_module(user)
+            if other is not mod and getattr(other, name, None) is original:
+                wrap(other, name, lambda f, w=staged_f: w)
+    for method in ("start", "advance_to", "result"):
+        wrap(Master, method, counted(method))
+    options = BatchOptions(calibrations=(("", str(calibration)),), sensors=args.sensors)
+    if args.samples is not None:
+        options = dataclasses.replace(options, samples=args.samples)
+    try:
+        row = diagnose_task(Task(record.name, record), options)
+    finally:
+        for owner, name, original in reversed(patched):
+            setattr(owner, name, original)
+    out = []
+    for label in [lab for *_, lab in STAGES] + [stack[0]]:
+        s = stats.get(label)
+        if not s:
+            continue
+        cpu = s["start CPU"] + s["advance_to CPU"] + s["result CPU"]
+        us = 1e6 * s["advance_to CPU"] / s["steps"] if s["steps"] else None
+        out.append([label, int(s["start"]), int(s["steps"]), cpu, us])
+    sims, steps = sum(r[1] for r in out), sum(r[2] for r in out)
+    cpu = sum(r[3] for r in out)
+    out.append(["all co-simulations", sims, steps, cpu, 1e6 * cpu / steps if steps else None])
+    out.append(["whole task (CPU s)", row.get("simulations"), None, row["cpu_s"], None])
     return out
 
 
@@ -607,7 +664,9 @@ def main() -> int:
     if args.profile:
         first = folder / fleet[0]["cranks"][0]["file"]
         rows = profile_one(first, calibration, args)
-        md = markdown_table(["stage", "calls", "CPU s (cumulative)", "% of CPU"], rows)
+        md = markdown_table(
+            ["stage", "co-simulations", "steps", "CPU s in the master", "µs per step"], rows
+        )
         print(md)
         write_json(
             args.out / "profile.json", {"machine": machine, "record": str(first), "rows": rows}
