@@ -62,11 +62,13 @@ unless the valley is strongly curved; beyond 3σ the signed root is extrapolated
 one is skipped where the side is straight (``STRAIGHT_TOL``)."""
 STRAIGHT_TOL = 0.05
 """A side of a profile counts as straight when its rise from the estimate at 2σ is 4 times
-that at 1σ (a parabola's) to within this share: its signed root √D is then linear to within
-5 % of √D(1σ), and the crossing at k ≈ 2–2.3 (the coverage factor) is extrapolated from the
-1σ and 2σ points with an error below 0.03σ (a quadratic term of that size moves √D at 2.2σ
-by 0.24 of it), so the 3σ refit is not made.  A curved side (the README's flat lower SOC
-side: rise ratio 5.0) keeps it."""
+that at 1σ (a parabola's) to within this share: its signed root √D then bends by at most
+2.5 % of √D(1σ) between 1σ and 2σ, and the crossing at k ≈ 2–2.3 (the coverage factor) is
+extrapolated from the 1σ and 2σ points with an error below 0.01σ for a quadratic bend (one
+of that size moves √D at 2.2σ by 0.24 of it), so the 3σ refit is not made.  A curved side
+(the README's flat lower SOC side: rise ratio 5.0) keeps it.  Twice this tolerance let the
+closed-form valley of tests/test_diagnosis_profile.py (rise ratio 3.67, which bends more
+beyond 2σ) skip its 3σ point and moved its interval end by 0.08σ."""
 REFIT_NFEV = 12
 REFIT_TOL = 1e-5
 """The refits must resolve the profile to a small fraction of one unit of D (1e-5 of SSR ≈
