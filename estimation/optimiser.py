@@ -396,12 +396,32 @@ def fit(
     ev = Evaluator(residuals, executor, cache, progress)
     try:
 
-        def local_on(evaluator: Evaluator):
+        def local_on(evaluator: Evaluator, last_jacobian: bool = True):
+            """A local fit on ``evaluator``.  ``last_jacobian`` False: the Jacobian that
+            scipy's trust-region loop computes after a step accepted with the budget's last
+            function evaluation is not simulated (zeros): the loop ends before any step uses
+            it, so x and cost are the same, only the returned jac, grad and status are not.
+            A multi-start's fit uses only x and cost; one that is refined, or the fit after
+            the phase, computes the Jacobian at that point when it starts (p simulations saved
+            per start that ends there: 12 of a Model 2 short fit's 52)."""
+
             def run(u_start: np.ndarray, budget: int):
+                calls = 0
+
+                def residual(u: np.ndarray) -> np.ndarray:
+                    nonlocal calls
+                    calls += 1
+                    return evaluator.one(u).r
+
+                def jacobian(u: np.ndarray) -> np.ndarray:
+                    if not last_jacobian and calls >= budget:
+                        return np.zeros((evaluator.one(u).r.size, u.size))
+                    return evaluator.jacobian(u, lower, upper, fd_step, central)
+
                 return least_squares(
-                    lambda u: evaluator.one(u).r,
+                    residual,
                     u_start,
-                    jac=lambda u: evaluator.jacobian(u, lower, upper, fd_step, central),
+                    jac=jacobian,
                     bounds=(lower, upper),
                     method="trf",
                     x_scale=1.0,
@@ -416,7 +436,7 @@ def fit(
         def one_start(u_start: np.ndarray, budget: int) -> tuple[np.ndarray, float, int]:
             """One start of the multi-start phase, on its own evaluator over the shared cache."""
             own = Evaluator(residuals, executor, cache, progress)
-            res = local_on(own)(u_start, budget)
+            res = local_on(own, last_jacobian=False)(u_start, budget)
             with lock:
                 phase_stats.append((own.failures, own.last_error))
             return res.x, float(res.cost), own.nfev

@@ -69,6 +69,50 @@ def test_a_local_fit_stays_in_the_wrong_basin_and_multistart_finds_the_global_on
     json.dumps(found.to_dict()["global_phase"])  # estimates.json takes it as it is
 
 
+def test_a_short_fit_ends_where_scipys_does_without_simulating_its_last_jacobian(wave):
+    """A start's short fit that is not refined ends at the point and cost of scipy's own
+    least_squares with every Jacobian, but the Jacobian scipy asks for after the budget's
+    last evaluation (which no step uses) is not simulated: p simulations less per start."""
+    from scipy.optimize import least_squares
+
+    from estimation.optimiser import FD_STEP, Evaluator
+
+    simulated: list[bytes] = []
+    evaluate = wave.evaluate
+
+    def counted(u):
+        simulated.append(np.ascontiguousarray(u, float).tobytes())
+        return evaluate(u)
+
+    wave.evaluate = counted
+    settings = MultiStart(starts=16, seed=0)
+    phase = fit(wave, max_nfev=50, multistart=settings).global_phase
+    wave.evaluate = evaluate
+    lo, hi = wave.space.bounds
+    short = [r for r in phase["runs"] if not r["refined"]]
+    assert len(short) >= 6
+    for run in short:
+        ev = Evaluator(wave)
+        ref = least_squares(
+            lambda u, ev=ev: ev.one(u).r,
+            np.array(run["u_start"]),
+            jac=lambda u, ev=ev: ev.jacobian(u, lo, hi, FD_STEP),
+            bounds=(lo, hi),
+            method="trf",
+            x_scale=1.0,
+            max_nfev=settings.short_nfev,
+            ftol=1e-8,
+            xtol=1e-8,
+            gtol=1e-10,
+        )
+        assert run["u_end"] == ref.x.tolist() and run["cost"] == float(ref.cost)
+        end = np.array(run["u_end"])
+        columns = [end + np.where(end + FD_STEP <= hi, FD_STEP, -FD_STEP) * e for e in np.eye(2)]
+        # (on this wave every short fit's last step is accepted, so scipy asks for them)
+        assert not {c.tobytes() for c in columns} & set(simulated)
+    assert len(simulated) == len(set(simulated))  # nothing simulated twice
+
+
 def _counting(wave: _Wave, fail_after: int | None = None):
     """A LocalFit on the wave (least_squares through ``fit``'s own path is not needed to test
     the bookkeeping: scipy's on the analytic residual) that counts calls and can be made to
