@@ -33,6 +33,7 @@ import os
 import resource
 import sys
 import time
+import warnings
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass
@@ -137,38 +138,43 @@ def plan(records: str, options: BatchOptions) -> list[Task]:
 
 
 def _refuse_duplicates(records: str, tasks: list[Task]) -> list[Task]:
-    """``tasks``, or BatchError if two of them are the same crank of identical files (a copy
-    under another name, perhaps with other line endings): it would be diagnosed twice and
-    counted twice in its vehicle's trend.  Files that differ in their metadata lines are
-    different records here (a test fleet's variants of one crank are).  A file that cannot
-    be read is left to its own row."""
-    digests: dict[Path, str | None] = {}
-    seen: dict[tuple[str, int | None], Task] = {}
+    """``tasks``, or BatchError naming both files if two of them are the same measured crank:
+    it would be diagnosed twice and counted twice in a trend, or, under two vehicles, in the
+    trend of a vehicle that did not make it.  Which of the two labels is right no row can
+    tell, and a row once in the journal is never redone (a duplicate refused row by row
+    would stay refused after the labels are mended), so the whole batch is refused before
+    its first diagnosis.  A crank is its samples (:meth:`CrankingRecord.samples_digest`:
+    time, current, voltage, speed as loaded, metadata lines not counted) for a CSV or MAT
+    record, the file's bytes and the crank's number for an on-board log.  A file that
+    cannot be loaded is left to its own row."""
+    seen: dict[tuple[str, int | None], tuple[Task, str | None]] = {}
     for task in tasks:
-        if task.path not in digests:
-            try:
-                digests[task.path] = _content_digest(task.path)
-            except OSError:
-                digests[task.path] = None
-        digest = digests[task.path]
-        if digest is None:
+        try:
+            digest, vehicle = _crank_digest(task)
+        except Exception:  # its row will say what is wrong with the file
             continue
-        first = seen.setdefault((digest, task.crank), task)
+        first, first_vehicle = seen.setdefault((digest, task.crank), (task, vehicle))
         if first is not task:
+            labels = (
+                f"; vehicles {first_vehicle} and {vehicle}"
+                if first_vehicle and vehicle and first_vehicle != vehicle
+                else ""
+            )
             raise BatchError(
-                f"--records {records}: {task.key} is the same record as {first.key} "
-                "(identical content); give each record once"
+                f"--records {records}: {task.key} is the same crank as {first.key} (the same "
+                f"time, current, voltage and speed samples{labels}); give each record once"
             )
     return tasks
 
 
-def _content_digest(path: Path) -> str:
-    """SHA-256 of a record file, a CSV's line endings ignored: cheap for every file of a
-    fleet."""
-    data = path.read_bytes()
-    if path.suffix.lower() == ".csv":
-        data = b"\n".join(data.splitlines())
-    return hashlib.sha256(data).hexdigest()
+def _crank_digest(task: Task) -> tuple[str, str | None]:
+    """The digest that identifies a task's crank, and the vehicle its file names."""
+    if task.path.suffix.lower() in ONBOARD_SUFFIXES:  # read per crank later; bytes suffice
+        return hashlib.sha256(task.path.read_bytes()).hexdigest(), task.vehicle
+    with warnings.catch_warnings():  # the task's own row reports them
+        warnings.simplefilter("ignore")
+        record = load_record(task.path)
+    return record.samples_digest(), task.vehicle or record.meta.extra.get("vehicle")
 
 
 def _manifest(path: Path, options: BatchOptions) -> list[Task]:

@@ -10,6 +10,7 @@ only at the edges (``CrankingRecord.rpm``, the file loaders in :mod:`estimation.
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import math
 import re
 from dataclasses import dataclass, field
@@ -230,6 +231,16 @@ class CrankingRecord:
         if self.t.size < 2:
             return math.nan
         return float(1.0 / np.median(np.diff(self.t)))
+
+    def samples_digest(self) -> str:
+        """SHA-256 of the core samples as loaded, in SI (time, current, voltage, speed): the
+        same measured crank in other files (another name, other metadata lines, line
+        endings, separators, units, CSV or .mat) has the same digest; metadata do not count."""
+        h = hashlib.sha256()
+        for name in CORE_FIELDS:
+            values = getattr(self, name)
+            h.update(b"-" if values is None else np.ascontiguousarray(values, float).tobytes())
+        return h.hexdigest()
 
     def unit(self, name: str) -> str:
         """Unit of a core field or optional channel (SI for the core fields)."""

@@ -199,15 +199,6 @@ def collect_files(paths: Sequence[Path]) -> list[Path]:
     return files
 
 
-def _samples_digest(record) -> str:
-    """A digest of a record's samples (time, current, voltage, speed as loaded, in SI)."""
-    h = hashlib.sha256()
-    for name in ("t", "I", "U_b", "omega"):
-        values = getattr(record, name, None)
-        h.update(b"-" if values is None else np.ascontiguousarray(values, float).tobytes())
-    return h.hexdigest()
-
-
 def prepare(
     files: Sequence[Path],
     stage: str,
@@ -232,7 +223,7 @@ def prepare(
                 record.meta.source = str(f)
             # The same samples in another file (line endings, separators, CSV and .mat):
             # the byte comparison of ``record_files`` cannot see it.
-            digest = _samples_digest(record)
+            digest = record.samples_digest()
             if digest in samples:
                 raise DataError(
                     f"--data {f}: the same samples as {samples[digest]} (another file of the "

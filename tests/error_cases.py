@@ -1376,12 +1376,36 @@ CASES: tuple[Case, ...] = (
         5,
         "`crank diagnose --records fleet` with the same record under two names",
         cli("diagnose", records="fleet", calibration="cal.json", out="out"),
-        "--records fleet: b.csv is the same record as a.csv (identical content)",
+        "--records fleet: b.csv is the same crank as a.csv (the same time, current, voltage "
+        "and speed samples)",
         "It would be diagnosed twice and counted twice in its vehicle's trend (here a copy "
         "with CRLF line endings); refused before the first diagnosis, nothing written.",
         all_of(
             write_file("fleet/a.csv", with_vehicle(RECORD.read_text())),
             write_file("fleet/b.csv", with_vehicle(RECORD.read_text()).replace("\n", "\r\n")),
+            CAL,
+        ),
+        absent=("out",),
+    ),
+    Case(
+        "fleet-same-crank-two-vehicles",
+        12,
+        "`crank diagnose --records fleet` with one crank in two files of two vehicles",
+        cli("diagnose", records="fleet", calibration="cal.json", out="out"),
+        "--records fleet: b.csv is the same crank as a.csv (the same time, current, voltage "
+        "and speed samples; vehicles T1 and T2)",
+        "The files differ only in their metadata lines (`# vehicle:`, notes): one crank "
+        "labelled twice. It would count in the trend of a vehicle that did not make it, and "
+        "which label is right no row can tell, so the whole batch is refused before its first "
+        "diagnosis (a row refused in the journal would never be redone once the labels are "
+        "mended). A crank is its samples as loaded (SI), whatever the file's name, metadata, "
+        "line endings or format.",
+        all_of(
+            write_file("fleet/a.csv", with_vehicle(RECORD.read_text(), "T1")),
+            write_file(
+                "fleet/b.csv",
+                with_vehicle(RECORD.read_text(), "T2").replace("# series: -20C", "# series: x"),
+            ),
             CAL,
         ),
         absent=("out",),
@@ -1520,6 +1544,22 @@ CASES: tuple[Case, ...] = (
         all_of(
             write_file("a.csv", RECORD.read_bytes()),
             write_file("b.csv", RECORD.read_text(encoding="utf-8").replace("\n", "\r\n")),
+        ),
+    ),
+    Case(
+        "data-same-samples-other-metadata",
+        12,
+        "the same record in `--data` twice, once with another vehicle and series",
+        ("estimate", "battery", "--data", "a.csv", "b.csv", "--out", "est"),
+        "--data b.csv: the same samples as a.csv (another file of the same record)",
+        "Metadata lines are labels, not measurements: the same samples under other labels "
+        "are still one crank.",
+        all_of(
+            write_file("a.csv", RECORD.read_bytes()),
+            write_file(
+                "b.csv",
+                with_vehicle(RECORD.read_text(), "T2").replace("# series: -20C", "# series: x"),
+            ),
         ),
     ),
     # 13 ------------------------------------------------------------------------------------

@@ -242,9 +242,10 @@ def fleet_inputs(tmp_path_factory: pytest.TempPathFactory) -> dict[str, Path]:
     save_record(made.record, records / "z_good.csv", units={"omega": "rpm"})
     lines = (records / "z_good.csv").read_text().splitlines(keepends=True)
     (records / "a_garbage.csv").write_text("this is not a record\n")
-    (records / "b_no_vehicle.csv").write_text("".join(x for x in lines if "vehicle" not in x))
+    # other cranks than z_good's (a sample or two fewer): the same samples are refused
+    (records / "b_no_vehicle.csv").write_text("".join(x for x in lines[:-1] if "vehicle" not in x))
     (records / "c_no_temperature.csv").write_text(
-        "".join(x for x in lines if not x.startswith("# T_amb"))
+        "".join(x for x in lines[:-2] if not x.startswith("# T_amb"))
     )
     calibration = d / "calibration.json"
     save({k: defaults[k] for k in ("Engine2", "StarterMotor2", "Battery")}, calibration)
