@@ -11,7 +11,13 @@
   master's progress callback, `Progress`, does), which raises `Interrupted` at a clean point.
   A second Ctrl-C interrupts at once.  SIGTERM and SIGHUP (a `kill`, a closed terminal) end a
   command the same way, with exit status 143 / 129: the command stops its worker processes and
-  keeps its checkpoints, instead of dying at once and leaving the workers running.
+  keeps its checkpoints, instead of dying at once and leaving the workers running.  A signal
+  received after the guarded work's last check is not dropped: the guard's end raises it.
+  A stop signal the command was started with ignored stays ignored for the whole run:
+  ``nohup`` ignores SIGHUP, and a non-interactive shell starts a background job (``crank …
+  &``) with SIGINT ignored, so that a Ctrl-C meant for the script does not end it.  (Before,
+  SIGHUP was taken regardless, and SIGINT inside a guard only: a Ctrl-C to a background job
+  was lost before the guard and honoured inside it.)
 * Worker processes (`start_worker`, `stop_workers`): they ignore the signals the parent
   handles, end themselves when the parent is gone (killed with SIGKILL, nobody else would
   stop them), and an interrupted command ends them at once instead of waiting for their task.
@@ -70,6 +76,12 @@ class Interrupted(KeyboardInterrupt):
         return f"interrupted{by}{where}" + (f"; {self.kept}" if self.kept else "")
 
 
+def catchable(signum: int) -> bool:
+    """Whether this command may handle ``signum``: not if it was started with the signal
+    ignored (``nohup``'s SIGHUP, a background job's SIGINT), a choice of whoever started it."""
+    return signal.getsignal(signum) != signal.SIG_IGN
+
+
 def _raise_now(signum: int, frame: Any) -> None:
     """A stop signal where no guard defers it: `Interrupted` at once (as Python's Ctrl-C)."""
     _received.append(signum)
@@ -77,34 +89,45 @@ def _raise_now(signum: int, frame: Any) -> None:
 
 
 class InterruptGuard:
-    """Context manager: the first stop signal (SIGINT, SIGTERM, SIGHUP) sets a flag that
-    `check` turns into `Interrupted`; a second one interrupts at once."""
+    """Context manager: the first stop signal (SIGINT, SIGTERM, SIGHUP; those not ignored,
+    `catchable`) sets a flag that `check` turns into `Interrupted`; a second one interrupts at
+    once.  A flag no `check` has turned into `Interrupted` by the end of the block is raised
+    there: a signal that came after the block's last check (while a pool shuts down, the last
+    table is written) ends the command all the same, it is never dropped."""
 
     _active: ClassVar[list[InterruptGuard]] = []
     """Guards in force in this process, innermost last (read by `check_interrupt`)."""
 
     def __init__(self) -> None:
         self.requested = False
+        self.raised = False
+        """Whether `check` has raised the flag (the block then decided what it means)."""
         self._previous: dict[int, Any] = {}
 
     def _handler(self, signum: int, frame: Any) -> None:
         _received.append(signum)
         self.requested = True
-        for s in STOP_SIGNALS:  # a second signal: at once
+        for s in self._previous:  # a second signal: at once
             signal.signal(s, _raise_now)
 
     def __enter__(self) -> InterruptGuard:
-        self._previous = {s: signal.signal(s, self._handler) for s in STOP_SIGNALS}
+        for s in STOP_SIGNALS:
+            if catchable(s):
+                self._previous[s] = signal.signal(s, self._handler)
         InterruptGuard._active.append(self)
         return self
 
-    def __exit__(self, *exc: object) -> None:
+    def __exit__(self, exc_type: type[BaseException] | None, *exc: object) -> None:
         InterruptGuard._active.remove(self)
         for s, previous in self._previous.items():
             signal.signal(s, previous if previous is not None else signal.SIG_DFL)
+        if exc_type is None and self.requested and not self.raised:
+            self.raised = True
+            raise Interrupted()
 
     def check(self, t: float | None = None) -> None:
         if self.requested:
+            self.raised = True
             raise Interrupted(t)
 
 
@@ -194,7 +217,9 @@ def run_command(prefix: str, func: Callable[[Any], int], args: Any, debug_variab
     SIGTERM 143, SIGHUP 129 (128 + the signal, as a shell reports a signal's end)."""
     _received.clear()
     in_main = threading.current_thread() is threading.main_thread()  # where signals can go
-    previous = {s: signal.signal(s, _raise_now) for s in STOP_SIGNALS[1:] if in_main}
+    previous = {
+        s: signal.signal(s, _raise_now) for s in STOP_SIGNALS[1:] if in_main and catchable(s)
+    }
 
     def show(message: Any, category: Any, filename: str, lineno: int, *rest: Any) -> None:
         """A warning as one line ``<prefix>: warning: …``, not Python's two-line format with

@@ -50,7 +50,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tests"))
 
-from cli_checks import limit_file_size, processes_tagged, snapshot  # noqa: E402
+from cli_checks import default_signals, limit_file_size, processes_tagged, snapshot  # noqa: E402
 from error_cases import (  # noqa: E402  (the shared fixture builders of the CLI tests)
     CALIBRATION,
     RECORD,
@@ -1477,6 +1477,7 @@ def execute(p: Probe, folder: Path, built: Path, shared_tmp: Path) -> Run:
 
     def limits() -> None:
         os.setpgrp()
+        default_signals()  # the probe run in the background has SIGINT ignored
         if p.fsize is not None:
             limit_file_size(p.fsize)
 

@@ -45,3 +45,12 @@ def limit_file_size(size: int) -> None:
     killing the process."""
     signal.signal(signal.SIGXFSZ, signal.SIG_IGN)
     resource.setrlimit(resource.RLIMIT_FSIZE, (size, size))
+
+
+def default_signals() -> None:
+    """In the child before exec: SIGINT, SIGTERM and SIGHUP at their default dispositions, as
+    in a terminal.  A command keeps a stop signal it was started with ignored (``nohup``; a
+    non-interactive shell's background job has SIGINT ignored), so a test or probe that sends
+    one must not hand down the ignoring of a harness run in the background."""
+    for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+        signal.signal(s, signal.SIG_DFL)

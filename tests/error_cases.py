@@ -1917,6 +1917,15 @@ def render_markdown(cases: tuple[Case, ...] = CASES) -> str:
         "runs (`tests/test_errors.py`); the message column shows the part of the line that "
         "names the cause.",
         "",
+        "A stop signal ends a command at any moment with one line (`crank <command>: "
+        "interrupted`, or `crank: interrupted` while it is still starting up) and 128 + the "
+        "signal: also while it imports, just before its workers start and after its last "
+        "result (then the files written after that are not). A signal the command was "
+        "started with ignored stays ignored for the whole run: `nohup crank …` keeps running "
+        "when the terminal closes, and a background job of a script (`crank … &`, SIGINT "
+        "ignored by the shell) is not ended by a Ctrl-C meant for the script; end those with "
+        "SIGTERM (`kill`).",
+        "",
     ]
     for cls, title in CLASSES.items():
         rows = [c for c in cases if c.cls == cls]

@@ -21,7 +21,7 @@ from functools import partial
 from pathlib import Path
 
 import pytest
-from cli_checks import limit_file_size, processes_tagged, snapshot
+from cli_checks import default_signals, limit_file_size, processes_tagged, snapshot
 from error_cases import CASES, Case, render_markdown
 
 from cranking import artifacts
@@ -74,7 +74,13 @@ def run_cli(
             preexec_fn=None if fsize is None else partial(limit_file_size, fsize),
         )
     proc = subprocess.Popen(
-        cmd, cwd=cwd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True
+        cmd,
+        cwd=cwd,
+        env=env,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=default_signals,
     )
     # The signal goes when the command shows that its work is under way (a progress line),
     # never after a fixed delay: on a loaded machine start-up alone can take longer than the

@@ -15,15 +15,19 @@ import itertools
 import json
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
+import threading
 import time
+import uuid
 from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
+from cli_checks import processes_tagged
 from j1939_frames import EPOCH, crank_frames, write_candump
 
 from diagnosis import batch, trend
@@ -400,3 +404,131 @@ def test_process_pool_and_dask_give_the_same_rows(
         )
     assert len(tables["2"]) == 3
     assert tables["2"] == tables["local"]
+
+
+# -- stop signals at every moment of a batch --------------------------------------------------
+
+
+def _numpy_loaded(pid: int) -> bool:
+    """The sign that the command's imports are under way (numpy is among the first)."""
+    try:
+        return "_multiarray_umath" in Path(f"/proc/{pid}/maps").read_text()
+    except OSError:
+        return False
+
+
+def _signalled_batch(
+    records: Path,
+    calibration: Path,
+    out: Path,
+    sends: list[tuple[str, signal.Signals]],
+    ignored: tuple[signal.Signals, ...] = (),
+) -> tuple[int, str, str]:
+    """``crank diagnose --records`` on 2 workers; each (sign, signal) of ``sends`` in turn is
+    sent once its sign shows: ``"imports"`` (numpy loaded) or a regular expression a stderr
+    line matches; ``ignored``: signals the command is started with ignored (a background job
+    of a script: SIGINT; ``nohup``: SIGHUP), the others at their defaults.  Returns the exit
+    status, stderr and stdout once no process of the run is left (asserted)."""
+    tag = uuid.uuid4().hex
+
+    def dispositions() -> None:
+        for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
+            signal.signal(s, signal.SIG_IGN if s in ignored else signal.SIG_DFL)
+
+    argv = [sys.executable, "-m", "crank", "diagnose", "--records", str(records)]
+    argv += ["--calibration", str(calibration), *FAST, "--workers", "2", "--out", str(out)]
+    proc = subprocess.Popen(
+        argv, cwd=REPO, env=dict(os.environ, CRANK_TEST_TAG=tag), stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE, text=True, preexec_fn=dispositions,
+    )  # fmt: skip
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(iter(proc.stderr.readline, "")))
+    reader.start()
+    for sign, signum in sends:
+        deadline = time.monotonic() + 240
+        while proc.poll() is None and time.monotonic() < deadline:
+            if sign == "imports" and _numpy_loaded(proc.pid):
+                break
+            if sign != "imports" and any(re.search(sign, x) for x in list(lines)):
+                break
+            time.sleep(0.005)
+        assert proc.poll() is None, f"ended before {sign!r}: {''.join(lines)}"
+        proc.send_signal(signum)
+    stdout = proc.stdout.read()
+    proc.wait(timeout=240)
+    reader.join(timeout=10)
+    deadline = time.monotonic() + 10
+    while processes_tagged(tag) and time.monotonic() < deadline:
+        time.sleep(0.2)
+    assert not processes_tagged(tag), "processes of the batch survive"
+    return proc.returncode, "".join(lines), stdout
+
+
+def _reported_rows(stderr: str) -> list[str]:
+    """The keys the progress lines counted done."""
+    return re.findall(r"^diagnose --records: \d+/\d+ .*?ETA [^:]+: (\S+)", stderr, re.M)
+
+
+def _failing_records(fleet_inputs: dict[str, Path], folder: Path) -> Path:
+    """The fixture's three records that fail at once (no diagnosis): a batch of seconds."""
+    folder.mkdir()
+    for name in ("a_garbage.csv", "b_no_vehicle.csv", "c_no_temperature.csv"):
+        (folder / name).write_bytes((fleet_inputs["records"] / name).read_bytes())
+    return folder
+
+
+@pytest.mark.parametrize("moment", ["imports", "planned", "mid-batch", "after-last-row"])
+def test_sigint_at_any_moment_ends_the_batch_in_one_line(
+    moment: str, fleet_inputs: dict[str, Path], tmp_path: Path
+) -> None:
+    """Ctrl-C (SIGINT to the command) while it imports, just before its pool starts, while
+    the good record is diagnosed and after the last row: exit 130, one line, no process left,
+    every row counted done in the journal.  Before, a Ctrl-C in the imports was Python's
+    traceback (exit by the signal) and one after the last row's check was dropped: exit 0."""
+    records = fleet_inputs["records"]
+    if moment == "after-last-row":
+        records = _failing_records(fleet_inputs, tmp_path / "failing")
+    sign = {
+        "imports": "imports",
+        "planned": r"cranks, 0 done before",
+        "mid-batch": r"^diagnose --records: 1/4 ",
+        "after-last-row": r"^diagnose --records: 3/3 ",
+    }[moment]
+    out = tmp_path / "out"
+    code, stderr, _ = _signalled_batch(
+        records, fleet_inputs["calibration"], out, [(sign, signal.SIGINT)]
+    )
+    assert code == 130, stderr
+    assert "Traceback" not in stderr
+    said = [x for x in stderr.splitlines() if x.startswith("crank")]
+    assert said == ["crank: interrupted" if moment == "imports" else "crank diagnose: interrupted"]
+    assert _journal_keys(out) == _reported_rows(stderr)
+    if moment == "imports":
+        assert not out.exists()
+    if moment == "mid-batch":
+        assert "z_good.csv" not in _journal_keys(out) and _journal_keys(out)
+    if moment == "after-last-row":
+        assert len(_journal_keys(out)) == 3 and not (out / "trends.json").exists()
+
+
+def test_stop_signals_started_ignored_stay_ignored(
+    fleet_inputs: dict[str, Path], tmp_path: Path
+) -> None:
+    """Started with SIGINT and SIGHUP ignored (``nohup crank … &`` from a script), the batch
+    ignores both before its pool starts and while it runs, finishes (exit 0, every row, the
+    tables and trends) and still ends on SIGTERM elsewhere.  Before, SIGHUP ended it (129)
+    and SIGINT was lost before the pool started but honoured inside it (130): the probe's
+    sigint-fleet-workers2, run in the background, once finished with exit 0 after 48 s."""
+    records = _failing_records(fleet_inputs, tmp_path / "failing")
+    out = tmp_path / "out"
+    both = [(r"cranks, 0 done before", signal.SIGINT), (r"cranks, 0 done before", signal.SIGHUP)]
+    both += [(r"^diagnose --records: 1/3 ", signal.SIGINT), (r"1/3 ", signal.SIGHUP)]
+    ignored = (signal.SIGINT, signal.SIGHUP)
+    code, stderr, stdout = _signalled_batch(
+        records, fleet_inputs["calibration"], out, both, ignored
+    )
+    assert code == 0, stderr
+    assert "interrupted" not in stderr
+    assert "3 cranks: 0 diagnosed, 3 refused" in stdout
+    assert sorted(_journal_keys(out)) == sorted(p.name for p in records.iterdir())
+    assert (out / "trends.json").is_file() and (out / "fleet.html").is_file()

@@ -19,6 +19,7 @@ from pathlib import Path
 import fmpy
 import numpy as np
 import pytest
+from cli_checks import default_signals
 from typed_fmus import typed_fmus_fixture  # noqa: F401  (pytest fixture)
 
 from cranking.artifacts import ssp_path
@@ -186,6 +187,7 @@ def test_ctrl_c_keeps_the_result_so_far(tmp_path):
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=default_signals,  # a Ctrl-C: not ignored, however pytest was started
     )
     # Wait until it is stepping (its first progress line), then interrupt.
     deadline = time.monotonic() + 120
