@@ -14,6 +14,7 @@ import os
 from collections.abc import Callable
 
 from estimation.multistart import HITS, MAX_STARTS, MultiStart
+from orchestrator.console import number, positive
 
 TEMPERATURE_RANGE_C = (-40.0, 80.0)
 """Ambient temperatures the models are parameterised for [°C] (open interval)."""
@@ -21,25 +22,6 @@ TEMPERATURE_RANGE_C = (-40.0, 80.0)
 MAX_WORKERS = 4 * (os.cpu_count() or 1)
 """Most worker processes: 4 per CPU.  More only compete for the CPUs while each takes its
 interpreter and FMU instances (about 100 MB); ``--workers 1000`` would spawn 1000 of them."""
-
-
-def number(option: str, ok: Callable[[float], bool], requirement: str) -> Callable[[str], float]:
-    """A finite float option that must satisfy ``ok`` (``requirement`` says how, e.g. "> 0")."""
-
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{option} must be a number, got {text!r}") from None
-        if not (math.isfinite(value) and ok(value)):
-            raise argparse.ArgumentTypeError(f"{option} must be {requirement}, got {text!r}")
-        return value
-
-    return parse
-
-
-def positive(option: str) -> Callable[[str], float]:
-    return number(option, lambda v: v > 0, "> 0")
 
 
 def non_negative(option: str) -> Callable[[str], float]:

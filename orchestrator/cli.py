@@ -29,6 +29,8 @@ from .console import (
     OneLineParser,
     Progress,
     atomic_path,
+    number,
+    positive,
     refuse_replacing_inputs,
     removed_when_disk_full,
     run_command,
@@ -41,29 +43,6 @@ from .ssp import read_ssp
 from .system import Component, System
 
 PROG = "python -m orchestrator"
-
-
-def _positive(option: str):
-    def parse(text: str) -> float:
-        try:
-            value = float(text)
-        except ValueError:
-            raise argparse.ArgumentTypeError(f"{option} must be a number, got {text!r}") from None
-        if not (math.isfinite(value) and value > 0):
-            raise argparse.ArgumentTypeError(f"{option} must be > 0, got {text!r}")
-        return value
-
-    return parse
-
-
-def _finite(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"--start must be a number, got {text!r}") from None
-    if not math.isfinite(value):
-        raise argparse.ArgumentTypeError(f"--start must be finite, got {text!r}")
-    return value
 
 
 def _assignment(text: str) -> tuple[str, str]:
@@ -81,10 +60,14 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True, parser_class=OneLineParser)
     p = sub.add_parser("run", help="simulate an SSP system or a single FMU")
     p.add_argument("model", type=Path, metavar="SYSTEM.ssp|MODEL.fmu")
-    p.add_argument("--start", type=_finite, help="start time [s] (default experiment)")
-    p.add_argument("--stop", type=_positive("--stop"), help="stop time [s] (default experiment)")
     p.add_argument(
-        "--step", type=_positive("--step"), help="communication step [s] (default experiment)"
+        "--start",
+        type=number("--start", math.isfinite, "finite"),
+        help="start time [s] (default experiment)",
+    )
+    p.add_argument("--stop", type=positive("--stop"), help="stop time [s] (default experiment)")
+    p.add_argument(
+        "--step", type=positive("--step"), help="communication step [s] (default experiment)"
     )
     p.add_argument("--algorithm", choices=("gauss-seidel", "jacobi"), default="gauss-seidel")
     p.add_argument(
@@ -105,7 +88,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--adaptive", action="store_true", help="step-doubling step control")
     p.add_argument(
         "--tolerance",
-        type=_positive("--tolerance"),
+        type=positive("--tolerance"),
         help="relative tolerance for the FMUs' solvers",
     )
     p.add_argument(

@@ -207,6 +207,28 @@ def one_line(e: BaseException) -> str:
     return "; ".join(lines) or type(e).__name__
 
 
+def number(option: str, ok: Callable[[float], bool], requirement: str) -> Callable[[str], float]:
+    """An argparse ``type=``: a finite float that must satisfy ``ok`` (``requirement`` says
+    how, e.g. "> 0"); the message names the option, so `OneLineParser` ends a bad value in one
+    line (``--stop must be > 0, got '-1'``).  Shared by `python -m orchestrator` and ``crank``."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{option} must be a number, got {text!r}") from None
+        if not (math.isfinite(value) and ok(value)):
+            raise argparse.ArgumentTypeError(f"{option} must be {requirement}, got {text!r}")
+        return value
+
+    return parse
+
+
+def positive(option: str) -> Callable[[str], float]:
+    """A finite float option > 0 (`number`)."""
+    return number(option, lambda v: v > 0, "> 0")
+
+
 USER_ERRORS: tuple[type[BaseException], ...] = (MasterError, ValueError, OSError, MemoryError)
 """Failures caused by input or environment (``ParameterError``, ``DataError`` … are
 ``ValueError``s): reported as one line, exit status 2."""
