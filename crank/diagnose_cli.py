@@ -26,6 +26,7 @@ from diagnosis.report import diagnosis_json, figure, summary_text
 from estimation import load_record
 from estimation.checks import require_signals
 from estimation.execution import executor
+from estimation.j1939 import load_dbc
 from estimation.onboard import OnboardOptions
 from estimation.speed_sensor import sensor_from_text
 
@@ -140,6 +141,8 @@ def _calibration(text: str) -> tuple[str, Path]:
 
 
 def run(args: argparse.Namespace) -> int:
+    if args.dbc is not None:  # given, so checked: also where no record is an on-board log
+        load_dbc(args.dbc)
     if args.records is not None:
         return run_fleet(args)
     if len(args.calibration) > 1 or args.calibration[0][0]:

@@ -190,19 +190,21 @@ def run_fleet(args: argparse.Namespace) -> int:
     check_output_dir(args.out, OUTPUTS, "--out", _owned, given)
     tasks = batch.plan(args.records, options)
     _check_resumable(args.out, options)
-    args.out.mkdir(parents=True, exist_ok=True)
     done = len(batch.read_journal(args.out / "diagnoses.jsonl"))
-    write_text_atomic(
-        args.out / "batch.json",
-        json.dumps({"tool": TOOL, "records": args.records, "options": options.signature()}) + "\n",
-    )
-    where = f"scheduler {args.scheduler}" if args.scheduler else f"{args.workers} worker(s)"
-    print(
-        f"diagnose --records: {len(tasks)} cranks, {done} done before, on {where}",
-        file=sys.stderr,
-    )
     t0 = time.perf_counter()
+    # The executor first: a scheduler that cannot be reached leaves no --out folder behind.
     with InterruptGuard(), executor(args.workers, args.scheduler) as ex:
+        args.out.mkdir(parents=True, exist_ok=True)
+        write_text_atomic(
+            args.out / "batch.json",
+            json.dumps({"tool": TOOL, "records": args.records, "options": options.signature()})
+            + "\n",
+        )
+        where = f"scheduler {args.scheduler}" if args.scheduler else f"{args.workers} worker(s)"
+        print(
+            f"diagnose --records: {len(tasks)} cranks, {done} done before, on {where}",
+            file=sys.stderr,
+        )
         progress = batch.Eta(len(tasks), min(done, len(tasks)))
         rows = batch.run_batch(tasks, options, args.out, ex, progress)
         keys = {t.key for t in tasks}

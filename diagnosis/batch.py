@@ -431,9 +431,19 @@ def read_journal(path: Path) -> list[dict[str, Any]]:
         with path.open("r+b") as f:
             f.truncate(end)
     rows = []
-    for line in data[:end].splitlines():
-        if line.strip():
-            rows.append(json.loads(line))
+    for number, line in enumerate(data[:end].splitlines(), start=1):
+        if not line.strip():
+            continue
+        try:
+            row = json.loads(line)
+        except ValueError:
+            row = None
+        if not isinstance(row, dict) or "key" not in row:
+            raise BatchError(
+                f"{path}: line {number} is no row of a batch (damaged, or not this tool's "
+                "journal): mend or remove the line, or give another --out"
+            )
+        rows.append(row)
     return rows
 
 

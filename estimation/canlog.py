@@ -11,8 +11,10 @@ cranking records.  Times stay those of the log, counted from its first frame.
 from __future__ import annotations
 
 import datetime as dt
+import gc
 import math
 import re
+import sys
 from collections.abc import Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -156,15 +158,28 @@ def _iso(epoch: float) -> str:
 # -- ASAM MDF 4 (asammdf) -------------------------------------------------------------------------
 
 
+def _open_mdf(asammdf: Any, file: str) -> Any:
+    """``asammdf.MDF(file)``, or DataError naming the file.  A file asammdf cannot read
+    leaves a half-made MDF object whose ``__del__`` fails (AttributeError '_file'): Python
+    would print that as "Exception ignored in … Traceback" beside the one line, so it is
+    collected here, with such reports of its end swallowed."""
+    hook = sys.unraisablehook
+    sys.unraisablehook = lambda report: None
+    try:
+        try:
+            return asammdf.MDF(file)
+        except Exception as exc:  # asammdf raises MdfException, OSError, ValueError ...
+            problem = f"{type(exc).__name__}: {exc}"
+        gc.collect()  # the half-made object (freed with the exception) in a cycle, if any
+    finally:
+        sys.unraisablehook = hook
+    raise DataError(f"{file}: not a readable MDF 4 file ({problem})", file=file)
+
+
 def _read_mdf(path: Path, dbc: J1939Database) -> DecodedLog:
     file = str(path)
     asammdf = optional("asammdf", file)
-    try:
-        mdf = asammdf.MDF(file)
-    except Exception as exc:  # asammdf raises MdfException, OSError, struct.error ...
-        raise DataError(
-            f"{file}: not a readable MDF 4 file ({type(exc).__name__}: {exc})", file=file
-        ) from None
+    mdf = _open_mdf(asammdf, file)
     try:
         raw_groups = [
             i for i, g in enumerate(mdf.groups) if "CAN_DataFrame" in [c.name for c in g.channels]

@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from orchestrator.errors import not_a_file
+
 from .canlog import DecodedLog, Series, read_log
 from .checks import CheckOptions, DataError, num, validate_record
 from .j1939 import PARAMETERS, SPEED, STARTER, J1939Database, load_dbc
@@ -81,7 +83,7 @@ def load_onboard(
     opts = options or OnboardOptions()
     path = Path(path)
     if not path.is_file():
-        raise DataError(f"{path}: no such file", file=str(path))
+        raise DataError(f"{path}: {not_a_file(path)}", file=str(path))
     dbc = dbc or load_dbc(opts.dbc)
     decoded = read_log(path, dbc)
     whole = log_record(decoded, dbc)

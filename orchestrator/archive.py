@@ -24,7 +24,7 @@ from typing import Any
 from fmpy import platform, platform_tuple, read_model_description, sharedLibraryExtension
 from fmpy.model_description import ValidationError
 
-from .errors import ConfigurationError
+from .errors import ConfigurationError, not_a_file
 
 PYTHONFMU_MODULE_FILE = "resources/slavemodule.txt"
 
@@ -51,7 +51,7 @@ def inspect_fmu(path: str | Path, what: str = "", validate: bool = True) -> Any:
         return ConfigurationError(f"{prefix or f'FMU {path}: '}{problem}")
 
     if not path.is_file():
-        raise fail("no such file")
+        raise fail(not_a_file(path))
     stat = path.stat()
     try:
         return _inspect(path.resolve(), stat.st_size, stat.st_mtime_ns, validate)

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import csv
-import math
 import sys
 from pathlib import Path
 from typing import Any
@@ -35,7 +34,7 @@ from .console import (
     removed_when_disk_full,
     run_command,
 )
-from .errors import ConfigurationError
+from .errors import ConfigurationError, not_a_file
 from .master import Master
 from .options import MasterOptions
 from .results import BYTES_PER_VALUE, Result, memory_refusal
@@ -62,7 +61,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("model", type=Path, metavar="SYSTEM.ssp|MODEL.fmu")
     p.add_argument(
         "--start",
-        type=number("--start", math.isfinite, "finite"),
+        type=number("--start", lambda v: True, "finite"),
         help="start time [s] (default experiment)",
     )
     p.add_argument("--stop", type=positive("--stop"), help="stop time [s] (default experiment)")
@@ -122,7 +121,7 @@ def build_parser() -> argparse.ArgumentParser:
 def load_system(path: Path) -> System:
     """An SSP archive, or a single FMU as a one-component system named after the file."""
     if not path.is_file():
-        raise ConfigurationError(f"{path}: no such file")
+        raise ConfigurationError(f"{path}: {not_a_file(path)}")
     suffix = path.suffix.lower()
     if suffix == ".ssp":
         return read_ssp(path)
@@ -280,7 +279,7 @@ def _run(args: argparse.Namespace) -> int:
     if args.out is not None and args.plot is not None and args.out == args.plot:
         raise ConfigurationError(f"--out and --plot name the same file {args.out}")
     if args.input is not None and not args.input.is_file():
-        raise ConfigurationError(f"--input {args.input}: no such file")
+        raise ConfigurationError(f"--input {args.input}: {not_a_file(args.input)}")
     system = load_system(args.model)
     options = MasterOptions(
         algorithm=args.algorithm,
@@ -304,6 +303,12 @@ def _run(args: argparse.Namespace) -> int:
             )
         if stop <= start:
             raise ConfigurationError(f"--stop {stop:g} s must lie after the start {start:g} s")
+        if args.step is not None and args.step > stop - start:
+            raise ConfigurationError(
+                f"--step {args.step:g} s is longer than the run ({start:g} … {stop:g} s): "
+                "its result would be the first and the last point only; give --step of at "
+                f"most {stop - start:g} s"
+            )
         _check_budget(master, start, stop)
         with InterruptGuard() as guard:
             progress = Progress(f"run {system.name}", guard=guard)

@@ -217,7 +217,9 @@ def number(option: str, ok: Callable[[float], bool], requirement: str) -> Callab
             value = float(text)
         except ValueError:
             raise argparse.ArgumentTypeError(f"{option} must be a number, got {text!r}") from None
-        if not (math.isfinite(value) and ok(value)):
+        if not math.isfinite(value):  # 'inf' is > 0, but no value of any option
+            raise argparse.ArgumentTypeError(f"{option} must be a finite number, got {text!r}")
+        if not ok(value):
             raise argparse.ArgumentTypeError(f"{option} must be {requirement}, got {text!r}")
         return value
 

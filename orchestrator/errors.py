@@ -10,6 +10,18 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from pathlib import Path
+
+
+def not_a_file(path: Path) -> str:
+    """Why ``path`` is no file to read: "no such file", or what it is instead (a folder, a
+    named pipe, a device: opening a FIFO would block the run until someone writes to it)."""
+    if not path.exists():
+        return "no such file"
+    if path.is_dir():
+        return "is a folder, not a file"
+    return "is not a regular file (a named pipe or a device); give a file"
+
 
 STATUS_LABELS = ("ok", "warning", "discard", "error", "fatal", "pending")
 

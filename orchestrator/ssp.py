@@ -28,7 +28,7 @@ from pathlib import Path
 from fmpy import read_model_description
 
 from .archive import inspect_fmu
-from .errors import ConfigurationError
+from .errors import ConfigurationError, not_a_file
 from .fmi_types import KINDS
 from .system import Component, Connection, Experiment, ParameterValue, System
 
@@ -169,7 +169,7 @@ def read_ssp(path: str | Path, cache_dir: str | Path | None = None) -> System:
     """Read an SSP archive; its FMUs are extracted to `cache_dir` (once per archive content)."""
     path = Path(path)
     if not path.is_file():
-        raise ConfigurationError(f"SSP {path}: no such file")
+        raise ConfigurationError(f"SSP {path}: {not_a_file(path)}")
     digest = hashlib.sha256(path.read_bytes()).hexdigest()[:16]
     target = Path(cache_dir) if cache_dir is not None else default_cache_dir()
     target = target / f"{path.stem}-{digest}"

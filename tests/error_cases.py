@@ -405,6 +405,41 @@ def _mdf_without_speed(name: str) -> Setup:
     return setup
 
 
+def _mdf_cut(name: str) -> Setup:
+    """An MDF 4 log of an engine speed cut to 40 % of its bytes (a logger that lost power)."""
+
+    def setup(folder: Path, built: Path) -> None:
+        import numpy as np
+        from asammdf import MDF, Signal
+
+        t = np.arange(0.0, 8.0, 0.01)
+        mdf = MDF(version="4.10")
+        mdf.append([Signal(np.where(t > 3.0, 150.0, 0.0), t, name="EngSpeed", unit="rpm")])
+        mdf.save(folder / name, overwrite=True)
+        data = (folder / name).read_bytes()
+        (folder / name).write_bytes(data[: int(0.4 * len(data))])
+        (folder / "cal.json").write_text(CALIBRATION)
+
+    return setup
+
+
+def _damaged_journal(folder: Path, built: Path) -> None:
+    """A finished batch (one unreadable record) in ``out``, its journal's line garbled, and a
+    good record added to the fleet."""
+    import subprocess
+    import sys
+
+    (folder / "fleet").mkdir()
+    (folder / "fleet" / "x.csv").write_text("not a record\n")
+    (folder / "cal.json").write_text(CALIBRATION)
+    argv = ["diagnose", "--records", "fleet", "--calibration", "cal.json", "--out", "out"]
+    subprocess.run([sys.executable, "-m", "crank", *argv], cwd=folder, check=True,
+                   capture_output=True, timeout=300)  # fmt: skip
+    journal = folder / "out" / "diagnoses.jsonl"
+    journal.write_text("{not json\n" + journal.read_text())
+    (folder / "fleet" / "a.csv").write_text(with_vehicle(RECORD.read_text()))
+
+
 NO_SPEED_DBC = """VERSION ""
 BS_:
 BU_: Engine
@@ -1561,6 +1596,102 @@ CASES: tuple[Case, ...] = (
                 with_vehicle(RECORD.read_text(), "T2").replace("# series: -20C", "# series: x"),
             ),
         ),
+    ),
+    Case(
+        "orchestrator-step-longer-than-run",
+        3,
+        "`python -m orchestrator run Model2.ssp --stop 0.05 --step 1`",
+        ("run", M2, "--stop", "0.05", "--step", "1"),
+        "--step 1 s is longer than the run (0 … 0.05 s)",
+        "Was one step of 0.05 s and exit 0: a result of two points, at a step the cranking "
+        "system cannot follow. The step asked for cannot be taken in the run asked for.",
+        program="orchestrator",
+    ),
+    Case(
+        "orchestrator-input-fifo",
+        13,
+        "`python -m orchestrator run Model2.ssp --input in.csv`, in.csv a named pipe",
+        ("run", M2, "--stop", "0.01", "--input", "in.csv"),
+        "--input in.csv: is not a regular file (a named pipe or a device)",
+        "Was refused as 'no such file' although it exists; reading it would block.",
+        fifo("in.csv"),
+        program="orchestrator",
+        timeout=60.0,
+    ),
+    Case(
+        "onboard-log-fifo",
+        13,
+        "`crank diagnose --record truck.log`, truck.log a named pipe",
+        DIAGNOSE_LOG,
+        "truck.log: is not a regular file (a named pipe or a device)",
+        "Was 'no such file' although it exists.",
+        all_of(fifo("truck.log"), CAL),
+        timeout=60.0,
+    ),
+    Case(
+        "dbc-fifo",
+        13,
+        "`crank diagnose --record rec.csv --dbc x.dbc`, x.dbc a named pipe",
+        diagnose("--dbc", "x.dbc"),
+        "x.dbc: is not a regular file (a named pipe or a device)",
+        "Was a run that never ended (cantools waited on the pipe; a fleet's batch too). A "
+        "--dbc given is now read first, also where no record is an on-board log.",
+        all_of(write_file("rec.csv", RECORD.read_bytes()), fifo("x.dbc"), CAL),
+        timeout=60.0,
+        absent=("diag",),
+    ),
+    Case(
+        "fleet-dbc-unreadable",
+        9,
+        "`crank diagnose --records fleet --dbc x.dbc`, CSV records and a DBC that is not one",
+        cli("diagnose", records="fleet", calibration="cal.json", dbc="x.dbc", out="out"),
+        "x.dbc: not a readable DBC file",
+        "Was ignored (a DBC decodes on-board logs only) while every record was diagnosed; a "
+        "broken file given on the command line is refused before the work.",
+        all_of(
+            write_file("fleet/a.csv", with_vehicle(RECORD.read_text())),
+            write_file("x.dbc", "no DBC\n"),
+            CAL,
+        ),
+        absent=("out",),
+    ),
+    Case(
+        "onboard-mdf-truncated",
+        9,
+        "`crank diagnose --record truck.mf4`, an MDF 4 log cut to 40 % of its bytes",
+        diagnose(record="truck.mf4"),
+        "truck.mf4: not a readable MDF 4 file (ValueError: seek out of range)",
+        "The one line came with asammdf's 'Exception ignored in MDF4.__del__ … Traceback' "
+        "(its half-made object failing as it was freed); that report is now swallowed.",
+        _mdf_cut("truck.mf4"),
+    ),
+    Case(
+        "fleet-scheduler-unreachable",
+        5,
+        "`crank diagnose --records fleet --scheduler tcp://127.0.0.1:9 --out out`",
+        cli(
+            "diagnose",
+            records="fleet",
+            calibration="cal.json",
+            scheduler="tcp://127.0.0.1:9",
+            out="out",
+        ),
+        "--scheduler tcp://127.0.0.1:9: cannot connect",
+        "The refusal left an empty out/ with batch.json: the folder is now made once the "
+        "scheduler is connected.",
+        all_of(write_file("fleet/a.csv", with_vehicle(RECORD.read_text())), CAL),
+        absent=("out",),
+    ),
+    Case(
+        "fleet-journal-damaged",
+        5,
+        "`crank diagnose --records fleet --out out` resuming a batch whose journal has a "
+        "garbled line",
+        cli("diagnose", records="fleet", calibration="cal.json", out="out"),
+        "out/diagnoses.jsonl: line 1 is no row of a batch",
+        "Was JSON's own 'Expecting property name enclosed in double quotes: line 1 column 2', "
+        "no file named. A half-written last line (a kill mid-write) is still cut off quietly.",
+        _damaged_journal,
     ),
     # 13 ------------------------------------------------------------------------------------
     Case(

@@ -74,7 +74,7 @@ def test_compare_with_bundled_record(ssp_dir: Path, tmp_path: Path) -> None:
         (["--soc", "x"], "--soc must be a number, got 'x'"),
         (["--temperature", "-60"], "--temperature must be in °C within the model's range"),
         (["--duration", "0"], "--duration must be > 0, got '0'"),
-        (["--step", "nan"], "--step must be > 0, got 'nan'"),
+        (["--step", "nan"], "--step must be a finite number, got 'nan'"),
     ],
 )
 def test_bad_options_name_option_and_value(argv, needle, tmp_path: Path, capsys) -> None:

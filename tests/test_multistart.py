@@ -205,7 +205,8 @@ def test_design_is_seeded_space_filling_within_the_bounds(wave):
         ("--starts", "0", "--starts must be >= 1, got '0'"),
         ("--starts", "many", "--starts must be an integer, got 'many'"),
         ("--budget-s", "-5", "--budget-s must be > 0, got '-5'"),
-        ("--budget-s", "nan", "--budget-s must be > 0, got 'nan'"),
+        ("--budget-s", "nan", "--budget-s must be a finite number, got 'nan'"),
+        ("--budget-s", "inf", "--budget-s must be a finite number, got 'inf'"),
     ],
 )
 @pytest.mark.parametrize("command", ["battery", "pipeline"])

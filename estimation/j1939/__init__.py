@@ -27,6 +27,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from orchestrator.errors import not_a_file
+
 from ..checks import DataError
 from ..record import RPM_PER_RAD_S, T_ZERO_CELSIUS
 
@@ -180,6 +182,8 @@ def load_dbc(path: str | Path | None = None) -> J1939Database:
 
     path = SHIPPED_DBC if path is None else Path(path)
     file = str(path)
+    if path.exists() and not path.is_file():  # a FIFO would block cantools' read for ever
+        raise DataError(f"{file}: {not_a_file(path)}", file=file)
     try:
         db = cantools.database.load_file(file, database_format="dbc", strict=False)
     except FileNotFoundError:
