@@ -39,7 +39,6 @@ import signal
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 import uuid
 from collections import Counter
@@ -50,11 +49,12 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 sys.path.insert(0, str(ROOT / "tests"))
 
-from cli_checks import default_signals, limit_file_size, processes_tagged, snapshot  # noqa: E402
+from cli_checks import processes_tagged, run_cli_tagged, snapshot  # noqa: E402
 from error_cases import (  # noqa: E402  (the shared fixture builders of the CLI tests)
     CALIBRATION,
     RECORD,
     Setup,
+    _rewrite_member,
     all_of,
     edited_system,
     fifo,
@@ -219,7 +219,9 @@ def agrees_with_reference(folder: Path, run: Run) -> str | None:
     """A co-simulation result must crank like ``--master reference`` with the same input."""
     summary = strict_json(folder / "out" / "summary.json")
     argv = list(json.loads((folder / ".argv").read_text()))
-    argv = [a for a in argv if a not in ("--ssp", "{built}/Model1.ssp", "{built}/Model2.ssp")]
+    if "--ssp" in argv:  # the reference simulates the model itself, without an SSP
+        i = argv.index("--ssp")
+        del argv[i : i + 2]
     k = argv.index("--out")
     argv[k + 1] = "ref"
     for opt in ("--master", "--extrapolation", "--loop-solver", "--step"):
@@ -1443,6 +1445,310 @@ for pid, extra, names in (
 ):  # fmt: skip
     probe(pid, 9, ("campaign", *extra, "--out", "out"), "refuse", names, absent=("out",))
 
+# --------------------------------------------------------------------------------------------
+# Round 5: what came since round 4 -- FMI 3.0 FMUs through `python -m orchestrator`, the fleet
+# options of `crank diagnose --records`, on-board CAN / MDF logs, --structure, --starts and
+# --budget-s
+
+F3 = "{built}/fmi3/Model2.ssp"
+F3_BATTERY = "{built}/fmi3/fmus/Battery.fmu"
+FLEET2 = all_of(copy("fleet/a.csv"), copy("fleet/b.csv", REC_M10), cal())
+FLEET = ("diagnose", "--records", "fleet", "--calibration", "cal.json", "--samples", "0")
+
+
+def fmi3_built(name: str, transform: Callable[[bytes], bytes | None], member: str) -> Setup:
+    """The FMI 3.0 build's ``name`` (under build/fmi3/) with one zip member transformed
+    (None: left out), saved under its own file name."""
+
+    def setup(folder: Path, built: Path) -> None:
+        src = built / "fmi3" / name
+        _rewrite_member(src, folder / src.name, member, transform)
+
+    return setup
+
+
+def truncated(name: str, src: str, share: float = 0.5) -> Setup:
+    """``src`` (under the build folder) cut to ``share`` of its bytes, as ``name``."""
+
+    def setup(folder: Path, built: Path) -> None:
+        data = (built / src).read_bytes()
+        (folder / name).write_bytes(data[: int(len(data) * share)])
+
+    return setup
+
+
+def candump(name: str, **frames: float) -> Setup:
+    """A candump log of one J1939 crank (tests/j1939_frames.py) and the calibration."""
+
+    def setup(folder: Path, built: Path) -> None:
+        from j1939_frames import crank_frames, write_candump
+
+        write_candump(folder / name, crank_frames(**frames))
+        (folder / "cal.json").write_text(CALIBRATION)
+
+    return setup
+
+
+def mdf_speed(name: str, cut: float | None = None) -> Setup:
+    """An MDF 4 log with an engine speed and an ambient temperature (cut to ``cut`` of its
+    bytes if given) and the calibration."""
+
+    def setup(folder: Path, built: Path) -> None:
+        import numpy as np
+        from asammdf import MDF, Signal
+
+        t = np.arange(0.0, 8.0, 0.01)
+        rpm = np.where((t > 3.0) & (t < 4.5), 150.0, np.where(t >= 4.5, 700.0, 0.0))
+        mdf = MDF(version="4.10")
+        ambient = Signal(np.full(t.size, -10.0), t, name="AmbientAirTemp", unit="degC")
+        mdf.append([Signal(rpm, t, name="EngSpeed", unit="rpm"), ambient])
+        mdf.save(folder / name, overwrite=True)
+        if cut is not None:
+            data = (folder / name).read_bytes()
+            (folder / name).write_bytes(data[: int(len(data) * cut)])
+        (folder / "cal.json").write_text(CALIBRATION)
+
+    return setup
+
+
+def record_as_mat(name: str, src: Path = RECORD) -> Setup:
+    """A bundled record saved as MATLAB .mat (the same samples as the CSV)."""
+
+    def setup(folder: Path, built: Path) -> None:
+        sys.path.insert(0, str(ROOT))
+        from estimation.formats import load_record, save_record
+
+        record = load_record(src)
+        record.meta.extra["vehicle"] = "Tmat"
+        path = folder / name
+        path.parent.mkdir(parents=True, exist_ok=True)
+        save_record(record, path)
+
+    return setup
+
+
+def journal_damaged(folder: Path, built: Path) -> None:
+    """A finished fleet batch of one unreadable record, its journal's line then garbled."""
+    (folder / "fleet").mkdir()
+    (folder / "fleet" / "x.csv").write_text("not a record\n")
+    (folder / "cal.json").write_text(CALIBRATION)
+    subprocess.run([_python(), "-m", "crank", *FLEET, "--workers", "1", "--out", "out"],
+                   cwd=folder, capture_output=True, check=True, timeout=120)  # fmt: skip
+    copy("fleet/a.csv")(folder, built)
+    journal = folder / "out" / "diagnoses.jsonl"
+    journal.write_text("{not json at all\n" + journal.read_text())
+
+
+# FMI 3.0 FMUs and systems through `python -m orchestrator run`
+for pid, argv, names, setup in (
+    ("r5-fmi3-param-negative", (F3, "--stop", "0.05", "--param", "Battery.R_00=-1"), "R_00",
+     None),
+    ("r5-fmi3-param-nan", (F3, "--stop", "0.05", "--param", "Battery.R_00=nan"), "R_00", None),
+    ("r5-fmi3-param-inf", (F3, "--stop", "0.05", "--param", "Engine2.J=inf"), "J", None),
+    ("r5-fmi3-param-int-fraction", (F3, "--stop", "0.05", "--param", "Engine2.n_cyl=5.5"),
+     "n_cyl", None),
+    ("r5-fmi3-param-int32-overflow", (F3, "--stop", "0.05", "--param",
+     "Engine2.n_cyl=99999999999"), "n_cyl", None),
+    ("r5-fmi3-param-n-cyl-zero", (F3, "--stop", "0.05", "--param", "Engine2.n_cyl=0"), "n_cyl",
+     None),
+    ("r5-fmi3-param-unknown", (F3, "--stop", "0.05", "--param", "Battery.nope=1"), "nope",
+     None),
+    ("r5-fmi3-param-output", (F3, "--stop", "0.05", "--param", "Battery.U_b=12"), "U_b", None),
+    ("r5-fmi3-record-unknown", (F3, "--stop", "0.05", "--record", "Engine2.nope"), "nope",
+     None),
+    ("r5-fmi3-stop-1e12", (F3, "--stop", "1e12"), "--stop", None),
+    ("r5-fmi3-step-1e-15", (F3, "--stop", "0.05", "--step", "1e-15"), "--step", None),
+    ("r5-fmi3-step-above-stop", (F3, "--stop", "0.05", "--step", "1"), "--step", None),
+    ("r5-fmi3-tolerance-negative", (F3, "--stop", "0.05", "--tolerance", "-1"), "--tolerance",
+     None),
+    ("r5-fmi3-input-unknown-column", (F3_BATTERY, "--stop", "0.05", "--input", "in.csv"),
+     "nope", write_file("in.csv", "time,nope\n0,1\n1,1\n")),
+    ("r5-fmi3-input-nan", (F3_BATTERY, "--stop", "0.05", "--input", "in.csv"), "in.csv",
+     write_file("in.csv", "time,I\n0,nan\n1,0\n")),
+    ("r5-fmi3-input-fifo", (F3_BATTERY, "--stop", "0.05", "--input", "in.csv"), "in.csv",
+     fifo("in.csv")),
+    ("r5-fmi3-out-is-input", (F3_BATTERY, "--stop", "0.05", "--input", "in.csv", "--out",
+     "in.csv", "--overwrite"), "in.csv", write_file("in.csv", "time,I\n0,100\n1,100\n")),
+    ("r5-fmi3-fmu-truncated", ("Battery.fmu", "--stop", "0.05"), "Battery.fmu",
+     truncated("Battery.fmu", "fmi3/fmus/Battery.fmu")),
+    ("r5-fmi3-fmu-no-binaries", ("Battery.fmu", "--stop", "0.05"), "Battery",
+     lambda f, b: _without_binaries(f, b)),
+    ("r5-fmi3-md-not-xml", ("Battery.fmu", "--stop", "0.05"), "Battery.fmu",
+     fmi3_built("fmus/Battery.fmu", lambda d: b"<fmiModelDescription", "modelDescription.xml")),
+    ("r5-fmi3-ssp-missing-resource", ("Model2.ssp", "--stop", "0.05"), "Engine2.fmu",
+     fmi3_built("Model2.ssp", lambda d: None, "resources/Engine2.fmu")),
+    ("r5-fmi3-ssp-unknown-connector", ("Model2.ssp", "--stop", "0.05"), "T_nope",
+     fmi3_built("Model2.ssp", lambda d: d.replace(b'endConnector="T_em"',
+                b'endConnector="T_nope"', 1), "SystemStructure.ssd")),
+):  # fmt: skip
+    probe(pid, 9, ("run", *argv), "refuse", names, setup, "orchestrator", 60.0)
+
+
+def _without_binaries(folder: Path, built: Path) -> None:
+    fmi3_built("fmus/Battery.fmu", lambda d: d, "")(folder, built)
+    import zipfile
+
+    path = folder / "Battery.fmu"
+    with zipfile.ZipFile(path) as z:
+        members = {i.filename: z.read(i.filename) for i in z.infolist()}
+    with zipfile.ZipFile(path, "w") as z:
+        for n, d in members.items():
+            if not n.startswith("binaries/") and not n.startswith("resources/"):
+                z.writestr(n, d)
+
+
+probe("r5-fmi3-simulate-ssp", 1, (*SIM, "--duration", "1", "--ssp", F3, "--out", "out"),
+      "either", "", check=agrees_with_reference, timeout=150)  # fmt: skip
+probe(
+    "r5-sigint-fmi3-orchestrator",
+    8,
+    ("run", F3, "--stop", "60"),
+    "signal",
+    program="orchestrator",
+    timeout=120,
+    signal_on=r"run Model2: ",
+    signum=signal.SIGINT,
+)
+
+# The fleet options of `crank diagnose --records`
+for pid, extra, names, setup in (
+    ("r5-fleet-design-temperature-nan", ("--design-temperature", "nan"),
+     "--design-temperature", FLEET2),
+    ("r5-fleet-design-temperature-200", ("--design-temperature", "200"),
+     "--design-temperature", FLEET2),
+    ("r5-fleet-p-start-min-1", ("--p-start-min", "1"), "--p-start-min", FLEET2),
+    ("r5-fleet-p-start-min-text", ("--p-start-min", "high"), "--p-start-min", FLEET2),
+    ("r5-fleet-scheduler-unreachable", ("--scheduler", "tcp://127.0.0.1:9"), "127.0.0.1:9",
+     FLEET2),
+    ("r5-fleet-scheduler-with-workers-0", ("--scheduler", "local", "--workers", "0"),
+     "--workers", FLEET2),
+    ("r5-fleet-forecast-none", ("--forecast-temperatures=",), "--forecast-temperatures",
+     FLEET2),
+    ("r5-fleet-calibration-twice", ("--calibration", "cal.json"), "--calibration",
+     FLEET2),
+    ("r5-fleet-same-crank-csv-and-mat", (), "fleet", all_of(copy("fleet/a.csv"),
+     record_as_mat("fleet/b.mat"), cal())),
+    ("r5-fleet-same-crank-relabelled", (), "fleet", all_of(copy("fleet/a.csv"),
+     text_record("fleet/b.csv", lambda t: t.replace("# series: -20C", "# vehicle: Tb"))),
+     ),
+):  # fmt: skip
+    probe(pid, 9 if "same" not in pid else 5, (*FLEET, *extra, "--out", "out"), "refuse",
+          names, setup if "relabelled" not in pid else all_of(setup, cal()), timeout=90.0,
+          absent=("out",))  # fmt: skip
+
+for pid, manifest, names in (
+    ("r5-manifest-time-words", "file,vehicle,time\nfleet/a.csv,T1,yesterday\n", "time"),
+    ("r5-manifest-temperature-200", "file,vehicle,temperature_C\nfleet/a.csv,T1,200\n",
+     "temperature_C"),
+    ("r5-manifest-temperature-text", "file,vehicle,temperature_C\nfleet/a.csv,T1,cold\n",
+     "temperature_C"),
+    ("r5-manifest-file-missing", "file,vehicle\nfleet/nope.csv,T1\n", "nope.csv"),
+    ("r5-manifest-file-twice", "file,vehicle\nfleet/a.csv,T1\nfleet/a.csv,T2\n", "fleet/a.csv"),
+    ("r5-manifest-unknown-column", "file,vehicel\nfleet/a.csv,T1\n", "vehicel"),
+    ("r5-manifest-header-only", "file,vehicle\n", "m.csv"),
+    ("r5-manifest-short-row", "file,vehicle,time\nfleet/a.csv,T1\n", "m.csv"),
+    ("r5-manifest-type-uncalibrated", "file,vehicle,vehicle_type\nfleet/a.csv,T1,bus\n",
+     "bus"),
+):  # fmt: skip
+    probe(pid, 9, ("diagnose", "--records", "m.csv", "--calibration", "cal.json", "--samples",
+          "0", "--out", "out"), "refuse", names, all_of(copy("fleet/a.csv"),
+          write_file("m.csv", manifest), cal()), timeout=90.0, absent=("out",))  # fmt: skip
+probe("r5-manifest-utf16", 9, ("diagnose", "--records", "m.csv", "--calibration", "cal.json",
+      "--out", "out"), "refuse", "m.csv", all_of(copy("fleet/a.csv"), write_file("m.csv",
+      "file,vehicle\nfleet/a.csv,T1\n".encode("utf-16")), cal()), absent=("out",))  # fmt: skip
+probe("r5-manifest-fifo", 9, ("diagnose", "--records", "m.csv", "--calibration", "cal.json",
+      "--out", "out"), "refuse", "m.csv", all_of(fifo("m.csv"), cal()), timeout=60.0,
+      absent=("out",))  # fmt: skip
+probe("r5-fleet-journal-damaged", 9, (*FLEET, "--workers", "1", "--out", "out"), "either",
+      "diagnoses.jsonl", journal_damaged, timeout=150.0,
+      check=files_written("out/fleet.html"))  # fmt: skip
+probe(
+    "r5-sigint-fleet-planned",
+    8,
+    (*FLEET, "--workers", "2", "--out", "out"),
+    "signal",
+    setup=FLEET2,
+    timeout=120,
+    signal_on=r"cranks, 0 done before",
+    signum=signal.SIGINT,
+)
+
+# On-board logs (candump, MDF 4)
+ONBOARD = ("diagnose", "--samples", "0", "--calibration", "cal.json", "--out", "out")
+for pid, extra, names, setup in (
+    ("r5-onboard-log-empty", ("--record", "truck.log"), "truck.log",
+     all_of(write_file("truck.log", ""), cal())),
+    ("r5-onboard-log-binary", ("--record", "truck.log"), "truck.log",
+     all_of(write_file("truck.log", bytes(range(256)) * 40), cal())),
+    ("r5-onboard-log-fifo", ("--record", "truck.log"), "truck.log",
+     all_of(fifo("truck.log"), cal())),
+    ("r5-onboard-mf4-empty", ("--record", "truck.mf4"), "truck.mf4",
+     all_of(write_file("truck.mf4", ""), cal())),
+    ("r5-onboard-mf4-truncated", ("--record", "truck.mf4"), "truck.mf4",
+     mdf_speed("truck.mf4", cut=0.4)),
+    ("r5-onboard-dbc-garbage", ("--record", "truck.log", "--dbc", "x.dbc"), "x.dbc",
+     all_of(candump("truck.log", t_on=3.0, t_off=4.5, t_end=6.0),
+            write_file("x.dbc", "hello, this is no DBC\n"))),
+    ("r5-onboard-dbc-fifo", ("--record", "truck.log", "--dbc", "x.dbc"), "x.dbc",
+     all_of(candump("truck.log", t_on=3.0, t_off=4.5, t_end=6.0), fifo("x.dbc"))),
+    ("r5-onboard-crank-text", ("--record", "truck.log", "--crank", "two"), "--crank",
+     candump("truck.log", t_on=3.0, t_off=4.5, t_end=6.0)),
+    ("r5-onboard-crank-negative", ("--record", "truck.log", "--crank", "-1"), "--crank",
+     candump("truck.log", t_on=3.0, t_off=4.5, t_end=6.0)),
+    ("r5-onboard-suffix-upper", ("--record", "TRUCK.LOG"), "TRUCK.LOG",
+     all_of(write_file("TRUCK.LOG", "garbage\n"), cal())),
+):  # fmt: skip
+    probe(pid, 9, (*ONBOARD, *extra), "refuse", names, setup, timeout=90.0, absent=("out",))
+probe(
+    "r5-estimate-onboard-log",
+    9,
+    (*EST, "--data", "truck.log", "--out", "out"),
+    "refuse",
+    "truck.log",
+    candump("truck.log", t_on=3.0, t_off=4.5, t_end=6.0),
+    absent=("out",),
+)
+probe("r5-fleet-onboard-dbc-garbage", 9, (*FLEET, "--dbc", "x.dbc", "--out", "out"), "refuse",
+      "x.dbc", all_of(copy("fleet/a.csv"), write_file("x.dbc", "no DBC\n"), cal()),
+      timeout=90.0, absent=("out",))  # fmt: skip
+
+# --structure, --starts, --budget-s
+EST_BASE = ("estimate", "battery", "--max-nfev", "3", "--no-report", "--workers", "1")
+for pid, extra, names in (
+    ("r5-structure-unknown", ("--structure", "randles"), "--structure"),
+    ("r5-structure-empty", ("--structure", ""), "--structure"),
+    ("r5-starts-negative", ("--starts", "-1"), "--starts"),
+    ("r5-starts-fraction", ("--starts", "2.5"), "--starts"),
+    ("r5-starts-huge", ("--starts", "10000000"), "--starts"),
+    ("r5-budget-zero", ("--budget-s", "0"), "--budget-s"),
+    ("r5-budget-negative", ("--budget-s", "-5"), "--budget-s"),
+    ("r5-budget-nan", ("--budget-s", "nan"), "--budget-s"),
+    ("r5-budget-text", ("--budget-s", "1min"), "--budget-s"),
+    ("r5-seed-negative", ("--seed", "-1"), "--seed"),
+):  # fmt: skip
+    probe(pid, 7 if pid in ("r5-starts-huge",) else 9, (*EST_BASE, *extra, "--data",
+          "rec.csv", "--out", "out"), "refuse", names, copy("rec.csv"), timeout=90.0,
+          absent=("out",))  # fmt: skip
+probe("r5-seed-huge", 9, (*EST_BASE, "--structure", "thesis", "--starts", "2", "--seed",
+      str(2**70), "--data", "rec.csv", "--out", "out"), "either", "--seed", copy("rec.csv"),
+      timeout=150.0, check=files_written("out/parameters.json"))  # fmt: skip
+probe("r5-structure-on-cranking", 9, ("estimate", "cranking", "--structure", "thesis",
+      "--battery", "b.json", "--data", "rec.csv", "--out", "out"), "refuse", "--structure",
+      all_of(copy("rec.csv"), write_file("b.json", "{}")), absent=("out",))  # fmt: skip
+probe("r5-budget-inf", 7, (*EST_BASE, "--structure", "thesis", "--starts", "1", "--budget-s",
+      "inf", "--data", "rec.csv", "--out", "out"), "either", "--budget-s", copy("rec.csv"),
+      timeout=150.0, check=files_written("out/parameters.json"))  # fmt: skip
+probe("r5-budget-tiny", 7, (*EST_BASE, "--structure", "thesis", "--starts", "8", "--budget-s",
+      "0.001", "--data", "rec.csv", "--out", "out"), "either", "--budget-s", copy("rec.csv"),
+      timeout=150.0, check=files_written("out/parameters.json"))  # fmt: skip
+probe("r5-structure-select-one-record", 3, (*EST_BASE, "--structure", "select", "--starts",
+      "1", "--data", "rec.csv", "--out", "out"), "either", "rec.csv", copy("rec.csv"),
+      timeout=200.0, check=files_written("out/parameters.json"))  # fmt: skip
+probe("r5-sigterm-estimate-budget", 8, (*EST_BASE[:-2], "--workers", "2", "--structure",
+      "thesis", "--starts", "8", "--budget-s", "300", "--data", "rec.csv", "--out", "out"),
+      "signal", setup=copy("rec.csv"), timeout=150, signal_on=r"rec",
+      signum=signal.SIGTERM)  # fmt: skip
+
 
 # --------------------------------------------------------------------------------------------
 # Running and classifying
@@ -1475,53 +1781,7 @@ def execute(p: Probe, folder: Path, built: Path, shared_tmp: Path) -> Run:
     else:
         cmd = [_python(), "-m", p.program, *argv]
 
-    def limits() -> None:
-        os.setpgrp()
-        default_signals()  # the probe run in the background has SIGINT ignored
-        if p.fsize is not None:
-            limit_file_size(p.fsize)
-
-    t0 = time.monotonic()
-    proc = subprocess.Popen(
-        cmd,
-        cwd=folder,
-        env=env,
-        stdin=subprocess.DEVNULL,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        preexec_fn=limits,
-    )
-    err: list[str] = []
-    matched = threading.Event()
-
-    def read_err() -> None:
-        pattern = re.compile(p.signal_on) if p.signal_on else None
-        for line in iter(proc.stderr.readline, ""):
-            err.append(line)
-            if pattern is not None and any(pattern.search(x) for x in line.split("\r")):
-                matched.set()
-        matched.set()
-
-    reader = threading.Thread(target=read_err, daemon=True)
-    reader.start()
-    out_chunks: list[str] = []
-    out_reader = threading.Thread(target=lambda: out_chunks.append(proc.stdout.read()), daemon=True)
-    out_reader.start()
-    if p.signal_on is not None:
-        matched.wait(timeout=p.timeout / 2)
-        if proc.poll() is None:
-            proc.send_signal(p.signum)
-    try:
-        proc.wait(timeout=max(1.0, p.timeout - (time.monotonic() - t0)))
-        code: int | None = proc.returncode
-    except subprocess.TimeoutExpired:
-        os.killpg(proc.pid, signal.SIGKILL)
-        proc.wait()
-        code = None
-    reader.join(timeout=5)
-    out_reader.join(timeout=5)
-    seconds = time.monotonic() - t0
+    ran = run_cli_tagged(cmd, folder, env, p.timeout, p.signal_on, p.signum, p.fsize)
     deadline = time.monotonic() + 10
     while processes_tagged(tag) and time.monotonic() < deadline:
         time.sleep(0.2)
@@ -1529,7 +1789,7 @@ def execute(p: Probe, folder: Path, built: Path, shared_tmp: Path) -> Run:
     for pid in stray:
         with contextlib.suppress(OSError):
             os.kill(pid, signal.SIGKILL)
-    return Run(code, "".join(out_chunks), "".join(err), seconds, len(stray))
+    return Run(ran.returncode, ran.stdout, ran.stderr, ran.seconds, len(stray))
 
 
 def classify(p: Probe, run: Run, folder: Path, before: dict[str, str]) -> tuple[str, str]:

@@ -4,13 +4,22 @@
 
 A run is tagged by an environment variable (``CRANK_TEST_TAG``) that its children inherit,
 so a process it left alive is found by its environment, whatever became its parent.
+`run_cli_tagged` is the one way both run a command: its own process group, the stop signals
+at their defaults, a signal sent on a sign that the work is under way.
 """
 
 from __future__ import annotations
 
 import hashlib
+import os
+import re
 import resource
 import signal
+import subprocess
+import threading
+import time
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 
@@ -54,3 +63,92 @@ def default_signals() -> None:
     one must not hand down the ignoring of a harness run in the background."""
     for s in (signal.SIGINT, signal.SIGTERM, signal.SIGHUP):
         signal.signal(s, signal.SIG_DFL)
+
+
+@dataclass(frozen=True)
+class Ran:
+    """What `run_cli_tagged` saw."""
+
+    returncode: int | None
+    """None: still running at the timeout (its process group was then killed)."""
+    stdout: str
+    stderr: str
+    seconds: float
+    matched: bool
+    """Whether a stderr line matched ``signal_on`` before the signal went."""
+
+
+def run_cli_tagged(
+    cmd: Sequence[str],
+    cwd: Path,
+    env: Mapping[str, str],
+    timeout: float,
+    signal_on: str | None = None,
+    signum: int = signal.SIGINT,
+    fsize: int | None = None,
+) -> Ran:
+    """Run ``cmd`` in its own process group with the stop signals at their defaults
+    (`default_signals`) and, with ``fsize``, its files limited (`limit_file_size`).  With
+    ``signal_on``, send ``signum`` as soon as a stderr line (ended by a newline or a carriage
+    return: a progress line) matches that regular expression, a sign that the work is under
+    way and never a fixed delay (a run that got faster would end before it); without a match
+    by half the timeout, the signal goes all the same.  Still running at ``timeout`` seconds:
+    the process group is killed (``returncode`` None)."""
+
+    def child() -> None:
+        os.setpgrp()
+        default_signals()
+        if fsize is not None:
+            limit_file_size(fsize)
+
+    t0 = time.monotonic()
+    proc = subprocess.Popen(
+        list(cmd),
+        cwd=cwd,
+        env=dict(env),
+        stdin=subprocess.DEVNULL,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=child,
+    )
+    pattern = re.compile(signal_on) if signal_on is not None else None
+    err: list[str] = []
+    out: list[str] = []
+    matched = threading.Event()
+    done = threading.Event()
+
+    def read_stderr() -> None:
+        line = ""
+        for chunk in iter(lambda: proc.stderr.read(1), ""):
+            err.append(chunk)
+            if chunk not in "\r\n":
+                line += chunk
+                continue
+            if pattern is not None and not matched.is_set() and pattern.search(line):
+                matched.set()
+            line = ""
+        done.set()
+
+    readers = [
+        threading.Thread(target=read_stderr, daemon=True),
+        threading.Thread(target=lambda: out.append(proc.stdout.read()), daemon=True),
+    ]
+    for reader in readers:
+        reader.start()
+    if pattern is not None:
+        deadline = t0 + timeout / 2
+        while not (matched.is_set() or done.is_set()) and time.monotonic() < deadline:
+            matched.wait(timeout=0.05)
+        if proc.poll() is None:
+            proc.send_signal(signum)
+    try:
+        proc.wait(timeout=max(1.0, timeout - (time.monotonic() - t0)))
+        code: int | None = proc.returncode
+    except subprocess.TimeoutExpired:
+        os.killpg(proc.pid, signal.SIGKILL)
+        proc.wait()
+        code = None
+    for reader in readers:
+        reader.join(timeout=10)
+    return Ran(code, "".join(out), "".join(err), time.monotonic() - t0, matched.is_set())

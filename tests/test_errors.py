@@ -13,15 +13,13 @@ import re
 import signal
 import subprocess
 import sys
-import threading
 import time
 import uuid
 from collections.abc import Iterator
-from functools import partial
 from pathlib import Path
 
 import pytest
-from cli_checks import default_signals, limit_file_size, processes_tagged, snapshot
+from cli_checks import processes_tagged, run_cli_tagged, snapshot
 from error_cases import CASES, Case, render_markdown
 
 from cranking import artifacts
@@ -57,61 +55,18 @@ def run_cli(
     timeout: float = 300.0,
     fsize: int | None = None,
 ) -> subprocess.CompletedProcess:
-    """Run ``crank argv`` in ``cwd``; with ``interrupt_on``, send ``signum`` as soon as a line
-    on stderr matches that regular expression; with ``fsize``, no file of the run may grow
-    beyond it (a write fails with EFBIG, as one on a full disk with ENOSPC)."""
+    """Run ``crank argv`` in ``cwd`` (`cli_checks.run_cli_tagged`); with ``interrupt_on``,
+    send ``signum`` as soon as a line on stderr matches that regular expression (asserted);
+    with ``fsize``, no file of the run may grow beyond it (a write fails with EFBIG, as one
+    on a full disk with ENOSPC).  A run past ``timeout`` fails the test."""
     env = dict(os.environ, TMPDIR=str(cwd / ".tmp"), CRANK_TEST_TAG=tag)
     (cwd / ".tmp").mkdir(exist_ok=True)
     cmd = [sys.executable, "-m", program, *argv]
-    if interrupt_on is None:
-        return subprocess.run(
-            cmd,
-            cwd=cwd,
-            env=env,
-            capture_output=True,
-            text=True,
-            timeout=timeout,
-            preexec_fn=None if fsize is None else partial(limit_file_size, fsize),
-        )
-    proc = subprocess.Popen(
-        cmd,
-        cwd=cwd,
-        env=env,
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-        preexec_fn=default_signals,
-    )
-    # The signal goes when the command shows that its work is under way (a progress line),
-    # never after a fixed delay: on a loaded machine start-up alone can take longer than the
-    # delay, and on a quiet one the run can end before it (the test would then fail).
-    err_chunks: list[str] = []
-    pattern = re.compile(interrupt_on)
-    started = threading.Event()
-    matched: list[str] = []
-
-    def read_stderr() -> None:
-        line = ""
-        for chunk in iter(lambda: proc.stderr.read(1), ""):
-            err_chunks.append(chunk)
-            if chunk not in "\r\n":
-                line += chunk
-                continue
-            if not matched and pattern.search(line):
-                matched.append(line)
-                started.set()
-            line = ""
-        started.set()  # the command ended without the line: the assertion below says so
-
-    reader = threading.Thread(target=read_stderr, daemon=True)
-    reader.start()
-    started.wait(timeout=180)
-    assert matched, f"no stderr line matched {interrupt_on!r}: {''.join(err_chunks)}"
-    proc.send_signal(signum)
-    out = proc.stdout.read()
-    proc.wait(timeout=120)
-    reader.join(timeout=10)
-    return subprocess.CompletedProcess(cmd, proc.returncode, out, "".join(err_chunks))
+    ran = run_cli_tagged(cmd, cwd, env, timeout, interrupt_on, signum, fsize)
+    assert ran.returncode is not None, f"still running after {timeout:.0f} s: {ran.stderr}"
+    if interrupt_on is not None:
+        assert ran.matched, f"no stderr line matched {interrupt_on!r}: {ran.stderr}"
+    return subprocess.CompletedProcess(cmd, ran.returncode, ran.stdout, ran.stderr)
 
 
 def check_clean_failure(case: Case, result: subprocess.CompletedProcess, folder: Path, tag: str):
