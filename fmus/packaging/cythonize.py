@@ -196,14 +196,22 @@ def _include() -> str:
 
 def _to_binary(sources: list[Path], target: Path) -> None:
     """C compiler step, `sources` (C or object files) into the extension file `target` (a
-    subprocess: runs in parallel)."""
-    tmp = target.with_suffix(".tmp")
-    subprocess.run(
-        [*_compiler(), *CFLAGS, *LDFLAGS, f"-I{_include()}", *map(str, sources), "-o", str(tmp)],
-        check=True,
-        capture_output=True,
-    )
-    tmp.replace(target)
+    subprocess: runs in parallel).  The compiler writes a file of this call's own next to
+    `target`: the cache is shared by every checkout of the user, and two builds at once
+    (two worktrees) writing one ``.tmp`` name made the second's rename fail (FileNotFoundError:
+    the first had moved it)."""
+    with tempfile.NamedTemporaryFile(dir=target.parent, suffix=".tmp", delete=False) as f:
+        tmp = Path(f.name)
+    try:
+        subprocess.run(
+            [*_compiler(), *CFLAGS, *LDFLAGS, f"-I{_include()}", *map(str, sources), "-o",
+             str(tmp)],
+            check=True,
+            capture_output=True,
+        )  # fmt: skip
+        tmp.replace(target)
+    finally:
+        tmp.unlink(missing_ok=True)
 
 
 def _to_object(c_file: Path, target: Path, defines: tuple[str, ...]) -> None:
