@@ -40,7 +40,7 @@ from .execution import map_interruptible
 from .identifiability import Verdict, assess
 from .multistart import MultiStart, search
 from .pickle_log import read_records
-from .residuals import Evaluation
+from .residuals import Evaluation, too_stiff
 from .space import ParameterSpace
 from .uncertainty import offset_covariance
 
@@ -139,6 +139,8 @@ class Evaluator:
         self.computed = 0
         self.seen: set[bytes] = set()
         self.failures = 0
+        self.too_stiff = 0
+        """Of ``failures``: runs an FMU stopped as too stiff to simulate (``too_stiff``)."""
         self.last_error: str | None = None
         self.best_cost = math.inf
 
@@ -161,6 +163,7 @@ class Evaluator:
             self.nfev += 1
             if ev.error is not None:
                 self.failures += 1
+                self.too_stiff += too_stiff(ev.error)
                 self.last_error = ev.error
             else:
                 self.best_cost = min(self.best_cost, 0.5 * float(ev.r @ ev.r))
@@ -268,6 +271,8 @@ class FitResult:
     identifiable: np.ndarray
     verdict: Verdict
     failures: int = 0
+    too_stiff: int = 0
+    """Of ``failures``: simulations stopped as too stiff (the FMUs' substep budget)."""
     last_error: str | None = None
     global_phase: dict[str, Any] = field(default_factory=dict)
     sources: dict[str, Any] = field(default_factory=dict)
@@ -313,6 +318,7 @@ class FitResult:
             "message": self.message,
             "wall_time_s": self.wall_time,
             "failed_simulations": self.failures,
+            "too_stiff_simulations": self.too_stiff,
             "last_simulation_error": self.last_error,
             "identifiability": self.verdict.to_dict(),
             "global_phase": self.global_phase,
@@ -438,12 +444,12 @@ def fit(
             own = Evaluator(residuals, executor, cache, progress)
             res = local_on(own, last_jacobian=False)(u_start, budget)
             with lock:
-                phase_stats.append((own.failures, own.last_error))
+                phase_stats.append((own.failures, own.too_stiff, own.last_error))
             return res.x, float(res.cost), own.nfev
 
         local = local_on(ev)
         lock = threading.Lock()
-        phase_stats: list[tuple[int, str | None]] = []
+        phase_stats: list[tuple[int, int, str | None]] = []
         phase: dict[str, Any] = {}
         if multistart is not None and multistart.active:
             n_residuals = ev.one(u0).r.size
@@ -528,8 +534,9 @@ def fit(
             at_bound=at_bound,
             identifiable=identifiable,
             verdict=verdict,
-            failures=ev.failures + sum(f for f, _ in phase_stats),
-            last_error=ev.last_error or next((e for _, e in phase_stats if e), None),
+            failures=ev.failures + sum(f for f, _, _ in phase_stats),
+            too_stiff=ev.too_stiff + sum(k for _, k, _ in phase_stats),
+            last_error=ev.last_error or next((e for _, _, e in phase_stats if e), None),
             global_phase=phase,
             sources=sources,
         )

@@ -18,13 +18,15 @@ within a battery-stage record (a trial point with a sub-second tau_1 at low SOC)
 failure: it delivers U_b = 0 V from that sample on, so the residual grows with how early it
 empties, and the Fit figures name the reason (``battery_empty``).
 
-No simulation of a fit runs without bound: a trial point can make the FMUs stiff (a starter
-inductance L_em = 1e-7 H at the edge of a multi-start's box made one Model 1 simulation run
-longer than 12 minutes), and each communication step then takes thousands of internal
-substeps.  ``SimulationBudget`` stops such a simulation once its CPU time exceeds a bound
-relative to the record's duration (``CPU_FLOOR_S`` + ``CPU_PER_SIMULATED_S`` per simulated
-second, about 100 times what a simulation normally takes); it counts as a failed simulation,
-a penalised residual with the reason, like any other.
+No simulation of a fit runs without bound, and the bound is the same on every machine: a
+trial point can make the FMUs stiff (a starter inductance L_em = 1e-7 H at the edge of a
+multi-start's box made one Model 1 simulation run longer than 12 minutes), each communication
+step then taking thousands of internal substeps.  Every FMU counts its substeps over the run
+and stops it once they exceed ``fmus.slaves.base.SUBSTEPS_FLOOR`` + ``SUBSTEPS_PER_S`` per
+simulated second (a mean substep below 1 µs), with an error that starts with ``TOO_STIFF``: a
+penalised residual with that reason, like any failed simulation, and counted apart
+(``too_stiff``) in the fit's figures.  A count, not a clock: the same point is penalised or
+not on a loaded machine and an idle one alike.
 """
 
 from __future__ import annotations
@@ -34,7 +36,6 @@ import math
 import shutil
 import tempfile
 import threading
-import time
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -45,6 +46,7 @@ from cranking.systems import system
 from fmus.parameters import ParameterSet
 from fmus.physics.battery import EMPTY
 from fmus.physics.units import RPM_PER_RAD_S
+from fmus.slaves.base import TOO_STIFF
 from orchestrator import Master, MasterOptions, read_ssp
 from orchestrator.console import check_interrupt, disk_full, one_line
 from orchestrator.errors import FMUError
@@ -70,13 +72,6 @@ the FMUs' sections."""
 PENALTY = 10.0
 """A failed simulation's residual: PENALTY·(signal scale) on every sample, far above any fit."""
 
-CPU_FLOOR_S = 10.0
-CPU_PER_SIMULATED_S = 10.0
-"""A fit's simulation may use ``CPU_FLOOR_S + CPU_PER_SIMULATED_S·duration`` seconds of CPU
-time (``SimulationBudget``): 40 s for a 3 s cranking record, where a Model 2 co-simulation
-takes 0.3-1 s (compiled or pure FMUs at h = 1 ms) and the battery stage's 0.1 s.  CPU time,
-not wall time, so that a loaded machine does not stop healthy simulations."""
-
 _SIMULATORS: dict[tuple, Any] = {}
 """Per process: FMU instances keyed by what they are (battery FMU path, or model + SSP + step)."""
 
@@ -92,43 +87,6 @@ def _close_simulators() -> None:
 
 
 atexit.register(_close_simulators)
-
-
-class SimulationTooSlowError(RuntimeError):
-    """A fit's simulation stopped by its ``SimulationBudget`` (a penalised residual)."""
-
-
-class SimulationBudget:
-    """Progress callback of one simulation of a fit: raises `SimulationTooSlowError` once the
-    calling thread's CPU time since the start exceeds ``floor + per_s·duration`` seconds.
-
-    Called after each communication point (``Master.run(progress=...)``) or sample (the
-    battery stage); the clock is read every ``EVERY`` calls, so it costs nothing measurable
-    next to a step (about 100 µs).  One doStep is bounded by the FMUs' own substep limit
-    (``fmus.integrator.MAX_SUBSTEPS``), so the simulation ends within one step of the bound.
-    """
-
-    EVERY = 32
-
-    def __init__(
-        self, duration: float, floor: float = CPU_FLOOR_S, per_s: float = CPU_PER_SIMULATED_S
-    ) -> None:
-        self.limit = floor + per_s * max(float(duration), 0.0)
-        self.floor, self.per_s = floor, per_s
-        self._calls = 0
-        self._t0 = time.thread_time()
-
-    def __call__(self, t: float, stop_time: float) -> None:
-        self._calls += 1
-        if self._calls % self.EVERY:
-            return
-        used = time.thread_time() - self._t0
-        if used > self.limit:
-            raise SimulationTooSlowError(
-                f"simulation stopped at t = {t:.4g} s of {stop_time:.4g} s after {used:.1f} s "
-                f"of CPU time (bound {self.limit:.3g} s = {self.floor:g} s + {self.per_s:g} s "
-                "per simulated second): the trial point makes the model too stiff to simulate"
-            )
 
 
 def fit_figures(measured: np.ndarray, simulated: np.ndarray) -> dict[str, float]:
@@ -168,7 +126,6 @@ class BatterySimulator:
         parameters: dict[str, Any],
         t: np.ndarray,
         I: np.ndarray,
-        budget: SimulationBudget | None = None,
     ) -> np.ndarray:
         """U_b on the samples ``t``, the current held at the step's end sample over each step.
 
@@ -177,7 +134,7 @@ class BatterySimulator:
         telescope), and it needs one setReal per sample: U_b at t_k is then read with I_k,
         as the feedthrough demands.  Where the model battery runs empty (the FMU's fmi2Error
         "battery empty ...") U_b is 0 V from that sample on and ``exhausted`` says why; any
-        other failure raises, as does ``budget`` (`SimulationTooSlowError`) after a sample.
+        other failure raises (a run too stiff to simulate among them: ``TOO_STIFF``).
         """
         self.exhausted = None
         s = self.slave
@@ -205,13 +162,17 @@ class BatterySimulator:
                 out[k:] = 0.0
                 break
             out[k] = get_U(vr_U)[0]
-            if budget is not None:
-                budget(tk[k], tk[-1])
         return out
 
     def close(self) -> None:
         self.slave.close()
         shutil.rmtree(self._dir, ignore_errors=True)
+
+
+def too_stiff(error: str | None) -> bool:
+    """Whether a failed evaluation's ``error`` is a run an FMU stopped as too stiff to
+    simulate (its substep budget, ``fmus.slaves.base.SubstepBudget``)."""
+    return error is not None and TOO_STIFF in error
 
 
 def exhaustion(error: Exception) -> str | None:
@@ -288,10 +249,7 @@ class Evaluation:
 
 class _Residuals:
     """What both kinds share: measured data on the fit window, penalty, evaluate/__call__,
-    the sensitivities to the sensors' constant offsets, the CPU-time bound of a simulation."""
-
-    cpu_budget: tuple[float, float] = (CPU_FLOOR_S, CPU_PER_SIMULATED_S)
-    """(floor [s], per simulated second [s/s]) of each simulation's `SimulationBudget`."""
+    the sensitivities to the sensors' constant offsets."""
 
     outputs: tuple[str, ...]
     space: ParameterSpace
@@ -384,11 +342,6 @@ class _Residuals:
             "role": role,
         }
 
-    def _budget(self) -> SimulationBudget:
-        """A fresh CPU-time bound for one simulation of this record's fit window."""
-        t = self.measured()["time"]
-        return SimulationBudget(float(t[-1] - t[0]) if t.size else 0.0, *self.cpu_budget)
-
     def _input_offsets(self, u: np.ndarray) -> dict[str, np.ndarray]:
         """Hook: ∂r/∂δ of the measured inputs that drive the simulation (none by default)."""
         return {}
@@ -458,7 +411,7 @@ class BatteryResiduals(_Residuals):
         sim = _simulator(self._key(), lambda: BatterySimulator(self.fmu))
         out: dict[str, Any] = {
             "time": self.t,
-            "U_b": sim.run(parameters["Battery"], self.t, self.I, self._budget()),
+            "U_b": sim.run(parameters["Battery"], self.t, self.I),
         }
         if sim.exhausted is not None:
             out["battery_empty"] = sim.exhausted
@@ -484,8 +437,8 @@ class BatteryResiduals(_Residuals):
         with _IN_PROCESS:
             try:
                 sim = _simulator(self._key(), lambda: BatterySimulator(self.fmu))
-                base = sim.run(battery, self.t, self.I, self._budget())
-                shifted = sim.run(battery, self.t, self.I + CURRENT_PROBE, self._budget())
+                base = sim.run(battery, self.t, self.I)
+                shifted = sim.run(battery, self.t, self.I + CURRENT_PROBE)
             except Exception:  # the estimate itself simulated; a failure here leaves I out
                 self._on_failure()
                 return {}
@@ -562,7 +515,7 @@ class CrankingResiduals(_Residuals):
         master = _simulator(self._key(), lambda: _make_master(self.model, self.ssp, self.step))
         params = {c: parameters[c] for c in s.components}
         t_0 = self.switch_on(parameters)
-        res = master.run(float(self.t[-1] - t_0), parameters=params, progress=self._budget())
+        res = master.run(float(self.t[-1] - t_0), parameters=params)
         t_sim = res.time + t_0
         speed = self.speed_sensor.mean_speed(
             t_sim,

@@ -31,6 +31,7 @@ RECORD_FIT_FIELDS = (
     "success",
     "message",
     "failed_simulations",
+    "too_stiff_simulations",
     "identifiability",
     "global_phase",
     "uncertainty_sources",

@@ -425,27 +425,6 @@ def test_selection_keeps_the_thesis_structure_on_thesis_truth(tmp_path) -> None:
         assert row["stopped"] is None or f"– (not needed: {row['stopped']})" in page
 
 
-def test_a_battery_simulation_beyond_its_cpu_bound_is_stopped_and_penalised(tmp_path) -> None:
-    """The battery stage's simulations have the same CPU-time bound as the cranking stage's
-    (issue #22 class 7): with no time allowed the run stops after its first samples and the
-    residual is the failure penalty with the reason; the next simulation starts afresh."""
-    from estimation.residuals import PENALTY
-
-    (file,) = make_records(tmp_path / "data", [(10.0, 0.9)], sample_rate=250.0)
-    (rec,) = stage_inputs.prepare([file], "battery", 0.0)
-    options = stage_inputs.StageOptions(stage="battery")
-    space = ParameterSpace.from_keys(("Battery.R_00",), stage_inputs.base_parameters(options, rec))
-    res = stage_inputs.make_residuals(options, rec, space, {"fmu": artifacts.fmu_path("Battery")})
-    u = space.scale([TRUTH["R_00"]])
-    good = res.evaluate(u)
-    res.cpu_budget = (0.0, 0.0)
-    ev = res.evaluate(u)
-    assert ev.error is not None and "SimulationTooSlowError: simulation stopped at t = " in ev.error
-    assert np.allclose(ev.r, PENALTY * float(np.std(res.measured()["U_b"])))
-    res.cpu_budget = (10.0, 10.0)
-    assert np.array_equal(res.evaluate(u).r, good.r)
-
-
 KINETIC_TRUTH = {
     "Battery": {
         "charge_transfer": True,

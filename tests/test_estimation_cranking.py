@@ -140,39 +140,72 @@ def test_thesis_start_moves_the_parameters_and_improves_the_fit(tmp_path) -> Non
     ]  # fmt: skip
 
 
-def test_a_simulation_beyond_its_cpu_bound_is_stopped_and_penalised() -> None:
-    """Issue #22 class 7 (found by issue 21): a multi-start trial point with a tiny starter
-    inductance made one simulation of a fit run for more than 12 minutes.  Every simulation
-    of a fit has a CPU-time bound relative to the record's duration; beyond it the run stops
-    at the next communication point and counts as a penalised residual with its reason.
-    Here the bound is lowered so that the stiff point (L_em = 1e-7 H: the inrush's time
-    constant 5 µs, thousands of internal substeps) exceeds it while the default point does
-    not; the master stays usable and gives the same residual as before."""
+STIFF_EVALUATION = """
+import json, sys, time
+from pathlib import Path
+import numpy as np
+from cranking import artifacts
+from estimation import stage_inputs
+from estimation.optimiser import fit
+from estimation.residuals import PENALTY
+from estimation.space import ParameterSpace
+
+record = Path("data/default_campaign/crank_-20C_01.csv")
+(rec,) = stage_inputs.prepare([record], "cranking", 0.0)
+free = ("StarterMotor1.kappa_em", "StarterMotor1.R_em", "StarterMotor1.L_em")
+start = {"StarterMotor1": {"kappa_em": 1.0, "R_em": 0.137, "L_em": 1e-7}}
+options = stage_inputs.StageOptions(
+    stage="cranking", model=1, free=free, outputs=("rpm",), start=start
+)
+space = ParameterSpace.from_keys(free, stage_inputs.base_parameters(options, rec))
+res = stage_inputs.make_residuals(options, rec, space, {"ssp": artifacts.ssp_path(1).resolve()})
+healthy = space.scale([0.001975, 0.008, 5e-5])  # the physical defaults
+before = res.evaluate(healthy)
+t0 = time.process_time()
+ev = res.evaluate(space.x0())
+cpu = time.process_time() - t0
+result = fit(res, max_nfev=2)
+after = res.evaluate(healthy)
+penalty = PENALTY * res._weights()["rpm"] * float(np.std(res.measured()["rpm"]))
+json.dump({
+    "error": ev.error, "cpu_s": cpu, "duration_s": float(res.t[-1] - res.t[0]),
+    "penalised": bool(np.allclose(ev.r, penalty)),
+    "healthy_ok": before.error is None and after.error is None,
+    "healthy_same": bool(np.array_equal(before.r, after.r)),
+    "failed": result.failures, "too_stiff": result.too_stiff,
+    "reported": result.to_dict()["too_stiff_simulations"],
+}, sys.stdout)
+"""
+
+
+def test_a_start_too_stiff_to_simulate_is_stopped_early_and_penalised_with_its_reason() -> None:
+    """Issue 21: a multi-start trial point of Model 1 with L_em = 1e-7 H (the box's lower
+    bound) made one simulation of a fit run for more than 12 minutes: the starter current's
+    time constant L_em/(R_em + kappa_em·omega) falls to nanoseconds and each 1 ms step takes
+    tens of thousands of internal substeps.  Started at L_em = 1e-7 H, R_em = 0.137 Ω and
+    kappa_em = 1 H (the box's bound), the evaluation must come back within the first few
+    milliseconds of the 1.2 s record, stopped by the FMUs' substep budget (a count, not a
+    clock), as the failure penalty with the FMU's reason; the fit counts it apart and the
+    master stays usable.  Run in a child process with a timeout, so that a missing guard
+    fails the test (the unguarded run is about 17 million substeps, minutes of CPU) instead
+    of hanging it."""
+    import json
+    import re
+    import subprocess
+    import sys
     from pathlib import Path
 
-    from estimation.residuals import PENALTY, SimulationBudget
-    from estimation.space import ParameterSpace
-
-    record = Path(__file__).resolve().parent.parent / "data" / "default_campaign"
-    (rec,) = stage_inputs.prepare([record / "crank_-20C_01.csv"], "cranking", 0.0)
-    options = stage_inputs.StageOptions(
-        stage="cranking", model=1, free=("StarterMotor1.L_em",), outputs=("rpm",)
-    )
-    space = ParameterSpace.from_keys(options.free, stage_inputs.base_parameters(options, rec))
-    res = stage_inputs.make_residuals(options, rec, space, {"ssp": artifacts.ssp_path(1).resolve()})
-    default, stiff = space.scale([5e-5]), space.scale([1e-7])
-    before = res.evaluate(default)
-    assert before.error is None
-    duration = res.t[-1] - res.t[0]  # 1.199 s: the cranking window of the record
-    assert SimulationBudget(duration).limit == pytest.approx(10.0 + 10.0 * duration)
-    res.cpu_budget = (0.02, 0.0)  # 20 ms of CPU: the stiff point needs about 20 times more
-    ev = res.evaluate(stiff)
-    assert ev.error is not None and ev.error.startswith("SimulationTooSlowError: simulation ")
-    assert "of CPU time (bound 0.02 s = 0.02 s + 0 s per simulated second)" in ev.error
-    spread = float(np.std(res.measured()["rpm"]))
-    weight = res._weights()["rpm"]
-    assert np.allclose(ev.r, PENALTY * weight * spread)  # the penalty of a failed simulation
-    res.cpu_budget = (10.0, 10.0)
-    assert res.evaluate(stiff).error is None  # within the default bound it runs to the end
-    after = res.evaluate(default)
-    assert after.error is None and np.array_equal(after.r, before.r)
+    repo = Path(__file__).resolve().parent.parent
+    done = subprocess.run(
+        [sys.executable, "-c", STIFF_EVALUATION],
+        cwd=repo, capture_output=True, text=True, timeout=180, check=True,
+    )  # fmt: skip
+    out = json.loads(done.stdout)
+    error = out["error"]
+    assert error is not None and "StarterMotor1" in error and "too stiff to simulate: " in error
+    assert "more than 20000 + 1e+06 per simulated second beyond one per step" in error
+    stopped = float(re.search(r"up to t = ([0-9.e+-]+) s", error).group(1))
+    assert stopped < 0.02 * out["duration_s"]  # stopped in its first 2 %, every run alike
+    assert out["penalised"]  # the penalty of a failed simulation, on every sample
+    assert out["healthy_ok"] and out["healthy_same"]  # the master is reusable, unchanged
+    assert out["failed"] >= 1 and out["too_stiff"] == out["failed"] == out["reported"]

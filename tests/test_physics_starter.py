@@ -132,3 +132,31 @@ def test_physics_functions_directly() -> None:
     assert starter.torque_model2(0.0, 0.0, p2) == 0.0
     assert starter.torque_model2(0.0, 2.0, p2) == -starter.torque_model2(0.0, -2.0, p2)
     assert starter.torque_model2(0.0, 5.0, p2) == pytest.approx(-K_G * T_FRIC, rel=1e-8)
+
+
+def test_a_run_too_stiff_to_simulate_is_stopped_by_its_substep_count() -> None:
+    """fmus.slaves.base.SubstepBudget: Model 1 at L_em = 1e-7 H with kappa_em·omega = 9.3 Ω
+    has a current time constant of 11 ns, so the explicit RK5(4) needs about 2.9e4 substeps
+    per 1 ms step; the run is stopped in its first step (more than 20 000 + 1e6/s beyond one
+    per step), with the reason, and the verdict is the same every time (a count, not a
+    clock).  At L_em = 1e-5 H (1.1 µs, 3e2 substeps per step) all 1200 steps run."""
+    from fmus.slaves.base import SUBSTEPS_FLOOR, SUBSTEPS_PER_S, TOO_STIFF
+
+    def run(L_em: float) -> tuple[int, int, list[str]]:
+        s = slave("StarterMotor1", L_em=L_em, kappa_em=0.0933, R_em=0.00105)
+        s.U_b, s.omega = 24.0, 100.0
+        total = 0
+        for k in range(1200):
+            ok = s.do_step(k * 1e-3, 1e-3)
+            total += s.n_sub
+            if not ok:
+                return k + 1, total, [m.msg for m in s.log_queue]
+        return 1200, total, [m.msg for m in s.log_queue]
+
+    steps, total, log = run(1e-7)
+    assert steps == 1 and total > SUBSTEPS_FLOOR + SUBSTEPS_PER_S * 1e-3 + 1
+    assert len(log) == 1 and f"StarterMotor1': {TOO_STIFF}: {total} internal substeps" in log[0]
+    assert run(1e-7) == (steps, total, log)  # deterministic
+    steps, total, log = run(1e-5)
+    assert steps == 1200 and not log
+    assert 1200 * 100 < total < SUBSTEPS_FLOOR + SUBSTEPS_PER_S * 1.2  # stiff, yet within it

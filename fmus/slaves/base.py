@@ -11,7 +11,8 @@ object (`_register`) and supplies its status enum (`_status`) and ``DefaultExper
 * keeps inputs and tunable parameters "dirty" so that outputs with direct feedthrough are
   recomputed when read after a ``setReal`` (a master can then solve the Model 2 loop at a
   communication point without stepping);
-* integrates the states over ``doStep`` with the embedded RK5(4) of ``fmus.integrator``;
+* integrates the states over ``doStep`` with the embedded RK5(4) of ``fmus.integrator``, and
+  stops a run that the parameters make too stiff for it (``SubstepBudget``);
 * registers every state (and the integrator's next substep) so that get/set/serialize FMU
   state restores a run bit for bit (pythonfmu saves registered variables only);
 * never raises into pythonfmu: pythonfmu turns any Python exception into fmi2Fatal
@@ -34,6 +35,53 @@ from ..spec import FmuSpec, Var
 
 class SlaveError(Exception):
     """A condition the FMU reports as an error (bad parameter, empty battery, divergence)."""
+
+
+TOO_STIFF = "too stiff to simulate"
+"""Start of the error a run stopped by its `SubstepBudget` logs (the estimation counts it)."""
+
+SUBSTEPS_PER_S = 1e6
+"""Internal substeps per simulated second, beyond one per communication step, that a run may
+take on average: a mean substep of 1 µs.  Model 1's current is the stiff state: its time
+constant L_em/(R_em + kappa_em·omega) falls below a microsecond at the small-L_em corner of
+the estimation's box (L_em = 1e-7 H with kappa_em·omega of 10 Ω: 10 ns, 1.3e5 substeps per
+1 ms step, about 18 minutes of CPU for a 1.2 s record).  A sample of 64 points of that box
+(benchmarks/README.md, issue 21) ran at up to 7.2e5 substeps per second (4.4 CPU-s) and is
+left alone; the physical defaults take 4e3 per second."""
+
+SUBSTEPS_FLOOR = 20_000
+"""Substeps beyond the rate that a run may take in all, for the inrush of its first steps."""
+
+
+class SubstepBudget:
+    """The internal substeps of one run (since instantiation, a reset or a restored state) and the
+    check that they stay within SUBSTEPS_FLOOR + SUBSTEPS_PER_S·(simulated time) beyond one
+    per communication step.  Counted, not timed, so the verdict is the same on every machine
+    and every run of the same point; the run is stopped after the doStep that exceeds it,
+    within one doStep's own limit (``fmus.integrator.MAX_SUBSTEPS``)."""
+
+    __slots__ = ("simulated", "steps", "substeps")
+
+    def __init__(self) -> None:
+        self.substeps = 0
+        self.steps = 0
+        self.simulated = 0.0
+
+    def add(self, substeps: int, h: float, t: float) -> None:
+        """Count one doStep of ``substeps`` over ``h`` seconds ending at ``t``; SlaveError
+        (TOO_STIFF) once the run is over its budget."""
+        self.substeps += substeps
+        self.steps += 1
+        self.simulated += h
+        allowed = SUBSTEPS_FLOOR + SUBSTEPS_PER_S * self.simulated
+        if self.substeps - self.steps > allowed:
+            raise SlaveError(
+                f"{TOO_STIFF}: {self.substeps} internal substeps in {self.steps} communication "
+                f"steps ({self.simulated:.4g} s simulated, up to t = {t:.4g} s), more than "
+                f"{SUBSTEPS_FLOOR} + {SUBSTEPS_PER_S:.0e} per simulated second beyond one per "
+                "step: the parameters make a state's time constant shorter than a microsecond "
+                "(Model 1: L_em/(R_em + kappa_em·omega))"
+            )
 
 
 class CrankSlave:
@@ -83,6 +131,7 @@ class CrankSlave:
         self._input_names = tuple(v.name for v in self.spec.of_kind("input"))
         self.h_sub = 1e-4
         self.n_sub = 0
+        self._budget = SubstepBudget()
         for var in self.spec.variables:
             if var.kind == "parameter":
                 setattr(self, var.name, defaults[var.name])
@@ -250,6 +299,7 @@ class CrankSlave:
                     )
             for name, value in zip(self.states, x_new, strict=True):
                 setattr(self, name, value)
+            self._budget.add(self.n_sub, h, t + h)
         self.compute_outputs()
         self._outputs_dirty = False
         self.after_step(t + h)
@@ -258,6 +308,7 @@ class CrankSlave:
         super()._set_fmu_state(state)
         # A restored state is a fresh start: forget an error and re-derive everything.
         self._failed = False
+        self._budget = SubstepBudget()
         self._params_dirty = True
         self._outputs_dirty = True
 

@@ -529,14 +529,14 @@ MUTANTS: tuple[Mutant, ...] = (
         "held_out",
     ),
     Mutant(
-        "simulation-cpu-bound-ignored",
-        "estimation",
-        "estimation/residuals.py",
-        "        if used > self.limit:",
+        "substep-budget-ignored",
+        "slaves",
+        "fmus/slaves/base.py",
+        "        if self.substeps - self.steps > allowed:",
         "        if False:",
-        ("tests/test_estimation_cranking.py", "tests/test_estimation_battery.py"),
-        "a fit's simulation runs on past its CPU-time bound (a stiff trial point runs for minutes)",
-        "cpu_bound",
+        ("tests/test_physics_starter.py",),
+        "a run too stiff to simulate goes on (a stiff trial point of a fit runs for minutes)",
+        "too_stiff",
     ),
     # ---- issue 22 round 3: a mutant per new guard --------------------------------------
     Mutant(
