@@ -309,9 +309,10 @@ def _without(row: dict, name: str, source: str) -> float:
     return math.sqrt(max(std * std - part * part, 0.0))
 
 
-def _inside(rows: list[dict], names: tuple[str, ...], sigma=None) -> float:
-    """Share of (record, quantity) truths inside the reported interval_2sigma, or inside
-    value ± 2·``sigma(row, name)``."""
+def _inside(rows: list[dict], names: tuple[str, ...], sigma=None, key: str = "") -> float:
+    """Share of (record, quantity) truths inside the reported interval_2sigma (``key``
+    "without_model_error": the interval the diagnosis reports it would have had without the
+    model-error term, where that term widened it), or inside value ± 2·``sigma(row, name)``."""
     hits = []
     for r in rows:
         for n in names:
@@ -319,7 +320,7 @@ def _inside(rows: list[dict], names: tuple[str, ...], sigma=None) -> float:
             if e["value"] is None or not math.isfinite(r[n]):
                 continue
             if sigma is None:
-                lo, hi = e["interval_2sigma"]
+                lo, hi = (e.get(key) or e)["interval_2sigma"]
                 hits.append(lo <= r[n] <= hi)
             else:
                 hits.append(abs(e["value"] - r[n]) <= 2.0 * sigma(r, n))
@@ -331,6 +332,7 @@ def _coverage(rows: list[dict], names: tuple[str, ...]) -> dict[str, float]:
     foreign model brings: the calibration's σ, and all but the noise."""
     return {
         "reported_interval": _inside(rows, names),
+        "without_model_error_term": _inside(rows, names, key="without_model_error"),
         "value_pm_2std": _inside(rows, names, lambda r, n: r["estimates"][n]["std"]),
         "without_calibration_term": _inside(
             rows, names, lambda r, n: _without(r, n, "calibration")
@@ -454,7 +456,10 @@ def pybamm_diagnosis(out: Path, samples: int, workers: int) -> dict[str, Any]:
         prep = prepare_record(load_record(path), path, None, sensors, None, n_cyl)
         d = diagnose(prep, cal, sensors, bench_diagnosis.FORECAST_C, samples, ex)
         wall, cpu = time.perf_counter() - t0, bench_diagnosis.cpu_seconds(ex) - c0
-        keep = ("value", "std", "std_noise", "interval_2sigma", "interval_method")
+        keep = (
+            "value", "std", "std_noise", "interval_2sigma", "interval_method",
+            "without_model_error",
+        )  # fmt: skip
         return {
             **entry,
             "sensors": sensors,
@@ -504,7 +509,8 @@ def print_diagnosis(results: dict[str, Any]) -> None:
             f"{name}: {c['records']} records; SOC error mean {c['soc_error_mean']:+.3f}, |…| "
             f"median {c['soc_abs_error_median']:.3f}, max {c['soc_abs_error_max']:.3f}, within "
             f"±0.1 {c['soc_within_0.1']:.0%}; median σ {c['soc_std_median']:.4f}; true SOC_0 "
-            f"inside: reported interval {cov['reported_interval']:.0%}, value ± 2σ "
+            f"inside: reported interval {cov['reported_interval']:.0%} (without the model-"
+            f"error term {cov['without_model_error_term']:.0%}), value ± 2σ "
             f"{cov['value_pm_2std']:.0%}, without the calibration term "
             f"{cov['without_calibration_term']:.0%}, noise term (with t_0) only "
             f"{cov['noise_term_only']:.0%}; forecast agrees {c['forecast_agreement']:.0%} of "

@@ -18,7 +18,7 @@ from typing import Any
 from cranking.systems import full_parameters, system
 from fmus.parameters import ParameterError, ParameterSet, load
 
-from .uncertainty import CalibrationUncertainty, calibration_uncertainty
+from .uncertainty import CalibrationUncertainty, ModelError, calibration_uncertainty, model_error_of
 
 CONDITION_PARAMETERS = ("SOC_0", "T_amb")
 """Battery values a diagnosis sets itself (the record's operating point and the fit)."""
@@ -36,6 +36,9 @@ class Calibration:
     uncertainty: CalibrationUncertainty = field(default_factory=CalibrationUncertainty)
     """σ (and correlation) of the calibrated engine/starter values (empty: taken as exact);
     they enter the diagnosis's uncertainty budget."""
+    model_error: ModelError | None = None
+    """The model error the new battery's calibration declared (its estimates.json's
+    ``model_error.diagnosis``), or None: a budget term of its own (``diagnosis.uncertainty``)."""
 
     @property
     def new_battery(self) -> dict[str, Any]:
@@ -90,4 +93,5 @@ def load_calibration(
     overrides = {k: v for k, v in cal.items() if k in s.components and k != s.battery}
     parameters = full_parameters(model, overrides, {s.battery: battery})
     uncertainty = calibration_uncertainty(path, s.components)
-    return Calibration(model, parameters, sources, uncertainty)
+    model_error = model_error_of(battery_path if battery_path is not None else path)
+    return Calibration(model, parameters, sources, uncertainty, model_error)

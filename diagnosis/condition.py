@@ -709,6 +709,52 @@ def _local_fit(res, space: ParameterSpace, u0: np.ndarray, executor) -> FitResul
     )  # fmt: skip
 
 
+def model_error_widening(
+    names: list[str],
+    value: np.ndarray,
+    cov: np.ndarray,
+    cov_noise: np.ndarray,
+    std_model: np.ndarray,
+    intervals: dict[str, dict[str, Any]],
+    noise_dof: float,
+) -> dict[str, dict[str, Any]]:
+    """Per quantity the model-error term widened (``std_model`` > 0): its σ and interval
+    without the term, put into ``intervals[name]["without_model_error"]`` too (the same
+    profile, the term's variance taken out of σ_total and its degrees of freedom out of k)."""
+    out = {}
+    for k, name in enumerate(names):
+        if not std_model[k] > 0:
+            continue
+        std_wo = math.sqrt(max(cov[k, k] - std_model[k] ** 2, 0.0))
+        entry = intervals[name]
+        without = profile.interval_of(
+            float(value[k]), std_wo, math.sqrt(cov_noise[k, k]), noise_dof, entry.get("profile")
+        )
+        out[name] = {
+            "std_model_error": float(std_model[k]),
+            "std": std_wo,
+            "interval_2sigma": without["interval_2sigma"],
+            "coverage_factor": without["coverage_factor"],
+        }
+        entry["without_model_error"] = out[name]
+    return out
+
+
+def widening_warning(widened: dict[str, dict[str, Any]], me: Any) -> str:
+    """The one line that says the model-error term widened the intervals, and by how much."""
+    parts = []
+    for name, w in widened.items():
+        lo, hi = w["interval_2sigma"]
+        parts.append(
+            f"{name} σ {w['std']:.3g} → {math.hypot(w['std'], w['std_model_error']):.3g} "
+            f"(95 % interval without it [{lo:.3f}, {hi:.3f}])"
+        )
+    return (
+        f"The new battery's model misfits its calibration's records ({me.records} of known "
+        f"state, {me.source}): its model error widened the intervals: " + "; ".join(parts) + "."
+    )
+
+
 def fit_condition(
     prep: PreparedRecord,
     cal: Calibration,
@@ -843,21 +889,27 @@ def fit_condition(
         known_t0 = np.zeros_like(cov_u)
         known_t0[np.ix_(keep, keep)] = hac_covariance(jac[:, keep], r, blocks, lag)
     budget = uncertainty.budget(
-        res, final.u, r, jac, cov_u, accuracy, cal, executor, known_t0, at_half
+        res, final.u, r, jac, cov_u, accuracy, cal, executor, known_t0, at_half, (names, g)
     )
     nfev += budget.details["discretisation"].get("simulations", 1)
     nfev += budget.details["calibration"]["simulations"]
     cov = budget.total * np.outer(g, g)
     cov_noise = cov_u * np.outer(g, g)
+    std_model = np.sqrt(np.diag(budget.terms.get("model error", np.zeros_like(cov_u)))) * g
+    model_dof = cal.model_error.dof if cal.model_error is not None else math.inf
     if progress:
         progress(f"{sensors}: profile-likelihood intervals")
     intervals = profile.profile_intervals(
         res, final.u, r, space.bounds, cov_u, white_u,
         lambda u: _reported_values(space, cal, u), names,
         np.sqrt(np.diag(cov)), np.sqrt(np.diag(cov_noise)), FD_STEP,
-        hac_dof(r.size // blocks, lag), executor, jac,
+        hac_dof(r.size // blocks, lag), executor, jac, std_model, model_dof,
     )  # fmt: skip
     nfev += sum(v.get("simulations", 0) for v in intervals.values())
+    value = _reported_values(space, cal, final.u)
+    widened = model_error_widening(
+        names, value, cov, cov_noise, std_model, intervals, hac_dof(r.size // blocks, lag)
+    )
     reported = {n: not _reasons(final.verdict, k) for n, k in zip(names, space.names, strict=True)}
     if "C_0_ratio" not in names:
         reported["C_0_ratio"] = False
@@ -872,6 +924,8 @@ def fit_condition(
                 f"The model fits the measured {output} only to {figures['fit_percent']:.0f} % "
                 "(NRMSE fit): the estimate and its uncertainty are not to be trusted."
             )
+    if widened:
+        warnings.append(widening_warning(widened, cal.model_error))
     failed = [k for k, v in budget.details.items() if v.get("failed")]
     failed += [
         f"calibration {k}"
@@ -897,7 +951,7 @@ def fit_condition(
         sensors=sensors,
         outputs=outputs,
         names=names,
-        value=_reported_values(space, cal, final.u),
+        value=value,
         cov=cov,
         cov_noise=cov_noise,
         cov_white=white_u * np.outer(g, g),

@@ -57,7 +57,7 @@ def estimates_entry(f: ConditionFit) -> dict[str, Any]:
             if "noise_interval_2sigma" in interval:
                 entry["noise_interval_2sigma"] = interval["noise_interval_2sigma"]
                 entry["profile"] = interval["profile"]
-            for key in ("profile_of", "profile_note"):  # whose profile, or why none
+            for key in ("profile_of", "profile_note", "without_model_error"):
                 if key in interval:
                     entry[key] = interval[key]
             i = f.names.index(name)

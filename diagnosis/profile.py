@@ -233,10 +233,18 @@ def _vertex(x: np.ndarray, y: np.ndarray) -> float:
     return float(y[i])
 
 
-def coverage_factor(std_total: float, std_noise: float, noise_dof: float) -> tuple[float, float]:
-    """GUM G.4: the effective degrees of freedom of the combined σ (Welch–Satterthwaite; the
-    noise term is the only estimated one, the type-B terms count as exact) and the coverage
-    factor k = t_ν(COVERAGE) that gives ±kσ the coverage of a normal ±2σ.
+def coverage_factor(
+    std_total: float,
+    std_noise: float,
+    noise_dof: float,
+    std_model: float = 0.0,
+    model_dof: float = math.inf,
+) -> tuple[float, float]:
+    """GUM G.4: the effective degrees of freedom of the combined σ (Welch–Satterthwaite over
+    the estimated terms: the noise and, where present, the model error inherited from the
+    calibration, ``std_model`` from ``model_dof`` records; the other type-B terms count as
+    exact) and the coverage factor k = t_ν(COVERAGE) that gives ±kσ the coverage of a
+    normal ±2σ.
 
     Why: the HAC noise term is itself an estimate, with ν ≈ 1.5·N/(lag + 1) degrees of
     freedom (``condition.hac_dof``: 14 on a 1.3 s crank with a 136-sample firing interval; its
@@ -245,9 +253,11 @@ def coverage_factor(std_total: float, std_noise: float, noise_dof: float) -> tup
     when the noise term dominates a short, slow crank."""
     from scipy.stats import t
 
-    if not (std_noise > 0 and math.isfinite(noise_dof)):
+    parts = [(std_noise, noise_dof), (std_model, model_dof)]
+    inverse = sum(s**4 / nu for s, nu in parts if s > 0 and math.isfinite(nu) and nu > 0)
+    if not (inverse > 0 and std_total > 0):
         return math.inf, t.ppf(0.5 + COVERAGE / 2, math.inf)
-    nu = noise_dof * (std_total / std_noise) ** 4
+    nu = std_total**4 / inverse
     return nu, float(t.ppf(0.5 + COVERAGE / 2, nu))
 
 
@@ -269,6 +279,45 @@ def crossing(values: np.ndarray, D: np.ndarray, side: int, level: float) -> floa
     return None
 
 
+def interval_of(
+    value: float,
+    std_total: float,
+    std_noise: float,
+    noise_dof: float,
+    profile: dict[str, list[float]] | None = None,
+    std_model: float = 0.0,
+    model_dof: float = math.inf,
+) -> dict[str, Any]:
+    """``interval_2sigma`` and how it was made, for one reported quantity: with a ``profile``
+    ({"values", "deviance"}, the minimum subtracted) that rises on both sides, its noise
+    interval (where D = k²) with each side's half-width h combined with the systematic terms
+    as √(h² + (k σ_sys)²), σ_sys² = σ_total² − σ_noise² (module docstring); else
+    value ± k·σ_total.  k and ν from ``coverage_factor``."""
+    nu, kf = coverage_factor(std_total, std_noise, noise_dof, std_model, model_dof)
+    entry: dict[str, Any] = {
+        "interval_2sigma": [float(value - kf * std_total), float(value + kf * std_total)],
+        "interval_method": METHOD_LINEAR,
+        "coverage_factor": kf,
+        "effective_dof": nu,
+    }
+    if profile is None:
+        return entry
+    values, D = np.asarray(profile["values"], float), np.asarray(profile["deviance"], float)
+    ends = [crossing(values, D, side, kf**2) for side in (-1, 1)]
+    if any(e is None for e in ends):
+        entry["profile_note"] = "the profile does not rise on one side: linearised interval"
+        return entry
+    sys = kf * math.sqrt(max(std_total**2 - std_noise**2, 0.0))
+    half_lo = math.hypot(max(value - ends[0], 0.0), sys)
+    half_hi = math.hypot(max(ends[1] - value, 0.0), sys)
+    entry.update(
+        interval_2sigma=[float(value - half_lo), float(value + half_hi)],
+        interval_method=METHOD_PROFILE,
+        noise_interval_2sigma=[float(ends[0]), float(ends[1])],
+    )
+    return entry
+
+
 def profile_intervals(
     res: Any,
     u_hat: np.ndarray,
@@ -284,12 +333,17 @@ def profile_intervals(
     noise_dof: float,
     executor: Executor | None = None,
     jac: np.ndarray | None = None,
+    std_model: np.ndarray | None = None,
+    model_dof: float = math.inf,
 ) -> dict[str, dict[str, Any]]:
     """Per reported quantity: ``interval_2sigma``, ``interval_method`` and, for the profiled
     ones, the profile itself (module docstring).  ``to_reported(u)`` maps a scaled point to
     the reported values; ``std_total``/``std_noise`` are the budget's σ in reported units;
-    ``noise_dof`` the degrees of freedom of the noise term (``coverage_factor``); ``jac`` the
-    fit's Jacobian at ``u_hat`` (scaled space; None: measured here by forward differences)."""
+    ``noise_dof`` the degrees of freedom of the noise term, ``std_model``/``model_dof`` those
+    of an inherited model-error term (``coverage_factor``); ``jac`` the fit's Jacobian at
+    ``u_hat`` (scaled space; None: measured here by forward differences)."""
+    if std_model is None:
+        std_model = np.zeros_like(np.asarray(std_total, float))
     lower, upper = bounds
     p = u_hat.size
     s2 = float(r_hat @ r_hat) / max(r_hat.size - p, 1)
@@ -317,16 +371,10 @@ def profile_intervals(
     v_hat = to_reported(u_hat)
     out: dict[str, dict[str, Any]] = {}
     for k, name in enumerate(names):
-        nu, kf = coverage_factor(std_total[k], std_noise[k], noise_dof)
-        linear = [float(v_hat[k] - kf * std_total[k]), float(v_hat[k] + kf * std_total[k])]
-        entry: dict[str, Any] = {
-            "interval_2sigma": linear,
-            "interval_method": METHOD_LINEAR,
-            "coverage_factor": kf,
-            "effective_dof": nu,
-        }
+        sigmas = (v_hat[k], std_total[k], std_noise[k], noise_dof)
+        model = (std_model[k], model_dof)
         if k not in path_of:
-            out[name] = entry
+            out[name] = interval_of(*sigmas, None, *model)
             continue
         j = path_of[k]
         pts = [(0.0, u_hat, float(r_hat @ r_hat))]
@@ -336,10 +384,9 @@ def profile_intervals(
                 pts += [(off, u, ssr) for off, (u, ssr) in zip(chain.offsets, got, strict=False)]
                 nsim += n
         pts = sorted((pt for pt in pts if pt[2] is not None), key=lambda pt: pt[0])
-        entry["simulations"] = nsim if j == k else 0
-        entry["profile_of"] = names[j]
+        extra = {"simulations": nsim if j == k else 0, "profile_of": names[j]}
         if len(pts) < 3:
-            out[name] = entry
+            out[name] = {**interval_of(*sigmas, None, *model), **extra}
             continue
         adjust = cov_white_u[j, j] / cov_noise_u[j, j] if cov_noise_u[j, j] > 0 else 1.0
         values = np.array([to_reported(u)[k] for _, u, _ in pts])
@@ -347,19 +394,7 @@ def profile_intervals(
             pts, values = pts[::-1], values[::-1]
         D0 = np.array([(ssr - float(r_hat @ r_hat)) for _, _, ssr in pts]) / s2 * adjust
         D = D0 - _vertex(np.array([off for off, _, _ in pts]), D0)
-        ends = [crossing(values, D, side, kf**2) for side in (-1, 1)]
         # (D is the path owner's deviance; k's own coverage factor sets the level)
-        if any(e is None for e in ends):
-            entry["profile_note"] = "the profile does not rise on one side: linearised interval"
-        else:
-            sys2 = max(std_total[k] ** 2 - std_noise[k] ** 2, 0.0)
-            half_lo = math.hypot(max(v_hat[k] - ends[0], 0.0), kf * math.sqrt(sys2))
-            half_hi = math.hypot(max(ends[1] - v_hat[k], 0.0), kf * math.sqrt(sys2))
-            entry.update(
-                interval_2sigma=[float(v_hat[k] - half_lo), float(v_hat[k] + half_hi)],
-                interval_method=METHOD_PROFILE,
-                noise_interval_2sigma=[float(ends[0]), float(ends[1])],
-            )
-        entry["profile"] = {"values": values.tolist(), "deviance": D.tolist()}
-        out[name] = entry
+        prof = {"values": values.tolist(), "deviance": D.tolist()}
+        out[name] = {**interval_of(*sigmas, prof, *model), **extra, "profile": prof}
     return out

@@ -47,6 +47,12 @@ Sources (keys of ``Budget.terms``):
   with the joint fit's correlation matrix where the calibration's final set is a joint fit
   (friction constants trade off strongly), else as independent (the report says which).
 
+* ``model error``: where the new battery's calibration (the battery stage) found its structure
+  misfitting records of known state, the SOC_0/R_00 errors a diagnosis with that battery
+  makes on them (``estimation.model_error.diagnosis_error``: Σ_me, with the correlation of
+  the two) — the bias a wrong battery model leaves and no residual of the diagnosed record
+  shows; present only then (docs/estimation.md, "Model error in a diagnosis").
+
 The bias-like terms (discretisation, convergence) are a single estimated error, not a spread:
 the estimate is not corrected by them (the step-halving estimate of the error is itself
 uncertain), and the estimated size is used as the standard uncertainty of that effect.
@@ -293,6 +299,74 @@ def calibration_term(
     return cov, {"parameters": per, "simulations": len(keys), "correlations": how}
 
 
+@dataclass(frozen=True)
+class ModelError:
+    """The model error a diagnosis inherits from its new battery's calibration: the covariance
+    Σ_me of the SOC_0/R_00-ratio errors (reported units) the battery stage measured on
+    ``records`` records of known state (``estimation.model_error``), where it declared one."""
+
+    names: tuple[str, ...]
+    covariance: np.ndarray
+    records: int
+    source: str
+    note: str = ""
+
+    @property
+    def dof(self) -> float:
+        """Degrees of freedom of Σ_me (GUM G.4: a variance from k records: ν ≈ k)."""
+        return float(self.records)
+
+
+def model_error_of(path: Path | None) -> ModelError | None:
+    """The ``model_error.diagnosis`` entry of the estimates.json beside the battery file
+    ``path`` where it declares a model error; None where there is none (no file, an older
+    stage, no misfit).  A malformed entry: DataError naming the file."""
+    if path is None:
+        return None
+    est = Path(path).with_name("estimates.json")
+    if not est.is_file():
+        return None
+    try:
+        entry = (json.loads(est.read_text(encoding="utf-8")).get("model_error") or {}).get(
+            "diagnosis"
+        )
+        if not entry or not entry.get("misfit"):
+            return None
+        names = tuple(entry["names"])
+        cov = np.asarray(entry["covariance"], dtype=float)
+        records = int(entry["records_used"])
+        if cov.shape != (len(names), len(names)) or not np.all(np.isfinite(cov)) or records < 1:
+            raise ValueError(f"covariance {cov.shape} for {len(names)} names, {records} records")
+    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError, AttributeError) as e:
+        raise DataError(
+            f"{est}: model_error.diagnosis: not a battery stage's entry "
+            f"({type(e).__name__}: {e}); it lies beside the battery file {path}",
+            file=str(est),
+        ) from None
+    return ModelError(names, cov, records, str(est), str(entry.get("note", "")))
+
+
+def model_error_term(
+    names: list[str], g: np.ndarray, me: ModelError
+) -> tuple[np.ndarray, dict[str, Any]]:
+    """Cov(u) of the inherited model error: Σ_me over the reported ``names`` it holds, turned
+    into the scaled space by the reported-per-u derivatives ``g`` (Cov_u = Σ_me / g gᵀ); the
+    others (C_0, t_0) get none."""
+    idx = [(i, me.names.index(n)) for i, n in enumerate(names) if n in me.names]
+    cov = np.zeros((len(names), len(names)))
+    for i, a in idx:
+        for j, b in idx:
+            cov[i, j] = me.covariance[a, b] / (g[i] * g[j])
+    return cov, {
+        "method": "SOC_0/R_00 errors of a diagnosis at the calibration's battery on records of "
+        "known state, beyond their noise and sensor offsets (method of moments)",
+        "records": me.records,
+        "dof": me.dof,
+        "file": me.source,
+        "note": me.note,
+    }
+
+
 def _number(value: Any, where: str) -> float | None:
     if value is None:
         return None
@@ -376,6 +450,7 @@ def budget(
     executor: Executor | None = None,
     cov_noise_known_t0: np.ndarray | None = None,
     half: Evaluation | None = None,
+    reported: tuple[list[str], np.ndarray] | None = None,
 ) -> Budget:
     """Every source of the module docstring at the estimate ``u`` (residuals ``r``, Jacobian
     ``jac``, noise covariance ``cov_noise``; ``cal`` a ``diagnosis.calibration.Calibration``).
@@ -383,7 +458,8 @@ def budget(
     ``cov_noise_known_t0``: the noise covariance had the switch-on instant been known (t_0's
     row and column zero); given, the noise term is split into it and the ``switch-on
     instant`` term, their difference.  ``half``: the residuals at ``u`` at half the step
-    (``discretisation_term``), if already simulated."""
+    (``discretisation_term``), if already simulated.  ``reported``: the reported names of
+    u's coordinates and d(reported)/du, for the model-error term (given in reported units)."""
     terms = {"noise": cov_noise}
     details: dict[str, dict[str, Any]] = {"noise": {"method": "Newey–West HAC"}}
     if cov_noise_known_t0 is not None:
@@ -402,4 +478,6 @@ def budget(
         res, u, r, jac, cal.uncertainty, executor
     )
     details["calibration"]["file"] = cal.uncertainty.source
+    if cal.model_error is not None and reported is not None:
+        terms["model error"], details["model error"] = model_error_term(*reported, cal.model_error)
     return Budget(terms, details)

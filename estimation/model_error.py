@@ -26,15 +26,49 @@ misfitting records: N samples carry only N·(1 − ρ̄)/(1 + ρ̄) independent 
 the between-record variance τ² of the per-record estimates (DerSimonian–Laird): how much more
 the records disagree than their σ allow, the misfit seen from the other records.  Without a
 misfit the σ stay as they are.
+
+**The model error a diagnosis inherits** (``diagnosis_error``; docs/estimation.md, "Model
+error in a diagnosis").  A diagnosis (``diagnosis.condition``) holds the battery at this
+stage's final set and fits only SOC_0 and R_00 to one crank.  Where the structure misfits, the
+final set is right on average over the estimation records but not at every SOC and
+temperature, and the diagnosis absorbs the difference into SOC_0 and R_00: a bias that no
+residual of the diagnosed record shows (its fit moves along the SOC_0–R_00 valley).  The stage
+measures that bias where the truth is known — on its own records, whose SOC_0 is set by the
+test bench and whose R_00 is the final set's (one battery): each record (estimation and held
+out) is refitted in SOC_0 and R_00 alone, over the crank (switch-on to the end: the window a
+diagnosis sees), at the final set, giving the error e_i = (SOC_0 − SOC_0,true,
+R_00/R_00,final − 1) and its covariance C_i had the model been right (white noise σ_w²(JᵀJ)⁻¹
+plus the sensors' declared offsets, as in the fit).  Then
+
+    Q = Σ e_iᵀ C_i⁻¹ e_i  ~  χ²(2k)   for a right model (k records),
+
+and the model error is declared where Q exceeds its ``LEVEL`` quantile (a heterogeneity test,
+Cochran's Q with the truth known) *and* the structure misfits the records at the final set
+(a refit's residual over the crank fails ``RMS_RATIO`` or ``RHO_LIMIT`` on at least one
+record: the rule above).  Both, because on records of the thesis structure made by the
+package's own test cell the refit at the *true* battery already gives Q ≈ 3× its degrees of
+freedom (SOC_0 errors ≤ 0.015, R_00 −0.3 % on average: the test cell's sensor chain, not
+the structure) while every residual is at the noise (RMS/σ_w ≈ 1): that is the diagnosis's
+own systematic error, which its budget carries in the sensor-offset and discretisation
+terms, not a model error.  Where declared, the method-of-moments covariance
+
+    Σ_me = PSD part of (1/k) Σ (e_i e_iᵀ − C_i)
+
+(E[e_i e_iᵀ] = C_i + Σ_me; the mean error is kept in, since a diagnosis does not correct it),
+SOC_0 and R_00's correlation included.  It enters a diagnosis's budget as a type-B term
+estimated from k records (``diagnosis.uncertainty.model_error_term``).
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from fmus.parameters import merge
 
 RMS_RATIO = 1.5
 """Residual RMS above this multiple of the white noise σ_w is misfit (a right model's residual
@@ -48,6 +82,17 @@ RHO_CAP = 0.999
 
 MIN_REST = 8
 """Fewest rest samples for a noise level; below it the record's noise is not judged."""
+
+DIAGNOSED = ("Battery.SOC_0", "Battery.R_00")
+"""What a diagnosis fits of the battery (``diagnosis.condition``): the model error a diagnosis
+inherits is measured in these."""
+DIAGNOSED_NAMES = ("SOC_0", "R_00_ratio")
+"""Their names in a diagnosis (R_00 as the ratio to the new battery's, here the final set's)."""
+LEVEL = 0.95
+"""Q above its χ²(2k) quantile at this level declares a model error: a right model is taken for
+a wrong one in 5 % of calibrations, and then with a small Σ_me."""
+REFIT_NFEV = 20
+"""Least-squares evaluations of a two-parameter refit (from the truth it ends in 5–15)."""
 
 
 def record_misfit(signals: Path, rest_s: float) -> dict[str, Any] | None:
@@ -164,3 +209,124 @@ def widen(result: Any, folder: Path) -> dict[str, Any]:
         parameters=widened,
     )
     return entry
+
+
+def _record_error(rec: Any, options: Any, final: dict[str, Any], fmu: Path) -> dict[str, Any]:
+    """One record's diagnosis error at the final set (module docstring): e, C and figures."""
+    from estimation.optimiser import fit
+    from estimation.residuals import BatteryResiduals
+    from estimation.space import ParameterSpace
+    from estimation.stage_inputs import base_parameters
+    from estimation.uncertainty import offset_covariance
+
+    base = merge(base_parameters(options, rec), final)
+    space = ParameterSpace.from_keys(DIAGNOSED, base)
+    res = BatteryResiduals(
+        rec.record, base, space, t_window=(rec.t_switch, rec.t_end), fmu=fmu,
+        label=rec.stem, accuracy=rec.accuracy,
+    )  # fmt: skip
+    f = fit(res, space, max_nfev=REFIT_NFEV)
+    t, y = rec.record.t, rec.record.U_b
+    rest = y[(t >= rec.t_switch - options.margins[0]) & (t < rec.t_switch)]
+    r = res.evaluate(f.u).r
+    sigma_n = white_noise(rest) if rest.size >= MIN_REST else white_noise(r)
+    sigma_w = math.hypot(sigma_n, white_noise(res.U_b - r))
+    rms = float(np.sqrt(np.mean(r * r)))
+    rho = float(np.sum(r[1:] * r[:-1]) / np.sum(r * r)) if np.any(r) else 0.0
+    J = f.jac
+    cov_u = sigma_w**2 * np.linalg.pinv(J.T @ J)
+    cols, sig, _ = res.offset_sensitivities(f.u)
+    if sig.size:
+        cov_u = cov_u + offset_covariance(J, cols, sig)
+    R_final = float(final["Battery"]["R_00"])
+    g = space.dvalue_du(f.u) * np.array([1.0, 1.0 / R_final])
+    x = space.unscale(f.u)
+    e = np.array([x[0] - rec.SOC_0, x[1] / R_final - 1.0])
+    return {
+        "role": rec.role,
+        "temperature_C": rec.temperature_C,
+        "SOC_0": rec.SOC_0,
+        "error": e.tolist(),
+        "covariance": (cov_u * np.outer(g, g)).tolist(),
+        "white_sigma_V": sigma_w,
+        "residual_rms_V": rms,
+        "rho1": rho,
+        "misfit": bool(rms > RMS_RATIO * sigma_w or rho > RHO_LIMIT),
+        "fit_percent": f.fit["U_b"]["fit_percent"],
+        "at_bound": [bool(b) for b in f.at_bound],
+    }
+
+
+def inherited_error(rows: Sequence[dict[str, Any]], level: float = LEVEL) -> dict[str, Any]:
+    """Q, its χ²(2k) test and Σ_me from the records' errors and covariances (module
+    docstring): the ``diagnosis`` entry of ``model_error`` without its records."""
+    from scipy.stats import chi2
+
+    k = len(rows)
+    if k == 0:
+        return {"misfit": False, "records_used": 0, "note": "no record to judge"}
+    es = [np.asarray(r["error"], float) for r in rows]
+    cs = [np.asarray(r["covariance"], float) for r in rows]
+    q = float(sum(e @ np.linalg.pinv(c) @ e for e, c in zip(es, cs, strict=True)))
+    dof = 2 * k
+    p = float(chi2.sf(q, dof))
+    excess = sum(np.outer(e, e) - c for e, c in zip(es, cs, strict=True)) / k
+    lam, vec = np.linalg.eigh(0.5 * (excess + excess.T))
+    sigma = (vec * np.maximum(lam, 0.0)) @ vec.T
+    misfits = sum(bool(r.get("misfit")) for r in rows)
+    misfit = bool(p < 1.0 - level and misfits > 0)
+    if not misfit:
+        sigma = np.zeros_like(sigma)
+    std = np.sqrt(np.diag(sigma))
+    corr = float(sigma[0, 1] / (std[0] * std[1])) if std.all() else None
+    rms = np.sqrt(np.mean([e * e for e in es], axis=0))
+    return {
+        "names": list(DIAGNOSED_NAMES),
+        "records_used": k,
+        "misfit_records": misfits,
+        "chi2": q,
+        "dof": dof,
+        "p_value": p,
+        "level": level,
+        "misfit": misfit,
+        "covariance": sigma.tolist(),
+        "std": std.tolist(),
+        "correlation": corr,
+        "rms_error": rms.tolist(),
+        "note": (
+            f"SOC_0/R_00 refitted on {k} records of known state at the final set: χ² {q:.3g} "
+            f"on {dof} degrees of freedom (p {p:.2g}), {misfits} misfit beyond the noise: "
+            + (
+                f"model error σ(SOC_0) {std[0]:.3g}, σ(R_00 ratio) {std[1]:.3g} for a diagnosis"
+                if misfit
+                else "no model error declared (both needed)"
+            )
+        ),
+    }
+
+
+def _record_task(args: tuple[Any, Any, dict[str, Any], Path]) -> dict[str, Any]:
+    """``_record_error`` on a worker; a record the refit cannot simulate is left out, and said."""
+    try:
+        return _record_error(*args)
+    except Exception as e:
+        return {"failed": f"{type(e).__name__}: {e}"}
+
+
+def diagnosis_error(
+    result: Any, inputs: Sequence[Any], fmu: Path, executor: Any = None
+) -> dict[str, Any]:
+    """The model error a diagnosis with ``result``'s final set inherits, from every record of
+    ``inputs`` (``stage_inputs.RecordInput``, estimation and held out) that the stage fitted
+    or verified without error; ``fmu`` the Battery FMU (module docstring).  One refit per
+    record, ≈ 15 battery simulations, on ``executor``'s workers."""
+    from estimation.execution import map_interruptible
+
+    ok = {Path(r["file"]).stem for r in result.records if r.get("status") == "ok"}
+    final = result.parameters()
+    todo = [rec for rec in inputs if rec.stem in ok]
+    tasks = [(rec, result.options, final, Path(fmu)) for rec in todo]
+    done = map_interruptible(executor, _record_task, tasks) if tasks else []
+    rows = {rec.file.name: row for rec, row in zip(todo, done, strict=True)}
+    used = [r for r in rows.values() if "error" in r]
+    return {**inherited_error(used), "records": rows}

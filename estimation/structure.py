@@ -34,7 +34,7 @@ import numpy as np
 
 from fmus.parameters import merge
 
-from .model_error import widen
+from .model_error import diagnosis_error, widen
 from .progress import Reporter
 from .stage_inputs import RecordInput, StageOptions
 from .stage_result import StageResult
@@ -161,7 +161,9 @@ def run_structure(
         result = run_stage(
             inputs, candidate_options(options, c), out_dir, paths, executor, workers, reporter
         )
-        return _finish(result, out_dir, {"structure": c.name, "candidates": None})
+        return _finish(
+            result, out_dir, {"structure": c.name, "candidates": None}, inputs, paths, executor
+        )
     n_est = sum(i.role == "estimation" for i in inputs)
     fits: dict[str, RecordFits] = {}
     results: dict[str, StageResult] = {}
@@ -196,7 +198,7 @@ def run_structure(
         shutil.rmtree(signals)
     shutil.copytree(out_dir / "structures" / chosen / "signals", signals)
     selection = {"structure": chosen, "reason": why, "candidates": rows}
-    return _finish(result, out_dir, selection)
+    return _finish(result, out_dir, selection, inputs, paths, executor)
 
 
 def nested_options(
@@ -244,10 +246,22 @@ def cannot_win(new: dict[str, Any], current: dict[str, Any]) -> str | None:
     return None
 
 
-def _finish(result: StageResult, out_dir: Path, selection: dict[str, Any]) -> StageResult:
-    """Model error into the σ of ``result``; written to ``out_dir`` with ``selection``."""
+def _finish(
+    result: StageResult,
+    out_dir: Path,
+    selection: dict[str, Any],
+    inputs: list[RecordInput],
+    paths: dict[str, Path],
+    executor=None,
+) -> StageResult:
+    """Model error into the σ of ``result`` and the one a diagnosis with its final set
+    inherits (``model_error.diagnosis_error``, from ``inputs``); written to ``out_dir`` with
+    ``selection``."""
     result.extra["structure_selection"] = selection
     result.extra["model_error"] = widen(result, out_dir)
+    result.extra["model_error"]["diagnosis"] = diagnosis_error(
+        result, inputs, paths["fmu"], executor
+    )
     result.write(out_dir)
     return result
 
