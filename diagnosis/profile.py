@@ -253,11 +253,15 @@ def coverage_factor(
     when the noise term dominates a short, slow crank."""
     from scipy.stats import t
 
-    parts = [(std_noise, noise_dof), (std_model, model_dof)]
-    inverse = sum(s**4 / nu for s, nu in parts if s > 0 and math.isfinite(nu) and nu > 0)
-    if not (inverse > 0 and std_total > 0):
+    noise = std_noise > 0 and math.isfinite(noise_dof)
+    model = std_model > 0 and math.isfinite(model_dof) and model_dof > 0
+    if not (noise or model):
         return math.inf, t.ppf(0.5 + COVERAGE / 2, math.inf)
-    nu = std_total**4 / inverse
+    if not model:  # the noise term alone (the expression of before the model-error term)
+        nu = noise_dof * (std_total / std_noise) ** 4
+    else:
+        inverse = std_model**4 / model_dof + (std_noise**4 / noise_dof if noise else 0.0)
+        nu = std_total**4 / inverse
     return nu, float(t.ppf(0.5 + COVERAGE / 2, nu))
 
 
