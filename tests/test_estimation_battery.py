@@ -402,6 +402,12 @@ def test_selection_keeps_the_thesis_structure_on_thesis_truth(tmp_path) -> None:
             assert "AIC" in row["stopped"] and row["held_out_fit_mean"] is None, row
             assert not joint_done
     assert rows["thesis"]["stopped"] is None
+    # the chosen (thesis) set passes on no model error to a diagnosis: every record's SOC_0/
+    # R_00 refit at the noise and within its σ (measured: Q 2.35 on 8, RMS/σ_w 0.47-0.88)
+    inherited = est["model_error"]["diagnosis"]
+    assert inherited["records_used"] == 4 and inherited["misfit_records"] == 0
+    assert not inherited["misfit"] and inherited["p_value"] > 0.05
+    assert inherited["covariance"] == [[0.0, 0.0], [0.0, 0.0]]
     # the nested candidates start at the simpler one's optimum: a local fit, no Sobol design
     for name, parent in (("kinetic", "thesis"), ("kinetic+E_m0", "kinetic")):
         nested = load_estimates(out / "structures" / name)
