@@ -27,6 +27,7 @@ import dataclasses
 import datetime as dt
 import glob
 import hashlib
+import io
 import json
 import math
 import os
@@ -44,10 +45,12 @@ from cranking.outputs import atomic_path
 from cranking.systems import system
 from estimation.canlog import ONBOARD_SUFFIXES, read_log
 from estimation.checks import DataError, require_signals
+from estimation.csv_format import read_csv_text
 from estimation.execution import completed_interruptibly
 from estimation.formats import load_record
 from estimation.j1939 import load_dbc
 from estimation.onboard import OnboardOptions, find_cranks, log_record
+from fmus.parameters.files import InputFileError, regular_file
 from orchestrator.console import check_interrupt, disk_full_error, one_line
 
 from . import DEFAULT_SAMPLES, SENSORS
@@ -129,6 +132,11 @@ def plan(records: str, options: BatchOptions) -> list[Task]:
         if not files:
             raise BatchError(f"--records {records}: the pattern matches no record files")
         tasks = [Task(str(p), p) for p in files]
+    elif src.exists() and not src.is_file():  # a named pipe or a device: reading would block
+        try:
+            regular_file(src, "manifest .csv")
+        except InputFileError as e:
+            raise BatchError(f"--records {e}") from None
     else:
         raise BatchError(
             f"--records {records}: neither a folder, a manifest .csv nor a glob pattern "
@@ -179,11 +187,12 @@ def _crank_digest(task: Task) -> tuple[str, str | None]:
 
 def _manifest(path: Path, options: BatchOptions) -> list[Task]:
     """The rows of a manifest: file[, vehicle, vehicle_type, time, temperature_C]."""
-    try:
-        with path.open(newline="", encoding="utf-8") as f:
-            rows = list(csv.reader(f))
-    except (OSError, UnicodeDecodeError) as e:
+    try:  # the encodings a record may have (a spreadsheet's "Unicode text" is UTF-16)
+        rows = list(csv.reader(io.StringIO(read_csv_text(path), newline="")))
+    except OSError as e:
         raise BatchError(f"{path}: cannot read the manifest: {e}") from None
+    except DataError as e:  # binary or damaged text, named with the file
+        raise BatchError(f"{e} (the manifest)") from None
     if not rows:
         raise BatchError(f"{path}: the manifest is empty (a header 'file,vehicle,…' needed)")
     header = [h.strip() for h in rows[0]]

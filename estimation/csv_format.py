@@ -27,9 +27,10 @@ _META_LINE = re.compile(
 )
 
 
-def _read_text(path: Path) -> str:
-    """The text of a CSV record: UTF-8 (with or without BOM), UTF-16 with its BOM (a
-    spreadsheet's "Unicode text"), else cp1252; a binary file is refused without echoing it."""
+def read_csv_text(path: Path) -> str:
+    """The text of a CSV file (a record, a fleet's manifest): UTF-8 (with or without BOM),
+    UTF-16 with its BOM (a spreadsheet's "Unicode text"), else cp1252; a binary file is
+    refused without echoing it."""
     raw = path.read_bytes()
     if raw.startswith((b"\xff\xfe", b"\xfe\xff")):
         try:
@@ -56,7 +57,7 @@ def load_csv(
     header: tuple[int, str] | None = None
     data_lines: list[int] = []
     data_text: list[str] = []
-    for number, line in enumerate(_read_text(path).splitlines(), start=1):
+    for number, line in enumerate(read_csv_text(path).splitlines(), start=1):
         comment = _COMMENT.match(line)
         if comment:
             m = _META_LINE.match(comment["body"].strip())

@@ -228,6 +228,26 @@ def test_every_crank_of_a_log_is_a_task(tmp_path: Path) -> None:
     assert when == expected.isoformat(timespec="seconds")
 
 
+def test_a_manifest_saved_as_utf16_reads_as_its_utf8_copy(tmp_path: Path) -> None:
+    """A spreadsheet's "Unicode text" (UTF-16 with its BOM) gives the manifest's rows, as a
+    record in that encoding does; binary data is refused naming the manifest."""
+    (tmp_path / "a.csv").write_text("time,omega\n")
+    text = "file,vehicle,time\na.csv,T7,2026-02-01T06:00:00\n"
+    tasks = {}
+    for encoding in ("utf-8", "utf-16"):
+        manifest = tmp_path / f"m_{encoding}.csv"
+        manifest.write_text(text, encoding=encoding)
+        assert manifest.read_bytes().startswith(b"\xff\xfe" if encoding == "utf-16" else b"file")
+        tasks[encoding] = [
+            (t.key, t.vehicle, t.time) for t in batch.plan(str(manifest), _options())
+        ]
+    assert tasks["utf-16"] == tasks["utf-8"] == [("a.csv", "T7", "2026-02-01T06:00:00+00:00")]
+    binary = tmp_path / "m_binary.csv"
+    binary.write_bytes(b"file\x00\x01\x02")
+    with pytest.raises(batch.BatchError, match=r"m_binary\.csv: binary data .* \(the manifest\)"):
+        batch.plan(str(binary), _options())
+
+
 # -- the batch through the CLI --------------------------------------------------------------------
 
 
@@ -363,6 +383,12 @@ def test_bad_batch_input_is_one_line_and_touches_nothing(
             "--record", str(good), "--calibration", cal, "--scheduler", "local", "--out", str(out)
         ),
         "--scheduler is for --records",
+    )
+    fifo = tmp_path / "m.csv"  # a named pipe called like a manifest: reading it would block
+    os.mkfifo(fifo)
+    _one_line_refusal(
+        crank("--records", str(fifo), "--calibration", cal, "--out", str(out), timeout=120),
+        f"--records {fifo}: is a named pipe (FIFO), not a manifest .csv",
     )
     assert not out.exists()
     # a user's own table in --out is never overwritten
