@@ -1654,8 +1654,9 @@ for pid, manifest, names in (
           "0", "--out", "out"), "refuse", names, all_of(copy("fleet/a.csv"),
           write_file("m.csv", manifest), cal()), timeout=90.0, absent=("out",))  # fmt: skip
 probe("r5-manifest-utf16", 9, ("diagnose", "--records", "m.csv", "--calibration", "cal.json",
-      "--out", "out"), "refuse", "m.csv", all_of(copy("fleet/a.csv"), write_file("m.csv",
-      "file,vehicle\nfleet/a.csv,T1\n".encode("utf-16")), cal()), absent=("out",))  # fmt: skip
+      "--samples", "0", "--out", "out"), "ok", "", all_of(copy("fleet/a.csv"),
+      write_file("m.csv", "file,vehicle\nfleet/a.csv,T1\n".encode("utf-16")), cal()),
+      timeout=300.0)  # read as its UTF-8 copy since 3531f2c  # fmt: skip
 probe("r5-manifest-fifo", 9, ("diagnose", "--records", "m.csv", "--calibration", "cal.json",
       "--out", "out"), "refuse", "m.csv", all_of(fifo("m.csv"), cal()), timeout=60.0,
       absent=("out",))  # fmt: skip
