@@ -67,8 +67,16 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy.stats import chi2
 
 from fmus.parameters import merge
+
+from .execution import map_interruptible
+from .optimiser import fit
+from .residuals import BatteryResiduals
+from .space import ParameterSpace
+from .stage_inputs import base_parameters
+from .uncertainty import offset_covariance
 
 RMS_RATIO = 1.5
 """Residual RMS above this multiple of the white noise σ_w is misfit (a right model's residual
@@ -213,11 +221,6 @@ def widen(result: Any, folder: Path) -> dict[str, Any]:
 
 def _record_error(rec: Any, options: Any, final: dict[str, Any], fmu: Path) -> dict[str, Any]:
     """One record's diagnosis error at the final set (module docstring): e, C and figures."""
-    from estimation.optimiser import fit
-    from estimation.residuals import BatteryResiduals
-    from estimation.space import ParameterSpace
-    from estimation.stage_inputs import base_parameters
-    from estimation.uncertainty import offset_covariance
 
     base = merge(base_parameters(options, rec), final)
     space = ParameterSpace.from_keys(DIAGNOSED, base)
@@ -260,7 +263,6 @@ def _record_error(rec: Any, options: Any, final: dict[str, Any], fmu: Path) -> d
 def inherited_error(rows: Sequence[dict[str, Any]], level: float = LEVEL) -> dict[str, Any]:
     """Q, its χ²(2k) test and Σ_me from the records' errors and covariances (module
     docstring): the ``diagnosis`` entry of ``model_error`` without its records."""
-    from scipy.stats import chi2
 
     k = len(rows)
     if k == 0:
@@ -320,7 +322,6 @@ def diagnosis_error(
     ``inputs`` (``stage_inputs.RecordInput``, estimation and held out) that the stage fitted
     or verified without error; ``fmu`` the Battery FMU (module docstring).  One refit per
     record, ≈ 15 battery simulations, on ``executor``'s workers."""
-    from estimation.execution import map_interruptible
 
     ok = {Path(r["file"]).stem for r in result.records if r.get("status") == "ok"}
     final = result.parameters()

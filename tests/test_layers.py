@@ -48,6 +48,10 @@ FUNCTION_LEVEL: dict[tuple[str, str], str] = {
         "the optional compiled step (Cython, built by build_fmus.py): an ImportError means "
         "the Python step runs instead"
     ),
+    ("crank.launch", "crank.cli"): (
+        "the command's entry point installs its stop-signal handlers before the 1-3 s of "
+        "imports, so that a Ctrl-C during them is one line, not a traceback"
+    ),
 }
 """(importer, imported) pairs allowed inside a function, and why.  Not for dodging a cycle."""
 
