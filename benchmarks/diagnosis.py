@@ -916,7 +916,7 @@ def main() -> int:
         type=int,
         default=0,
         help="forecast draws per temperature in the fleet (default 0: the run at the estimate "
-        "decides start/no-start; the timed diagnosis uses the CLI's default 16)",
+        "decides start/no-start; the timed diagnosis draws 16, 4 with --quick)",
     )
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument(
