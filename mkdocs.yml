@@ -93,6 +93,7 @@ nav:
           - run_state: api/orchestrator.run_state.md
           - slave: api/orchestrator.slave.md
           - ssp: api/orchestrator.ssp.md
+          - startup_guard: api/orchestrator.startup_guard.md
           - step_control: api/orchestrator.step_control.md
           - stepping: api/orchestrator.stepping.md
           - system: api/orchestrator.system.md

@@ -9,27 +9,40 @@ compiled once), `run_state`, `communication_step` and `communication_point` (one
 point after it), `fixed_step` and `step_control` (fixed and adaptive stepping; `compiled_step`
 the fixed step in C), `recording`, `inputs` and `input_binding` (input tables), `results`,
 `checkpoint`, `options`, `errors`; `cli` is
-`python -m orchestrator run`, `console` its command-line plumbing.
+`python -m orchestrator run`, `console` its command-line plumbing, `startup_guard` the stop
+signals of a command before its imports.
+
+The exports are loaded on first use (PEP 562 ``__getattr__``): ``from orchestrator import
+Master`` imports `orchestrator.master` then, not ``import orchestrator``.  So importing the
+package costs nothing, and ``python -m orchestrator`` (whose ``__main__`` runs after this
+file) installs its stop-signal handlers before the 1-3 s of numpy, fmpy and the master: a
+Ctrl-C then is one line, not a traceback.
 """
 
-from .checkpoint import Checkpoint
-from .errors import (
-    ConfigurationError,
-    ConvergenceError,
-    ConvergenceWarning,
-    FMUError,
-    LogRecord,
-    MasterError,
-)
-from .fmi3_slave import Fmi3Slave
-from .graph import AlgebraicLoop, ComponentInterface, CouplingGraph
-from .inputs import InputTable
-from .master import Master
-from .options import MasterOptions
-from .results import Result
-from .slave import Slave, abandoned_instances, live_instances
-from .ssp import read_ssp, write_ssp
-from .system import Component, Connection, Experiment, System
+from __future__ import annotations
+
+import importlib
+from typing import TYPE_CHECKING, Any
+
+if TYPE_CHECKING:  # what the names are, for type checkers and the reference pages
+    from .checkpoint import Checkpoint
+    from .errors import (
+        ConfigurationError,
+        ConvergenceError,
+        ConvergenceWarning,
+        FMUError,
+        LogRecord,
+        MasterError,
+    )
+    from .fmi3_slave import Fmi3Slave
+    from .graph import AlgebraicLoop, ComponentInterface, CouplingGraph
+    from .inputs import InputTable
+    from .master import Master
+    from .options import MasterOptions
+    from .results import Result
+    from .slave import Slave, abandoned_instances, live_instances
+    from .ssp import read_ssp, write_ssp
+    from .system import Component, Connection, Experiment, System
 
 __all__ = [
     "AlgebraicLoop",
@@ -57,3 +70,47 @@ __all__ = [
     "read_ssp",
     "write_ssp",
 ]
+
+_DEFINED_IN = {
+    "AlgebraicLoop": "graph",
+    "Checkpoint": "checkpoint",
+    "Component": "system",
+    "ComponentInterface": "graph",
+    "ConfigurationError": "errors",
+    "Connection": "system",
+    "ConvergenceError": "errors",
+    "ConvergenceWarning": "errors",
+    "CouplingGraph": "graph",
+    "Experiment": "system",
+    "FMUError": "errors",
+    "Fmi3Slave": "fmi3_slave",
+    "InputTable": "inputs",
+    "LogRecord": "errors",
+    "Master": "master",
+    "MasterError": "errors",
+    "MasterOptions": "options",
+    "Result": "results",
+    "Slave": "slave",
+    "System": "system",
+    "abandoned_instances": "slave",
+    "live_instances": "slave",
+    "read_ssp": "ssp",
+    "write_ssp": "ssp",
+}
+"""Each export's module (the ``TYPE_CHECKING`` imports above, for the interpreter)."""
+
+
+def __getattr__(name: str) -> Any:
+    """An export, imported from its module on first use and kept (the next lookup is a plain
+    attribute); any other name is an AttributeError, which is also how ``from orchestrator
+    import console`` falls back to importing the submodule."""
+    module = _DEFINED_IN.get(name)
+    if module is None:
+        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+    value = getattr(importlib.import_module(f".{module}", __name__), name)
+    globals()[name] = value
+    return value
+
+
+def __dir__() -> list[str]:
+    return sorted({*globals(), *__all__})

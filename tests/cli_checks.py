@@ -48,6 +48,27 @@ def processes_tagged(tag: str) -> list[int]:
     return found
 
 
+def numpy_loaded(pid: int) -> bool:
+    """The sign that a command's imports are under way (numpy is among the first of both
+    command lines', and fmpy, scipy and the master still follow)."""
+    try:
+        return "_multiarray_umath" in Path(f"/proc/{pid}/maps").read_text()
+    except OSError:
+        return False
+
+
+def catches(pid: int, signum: int) -> bool:
+    """Whether process ``pid`` has a handler installed for ``signum`` (``SigCgt`` of
+    /proc/PID/status): the sign that a command's own code runs (its stop-signal guard),
+    past the interpreter's start-up, whose site imports no handler of the command covers."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return False
+    mask = re.search(r"^SigCgt:\s*([0-9a-f]+)", status, re.M)
+    return mask is not None and bool(int(mask.group(1), 16) >> (signum - 1) & 1)
+
+
 def limit_file_size(size: int) -> None:
     """In the child before exec: files beyond ``size`` bytes cannot be written (EFBIG, as a
     write on a full disk fails with ENOSPC); SIGXFSZ ignored, so the write fails instead of

@@ -2049,7 +2049,8 @@ def render_markdown(cases: tuple[Case, ...] = CASES) -> str:
         "names the cause.",
         "",
         "A stop signal ends a command at any moment with one line (`crank <command>: "
-        "interrupted`, or `crank: interrupted` while it is still starting up) and 128 + the "
+        "interrupted`, or `crank: interrupted` while it is still starting up; `python -m "
+        "orchestrator: interrupted` likewise) and 128 + the "
         "signal: also while it imports, just before its workers start and after its last "
         "result (then the files written after that are not). A signal the command was "
         "started with ignored stays ignored for the whole run: `nohup crank …` keeps running "

@@ -27,7 +27,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
-from cli_checks import processes_tagged
+from cli_checks import numpy_loaded, processes_tagged
 from j1939_frames import EPOCH, crank_frames, write_candump
 
 from diagnosis import batch, trend
@@ -435,14 +435,6 @@ def test_process_pool_and_dask_give_the_same_rows(
 # -- stop signals at every moment of a batch --------------------------------------------------
 
 
-def _numpy_loaded(pid: int) -> bool:
-    """The sign that the command's imports are under way (numpy is among the first)."""
-    try:
-        return "_multiarray_umath" in Path(f"/proc/{pid}/maps").read_text()
-    except OSError:
-        return False
-
-
 def _signalled_batch(
     records: Path,
     calibration: Path,
@@ -473,7 +465,7 @@ def _signalled_batch(
     for sign, signum in sends:
         deadline = time.monotonic() + 240
         while proc.poll() is None and time.monotonic() < deadline:
-            if sign == "imports" and _numpy_loaded(proc.pid):
+            if sign == "imports" and numpy_loaded(proc.pid):
                 break
             if sign != "imports" and any(re.search(sign, x) for x in list(lines)):
                 break

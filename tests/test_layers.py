@@ -52,6 +52,10 @@ FUNCTION_LEVEL: dict[tuple[str, str], str] = {
         "the command's entry point installs its stop-signal handlers before the 1-3 s of "
         "imports, so that a Ctrl-C during them is one line, not a traceback"
     ),
+    ("orchestrator.__main__", "orchestrator.cli"): (
+        "python -m orchestrator's entry point, the same: its stop-signal handlers come before "
+        "the imports (the package's __init__ loads its exports lazily, PEP 562, for this)"
+    ),
 }
 """(importer, imported) pairs allowed inside a function, and why.  Not for dodging a cycle."""
 

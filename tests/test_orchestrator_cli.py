@@ -13,13 +13,14 @@ import signal
 import subprocess
 import sys
 import time
+import uuid
 import zipfile
 from pathlib import Path
 
 import fmpy
 import numpy as np
 import pytest
-from cli_checks import default_signals
+from cli_checks import catches, default_signals, numpy_loaded, processes_tagged
 from typed_fmus import typed_fmus_fixture  # noqa: F401  (pytest fixture)
 
 from cranking.artifacts import ssp_path
@@ -205,6 +206,88 @@ def test_ctrl_c_keeps_the_result_so_far(tmp_path):
     t_end = float(last.split("t = ")[1].split(" s")[0])
     assert 0 < table["time"][-1] <= t_end + 1e-9 < 60
     np.testing.assert_allclose(np.diff(table["time"]), 1e-3, rtol=1e-6)
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM], ids=["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize("moment", ["imports", "0.2s", "0.6s"])
+def test_stop_signal_while_starting_up_is_one_line(tmp_path, moment, signum):
+    """Ctrl-C or SIGTERM while ``python -m orchestrator run`` imports (numpy loaded: fmpy,
+    scipy and the master still to come) and 0.2 s and 0.6 s after its own code started:
+    exit 128 + the signal, one line, no traceback, no process left, no --out.  Before, the
+    package's ``__init__`` imported everything before ``__main__`` could install a handler:
+    SIGINT was Python's KeyboardInterrupt traceback and SIGTERM ended the process without a
+    word (exit -15).
+
+    The sign that its code runs is its SIGTERM handler in place or numpy loaded (the old
+    code's first sign): a signal during the interpreter's own start-up (its site imports,
+    before any line of the package) is Python's, whatever the package does.  A timed moment
+    that falls after the imports on a fast machine meets the run's own handler ("interrupted
+    at t = …"): the same exit status and one line, so it cannot fail for speed; the
+    "imports" moment waits for numpy and so always lands in the imports."""
+    tag = uuid.uuid4().hex
+    env = dict(os.environ, PYTHONPATH=str(ROOT), CRANK_TEST_TAG=tag)
+    ssp = str(ssp_path(2, None).resolve())
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "orchestrator", "run", ssp, "--stop", "60", "--out", "r.csv"],
+        cwd=tmp_path, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=default_signals,
+    )  # fmt: skip
+
+    def running() -> bool:
+        if moment == "imports":
+            return numpy_loaded(proc.pid)
+        return catches(proc.pid, signal.SIGTERM) or numpy_loaded(proc.pid)
+
+    deadline = time.monotonic() + 60
+    while not running() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.002)
+    if moment != "imports":
+        time.sleep(float(moment[:-1]))
+    assert proc.poll() is None, proc.communicate()
+    proc.send_signal(signum)
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 128 + signum, err
+    assert "Traceback" not in err
+    said = [x for x in err.replace("\r", "\n").splitlines() if "interrupted" in x]
+    by = "" if signum == signal.SIGINT else f" by {signal.Signals(signum).name}"
+    assert len(said) == 1, err
+    if moment == "imports" or not said[0].startswith("python -m orchestrator run:"):
+        assert said == [f"python -m orchestrator: interrupted{by}"], err
+        assert not (tmp_path / "r.csv").exists()
+    else:  # a fast machine: the run had started (its handler; "at t = …" once stepping)
+        assert said[0].startswith(f"python -m orchestrator run: interrupted{by}"), err
+    deadline = time.monotonic() + 10
+    while processes_tagged(tag) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not processes_tagged(tag), "a process of the run survives"
+
+
+def test_package_exports_load_on_first_use():
+    """``import orchestrator`` imports none of its modules (so that ``__main__`` can install
+    its stop-signal handlers first); each export still resolves, to the object of its module,
+    and an unknown name is an AttributeError."""
+    code = (
+        "import sys, orchestrator\n"
+        "assert not [m for m in sys.modules if m.startswith('orchestrator.')], sys.modules\n"
+        "assert 'numpy' not in sys.modules\n"
+        "import importlib\n"
+        "for name in orchestrator.__all__:\n"
+        "    value = getattr(orchestrator, name)\n"
+        "    assert value.__module__.startswith('orchestrator.'), name\n"
+        "assert set(orchestrator.__all__) <= set(dir(orchestrator))\n"
+        "from orchestrator import Master, console\n"
+        "assert Master is importlib.import_module('orchestrator.master').Master\n"
+        "try:\n"
+        "    orchestrator.nope\n"
+        "except AttributeError as e:\n"
+        "    assert 'nope' in str(e)\n"
+        "else:\n"
+        "    raise SystemExit('no AttributeError')\n"
+    )
+    done = subprocess.run(
+        [sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True, timeout=120
+    )
+    assert done.returncode == 0, done.stderr
 
 
 BAD = [

@@ -763,12 +763,24 @@ MUTANTS: tuple[Mutant, ...] = (
     Mutant(
         "ctrl-c-in-imports-traceback",
         "CLI",
-        "crank/launch.py",
+        "orchestrator/startup_guard.py",
         "    except KeyboardInterrupt as e:",
-        "    except _Stopped as e:",
-        ("tests/test_fleet.py",),
-        "a Ctrl-C while crank imports is Python's KeyboardInterrupt traceback (exit -2)",
-        "imports",
+        "    except Stopped as e:",
+        ("tests/test_fleet.py", "tests/test_orchestrator_cli.py"),
+        "a Ctrl-C while crank or python -m orchestrator imports is Python's KeyboardInterrupt "
+        "traceback (exit -2)",
+        "imports or starting_up",
+    ),
+    Mutant(
+        "orchestrator-init-eager",
+        "CLI",
+        "orchestrator/__init__.py",
+        "if TYPE_CHECKING:  # what the names are",
+        "if True:  # what the names are",
+        ("tests/test_orchestrator_cli.py",),
+        "import orchestrator imports every export: python -m orchestrator's stop-signal guard "
+        "comes after 1-3 s of imports (a Ctrl-C then: traceback, SIGTERM: exit -15)",
+        "starting_up or first_use",
     ),
     Mutant(
         "orchestrator-step-longer-than-run",
