@@ -26,6 +26,7 @@ from cranking.simulate import (
     write_run,
 )
 from cranking.step_check import StepError, check_budget, check_step, refuse_step_before
+from cranking.systems import model_sections
 from estimation import find_cranking_window, load_record
 from fmus.parameters import load
 from fmus.physics.units import T_ZERO_CELSIUS
@@ -121,7 +122,7 @@ def _run_simulate(args: argparse.Namespace) -> int:
     file_parameters = load(args.params) if args.params else None
     bindings = ssp_bindings(args.model, args.ssp) if args.ssp is not None else None
     parameters, ignored = select_parameters(
-        args.model, file_parameters, args.temperature, args.soc, bindings
+        args.model, file_parameters, args.temperature, args.soc, bindings, str(args.params)
     )
     if ignored:
         print(f"note: {args.params}: ignored FMUs not in Model {args.model}: {', '.join(ignored)}")
@@ -352,6 +353,7 @@ def _run_campaign(args: argparse.Namespace) -> int:
     )
     refuse_nesting(args.out, "--out", {"--truth": args.truth}, ValueError)
     truth = load(args.truth) if args.truth else None
+    model_sections(args.model, truth, f"--truth {args.truth}")  # refused if none applies
     # Ctrl-C must not reach FMUs (cli_errors): it is honoured between records instead.
     with InterruptGuard() as guard:
         result = run_campaign(args.out, options, truth, interrupt=guard.check)

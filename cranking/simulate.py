@@ -24,7 +24,7 @@ from orchestrator.validation import validate_system
 from . import artifacts, plots
 from .outputs import atomic_path, write_text_atomic
 from .reference import simulate_reference
-from .systems import full_parameters, operating_point, system
+from .systems import full_parameters, model_sections, operating_point, system
 
 COLUMNS = ("time", "U_b", "I", "T_em", "omega", "rpm", "SOC", "DOC", "theta")
 UNITS = {
@@ -88,17 +88,16 @@ def select_parameters(
     temperature_C: float | None,
     soc: float | None,
     bindings: ParameterSet | None = None,
+    source: str = "parameter file",
 ) -> tuple[ParameterSet, list[str]]:
     """Defaults < SSP bindings < parameter file < command-line operating point.
 
     Returns (set, ignored FMUs).  A parameter file may cover both models (the thesis preset
-    does); FMUs of the other model are ignored and reported rather than rejected.
+    does); FMUs of the other model are ignored and reported rather than rejected, unless
+    none of the file's is in the model (`model_sections`; ``source`` names the file).
     """
     s = system(model)
-    overrides = dict(file_parameters or {})
-    ignored = sorted(name for name in overrides if name not in s.components)
-    for name in ignored:
-        overrides.pop(name)
+    overrides, ignored = model_sections(model, file_parameters, source)
     layers = (bindings or {}, overrides)
     merged = full_parameters(model, *layers)
     T = merged[s.battery]["T_amb"] - T_ZERO_CELSIUS if temperature_C is None else temperature_C

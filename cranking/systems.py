@@ -76,6 +76,31 @@ def operating_point(
     return {s.battery: {"T_amb": T_bat, "SOC_0": SOC_0}, s.engine: {"T_amb": T_oil}}
 
 
+def model_sections(
+    model: int, sections: ParameterSet | None, source: str
+) -> tuple[ParameterSet, list[str]]:
+    """The sections of a parameter file (``source``: its name, for the message) that are FMUs
+    of Model ``model``, and the names of the others, ignored: one file may cover both models
+    (the thesis preset does).  A file none of whose FMUs is in the model is refused: it would
+    change nothing and the run would use the defaults while the user believes it used the
+    file (a Model 1 file given to Model 2)."""
+    s = system(model)
+    given = dict(sections or {})
+    ignored = sorted(name for name in given if name not in s.components)
+    if given and len(ignored) == len(given):
+        other = 2 if model == 1 else 1
+        hint = (
+            f"is it a Model {other} file (--model {other})?"
+            if set(ignored) <= set(system(other).components)
+            else "nothing of it would be used"
+        )
+        raise ValueError(
+            f"{source}: none of its FMUs ({', '.join(ignored)}) is in Model {model} "
+            f"({', '.join(s.components)}); {hint}"
+        )
+    return {name: v for name, v in given.items() if name not in ignored}, ignored
+
+
 def full_parameters(model: int, *overrides: ParameterSet) -> ParameterSet:
     """Physical defaults of the model's three FMUs with ``overrides`` applied in order."""
     s = system(model)

@@ -60,7 +60,7 @@ import numpy as np
 
 from cranking.outputs import check_output_dir
 from cranking.step_check import StepError, refuse_step_before
-from cranking.systems import full_parameters, system
+from cranking.systems import full_parameters, model_sections, system
 from estimation.formats import load_record, save_record
 from estimation.record import RPM_PER_RAD_S, T_ZERO_CELSIUS, RecordMeta
 from fmus.consistency import battery_problems
@@ -236,11 +236,7 @@ def campaign_key(gen: dict[str, Any]) -> str:
 def truth_parameters(model: int, overrides: dict[str, dict[str, Any]] | None) -> tuple[dict, list]:
     """Physical defaults of Model ``model`` with ``overrides``; FMUs of the other model are
     ignored and returned (a parameter file may cover both models)."""
-    s = system(model)
-    given = dict(overrides or {})
-    ignored = sorted(k for k in given if k not in s.components)
-    for k in ignored:
-        given.pop(k)
+    given, ignored = model_sections(model, overrides, "truth parameters")
     return full_parameters(model, given), ignored
 
 

@@ -1739,6 +1739,29 @@ CASES: tuple[Case, ...] = (
         "error: --step 0.05 s exceeds --duration 0.01 s",
         "Range errors carry the error: prefix and exit status 2 (they were exit 1 without it).",
     ),
+    Case(
+        "params-other-model-only",
+        13,
+        "`crank simulate --model 2 --params` with a file of Model 1's FMUs only",
+        (*SHORT, "--params", "params.json", "--out", "run"),
+        "params.json: none of its FMUs (StarterMotor1) is in Model 2 (Battery, StarterMotor2, "
+        "Engine2); is it a Model 1 file (--model 1)?",
+        "A file may cover both models (the FMUs of the other are ignored, with a note), but "
+        "one of which nothing applies would leave the run at its defaults. Probe round 6: "
+        "exit 0 on the defaults.",
+        params({"StarterMotor1": {"L_em": 5e-5}}),
+        absent=("run",),
+    ),
+    Case(
+        "truth-other-model-only",
+        13,
+        "`crank campaign --truth` with a file of Model 1's FMUs only (Model 2 campaign)",
+        ("campaign", "--temperatures=-20", "--truth", "params.json", "--out", "camp"),
+        "--truth params.json: none of its FMUs (Engine1) is in Model 2",
+        "As for `--params`: a campaign of the defaults labelled with the user's truth.",
+        params({"Engine1": {"J_e": 4.0}}),
+        absent=("camp",),
+    ),
     # 14 ------------------------------------------------------------------------------------
     Case(
         "record-current-a-as-ma",

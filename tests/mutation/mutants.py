@@ -813,6 +813,16 @@ MUTANTS: tuple[Mutant, ...] = (
         "journal-damaged",
     ),
     Mutant(
+        "other-model-file-applied",
+        "CLI",
+        "cranking/systems.py",
+        "    if given and len(ignored) == len(given):",
+        "    if False:",
+        ("tests/test_errors.py",),
+        "a parameter or --truth file of the other model's FMUs only runs the defaults, exit 0",
+        "other-model-only",
+    ),
+    Mutant(
         "mdf-del-traceback",
         "data",
         "estimation/canlog.py",
