@@ -19,12 +19,10 @@ line, exit status 2) and never creates or changes anything.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from collections.abc import Callable, Iterable, Mapping
 from pathlib import Path
 
-from orchestrator.console import atomic_path, refuse_replacing_inputs
+from orchestrator.console import atomic_path, refuse_replacing_inputs, writable
 
 
 class OutputError(ValueError):
@@ -36,19 +34,6 @@ def _nearest_existing(path: Path) -> Path:
         if candidate.exists():
             return candidate
     return Path.cwd()
-
-
-def _writable(folder: Path) -> bool:
-    """Whether files can be created in ``folder`` (tried for real: root ignores mode bits)."""
-    if not os.access(folder, os.W_OK | os.X_OK):
-        return False
-    try:
-        fd, probe = tempfile.mkstemp(prefix=".crank-probe-", dir=folder)
-    except OSError:
-        return False
-    os.close(fd)
-    os.unlink(probe)
-    return True
 
 
 def check_output_dir(
@@ -77,7 +62,7 @@ def check_output_dir(
         if parent.exists() and not parent.is_dir():
             raise OutputError(f"{option} {out}: {parent} is a file, not a folder")
     base = _nearest_existing(out)
-    if not _writable(base):
+    if not writable(base):
         raise OutputError(f"{option} {out}: cannot write to {base} (permission denied)")
     if not out.is_dir():
         return

@@ -33,6 +33,7 @@ from .console import (
     refuse_replacing_inputs,
     removed_when_disk_full,
     run_command,
+    writable,
 )
 from .errors import ConfigurationError, not_a_file
 from .master import Master
@@ -173,6 +174,8 @@ def _check_target(path: Path | None, option: str, overwrite: bool, suffix: str) 
         raise ConfigurationError(f"{option} {path}: is a folder")
     if not path.parent.is_dir():
         raise ConfigurationError(f"{option} {path}: folder {path.parent} does not exist")
+    if not writable(path.parent):
+        raise ConfigurationError(f"{option} {path}: cannot write to the folder {path.parent}")
     if path.exists() and not overwrite:
         raise ConfigurationError(f"{option} {path}: exists; pass --overwrite to replace it")
 
@@ -280,6 +283,9 @@ def _run(args: argparse.Namespace) -> int:
         raise ConfigurationError(f"--out and --plot name the same file {args.out}")
     if args.input is not None and not args.input.is_file():
         raise ConfigurationError(f"--input {args.input}: {not_a_file(args.input)}")
+    twice = sorted({name for name in args.record or () if args.record.count(name) > 1})
+    if twice:  # the result's CSV would hold two columns of one name
+        raise ConfigurationError(f"--record {', '.join(twice)}: given twice")
     system = load_system(args.model)
     options = MasterOptions(
         algorithm=args.algorithm,

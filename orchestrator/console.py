@@ -409,6 +409,21 @@ def refuse_nesting(
             )
 
 
+def writable(folder: Path) -> bool:
+    """Whether files can be created in ``folder``, tried for real: root ignores mode bits,
+    and /proc, /sys or a read-only mount refuse what ``os.access`` allows.  Asked before a
+    run, so that its result is not computed only to fail at the write."""
+    if not os.access(folder, os.W_OK | os.X_OK):
+        return False
+    try:
+        fd, probe = tempfile.mkstemp(prefix=".crank-probe-", dir=folder)
+    except OSError:
+        return False
+    os.close(fd)
+    os.unlink(probe)
+    return True
+
+
 @contextlib.contextmanager
 def atomic_path(path: Path) -> Iterator[Path]:
     """A temporary path next to ``path`` (same suffix, so writers pick the right format) that
@@ -423,7 +438,9 @@ def atomic_path(path: Path) -> Iterator[Path]:
         yield tmp
         os.replace(tmp, path)
     except OSError as e:
-        if e.filename is None or disk_full(e):  # a write to an open file names no path
+        # A write to an open file names no path; one naming the hidden temporary would send
+        # the user looking for a file they never named: both are reported as ``path``.
+        if e.filename is None or disk_full(e) or e.filename == str(tmp):
             raise OSError(e.errno, e.strerror or str(e), str(path)) from e
         raise
     finally:

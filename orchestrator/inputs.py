@@ -73,7 +73,7 @@ class InputTable:
         """From a CSV file: header "time,component.variable,...", then numbers (or true/false)."""
         path = Path(path)
         try:
-            with open(path, newline="") as f:
+            with open(path, newline="", encoding="utf-8-sig") as f:  # a spreadsheet's BOM
                 rows = list(csv.reader(f))
         except OSError as e:
             raise ConfigurationError(f"{path}: cannot read input file ({e.strerror})") from None

@@ -1487,6 +1487,17 @@ CASES: tuple[Case, ...] = (
         program="orchestrator",
     ),
     Case(
+        "orchestrator-out-unwritable",
+        5,
+        "`python -m orchestrator run … --out /proc/self/r.csv` (a folder no file can be made in)",
+        cli("run", M2, stop="0.01", out="/proc/self/r.csv"),
+        "--out /proc/self/r.csv: cannot write to the folder /proc/self",
+        "Checked before the run (a read-only mount, /proc, /sys, no permission); the run "
+        "used to be computed and then fail naming its hidden temporary "
+        "`/proc/self/.r.<hex>.partial.csv` (probe round 6).",
+        program="orchestrator",
+    ),
+    Case(
         "orchestrator-plot-exists",
         11,
         "`python -m orchestrator run … --plot mine.png` where mine.png exists",
@@ -1567,6 +1578,16 @@ CASES: tuple[Case, ...] = (
         "--param Battery.R_00: given twice (0.006 and 0.007)",
         "The last value used to win silently.",
         program="orchestrator",
+    ),
+    Case(
+        "orchestrator-record-twice",
+        12,
+        "`python -m orchestrator run … --record Engine2.omega Engine2.omega`",
+        (*cli("run", M2, stop="0.01", out="r.csv"), "--record", "Engine2.omega", "Engine2.omega"),
+        "--record Engine2.omega: given twice",
+        "The result's CSV held two columns of one name (probe round 6).",
+        program="orchestrator",
+        absent=("r.csv",),
     ),
     Case(
         "data-same-samples-other-file",

@@ -262,6 +262,32 @@ def test_stop_signal_while_starting_up_is_one_line(tmp_path, moment, signum):
     assert not processes_tagged(tag), "a process of the run survives"
 
 
+def test_input_csv_with_a_byte_order_mark_reads_as_without(typed_fmus, tmp_path):
+    """A spreadsheet's UTF-8 export starts with a BOM: the same run as the plain file, not
+    "first column must be 'time', not '\\ufefftime'" (probe round 6)."""
+    ssp = str(ssp_path(2, None).resolve())
+    battery = Path(ssp).parent / "fmus" / "Battery.fmu"
+    table = "time,I\n0,100\n0.02,300\n0.05,50\n"
+    (tmp_path / "plain.csv").write_text(table, encoding="utf-8")
+    (tmp_path / "bom.csv").write_text(table, encoding="utf-8-sig")
+    for name in ("plain", "bom"):
+        done = orchestrator("run", battery, "--stop", "0.05", "--input", f"{name}.csv",
+                            "--out", f"r_{name}.csv", cwd=tmp_path)  # fmt: skip
+        assert done.returncode == 0, done.stderr
+    assert (tmp_path / "r_bom.csv").read_text() == (tmp_path / "r_plain.csv").read_text()
+
+
+def test_a_failed_replace_names_the_target_not_its_temporary(tmp_path):
+    """The atomic write's temporary is the user's file for the message: a folder that went
+    away names ``…/r.csv``, not ``…/.r.<hex>.partial.csv``."""
+    from orchestrator.console import atomic_path
+
+    target = tmp_path / "gone" / "r.csv"
+    with pytest.raises(OSError) as e, atomic_path(target) as tmp:
+        tmp.write_text("x")
+    assert e.value.filename == str(target), e.value
+
+
 def test_package_exports_load_on_first_use():
     """``import orchestrator`` imports none of its modules (so that ``__main__`` can install
     its stop-signal handlers first); each export still resolves, to the object of its module,
