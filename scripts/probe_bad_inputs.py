@@ -32,6 +32,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import math
 import os
 import re
 import shutil
@@ -1749,6 +1750,415 @@ probe("r5-sigterm-estimate-budget", 8, (*EST_BASE[:-2], "--workers", "2", "--str
       "thesis", "--starts", "8", "--budget-s", "300", "--data", "rec.csv", "--out", "out"),
       "signal", setup=copy("rec.csv"), timeout=150, signal_on=r"rec",
       signum=signal.SIGTERM)  # fmt: skip
+
+
+# --------------------------------------------------------------------------------------------
+# Round 6 (24 Dec 2026): a fresh probe of the issue's ten classes with other instances than
+# rounds 1-5 and tests/error_cases.py, as a new user would try them.  ``--only '^r6-'``.
+
+
+def raw(name: str, text: str | bytes) -> Setup:
+    """A file of exactly ``text`` (JSON with duplicates, comments or 1e400 as typed)."""
+    return write_file(name, text if isinstance(text, bytes) else text.encode("utf-8"))
+
+
+def warned(option: str) -> Check:
+    """A capped value must say so: a warning line naming ``option``."""
+
+    def check(folder: Path, run: Run) -> str | None:
+        ok = any("warning" in x and option in x for x in run.stderr.splitlines())
+        return None if ok else f"exit 0 without a warning naming {option}"
+
+    return check
+
+
+def _delimited(text: str, sep: str, decimal: str = ".", bom: bool = False) -> str:
+    out = []
+    for line in text.splitlines():
+        if not line.startswith("#"):
+            line = sep.join(c.replace(".", decimal) for c in line.split(","))
+        out.append(line)
+    return ("\ufeff" if bom else "") + "\n".join(out) + "\n"
+
+
+def _twice(text: str) -> str:
+    """The record's crank followed by itself again, the time continued (two cranks)."""
+    head = next(x for x in text.splitlines() if x.startswith("time"))
+    meta = [x for x in text.splitlines() if x.startswith("#")]
+    rows = [[float(c) for c in x.split(",")] for x in text.splitlines()
+            if x and not x.startswith(("#", "time"))]  # fmt: skip
+    t_end = rows[-1][0] + (rows[1][0] - rows[0][0])
+    again = [[r[0] + t_end, *r[1:]] for r in rows]
+    return "\n".join([*meta, head, *(",".join(repr(c) for c in r) for r in rows + again)]) + "\n"
+
+
+def _swap_rows(k: int) -> Callable[[str], str]:
+    def transform(text: str) -> str:
+        lines = text.splitlines()
+        first = next(i for i, x in enumerate(lines) if x.startswith("time"))
+        i = first + 1 + k
+        lines[i], lines[i + 1] = lines[i + 1], lines[i]
+        return "\n".join(lines) + "\n"
+
+    return transform
+
+
+def _column_emptied(column: int) -> Callable[[str], str]:
+    def transform(text: str) -> str:
+        out = []
+        for line in text.splitlines():
+            if line and not line.startswith(("#", "time")):
+                cells = line.split(",")
+                cells[column] = ""
+                line = ",".join(cells)
+            out.append(line)
+        return "\n".join(out) + "\n"
+
+    return transform
+
+
+def _column_dropped(column: int) -> Callable[[str], str]:
+    def transform(text: str) -> str:
+        out = []
+        for line in text.splitlines():
+            if line and not line.startswith("#"):
+                cells = line.split(",")
+                del cells[column]
+                line = ",".join(cells)
+            out.append(line)
+        return "\n".join(out) + "\n"
+
+    return transform
+
+
+def _gzipped(name: str) -> Setup:
+    import gzip
+
+    return write_file(name, gzip.compress(RECORD.read_bytes()))
+
+
+def _model1_calibration() -> str:
+    doc = json.loads(CALIBRATION)
+    renamed = {"StarterMotor2": "StarterMotor1", "Engine2": "Engine1"}
+    return json.dumps({renamed.get(k, k): v for k, v in doc.items()})
+
+
+_ESTIMATED: dict[str, Path] = {}
+"""The one finished estimate the checkpoint probes tamper with (made once per probe run)."""
+
+
+def estimated(tamper: Callable[[Path], None]) -> Setup:
+    """A finished ``crank estimate battery`` run on the bundled record in ``out/`` (the probe's
+    EST options), its checkpoints then changed by ``tamper(out/checkpoints)``."""
+
+    def setup(folder: Path, built: Path) -> None:
+        if "out" not in _ESTIMATED:
+            home = Path(tempfile.mkdtemp(prefix="probe-estimate-"))
+            shutil.copy(RECORD, home / "rec.csv")
+            subprocess.run([_python(), "-m", "crank", *EST, "--data", "rec.csv", "--out", "out"],
+                           cwd=home, capture_output=True, check=True, timeout=300)  # fmt: skip
+            _ESTIMATED["out"] = home / "out"
+        shutil.copytree(_ESTIMATED["out"], folder / "out")
+        shutil.copy(RECORD, folder / "rec.csv")
+        tamper(folder / "out" / "checkpoints")
+
+    return setup
+
+
+def _write(name: str, data: bytes) -> Callable[[Path], None]:
+    return lambda d: (d / name).write_bytes(data)
+
+
+def _run_json_key(value: str) -> Callable[[Path], None]:
+    def tamper(d: Path) -> None:
+        doc = json.loads((d / "run.json").read_text())
+        doc["key"] = value
+        (d / "run.json").write_text(json.dumps(doc))
+
+    return tamper
+
+
+# 1 -- the step criterion at other corners of the declared ranges
+for pid, model, section, values in (
+    ("r6-engine2-C_r-min", 2, "Engine2", {"C_r": -10.0}),
+    ("r6-engine2-K_2-max", 2, "Engine2", {"K_2": 1e9}),
+    ("r6-engine2-omega_floor-max", 2, "Engine2", {"omega_floor": 10.0}),
+    ("r6-battery-C_theta-tiny", 2, "Battery", {"C_theta": 1e-3}),
+    ("r6-starter2-Kg-50-friction-800", 2, "StarterMotor2", {"K_g": 50.0, "T_fric_em": 800.0}),
+    ("r6-starter1-I_0-max", 1, "StarterMotor1", {"I_0": 1e5}),
+):
+    probe(pid, 1, (*SIM, "--model", str(model), "--params", "p.json", "--out", "out"), "either",
+          "", params({section: values}), check=agrees_with_reference, timeout=150)  # fmt: skip
+
+# 2 -- the campaign's co-simulation at other steps and temperatures
+probe("r6-campaign-cosim-step-0.01-cold", 2, ("campaign", "--temperatures=-30",
+      "--max-per-temperature", "1", "--jobs", "1", "--simulator", "cosim", "--cosim-step",
+      "0.01", "--out", "out"), "either", "--cosim-step", check=campaign_agrees_with_reference,
+      timeout=240)  # fmt: skip
+probe("r6-campaign-cosim-model1-step-0.005", 2, (*CAMP1, "--model", "1", "--simulator",
+      "cosim", "--cosim-step", "0.005", "--out", "out"), "either", "--cosim-step",
+      check=campaign_agrees_with_reference, timeout=240)  # fmt: skip
+
+# 3 -- confident diagnosis from a record that is no cold crank
+for pid, setup in (
+    (
+        "r6-diagnose-engine-running-only",
+        rows_edited("rec.csv", lambda r: r if r[0] > 1.6 else None),
+    ),
+    ("r6-diagnose-speed-constant", rows_edited("rec.csv", lambda r: [*r[:3], 150.0])),
+    ("r6-diagnose-current-constant", rows_edited("rec.csv", lambda r: [r[0], 500.0, *r[2:]])),
+    ("r6-diagnose-current-negated", rows_edited("rec.csv", lambda r: [r[0], -r[1], *r[2:]])),
+    ("r6-diagnose-two-cranks", text_record("rec.csv", _twice)),
+):
+    probe(
+        pid,
+        3,
+        (*DIAG, "--record", "rec.csv", "--out", "out"),
+        "either",
+        "rec.csv",
+        all_of(setup, cal()),
+        check=plausible_diagnosis,
+        timeout=150,
+        absent=("out",),
+    )
+
+# 4 -- units: other mix-ups, other commands
+for pid, cmd, names, setup in (
+    ("r6-speed-deg-s-as-rpm-diagnose", "diag", "speed", scaled("rec.csv", 3, 6.0, False)),
+    ("r6-speed-rad-s-as-rpm-estimate", "est", "speed", scaled("rec.csv", 3, math.pi / 30)),
+    ("r6-header-speed-rad-s-values-rpm", "diag", "speed",
+     rows_edited("rec.csv", header=lambda h: h.replace("speed [rpm]", "speed [rad/s]"))),
+    ("r6-header-current-kA-values-A", "diag", "I",
+     rows_edited("rec.csv", header=lambda h: h.replace("I [A]", "I [kA]"))),
+    ("r6-current-kA-as-A-diagnose", "diag", "I", scaled("rec.csv", 1, 1e-3)),
+    ("r6-voltage-mV-as-V-diagnose", "diag", "U_b", scaled("rec.csv", 2, 1e3)),
+    ("r6-time-ms-as-s-diagnose", "diag", "time", scaled("rec.csv", 0, 1e3)),
+    ("r6-meta-T_amb-celsius-in-kelvin-field", "diag", "T_amb",
+     rows_edited("rec.csv", meta=lambda m: "# T_amb [K]: -20" if m.startswith("# T_amb") else m)),
+    ("r6-meta-T_amb-kelvin-in-celsius-field", "diag", "T_amb",
+     rows_edited("rec.csv", meta=lambda m: "# T_amb [°C]: 253.15" if m.startswith("# T_amb")
+                 else m)),
+    ("r6-meta-fs-1MHz", "diag", "fs",
+     rows_edited("rec.csv", meta=lambda m: "# fs [Hz]: 1000000" if m.startswith("# fs") else m)),
+):  # fmt: skip
+    argv = (*DIAG, "--record", "rec.csv") if cmd == "diag" else (*EST, "--data", "rec.csv")
+    probe(
+        pid,
+        4,
+        (*argv, "--out", "out"),
+        "refuse",
+        names,
+        all_of(setup, cal()),
+        timeout=150,
+        absent=("out",),
+    )
+for pid, argv, names, setup in (
+    ("r6-forecast-temperatures-kelvin", (*DIAG, "--record", "rec.csv",
+     "--forecast-temperatures=253,263"), "--forecast-temperatures", all_of(copy("rec.csv"), cal())),
+    ("r6-design-temperature-kelvin", (*FLEET, "--design-temperature", "243"),
+     "--design-temperature", FLEET2),
+    ("r6-campaign-sample-rate-1", (*CAMP1, "--sample-rate", "1"), "--sample-rate", None),
+    ("r6-params-T_amb-celsius", (*SIM, "--params", "p.json"), "T_amb",
+     params({"Engine2": {"T_amb": -20.0}})),
+):  # fmt: skip
+    probe(pid, 4, (*argv, "--out", "out"), "refuse", names, setup, timeout=90, absent=("out",))
+
+# 5 -- duplicates of other kinds
+probe("r6-dup-params-variable-key", 5, (*SIM, "--params", "p.json", "--out", "out"), "refuse",
+      "J", raw("p.json", '{"Engine2": {"J": 5.0, "J": 6.0}}'), absent=("out",))  # fmt: skip
+probe("r6-dup-record-notes-differ", 5, (*EST, "--data", "a.csv", "--data", "b.csv", "--out",
+      "out"), "refuse", "a.csv", all_of(copy("a.csv"), text_record("b.csv", lambda t:
+      t.replace("# notes: synthetic", "# notes: copied"))), absent=("out",))  # fmt: skip
+probe("r6-dup-manifest-dot-slash", 5, ("diagnose", "--records", "m.csv", "--calibration",
+      "cal.json", "--samples", "0", "--out", "out"), "refuse", "fleet/a.csv",
+      all_of(copy("fleet/a.csv"), write_file("m.csv", "file,vehicle\nfleet/a.csv,T1\n"
+      "./fleet/a.csv,T1\n"), cal()), absent=("out",))  # fmt: skip
+probe("r6-dup-orchestrator-record", 5, (*ORCH, "--stop", "0.05", "--record", "Engine2.omega",
+      "Engine2.omega", "--out", "r.csv"), "either", "Engine2.omega", program="orchestrator",
+      timeout=60)  # fmt: skip
+probe("r6-dup-sensor-accuracy-channel", 5, (*EST, "--sensor-accuracy", "I=2,I=3", "--data",
+      "rec.csv", "--out", "out"), "refuse", "I", copy("rec.csv"), absent=("out",))  # fmt: skip
+probe("r6-dup-ssp-component-name", 5, ("run", "edited.ssp", "--stop", "0.05"), "refuse",
+      "Battery", edited_system('name="Engine2" type=', 'name="Battery" type='),
+      program="orchestrator", timeout=60)  # fmt: skip
+
+# 6 -- outputs onto inputs, into places that cannot be written
+for pid, argv, names, setup, prog in (
+    ("r6-diagnose-out-is-calibration", (*DIAG, "--record", "rec.csv", "--out", "cal.json"),
+     "cal.json", all_of(copy("rec.csv"), cal()), "crank"),
+    ("r6-simulate-out-is-params", (*SIM, "--params", "p.json", "--out", "p.json"), "p.json",
+     params({"Engine2": {"J": 5.0}}), "crank"),
+    ("r6-estimate-out-is-start", (*EST, "--start", "s.json", "--data", "rec.csv", "--out",
+     "s.json"), "s.json", all_of(copy("rec.csv"), params({"Battery": {"R_00": 0.006}},
+     "s.json")), "crank"),
+    ("r6-orch-out-equals-plot", (*ORCH, "--stop", "0.05", "--out", "r.png", "--plot", "r.png"),
+     "r.png", None, "orchestrator"),
+    ("r6-orch-out-in-proc", (*ORCH, "--stop", "0.05", "--out", "/proc/self/r.csv"), "/proc",
+     None, "orchestrator"),
+    ("r6-simulate-out-in-sysfs", ("simulate", "--duration", "0.1", "--out",
+     "/sys/kernel/crank-out"), "/sys/kernel", None, "crank"),
+    ("r6-campaign-out-is-a-file", (*CAMP1, "--out", "notes.txt"), "notes.txt",
+     write_file("notes.txt", "my notes\n"), "crank"),
+    ("r6-orch-plot-is-a-folder", (*ORCH, "--stop", "0.05", "--plot", "figs"), "figs",
+     make_dir("figs"), "orchestrator"),
+):  # fmt: skip
+    probe(pid, 6, argv, "refuse", names, setup, prog, 90.0)
+
+# 7 -- unbounded: infinities, NaN, devices
+for pid, argv, names, setup, prog in (
+    ("r6-simulate-duration-1e9", ("simulate", "--duration", "1e9", "--out", "out"),
+     "--duration", None, "crank"),
+    ("r6-simulate-duration-inf", ("simulate", "--duration", "inf", "--out", "out"),
+     "--duration", None, "crank"),
+    ("r6-orch-stop-inf", (*ORCH, "--stop", "inf"), "--stop", None, "orchestrator"),
+    ("r6-orch-stop-nan", (*ORCH, "--stop", "nan"), "--stop", None, "orchestrator"),
+    ("r6-orch-step-nan", (*ORCH, "--stop", "1", "--step", "nan"), "--step", None,
+     "orchestrator"),
+    ("r6-diagnose-workers-inf", (*DIAG[:3], "--workers", "inf", *DIAG[5:], "--record",
+     "rec.csv", "--out", "out"), "--workers", all_of(copy("rec.csv"), cal()), "crank"),
+    ("r6-diagnose-record-dev-zero", (*DIAG, "--record", "/dev/zero", "--out", "out"),
+     "/dev/zero", cal(), "crank"),
+    ("r6-estimate-data-dev-stdin", (*EST, "--data", "/dev/stdin", "--out", "out"),
+     "/dev/stdin", None, "crank"),
+    ("r6-compare-dev-urandom", ("simulate", "--compare", "/dev/urandom", "--out", "out"),
+     "/dev/urandom", None, "crank"),
+    ("r6-orch-input-dev-zero", ("run", "{built}/fmus/Battery.fmu", "--stop", "0.05",
+     "--input", "/dev/zero"), "/dev/zero", None, "orchestrator"),
+):  # fmt: skip
+    probe(pid, 7, argv, "refuse", names, setup, prog, 60.0, absent=("out",))
+probe("r6-campaign-jobs-500", 7, (*CAMP1[:-2], "--jobs", "500", "--out", "out"), "either",
+      "--jobs", timeout=150, check=warned("--jobs"))  # fmt: skip
+
+# 8 -- SIGTERM / SIGHUP / SIGINT to other long commands
+for pid, argv, on, sig, setup, prog in (
+    ("r6-sighup-diagnose-workers2", ("diagnose", "--samples", "4", "--workers", "2",
+     "--calibration", "cal.json", "--record", "rec.csv", "--out", "out"), r"\S",
+     signal.SIGHUP, all_of(copy("rec.csv"), cal()), "crank"),
+    ("r6-sigterm-campaign-cosim", (*CAMP1, "--simulator", "cosim", "--out", "out"), r"\S",
+     signal.SIGTERM, None, "crank"),
+    ("r6-sighup-orchestrator-run", (*ORCH, "--stop", "60"), r"run Model2: ", signal.SIGHUP,
+     None, "orchestrator"),
+    ("r6-sigint-estimate-workers2-joint", (*EST[:-2], "--workers", "2", "--joint", "--data",
+     "rec.csv", "--out", "out"), r"rec", signal.SIGINT, copy("rec.csv"), "crank"),
+    ("r6-sigterm-build-fmus", ("--out", "b"), r"\S", signal.SIGTERM, None, "build_fmus.py"),
+    ("r6-sighup-simulate-compare", ("simulate", "--compare", "rec.csv", "--out", "out"), r"\S",
+     signal.SIGHUP, copy("rec.csv"), "crank"),
+):  # fmt: skip
+    probe(pid, 8, argv, "signal", "", setup, prog, 200.0, signal_on=on, signum=sig)
+
+# 9 -- malformed records, parameter files, checkpoints and systems
+for pid, names, setup in (
+    ("r6-record-bom-semicolon-decimal-comma", "rec.csv",
+     text_record("rec.csv", lambda t: _delimited(t, ";", ",", bom=True))),
+    ("r6-record-tab-separated", "rec.csv", text_record("rec.csv", lambda t: _delimited(t, "\t"))),
+    ("r6-record-gzipped", "rec.csv.gz", _gzipped("rec.csv.gz")),
+):  # fmt: skip
+    name = "rec.csv.gz" if "gz" in pid else "rec.csv"
+    probe(
+        pid,
+        9,
+        (*DIAG, "--record", name, "--out", "out"),
+        "either",
+        names,
+        all_of(setup, cal()),
+        check=plausible_diagnosis,
+        timeout=150,
+        absent=("out",),
+    )
+for pid, names, setup in (
+    ("r6-record-speed-cells-empty", "speed", text_record("rec.csv", _column_emptied(3))),
+    ("r6-record-current-inf", "I", rows_edited("rec.csv", lambda r: [r[0], math.inf, *r[2:]]
+     if 0.5 < r[0] < 0.502 else r)),
+    ("r6-record-two-rows-swapped", "time", text_record("rec.csv", _swap_rows(400))),
+    ("r6-record-one-row", "rec.csv", rows_edited("rec.csv", lambda r: r if r[0] == 0 else None)),
+    ("r6-record-no-speed-column", "speed", text_record("rec.csv", _column_dropped(3))),
+    ("r6-calibration-of-model1", "cal.json", all_of(copy("rec.csv"),
+     write_file("cal.json", _model1_calibration()))),
+):  # fmt: skip
+    probe(pid, 9, (*DIAG, "--record", "rec.csv", "--out", "out"), "refuse", names,
+          all_of(setup, cal()) if "calibration" not in pid else setup, timeout=150,
+          absent=("out",))  # fmt: skip
+for pid, text, names in (
+    ("r6-params-huge-number", '{"Engine2": {"J": 1e400}}', "J"),
+    ("r6-params-nested-object", '{"Engine2": {"J": {"value": 5.0}}}', "J"),
+    ("r6-params-list-value", '{"Battery": {"R_00": [0.006]}}', "R_00"),
+    ("r6-params-section-number", '{"Engine2": 5}', "Engine2"),
+    ("r6-params-comments", '// my engine\n{"Engine2": {"J": 5.0}}', "p.json"),
+    ("r6-params-n_cyl-fraction", '{"Engine2": {"n_cyl": 5.5}}', "n_cyl"),
+    ("r6-params-n_cyl-bool", '{"Engine2": {"n_cyl": true}}', "n_cyl"),
+    ("r6-params-model1-fmu-on-model2", '{"StarterMotor1": {"L_em": 5e-5}}', "StarterMotor1"),
+    ("r6-params-fmu-lowercase", '{"engine2": {"J": 5.0}}', "engine2"),
+):
+    probe(
+        pid,
+        9,
+        (*SIM, "--params", "p.json", "--out", "out"),
+        "refuse",
+        names,
+        raw("p.json", text),
+        timeout=60,
+        absent=("out",),
+    )
+for pid, tamper, names in (
+    ("r6-ckpt-result-pkl-garbage", _write("rec.result.pkl", os.urandom(4096)), "rec.result.pkl"),
+    ("r6-ckpt-result-pkl-foreign", _write("rec.result.pkl", b"\x80\x04\x95\x0b\x00\x00\x00\x00"
+     b"\x00\x00\x00}\x94\x8c\x01x\x94K\x01s."), "rec.result.pkl"),
+    ("r6-ckpt-run-json-empty-object", _write("run.json", b"{}"), "run.json"),
+    ("r6-ckpt-evals-garbage", _write("rec.evals", os.urandom(4096)), "rec.evals"),
+    ("r6-ckpt-run-json-other-key", _run_json_key("0000000000000000"), "out"),
+):  # fmt: skip
+    probe(
+        pid,
+        9,
+        (*EST, "--data", "rec.csv", "--out", "out"),
+        "either",
+        names,
+        estimated(tamper),
+        timeout=150,
+        check=files_written("out/parameters.json"),
+    )
+for pid, argv, names, setup in (
+    ("r6-ssp-not-a-zip", ("x.ssp", "--stop", "0.05"), "x.ssp", write_file("x.ssp", "hello\n")),
+    ("r6-ssp-ssd-missing", ("edited.ssp", "--stop", "0.05"), "SystemStructure.ssd",
+     lambda f, b: _rewrite_member(b / "Model2.ssp", f / "edited.ssp", "SystemStructure.ssd",
+                                  lambda d: None)),
+    ("r6-ssp-ssd-truncated", ("edited.ssp", "--stop", "0.05"), "edited.ssp",
+     lambda f, b: _rewrite_member(b / "Model2.ssp", f / "edited.ssp", "SystemStructure.ssd",
+                                  lambda d: d[: len(d) // 2])),
+    ("r6-ssp-connection-unknown-component", ("edited.ssp", "--stop", "0.05"), "Engine3",
+     edited_system('endElement="Engine2"', 'endElement="Engine3"')),
+    ("r6-ssp-binding-not-a-number", ("edited.ssp", "--stop", "0.05"), "abc",
+     edited_system('<ssv:Real value="25.6" />', '<ssv:Real value="abc" />')),
+    ("r6-orch-param-unknown-fmu", (*ORCH, "--stop", "0.05", "--param", "Engine3.J=1"),
+     "Engine3", None),
+    ("r6-orch-param-int-bool", (*ORCH, "--stop", "0.05", "--param", "Engine2.n_cyl=true"),
+     "n_cyl", None),
+    ("r6-orch-input-semicolons", ("{built}/fmus/Battery.fmu", "--stop", "0.05", "--input",
+     "in.csv"), "in.csv", write_file("in.csv", "time;I\n0;100\n1;100\n")),
+    ("r6-orch-input-inf", ("{built}/fmus/Battery.fmu", "--stop", "0.05", "--input", "in.csv"),
+     "in.csv", write_file("in.csv", "time,I\n0,inf\n1,0\n")),
+    ("r6-orch-stop-equals-start", (*ORCH, "--start", "1", "--stop", "1"), "--stop", None),
+):  # fmt: skip
+    probe(pid, 9, tuple(a for a in argv if a != "run"), "refuse", names, setup,
+          "orchestrator", 60.0)  # fmt: skip
+for pid, text in (
+    ("r6-orch-input-bom", "\ufefftime,I\n0,100\n1,100\n"),
+    ("r6-orch-input-one-row", "time,I\n0,100\n"),
+    ("r6-orch-input-duplicate-time", "time,I\n0,100\n0.5,100\n0.5,200\n1,0\n"),
+):
+    probe(pid, 9, ("run", "{built}/fmus/Battery.fmu", "--stop", "0.05", "--input", "in.csv",
+          "--out", "r.csv"), "either", "in.csv", write_file("in.csv", text), "orchestrator",
+          60.0, check=files_written("r.csv"))  # fmt: skip
+
+# 10 -- the kinds of bug the issue's surviving mutants were, through the command line
+probe("r6-orch-param-int-exponent", 10, (*ORCH, "--stop", "0.05", "--param", "Engine2.n_cyl=4e0",
+      "--out", "r.csv"), "either", "n_cyl", program="orchestrator", timeout=60,
+      check=files_written("r.csv"))  # fmt: skip
+probe("r6-orch-plot-exists-fmi3", 10, ("run", F3, "--stop", "0.05", "--plot", "mine.png"),
+      "refuse", "mine.png", write_file("mine.png", b"\x89PNG my figure"), "orchestrator",
+      60.0)  # fmt: skip
+probe("r6-simulate-out-folder-holds-a-result", 10, ("simulate", "--duration", "0.1", "--out",
+      "out"), "refuse", "out", write_file("out/summary.json", "{}"), timeout=60)  # fmt: skip
 
 
 # --------------------------------------------------------------------------------------------
