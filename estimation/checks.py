@@ -15,6 +15,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from fmus.spec import SPECS
+
 from .record import CORE_FIELDS, KNOWN_CHANNELS, RPM_PER_RAD_S, T_ZERO_CELSIUS, CrankingRecord
 
 
@@ -584,7 +586,14 @@ def _warn_temperature(ctx: _Context, name: str) -> None:
         )
 
 
+_T_AMB_SIMULATED = (SPECS["Battery"].by_name["T_amb"].lo, SPECS["Battery"].by_name["T_amb"].hi)
+"""[K] the ambient temperatures the FMUs take (Battery and Engine declare the same range)."""
+
+
 def _warn_meta_temperature(ctx: _Context) -> None:
+    """Warn of an implausible metadata T_amb; refuse one no FMU can take (a kelvin value in a
+    °C field is 526 K): the run would otherwise fail inside the battery FMU, naming neither
+    the record nor its metadata line."""
     t_amb = ctx.record.meta.T_amb
     if t_amb is None or _inside(t_amb - T_ZERO_CELSIUS, _TEMP_OK_C):
         return
@@ -594,7 +603,13 @@ def _warn_meta_temperature(ctx: _Context) -> None:
         hint = "; it looks like a °C value given as K"
     else:
         hint = ""
-    _warn(
-        f"{ctx.file}: metadata T_amb = {num(t_amb)} K ({num(t_amb - T_ZERO_CELSIUS)} °C) is "
-        f"implausible{hint}"
-    )
+    said = f"{ctx.file}: metadata T_amb = {num(t_amb)} K ({num(t_amb - T_ZERO_CELSIUS)} °C)"
+    low, high = _T_AMB_SIMULATED
+    if not low <= t_amb <= high:
+        raise DataError(
+            f"{said} is outside the {num(low)} … {num(high)} K the model simulates{hint}",
+            file=ctx.file,
+            column="T_amb",
+            value=t_amb,
+        )
+    _warn(f"{said} is implausible{hint}")

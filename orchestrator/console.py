@@ -279,7 +279,39 @@ def run_command(prefix: str, func: Callable[[Any], int], args: Any, debug_variab
 
 class OneLineParser(argparse.ArgumentParser):
     """argparse with a one-line error (no usage block before it): the bad-input standard of
-    the CLIs.  "argument --workers: --workers 1000: …" loses its doubled option name."""
+    the CLIs.  "argument --workers: --workers 1000: …" loses its doubled option name.
+
+    An option that takes values, given twice, is refused: argparse keeps the last silently,
+    so ``--data a.csv --data b.csv`` fitted b.csv alone and ``--duration 1 --duration 2``
+    ran 2 s (probe round 6).  Options meant to repeat (``action="append"``, counts, flags)
+    are not concerned."""
+
+    def parse_known_args(  # type: ignore[override]
+        self, args: list[str] | None = None, namespace: argparse.Namespace | None = None
+    ) -> tuple[argparse.Namespace, list[str]]:
+        words = sys.argv[1:] if args is None else list(args)
+        self._refuse_repeated(words)
+        return super().parse_known_args(words, namespace)
+
+    def _refuse_repeated(self, words: list[str]) -> None:
+        seen: dict[argparse.Action, str] = {}  # the first value given
+        for k, word in enumerate(words):
+            if word == "--":
+                return
+            name, equals, value = word.partition("=")
+            action = self._option_string_actions.get(name) if word.startswith("--") else None
+            if type(action) is not argparse._StoreAction:  # "store": the last value wins
+                continue
+            if not equals:
+                value = words[k + 1] if k + 1 < len(words) else ""
+            if action in seen:
+                several = action.nargs in ("+", "*")
+                self.error(
+                    f"{name} given twice ({seen[action]}, then {value}): the second would "
+                    "replace the first; "
+                    + (f"give all its values after one {name}" if several else "give it once")
+                )
+            seen[action] = value
 
     def error(self, message: str) -> NoReturn:
         head, sep, rest = message.partition(": ")

@@ -1580,6 +1580,29 @@ CASES: tuple[Case, ...] = (
         program="orchestrator",
     ),
     Case(
+        "option-given-twice",
+        12,
+        "`crank estimate battery --data a.csv --data b.csv` (an option that takes values, twice)",
+        ("estimate", "battery", "--data", "a.csv", "--data", "b.csv", "--out", "est"),
+        "--data given twice (a.csv, then b.csv): the second would replace the first; give all "
+        "its values after one --data",
+        "argparse keeps the last value of a repeated option silently: a.csv was left out and "
+        "b.csv fitted alone, exit 0 (probe round 6). Every option of `crank` and `python -m "
+        "orchestrator` that takes values is refused twice; those meant to repeat (`--param`, "
+        "`--calibration TYPE=PATH`) are not concerned.",
+        all_of(write_file("a.csv", RECORD.read_bytes()), write_file("b.csv", RECORD.read_bytes())),
+        absent=("est",),
+    ),
+    Case(
+        "orchestrator-stop-twice",
+        12,
+        "`python -m orchestrator run Model2.ssp --stop 1 --stop=2`",
+        (*cli("run", M2, stop="1"), "--stop=2"),
+        "--stop given twice (1, then 2)",
+        "As for `crank`: the run went to 2 s.",
+        program="orchestrator",
+    ),
+    Case(
         "orchestrator-record-twice",
         12,
         "`python -m orchestrator run … --record Engine2.omega Engine2.omega`",
@@ -1784,6 +1807,19 @@ CASES: tuple[Case, ...] = (
         absent=("camp",),
     ),
     # 14 ------------------------------------------------------------------------------------
+    Case(
+        "record-meta-kelvin-in-celsius-field",
+        14,
+        "`crank estimate battery` a record whose metadata says `# T_amb [°C]: 253.15`",
+        estimate_battery(),
+        "rec.csv: metadata T_amb = 526.3 K (253.15 °C) is outside the 200 … 400 K the model "
+        "simulates; it looks like a kelvin value given as °C",
+        "A metadata value no FMU can take is refused when the record is read, as SOC_0 "
+        "outside 0 … 1 is (probe round 6: a warning, then the battery FMU's error naming "
+        "neither the record nor its metadata line).",
+        edited_record("rec.csv", "# T_amb [K]: 253.14999999999998", "# T_amb [°C]: 253.15"),
+        absent=("est",),
+    ),
     Case(
         "record-current-a-as-ma",
         14,

@@ -465,10 +465,11 @@ CASES: list[Case] = [
     ),
     Case(
         "meta-temperature",
-        "metadata T_amb: kelvin value given as °C",
+        "metadata T_amb: kelvin value given as °C (526 K: no FMU takes it; was a warning, "
+        "then the battery FMU's error naming neither file nor line, probe round 6)",
         lambda: write_csv("meta_temperature.csv", meta=("T_amb [degC]: 253.15",)),
-        ("T_amb", "526.3 K", "253.15 °C", "kelvin value given as °C"),
-        DataWarning,
+        ("T_amb", "526.3 K", "253.15 °C", "200 … 400 K the model simulates", "kelvin value"),
+        DataError,
     ),
     Case(
         "sample-rate",

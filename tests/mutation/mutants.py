@@ -863,6 +863,27 @@ MUTANTS: tuple[Mutant, ...] = (
         "failed_replace",
     ),
     Mutant(
+        "meta-temperature-unsimulable-warned",
+        "data",
+        "estimation/checks.py",
+        "    if not low <= t_amb <= high:",
+        "    if False:",
+        ("tests/test_record_checks.py", "tests/test_errors.py"),
+        "a record's metadata T_amb of 526 K (kelvin in a °C field) is only a warning, then the "
+        "battery FMU's error naming neither the record nor the line",
+        "meta-temperature or meta-kelvin",
+    ),
+    Mutant(
+        "repeated-option-last-wins",
+        "CLI",
+        "orchestrator/console.py",
+        "        self._refuse_repeated(words)\n",
+        "",
+        ("tests/test_errors.py",),
+        "an option given twice keeps its last value silently (--data a.csv --data b.csv fits b)",
+        "given-twice or stop-twice",
+    ),
+    Mutant(
         "mdf-del-traceback",
         "data",
         "estimation/canlog.py",
