@@ -107,6 +107,9 @@ class Probe:
     as on a full disk (the SSPs are then extracted beforehand into a shared TMPDIR)."""
     absent: tuple[str, ...] = ()
     """Paths that must not exist after a refusal (no empty or partial output folder)."""
+    owned: tuple[str, ...] = ()
+    """Folders the command itself wrote before (a run it resumes): changes in them are not
+    changes to the user's files."""
 
 
 @dataclass
@@ -1918,7 +1921,7 @@ for pid, setup in (
         "rec.csv",
         all_of(setup, cal()),
         check=plausible_diagnosis,
-        timeout=150,
+        timeout=400,  # a whole diagnosis: 150 s at load 15 was not enough for two cranks
         absent=("out",),
     )
 
@@ -1938,8 +1941,6 @@ for pid, cmd, names, setup in (
     ("r6-meta-T_amb-kelvin-in-celsius-field", "diag", "T_amb",
      rows_edited("rec.csv", meta=lambda m: "# T_amb [°C]: 253.15" if m.startswith("# T_amb")
                  else m)),
-    ("r6-meta-fs-1MHz", "diag", "fs",
-     rows_edited("rec.csv", meta=lambda m: "# fs [Hz]: 1000000" if m.startswith("# fs") else m)),
 ):  # fmt: skip
     argv = (*DIAG, "--record", "rec.csv") if cmd == "diag" else (*EST, "--data", "rec.csv")
     probe(
@@ -1962,6 +1963,13 @@ for pid, argv, names, setup in (
      params({"Engine2": {"T_amb": -20.0}})),
 ):  # fmt: skip
     probe(pid, 4, (*argv, "--out", "out"), "refuse", names, setup, timeout=90, absent=("out",))
+
+# metadata fs is informational (the time column rules): a wrong one must be warned of and the
+# diagnosis stay right (the first run expected a refusal: the probe's mistake)
+probe("r6-meta-fs-1MHz", 4, (*DIAG, "--record", "rec.csv", "--out", "out"), "either", "fs",
+      all_of(rows_edited("rec.csv", meta=lambda m: "# fs [Hz]: 1000000" if m.startswith("# fs")
+      else m), cal()), timeout=300, check=lambda f, r: plausible_diagnosis(f, r) or (
+      None if "metadata fs = " in r.stderr else "no warning of the wrong fs"))  # fmt: skip
 
 # 5 -- duplicates of other kinds
 probe("r6-dup-params-variable-key", 5, (*SIM, "--params", "p.json", "--out", "out"), "refuse",
@@ -2116,6 +2124,7 @@ for pid, tamper, names in (
         estimated(tamper),
         timeout=150,
         check=files_written("out/parameters.json"),
+        owned=("out",),
     )
 for pid, argv, names, setup in (
     ("r6-ssp-not-a-zip", ("x.ssp", "--stop", "0.05"), "x.ssp", write_file("x.ssp", "hello\n")),
@@ -2139,7 +2148,7 @@ for pid, argv, names, setup in (
      "in.csv", write_file("in.csv", "time,I\n0,inf\n1,0\n")),
     ("r6-orch-stop-equals-start", (*ORCH, "--start", "1", "--stop", "1"), "--stop", None),
 ):  # fmt: skip
-    probe(pid, 9, tuple(a for a in argv if a != "run"), "refuse", names, setup,
+    probe(pid, 9, ("run", *(a for a in argv if a != "run")), "refuse", names, setup,
           "orchestrator", 60.0)  # fmt: skip
 for pid, text in (
     ("r6-orch-input-bom", "\ufefftime,I\n0,100\n1,100\n"),
@@ -2218,6 +2227,7 @@ def classify(p: Probe, run: Run, folder: Path, before: dict[str, str]) -> tuple[
         return "stray", f"{run.stray} process(es) alive after the run"
     after = snapshot(folder, hidden=False)
     changed = [n for n, d in before.items() if after.get(n) != d]
+    changed = [n for n in changed if not any(n.startswith(f"{o}/") for o in p.owned)]
     if changed:
         return "silent-wrong", f"user files changed: {changed}"
     if p.expect == "signal":

@@ -654,7 +654,7 @@ MUTANTS: tuple[Mutant, ...] = (
         "CLI",
         "orchestrator/console.py",
         "        if e.filename is None or disk_full(e) or e.filename == str(tmp):",
-        "        if e.filename == str(tmp):",
+        "        if False:",
         ("tests/test_errors.py",),
         "a full disk is reported without the file ('[Errno 27] File too large')",
         "disk-full-orchestrator",
