@@ -30,6 +30,7 @@ It prints one line per case and the tally as a markdown table (benchmarks/README
 from __future__ import annotations
 
 import argparse
+import atexit
 import contextlib
 import json
 import math
@@ -1857,6 +1858,7 @@ def estimated(tamper: Callable[[Path], None]) -> Setup:
     def setup(folder: Path, built: Path) -> None:
         if "out" not in _ESTIMATED:
             home = Path(tempfile.mkdtemp(prefix="probe-estimate-"))
+            atexit.register(shutil.rmtree, home, True)
             shutil.copy(RECORD, home / "rec.csv")
             subprocess.run([_python(), "-m", "crank", *EST, "--data", "rec.csv", "--out", "out"],
                            cwd=home, capture_output=True, check=True, timeout=300)  # fmt: skip
