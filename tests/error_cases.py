@@ -1487,6 +1487,17 @@ CASES: tuple[Case, ...] = (
         program="orchestrator",
     ),
     Case(
+        "orchestrator-out-unwritable",
+        5,
+        "`python -m orchestrator run … --out /proc/self/r.csv` (a folder no file can be made in)",
+        cli("run", M2, stop="0.01", out="/proc/self/r.csv"),
+        "--out /proc/self/r.csv: cannot write to the folder /proc/self",
+        "Checked before the run (a read-only mount, /proc, /sys, no permission); the run "
+        "used to be computed and then fail naming its hidden temporary "
+        "`/proc/self/.r.<hex>.partial.csv` (probe round 6).",
+        program="orchestrator",
+    ),
+    Case(
         "orchestrator-plot-exists",
         11,
         "`python -m orchestrator run … --plot mine.png` where mine.png exists",
@@ -1567,6 +1578,39 @@ CASES: tuple[Case, ...] = (
         "--param Battery.R_00: given twice (0.006 and 0.007)",
         "The last value used to win silently.",
         program="orchestrator",
+    ),
+    Case(
+        "option-given-twice",
+        12,
+        "`crank estimate battery --data a.csv --data b.csv` (an option that takes values, twice)",
+        ("estimate", "battery", "--data", "a.csv", "--data", "b.csv", "--out", "est"),
+        "--data given twice (a.csv, then b.csv): the second would replace the first; give all "
+        "its values after one --data",
+        "argparse keeps the last value of a repeated option silently: a.csv was left out and "
+        "b.csv fitted alone, exit 0 (probe round 6). Every option of `crank` and `python -m "
+        "orchestrator` that takes values is refused twice; those meant to repeat (`--param`, "
+        "`--calibration TYPE=PATH`) are not concerned.",
+        all_of(write_file("a.csv", RECORD.read_bytes()), write_file("b.csv", RECORD.read_bytes())),
+        absent=("est",),
+    ),
+    Case(
+        "orchestrator-stop-twice",
+        12,
+        "`python -m orchestrator run Model2.ssp --stop 1 --stop=2`",
+        (*cli("run", M2, stop="1"), "--stop=2"),
+        "--stop given twice (1, then 2)",
+        "As for `crank`: the run went to 2 s.",
+        program="orchestrator",
+    ),
+    Case(
+        "orchestrator-record-twice",
+        12,
+        "`python -m orchestrator run … --record Engine2.omega Engine2.omega`",
+        (*cli("run", M2, stop="0.01", out="r.csv"), "--record", "Engine2.omega", "Engine2.omega"),
+        "--record Engine2.omega: given twice",
+        "The result's CSV held two columns of one name (probe round 6).",
+        program="orchestrator",
+        absent=("r.csv",),
     ),
     Case(
         "data-same-samples-other-file",
@@ -1739,7 +1783,43 @@ CASES: tuple[Case, ...] = (
         "error: --step 0.05 s exceeds --duration 0.01 s",
         "Range errors carry the error: prefix and exit status 2 (they were exit 1 without it).",
     ),
+    Case(
+        "params-other-model-only",
+        13,
+        "`crank simulate --model 2 --params` with a file of Model 1's FMUs only",
+        (*SHORT, "--params", "params.json", "--out", "run"),
+        "params.json: none of its FMUs (StarterMotor1) is in Model 2 (Battery, StarterMotor2, "
+        "Engine2); is it a Model 1 file (--model 1)?",
+        "A file may cover both models (the FMUs of the other are ignored, with a note), but "
+        "one of which nothing applies would leave the run at its defaults. Probe round 6: "
+        "exit 0 on the defaults.",
+        params({"StarterMotor1": {"L_em": 5e-5}}),
+        absent=("run",),
+    ),
+    Case(
+        "truth-other-model-only",
+        13,
+        "`crank campaign --truth` with a file of Model 1's FMUs only (Model 2 campaign)",
+        ("campaign", "--temperatures=-20", "--truth", "params.json", "--out", "camp"),
+        "--truth params.json: none of its FMUs (Engine1) is in Model 2",
+        "As for `--params`: a campaign of the defaults labelled with the user's truth.",
+        params({"Engine1": {"J_e": 4.0}}),
+        absent=("camp",),
+    ),
     # 14 ------------------------------------------------------------------------------------
+    Case(
+        "record-meta-kelvin-in-celsius-field",
+        14,
+        "`crank estimate battery` a record whose metadata says `# T_amb [°C]: 253.15`",
+        estimate_battery(),
+        "rec.csv: metadata T_amb = 526.3 K (253.15 °C) is outside the 200 … 400 K the model "
+        "simulates; it looks like a kelvin value given as °C",
+        "A metadata value no FMU can take is refused when the record is read, as SOC_0 "
+        "outside 0 … 1 is (probe round 6: a warning, then the battery FMU's error naming "
+        "neither the record nor its metadata line).",
+        edited_record("rec.csv", "# T_amb [K]: 253.14999999999998", "# T_amb [°C]: 253.15"),
+        absent=("est",),
+    ),
     Case(
         "record-current-a-as-ma",
         14,
@@ -2049,7 +2129,8 @@ def render_markdown(cases: tuple[Case, ...] = CASES) -> str:
         "names the cause.",
         "",
         "A stop signal ends a command at any moment with one line (`crank <command>: "
-        "interrupted`, or `crank: interrupted` while it is still starting up) and 128 + the "
+        "interrupted`, or `crank: interrupted` while it is still starting up; `python -m "
+        "orchestrator: interrupted` likewise) and 128 + the "
         "signal: also while it imports, just before its workers start and after its last "
         "result (then the files written after that are not). A signal the command was "
         "started with ignored stays ignored for the whole run: `nohup crank …` keeps running "
