@@ -10,13 +10,18 @@ and ours, started from the thesis's tables, stays in their basin.  So a fit firs
    evaluations): one start's fit is one task; the starts of a batch run side by side from
    threads of this process that send their simulations (trial points, Jacobian columns) to
    the one executor, as the records of a stage do, so every worker has queued work;
-3. **the best few refined to convergence** (``refine`` per batch, the fit's ``max_nfev``);
+3. **the best few refined** (``refine`` per batch, up to the fit's ``max_nfev``): the first
+   to convergence; once one has converged, each later refinement only until it *reaches the
+   best* (below), which is all the stop rule asks of it (``Run.at_hit``);
 4. **the stop rule**: a start *reaches the best* when its final cost lies within the
    equal-cost tolerance of the lowest, ΔSSR/s² ≤ χ²_{p,0.95} with s² = SSR_best/(N − p)
    (``identifiability.equal_cost_tolerance``, the tolerance of the equal-cost minima).
-   Batches are added until ``hits`` starts reach the best ("hits"), or the starts
-   (``starts``) or the wall time (``budget_s``) are spent ("start budget" / "time budget").
-   A best reached by one start only is reported as possibly not global.
+   Batches are added until ``hits`` starts reach the best ("hits"), or the user's start is
+   at its minimum ("start at its minimum": its short fit already ended within the tolerance
+   of the best cost, which is its own refined one and which no other start of the batches
+   reached), or the starts (``starts``) or the wall time (``budget_s``) are spent ("start
+   budget" / "time budget").  A best reached by one start only is reported as possibly not
+   global, whichever rule stopped the search.
 
 Every finished short or refined fit is appended to a ledger next to the fit's evaluation
 cache (``<checkpoint>.starts``): a stopped run resumes with the finished starts skipped and
@@ -86,6 +91,9 @@ class Run:
     cost: float
     nfev: int
     refined: bool = False
+    at_hit: bool = False
+    """A refinement stopped where it reached the best within the tolerance, not converged:
+    its cost is an upper bound on its minimum's, and as low as the stop rule needs."""
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -96,11 +104,13 @@ class Run:
             "cost": self.cost if math.isfinite(self.cost) else None,
             "nfev": self.nfev,
             "refined": self.refined,
+            "at_hit": self.at_hit,
         }
 
 
-LocalFit = Callable[[np.ndarray, int], tuple[np.ndarray, float, int]]
-"""(u_start, max_nfev) -> (u_end, cost ½‖r‖², simulations it made)."""
+LocalFit = Callable[[np.ndarray, int, float | None], tuple[np.ndarray, float, int]]
+"""(u_start, max_nfev, target) -> (u_end, cost ½‖r‖², simulations it made); with a target
+cost the fit ends at the first point it accepts whose cost is at most the target."""
 
 
 class Ledger:
@@ -174,21 +184,29 @@ def search(
         return offset + time.perf_counter() - t0
 
     def short(i: int) -> Run:
-        u, cost, nfev = local(points[i], settings.short_nfev)
+        u, cost, nfev = local(points[i], settings.short_nfev, None)
         run = Run(i, "start" if i == 0 else "sobol", points[i], u, cost, nfev)
         book.add("short", run, elapsed())
         return run
 
-    def refine(i: int) -> Run:
+    def refine(i: int, target: float | None) -> Run:
         first = book.short[i]
-        u, cost, nfev = local(first.u_end, max_nfev)
-        run = Run(i, first.origin, first.u_start, u, cost, first.nfev + nfev, refined=True)
+        u, cost, nfev = local(first.u_end, max_nfev, target)
+        at_hit = target is not None and cost <= target
+        run = Run(i, first.origin, first.u_start, u, cost, first.nfev + nfev, True, at_hit)
         book.add("refined", run, elapsed())
         return run
+
+    def refine_all(indices: list[int], target: float | None) -> None:
+        todo = [i for i in indices if i not in book.refined]
+        _each(executor, lambda i: refine(i, target), todo)
 
     stopped = "start budget"
     n = 0
     chosen: set[int] = set()
+    # costs of the refinements run to convergence, in the order the batches made them (a
+    # resumed ledger may hold later ones, which the targets must not see)
+    converged: list[float] = []
     while n < settings.starts:
         batch = list(range(n, min(n + settings.batch, settings.starts)))
         n = batch[-1] + 1
@@ -197,9 +215,16 @@ def search(
         waiting = sorted(
             (i for i in range(n) if i not in chosen and math.isfinite(book.short[i].cost)),
             key=lambda i: (book.short[i].cost, i),
-        )
-        chosen.update(waiting[: settings.refine])
-        _each(executor, refine, [i for i in waiting[: settings.refine] if i not in book.refined])
+        )[: settings.refine]
+        chosen.update(waiting)
+        if waiting and not converged:  # the lowest short fit to convergence, alone
+            refine_all(waiting[:1], None)
+            converged.append(book.refined[waiting[0]].cost)
+            waiting = waiting[1:]
+        if waiting:  # the others only until they reach the best so far (a hit), side by side
+            best_so_far = min(converged)
+            refine_all(waiting, best_so_far + tolerance(best_so_far, n_residuals, p))
+            converged += [book.refined[i].cost for i in waiting if not book.refined[i].at_hit]
         runs = _final_runs(book, n)
         best = min(r.cost for r in runs)
         tol = tolerance(best, n_residuals, p)
@@ -208,6 +233,9 @@ def search(
             progress(f"{n} starts, best cost {best:.6g} reached by {hits}")
         if hits >= settings.hits:
             stopped = "hits"
+            break
+        if _start_at_its_minimum(book, runs, best, tol):
+            stopped = "start at its minimum"
             break
         if settings.budget_s is not None and elapsed() >= settings.budget_s and n < settings.starts:
             stopped = "time budget"
@@ -241,6 +269,25 @@ def search(
         "runs": [r.to_dict() for r in runs],
     }
     return best_run.u_end, info
+
+
+def _start_at_its_minimum(book: Ledger, runs: list[Run], best: float, tol: float) -> bool:
+    """Whether the user's start's refined fit is the best of ``runs`` and its short fit had
+    already ended within the tolerance ``tol`` of it: the start sits at a minimum, and no
+    start of the batches so far found a lower one nor reached it.  More starts are then
+    spent on finding whether another start reaches it, which on a cranking record's
+    12-parameter valleys none does (on the bundled campaign's two records, 8 more starts
+    and 610-720 simulations each ended their closest 24 % and 160 % above it:
+    benchmarks/README.md, issue 21, "Stopping rules that cut the main job"); the fit is
+    flagged possibly not global all the same."""
+    start = book.refined.get(0)
+    best_run = min(runs, key=lambda r: (r.cost, r.index))
+    return (
+        start is not None
+        and best_run is start
+        and not start.at_hit
+        and book.short[0].cost <= best + tol
+    )
 
 
 def _final_runs(book: Ledger, n: int) -> list[Run]:

@@ -121,6 +121,16 @@ class EvaluationCache:
             self._file = None
 
 
+class _Reached(Exception):  # noqa: N818 (not an error: how a local fit ends at its target)
+    """A local fit with a target cost evaluated a point at or below it (``fit``'s
+    ``local_on``): the point and its cost, which end the fit there."""
+
+    def __init__(self, x: np.ndarray, cost: float) -> None:
+        super().__init__()
+        self.x = x
+        self.cost = cost
+
+
 class Evaluator:
     """Evaluates residuals at many points: cached, in parallel when given an executor."""
 
@@ -411,38 +421,52 @@ def fit(
             the phase, computes the Jacobian at that point when it starts (p simulations saved
             per start that ends there: 12 of a Model 2 short fit's 52)."""
 
-            def run(u_start: np.ndarray, budget: int):
+            def run(u_start: np.ndarray, budget: int, target: float | None = None):
+                """scipy's fit from ``u_start``; with ``target`` it ends at the first point
+                it evaluates whose cost is at most that (a trial point below the current
+                cost, which scipy would accept), as (x, cost) with scipy's own x and cost."""
                 calls = 0
 
                 def residual(u: np.ndarray) -> np.ndarray:
                     nonlocal calls
                     calls += 1
-                    return evaluator.one(u).r
+                    r = evaluator.one(u).r
+                    if target is not None and 0.5 * float(r @ r) <= target:
+                        raise _Reached(u.copy(), 0.5 * float(r @ r))
+                    return r
 
                 def jacobian(u: np.ndarray) -> np.ndarray:
                     if not last_jacobian and calls >= budget:
                         return np.zeros((evaluator.one(u).r.size, u.size))
                     return evaluator.jacobian(u, lower, upper, fd_step, central)
 
-                return least_squares(
-                    residual,
-                    u_start,
-                    jac=jacobian,
-                    bounds=(lower, upper),
-                    method="trf",
-                    x_scale=1.0,
-                    max_nfev=budget,
-                    ftol=ftol,
-                    xtol=xtol,
-                    gtol=1e-10,
-                )
+                try:
+                    return _least_squares(residual, u_start, jacobian, budget)
+                except _Reached as reached:
+                    return reached
 
             return run
 
-        def one_start(u_start: np.ndarray, budget: int) -> tuple[np.ndarray, float, int]:
+        def _least_squares(residual, u_start, jacobian, budget: int):
+            return least_squares(
+                residual,
+                u_start,
+                jac=jacobian,
+                bounds=(lower, upper),
+                method="trf",
+                x_scale=1.0,
+                max_nfev=budget,
+                ftol=ftol,
+                xtol=xtol,
+                gtol=1e-10,
+            )
+
+        def one_start(
+            u_start: np.ndarray, budget: int, target: float | None
+        ) -> tuple[np.ndarray, float, int]:
             """One start of the multi-start phase, on its own evaluator over the shared cache."""
             own = Evaluator(residuals, executor, cache, progress)
-            res = local_on(own, last_jacobian=False)(u_start, budget)
+            res = local_on(own, last_jacobian=False)(u_start, budget, target)
             with lock:
                 phase_stats.append((own.failures, own.too_stiff, own.last_error))
             return res.x, float(res.cost), own.nfev

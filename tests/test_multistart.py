@@ -121,7 +121,7 @@ def _counting(wave: _Wave, fail_after: int | None = None):
 
     calls = []
 
-    def local(u, nfev):
+    def local(u, nfev, target=None):
         if fail_after is not None and len(calls) >= fail_after:
             raise KeyboardInterrupt
         calls.append(u.copy())
@@ -226,7 +226,7 @@ def _phase(share: float, starts: int) -> dict:
     the start values lie at 0, in A's basin."""
     lo, hi = np.zeros(5), np.ones(5)
 
-    def local(u, nfev):
+    def local(u, nfev, target=None):
         a = u[0] < share or u[0] == 0.25  # a refinement stays where its short fit ended
         return np.full(5, 0.25 if a else 0.75), 1.0 if a else 5.0, nfev
 
@@ -242,7 +242,7 @@ def test_report_shows_waterfall_end_points_and_the_possibly_not_global_fit(tmp_p
     est = battery_folder(folder)
     phases = [_phase(0.5, 16), _phase(1e-9, 8)]  # A reached by several starts / by one
     assert phases[0]["stopped"] == "hits" and phases[0]["hits"] >= 2
-    assert (phases[1]["stopped"], phases[1]["hits"]) == ("start budget", 1)
+    assert (phases[1]["stopped"], phases[1]["hits"]) == ("start at its minimum", 1)
     fitted = [r for r in est["records"] if r["role"] == "estimation" and r["status"] == "ok"]
     for r, phase in zip(fitted, phases, strict=False):
         r["global_phase"] = phase
@@ -269,7 +269,7 @@ def test_resume_refines_what_the_uninterrupted_run_refined(tmp_path):
     lo, hi = np.zeros(3), np.ones(3)
     settings = MultiStart(starts=12, batch=4, hits=99, refine=1, short_nfev=4, seed=2)
 
-    def local(u, nfev):  # short fit: cost Σu at the start; refine: half of it, same point
+    def local(u, nfev, target=None):  # short fit: cost Σu at the start; refine: half of it
         return u.copy(), float(u.sum()) / (2.0 if nfev > 4 else 1.0), nfev
 
     _, whole = search(local, hi, lo, hi, settings, 100, 50)
@@ -277,11 +277,11 @@ def test_resume_refines_what_the_uninterrupted_run_refined(tmp_path):
     assert int(np.argmin(short[:4])) not in np.argsort(short)[:3]  # the case (seeded design)
     calls = []
 
-    def interrupted(u, nfev):
+    def interrupted(u, nfev, target=None):
         if nfev > 4 and len(calls) >= 12:  # all 12 short fits done, the last refine not
             raise KeyboardInterrupt
         calls.append(nfev)
-        return local(u, nfev)
+        return local(u, nfev, target)
 
     ledger = tmp_path / "fit.starts"
     with pytest.raises(KeyboardInterrupt):
@@ -291,3 +291,53 @@ def test_resume_refines_what_the_uninterrupted_run_refined(tmp_path):
         (r["index"], r["cost"], r["refined"]) for r in whole["runs"]
     ]
     assert sum(r["refined"] for r in whole["runs"]) == 3
+
+
+def test_a_later_refinement_stops_where_it_reaches_the_best(wave, monkeypatch):
+    """After the first refinement has converged, a batch's other refinements run only until
+    they reach its cost within the tolerance (all the stop rule asks), not to convergence:
+    the same hits and best point, fewer simulations than refining both to convergence."""
+    settings = MultiStart(starts=16, seed=0)
+    found = fit(wave, max_nfev=50, multistart=settings)
+    phase = found.global_phase
+    refined = [r for r in phase["runs"] if r["refined"]]
+    first, *later = sorted(refined, key=lambda r: r["nfev"] if r["at_hit"] else -1)
+    assert not first["at_hit"] and later and all(r["at_hit"] for r in later)
+    for r in later:
+        assert r["cost"] <= phase["best_cost"] + phase["tolerance_cost"]
+    assert phase["stopped"] == "hits" and phase["hits"] >= 2
+    # the same fit with every refinement run to convergence (the targets dropped) reaches
+    # the same best cost within the tolerance, with more simulations
+    from estimation import optimiser
+
+    def to_convergence(local, *args, **kwargs):
+        return search(lambda u, nfev, target: local(u, nfev, None), *args, **kwargs)
+
+    monkeypatch.setattr(optimiser, "search", to_convergence)
+    plain = fit(wave, max_nfev=50, multistart=settings)
+    assert phase["nfev"] < plain.global_phase["nfev"]
+    assert found.ssr == pytest.approx(plain.ssr, abs=2 * phase["tolerance_cost"])
+
+
+def test_the_search_stops_when_the_users_start_sits_at_the_best_minimum():
+    """The user's start whose short fit already ends within the tolerance of the best cost,
+    which is its own refinement's and which no other start reached: one batch, stopped by
+    "start at its minimum" and flagged possibly not global; a start whose short fit was
+    still above its minimum goes on to the start budget."""
+    lo, hi = np.zeros(5), np.ones(5)
+
+    def at_minimum(u, nfev, target=None):  # the start (0) is at A; every other start ends at B
+        a = bool(np.all(u == 0) or np.all(u == 0.25))
+        return np.full(5, 0.25 if a else 0.75), 1.0 if a else 5.0, nfev
+
+    _, info = search(at_minimum, lo, lo, hi, MultiStart(starts=16, batch=4), 1000, 10)
+    assert (info["stopped"], info["starts"], info["hits"]) == ("start at its minimum", 4, 1)
+    assert info["possibly_not_global"] and info["best_start"] == 0
+
+    def above(u, nfev, target=None):  # as above, but the start's short fit ends at cost 2
+        if np.all(u == 0):
+            return np.full(5, 0.25), 2.0, nfev
+        return at_minimum(u, nfev)
+
+    _, info = search(above, lo, lo, hi, MultiStart(starts=16, batch=4), 1000, 10)
+    assert (info["stopped"], info["starts"], info["hits"]) == ("start budget", 16, 1)
