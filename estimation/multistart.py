@@ -234,7 +234,7 @@ def search(
         if hits >= settings.hits:
             stopped = "hits"
             break
-        if _start_at_its_minimum(book, runs, best, tol):
+        if n < settings.starts and _start_at_its_minimum(book, runs, best, tol):
             stopped = "start at its minimum"
             break
         if settings.budget_s is not None and elapsed() >= settings.budget_s and n < settings.starts:
