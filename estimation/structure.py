@@ -65,7 +65,10 @@ KINETIC_OTHER_STARTS = ({"Battery.I_k0": 200.0, "Battery.R_00": 0.002},)
 the drop in R_00): from 2000 A alone the fits of PyBaMM's records stopped at 71-77 % on
 three of nine records (I_k0 confounded with R_00 while the term is nearly linear); from
 200 A alone the bundled campaign's fits stopped at 96.4 % mean against the thesis's 98.1 %.
-The lower-cost fit of the two is the record's."""
+The lower-cost fit of the two is the record's.  Only the kinetic candidate has it:
+kinetic+E_m0 starts from the kinetic optimum of each record, the better of both basins
+(on the bundled campaign the second start then cost 1172 of its 2377 simulations; it ended
+lower on 2 of 7 records, by 0.015 and 0.002 s², 21 and 3 in AIC, against 156 gained)."""
 
 
 @dataclass(frozen=True)
@@ -120,7 +123,6 @@ CANDIDATES = (
         "kinetic, and the full-charge EMF E_m0 fitted (one value for all records)",
         ("Battery.I_k0", "Battery.A_k", "Battery.E_m0"),
         {"charge_transfer": True, "tau_avg": TAU_AVG, "I_k0": KINETIC_START_I_K0},
-        KINETIC_OTHER_STARTS,
         joint=True,
         nested_in="kinetic",
     ),

@@ -124,7 +124,9 @@ def test_candidate_options_free_the_extra_parameters_and_set_the_switches() -> N
         "tau_avg": structure.TAU_AVG,
         "I_k0": structure.KINETIC_START_I_K0,
     }
-    assert opts.extra_starts == structure.KINETIC_OTHER_STARTS  # the curved basin too
+    assert opts.extra_starts == ()  # it starts from the kinetic optimum, the better basin
+    kinetic = structure.candidate_options(base, structure.BY_NAME["kinetic"])
+    assert kinetic.extra_starts == structure.KINETIC_OTHER_STARTS  # the curved basin too
     assert opts.joint and not base.joint  # its final set is the joint fit
     assert base.start == {"Battery": {"R_00": 0.007}}  # not changed in place
     thesis = structure.candidate_options(base, structure.BY_NAME["thesis"])
