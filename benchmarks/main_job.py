@@ -11,7 +11,7 @@ command and every worker process it waited for, which is what the machine spent;
 machine the wall time is inflated by the others' load, the CPU time much less (both are in
 the table, with the load average at start and end).
 
-    .venv/bin/python benchmarks/main_job.py [--out DIR] [--write-readme]
+    .venv/bin/python benchmarks/main_job.py [--out DIR] [--keep JOB_OUT] [--write-readme]
 """
 
 from __future__ import annotations
@@ -124,11 +124,19 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--out", type=Path, default=benchlib.DEFAULT_OUT / "main_job")
     parser.add_argument("--write-readme", action="store_true", help="update benchmarks/README.md")
+    parser.add_argument(
+        "--keep",
+        type=Path,
+        help="write the job's output into this new folder and keep it (its checkpoints give "
+        "the simulation counts of benchmarks/work_counts.py); default: a deleted temporary one",
+    )
     args = parser.parse_args(argv)
     args.out.mkdir(parents=True, exist_ok=True)
+    if args.keep is not None and args.keep.exists():
+        raise SystemExit(f"--keep {args.keep}: exists (the job must start from nothing)")
     machine = benchlib.machine_info()
     with tempfile.TemporaryDirectory(prefix="main-job-") as tmp:
-        job_out = Path(tmp) / "estimate"
+        job_out = args.keep if args.keep is not None else Path(tmp) / "estimate"
         command = with_out(main_command(), job_out)
         benchlib.log(f"running {shlex.join(command)}")
         timing = run(command, args.out / "main_job.stderr")
