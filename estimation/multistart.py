@@ -225,7 +225,7 @@ def search(
             best_so_far = min(converged)
             refine_all(waiting, best_so_far + tolerance(best_so_far, n_residuals, p))
             converged += [book.refined[i].cost for i in waiting if not book.refined[i].at_hit]
-        runs = _final_runs(book, n)
+        runs = _final_runs(book, n, chosen)
         best = min(r.cost for r in runs)
         tol = tolerance(best, n_residuals, p)
         hits = sum(r.cost <= best + tol for r in runs)
@@ -234,13 +234,13 @@ def search(
         if hits >= settings.hits:
             stopped = "hits"
             break
-        if n < settings.starts and _start_at_its_minimum(book, runs, best, tol):
+        if n < settings.starts and _start_at_its_minimum(book, runs, best, tol, chosen):
             stopped = "start at its minimum"
             break
         if settings.budget_s is not None and elapsed() >= settings.budget_s and n < settings.starts:
             stopped = "time budget"
             break
-    runs = _final_runs(book, n)
+    runs = _final_runs(book, n, chosen)
     costs = [r.cost for r in runs]
     best_run = min(runs, key=lambda r: (r.cost, r.index))
     tol = tolerance(best_run.cost, n_residuals, p)
@@ -271,7 +271,9 @@ def search(
     return best_run.u_end, info
 
 
-def _start_at_its_minimum(book: Ledger, runs: list[Run], best: float, tol: float) -> bool:
+def _start_at_its_minimum(
+    book: Ledger, runs: list[Run], best: float, tol: float, chosen: set[int]
+) -> bool:
     """Whether the user's start's refined fit is the best of ``runs`` and its short fit had
     already ended within the tolerance ``tol`` of it: the start sits at a minimum, and no
     start of the batches so far found a lower one nor reached it.  More starts are then
@@ -280,7 +282,7 @@ def _start_at_its_minimum(book: Ledger, runs: list[Run], best: float, tol: float
     and 610-720 simulations each ended their closest 24 % and 160 % above it:
     benchmarks/README.md, issue 21, "Stopping rules that cut the main job"); the fit is
     flagged possibly not global all the same."""
-    start = book.refined.get(0)
+    start = book.refined.get(0) if 0 in chosen else None
     best_run = min(runs, key=lambda r: (r.cost, r.index))
     return (
         start is not None
@@ -290,10 +292,11 @@ def _start_at_its_minimum(book: Ledger, runs: list[Run], best: float, tol: float
     )
 
 
-def _final_runs(book: Ledger, n: int) -> list[Run]:
-    """Each of the first ``n`` starts' last word: its refined fit where there is one, else
+def _final_runs(book: Ledger, n: int, chosen: set[int]) -> list[Run]:
+    """Each of the first ``n`` starts' last word: its refined fit where the batches so far
+    refined it (``chosen``; a resumed ledger may hold refinements of later batches), else
     its short fit."""
-    return [book.refined.get(i, book.short[i]) for i in range(n)]
+    return [book.refined[i] if i in chosen else book.short[i] for i in range(n)]
 
 
 def _each(executor: Executor | None, fn: Callable[[int], Run], indices: list[int]) -> None:

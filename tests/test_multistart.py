@@ -341,3 +341,25 @@ def test_the_search_stops_when_the_users_start_sits_at_the_best_minimum():
 
     _, info = search(above, lo, lo, hi, MultiStart(starts=16, batch=4), 1000, 10)
     assert (info["stopped"], info["starts"], info["hits"]) == ("start budget", 16, 1)
+
+
+def test_a_resumed_search_judges_each_batch_by_the_refinements_made_so_far(tmp_path):
+    """A ledger holds the refinements of later batches too; the verdict after a batch must
+    not count them (here the start is refined only in batch 2, where it reaches the best: a
+    resume that counted it after batch 1 would stop there, with 4 starts instead of 8)."""
+    lo, hi = np.zeros(3), np.ones(3)
+    settings = MultiStart(starts=8, batch=4, hits=2, refine=1, short_nfev=4, seed=2)
+    points = [lo, *multistart.design(settings, lo, hi, 7)]
+    short_cost = [2.0, 1.0, 5.0, 5.0, 9.0, 9.0, 9.0, 9.0]
+
+    def local(u, nfev, target=None):
+        i = next(k for k, p in enumerate(points) if np.array_equal(p, u))
+        if nfev == 4:
+            return u.copy(), short_cost[i], nfev
+        return u.copy(), 0.5 if i in (0, 1) else short_cost[i] / 2, nfev
+
+    ledger = tmp_path / "fit.starts"
+    _, whole = search(local, lo, lo, hi, settings, 1000, 50, ledger=ledger)
+    assert (whole["stopped"], whole["starts"]) == ("hits", 8)
+    _, again = search(local, lo, lo, hi, settings, 1000, 50, ledger=ledger)
+    assert (again["stopped"], again["starts"], again["resumed_runs"]) == ("hits", 8, 10)
