@@ -212,7 +212,8 @@ PART3_RUNS = {"pool 1": (1, None), "pool 2": (2, None), "dask 2": (2, "local")}
 
 def part3(rounds: int) -> dict[str, Any]:
     residuals, paths = _battery_residuals()
-    settings = MultiStart(starts=16, batch=8, hits=99)  # all 16 starts: a fixed amount of work
+    # all 16 starts: a fixed amount of work
+    settings = MultiStart(starts=16, batch=8, hits=99, start_minimum_stops=False)
     walls: dict[str, list[float]] = {k: [] for k in PART3_RUNS}
     ends: dict[str, list[float]] = {}
     order = list(PART3_RUNS)
@@ -314,7 +315,7 @@ def part6(names: list[str]) -> dict[str, Any]:
         warm = stage_inputs.warm_up(stage_inputs.StageOptions(stage="battery"), paths)
         with execution.executor(2, None, warm) as ex:
             default = fit(residuals, max_nfev=30, multistart=MultiStart(), executor=ex)
-            many = MultiStart(starts=50, batch=10, refine=3, hits=999)
+            many = MultiStart(starts=50, batch=10, refine=3, hits=999, start_minimum_stops=False)
             best = fit(residuals, max_nfev=30, multistart=many, executor=ex)
         rows.append(
             {

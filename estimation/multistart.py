@@ -73,6 +73,9 @@ class MultiStart:
     budget_s: float | None = None
     """Wall-time budget of the phase [s]; None: only ``starts`` limits it."""
     seed: int = 0
+    start_minimum_stops: bool = True
+    """Whether "start at its minimum" ends the search (off where every start must run: a
+    benchmark's fixed amount of work, the reference of many starts)."""
 
     @property
     def active(self) -> bool:
@@ -234,7 +237,8 @@ def search(
         if hits >= settings.hits:
             stopped = "hits"
             break
-        if n < settings.starts and _start_at_its_minimum(book, runs, best, tol, chosen):
+        at_minimum = settings.start_minimum_stops and n < settings.starts
+        if at_minimum and _start_at_its_minimum(book, runs, best, tol, chosen):
             stopped = "start at its minimum"
             break
         if settings.budget_s is not None and elapsed() >= settings.budget_s and n < settings.starts:

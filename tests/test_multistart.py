@@ -333,6 +333,9 @@ def test_the_search_stops_when_the_users_start_sits_at_the_best_minimum():
     _, info = search(at_minimum, lo, lo, hi, MultiStart(starts=16, batch=4), 1000, 10)
     assert (info["stopped"], info["starts"], info["hits"]) == ("start at its minimum", 4, 1)
     assert info["possibly_not_global"] and info["best_start"] == 0
+    every = MultiStart(starts=16, batch=4, start_minimum_stops=False)  # every start must run
+    _, info = search(at_minimum, lo, lo, hi, every, 1000, 10)
+    assert (info["stopped"], info["starts"]) == ("start budget", 16)
 
     def above(u, nfev, target=None):  # as above, but the start's short fit ends at cost 2
         if np.all(u == 0):
