@@ -12,7 +12,8 @@ and ours, started from the thesis's tables, stays in their basin.  So a fit firs
    the one executor, as the records of a stage do, so every worker has queued work;
 3. **the best few refined** (``refine`` per batch, up to the fit's ``max_nfev``): the first
    to convergence; once one has converged, each later refinement only until it *reaches the
-   best* (below), which is all the stop rule asks of it (``Run.at_hit``);
+   best* (below) and its last step gained less than the tolerance, which is all the stop rule
+   asks of it (``Run.at_hit``; one still descending faster may be heading below the best);
 4. **the stop rule**: a start *reaches the best* when its final cost lies within the
    equal-cost tolerance of the lowest, ΔSSR/s² ≤ χ²_{p,0.95} with s² = SSR_best/(N − p)
    (``identifiability.equal_cost_tolerance``, the tolerance of the equal-cost minima).
@@ -111,9 +112,10 @@ class Run:
         }
 
 
-LocalFit = Callable[[np.ndarray, int, float | None], tuple[np.ndarray, float, int]]
+LocalFit = Callable[[np.ndarray, int, tuple[float, float] | None], tuple[np.ndarray, float, int]]
 """(u_start, max_nfev, target) -> (u_end, cost ½‖r‖², simulations it made); with a target
-cost the fit ends at the first point it accepts whose cost is at most the target."""
+(level, step) the fit ends at the first point it accepts whose cost is at most ``level`` and
+at most ``step`` below the point before (no longer descending faster than that)."""
 
 
 class Ledger:
@@ -192,15 +194,15 @@ def search(
         book.add("short", run, elapsed())
         return run
 
-    def refine(i: int, target: float | None) -> Run:
+    def refine(i: int, target: tuple[float, float] | None) -> Run:
         first = book.short[i]
         u, cost, nfev = local(first.u_end, max_nfev, target)
-        at_hit = target is not None and cost <= target
+        at_hit = target is not None and cost <= target[0]
         run = Run(i, first.origin, first.u_start, u, cost, first.nfev + nfev, True, at_hit)
         book.add("refined", run, elapsed())
         return run
 
-    def refine_all(indices: list[int], target: float | None) -> None:
+    def refine_all(indices: list[int], target: tuple[float, float] | None) -> None:
         todo = [i for i in indices if i not in book.refined]
         _each(executor, lambda i: refine(i, target), todo)
 
@@ -226,7 +228,8 @@ def search(
             waiting = waiting[1:]
         if waiting:  # the others only until they reach the best so far (a hit), side by side
             best_so_far = min(converged)
-            refine_all(waiting, best_so_far + tolerance(best_so_far, n_residuals, p))
+            tol_so_far = tolerance(best_so_far, n_residuals, p)
+            refine_all(waiting, (best_so_far + tol_so_far, tol_so_far))
             converged += [book.refined[i].cost for i in waiting if not book.refined[i].at_hit]
         runs = _final_runs(book, n, chosen)
         best = min(r.cost for r in runs)

@@ -421,18 +421,25 @@ def fit(
             the phase, computes the Jacobian at that point when it starts (p simulations saved
             per start that ends there: 12 of a Model 2 short fit's 52)."""
 
-            def run(u_start: np.ndarray, budget: int, target: float | None = None):
-                """scipy's fit from ``u_start``; with ``target`` it ends at the first point
-                it evaluates whose cost is at most that (a trial point below the current
-                cost, which scipy would accept), as (x, cost) with scipy's own x and cost."""
+            def run(u_start: np.ndarray, budget: int, target: tuple[float, float] | None = None):
+                """scipy's fit from ``u_start``.  With ``target`` (level, step) it ends at the
+                first trial point below the current cost (one scipy accepts) whose cost is at
+                most ``level`` and lies at most ``step`` below the current one: a fit that
+                reaches the level still descending faster goes on, since it may be on its way
+                to a lower minimum.  Returns (x, cost) there, scipy's own x and cost."""
                 calls = 0
+                current = math.inf
 
                 def residual(u: np.ndarray) -> np.ndarray:
-                    nonlocal calls
+                    nonlocal calls, current
                     calls += 1
                     r = evaluator.one(u).r
-                    if target is not None and 0.5 * float(r @ r) <= target:
-                        raise _Reached(u.copy(), 0.5 * float(r @ r))
+                    cost = 0.5 * float(r @ r)
+                    if target is not None and cost < current:
+                        level, step = target
+                        if cost <= level and current - cost <= step:
+                            raise _Reached(u.copy(), cost)
+                        current = cost
                     return r
 
                 def jacobian(u: np.ndarray) -> np.ndarray:
@@ -462,7 +469,7 @@ def fit(
             )
 
         def one_start(
-            u_start: np.ndarray, budget: int, target: float | None
+            u_start: np.ndarray, budget: int, target: tuple[float, float] | None
         ) -> tuple[np.ndarray, float, int]:
             """One start of the multi-start phase, on its own evaluator over the shared cache."""
             own = Evaluator(residuals, executor, cache, progress)
