@@ -375,14 +375,23 @@ def signals_figure(
     return _save(fig, path)
 
 
-def _multistart_records(estimates: dict[str, Any]) -> list[dict[str, Any]]:
-    """Estimation records whose fit ran the multi-start phase (``global_phase`` with runs)."""
-    return [
+JOINT_FIT = "joint fit"
+"""The joint fit's row among the records' in the multi-start figures and table."""
+
+
+def multistart_fits(estimates: dict[str, Any]) -> list[dict[str, Any]]:
+    """Estimation records whose fit ran the multi-start phase (``global_phase`` with runs),
+    then the joint fit's phase (over the joint cost) as a row named ``JOINT_FIT``."""
+    rows = [
         r
         for r in sorted_records(estimates["records"])
         if r.get("role", "estimation") == "estimation"
         and ((r.get("global_phase") or {}).get("runs"))
     ]
+    joint = estimates.get("joint") or {}
+    if (joint.get("global_phase") or {}).get("runs"):
+        rows.append({"file": JOINT_FIT, "temperature_C": None, **joint})
+    return rows
 
 
 def multistart_waterfall(estimates: dict[str, Any], path: Path) -> Path | None:
@@ -391,7 +400,7 @@ def multistart_waterfall(estimates: dict[str, Any], path: Path) -> Path | None:
     s² = SSR_best/(N − p)), so that the best sits at 1 and the equal-cost band, ΔSSR/s² ≤
     χ²_{p,0.95} (shaded), spans a readable decade: starts inside it reached the best.
     Filled: refined to convergence; open: short fit only.  None without a multi-start."""
-    rows = _multistart_records(estimates)
+    rows = multistart_fits(estimates)
     if not rows:
         return None
     plt = _pyplot()
@@ -420,8 +429,9 @@ def multistart_waterfall(estimates: dict[str, Any], path: Path) -> Path | None:
         ax.scatter(rank[refined], y[refined], color=colour, edgecolor="k", zorder=3)
         ax.scatter(rank[~refined], y[~refined], facecolor="white", edgecolor=colour, zorder=3)
         user = next(i for i, run in enumerate(runs) if run["origin"] == "start")
+        label = "start values" if r["file"] != JOINT_FIT else f"from {r.get('started_from')}"
         ax.annotate(
-            "start values", (rank[user], y[user]), fontsize=7, xytext=(4, 4),
+            label, (rank[user], y[user]), fontsize=7, xytext=(4, 4),
             textcoords="offset points",
         )  # fmt: skip
         ax.set_yscale("log")
@@ -441,7 +451,7 @@ def multistart_waterfall(estimates: dict[str, Any], path: Path) -> Path | None:
         ax.set_ylabel("1 + ΔSSR/s²")
     axes[0].legend(loc="upper left", fontsize=7)
     fig.suptitle(
-        f"{_stage_title(estimates)}: multi-start waterfall per record\n"
+        f"{_stage_title(estimates)}: multi-start waterfall per record (and joint fit)\n"
         "(ΔSSR above the record's best fit, s² its residual variance)",
         fontsize=10,
     )
@@ -454,7 +464,7 @@ def multistart_parameters(estimates: dict[str, Any], path: Path) -> Path | None:
     lines are the starts that reached each record's best cost, grey the others.  Lines that
     coincide are a well-found minimum; lines that spread over a parameter at the same cost
     show it undetermined.  None without a multi-start."""
-    rows = _multistart_records(estimates)
+    rows = multistart_fits(estimates)
     if not rows:
         return None
     plt = _pyplot()

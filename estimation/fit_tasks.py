@@ -45,6 +45,9 @@ class FitTask:
     own_fit: bool = False
     """A record's own fit: ``options.extra_starts`` are tried too, over its start (joint fits
     and refits start from one chosen point)."""
+    seeds: tuple[tuple[str, np.ndarray], ...] = ()
+    """Labelled scaled points the multi-start phase starts from after ``x0``, before its
+    Sobol points (the joint fit's other candidates)."""
 
 
 def _fit_kwargs(options: StageOptions) -> dict[str, Any]:
@@ -73,6 +76,7 @@ def run_task(
         executor=executor,
         checkpoint=task.checkpoint,
         progress=progress,
+        seeds=task.seeds,
         **kwargs,
     )
     if task.own_fit:

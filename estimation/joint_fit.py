@@ -1,11 +1,20 @@
 """The stage's joint fit (``--joint``) and its equal-cost check.
 
-All estimation records are fitted at once with shared parameters (``joint.JointResiduals``),
-started from the best candidate by joint cost (``joint.choose_start``) and again from the
-``ALTERNATIVE_STARTS`` next best.  The lowest-cost fit is the joint fit; the others show
-whether equally good minima lie elsewhere (``identifiability.valley_verdict``), and the
-records' disagreement (``identifiability.record_disagreement``) adds what no Jacobian sees.
-The result is checkpointed in ``joint.result.pkl``.
+All estimation records are fitted at once with shared parameters (``joint.JointResiduals``).
+Its global phase is a multi-start over the *joint* cost (``estimation.multistart``, the
+stage's ``--starts``/``--budget-s``/seed and stop rule): one record does not determine the
+parameters that carry a fit to another operating point, so the per-record fits' basins need
+not hold the joint minimum (issue 21: from ``--start thesis`` the per-record multi-start
+reached its best once in 16 starts, and the joint fit from its end points stayed in that
+basin).  The phase starts from the best candidate by joint cost (``joint.choose_start``:
+the records' own estimates, their multi-starts' other refined end points, the (4.1) set, the
+GLS set, the start values), then the ``JOINT_SEEDS`` next best candidates, then scrambled-
+Sobol points.  Its refined fits are true alternative minima of the joint cost: they are what
+the equal-cost check compares (``identifiability.valley_verdict``); with the multi-start off
+(``--starts 1``) the joint fit is refitted from the ``ALTERNATIVE_STARTS`` next-best
+candidates instead.  The records' disagreement (``identifiability.record_disagreement``)
+adds what no Jacobian sees.  The result is checkpointed in ``joint.result.pkl``, the phase's
+starts in ``joint.starts``.
 """
 
 from __future__ import annotations
@@ -41,20 +50,29 @@ its last two thirds of iterations at 1e-8 moved the cost by 0.1 % (parameters al
 undetermined directions only)."""
 
 
+JOINT_SEEDS = 3
+"""Candidates after the chosen one that start the joint multi-start's first batch (by joint
+cost; the batch's other starts are Sobol points over the joint cost): the records' basins are
+tried first, the rest of the box too."""
+
+
 ALTERNATIVE_STARTS = 2
-"""Joint refits from the next-best candidates after the chosen start (``_alternative_fits``).
+"""With the multi-start off: joint refits from the next-best candidates after the chosen
+start (``_alternative_fits``).
 On the Model 2 benchmark campaign one would not have been enough: the fit from the GLS set
 ended 41.7 s² above the best (not equally good), the one from the (4.1) set 21.3 s² (equally
 good: it showed the friction constants' valley).  Each cost 0.8–1.1× the first pass."""
 
 
 def joint_fit(joint, fitted, candidates, options, ckpt, executor, reporter, records=None):
-    """The joint fit of the estimation records (shared parameters), started from the best
-    of ``candidates`` by joint cost and again from the ``ALTERNATIVE_STARTS`` next best; the
-    lowest-cost of these fits is the joint fit, its verdict the Jacobian's plus what the
-    equal-cost minima and the records' disagreement (``records``: ({label: parameter table},
-    {label: temperature °C})) show.  Its entry for estimates.json (status "ok" or "failed").  With
-    ``fix_undetermined`` it is refitted with its undetermined parameters at the start."""
+    """The joint fit of the estimation records (shared parameters): the multi-start over
+    the joint cost from the best of ``candidates``, the ``JOINT_SEEDS`` next best and Sobol
+    points (without a multi-start: the fit from the best and again from the
+    ``ALTERNATIVE_STARTS`` next best, the lowest-cost the joint fit).  Its verdict is the
+    Jacobian's plus what the equal-cost minima and the records' disagreement (``records``:
+    ({label: parameter table}, {label: temperature °C})) show.  Its entry for estimates.json
+    (status "ok" or "failed").  With ``fix_undetermined`` it is refitted with its
+    undetermined parameters at the start."""
     done = ckpt / "joint.result.pkl"
     evals = ckpt / "joint.evals"
     saved = saved_result(done, reporter, width=4)
@@ -68,14 +86,19 @@ def joint_fit(joint, fitted, candidates, options, ckpt, executor, reporter, reco
         try:
             chosen, x0, costs = choose_start(joint, candidates, executor, evals)
             reporter.note(f"joint fit starts from {chosen} (cost {costs[chosen]:.4g})")
-            opts = replace(options, starts=1, ftol=JOINT_FTOL)
-            task = FitTask("joint", joint, opts, evals, False, x0)
+            opts = replace(options, ftol=JOINT_FTOL)
+            seeds = _seeds(candidates, costs, chosen)
+            task = FitTask("joint", joint, opts, evals, False, x0, seeds=seeds)
             first = run_task(task, executor, reporter.live("joint"))["result"]
-            others = _alternative_fits(
-                joint, candidates, costs, chosen, opts, ckpt, executor, reporter
-            )
-            fits = [(chosen, first, evals), *others]
-            outcome = _judge_joint(fits, records or ({}, {}))
+            if first.global_phase:
+                fits, minima = [(chosen, first, evals)], _phase_minima(first, joint.space)
+            else:
+                single = replace(opts, starts=1)
+                others = _alternative_fits(
+                    joint, candidates, costs, chosen, single, ckpt, executor, reporter
+                )
+                fits, minima = [(chosen, first, evals), *others], []
+            outcome = _judge_joint(fits, records or ({}, {}), minima)
             if options.fix_undetermined:
                 outcome = _fix_joint(task, outcome, executor, reporter)
         except Exception as e:
@@ -87,24 +110,57 @@ def joint_fit(joint, fitted, candidates, options, ckpt, executor, reporter, reco
     res: FitResult = outcome["result"]
     d = res.to_dict()
     nfev = res.nfev + (outcome["first_pass"].nfev if outcome["first_pass"] else 0)
+    # the multi-start's minima are counted in its phase's nfev already, refits are not
+    refits = outcome.get("refits_nfev", sum(m["nfev"] for m in outcome["valley"]["minima"]))
     entry = {
         "status": "ok",
         "error": None,
         "files": [str(i.file) for i in fitted],
         "samples": res.N,
-        "nfev": nfev + sum(m["nfev"] for m in outcome["valley"]["minima"]),
+        "nfev": nfev + refits,
         "wall_time_s": wall,
         "start_candidates": costs,
         "started_from": chosen,
         "best_of_starts": outcome["valley"]["best"],
         "fixed_undetermined": outcome["fixed"],
         **{k: d[k] for k in ("parameters", "correlation", "fit", "start_fit", "fpe", "ssr")},
+        "global_phase": d["global_phase"],
         "identifiability": d["identifiability"],
         "equal_cost_minima": outcome["valley"],
         "record_disagreement": outcome["records"],
     }
     entry.update(first_pass_entry(outcome))
     return entry
+
+
+def _seeds(candidates, costs, chosen) -> tuple[tuple[str, np.ndarray], ...]:
+    """The ``JOINT_SEEDS`` lowest-cost candidates after ``chosen`` whose points differ from
+    it and from each other (the multi-start's first starts after the chosen one)."""
+    ranked = sorted(
+        (k for k in candidates if k != chosen and math.isfinite(costs[k])), key=lambda k: costs[k]
+    )
+    seeds: list[tuple[str, np.ndarray]] = []
+    for k in ranked:
+        taken = [candidates[chosen], *(u for _, u in seeds)]
+        if not any(np.array_equal(candidates[k], u) for u in taken):
+            seeds.append((k, candidates[k]))
+    return tuple(seeds[:JOINT_SEEDS])
+
+
+def _phase_minima(res: FitResult, space) -> list[dict[str, Any]]:
+    """The joint multi-start's refined fits other than the best one: local minima of the
+    joint cost, each fitted to convergence from its own start ({label, values, ssr, nfev})."""
+    best = res.global_phase["best_start"]
+    return [
+        {
+            "label": f"multi-start {run['origin']} #{run['index']}",
+            "values": space.values(np.asarray(run["u_end"], float)),
+            "ssr": 2.0 * run["cost"],
+            "nfev": run["nfev"],
+        }
+        for run in res.global_phase["runs"]
+        if run["refined"] and run["index"] != best and run["cost"] is not None
+    ]
 
 
 def _alternative_fits(joint, candidates, costs, chosen, opts, ckpt, executor, reporter):
@@ -141,11 +197,14 @@ def _alternative_fits(joint, candidates, costs, chosen, opts, ckpt, executor, re
     return [f for f in fits if f is not None]
 
 
-def _judge_joint(fits: list[tuple[str, FitResult, Path]], records) -> dict[str, Any]:
+def _judge_joint(
+    fits: list[tuple[str, FitResult, Path]], records, phase_minima: list[dict[str, Any]]
+) -> dict[str, Any]:
     """The lowest-cost of the joint ``fits`` (label, result, checkpoint) as the result, its
-    verdict extended by the equal-cost minima among the others and by the records'
-    disagreement (``identifiability.valley_verdict``, ``record_disagreement``); marks what
-    they find as not identifiable."""
+    verdict extended by the equal-cost minima among the others and ``phase_minima`` (the
+    multi-start's refined fits) and by the records' disagreement
+    (``identifiability.valley_verdict``, ``record_disagreement``); marks what they find as
+    not identifiable."""
     label, best, evals = min(fits, key=lambda f: f[1].ssr)
     table = best.parameter_table()
     summary = {"label": label, "values": best.values, "ssr": best.ssr, "N": best.N, "p": best.p}
@@ -156,6 +215,8 @@ def _judge_joint(fits: list[tuple[str, FitResult, Path]], records) -> dict[str, 
         for k, r, _ in fits
         if r is not best
     ]
+    refits_nfev = sum(m["nfev"] for m in minima)
+    minima += phase_minima
     valley = valley_verdict(summary, minima, best.verdict)
     for m, shown in zip(minima, valley["minima"], strict=True):
         shown["nfev"] = m["nfev"]
@@ -165,7 +226,14 @@ def _judge_joint(fits: list[tuple[str, FitResult, Path]], records) -> dict[str, 
     for i, name in enumerate(best.names):
         if name in best.verdict.undetermined:
             best.identifiable[i] = False
-    return {"result": best, "first_pass": None, "fixed": [], "valley": valley, "records": disagree}
+    return {
+        "result": best,
+        "first_pass": None,
+        "fixed": [],
+        "valley": valley,
+        "records": disagree,
+        "refits_nfev": refits_nfev,
+    }
 
 
 def _floor_gap(res: FitResult, checkpoint: Path) -> float:

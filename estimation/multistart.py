@@ -31,7 +31,7 @@ import pickle
 import threading
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass
 from pathlib import Path
@@ -80,7 +80,8 @@ class Run:
 
     index: int
     origin: str
-    """"start" (the user's) or "sobol"."""
+    """"start" (the fit's own), "sobol", or the label of a seeded point (``search``'s
+    ``seeds``: the joint fit's candidate starts)."""
     u_start: np.ndarray
     u_end: np.ndarray
     cost: float
@@ -162,20 +163,29 @@ def search(
     executor: Executor | None = None,
     ledger: Path | None = None,
     progress: Callable[[str], None] | None = None,
+    seeds: Sequence[tuple[str, np.ndarray]] = (),
 ) -> tuple[np.ndarray, dict[str, Any]]:
-    """(the best end point, the phase's record for estimates.json); see the module."""
+    """(the best end point, the phase's record for estimates.json); see the module.
+
+    ``seeds``: (label, point) starts placed right after ``u0``, before the Sobol points (the
+    joint fit's other candidate starts: the records' own end points, GLS, ...); at most
+    ``starts`` − 1 of them are used."""
     t0 = time.perf_counter()
     book = Ledger(ledger)
     offset = book.elapsed
     p = u0.size
-    points = [np.asarray(u0, float), *design(settings, lower, upper, settings.starts - 1)]
+    seeded = [(label, np.clip(np.asarray(u, float), lower, upper)) for label, u in seeds]
+    seeded = seeded[: max(settings.starts - 1, 0)]
+    sobol = design(settings, lower, upper, settings.starts - 1 - len(seeded))
+    points = [np.asarray(u0, float), *(u for _, u in seeded), *sobol]
+    origins = ["start", *(label for label, _ in seeded), *(["sobol"] * len(sobol))]
 
     def elapsed() -> float:
         return offset + time.perf_counter() - t0
 
     def short(i: int) -> Run:
         u, cost, nfev = local(points[i], settings.short_nfev)
-        run = Run(i, "start" if i == 0 else "sobol", points[i], u, cost, nfev)
+        run = Run(i, origins[i], points[i], u, cost, nfev)
         book.add("short", run, elapsed())
         return run
 

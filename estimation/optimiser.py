@@ -367,6 +367,7 @@ def fit(
     fd_step: float = FD_STEP,
     checkpoint: Path | None = None,
     multistart: MultiStart | None = None,
+    seeds: Sequence[tuple[str, np.ndarray]] = (),
     progress: Callable[[str], None] | None = None,
     ftol: float = 1e-8,
     xtol: float = 1e-8,
@@ -385,7 +386,8 @@ def fit(
 
     ``x0`` is a scaled start (default: the space's start).  With ``multistart`` (more than
     one start) the multi-start phase runs first and the fit continues from its best end
-    point (``estimation.multistart``).  ``checkpoint`` is the evaluation cache's file (and
+    point (``estimation.multistart``; ``seeds``, labelled scaled points, are its first starts
+    after ``x0``).  ``checkpoint`` is the evaluation cache's file (and
     ``<checkpoint>.starts`` the phase's ledger); a rerun with the same files replays
     finished work.
     """
@@ -464,6 +466,7 @@ def fit(
                 executor=executor,
                 ledger=None if checkpoint is None else checkpoint.with_suffix(".starts"),
                 progress=progress,
+                seeds=seeds,
             )
         res = local(u0, max_nfev)
         u = res.x

@@ -127,10 +127,8 @@ def _multistart(est: dict[str, Any], figs: Path) -> str:
     if waterfall is None:
         return ""
     rows, required = [], set()
-    for r in tables.sorted_records(est["records"]):
-        phase = r.get("global_phase") or {}
-        if not phase.get("runs"):
-            continue
+    for r in figures.multistart_fits(est):
+        phase = r["global_phase"]
         required.add(str(phase["hits_required"]))
         flag = "possibly not global" if phase.get("possibly_not_global") else ""
         rows.append(
@@ -146,7 +144,8 @@ def _multistart(est: dict[str, Any], figs: Path) -> str:
         "the best, and adds starts until the best cost is reached by "
         f"{' or '.join(sorted(required))} starts within the equal-cost tolerance "
         "(ΔSSR/s² ≤ χ²<sub>p,0.95</sub>) or its budget is spent.  A best reached by one start "
-        "only is <b>possibly not global</b>.</p>"
+        "only is <b>possibly not global</b>.  The joint fit's multi-start runs over the joint cost "
+        "of all estimation records, from its candidate starts and Sobol points.</p>"
     )
     head = ["record", "starts", "reached best", "stopped by", "best cost", "tolerance",
             "simulations", "flag"]  # fmt: skip

@@ -23,6 +23,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from orchestrator.console import disk_full
 
 from .execution import completed_interruptibly, map_interruptible
@@ -214,6 +216,7 @@ def finish_stage(
             "weighted (4.1)": table_point(space, thesis_set),
             "GLS": table_point(space, gls_set),
             **{i.stem: full_u(outcomes[i.stem]["result"], space) for i in fitted},
+            **_records_other_minima(fitted, outcomes, space),
         }
         joint_entry = joint_fit(
             JointResiduals([residuals[i.stem] for i in fitted], space),
@@ -262,6 +265,23 @@ def finish_stage(
     )
     result.write(out_dir)
     return result
+
+
+def _records_other_minima(
+    fitted: list[RecordInput], outcomes: dict[str, dict[str, Any]], space: ParameterSpace
+) -> dict[str, Any]:
+    """The end points of the records' multi-start fits refined to convergence, other than
+    the one each record's fit continued from: local minima of one record, which the joint
+    cost may rank differently (candidate starts of the joint fit, "<record> start <k>")."""
+    points = {}
+    for i in fitted:
+        phase = outcomes[i.stem]["result"].global_phase
+        if not phase or len(phase["lower"]) != len(space.names):
+            continue  # no multi-start, or a refit over a subset of the parameters
+        for run in phase["runs"]:
+            if run["refined"] and run["index"] != phase["best_start"]:
+                points[f"{i.stem} start {run['index']}"] = np.asarray(run["u_end"], float)
+    return points
 
 
 def _verify(

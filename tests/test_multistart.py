@@ -291,3 +291,66 @@ def test_resume_refines_what_the_uninterrupted_run_refined(tmp_path):
         (r["index"], r["cost"], r["refined"]) for r in whole["runs"]
     ]
     assert sum(r["refined"] for r in whole["runs"]) == 3
+
+
+class _DampedWave(_Wave):
+    """The wave at another operating point: its own damping and drift, the same f and a."""
+
+    def __init__(self, space: ParameterSpace, damping: float, seed: int) -> None:
+        self.space, self.damping = space, damping
+        self.t = np.linspace(0.0, 1.0, 400)
+        noise = SIGMA * np.random.default_rng(seed).standard_normal(self.t.size)
+        self.y = self.model(1.0, 3.0) + noise
+
+    def model(self, a: float, f: float) -> np.ndarray:
+        return np.exp(-self.damping * self.t) * np.sin(2 * np.pi * f * self.t) + a * self.t**2
+
+
+def test_the_joint_fit_searches_the_joint_cost_from_sobol_starts_too(wave, tmp_path):
+    """Issue 21, item 4: the joint fit's global phase runs over the joint cost.  Two records
+    of one wave at two operating points, each fitted locally from f = 6 Hz (as a record's fit
+    ends when its own phase misses the basin): both end in the wrong basin, and so do the
+    joint fits from every candidate (the records' end points, the start values) — the fits
+    the old code ran.  The joint multi-start's Sobol starts find the two records' common
+    minimum at the noise's cost, its refined fits are the equal-cost check's minima, and its
+    waterfall is in the entry."""
+    from estimation import joint_fit, progress, stage_inputs
+    from estimation.joint import JointResiduals
+
+    space = wave.space
+    parts = [_DampedWave(space, 1.0, 1), _DampedWave(space, 2.5, 2)]
+    own = [fit(p, max_nfev=50) for p in parts]
+    for res in own:
+        assert abs(res.values["Battery.tau_1"] - 3.0) > 1.5  # missed: a wrong basin
+        assert res.ssr > 1000 * 400 * SIGMA**2
+    candidates = {"start values": space.x0(), **{f"r{k}": r.u for k, r in enumerate(own)}}
+
+    class _Rec:
+        file = tmp_path / "r.csv"
+
+    options = stage_inputs.StageOptions(stage="battery", max_nfev=50)
+    entry = joint_fit.joint_fit(
+        JointResiduals(parts, space),
+        [_Rec(), _Rec()],
+        candidates,
+        options,
+        tmp_path,
+        None,
+        progress.Reporter("test", 1),
+    )
+    assert entry["status"] == "ok"
+    values = {n: p["value"] for n, p in entry["parameters"].items()}
+    assert values["Battery.tau_1"] == pytest.approx(3.0, abs=0.05)
+    assert values["Battery.A_0"] == pytest.approx(1.0, abs=0.05)
+    assert entry["ssr"] == pytest.approx(800 * SIGMA**2, rel=0.2)  # the noise's cost
+    phase = entry["global_phase"]
+    # the best candidate by joint cost first, the other two next, then Sobol points
+    assert [r["origin"] for r in phase["runs"][:3]] == [
+        "start",
+        *sorted(set(candidates) - {entry["started_from"]}, key=entry["start_candidates"].get),
+    ]
+    assert {r["origin"] for r in phase["runs"][3:]} == {"sobol"}
+    assert phase["runs"][phase["best_start"]]["origin"] == "sobol"
+    refined = [r for r in phase["runs"] if r["refined"] and r["index"] != phase["best_start"]]
+    assert len(entry["equal_cost_minima"]["minima"]) == len(refined) >= 1
+    assert (tmp_path / "joint.starts").is_file()  # its ledger: a stopped run resumes
