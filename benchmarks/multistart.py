@@ -20,10 +20,13 @@
   perturbed-truth campaigns of Model 2 and Model 1, but only the two 0 °C records (one
   fitted, one held out) and the battery fixed at the campaign's true battery instead of a
   battery stage's estimate; the cranking stage from ``--start thesis`` with its defaults
-  (multi-start on): held-out rpm Fit, each parameter against the truth.
+  (multi-start on): held-out rpm Fit, each parameter against the truth.  ``--records 3``:
+  the first three 0 °C records, the two drained ones fitted with ``--joint`` (its multi-start
+  over the joint cost) and the full one held out — the record held out with two.
 * **Part 5 — random starts, reduced**: the same Model 2 records and battery, the cranking
   stage from ``--random`` starts drawn uniformly in the scaled space within the bounds
-  (seeded): how many reach held-out rpm Fit ≥ 95 %.
+  (seeded; ``--first-random k`` skips the first k draws): how many reach held-out rpm Fit
+  ≥ 95 %.
 
 * **Part 6 — battery stage against 50 starts, reduced**: bundled records (``--battery-records``,
   default three), each fitted as the battery stage fits it (the default ``MultiStart``) and
@@ -239,8 +242,13 @@ def part3(rounds: int) -> dict[str, Any]:
     }
 
 
-def _campaign_and_battery(out: Path, model: int) -> tuple[list[Path], Path, dict[str, float]]:
-    """The perturbed-truth campaign's two 0 °C records, a file of its true battery, the truth."""
+def _campaign_and_battery(
+    out: Path, model: int, records: int = 2
+) -> tuple[list[Path], Path, dict[str, float]]:
+    """The perturbed-truth campaign's first ``records`` 0 °C records (full battery, then
+    drained), a file of its true battery, the truth.  With 2 the stage fits one and holds out
+    the other; with 3 it fits two (the drained ones: the joint fit's multi-start runs) and
+    holds out the full one, the record held out with 2."""
     from fmus.parameters import load, save
 
     eb = script_module("estimation")
@@ -248,59 +256,79 @@ def _campaign_and_battery(out: Path, model: int) -> tuple[list[Path], Path, dict
         truth_path = eb.truth_file(out)
     else:
         truth_path = eb.truth_file(out, eb.PERTURBATION_MODEL1, "truth_model1.json")
-    folder = out / f"campaign_model{model}"
+    folder = out / (f"campaign_model{model}" + ("" if records == 2 else f"_{records}"))
     if not (folder / "truth.json").exists():
         eb.crank(
             "campaign", "--model", str(model), "--out", str(folder), "--truth", str(truth_path),
             "--seed", "7", "--sample-rate", "1000", "--drain", "60",
-            "--max-per-temperature", "2", f"--temperatures={eb.THESIS_START_TEMPERATURE}",
+            "--max-per-temperature", str(records), f"--temperatures={eb.THESIS_START_TEMPERATURE}",
         )  # fmt: skip
     battery = out / f"battery_model{model}.json"
     save({"Battery": load(folder / "truth.json")["Battery"]}, battery)
-    files = eb.cranking_files(folder, (eb.THESIS_START_TEMPERATURE,))
+    t = eb.THESIS_START_TEMPERATURE
+    files = [folder / f"crank_{t:+g}C_{k:02d}.csv" for k in range(1, records + 1)]
     return files, battery, eb.flat_truth(folder)
 
 
 def _cranking(out: Path, model: int, files, battery, truth, *extra) -> dict[str, Any]:
+    """The cranking stage on ``files`` (``--joint`` with two or more fitted) and its numbers,
+    with each multi-start phase's starts, stop, hits and simulations (the records', then the
+    joint fit's)."""
     eb = script_module("estimation")
     result = eb.cranking_part(out, model, files, battery, truth, *extra)
     est = eb.load_estimates(out)
-    (rec,) = [r for r in est["records"] if r.get("role") == "estimation"]
-    phase = rec.get("global_phase") or {}
-    result["multistart"] = {k: phase.get(k) for k in ("starts", "stopped", "hits", "nfev")}
+    phases = {
+        Path(r["file"]).stem: r.get("global_phase") or {}
+        for r in est["records"]
+        if r.get("role") == "estimation"
+    }
+    phases["joint"] = (est.get("joint") or {}).get("global_phase") or {}
+    keys = ("starts", "stopped", "hits", "nfev", "best_start")
+    result["multistart"] = {k: {f: v.get(f) for f in keys} for k, v in phases.items() if v}
+    if phases["joint"]:
+        best = phases["joint"]["runs"][phases["joint"]["best_start"]]
+        result["multistart"]["joint"]["best_origin"] = best["origin"]
     return result
 
 
-def part4(out: Path) -> dict[str, Any]:
+def part4(out: Path, records: int = 2, models: tuple[int, ...] = (2, 1)) -> dict[str, Any]:
     results = {}
-    for model in (2, 1):
-        files, battery, truth = _campaign_and_battery(out, model)
+    joint = ("--joint",) if records > 2 else ()
+    for model in models:
+        files, battery, truth = _campaign_and_battery(out, model, records)
         r = _cranking(
-            out / f"thesis_model{model}", model, files, battery, truth, "--start", "thesis"
-        )
+            out / f"thesis_model{model}_{records}", model, files, battery, truth,
+            "--start", "thesis", *joint,
+        )  # fmt: skip
         results[f"model{model}"] = r
         log(f"part 4 Model {model}: held out {r['held_out']}, wrong {r['determined_but_wrong']}")
     return results
 
 
-def part5(out: Path, n: int) -> dict[str, Any]:
+def part5(out: Path, n: int, records: int = 2, first: int = 0) -> dict[str, Any]:
     from fmus.parameters import physical_defaults, save
 
-    files, battery, truth = _campaign_and_battery(out, 2)
+    files, battery, truth = _campaign_and_battery(out, 2, records)
+    joint = ("--joint",) if records > 2 else ()
     space = ParameterSpace.from_keys(stage_inputs.CRANKING_FREE[2], physical_defaults())
     lo, hi = space.bounds
     rng = np.random.default_rng(2026)
     runs = []
     for k in range(n):
         u = lo + rng.random(lo.size) * (hi - lo)
+        if k < first:
+            continue  # the same draws as a run from 0: start k is always the same point
         start: dict[str, dict[str, float]] = {}
         for key, value in space.values(u).items():
             fmu, name = key.split(".", 1)
             start.setdefault(fmu, {})[name] = value
         path = out / f"random_start_{k}.json"
         save(start, path)
-        r = _cranking(out / f"random_{k}", 2, files, battery, truth, "--start", str(path))
+        r = _cranking(
+            out / f"random_{k}_{records}", 2, files, battery, truth, "--start", str(path), *joint
+        )
         r["start_u"] = u.tolist()
+        r["start_index"] = k
         runs.append(r)
         log(f"part 5 start {k}: held out {r['held_out']}")
     return {"runs": runs}
@@ -344,6 +372,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rounds", type=int, default=2)
     p.add_argument("--random", type=int, default=10, help="part 5: random starts")
     p.add_argument(
+        "--first-random", type=int, default=0, help="part 5: skip the random starts before this"
+    )
+    p.add_argument(
+        "--records",
+        type=int,
+        default=2,
+        choices=(2, 3),
+        help="parts 4, 5: 0 C records (2: one fitted, one held out; 3: two fitted with --joint)",
+    )
+    p.add_argument("--models", default="2,1", help="part 4: the models, in order")
+    p.add_argument(
         "--battery-records",
         default="crank_-20C_01.csv,crank_+10C_01.csv,crank_+35C_02.csv",
         help="part 6: bundled records",
@@ -360,9 +399,10 @@ def main(argv: list[str] | None = None) -> int:
     if 3 in parts:
         results["workers"] = part3(args.rounds)
     if 4 in parts:
-        results["thesis_start"] = part4(args.out)
+        models = tuple(int(m) for m in args.models.split(","))
+        results["thesis_start"] = part4(args.out, args.records, models)
     if 5 in parts:
-        results["random_starts"] = part5(args.out, args.random)
+        results["random_starts"] = part5(args.out, args.random, args.records, args.first_random)
     if 6 in parts:
         results["battery_50"] = part6(args.battery_records.split(","))
     print(f"multi-start benchmark, {machine['date']}; {load_note(machine)}")

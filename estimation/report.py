@@ -144,9 +144,14 @@ def _multistart(est: dict[str, Any], figs: Path) -> str:
         "the best, and adds starts until the best cost is reached by "
         f"{' or '.join(sorted(required))} starts within the equal-cost tolerance "
         "(ΔSSR/s² ≤ χ²<sub>p,0.95</sub>) or its budget is spent.  A best reached by one start "
-        "only is <b>possibly not global</b>.  The joint fit's multi-start runs over the joint cost "
-        "of all estimation records, from its candidate starts and Sobol points.</p>"
+        "only is <b>possibly not global</b>."
     )
+    if any(r["file"] == figures.JOINT_FIT for r in figures.multistart_fits(est)):
+        text += (
+            "  The joint fit's multi-start runs over the joint cost of all estimation records, "
+            "from its best candidate start, the next best and Sobol points."
+        )
+    text += "</p>"
     head = ["record", "starts", "reached best", "stopped by", "best cost", "tolerance",
             "simulations", "flag"]  # fmt: skip
     params = figures.multistart_parameters(est, figs / "multistart_parameters.png")

@@ -258,6 +258,33 @@ def test_report_shows_waterfall_end_points_and_the_possibly_not_global_fit(tmp_p
     ]
     assert sorted(rows) == sorted(expected)
     assert section.count("possibly not global") >= 2  # the explanation and the one record
+    assert "<td>joint fit</td>" not in section  # no joint fit, no joint row
+
+
+def test_report_shows_the_joint_fits_multistart_beside_the_records(tmp_path):
+    """The joint fit's phase (over the joint cost) is a row of the table and a panel of the
+    waterfall, annotated with the candidate it started from."""
+    from estimates_fixture import battery_folder
+
+    from estimation import figures
+    from estimation.report import write_report
+
+    folder = tmp_path / "battery"
+    est = battery_folder(folder)
+    fitted = [r for r in est["records"] if r["role"] == "estimation" and r["status"] == "ok"]
+    fitted[0]["global_phase"] = _phase(0.5, 16)
+    joint = _phase(1e-9, 8)
+    est["joint"] = {"status": "ok", "started_from": "GLS", "global_phase": joint}
+    assert [Path(r["file"]).name for r in figures.multistart_fits(est)] == [
+        Path(fitted[0]["file"]).name,
+        "joint fit",
+    ]
+    (folder / "estimates.json").write_text(json.dumps(est))
+    page = write_report(folder).read_text()
+    section = page[page.index("<h3>Multi-start</h3>") :]
+    row = f"<tr><td>joint fit</td><td>{joint['starts']}</td><td>{joint['hits']}</td>"
+    assert row + f"<td>{joint['stopped']}</td>" in section
+    assert (folder / "figures" / "multistart_waterfall.png").stat().st_size > 10_000
     for png in ("multistart_waterfall.png", "multistart_parameters.png"):
         assert (folder / "figures" / png).stat().st_size > 10_000
 
