@@ -1,20 +1,20 @@
 """The stage's joint fit (``--joint``) and its equal-cost check.
 
 All estimation records are fitted at once with shared parameters (``joint.JointResiduals``).
-Its global phase is a multi-start over the *joint* cost (``estimation.multistart``, the
-stage's ``--starts``/``--budget-s``/seed and stop rule): one record does not determine the
-parameters that carry a fit to another operating point, so the per-record fits' basins need
-not hold the joint minimum (issue 21: from ``--start thesis`` the per-record multi-start
-reached its best once in 16 starts, and the joint fit from its end points stayed in that
-basin).  The phase starts from the best candidate by joint cost (``joint.choose_start``:
-the records' own estimates, their multi-starts' other refined end points, the (4.1) set, the
-GLS set, the start values), then the ``JOINT_SEEDS`` next best candidates, then scrambled-
-Sobol points.  Its refined fits are true alternative minima of the joint cost: they are what
-the equal-cost check compares (``identifiability.valley_verdict``); with the multi-start off
-(``--starts 1``) the joint fit is refitted from the ``ALTERNATIVE_STARTS`` next-best
-candidates instead.  The records' disagreement (``identifiability.record_disagreement``)
-adds what no Jacobian sees.  The result is checkpointed in ``joint.result.pkl``, the phase's
-starts in ``joint.starts``.
+The cranking stage's joint fit has a global phase: a multi-start over the *joint* cost
+(``estimation.multistart``, the stage's ``--starts``/``--budget-s``/seed and stop rule): one
+record does not determine the parameters that carry a fit to another operating point, so the
+per-record fits' basins need not hold the joint minimum (issue 21: from ``--start thesis``
+the per-record multi-start reached its best once in 16 starts).  The phase starts from the
+best candidate by joint cost (``joint.choose_start``: the records' own estimates, their
+multi-starts' other refined end points, the (4.1) set, the GLS set, the start values), then
+the ``JOINT_SEEDS`` next best candidates, then scrambled-Sobol points.  Its refined fits are
+true alternative minima of the joint cost: they are what the equal-cost check compares
+(``identifiability.valley_verdict``); with the multi-start off (``--starts 1``, or the
+battery stage: ``MULTISTART_STAGE``) the joint fit is refitted from the
+``ALTERNATIVE_STARTS`` next-best candidates instead.  The records' disagreement
+(``identifiability.record_disagreement``) adds what no Jacobian sees.  The result is
+checkpointed in ``joint.result.pkl``, the phase's starts in ``joint.starts``.
 """
 
 from __future__ import annotations
@@ -56,6 +56,13 @@ cost; the batch's other starts are Sobol points over the joint cost): the record
 tried first, the rest of the box too."""
 
 
+MULTISTART_STAGE = "cranking"
+"""The stage whose joint fit runs the multi-start.  The battery stage's joint fits (the
+kinetic structure candidates', 7 records of 8 parameters) keep the refits from the next-best
+candidates: there the records' fits share a basin, and a phase of 7-record points would cost
+several times the refits it replaces (the main job's ≤ 5 min budget, issue 21)."""
+
+
 ALTERNATIVE_STARTS = 2
 """With the multi-start off: joint refits from the next-best candidates after the chosen
 start (``_alternative_fits``).
@@ -88,6 +95,8 @@ def joint_fit(joint, fitted, candidates, options, ckpt, executor, reporter, reco
             reporter.note(f"joint fit starts from {chosen} (cost {costs[chosen]:.4g})")
             opts = replace(options, ftol=JOINT_FTOL)
             seeds = _seeds(candidates, costs, chosen)
+            if options.stage != MULTISTART_STAGE:
+                opts, seeds = replace(opts, starts=1), ()
             task = FitTask("joint", joint, opts, evals, False, x0, seeds=seeds)
             first = run_task(task, executor, reporter.live("joint"))["result"]
             if first.global_phase:

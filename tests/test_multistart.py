@@ -355,16 +355,19 @@ def test_the_joint_fit_searches_the_joint_cost_from_sobol_starts_too(wave, tmp_p
     class _Rec:
         file = tmp_path / "r.csv"
 
-    options = stage_inputs.StageOptions(stage="battery", max_nfev=50)
-    entry = joint_fit.joint_fit(
-        JointResiduals(parts, space),
-        [_Rec(), _Rec()],
-        candidates,
-        options,
-        tmp_path,
-        None,
-        progress.Reporter("test", 1),
-    )
+    def joint(stage: str, folder: Path) -> dict:
+        folder.mkdir(exist_ok=True)
+        options = stage_inputs.StageOptions(stage=stage, max_nfev=50)
+        residuals = JointResiduals(parts, space)
+        reporter = progress.Reporter("test", 1)
+        return joint_fit.joint_fit(
+            residuals, [_Rec(), _Rec()], candidates, options, folder, None, reporter
+        )
+
+    # the battery stage's joint fit keeps the refits from the candidates (cost), and misses
+    old = joint("battery", tmp_path / "battery")
+    assert not old["global_phase"] and abs(old["parameters"]["Battery.tau_1"]["value"] - 3) > 0.5
+    entry = joint("cranking", tmp_path)
     assert entry["status"] == "ok"
     values = {n: p["value"] for n, p in entry["parameters"].items()}
     assert values["Battery.tau_1"] == pytest.approx(3.0, abs=0.05)
