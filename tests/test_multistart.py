@@ -258,6 +258,33 @@ def test_report_shows_waterfall_end_points_and_the_possibly_not_global_fit(tmp_p
     ]
     assert sorted(rows) == sorted(expected)
     assert section.count("possibly not global") >= 2  # the explanation and the one record
+    assert "<td>joint fit</td>" not in section  # no joint fit, no joint row
+
+
+def test_report_shows_the_joint_fits_multistart_beside_the_records(tmp_path):
+    """The joint fit's phase (over the joint cost) is a row of the table and a panel of the
+    waterfall, annotated with the candidate it started from."""
+    from estimates_fixture import battery_folder
+
+    from estimation import figures
+    from estimation.report import write_report
+
+    folder = tmp_path / "battery"
+    est = battery_folder(folder)
+    fitted = [r for r in est["records"] if r["role"] == "estimation" and r["status"] == "ok"]
+    fitted[0]["global_phase"] = _phase(0.5, 16)
+    joint = _phase(1e-9, 8)
+    est["joint"] = {"status": "ok", "started_from": "GLS", "global_phase": joint}
+    assert [Path(r["file"]).name for r in figures.multistart_fits(est)] == [
+        Path(fitted[0]["file"]).name,
+        "joint fit",
+    ]
+    (folder / "estimates.json").write_text(json.dumps(est))
+    page = write_report(folder).read_text()
+    section = page[page.index("<h3>Multi-start</h3>") :]
+    row = f"<tr><td>joint fit</td><td>{joint['starts']}</td><td>{joint['hits']}</td>"
+    assert row + f"<td>{joint['stopped']}</td>" in section
+    assert (folder / "figures" / "multistart_waterfall.png").stat().st_size > 10_000
     for png in ("multistart_waterfall.png", "multistart_parameters.png"):
         assert (folder / "figures" / png).stat().st_size > 10_000
 
@@ -366,3 +393,69 @@ def test_a_resumed_search_judges_each_batch_by_the_refinements_made_so_far(tmp_p
     assert (whole["stopped"], whole["starts"]) == ("hits", 8)
     _, again = search(local, lo, lo, hi, settings, 1000, 50, ledger=ledger)
     assert (again["stopped"], again["starts"], again["resumed_runs"]) == ("hits", 8, 10)
+
+
+class _DampedWave(_Wave):
+    """The wave at another operating point: its own damping and drift, the same f and a."""
+
+    def __init__(self, space: ParameterSpace, damping: float, seed: int) -> None:
+        self.space, self.damping = space, damping
+        self.t = np.linspace(0.0, 1.0, 400)
+        noise = SIGMA * np.random.default_rng(seed).standard_normal(self.t.size)
+        self.y = self.model(1.0, 3.0) + noise
+
+    def model(self, a: float, f: float) -> np.ndarray:
+        return np.exp(-self.damping * self.t) * np.sin(2 * np.pi * f * self.t) + a * self.t**2
+
+
+def test_the_joint_fit_searches_the_joint_cost_from_sobol_starts_too(wave, tmp_path):
+    """Issue 21, item 4: the joint fit's global phase runs over the joint cost.  Two records
+    of one wave at two operating points, each fitted locally from f = 6 Hz (as a record's fit
+    ends when its own phase misses the basin): both end in the wrong basin, and so do the
+    joint fits from every candidate (the records' end points, the start values) — the fits
+    the old code ran.  The joint multi-start's Sobol starts find the two records' common
+    minimum at the noise's cost, its refined fits are the equal-cost check's minima, and its
+    waterfall is in the entry."""
+    from estimation import joint_fit, progress, stage_inputs
+    from estimation.joint import JointResiduals
+
+    space = wave.space
+    parts = [_DampedWave(space, 1.0, 1), _DampedWave(space, 2.5, 2)]
+    own = [fit(p, max_nfev=50) for p in parts]
+    for res in own:
+        assert abs(res.values["Battery.tau_1"] - 3.0) > 1.5  # missed: a wrong basin
+        assert res.ssr > 1000 * 400 * SIGMA**2
+    candidates = {"start values": space.x0(), **{f"r{k}": r.u for k, r in enumerate(own)}}
+
+    class _Rec:
+        file = tmp_path / "r.csv"
+
+    def joint(stage: str, folder: Path) -> dict:
+        folder.mkdir(exist_ok=True)
+        options = stage_inputs.StageOptions(stage=stage, max_nfev=50)
+        residuals = JointResiduals(parts, space)
+        reporter = progress.Reporter("test", 1)
+        return joint_fit.joint_fit(
+            residuals, [_Rec(), _Rec()], candidates, options, folder, None, reporter
+        )
+
+    # the battery stage's joint fit keeps the refits from the candidates (cost), and misses
+    old = joint("battery", tmp_path / "battery")
+    assert not old["global_phase"] and abs(old["parameters"]["Battery.tau_1"]["value"] - 3) > 0.5
+    entry = joint("cranking", tmp_path)
+    assert entry["status"] == "ok"
+    values = {n: p["value"] for n, p in entry["parameters"].items()}
+    assert values["Battery.tau_1"] == pytest.approx(3.0, abs=0.05)
+    assert values["Battery.A_0"] == pytest.approx(1.0, abs=0.05)
+    assert entry["ssr"] == pytest.approx(800 * SIGMA**2, rel=0.2)  # the noise's cost
+    phase = entry["global_phase"]
+    # the best candidate by joint cost first, the other two next, then Sobol points
+    assert [r["origin"] for r in phase["runs"][:3]] == [
+        "start",
+        *sorted(set(candidates) - {entry["started_from"]}, key=entry["start_candidates"].get),
+    ]
+    assert {r["origin"] for r in phase["runs"][3:]} == {"sobol"}
+    assert phase["runs"][phase["best_start"]]["origin"] == "sobol"
+    refined = [r for r in phase["runs"] if r["refined"] and r["index"] != phase["best_start"]]
+    assert len(entry["equal_cost_minima"]["minima"]) == len(refined) >= 1
+    assert (tmp_path / "joint.starts").is_file()  # its ledger: a stopped run resumes
