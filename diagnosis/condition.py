@@ -126,6 +126,11 @@ switch-on instant in record time [s]), in the order of the fitted vector."""
 
 T0_UNIT = 0.1
 """[s] scale of t_0 in the fit's space (``FreeParameter.unit``): FD_STEP is then 0.3 ms."""
+T0_SHIFT = FD_STEP * T0_UNIT
+"""[s] The shift over which t_0's Jacobian column is differenced from the simulation at the
+current point (``CrankingResiduals``' ``t0_shift``): the central difference's own 0.3 ms, so
+the column is the one the fit's two simulations per Jacobian measured for it before, now
+without them — a third of each Jacobian (benchmarks/README.md, issue 24)."""
 T0_MARGIN = 0.25
 """Bounds of t_0 beyond the interval that must hold it, in sample periods (see
 ``switch_on_bounds``)."""
@@ -787,6 +792,7 @@ def fit_condition(
             outputs=outputs,
             label=prep.path.name,
             speed_sensor=prep.speed_sensor,
+            t0_shift=T0_SHIFT,
         )
 
     space2 = condition_space(

@@ -72,7 +72,9 @@ class EvaluationCache:
     """Residual vectors by the exact bytes of u; optionally appended to a checkpoint file.
 
     The file is a sequence of pickled (key, r, error) records; a record cut short by a kill
-    is ignored on reading, so the cache never holds a partial vector.
+    is ignored on reading, so the cache never holds a partial vector.  An evaluation's known
+    Jacobian columns (``Evaluation.columns``) stay in memory: the diagnosis's fits, the only
+    ones that have them, keep no checkpoint.
     """
 
     def __init__(self, path: Path | None = None) -> None:
@@ -215,25 +217,39 @@ class Evaluator:
         ``central``: (r(u + h e_j) − r(u − h e_j)) / 2h, each side cut at its bound (one-sided
         at a bound): twice the simulations, but no error of the second derivative — which
         across a narrow curved valley is larger than the step the fit still has to make
-        (``fit``'s ``fd_scheme``)."""
+        (``fit``'s ``fd_scheme``).
+
+        The columns the residuals give with their evaluation at ``u`` (``known_columns``: a
+        switch-on instant's, ``CrankingResiduals``) are taken from it, not differenced: the
+        evaluation at u is the fit's current point, already simulated.  Where it failed, or
+        came from a checkpoint file (which keeps no columns), they are differenced too."""
         u = np.asarray(u, float)
+        known: dict[int, np.ndarray] = {}
+        if getattr(self.residuals, "known_columns", ()):
+            at = self.one(u)
+            if at.error is None and at.columns:
+                known = at.columns
+        todo = [j for j in range(u.size) if j not in known]
+        cols = dict(known)
         if central:
             lo, hi = np.maximum(u - step, lower), np.minimum(u + step, upper)
             points = []
-            for j in range(u.size):
+            for j in todo:
                 a, b = u.copy(), u.copy()
                 a[j], b[j] = lo[j], hi[j]
                 points += [a, b]
             out = self.many(points)
-            return np.column_stack(
-                [(out[2 * j + 1].r - out[2 * j].r) / (hi[j] - lo[j]) for j in range(u.size)]
-            )
-        steps = np.where(u + step <= upper, step, -step)
-        points = [u.copy() for _ in range(u.size)]
-        for j, p in enumerate(points):
-            p[j] += steps[j]
-        r0, *cols = self.many([u, *points])
-        return np.column_stack([(c.r - r0.r) / h for c, h in zip(cols, steps, strict=True)])
+            for i, j in enumerate(todo):
+                cols[j] = (out[2 * i + 1].r - out[2 * i].r) / (hi[j] - lo[j])
+        else:
+            steps = np.where(u + step <= upper, step, -step)
+            points = [u.copy() for _ in todo]
+            for j, p in zip(todo, points, strict=True):
+                p[j] += steps[j]
+            r0, *out = self.many([u, *points])
+            for j, c in zip(todo, out, strict=True):
+                cols[j] = (c.r - r0.r) / steps[j]
+        return np.column_stack([cols[j] for j in range(u.size)])
 
 
 @dataclass

@@ -245,6 +245,9 @@ class Evaluation:
 
     r: np.ndarray
     error: str | None = None
+    columns: dict[int, np.ndarray] | None = None
+    """∂r/∂u_j at this point for the coordinates j the residuals give without a simulation of
+    their own (``known_columns``; a switch-on instant's, ``CrankingResiduals``); None: none."""
 
 
 class _Residuals:
@@ -267,10 +270,20 @@ class _Residuals:
         """Residual per output = weight·(measured − simulated)."""
         raise NotImplementedError
 
+    known_columns: tuple[int, ...] = ()
+    """Coordinates of u whose Jacobian column ``evaluate`` returns with the residuals
+    (``Evaluation.columns``), so that a finite-difference Jacobian need not simulate them."""
+
     def simulate(self, u: np.ndarray) -> dict[str, np.ndarray]:
         """Time (on the record's samples, record time) and each simulated output at ``u``."""
         with _IN_PROCESS:
             return self._simulate(self.space.to_parameters(u))
+
+    def _simulate_with_columns(
+        self, u: np.ndarray
+    ) -> tuple[dict[str, np.ndarray], dict[int, np.ndarray] | None]:
+        """Hook: ``simulate(u)`` and the ``known_columns`` from the same simulation (none)."""
+        return self.simulate(u), None
 
     def evaluate(self, u: np.ndarray) -> Evaluation:
         """Residual vector at the scaled point ``u``; a failed simulation is penalised."""
@@ -278,10 +291,11 @@ class _Residuals:
         weights = self._weights()
         check_interrupt()  # Ctrl-C between simulations, never inside an FMU call
         try:
-            r = self.residuals_of(self.simulate(u))
+            sim, columns = self._simulate_with_columns(u)
+            r = self.residuals_of(sim)
             if not np.all(np.isfinite(r)):
                 raise FloatingPointError("simulation produced non-finite values")
-            return Evaluation(r)
+            return Evaluation(r, columns=columns)
         except Exception as e:  # any failure of the FMUs or the master is a penalty
             check_interrupt()  # ... unless it was the user's Ctrl-C
             if disk_full(e):  # ... or a full disk (extracting the FMUs): no trial point's fault
@@ -459,6 +473,21 @@ class CrankingResiduals(_Residuals):
     simulated crank angle, (N2) within the first one, unquantised).  Residuals of each output
     are divided by the measured signal's standard deviation and by √(samples), so that every
     output contributes alike whatever its unit and length.
+
+    With ``t0_shift`` [s] (and ``Record.t_0`` free) ``evaluate`` also returns t_0's Jacobian
+    column, with no simulation of its own: shifting the switch-on instant shifts the simulated
+    readings along the record's time, y_i(t_0) = ŷ(t_i − t_0) with ŷ the sensor's reading of
+    the one trajectory, so ∂r_i/∂t_0 = w·ŷ'(t_i − t_0) (r = w·(m − y)), the time derivative of
+    the simulated signal.  It is taken as the central difference (ŷ(τ + h) − ŷ(τ − h))/2h of
+    that trajectory's readings, h = ``t0_shift``, each side cut at t_0's bounds: the
+    column a central finite difference of the fit measured with two simulations (their
+    trajectories are the same, only shifted; at the last sample, whose τ + h lies beyond the
+    trajectory's end, it is one-sided).  The cut matters: the readings are piecewise linear
+    between communication points (1 ms), so where t_0 sits on a sample instant (an upper
+    bound, where a diagnosis's t_0 often ends) every sample sits on a kink, and the one-sided
+    and the central difference differ by the signal's change of slope over a step — measured
+    on the 2 × 3 fleet, σ of SOC_0 and R_00 moved by −10 … +21 % with the uncut difference
+    (benchmarks/README.md, issue 24).
     """
 
     def __init__(
@@ -476,6 +505,7 @@ class CrankingResiduals(_Residuals):
         label: str = "",
         accuracy: SensorAccuracy | None = None,
         speed_sensor: SpeedSensor | None = None,
+        t0_shift: float | None = None,
     ) -> None:
         inside = (record.t >= t_switch) & (record.t <= t_end)
         self.t = record.t[inside]
@@ -493,10 +523,19 @@ class CrankingResiduals(_Residuals):
         self.step = step
         self.label = label
         self.accuracy = accuracy
+        self.t0_shift = t0_shift
 
     @property
     def n(self) -> int:
         return self.t.size * len(self.outputs)
+
+    @property
+    def known_columns(self) -> tuple[int, ...]:
+        """t_0's coordinate when ``t0_shift`` is set and t_0 is free (class docstring)."""
+        key = f"{RECORD}.t_0"
+        if self.t0_shift is None or key not in self.space.names:
+            return ()
+        return (self.space.names.index(key),)
 
     def measured(self) -> dict[str, np.ndarray]:
         return self._measured
@@ -510,19 +549,24 @@ class CrankingResiduals(_Residuals):
     def _key(self) -> tuple:
         return cosim_key(self.model, self.ssp, self.step)
 
-    def _simulate(self, parameters: ParameterSet) -> dict[str, np.ndarray]:
+    def _trajectory(self, parameters: ParameterSet) -> tuple[Any, int]:
+        """The co-simulation from the switch-on instant to the window's end, and n_cyl."""
         s = system(self.model)
         master = _simulator(self._key(), lambda: _make_master(self.model, self.ssp, self.step))
         params = {c: parameters[c] for c in s.components}
-        t_0 = self.switch_on(parameters)
-        res = master.run(float(self.t[-1] - t_0), parameters=params)
+        res = master.run(float(self.t[-1] - self.switch_on(parameters)), parameters=params)
+        return res, int(params[s.engine]["n_cyl"])
+
+    def _read(self, res: Any, t_0: float, n_cyl: int) -> dict[str, np.ndarray]:
+        """The record's samples as the sensors read the trajectory ``res`` started at ``t_0``."""
+        s = system(self.model)
         t_sim = res.time + t_0
         speed = self.speed_sensor.mean_speed(
             t_sim,
             res[f"{s.engine}.theta"],
             res[f"{s.engine}.omega"],
             np.minimum(self.t, t_sim[-1]),  # the stop time, in floating point
-            int(params[s.engine]["n_cyl"]),
+            n_cyl,
             partial=True,
         )
         out = {"I": res[f"{s.starter}.I"], "U_b": res[f"{s.battery}.U_b"]}
@@ -531,6 +575,41 @@ class CrankingResiduals(_Residuals):
             "rpm": speed * RPM_PER_RAD_S,
             **{k: np.interp(self.t, t_sim, v) for k, v in out.items()},
         }
+
+    def _simulate(self, parameters: ParameterSet) -> dict[str, np.ndarray]:
+        res, n_cyl = self._trajectory(parameters)
+        return self._read(res, self.switch_on(parameters), n_cyl)
+
+    def _simulate_with_columns(
+        self, u: np.ndarray
+    ) -> tuple[dict[str, np.ndarray], dict[int, np.ndarray] | None]:
+        """The simulation at ``u`` and, with ``t0_shift``, t_0's column (class docstring)."""
+        known = self.known_columns
+        if not known:
+            return self.simulate(u), None
+        j = known[0]
+        parameters = self.space.to_parameters(u)
+        t_0 = self.switch_on(parameters)
+        h = float(self.t0_shift)
+        up = max(min(h, self.space.free[j].upper - t_0), 0.0)  # cut at t_0's bounds, as a
+        down = max(min(h, t_0 - self.space.free[j].lower), 0.0)  # central difference is
+        if up + down == 0.0:
+            return self.simulate(u), None
+        with _IN_PROCESS:
+            res, n_cyl = self._trajectory(parameters)
+            sim = self._read(res, t_0, n_cyl)
+            later = self._read(res, t_0 + up, n_cyl) if up > 0.0 else sim  # ŷ(τ − up)
+            earlier = self._read(res, t_0 - down, n_cyl) if down > 0.0 else sim  # ŷ(τ + down)
+            beyond = self.t > res.time[-1] + t_0 - down  # ŷ(τ + down) past its end:
+            back = up or down  # there the one-sided (ŷ(τ) − ŷ(τ − back))/back
+            before = later if up > 0.0 else self._read(res, t_0 + back, n_cyl)
+        weights = self._weights()
+        dr_dt0 = []
+        for k in self.outputs:
+            dy = (later[k] - earlier[k]) / (up + down)
+            dy[beyond] = (before[k][beyond] - sim[k][beyond]) / back
+            dr_dt0.append(-weights[k] * dy)
+        return sim, {j: np.concatenate(dr_dt0) * float(self.space.dvalue_du(u)[j])}
 
     def switch_on(self, parameters: ParameterSet) -> float:
         """The switch-on instant t_0 [s, record time] of ``parameters`` (class docstring)."""

@@ -15,8 +15,15 @@ import pytest
 from cranking import artifacts
 from cranking.systems import full_parameters
 from diagnosis.calibration import Calibration
-from diagnosis.condition import T0_UNIT, prepare_record
-from estimation.optimiser import fit
+from diagnosis.condition import (
+    FD_STEP,
+    T0_SHIFT,
+    T0_UNIT,
+    _local_fit,
+    condition_space,
+    prepare_record,
+)
+from estimation.optimiser import Evaluator, fit
 from estimation.residuals import RECORD, CrankingResiduals
 from estimation.space import FreeParameter, ParameterSpace
 from fmus.parameters import merge
@@ -131,3 +138,92 @@ def test_switch_on_recovered_from_eec1_speed_alone(onboard_crank) -> None:
     result = fit(res, space, space.x0(), max_nfev=20, fd_step=1e-3, ftol=1e-10, xtol=1e-10)
     assert result.x[0] == pytest.approx(made.t_switch_on, abs=1e-4)
     assert result.fit["rpm"]["fit_percent"] > 99.0
+
+
+def _condition_residuals(prep, base, outputs, t0_shift):
+    """SOC_0, R_00 and t_0 free, as a diagnosis fits them (``condition_space``)."""
+    space = condition_space(
+        Calibration(2, full_parameters(2), {}), T_C, ("Battery.SOC_0", "Battery.R_00"),
+        prep.switch_on,
+    )  # fmt: skip
+    space = ParameterSpace(space.free, merge(base, {RECORD: {"t_0": prep.switch_on["start"]}}))
+    res = CrankingResiduals(
+        prep.record, 2, space.base, space, t_switch=prep.t_switch, t_end=prep.t_end,
+        ssp=artifacts.ssp_path(2), outputs=outputs, speed_sensor=prep.speed_sensor,
+        t0_shift=t0_shift,
+    )  # fmt: skip
+    return res, space
+
+
+@pytest.mark.parametrize(
+    ("crank", "sensors", "outputs"),
+    [("cell_crank", "speed+voltage+current", ("rpm", "U_b", "I")),
+     ("onboard_crank", "speed", ("rpm",))],
+)  # fmt: skip
+def test_t0_column_from_the_simulation_is_the_central_difference(
+    crank, sensors, outputs, request
+) -> None:
+    """t_0's Jacobian column taken from the simulation at the point itself (the time
+    derivative of its readings, ``t0_shift``) is the column a central finite difference
+    measures with two simulations: equal to 1e-9 of its size on every sample but the last
+    (where the shifted trajectory ends early and the column is one-sided), 1e-2 over all;
+    inside t_0's bounds and at its upper bound (one-sided there, as the difference is), on
+    the 1 kHz cell record (its voltage step at the switch-on) and the EEC1 angle-window
+    speed.  The other columns are the same differences as before, bit for bit; the Jacobian
+    costs 4 simulations instead of 6."""
+    made, base = request.getfixturevalue(crank)
+    prep = prepare_record(made.record, Path("r.csv"), sensors=sensors, n_cyl=5)
+    new, space = _condition_residuals(prep, base, outputs, T0_SHIFT)
+    old, _ = _condition_residuals(prep, base, outputs, None)
+    lo, hi = space.bounds
+    u = space.scale([0.55, 1.3 * base["Battery"]["R_00"] / R_RATIO, prep.switch_on["start"]])
+    assert lo[2] + FD_STEP < u[2] < hi[2] - FD_STEP  # both sides of the difference inside
+    n = new.t.size
+    inner = np.delete(np.arange(n * len(outputs)), [k * n + n - 1 for k in range(len(outputs))])
+    for t_0, simulations in ((u[2], (5, 7)), (hi[2], (5, 6))):  # (6: u is the upper side)
+        u[2] = t_0
+        ev_new, ev_old = Evaluator(new), Evaluator(old)
+        ev_new.one(u), ev_old.one(u)  # the fit's current point, simulated before its Jacobian
+        J_new = ev_new.jacobian(u, lo, hi, FD_STEP, central=True)
+        J_old = ev_old.jacobian(u, lo, hi, FD_STEP, central=True)
+        assert (ev_new.nfev, ev_old.nfev) == simulations
+        assert np.array_equal(J_new[:, :2], J_old[:, :2])
+        a, b = J_old[:, 2], J_new[:, 2]
+        assert np.linalg.norm(a) > 0
+        assert np.max(np.abs(a - b)[inner]) <= 1e-9 * np.linalg.norm(a)
+        assert np.linalg.norm(a - b) <= 1e-2 * np.linalg.norm(a)
+
+
+@pytest.fixture(scope="module")
+def noisy_crank():
+    """The fleet's kind of record: the test cell's sensor noise, offsets and quantisation."""
+    cal = Calibration(2, full_parameters(2), {})
+    truth = {"Battery": {"R_00": R_RATIO * cal.new_battery["R_00"]}}
+    made = make_cranking(
+        CellSettings(sample_rate=1000.0), truth, T_C, SOC, np.random.default_rng(7)
+    )
+    base = merge(full_parameters(2, truth), {"Battery": {"SOC_0": SOC, "T_amb": 273.15 + T_C},
+                                              "Engine2": {"T_amb": 273.15 + T_C}})  # fmt: skip
+    return made, base
+
+
+def test_diagnosis_fit_with_the_t0_column_takes_fewer_simulations(noisy_crank) -> None:
+    """The diagnosis's least squares (SOC_0, R_00, t_0; central differences, its step and
+    tolerances) on a noisy 1 kHz record with t_0's column from the simulations themselves
+    ends where the one with three differenced columns ends — within 0.1 of the noise σ of
+    each estimate — with fewer simulations (each Jacobian 4 instead of 6)."""
+    made, base = noisy_crank
+    prep = prepare_record(made.record, Path("r.csv"), sensors="speed")
+    fits = []
+    for shift in (T0_SHIFT, None):
+        res, space = _condition_residuals(prep, base, ("rpm",), shift)
+        u0 = space.scale([0.55, 1.3 * base["Battery"]["R_00"] / R_RATIO, prep.switch_on["start"]])
+        fits.append(_local_fit(res, space, u0, None))
+    new, old = fits
+    assert new.nfev < old.nfev, (new.nfev, old.nfev)
+    sigma = np.sqrt(np.diag(old.cov_noise))
+    assert np.all(np.abs(new.x - old.x) <= 0.1 * sigma), (
+        (new.x - old.x) / sigma,
+        new.nfev,
+        old.nfev,
+    )
