@@ -110,11 +110,24 @@ class _Chain:
     fd_step: float
 
 
-def _secant(J: np.ndarray, du: np.ndarray, dr: np.ndarray) -> None:
-    """Broyden's rank-one update of ``J`` in place, so that J·du = dr (the step just made)."""
-    n2 = float(du @ du)
+def _secant(
+    J: np.ndarray, du: np.ndarray, dr: np.ndarray, known: dict[int, np.ndarray] | None = None
+) -> None:
+    """Broyden's rank-one update of ``J`` in place, so that J·du = dr (the step just made).
+
+    ``known``: columns the residuals gave with the new point's evaluation (t_0's,
+    ``CrankingResiduals``): they replace J's, and the update spreads the step's misfit over
+    the other columns only.  Measured on the six records of the 2 × 3 fleet: 120 profile
+    simulations against 129 with the known columns used only where the Jacobian is measured
+    anew (benchmarks/README.md, issue 24)."""
+    rest = np.ones(du.size, bool)
+    for j, col in (known or {}).items():
+        J[:, j] = col
+        rest[j] = False
+    d = np.where(rest, du, 0.0)
+    n2 = float(d @ d)
     if n2 > 0.0:
-        J += np.outer(dr - J @ du, du / n2)
+        J += np.outer(dr - J @ du, d / n2)
 
 
 def _straight(ssr: list[float], ssr_hat: float) -> bool:
@@ -145,19 +158,22 @@ def _refit_chain(chain: _Chain) -> tuple[list[tuple[np.ndarray, float | None]], 
     J = np.zeros((chain.r_hat.size, chain.u_hat.size)) if chain.jac is None else chain.jac.copy()
     count = 0
     last = [chain.u_hat, chain.r_hat]  # the last point simulated and its residuals
+    known: dict[int, np.ndarray] = {}  # the residuals' own columns at the current point u
 
     def evaluate(u: np.ndarray) -> Any:
         nonlocal count
         count += 1
         ev = chain.res.evaluate(u.copy())
         if ev.error is None:
-            _secant(J, u - last[0], ev.r - last[1])
+            _secant(J, u - last[0], ev.r - last[1], ev.columns)
             last[:] = [u.copy(), ev.r]
         return ev
 
     def measure_free(u: np.ndarray, r: np.ndarray) -> bool:
         """Forward differences of the free columns at u; False where a simulation fails."""
         for j in free:
+            if j in known:
+                continue
             step = h if u[j] + h <= hi[j] else -h
             v = u.copy()
             v[j] += step
@@ -165,6 +181,8 @@ def _refit_chain(chain: _Chain) -> tuple[list[tuple[np.ndarray, float | None]], 
             if ev.error is not None:
                 return False
             J[:, j] = (ev.r - r) / step
+        for j, col in known.items():  # t_0's, from the simulation at u itself
+            J[:, j] = col
         last[:] = [u.copy(), r]
         return True
 
@@ -184,6 +202,7 @@ def _refit_chain(chain: _Chain) -> tuple[list[tuple[np.ndarray, float | None]], 
             out.append((u, None))
             break
         r, ssr = ev.r, float(ev.r @ ev.r)
+        known = ev.columns or {}
         fresh = False  # whether J's free columns were measured at u
         for _ in range(REFIT_NFEV):
             Jf = J[:, free]
@@ -206,6 +225,7 @@ def _refit_chain(chain: _Chain) -> tuple[list[tuple[np.ndarray, float | None]], 
             if ssr_t < ssr:
                 gain = ssr - ssr_t
                 u, r, ssr = trial, ev_t.r, ssr_t
+                known = ev_t.columns or {}
                 trusted = gain >= TRUSTED_STEP * predicted
                 if gain <= REFIT_TOL * (ssr + gain) and (trusted or fresh):
                     break

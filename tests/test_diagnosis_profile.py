@@ -15,6 +15,7 @@ import math
 import numpy as np
 import pytest
 
+from diagnosis import profile
 from diagnosis.condition import hac_dof
 from diagnosis.profile import METHOD_LINEAR, METHOD_PROFILE, coverage_factor, profile_intervals
 from estimation.residuals import Evaluation
@@ -158,3 +159,24 @@ def test_straight_side_skips_its_3_sigma_point() -> None:
     curved, sigma = _intervals(0.1, with_jac=True)
     values = curved["SOC_0"]["profile"]["values"]
     assert min(values) == pytest.approx(-3 * sigma, rel=1e-6)
+
+
+def test_secant_update_keeps_a_column_the_residuals_give() -> None:
+    """A column the new point's evaluation gives (t_0's, from its own simulation) replaces
+    the secant Jacobian's, and the rank-one update spreads the step's misfit over the other
+    columns only: J·du = dr holds, the given column is the one given, and without it the
+    update is Broyden's of before (bit for bit)."""
+    rng = np.random.default_rng(3)
+    J0, du, dr, col = (
+        rng.normal(size=(6, 3)),
+        rng.normal(size=3),
+        rng.normal(size=6),
+        rng.normal(size=6),
+    )
+    J = J0.copy()
+    profile._secant(J, du, dr, {2: col})
+    assert np.array_equal(J[:, 2], col)
+    np.testing.assert_allclose(J @ du, dr, rtol=0, atol=1e-12)
+    plain, broyden = J0.copy(), J0 + np.outer(dr - J0 @ du, du / float(du @ du))
+    profile._secant(plain, du, dr)
+    assert np.array_equal(plain, broyden)
