@@ -288,6 +288,24 @@ def test_a_failed_replace_names_the_target_not_its_temporary(tmp_path):
     assert e.value.filename == str(target), e.value
 
 
+@pytest.mark.parametrize("named", ["temporary", "nothing"])
+def test_a_full_disk_names_the_target_not_its_temporary(tmp_path, named):
+    """A full disk met while writing the temporary (the error names the hidden
+    ``.r.<hex>.partial.csv``, or nothing when it came from a write to an open file) is
+    reported as the user's ``r.csv``, and the temporary is gone."""
+    import errno
+
+    from orchestrator.console import atomic_path
+
+    target = tmp_path / "r.csv"
+    with pytest.raises(OSError) as e, atomic_path(target) as tmp:
+        tmp.write_text("x")
+        name = str(tmp) if named == "temporary" else None
+        raise OSError(errno.ENOSPC, "No space left on device", name)
+    assert (e.value.errno, e.value.filename) == (errno.ENOSPC, str(target)), e.value
+    assert list(tmp_path.iterdir()) == []
+
+
 def test_package_exports_load_on_first_use():
     """``import orchestrator`` imports none of its modules (so that ``__main__`` can install
     its stop-signal handlers first); each export still resolves, to the object of its module,

@@ -655,9 +655,9 @@ MUTANTS: tuple[Mutant, ...] = (
         "orchestrator/console.py",
         "        if e.filename is None or disk_full(e) or e.filename == str(tmp):",
         "        if False:",
-        ("tests/test_errors.py",),
-        "a full disk is reported without the file ('[Errno 27] File too large')",
-        "disk-full-orchestrator",
+        ("tests/test_orchestrator_cli.py",),
+        "a full disk is reported without the file, or as the hidden temporary",
+        "full_disk_names_the_target or failed_replace_names_the_target",
     ),
     Mutant(
         "first-step-overshoot-ignored",
