@@ -22,6 +22,7 @@ from cranking import artifacts
 from estimation import execution, progress, stage_inputs, stages, structure
 from estimation.checks import DataError
 from estimation.identifiability import JACOBIAN
+from estimation.model_error import diagnosis_summary
 from estimation.report import write_report
 from estimation.sensors import DEFAULT_ACCURACY, format_accuracy, parse_accuracy
 from estimation.space import ParameterSpace
@@ -423,7 +424,8 @@ def _print_result(result, out: Path) -> None:
 
 
 def _print_structure(d: dict[str, Any]) -> None:
-    """The battery structure's selection table and the model-error verdict, if any."""
+    """The battery structure's selection table and the model-error verdicts (the stage's σ,
+    and what a diagnosis with its final set inherits: ``model_error.diagnosis``), if any."""
     sel = d.get("structure_selection") or {}
     rows = sel.get("candidates") or {}
     if rows:
@@ -441,3 +443,5 @@ def _print_structure(d: dict[str, Any]) -> None:
     me = d.get("model_error") or {}
     if me.get("misfit"):
         print(f"  model error: {me['note']} (x{me['inflation']:.3g})")
+    if me.get("diagnosis"):
+        print(f"  model error for a diagnosis: {diagnosis_summary(me['diagnosis'])}")

@@ -307,6 +307,26 @@ def inherited_error(rows: Sequence[dict[str, Any]], level: float = LEVEL) -> dic
     }
 
 
+def diagnosis_summary(entry: dict[str, Any]) -> str:
+    """One line on the model error a diagnosis inherits (``diagnosis_error``'s entry): declared
+    or not, Q against χ²(2k), the misfitting and failed records, σ(SOC_0) and σ(R_00 ratio) —
+    what ``crank estimate`` prints and the report's "Model error in a diagnosis" opens with."""
+    k = entry.get("records_used", 0)
+    failed = sum("failed" in r for r in (entry.get("records") or {}).values())
+    lost = f", {failed} not refitted" if failed else ""
+    if not k:
+        return f"not judged: no record of known state refitted{lost}"
+    std = entry["std"]
+    verdict = "declared" if entry["misfit"] else "none declared"
+    corr = entry.get("correlation")
+    corr_text = f", correlation {corr:+.2g}" if entry["misfit"] and corr is not None else ""
+    return (
+        f"{verdict}: χ² {entry['chi2']:.4g} on {entry['dof']} dof (p {entry['p_value']:.2g}), "
+        f"{entry['misfit_records']} of {k} records misfit{lost}; "
+        f"σ(SOC_0) {std[0]:.3g}, σ(R_00 ratio) {std[1]:.3g}{corr_text}"
+    )
+
+
 def _record_task(args: tuple[Any, Any, dict[str, Any], Path]) -> dict[str, Any]:
     """``_record_error`` on a worker; a record the refit cannot simulate is left out, and said."""
     try:

@@ -25,6 +25,7 @@ from typing import Any
 
 from . import figures, tables
 from .identifiability import JACOBIAN, VALLEY_REL
+from .model_error import diagnosis_summary
 from .outputs import (
     PARAMETERS,
     OutputError,
@@ -390,7 +391,55 @@ def _structure(est: dict[str, Any]) -> str:
                 f"{me['inflation']:.3g}, plus the records' disagreement τ.</p>"
                 + _table(["parameter", "σ (noise only)", "σ widened", "τ between records"], body)
             )
+    if me.get("diagnosis"):
+        parts.append(_diagnosis_error(me["diagnosis"]))
     return "\n".join(parts)
+
+
+def _diagnosis_error(entry: dict[str, Any]) -> str:
+    """The model error a diagnosis with the final set inherits (``model_error.diagnosis_error``,
+    docs/estimation.md §7c): the verdict line and each record's SOC_0/R_00 refit against its
+    known state."""
+    body = []
+    for name, r in sorted((entry.get("records") or {}).items()):
+        if "failed" in r:
+            cells = [html.escape(name), "–", "–", "–", "–", "–", "–", "–", "–", "–"]
+            cells[-1] = f'<span class="bad">not refitted: {html.escape(r["failed"])}</span>'
+        else:
+            e, c = r["error"], r["covariance"]
+            bound = " (bound)" if r["at_bound"][0] else ""
+            cells = [
+                html.escape(name),
+                html.escape(str(r["role"])),
+                _celsius(r["temperature_C"]),
+                f"{r['SOC_0']:.3f}",
+                f"{e[0]:+.4f}{bound}",
+                f"{e[1]:+.4f}",
+                f"{math.sqrt(c[0][0]):.4f} / {math.sqrt(c[1][1]):.4f}",
+                f"{r['fit_percent']:.1f}",
+                f"{r['residual_rms_V'] / r['white_sigma_V']:.2f} / {r['rho1']:.2f}",
+                '<span class="bad">misfit</span>' if r["misfit"] else "noise",
+            ]
+        body.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
+    head = [
+        "record",
+        "role",
+        "T",
+        "SOC_0",
+        "e(SOC_0)",
+        "e(R_00 ratio)",
+        "σ noise: SOC_0 / R ratio",
+        "refit U_b Fit [%]",
+        "RMS/σ_w / ρ₁",
+        "residual",
+    ]
+    return (
+        "<h4>Model error in a diagnosis (docs/estimation.md §7c)</h4>"
+        f"<p>{html.escape(diagnosis_summary(entry))}. Each record refitted in SOC_0 and R_00 "
+        "alone over the crank at the final set, against its known SOC_0 and R_00 ratio 1; "
+        "a diagnosis with this battery adds the declared σ to its budget.</p>"
+        + (_table(head, body) if body else "")
+    )
 
 
 def _held_out(row: dict[str, Any]) -> str:

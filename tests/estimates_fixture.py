@@ -40,6 +40,46 @@ _RECORDS = [
 FAILED = "crank_+35C_02.csv"
 
 
+def _refit(role: str, temp: float, soc: float, e: list[float], misfit: bool) -> dict:
+    """One record's SOC_0/R_00 refit of ``model_error.diagnosis_error`` (hand-made)."""
+    return {
+        "role": role,
+        "temperature_C": temp,
+        "SOC_0": soc,
+        "error": e,
+        "covariance": [[0.0025**2, 0.0], [0.0, 0.0030**2]],
+        "white_sigma_V": 0.020,
+        "residual_rms_V": 0.034 if misfit else 0.021,
+        "rho1": 0.62 if misfit else 0.05,
+        "misfit": misfit,
+        "fit_percent": 84.0 if misfit else 93.5,
+        "at_bound": [soc == 1.0, False],
+    }
+
+
+#: ``model_error.diagnosis`` of the battery folder: a declared model error (the in-loop PyBaMM
+#: campaign's figures of benchmarks/README.md, issue 20, rounded), one record not refitted
+DIAGNOSIS_ERROR = {
+    "names": ["SOC_0", "R_00_ratio"],
+    "records_used": 2,
+    "misfit_records": 1,
+    "chi2": 1311.0,
+    "dof": 4,
+    "p_value": 5e-262,
+    "level": 0.95,
+    "misfit": True,
+    "covariance": [[0.0095**2, -2.7e-7], [-2.7e-7, 0.028**2]],
+    "std": [0.0095, 0.028],
+    "correlation": -0.001,
+    "rms_error": [0.0098, 0.028],
+    "records": {
+        "crank_+10C_01.csv": _refit("estimation", 10.0, 1.0, [0.0, 0.0166], False),
+        "crank_-25C_02.csv": _refit("verification", -25.0, 0.28, [0.0345, 0.0766], True),
+        "crank_-10C_02.csv": {"failed": "FMUError: Battery: battery empty at t = 0.4 s"},
+    },
+}
+
+
 def _signals(path: Path, seed: int, outputs: tuple[str, ...]) -> None:
     """A crank-like measured/simulated/start set of signals, written as the stage writes them."""
     rng = np.random.default_rng(seed)
@@ -197,6 +237,12 @@ def battery_folder(out: Path) -> dict:
             },
         ],
         "settings": {"workers": 2, "start_label": "thesis preset (Tables 4.2/4.4)"},
+        "model_error": {
+            "records": {},
+            "misfit": False,
+            "note": "residuals at the noise level and uncorrelated: σ are noise-only",
+            "diagnosis": DIAGNOSIS_ERROR,
+        },
     }
     out.mkdir(parents=True, exist_ok=True)
     (out / "estimates.json").write_text(json.dumps(estimates, indent=1))

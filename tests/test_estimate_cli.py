@@ -14,6 +14,7 @@ from pathlib import Path
 import pytest
 from estimation_synth import make_records
 
+from estimation.model_error import diagnosis_summary
 from fmus.parameters import load, physical_defaults
 
 
@@ -46,6 +47,10 @@ def test_battery_stage_writes_outputs_and_refuses_another_run(records, tmp_path)
     assert "estimate battery [thesis]: [1/1]" in run.stderr  # progress on stderr, per structure
     assert "estimate battery [kinetic+E_m0]: [1/1]" in run.stderr
     assert "estimate battery: structure chosen: " in run.stderr
+    # the model error a diagnosis inherits, in the printed summary as in estimates.json
+    diag = est["model_error"]["diagnosis"]
+    assert f"  model error for a diagnosis: {diagnosis_summary(diag)}\n" in run.stdout
+    assert f" on {diag['dof']} dof " in run.stdout
     params = load(out / "parameters.json")
     assert set(params) == {"Battery"}
     assert sorted(p.name for p in (out / "signals").iterdir()) == sorted(

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import base64
 import csv
+import html
 import json
 import re
 from pathlib import Path
@@ -15,6 +16,7 @@ from pathlib import Path
 import pytest
 from estimates_fixture import BATTERY_FREE, FAILED, battery_folder, cranking_folder
 
+from estimation.model_error import diagnosis_summary
 from estimation.outputs import OutputError, load_signals
 from estimation.report import write_report
 
@@ -165,3 +167,45 @@ def test_bad_folders_are_named(tmp_path):
     )
     with pytest.raises(OutputError, match=r"'stage' = 'engine'"):
         write_report(tmp_path)
+
+
+def test_the_model_error_a_diagnosis_inherits_is_reported(battery_run):
+    """estimates.json's ``model_error.diagnosis`` (issue 20): the verdict line and one row per
+    record refitted, in the report; the same line as ``crank estimate`` prints."""
+    _, est, page = battery_run
+    section = page.split("Model error in a diagnosis", 1)[1].split("<h3>", 1)[0]
+    line = (
+        "declared: χ² 1311 on 4 dof (p 5e-262), 1 of 2 records misfit, 1 not refitted; "
+        "σ(SOC_0) 0.0095, σ(R_00 ratio) 0.028, correlation -0.001"
+    )
+    assert diagnosis_summary(est["model_error"]["diagnosis"]) == line
+    assert html.escape(line) in section
+    rows = re.findall(r"<tr><td>(crank_[^<]*)</td>(.*?)</tr>", section)
+    assert [r[0] for r in rows] == ["crank_+10C_01.csv", "crank_-10C_02.csv", "crank_-25C_02.csv"]
+    cells = dict(rows)
+    assert "<td>+0.0345</td><td>+0.0766</td>" in cells["crank_-25C_02.csv"]
+    assert "<td>1.70 / 0.62</td>" in cells["crank_-25C_02.csv"]
+    assert ">misfit<" in cells["crank_-25C_02.csv"]
+    assert "<td>+0.0000 (bound)</td>" in cells["crank_+10C_01.csv"]
+    assert "not refitted: FMUError: Battery: battery empty" in cells["crank_-10C_02.csv"]
+
+
+def test_the_diagnosis_model_error_line_when_none_is_declared():
+    entry = {
+        "records_used": 4,
+        "misfit_records": 0,
+        "chi2": 2.35,
+        "dof": 8,
+        "p_value": 0.968,
+        "misfit": False,
+        "std": [0.0, 0.0],
+        "correlation": None,
+        "records": {},
+    }
+    assert diagnosis_summary(entry) == (
+        "none declared: χ² 2.35 on 8 dof (p 0.97), 0 of 4 records misfit; "
+        "σ(SOC_0) 0, σ(R_00 ratio) 0"
+    )
+    assert diagnosis_summary({"records_used": 0, "records": {"a": {"failed": "x"}}}) == (
+        "not judged: no record of known state refitted, 1 not refitted"
+    )
