@@ -66,6 +66,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("before", type=Path, help="a finished pipeline --out folder")
     parser.add_argument("after", type=Path, help="another, e.g. of the changed code")
     args = parser.parse_args(argv)
+    for folder in (args.before, args.after):
+        # a folder that is no finished pipeline output would count as zero work, silently
+        if not (folder / "pipeline.json").is_file():
+            parser.error(f"{folder}: no pipeline.json (not a `crank estimate pipeline` output)")
     a, b = counts(args.before), counts(args.after)
     rows = [
         (k, a.get(k, 0), b.get(k, 0), benchlib.ratio(b.get(k, 0), a.get(k, 0))) for k in {**a, **b}
