@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import re
 import sys
 import time
 from pathlib import Path
@@ -154,12 +155,20 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--scale", default="", help="per-record laws, e.g. K_E/T,R_10*T")
     p.add_argument("--json", type=Path)
     args = p.parse_args(argv)
+    if args.at is None and args.start is None:
+        p.error("give --at or --start (the parameters.json to judge or to start from)")
+    lapse = re.compile(r"_(\d+)$")
     files = sorted(
         f
         for f in args.data.glob("*.csv")
-        if not f.name.startswith("manifest") and int(f.stem.rsplit("_", 1)[1]) <= args.max_lapse
+        if (m := lapse.search(f.stem)) and int(m.group(1)) <= args.max_lapse
     )
-    inputs = stage_inputs.prepare(files, "battery", 1.0 / 3.0)
+    if not files:
+        p.error(f"--data {args.data}: no campaign records (*_NN.csv) in that folder")
+    try:
+        inputs = stage_inputs.prepare(files, "battery", 1.0 / 3.0)
+    except (stage_inputs.StageError, OSError, ValueError) as e:
+        p.error(str(e))
     options = structure.candidate_options(
         stage_inputs.StageOptions("battery"), structure.BY_NAME[args.structure]
     )
@@ -211,6 +220,8 @@ def main(argv: list[str] | None = None) -> int:
             )
         for role in ("estimation", "verification"):
             v = [r for r in rows.values() if r["role"] == role]
+            if not v:  # e.g. --max-lapse 1 holds out nothing
+                continue
             print(
                 f"  mean {role}: Fit {np.mean([r['fit_percent'] for r in v]):.2f}, anchored "
                 f"{np.mean([r['anchored_fit_percent'] for r in v]):.2f}"
