@@ -83,6 +83,7 @@ nav:
           - graph: api/orchestrator.graph.md
           - input_binding: api/orchestrator.input_binding.md
           - inputs: api/orchestrator.inputs.md
+          - lazy_exports: api/orchestrator.lazy_exports.md
           - loops: api/orchestrator.loops.md
           - master: api/orchestrator.master.md
           - options: api/orchestrator.options.md

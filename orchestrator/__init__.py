@@ -10,7 +10,7 @@ point after it), `fixed_step` and `step_control` (fixed and adaptive stepping; `
 the fixed step in C), `recording`, `inputs` and `input_binding` (input tables), `results`,
 `checkpoint`, `options`, `errors`; `cli` is
 `python -m orchestrator run`, `console` its command-line plumbing, `startup_guard` the stop
-signals of a command before its imports.
+signals of a command before its imports, `lazy_exports` the first-use loading below.
 
 The exports are loaded on first use (PEP 562 ``__getattr__``): ``from orchestrator import
 Master`` imports `orchestrator.master` then, not ``import orchestrator``.  So importing the
@@ -21,8 +21,9 @@ Ctrl-C then is one line, not a traceback.
 
 from __future__ import annotations
 
-import importlib
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING
+
+from .lazy_exports import lazy_exports
 
 if TYPE_CHECKING:  # what the names are, for type checkers and the reference pages
     from .checkpoint import Checkpoint
@@ -100,17 +101,4 @@ _DEFINED_IN = {
 """Each export's module (the ``TYPE_CHECKING`` imports above, for the interpreter)."""
 
 
-def __getattr__(name: str) -> Any:
-    """An export, imported from its module on first use and kept (the next lookup is a plain
-    attribute); any other name is an AttributeError, which is also how ``from orchestrator
-    import console`` falls back to importing the submodule."""
-    module = _DEFINED_IN.get(name)
-    if module is None:
-        raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
-    value = getattr(importlib.import_module(f".{module}", __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__() -> list[str]:
-    return sorted({*globals(), *__all__})
+__getattr__, __dir__ = lazy_exports(__name__, _DEFINED_IN, globals(), __all__)
