@@ -299,7 +299,10 @@ def _run(args: argparse.Namespace) -> int:
         validate=args.validate,
         record=tuple(args.record) if args.record else None,
     )
-    with Master(system, options) as master:
+    # The guard is in force from the FMUs' instantiation on: a stop signal inside a
+    # pythonfmu call becomes its 'Fatal py exception … KeyboardInterrupt()' (console.py).
+    with InterruptGuard() as guard, Master(system, options) as master:
+        guard.check()  # a signal during the instantiation: stop before the run
         parameters = _parameters(master, args.param)
         stop = args.stop if args.stop is not None else master.experiment.stop
         start = args.start if args.start is not None else master.experiment.start or 0.0
@@ -316,15 +319,14 @@ def _run(args: argparse.Namespace) -> int:
                 f"most {stop - start:g} s"
             )
         _check_budget(master, start, stop)
-        with InterruptGuard() as guard:
-            progress = Progress(f"run {system.name}", guard=guard)
-            try:
-                result = master.run(stop, parameters, start, progress, inputs=args.input)
-            except Interrupted as e:  # keep what was simulated, up to the last full step
-                if args.out is not None:
-                    write_csv(args.out, master.result())
-                    e.kept = f"the result up to there is in {args.out}"
-                raise
+        progress = Progress(f"run {system.name}", guard=guard)
+        try:
+            result = master.run(stop, parameters, start, progress, inputs=args.input)
+        except Interrupted as e:  # keep what was simulated, up to the last full step
+            if args.out is not None:
+                write_csv(args.out, master.result())
+                e.kept = f"the result up to there is in {args.out}"
+            raise
         unit = units(master, result)
     print("\n".join(_summary_lines(result)))
     if args.out is not None:
