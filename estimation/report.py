@@ -456,9 +456,14 @@ def _held_out(row: dict[str, Any]) -> str:
 
 
 def _table(head: list[str], body: list[str], cls: str = "") -> str:
+    """A table in its own horizontal scroller: a table wider than the page (the cranking
+    stage's equally-good minima, one column per free parameter: 1600 px for 12) scrolls by
+    itself instead of making the whole page scroll sideways."""
     th = "".join(f"<th>{h}</th>" for h in head)
     attr = f' class="{cls}"' if cls else ""
-    return f"<table{attr}><thead><tr>{th}</tr></thead><tbody>{''.join(body)}</tbody></table>"
+    table = f"<table{attr}><thead><tr>{th}</tr></thead><tbody>{''.join(body)}</tbody></table>"
+    return f'<div class="scroll">{table}</div>'
+
 
 
 def _identifiability(est: dict[str, Any], folder: Path) -> str:
@@ -830,6 +835,7 @@ tr.bad td { background: #fff1f0; } .bad { color: #b00; } .warn { color: #b00; }
 .note { color: #555; font-size: 0.9em; } code { font-size: 0.95em; }
 figure { margin: 1em 0; } img { max-width: 100%; border: 1px solid #ddd; }
 figcaption { color: #555; font-size: 0.85em; }
+.scroll { overflow-x: auto; max-width: 100%; }
 """
 
 

@@ -138,6 +138,17 @@ def test_pipeline_folder_gives_one_page_for_both_stages(pipeline_run):
     assert (root / "cranking" / "figures" / "parameters.png").is_file()
 
 
+def test_every_table_scrolls_by_itself(pipeline_run):
+    """A table wider than the page (the cranking stage's equally-good minima: one column per
+    free parameter, 1600 px for Model 2's 12) made the whole report scroll sideways on a
+    1300 px window; each table sits in its own horizontal scroller now."""
+    _, _, page = pipeline_run
+    tables = page.count("<table")
+    assert tables >= 5
+    assert page.count('<div class="scroll"><table') == tables
+    assert re.search(r"\.scroll\s*\{[^}]*overflow-x:\s*auto", page)
+
+
 def test_truth_is_tabulated_against_the_estimate(pipeline_run):
     _, _, page = pipeline_run
     assert "<th>truth</th>" in page
