@@ -465,7 +465,6 @@ def _table(head: list[str], body: list[str], cls: str = "") -> str:
     return f'<div class="scroll">{table}</div>'
 
 
-
 def _identifiability(est: dict[str, Any], folder: Path) -> str:
     ident = est.get("identifiability") or {}
     verdicts = tables.undetermined(est)
