@@ -23,6 +23,10 @@
   (multi-start on): held-out rpm Fit, each parameter against the truth.  ``--records 3``:
   the first three 0 °C records, the two drained ones fitted with ``--joint`` (its multi-start
   over the joint cost) and the full one held out — the record held out with two.
+  Parts 4 and 5 also give the fitted records' SSR at the truth against the estimate's, in
+  units of the noise variance (``_truth_cost``): below zero, the search stopped short of a
+  lower point; within χ²_{p,0.95}, the data cannot tell the truth from the estimate, so a
+  parameter called determined but far off has a σ the cost's curvature does not support.
 * **Part 5 — random starts, reduced**: the same Model 2 records and battery, the cranking
   stage from ``--random`` starts drawn uniformly in the scaled space within the bounds
   (seeded; ``--first-random k`` skips the first k draws): how many reach held-out rpm Fit
@@ -284,12 +288,60 @@ def _cranking(out: Path, model: int, files, battery, truth, *extra) -> dict[str,
         if r.get("role") == "estimation"
     }
     phases["joint"] = (est.get("joint") or {}).get("global_phase") or {}
+    result["truth_cost"] = _truth_cost(est, model, battery, truth)
     keys = ("starts", "stopped", "hits", "nfev", "best_start")
     result["multistart"] = {k: {f: v.get(f) for f in keys} for k, v in phases.items() if v}
     if phases["joint"]:
         best = phases["joint"]["runs"][phases["joint"]["best_start"]]
         result["multistart"]["joint"]["best_origin"] = best["origin"]
     return result
+
+
+def _truth_cost(
+    est: dict[str, Any], model: int, battery: Path, truth: dict[str, float]
+) -> dict[str, float]:
+    """The fitted records' SSR at the stage's final set and at the truth, and their difference
+    in units of the noise variance s² = SSR/(N − p) at the final set, beside χ²_{p,0.95}: a
+    negative difference is a search that stopped short of a lower point (the truth's); one
+    within χ² is a truth the data cannot tell from the estimate, whatever its σ says."""
+    from scipy.stats import chi2
+
+    from cranking.artifacts import ssp_path
+    from fmus.parameters import load
+
+    free = tuple(est["free"])
+    fitted = [Path(r["file"]) for r in est["records"] if r.get("role") == "estimation"]
+    inputs = stage_inputs.prepare(fitted, "cranking", 0.0)
+    options = stage_inputs.StageOptions(stage="cranking", model=model, free=free)
+    options.battery = load(battery)
+    paths = {"ssp": ssp_path(model)}
+    sets = {
+        "final": {k: float(v["value"]) for k, v in est["final"].items()},
+        "truth": {k: truth[k] for k in free},
+    }
+    ssr = dict.fromkeys(sets, 0.0)
+    n = 0
+    for rec in inputs:
+        space = ParameterSpace.from_keys(free, stage_inputs.base_parameters(options, rec))
+        residuals = stage_inputs.make_residuals(options, rec, space, paths)
+        for name, values in sets.items():
+            r = residuals(space.scale([values[k] for k in space.names]))
+            ssr[name] += float(r @ r)
+        n += residuals.n
+    s2 = ssr["final"] / (n - len(free))
+    return {
+        "ssr_final": ssr["final"],
+        "ssr_truth": ssr["truth"],
+        "delta_over_s2": (ssr["truth"] - ssr["final"]) / s2,
+        "chi2_p_95": float(chi2.ppf(0.95, len(free))),
+    }
+
+
+def _truth_line(t: dict[str, float]) -> str:
+    return (
+        f"truth's SSR − the estimate's = {t['delta_over_s2']:+.1f} s² "
+        f"(χ²_p,0.95 = {t['chi2_p_95']:.1f})"
+    )
 
 
 def part4(out: Path, records: int = 2, models: tuple[int, ...] = (2, 1)) -> dict[str, Any]:
@@ -438,13 +490,15 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"  thesis start, {model}: held-out rpm Fit {fits} %, multi-start {r['multistart']}, "
             f"determined but off (> 2σ and > 10 %): {r['determined_but_wrong'] or 'none'}, "
-            f"{r['cpu_s']:.0f} CPU-s"
+            f"{r['cpu_s']:.0f} CPU-s, {_truth_line(r['truth_cost'])}"
         )
     if "random_starts" in results:
         runs = results["random_starts"]["runs"]
         good = sum(all(h["final"] >= 95.0 for h in r["held_out"]) for r in runs)
         fits = [round(h["final"], 1) for r in runs for h in r["held_out"]]
         print(f"  random starts: {good}/{len(runs)} reach held-out rpm Fit >= 95 % ({fits})")
+        for r in runs:
+            print(f"    start {r['start_index']}: {_truth_line(r['truth_cost'])}")
     for row in (results.get("battery_50") or {}).get("rows", []):
         print(
             f"  battery {row['record']}: U_b Fit {row['default_fit']:.3f} % (default, "
