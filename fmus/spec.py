@@ -131,10 +131,18 @@ BATTERY = FmuSpec(
             state=True,
         ),
         _loc("eta_ct", "V", "Charge-transfer overpotential (B12, docs/battery.md); 0 when off"),
-        _loc("E_m", "V", "Electromotive force E_m (B1 = eq. 3.1)"),
+        _loc("E_m", "V", "Electromotive force E_m (B1 = eq. 3.1; B1' with w_E)"),
         _loc("R_0", "Ohm", "Terminal resistance R_0 (B7 = eq. 3.7)"),
-        _loc("R_1", "Ohm", "RC-branch resistance R_1 (B8 = eq. 3.8)"),
+        _loc("R_1", "Ohm", "RC-branch resistance R_1 (B8 = eq. 3.8; B8' with R_1f)"),
         _fit("K_E", "V/K", "EMF temperature/charge coefficient (Table 4.2 K_e)", 0, 1),
+        _fit(
+            "w_E",
+            "1",
+            "Weight of the temperature in the EMF slope K_E·T_E, T_E = 298.15 K + "
+            "w_E·(T - 298.15 K) (B1', docs/battery.md); 1 = thesis eq. 3.1, 0 = no temperature",
+            0,
+            1,
+        ),
         _fit(
             "A_0", "1", "Charge dependence of R_0 (Table 4.2 Ao); > -1 keeps R_0 > 0", -1, 100, True
         ),
@@ -155,6 +163,14 @@ BATTERY = FmuSpec(
             1e5,
         ),
         _fit("R_10", "Ohm", "RC-branch resistance constant (Table 4.2 R_10)", 0, 100, True),
+        _fit(
+            "R_1f",
+            "Ohm",
+            "Floor of the RC-branch resistance R_1 = R_1f - R_10·ln(DOC) (B8', "
+            "docs/battery.md): the polarisation at full charge; 0 = thesis eq. 3.8",
+            0,
+            100,
+        ),
         _fit("R_00", "Ohm", "Terminal resistance at full charge (Table 4.2 R_00)", 0, 100, True),
         _par("E_m0", "V", "Open-circuit EMF of the full string, E_m0 (B1)", 0, 100, True),
         _par(

@@ -180,7 +180,9 @@ class Batch:
     """Runs integrated side by side: one model and ambient temperature per run.
 
     ``I_k0`` > 0 switches the kinetic overpotential of docs/battery.md (B12) on (with ``A_k``);
-    ``tau_avg`` is the capacity's own averaging time constant (B4'), TAU_1 by default.
+    ``tau_avg`` is the capacity's own averaging time constant (B4'), TAU_1 by default;
+    ``w_E`` the weight of the temperature in the EMF slope (B1'), ``R_1f`` the RC branch's
+    floor (B8').
     """
 
     models: np.ndarray
@@ -189,6 +191,8 @@ class Batch:
     I_k0: float = 0.0
     A_k: float = 0.0
     tau_avg: float = TAU_1
+    w_E: float = 1.0
+    R_1f: float = 0.0
 
 
 def eta_ct(I: np.ndarray, SOC: np.ndarray, T_bat: np.ndarray, b: Batch | None) -> np.ndarray:
@@ -202,14 +206,17 @@ def eta_ct(I: np.ndarray, SOC: np.ndarray, T_bat: np.ndarray, b: Batch | None) -
 
 def battery_algebra(x: np.ndarray, b: Batch | None) -> dict[str, np.ndarray]:
     """(B1), (B5)-(B8): E_m, R_0 and the RC voltage V_c = R_1·I_1 (charge form) from states;
-    I_1 (row 6) lags with TAU_1, I_avg (row 1, the capacity's) with ``b.tau_avg`` (B4')."""
+    I_1 (row 6) lags with TAU_1, I_avg (row 1, the capacity's) with ``b.tau_avg`` (B4').
+    (B1'): the EMF slope's temperature is 298.15 K + w_E·(T - 298.15 K); (B8'): R_1 + R_1f."""
     Q_e, I_avg, T_bat = x[0], x[1], x[2]
     I_1 = x[6] if len(x) > 6 else I_avg
+    w_E, R_1f = (1.0, 0.0) if b is None else (b.w_E, b.R_1f)
     SOC = 1.0 - Q_e / capacity(np.zeros_like(Q_e), T_bat)
     DOC = 1.0 - Q_e / capacity(I_avg, T_bat)
-    E_m = E_M0 - K_E * T_bat * (1.0 - SOC)
+    T_E = 298.15 + w_E * (T_bat - 298.15)
+    E_m = E_M0 - K_E * T_E * (1.0 - SOC)
     R0 = R_00 * (1.0 + A_0 * (1.0 - SOC))
-    R1 = -R_10 * np.log(np.minimum(DOC, DOC_CLAMP))
+    R1 = R_1f - R_10 * np.log(np.minimum(DOC, DOC_CLAMP))
     return {"SOC": SOC, "DOC": DOC, "E_m": E_m, "R_0": R0, "V_c": R1 * I_1}
 
 

@@ -342,6 +342,25 @@ def test_battery_feedthrough_without_step(fmus: dict[str, OpenedFmu]) -> None:
         assert u2 - u1 == pytest.approx(-r1 * 350.0, rel=1e-12)  # ΔU_b = -R_0·ΔI
 
 
+def test_battery_emf_weight_and_rc_floor_through_fmi(fmus: dict[str, OpenedFmu]) -> None:
+    """(B1') and (B8') (docs/battery.md) as an importer sees them: declared tunable with
+    unit and range, and E_m, R_1 at rest as computed by hand (SOC_0 0.9, -20 °C)."""
+    bat = fmus["Battery"]
+    declared = {v.name: v for v in bat.md.modelVariables}
+    w, floor = declared["w_E"], declared["R_1f"]
+    assert (w.variability, w.unit, float(w.min), float(w.max)) == ("tunable", "1", 0.0, 1.0)
+    assert (floor.variability, floor.unit, float(floor.min)) == ("tunable", "Ohm", 0.0)
+    assert (float(w.start), float(floor.start)) == (1.0, 0.0)
+    with running(bat, "b1b8", T_amb=253.15, w_E=0.0, R_1f=0.004) as s:
+        e_m, r_1 = bat.get(s, "E_m", "R_1")
+        # 25.6 - 0.0072·298.15·0.1 = 25.385332 V (no temperature); 4 mOhm + 0.01·ln(1/0.9)
+        assert e_m == pytest.approx(25.385332, rel=1e-13)
+        assert r_1 == pytest.approx(0.004 + 0.01 * math.log(1.0 / 0.9), rel=1e-12)
+        bat.set(s, w_E=1.0)  # tunable: the next step computes (B1) at 253.15 K
+        steps(s, 0.0, 1e-3, 1)
+        assert bat.get(s, "E_m")[0] == pytest.approx(25.6 - 0.0072 * 253.15 * 0.1, rel=1e-9)
+
+
 def test_starter2_feedthrough_without_step(fmus: dict[str, OpenedFmu]) -> None:
     sm = fmus["StarterMotor2"]
     kappa, k_g, r_em = 1.5e-4, 158.0 / 12.0, 0.008
@@ -367,6 +386,9 @@ BAD_PARAMETERS = [
     ("Battery", "SOC_0", 1.2),
     ("Battery", "C_0", math.nan),
     ("Battery", "R_10", math.nan),
+    ("Battery", "w_E", 1.5),
+    ("Battery", "w_E", -0.1),
+    ("Battery", "R_1f", -0.001),
     ("Engine1", "J_e", 0.0),
     ("Engine2", "J", -5.0),
     ("StarterMotor1", "L_em", 0.0),
@@ -405,6 +427,8 @@ def test_bad_parameter_fails_initialization_then_reset_works(
 BAD_TUNABLES = [
     ("Battery", "R_00", -1.0),
     ("Battery", "tau_1", 0.0),
+    ("Battery", "R_1f", -1e-3),
+    ("Battery", "w_E", 2.0),
     ("StarterMotor1", "L_em", 0.0),
     ("StarterMotor2", "R_em", 0.0),
     ("Engine2", "J", 0.0),

@@ -108,8 +108,16 @@ def test_monolithic_reference_matches_independent_model(
     assert_close_to_independent(ref.time, ref, independent[model, T], "reference", 1e-4, 3e-4, 3e-4)
 
 
-# (B12) kinetic overpotential and (B4') the capacity's own lag (docs/battery.md), switched on
-KINETIC = {"charge_transfer": True, "I_k0": 200.0, "A_k": 0.4, "tau_avg": 5.0}
+# (B12) kinetic overpotential, (B4') the capacity's own lag, (B1') the EMF's temperature
+# weight and (B8') the RC branch's floor (docs/battery.md), switched on
+KINETIC = {
+    "charge_transfer": True,
+    "I_k0": 200.0,
+    "A_k": 0.4,
+    "tau_avg": 5.0,
+    "w_E": 0.3,
+    "R_1f": 0.002,
+}
 KINETIC_SOC = 0.6
 KINETIC_DROP = {1: 0.03, 2: 0.03}
 """Least relative drop of the inrush peak the term causes (measured: see the test)."""
@@ -126,6 +134,8 @@ def independent_kinetic() -> dict:
         I_k0=KINETIC["I_k0"],
         A_k=KINETIC["A_k"],
         tau_avg=KINETIC["tau_avg"],
+        w_E=KINETIC["w_E"],
+        R_1f=KINETIC["R_1f"],
     )
     r = im.crank(batch, 2.0, h=1e-3, every=1)
     return {key: {k: v[:, j] for k, v in r.items()} for j, key in enumerate(keys)}

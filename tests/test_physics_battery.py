@@ -8,6 +8,7 @@ K_t table [-40, -20, -10, 0, 25, 40] °C -> [0, 0.74, 0.88, 1, 1.18, 1.24]).
 from __future__ import annotations
 
 import math
+import random
 from types import SimpleNamespace
 
 import pytest
@@ -326,3 +327,80 @@ def test_exchange_current_must_stay_positive(p: SimpleNamespace) -> None:
     assert "I_k0 = 200 A, A_k = 1 at SOC = 0" in problem and "(B12)" in problem
     p.charge_transfer = False
     assert not list(battery_problems(p, SOC=0.0))
+
+
+# --------------------------------------------------------------------------------------
+# (B1') the EMF's temperature weight and (B8') the RC branch's floor (docs/battery.md)
+# --------------------------------------------------------------------------------------
+
+
+def test_defaults_compute_B1_and_B8_with_the_thesis_operations(p: SimpleNamespace) -> None:
+    """w_E = 1, R_1f = 0: the thesis's own expressions, equal to the last bit (not approx),
+    on 3000 random operating points (a reordered product, K_E·(1 - SOC)·T, differs in the
+    last bit on about 1 % of them)."""
+    assert (p.w_E, p.R_1f) == (1.0, 0.0)
+    rng = random.Random(20)
+    for _ in range(3000):
+        T, soc, doc = rng.uniform(230.0, 320.0), rng.uniform(0.02, 1.0), rng.uniform(1e-5, 0.99)
+        assert battery.emf(soc, T, p) == p.E_m0 - p.K_E * T * (1.0 - soc)
+        assert battery.emf_temperature(T, p) == T
+        assert battery.R_1(doc, p) == -p.R_10 * math.log(doc)
+
+
+def test_emf_temperature_weight_hand_computed(p: SimpleNamespace) -> None:
+    """(B1'): E_m = E_m0 - K_E·T_E·(1 - SOC), T_E = 298.15 K + w_E·(T - 298.15 K)."""
+    p.w_E = 0.0
+    # no temperature: 25.6 - 0.0072·298.15·0.2 = 25.170664 V at every temperature
+    for t_c in (-20.0, 0.0, 25.0, 40.0):
+        assert battery.emf(0.8, K(t_c), p) == pytest.approx(25.170664, rel=1e-14)
+    assert battery.emf(1.0, K(-20.0), p) == E_M0
+    p.w_E = 0.5
+    # T_E = 298.15 + 0.5·(253.15 - 298.15) = 275.65 K: 25.6 - 0.0072·275.65·0.2 = 25.203064 V
+    assert battery.emf_temperature(K(-20.0), p) == pytest.approx(275.65, rel=1e-14)
+    assert battery.emf(0.8, K(-20.0), p) == pytest.approx(25.203064, rel=1e-14)
+    # at the reference temperature every weight gives (B1)
+    assert battery.emf(0.8, K(25.0), p) == pytest.approx(25.170664, rel=1e-14)
+
+
+def test_rc_branch_floor_hand_computed(p: SimpleNamespace) -> None:
+    """(B8'): R_1 = R_1f - R_10·ln(DOC); the floor survives at full charge, where (B8) is
+    1e-5·R_10 (the 0.99999 clamp)."""
+    p.R_1f = 0.002
+    # 0.002 + 0.01·ln(1/0.8) = 0.002 + 0.0022314355131 = 0.0042314355131 Ohm
+    assert battery.R_1(0.8, p) == pytest.approx(0.0042314355131, rel=1e-11)
+    assert battery.R_1(1.0, p) == pytest.approx(0.002 + 1.0000050e-7, rel=1e-9)
+    # below DOC_MIN the tangent continuation gets the same floor
+    p.R_1f = 0.0
+    tangent = battery.R_1(0.5e-6, p)
+    p.R_1f = 0.002
+    assert battery.R_1(0.5e-6, p) == pytest.approx(tangent + 0.002, rel=1e-12)
+
+
+def test_rc_branch_floor_polarises_a_full_battery() -> None:
+    """A full battery (DOC above the clamp, R_1 constant): V_c = R_1·I·(1 - exp(-t/τ_1)) in
+    both RC forms, now with R_1 = R_1f + 1e-5·R_10 instead of the (B8) residue alone."""
+    common = {"C_0": 1e9, "SOC_0": 1.0, "R_1f": 0.003, "tau_1": 2.0, "rtol": 1e-10}
+    r_branch = 0.003 + 0.01 * -math.log(0.99999)
+    expected = r_branch * 200.0 * (1 - math.exp(-5.0 / 2.0))  # 0.55075 V
+    for rc in (battery.RC_CHARGE, battery.RC_THESIS):
+        s = battery_slave(f"floor{rc}", rc_form=rc, **common)
+        run(s, 200.0, 5.0, 0.1)
+        assert s.DOC > 0.99999
+        assert pytest.approx(r_branch, rel=1e-12) == s.R_1
+        assert s.V_c == pytest.approx(expected, rel=1e-8)
+        assert s.U_b == pytest.approx(s.E_m - 200.0 * s.R_0 - expected, rel=1e-10)
+
+
+def test_temperature_free_emf_in_the_slave() -> None:
+    """The Battery slave at rest reads (B1') at its electrolyte temperature: with w_E = 0 the
+    rest voltage at -20 °C is the one at +25 °C (PyBaMM's, issue #20), with w_E = 1 it is
+    K_E·45 K·(1 - SOC) = 0.1944 V higher at -20 °C (SOC 0.4)."""
+    rest = {}
+    for w in (0.0, 1.0):
+        for t_c in (-20.0, 25.0):
+            s = battery_slave(f"w{w}{t_c}", w_E=w, T_amb=K(t_c), SOC_0=0.4)
+            run(s, 0.0, 0.1, 0.1)
+            rest[w, t_c] = s.U_b
+    assert rest[0.0, -20.0] == pytest.approx(rest[0.0, 25.0], rel=1e-14)
+    assert rest[0.0, 25.0] == pytest.approx(25.6 - 0.0072 * 298.15 * 0.6, rel=1e-12)
+    assert rest[1.0, -20.0] - rest[1.0, 25.0] == pytest.approx(0.0072 * 45.0 * 0.6, rel=1e-9)

@@ -8,7 +8,7 @@ States: extracted charge ``Q_e`` [A·s], averaged current ``I_avg`` [A] (the cur
 capacity of (B6) sees), RC-branch voltage ``V_c`` [V] (only in the thesis form), electrolyte
 temperature ``T_bat`` [K] and the RC-branch current ``I_1`` [A] (only in the charge form).
 
-Two additions beyond MODEL.md §1, numbered in docs/battery.md (both off by default, so that
+Four additions beyond MODEL.md §1, numbered in docs/battery.md (all off by default, so that
 the thesis structure is exact):
 
 * (B12) a charge-transfer (Butler–Volmer) overpotential ``eta_ct = n_s·(2RT/F)·asinh(I/I_k)``,
@@ -16,7 +16,12 @@ the thesis structure is exact):
   ``charge_transfer`` is set;
 * (B4′) the averaging time constant ``tau_avg`` of ``I_avg`` separated from the RC branch's
   ``tau_1``: ``tau_avg = 0`` (default) is thesis eq. 3.4 (``I_avg`` lags with ``tau_1``), so a
-  fitted fast RC branch can no longer shrink the capacity within a crank.
+  fitted fast RC branch can no longer shrink the capacity within a crank;
+* (B1′) the EMF's temperature law weighted by ``w_E``: ``E_m = E_m0 − K_E·T_E·(1 − SOC)``,
+  ``T_E = T_E_REF + w_E·(T − T_E_REF)``; ``w_E = 1`` (default) is (B1) itself, ``w_E = 0``
+  a slope without temperature (PyBaMM's open-circuit voltage depends on the acid only);
+* (B8′) a constant floor ``R_1f`` of the RC-branch resistance, ``R_1 = R_1f − R_10·ln(DOC)``,
+  so that the branch's polarisation survives at full charge (``R_1f = 0``, default: (B8)).
 
 Two forms of the R1||C1 branch are offered (MODEL.md §1.1):
 
@@ -47,6 +52,10 @@ FARADAY = 96485.33212
 EMPTY = "battery empty"
 """How the Battery FMU's error message for an exhausted battery (DOC or SOC <= 0, or E_m <= 0)
 begins: the battery stage recognises it (``estimation.residuals``)."""
+
+T_E_REF = 298.15
+"""[K] Reference temperature of (B1′): with ``w_E = 0`` the EMF slope is K_E·T_E_REF (25 °C,
+the temperature of MODEL.md §1.5's K_E), independent of the battery's temperature."""
 
 KT_POINTS = 6
 """Number of breakpoints of the K_t(T) table (MODEL.md §1.5)."""
@@ -125,9 +134,18 @@ def depth_of_charge(Q_e: float, I_avg: float, T_bat: float, p: Any) -> float:
     return 1.0 - Q_e / capacity(I_avg, T_bat, p)
 
 
+def emf_temperature(T_bat: float, p: Any) -> float:
+    """T_E [K] of (B1′): ``T_E_REF + w_E·(T_bat − T_E_REF)``, and ``T_bat`` itself for
+    ``w_E = 1`` (not the formula, whose rounding would change the thesis structure's bits)."""
+    if p.w_E == 1.0:
+        return T_bat
+    return T_E_REF + p.w_E * (T_bat - T_E_REF)
+
+
 def emf(SOC: float, T_bat: float, p: Any) -> float:
-    """E_m = E_m0 - K_E·T·(1 - SOC) with T in kelvin, (B1) = thesis eq. 3.1 (erratum 6.6)."""
-    return p.E_m0 - p.K_E * T_bat * (1.0 - SOC)
+    """E_m = E_m0 - K_E·T_E·(1 - SOC) [V], (B1′); with the default ``w_E = 1``, T_E = T in
+    kelvin and this is (B1) = thesis eq. 3.1 (erratum 6.6) with its own operations."""
+    return p.E_m0 - p.K_E * emf_temperature(T_bat, p) * (1.0 - SOC)
 
 
 def R_0(SOC: float, p: Any) -> float:
@@ -136,17 +154,24 @@ def R_0(SOC: float, p: Any) -> float:
 
 
 def R_1(DOC: float, p: Any) -> float:
-    """RC-branch resistance R_1 = -R_10·ln(DOC), (B8) = thesis eq. 3.8 (natural log, erratum 6.7).
+    """RC-branch resistance R_1 = R_1f - R_10·ln(DOC), (B8′); with the default ``R_1f = 0``
+    this is (B8) = thesis eq. 3.8 (natural log, erratum 6.7) with its own operations.
 
     Clamped as MathWorks ``R1.ssc`` does: DOC above 0.99999 uses 0.99999 (R_1 stays > 0 for a
     full battery) and below DOC_MIN the logarithm is continued by its tangent, so the value is
-    finite while the slave reports the empty battery.
+    finite while the slave reports the empty battery.  (B8) alone leaves a full battery
+    almost no branch (-R_10·ln 0.99999 = 1e-5·R_10): ``R_1f`` is the polarisation a real
+    cell shows at full charge too.
     """
     if DOC > DOC_MAX:
         DOC = DOC_MAX
     if DOC > DOC_MIN:
-        return -p.R_10 * math.log(DOC)
-    return -p.R_10 * (math.log(DOC_MIN) + (DOC - DOC_MIN) / DOC_MIN)
+        r = -p.R_10 * math.log(DOC)
+    else:
+        r = -p.R_10 * (math.log(DOC_MIN) + (DOC - DOC_MIN) / DOC_MIN)
+    if p.R_1f != 0.0:
+        r += p.R_1f
+    return r
 
 
 def lag_time_constant(p: Any) -> float:
