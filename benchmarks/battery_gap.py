@@ -27,6 +27,7 @@ import json
 import re
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -153,6 +154,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--one-at-a-time", default="E_m0,K_E,I_k0,R_00,R_10,tau_1")
     p.add_argument("--anchored", action="store_true", help="joint fit with anchored EMF too")
     p.add_argument("--scale", default="", help="per-record laws, e.g. K_E/T,R_10*T")
+    p.add_argument(
+        "--hold",
+        default="",
+        help="free parameters of --structure held at the structure's start values, e.g. "
+        "w_E,R_1f: kinetic+E_m0 as it was before (B1′)/(B8′), for a side-by-side run",
+    )
     p.add_argument("--json", type=Path)
     args = p.parse_args(argv)
     if args.at is None and args.start is None:
@@ -172,6 +179,12 @@ def main(argv: list[str] | None = None) -> int:
     options = structure.candidate_options(
         stage_inputs.StageOptions("battery"), structure.BY_NAME[args.structure]
     )
+    held = {f"Battery.{n}" for n in filter(None, args.hold.split(","))}
+    if held - set(options.free):
+        p.error(
+            f"--hold {args.hold}: not free in {args.structure}: {sorted(held - set(options.free))}"
+        )
+    options = replace(options, free=tuple(n for n in options.free if n not in held))
     space = ParameterSpace.from_keys(options.free, stage_inputs.base_parameters(options, inputs[0]))
     paths = {"fmu": artifacts.fmu_path("Battery").resolve()}
     res = {i.stem: stage_inputs.make_residuals(options, i, space, paths) for i in inputs}
@@ -186,7 +199,12 @@ def main(argv: list[str] | None = None) -> int:
         [given.get(n.split(".")[1], x) for n, x in zip(space.names, physical, strict=True)]
     )
     est = [i for i in inputs if i.role == "estimation"]
-    out: dict[str, Any] = {"data": str(args.data), "structure": args.structure, "scale": args.scale}
+    out: dict[str, Any] = {
+        "data": str(args.data),
+        "structure": args.structure,
+        "scale": args.scale,
+        "hold": sorted(held),
+    }
     sets = {}
     t0 = time.perf_counter()
     parts = [res[i.stem] for i in est]

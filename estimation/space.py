@@ -32,6 +32,8 @@ SENSIBLE: dict[str, tuple[float, float, bool]] = {
     "Battery.E_m0": (20.0, 30.0, False),
     "Battery.I_k0": (1.0, 1e5, True),
     "Battery.A_k": (-5.0, 0.99, False),
+    "Battery.w_E": (0.0, 1.0, False),
+    "Battery.R_1f": (0.0, 0.05, False),
     "StarterMotor1.kappa_em": (1e-5, 1.0, True),
     "StarterMotor1.R_em": (1e-4, 1.0, True),
     "StarterMotor1.L_em": (1e-7, 1e-2, True),
@@ -46,6 +48,11 @@ SENSIBLE: dict[str, tuple[float, float, bool]] = {
 """Physically sensible (lower, upper, log10-scaled) per "FMU.name"; the friction constants of
 (3.41)/(3.43) not listed here get [default/100, default·100] on a log scale around their
 physical default (MODEL.md §3.6), widened by a decade beyond a start value outside it."""
+
+UNITS: dict[str, float] = {"Battery.R_1f": 1e-3}
+"""Scale ``FreeParameter.unit`` of a linear parameter whose start says nothing about the
+size of a change: the RC branch's floor (B8′) starts at 0 Ohm, the thesis structure, and
+moves by milliohms."""
 
 DECADES = 2.0
 """Half-width in decades of the default log range of a positive parameter not in SENSIBLE."""
@@ -116,7 +123,7 @@ def free_parameter(key: str, start: float) -> FreeParameter:
         lower, upper = min(lower, start), max(upper, start)
     if log and lower <= 0:
         lower = upper * 1e-8
-    return FreeParameter(fmu, name, float(lower), float(upper), log)
+    return FreeParameter(fmu, name, float(lower), float(upper), log, UNITS.get(key))
 
 
 @functools.cache

@@ -10,7 +10,12 @@ current–voltage characteristic.  The battery stage therefore fits candidate st
   and the capacity's own averaging time constant (B4′) fixed at ``TAU_AVG`` so that a fitted
   fast RC branch cannot drain the model battery;
 * ``kinetic+E_m0``: as ``kinetic`` with the full-charge EMF E_m0 free (one value for all
-  records: it is determined jointly by records of different SOC_0 and temperature).
+  records: it is determined jointly by records of different SOC_0 and temperature), and the
+  EMF's temperature weight ``w_E`` (B1′; 1 = thesis eq. 3.1, where it starts) free as well:
+  PyBaMM's rest voltage does not depend on temperature (benchmarks/README.md, issue 20).
+  The RC branch's floor ``R_1f`` (B8′) is held at 0 in every candidate (``--free
+  Battery.R_1f`` frees it): fitted on PyBaMM's records it went to 0 from 0 and from 1 mΩ,
+  so it would cost each record's fit a Jacobian column for nothing (issue 20, round 11).
 
 Each candidate is a complete battery stage (``stages.run_stage``) in
 ``OUT/structures/<name>/``; they are compared by Akaike's criterion summed over the
@@ -78,8 +83,8 @@ class Candidate:
     ``other_starts``: further local starts of each record's fit; ``joint``: its final set is
     the joint fit of all estimation records (``stages`` ``--joint``), whatever the option.
 
-    The kinetic candidates fit jointly.  One crank determines 1-3 of their 7-8 parameters
-    (one SOC_0, one temperature: R_00 and A_0, I_k0 and A_k, E_m0 and K_E trade off), so each
+    The kinetic candidates fit jointly.  One crank determines 1-3 of their 7-9 parameters
+    (one SOC_0, one temperature: R_00 and A_0, I_k0 and A_k, E_m0, w_E and K_E trade off), so each
     record's fit sits elsewhere along its valley, and the (4.1) values of what some record
     determines plus a refit of the rest fit no record: on the 15 PyBaMM records of
     scripts/pybamm_battery_data.py that mixture fitted the 9 estimation records themselves at
@@ -106,23 +111,36 @@ CANDIDATES = (
         "thesis",
         "MODEL.md §1 (B1–B11): linear R_0, one RC branch, I_avg lagging with tau_1",
         (),
-        {"charge_transfer": False, "tau_avg": 0.0},
+        {"charge_transfer": False, "tau_avg": 0.0, "w_E": 1.0, "R_1f": 0.0},
     ),
     Candidate(
         "kinetic",
         "thesis + charge-transfer overpotential (B12) with I_k0, A_k; capacity lag "
         f"tau_avg = {TAU_AVG:g} s (B4′)",
         ("Battery.I_k0", "Battery.A_k"),
-        {"charge_transfer": True, "tau_avg": TAU_AVG, "I_k0": KINETIC_START_I_K0},
+        {
+            "charge_transfer": True,
+            "tau_avg": TAU_AVG,
+            "I_k0": KINETIC_START_I_K0,
+            "w_E": 1.0,
+            "R_1f": 0.0,
+        },
         KINETIC_OTHER_STARTS,
         joint=True,
         nested_in="thesis",
     ),
     Candidate(
         "kinetic+E_m0",
-        "kinetic, and the full-charge EMF E_m0 fitted (one value for all records)",
-        ("Battery.I_k0", "Battery.A_k", "Battery.E_m0"),
-        {"charge_transfer": True, "tau_avg": TAU_AVG, "I_k0": KINETIC_START_I_K0},
+        "kinetic, and the full-charge EMF E_m0 and the EMF's temperature weight w_E (B1′) "
+        "fitted (one value each for all records)",
+        ("Battery.I_k0", "Battery.A_k", "Battery.E_m0", "Battery.w_E"),
+        {
+            "charge_transfer": True,
+            "tau_avg": TAU_AVG,
+            "I_k0": KINETIC_START_I_K0,
+            "w_E": 1.0,
+            "R_1f": 0.0,
+        },
         joint=True,
         nested_in="kinetic",
     ),

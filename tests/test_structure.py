@@ -17,6 +17,7 @@ import numpy as np
 import pytest
 
 from estimation import model_error, structure
+from estimation.space import free_parameter
 from estimation.stage_inputs import BATTERY_FREE, StageOptions
 
 
@@ -117,12 +118,15 @@ def test_a_nested_candidate_starts_each_record_at_its_parents_optimum() -> None:
 def test_candidate_options_free_the_extra_parameters_and_set_the_switches() -> None:
     base = StageOptions(stage="battery", start={"Battery": {"R_00": 0.007}})
     opts = structure.candidate_options(base, structure.BY_NAME["kinetic+E_m0"])
-    assert opts.free == (*BATTERY_FREE, "Battery.I_k0", "Battery.A_k", "Battery.E_m0")
+    extra = ("Battery.I_k0", "Battery.A_k", "Battery.E_m0", "Battery.w_E")
+    assert opts.free == (*BATTERY_FREE, *extra)
     assert opts.start["Battery"] == {
         "R_00": 0.007,
         "charge_transfer": True,
         "tau_avg": structure.TAU_AVG,
         "I_k0": structure.KINETIC_START_I_K0,
+        "w_E": 1.0,  # (B1′) starts at the thesis law, (B8′) held there: kinetic exactly
+        "R_1f": 0.0,
     }
     assert opts.extra_starts == ()  # it starts from the kinetic optimum, the better basin
     kinetic = structure.candidate_options(base, structure.BY_NAME["kinetic"])
@@ -131,6 +135,11 @@ def test_candidate_options_free_the_extra_parameters_and_set_the_switches() -> N
     assert base.start == {"Battery": {"R_00": 0.007}}  # not changed in place
     thesis = structure.candidate_options(base, structure.BY_NAME["thesis"])
     assert thesis.free == BATTERY_FREE and thesis.extra_starts == ()
+    # a start set from a richer calibration cannot leak its laws into the simpler candidates
+    richer = replace(base, start={"Battery": {"w_E": 0.0, "R_1f": 0.002}})
+    for name in ("thesis", "kinetic"):
+        start = structure.candidate_options(richer, structure.BY_NAME[name]).start["Battery"]
+        assert (start["w_E"], start["R_1f"]) == (1.0, 0.0), name
     assert not thesis.joint  # the thesis's (4.1) combination, unless --joint asks
     assert structure.candidate_options(replace(base, joint=True), structure.BY_NAME["thesis"]).joint
     assert structure.structure_names("select") == ORDER
@@ -202,3 +211,11 @@ def test_current_noise_passed_on_by_the_simulation_is_no_misfit(tmp_path) -> Non
     assert f["input_noise_sigma_V"] == pytest.approx(0.02, rel=0.2)
     assert f["white_sigma_V"] == pytest.approx(0.02 * math.sqrt(2), rel=0.2)
     assert not f["misfit"], f
+
+
+def test_the_new_laws_move_in_their_own_units_from_the_thesis_value() -> None:
+    """w_E (B1′) and R_1f (B8′) are linear parameters in [0, 1] and [0, 50 mOhm]; R_1f starts
+    at 0 Ohm, so its step is a milliohm (``space.UNITS``), not a fraction of its start."""
+    w, floor = free_parameter("Battery.w_E", 1.0), free_parameter("Battery.R_1f", 0.0)
+    assert (w.lower, w.upper, w.log, w.unit) == (0.0, 1.0, False, None)
+    assert (floor.lower, floor.upper, floor.log, floor.unit) == (0.0, 0.05, False, 1e-3)
