@@ -36,6 +36,7 @@ optimiser.  What this module adds, and why:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 import time
@@ -69,7 +70,7 @@ from estimation.window import STARTER_ENGAGED
 from fmus.parameters import merge
 from fmus.physics.units import RPM_PER_RAD_S, T_ZERO_CELSIUS
 
-from . import SENSORS, profile, uncertainty
+from . import SENSORS, descent, profile, uncertainty
 from .calibration import Calibration
 
 SOC_BOUNDS = (0.02, 1.0)
@@ -96,7 +97,9 @@ benchmarks/README.md): new battery at 0 °C stopped at SOC_0 0.731 (true 0.70) w
 28.6 s² above the truth's, R × 2.0 SOC 0.6 at −10 °C at 0.655 with 39.7 s² above; from the
 same starts the central fit ends at 0.704 and 0.594.  Twice the simulations per Jacobian,
 about 25 more per fit."""
-MAX_NFEV = 60
+GN_NFEV = 120
+"""Simulations the Gauss–Newton loop of a local fit may make (24 iterations; the fleet's
+fits take 3–5)."""
 TOLERANCE = 1e-4
 """ftol and xtol of the local fit.  Moving an estimate by one standard deviation changes the
 cost by about 1/N of itself (N ≈ 1000 samples per output), so a relative change below 1e-4
@@ -705,13 +708,30 @@ def _reasons(verdict, name: str) -> list[str]:
 
 
 def _local_fit(res, space: ParameterSpace, u0: np.ndarray, executor) -> FitResult:
-    """The estimation core's least squares with this module's step, tolerances and central
-    differences (``FD_SCHEME``); without the Fit at the space's start, which no diagnosis
-    reports (two simulations)."""
-    return fit(
-        res, space, u0, executor=executor, max_nfev=MAX_NFEV, fd_step=FD_STEP,
-        ftol=TOLERANCE, xtol=TOLERANCE, fd_scheme=FD_SCHEME, start_fit=False,
+    """Bounded Gauss–Newton on this module's central differences (``FD_SCHEME``, ``FD_STEP``)
+    to ``TOLERANCE`` (``diagnosis.descent``: scipy's trust-region loop crept along the valley
+    to t_0's bound, 30–67 simulations against 16–27), then the estimation core's closing at
+    its end point without a step of its own (``fit`` with one evaluation: the central
+    Jacobian, covariance and verdict); without the Fit at the space's start, which no
+    diagnosis reports (two simulations)."""
+    t0 = time.perf_counter()
+    gn = descent.gauss_newton(
+        res, space, u0, fd_step=FD_STEP, tol=TOLERANCE, max_nfev=GN_NFEV, executor=executor
+    )
+    closing = fit(
+        res, space, gn.u, executor=executor, max_nfev=1, fd_step=FD_STEP,
+        fd_scheme=FD_SCHEME, start_fit=False,
     )  # fmt: skip
+    return dataclasses.replace(
+        closing,
+        nfev=gn.nfev + closing.nfev,
+        success=gn.converged,
+        message=f"Gauss–Newton: {gn.reason} after {gn.iterations} iteration(s)",
+        wall_time=time.perf_counter() - t0,
+        failures=gn.failures + closing.failures,
+        too_stiff=gn.too_stiff + closing.too_stiff,
+        last_error=closing.last_error or gn.last_error,
+    )
 
 
 def model_error_widening(
