@@ -81,7 +81,10 @@ C_RATIO_BOUNDS = (0.3, 1.5)
 
 GRID_SOC = (0.3, 0.55, 0.75, 0.95)
 GRID_R_RATIO = (1.0, 1.5, 2.3)
-"""Start grid (12 simulations): spans the fleet's conditions; the local fit does the rest."""
+"""Start grid (12 simulations): spans the fleet's conditions; the local fit does the rest.
+Serially (a batch's worker) each point's run stops once its samples so far cost more than the
+best point's whole window (``CrankingResiduals.cost_within``): the same best point, for
+24–44 % of the grid's steps on the 2 × 3 fleet (benchmarks/README.md, issue 24)."""
 
 FD_STEP = 3e-3
 """Finite-difference step in the scaled space (0.7 % of R_00, 0.0024 of SOC_0).  Larger than
@@ -667,8 +670,12 @@ def _grid_start(residuals: CrankingResiduals, space: ParameterSpace, cal, execut
     ]
     lo, hi = space.bounds
     points = [np.clip(u, lo, hi) for u in points]
-    ev = Evaluator(residuals, executor)
-    costs = [0.5 * float(e.r @ e.r) for e in ev.many(points)]
+    if executor is None:  # in order, each run stopped once it costs more than the best so far
+        costs: list[float] = []
+        for u in points:
+            costs.append(residuals.cost_within(u, min(costs, default=math.inf)))
+    else:  # all at once on the workers
+        costs = [0.5 * float(e.r @ e.r) for e in Evaluator(residuals, executor).many(points)]
     best = int(np.argmin(costs))
     return points[best], {
         "points": len(points),

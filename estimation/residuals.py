@@ -611,6 +611,62 @@ class CrankingResiduals(_Residuals):
             dr_dt0.append(-weights[k] * dy)
         return sim, {j: np.concatenate(dr_dt0) * float(self.space.dvalue_du(u)[j])}
 
+    def cost_within(self, u: np.ndarray, cap: float, chunk_steps: int = 100) -> float:
+        """½‖r(u)‖², the cost ``evaluate(u)`` gives, where it is at most ``cap``; else a value
+        above ``cap`` (the cost of the samples simulated when it passed it), possibly long
+        before the window's end.
+
+        The cost is a sum over the samples, each term fixed once the trajectory has passed its
+        sample (the sensor reads the past only), so the run goes in chunks of
+        ``chunk_steps`` communication steps and stops as soon as the samples so far cost more
+        than ``cap``.  The chunks end on the master's grid (multiples of the step from t = 0),
+        so a run that goes to the end is the one ``Master.run`` makes, to the bit.  What a
+        start grid needs: only its best point's cost matters (``diagnosis.condition``).  A
+        failed simulation is the penalised cost of ``evaluate``."""
+        check_interrupt()
+        parameters = self.space.to_parameters(u)
+        t_0 = self.switch_on(parameters)
+        weights = self._weights()
+        s = system(self.model)
+        duration = float(self.t[-1] - t_0)
+        try:
+            with _IN_PROCESS:
+                master = _simulator(
+                    self._key(), lambda: _make_master(self.model, self.ssp, self.step)
+                )
+                params = {c: parameters[c] for c in s.components}
+                n_cyl = int(params[s.engine]["n_cyl"])
+                master.start(params)
+                n = chunk_steps
+                while n * self.step < duration:
+                    master.advance_to(n * self.step)
+                    res = master.result()
+                    if res.summary["termination"] is not None:  # ended early, as run's would
+                        break
+                    done = self.t <= res.time[-1] + t_0
+                    sim = self._read(res, t_0, n_cyl)
+                    partial = 0.5 * sum(
+                        float(np.sum((weights[k] * (self._measured[k] - sim[k]))[done] ** 2))
+                        for k in self.outputs
+                    )
+                    if partial > cap:
+                        return partial
+                    n += chunk_steps
+                else:
+                    master.advance_to(duration)
+                res = master.result()
+                r = self.residuals_of(self._read(res, t_0, n_cyl))
+            if not np.all(np.isfinite(r)):
+                raise FloatingPointError("simulation produced non-finite values")
+            return 0.5 * float(r @ r)
+        except Exception as e:
+            check_interrupt()
+            if disk_full(e):
+                raise
+            self._on_failure()
+            e_full = self.evaluate(u)  # the penalty (or the error again) as evaluate has it
+            return 0.5 * float(e_full.r @ e_full.r)
+
     def switch_on(self, parameters: ParameterSet) -> float:
         """The switch-on instant t_0 [s, record time] of ``parameters`` (class docstring)."""
         return float(parameters.get(RECORD, {}).get("t_0", self.t_switch))
