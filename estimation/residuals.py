@@ -33,9 +33,11 @@ from __future__ import annotations
 
 import atexit
 import math
+import pickle
 import shutil
 import tempfile
 import threading
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -79,6 +81,29 @@ _IN_PROCESS = threading.RLock()
 """Held while this process runs a simulation: the stages drive several records' fits from
 threads (their simulations go to worker processes), and the few they run here (the fit figures
 at the estimate) must not share an FMU instance at the same time."""
+
+
+_TRAJECTORIES: OrderedDict[tuple, Any] = OrderedDict()
+"""Per process: the last ``TRAJECTORY_MEMO`` co-simulations of ``CrankingResiduals``, by what
+determines them (the master's key, the exact pickled FMU parameters, the duration)."""
+TRAJECTORY_MEMO = 4
+"""A diagnosis simulates its estimate up to five times (the fit's last trial point, the core's
+closing evaluation, its Fit %, the C_0 verdict's point, the signals for the report), each
+through another residuals object or scaled space; the runs are deterministic, so one is
+kept and the others read it (benchmarks/README.md, issue 24)."""
+
+
+def _memo_key(key: tuple, parameters: dict, duration: float) -> tuple:
+    """What a run of ``_trajectory`` depends on; equal keys give the same run to the bit (a
+    parameter set built in another order only misses)."""
+    return (key, pickle.dumps(parameters, protocol=pickle.HIGHEST_PROTOCOL), duration)
+
+
+def _remember(memo_key: tuple, res: Any) -> None:
+    _TRAJECTORIES[memo_key] = res
+    _TRAJECTORIES.move_to_end(memo_key)
+    while len(_TRAJECTORIES) > TRAJECTORY_MEMO:
+        _TRAJECTORIES.popitem(last=False)
 
 
 def _close_simulators() -> None:
@@ -552,9 +577,14 @@ class CrankingResiduals(_Residuals):
     def _trajectory(self, parameters: ParameterSet) -> tuple[Any, int]:
         """The co-simulation from the switch-on instant to the window's end, and n_cyl."""
         s = system(self.model)
-        master = _simulator(self._key(), lambda: _make_master(self.model, self.ssp, self.step))
         params = {c: parameters[c] for c in s.components}
-        res = master.run(float(self.t[-1] - self.switch_on(parameters)), parameters=params)
+        duration = float(self.t[-1] - self.switch_on(parameters))
+        memo = _memo_key(self._key(), params, duration)
+        res = _TRAJECTORIES.get(memo)
+        if res is None:
+            master = _simulator(self._key(), lambda: _make_master(self.model, self.ssp, self.step))
+            res = master.run(duration, parameters=params)
+            _remember(memo, res)
         return res, int(params[s.engine]["n_cyl"])
 
     def _read(self, res: Any, t_0: float, n_cyl: int) -> dict[str, np.ndarray]:
@@ -655,6 +685,7 @@ class CrankingResiduals(_Residuals):
                 else:
                     master.advance_to(duration)
                 res = master.result()
+                _remember(_memo_key(self._key(), params, duration), res)
                 r = self.residuals_of(self._read(res, t_0, n_cyl))
             if not np.all(np.isfinite(r)):
                 raise FloatingPointError("simulation produced non-finite values")
