@@ -15,14 +15,17 @@ there (16 simulations), 3–5 on the six records of the 2 × 3 fleet (16–27).
 
 **What.**  Iterate δ = argmin ‖r + J δ‖ within the bounds, J the same central difference
 (``Evaluator.jacobian``, with the residuals' own t_0 column), and accept u + t·δ for the
-first t of 1, ½, ¼ that lowers the cost; stop when the accepted step lowered the cost by
-less than ``tol`` of it or moved u by less than ``tol`` of |u| (scipy's ftol and xtol, the
-diagnosis's ``TOLERANCE``), when no t lowers it, or at the budget.  The estimation core's
-``fit`` then makes the closing at the end point (its central Jacobian, covariance,
-identifiability verdict and Fit %) without taking a step of its own: the fit is still the
-core's, only the path to its start is this loop.  No trust region is needed for the
-diagnosis's problem: its start is the start grid's best point (or the first window's fit),
-already in the right valley, and the step halving guards the rest.
+first t of 1, ½, ¼ that lowers the cost; stop when the step's predicted decrease (of the
+linear model) is below ``tol`` of the cost — then the point is not moved and its Jacobian is
+the closing's — or the accepted step lowered the cost by less than ``tol`` of it or moved u
+by less than ``tol`` of |u| (scipy's ftol and xtol, the diagnosis's ``TOLERANCE``), when no t
+lowers it, or at the budget.  The estimation core's ``fit`` then makes the closing at the end
+point (its central Jacobian, covariance, identifiability verdict and Fit %) without taking a
+step of its own: the fit is still the core's, only the path to its start is this loop; its
+simulations at that point are those the loop made last, read again from the co-simulations
+kept per process (``estimation.residuals``).  No trust region is needed for the diagnosis's
+problem: its start is the start grid's best point (or the first window's fit), already in
+the right valley, and the step halving guards the rest.
 """
 
 from __future__ import annotations
@@ -38,6 +41,23 @@ from estimation.space import ParameterSpace
 
 HALVINGS = 3
 """Trial step lengths t = 1, ½, ¼ along a Gauss–Newton step before the loop stops there."""
+RSTEP = 1e-10
+"""Relative distance from a bound at which the iterates are kept (scipy's
+``make_strictly_feasible``, which ``least_squares`` applies to its start): the closing fit
+then starts at the loop's last point itself, whose simulation and Jacobian it reads from
+the co-simulations kept per process (``estimation.residuals``), not at one moved off the bound."""
+
+
+def strictly_inside(u: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """``u`` clipped to the bounds and, within ``RSTEP`` of one, moved to that distance from
+    it, as scipy's ``least_squares`` moves a start (so that it leaves the result unchanged)."""
+    u = np.clip(u, lower, upper)
+    lo_gap, hi_gap = RSTEP * np.maximum(1, np.abs(lower)), RSTEP * np.maximum(1, np.abs(upper))
+    near_lo = u - lower <= np.minimum(upper - u, lo_gap)
+    near_hi = ~near_lo & (upper - u <= np.minimum(u - lower, hi_gap))
+    u[near_lo] = (lower + lo_gap)[near_lo]
+    u[near_hi] = (upper - hi_gap)[near_hi]
+    return u
 
 
 @dataclass(frozen=True)
@@ -52,8 +72,8 @@ class Descent:
     too_stiff: int
     last_error: str | None
     reason: str
-    """"ftol", "xtol", "no predicted decrease", "no step length lowers the cost" (all at the
-    floor to the loop's resolution) or "budget" (not converged)."""
+    """"predicted decrease below ftol", "ftol", "xtol", "no step length lowers the cost" (all
+    at the floor to the loop's resolution) or "budget" (not converged)."""
 
     @property
     def converged(self) -> bool:
@@ -75,19 +95,19 @@ def gauss_newton(
 
     lower, upper = space.bounds
     ev = Evaluator(residuals, executor)
-    u = np.clip(np.asarray(u0, float), lower, upper)
+    u = strictly_inside(np.asarray(u0, float), lower, upper)
     r = ev.one(u).r
     cost = 0.5 * float(r @ r)
     iterations, reason = 0, "budget"
     while ev.nfev + 2 * u.size <= max_nfev:
         J = ev.jacobian(u, lower, upper, fd_step, central=True)
         step = lsq_linear(J, -r, bounds=(lower - u, upper - u)).x
-        if not 0.5 * float(r @ r) - 0.5 * float(np.sum((r + J @ step) ** 2)) > 0.0:
-            reason = "no predicted decrease"
+        if not cost - 0.5 * float(np.sum((r + J @ step) ** 2)) > tol * cost:
+            reason = "predicted decrease below ftol"
             break
         accepted = None
         for k in range(HALVINGS):
-            trial = np.clip(u + 0.5**k * step, lower, upper)
+            trial = strictly_inside(u + 0.5**k * step, lower, upper)
             e = ev.one(trial)
             c = 0.5 * float(e.r @ e.r)
             if e.error is None and c < cost:

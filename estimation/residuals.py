@@ -86,11 +86,13 @@ at the estimate) must not share an FMU instance at the same time."""
 _TRAJECTORIES: OrderedDict[tuple, Any] = OrderedDict()
 """Per process: the last ``TRAJECTORY_MEMO`` co-simulations of ``CrankingResiduals``, by what
 determines them (the master's key, the exact pickled FMU parameters, the duration)."""
-TRAJECTORY_MEMO = 4
+TRAJECTORY_MEMO = 10
 """A diagnosis simulates its estimate up to five times (the fit's last trial point, the core's
 closing evaluation, its Fit %, the C_0 verdict's point, the signals for the report), each
-through another residuals object or scaled space; the runs are deterministic, so one is
-kept and the others read it (benchmarks/README.md, issue 24)."""
+through another residuals object or scaled space, and the closing's central Jacobian is the
+last one the fit's Gauss–Newton loop measured (its point and 4 neighbours, and up to 3 trial
+points after them: ``diagnosis.descent``); the runs are deterministic, so one is kept and the others read it
+(benchmarks/README.md, issue 24)."""
 
 
 def _memo_key(key: tuple, parameters: dict, duration: float) -> tuple:
@@ -581,7 +583,9 @@ class CrankingResiduals(_Residuals):
         duration = float(self.t[-1] - self.switch_on(parameters))
         memo = _memo_key(self._key(), params, duration)
         res = _TRAJECTORIES.get(memo)
-        if res is None:
+        if res is not None:
+            _TRAJECTORIES.move_to_end(memo)
+        else:
             master = _simulator(self._key(), lambda: _make_master(self.model, self.ssp, self.step))
             res = master.run(duration, parameters=params)
             _remember(memo, res)
