@@ -150,6 +150,7 @@ nav:
           - diagnosis (package): api/diagnosis.md
           - calibration: api/diagnosis.calibration.md
           - condition: api/diagnosis.condition.md
+          - descent: api/diagnosis.descent.md
           - batch: api/diagnosis.batch.md
           - fleet_report: api/diagnosis.fleet_report.md
           - forecast: api/diagnosis.forecast.md
