@@ -15,17 +15,18 @@ there (16 simulations), 3–5 on the six records of the 2 × 3 fleet (16–27).
 
 **What.**  Iterate δ = argmin ‖r + J δ‖ within the bounds, J the same central difference
 (``Evaluator.jacobian``, with the residuals' own t_0 column), and accept u + t·δ for the
-first t of 1, ½, ¼ that lowers the cost; stop when the step's predicted decrease (of the
-linear model) is below ``tol`` of the cost — then the point is not moved and its Jacobian is
-the closing's — or the accepted step lowered the cost by less than ``tol`` of it or moved u
-by less than ``tol`` of |u| (scipy's ftol and xtol, the diagnosis's ``TOLERANCE``), when no t
-lowers it, or at the budget.  The estimation core's ``fit`` then makes the closing at the end
-point (its central Jacobian, covariance, identifiability verdict and Fit %) without taking a
-step of its own: the fit is still the core's, only the path to its start is this loop; its
-simulations at that point are those the loop made last, read again from the co-simulations
-kept per process (``estimation.residuals``).  No trust region is needed for the diagnosis's
-problem: its start is the start grid's best point (or the first window's fit), already in
-the right valley, and the step halving guards the rest.
+first t of 1, ½, ¼ that lowers the cost.  Stop when the step's predicted decrease (of the
+linear model) is below ``PREDICTED``·``tol`` of the cost (the point is not moved, and its
+Jacobian is the closing's), when the accepted step lowered the cost by less than ``tol`` of
+it or moved u by less than ``tol`` of |u| (scipy's ftol and xtol, the diagnosis's
+``TOLERANCE``), when no t lowers it, or at the budget.  The estimation core's ``fit`` then
+makes the closing at the end point (its central Jacobian, covariance, identifiability
+verdict and Fit %) without taking a step of its own: the fit is still the core's, only the
+path to its start is this loop; its simulations at that point are those the loop made
+last, read again from the co-simulations kept per process (``estimation.residuals``).  No
+trust region is needed for the diagnosis's problem: its start is the start grid's best
+point (or the first window's fit), already in the right valley, and the step halving guards
+the rest.
 """
 
 from __future__ import annotations
@@ -41,6 +42,12 @@ from estimation.space import ParameterSpace
 
 HALVINGS = 3
 """Trial step lengths t = 1, ½, ¼ along a Gauss–Newton step before the loop stops there."""
+PREDICTED = 0.1
+"""A step whose predicted decrease is below this share of ``tol`` of the cost is not taken
+(the loop ends where it is); a larger one is, and the loop then ends only if it gained less
+than ``tol`` (as scipy's ftol ended TRF after such a step).  With the share 1 the loop stopped
+before steps TRF took: on the fleet record T001 14 Oct its estimate ended 0.2σ from TRF's at
+a higher cost (benchmarks/README.md, issue 24)."""
 RSTEP = 1e-10
 """Relative distance from a bound at which the iterates are kept (scipy's
 ``make_strictly_feasible``, which ``least_squares`` applies to its start): the closing fit
@@ -102,7 +109,7 @@ def gauss_newton(
     while ev.nfev + 2 * u.size <= max_nfev:
         J = ev.jacobian(u, lower, upper, fd_step, central=True)
         step = lsq_linear(J, -r, bounds=(lower - u, upper - u)).x
-        if not cost - 0.5 * float(np.sum((r + J @ step) ** 2)) > tol * cost:
+        if not cost - 0.5 * float(np.sum((r + J @ step) ** 2)) > PREDICTED * tol * cost:
             reason = "predicted decrease below ftol"
             break
         accepted = None
