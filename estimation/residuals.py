@@ -91,8 +91,8 @@ TRAJECTORY_MEMO = 10
 closing evaluation, its Fit %, the C_0 verdict's point, the signals for the report), each
 through another residuals object or scaled space, and the closing's central Jacobian is the
 last one the fit's Gauss–Newton loop measured (its point and 4 neighbours, and up to 3 trial
-points after them: ``diagnosis.descent``); the runs are deterministic, so one is kept and the others read it
-(benchmarks/README.md, issue 24)."""
+points after them: ``diagnosis.descent``); the runs are deterministic, so one is kept and the
+others read it (benchmarks/README.md, issue 24)."""
 
 
 def _memo_key(key: tuple, parameters: dict, duration: float) -> tuple:
