@@ -36,6 +36,7 @@ optimiser.  What this module adds, and why:
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 import time
@@ -69,7 +70,7 @@ from estimation.window import STARTER_ENGAGED
 from fmus.parameters import merge
 from fmus.physics.units import RPM_PER_RAD_S, T_ZERO_CELSIUS
 
-from . import SENSORS, profile, uncertainty
+from . import SENSORS, descent, profile, uncertainty
 from .calibration import Calibration
 
 SOC_BOUNDS = (0.02, 1.0)
@@ -80,7 +81,10 @@ C_RATIO_BOUNDS = (0.3, 1.5)
 
 GRID_SOC = (0.3, 0.55, 0.75, 0.95)
 GRID_R_RATIO = (1.0, 1.5, 2.3)
-"""Start grid (12 simulations): spans the fleet's conditions; the local fit does the rest."""
+"""Start grid (12 simulations): spans the fleet's conditions; the local fit does the rest.
+Serially (a batch's worker) each point's run stops once its samples so far cost more than the
+best point's whole window (``CrankingResiduals.cost_within``): the same best point, for
+24–44 % of the grid's steps on the 2 × 3 fleet (benchmarks/README.md, issue 24)."""
 
 FD_STEP = 3e-3
 """Finite-difference step in the scaled space (0.7 % of R_00, 0.0024 of SOC_0).  Larger than
@@ -96,7 +100,9 @@ benchmarks/README.md): new battery at 0 °C stopped at SOC_0 0.731 (true 0.70) w
 28.6 s² above the truth's, R × 2.0 SOC 0.6 at −10 °C at 0.655 with 39.7 s² above; from the
 same starts the central fit ends at 0.704 and 0.594.  Twice the simulations per Jacobian,
 about 25 more per fit."""
-MAX_NFEV = 60
+GN_NFEV = 120
+"""Simulations the Gauss–Newton loop of a local fit may make (24 iterations; the fleet's
+fits take 3–5)."""
 TOLERANCE = 1e-4
 """ftol and xtol of the local fit.  Moving an estimate by one standard deviation changes the
 cost by about 1/N of itself (N ≈ 1000 samples per output), so a relative change below 1e-4
@@ -664,8 +670,12 @@ def _grid_start(residuals: CrankingResiduals, space: ParameterSpace, cal, execut
     ]
     lo, hi = space.bounds
     points = [np.clip(u, lo, hi) for u in points]
-    ev = Evaluator(residuals, executor)
-    costs = [0.5 * float(e.r @ e.r) for e in ev.many(points)]
+    if executor is None:  # in order, each run stopped once it costs more than the best so far
+        costs: list[float] = []
+        for u in points:
+            costs.append(residuals.cost_within(u, min(costs, default=math.inf)))
+    else:  # all at once on the workers
+        costs = [0.5 * float(e.r @ e.r) for e in Evaluator(residuals, executor).many(points)]
     best = int(np.argmin(costs))
     return points[best], {
         "points": len(points),
@@ -705,13 +715,30 @@ def _reasons(verdict, name: str) -> list[str]:
 
 
 def _local_fit(res, space: ParameterSpace, u0: np.ndarray, executor) -> FitResult:
-    """The estimation core's least squares with this module's step, tolerances and central
-    differences (``FD_SCHEME``); without the Fit at the space's start, which no diagnosis
-    reports (two simulations)."""
-    return fit(
-        res, space, u0, executor=executor, max_nfev=MAX_NFEV, fd_step=FD_STEP,
-        ftol=TOLERANCE, xtol=TOLERANCE, fd_scheme=FD_SCHEME, start_fit=False,
+    """Bounded Gauss–Newton on this module's central differences (``FD_SCHEME``, ``FD_STEP``)
+    to ``TOLERANCE`` (``diagnosis.descent``: scipy's trust-region loop crept along the valley
+    to t_0's bound, 30–67 simulations against 16–27), then the estimation core's closing at
+    its end point without a step of its own (``fit`` with one evaluation: the central
+    Jacobian, covariance and verdict); without the Fit at the space's start, which no
+    diagnosis reports (two simulations)."""
+    t0 = time.perf_counter()
+    gn = descent.gauss_newton(
+        res, space, u0, fd_step=FD_STEP, tol=TOLERANCE, max_nfev=GN_NFEV, executor=executor
+    )
+    closing = fit(
+        res, space, gn.u, executor=executor, max_nfev=1, fd_step=FD_STEP,
+        fd_scheme=FD_SCHEME, start_fit=False,
     )  # fmt: skip
+    return dataclasses.replace(
+        closing,
+        nfev=gn.nfev + closing.nfev,
+        success=gn.converged,
+        message=f"Gauss–Newton: {gn.reason} after {gn.iterations} iteration(s)",
+        wall_time=time.perf_counter() - t0,
+        failures=gn.failures + closing.failures,
+        too_stiff=gn.too_stiff + closing.too_stiff,
+        last_error=closing.last_error or gn.last_error,
+    )
 
 
 def model_error_widening(

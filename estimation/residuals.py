@@ -33,9 +33,11 @@ from __future__ import annotations
 
 import atexit
 import math
+import pickle
 import shutil
 import tempfile
 import threading
+from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -79,6 +81,31 @@ _IN_PROCESS = threading.RLock()
 """Held while this process runs a simulation: the stages drive several records' fits from
 threads (their simulations go to worker processes), and the few they run here (the fit figures
 at the estimate) must not share an FMU instance at the same time."""
+
+
+_TRAJECTORIES: OrderedDict[tuple, Any] = OrderedDict()
+"""Per process: the last ``TRAJECTORY_MEMO`` co-simulations of ``CrankingResiduals``, by what
+determines them (the master's key, the exact pickled FMU parameters, the duration)."""
+TRAJECTORY_MEMO = 10
+"""A diagnosis simulates its estimate up to five times (the fit's last trial point, the core's
+closing evaluation, its Fit %, the C_0 verdict's point, the signals for the report), each
+through another residuals object or scaled space, and the closing's central Jacobian is the
+last one the fit's Gauss–Newton loop measured (its point and 4 neighbours, and up to 3 trial
+points after them: ``diagnosis.descent``); the runs are deterministic, so one is kept and the
+others read it (benchmarks/README.md, issue 24)."""
+
+
+def _memo_key(key: tuple, parameters: dict, duration: float) -> tuple:
+    """What a run of ``_trajectory`` depends on; equal keys give the same run to the bit (a
+    parameter set built in another order only misses)."""
+    return (key, pickle.dumps(parameters, protocol=pickle.HIGHEST_PROTOCOL), duration)
+
+
+def _remember(memo_key: tuple, res: Any) -> None:
+    _TRAJECTORIES[memo_key] = res
+    _TRAJECTORIES.move_to_end(memo_key)
+    while len(_TRAJECTORIES) > TRAJECTORY_MEMO:
+        _TRAJECTORIES.popitem(last=False)
 
 
 def _close_simulators() -> None:
@@ -552,9 +579,16 @@ class CrankingResiduals(_Residuals):
     def _trajectory(self, parameters: ParameterSet) -> tuple[Any, int]:
         """The co-simulation from the switch-on instant to the window's end, and n_cyl."""
         s = system(self.model)
-        master = _simulator(self._key(), lambda: _make_master(self.model, self.ssp, self.step))
         params = {c: parameters[c] for c in s.components}
-        res = master.run(float(self.t[-1] - self.switch_on(parameters)), parameters=params)
+        duration = float(self.t[-1] - self.switch_on(parameters))
+        memo = _memo_key(self._key(), params, duration)
+        res = _TRAJECTORIES.get(memo)
+        if res is not None:
+            _TRAJECTORIES.move_to_end(memo)
+        else:
+            master = _simulator(self._key(), lambda: _make_master(self.model, self.ssp, self.step))
+            res = master.run(duration, parameters=params)
+            _remember(memo, res)
         return res, int(params[s.engine]["n_cyl"])
 
     def _read(self, res: Any, t_0: float, n_cyl: int) -> dict[str, np.ndarray]:
@@ -610,6 +644,63 @@ class CrankingResiduals(_Residuals):
             dy[beyond] = (before[k][beyond] - sim[k][beyond]) / back
             dr_dt0.append(-weights[k] * dy)
         return sim, {j: np.concatenate(dr_dt0) * float(self.space.dvalue_du(u)[j])}
+
+    def cost_within(self, u: np.ndarray, cap: float, chunk_steps: int = 100) -> float:
+        """½‖r(u)‖², the cost ``evaluate(u)`` gives, where it is at most ``cap``; else a value
+        above ``cap`` (the cost of the samples simulated when it passed it), possibly long
+        before the window's end.
+
+        The cost is a sum over the samples, each term fixed once the trajectory has passed its
+        sample (the sensor reads the past only), so the run goes in chunks of
+        ``chunk_steps`` communication steps and stops as soon as the samples so far cost more
+        than ``cap``.  The chunks end on the master's grid (multiples of the step from t = 0),
+        so a run that goes to the end is the one ``Master.run`` makes, to the bit.  What a
+        start grid needs: only its best point's cost matters (``diagnosis.condition``).  A
+        failed simulation is the penalised cost of ``evaluate``."""
+        check_interrupt()
+        parameters = self.space.to_parameters(u)
+        t_0 = self.switch_on(parameters)
+        weights = self._weights()
+        s = system(self.model)
+        duration = float(self.t[-1] - t_0)
+        try:
+            with _IN_PROCESS:
+                master = _simulator(
+                    self._key(), lambda: _make_master(self.model, self.ssp, self.step)
+                )
+                params = {c: parameters[c] for c in s.components}
+                n_cyl = int(params[s.engine]["n_cyl"])
+                master.start(params)
+                n = chunk_steps
+                while n * self.step < duration:
+                    master.advance_to(n * self.step)
+                    res = master.result()
+                    if res.summary["termination"] is not None:  # ended early, as run's would
+                        break
+                    done = self.t <= res.time[-1] + t_0
+                    sim = self._read(res, t_0, n_cyl)
+                    partial = 0.5 * sum(
+                        float(np.sum((weights[k] * (self._measured[k] - sim[k]))[done] ** 2))
+                        for k in self.outputs
+                    )
+                    if partial > cap:
+                        return partial
+                    n += chunk_steps
+                else:
+                    master.advance_to(duration)
+                res = master.result()
+                _remember(_memo_key(self._key(), params, duration), res)
+                r = self.residuals_of(self._read(res, t_0, n_cyl))
+            if not np.all(np.isfinite(r)):
+                raise FloatingPointError("simulation produced non-finite values")
+            return 0.5 * float(r @ r)
+        except Exception as e:
+            check_interrupt()
+            if disk_full(e):
+                raise
+            self._on_failure()
+            e_full = self.evaluate(u)  # the penalty (or the error again) as evaluate has it
+            return 0.5 * float(e_full.r @ e_full.r)
 
     def switch_on(self, parameters: ParameterSet) -> float:
         """The switch-on instant t_0 [s, record time] of ``parameters`` (class docstring)."""
