@@ -49,7 +49,9 @@ def counts(out: Path) -> dict[str, int]:
     for checkpoints in sorted(out.rglob("checkpoints")):
         folder = checkpoints.parent
         rel = folder.relative_to(out).parts
-        label = rel[0] + (f" [{rel[-1]}]" if "structures" in rel else "")
+        # structures/<name> or structures/screen/<name> (estimation.structure.SCREEN_RATE)
+        below = rel[rel.index("structures") + 1 :] if "structures" in rel else ()
+        label = rel[0] + (f" [{'/'.join(below)}]" if below else "")
         for evals in sorted(checkpoints.glob("*.evals")):
             records, _ = read_records(evals, 3)
             points = len({key for key, *_ in records})

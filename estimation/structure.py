@@ -166,41 +166,142 @@ def run_structure(
         return _finish(
             result, out_dir, {"structure": c.name, "candidates": None}, inputs, paths, executor
         )
-    n_est = sum(i.role == "estimation" for i in inputs)
-    fits: dict[str, RecordFits] = {}
-    results: dict[str, StageResult] = {}
-    rows: dict[str, dict[str, Any]] = {}
-    chosen = names[0]
-    for c in (BY_NAME[n] for n in names):
-        if reporter is not None:
-            reporter.note(f"structure {c.name}: {c.description}")
-        label = f"{reporter.label if reporter is not None else 'battery'} [{c.name}]"
-        own = candidate_options(options, c)
-        parent = fits.get(c.nested_in) if c.nested_in is not None else None
-        starts = None
-        if parent is not None:
-            own, starts = nested_options(own, parent)
-        sub_reporter = Reporter(
-            label, n_est + int(own.joint and n_est >= 2), reporter.stream if reporter else None
+    factor = screen_factor(inputs)
+    if factor == 1:
+        sel = _select(
+            inputs, options, out_dir / "structures", paths, names, executor, workers, reporter
         )
-        folder = out_dir / "structures" / c.name
-        fits[c.name] = fit_records(inputs, own, folder, paths, executor, sub_reporter, starts)
-        lost = None if c.name == names[0] else cannot_win(record_row(fits[c.name]), rows[chosen])
-        if lost is not None and reporter is not None:
-            reporter.note(f"structure {c.name} cannot be chosen ({lost}): no joint fit")
-        nested = {"nested_start": c.nested_in} if parent is not None else {}
-        results[c.name] = finish_stage(fits[c.name], folder, executor, workers, lost, nested)
-        rows[c.name] = {**compare(results[c.name]), "stopped": lost}
-        chosen, why = choose(rows, [n for n in names if n in rows])
+        chosen, why, result, compared = sel.chosen, sel.why, sel.results[sel.chosen], sel.rows
+        screened = None
+    else:
+        # the simplest at the records' rate (its fits are its final result if it stays chosen)
+        full = _select(
+            inputs, options, out_dir / "structures", paths, names[:1], executor, workers, reporter
+        )
+        rate = f"1 in {factor} samples"
+        screen = _select(
+            [replace(i, record=i.record.decimate(factor, antialias=False)) for i in inputs],
+            options,
+            out_dir / "structures" / "screen",
+            paths,
+            names,
+            executor,
+            workers,
+            reporter,
+            {names[0]: (f"{names[0]} at the records' rate", full.fits[names[0]])},
+            f" @ {rate}",
+        )
+        chosen, why, compared = names[0], f"{screen.why}; compared on {rate}", screen.rows
+        final = full
+        if screen.chosen != names[0]:
+            final = _select(
+                inputs,
+                options,
+                out_dir / "structures",
+                paths,
+                [screen.chosen],
+                executor,
+                workers,
+                reporter,
+                {screen.chosen: (f"{screen.chosen} at {rate}", screen.fits[screen.chosen])},
+                prior=full,
+            )
+            chosen, why = final.chosen, f"{final.why}; on {rate} also {screen.why}"
+        result = {**full.results, **final.results}[chosen]
+        screened = {"decimation": factor, "chosen": screen.chosen, "full_rate": final.rows}
     if reporter is not None:
         reporter.note(f"structure chosen: {chosen} ({why})")
-    result = results[chosen]
     signals = out_dir / "signals"
     if signals.exists():
         shutil.rmtree(signals)
     shutil.copytree(out_dir / "structures" / chosen / "signals", signals)
-    selection = {"structure": chosen, "reason": why, "candidates": rows}
+    selection = {"structure": chosen, "reason": why, "candidates": compared}
+    if screened is not None:
+        selection["screen"] = screened
     return _finish(result, out_dir, selection, inputs, paths, executor)
+
+
+SCREEN_RATE = 250.0
+"""[Hz] The candidates are compared on every n-th sample of the records, n = rate // SCREEN_RATE
+(``screen_factor``): a battery simulation costs about the samples it steps through (1 kHz →
+250 Hz: 0.080 → 0.024 CPU-s on ``crank_-20C_01``, U_b within 75 µV of the 1 kHz run on the
+kept samples), and the richer candidates, fitted only to be compared, were 45 % of the README
+job's CPU (benchmarks/README.md, issue 21).  All candidates are fitted on the same kept
+samples, so their AIC and held-out Fits compare like for like; the simplest is also fitted
+at the records' rate (its result if it stays chosen), and a richer one that wins is fitted
+again at the records' rate from its screen optimum and must win there too."""
+
+
+def screen_factor(inputs: list[RecordInput]) -> int:
+    """Every how many samples the candidates are compared on (1: all, below 2 × SCREEN_RATE)."""
+    rate = min(i.record.sample_rate for i in inputs)
+    return max(1, int(rate * (1 + 1e-6) // SCREEN_RATE))
+
+
+@dataclass
+class _Selection:
+    """Candidates fitted one after the other (``_select``): their records' fits, stages,
+    rows (``compare``) and the choice among the rows."""
+
+    fits: dict[str, RecordFits]
+    results: dict[str, StageResult]
+    rows: dict[str, dict[str, Any]]
+    chosen: str
+    why: str
+
+
+def _select(
+    inputs: list[RecordInput],
+    options: StageOptions,
+    root: Path,
+    paths: dict[str, Path],
+    names: Sequence[str],
+    executor=None,
+    workers: int = 1,
+    reporter: Reporter | None = None,
+    parents: dict[str, tuple[str, RecordFits]] | None = None,
+    suffix: str = "",
+    prior: _Selection | None = None,
+) -> _Selection:
+    """Fit the candidates ``names`` in ``root/<name>`` in turn, each nested in its
+    ``nested_in``'s fits, and choose among them and ``prior``'s rows.  ``parents``: (label,
+    fits) of the same candidate on other samples to start each record from instead, a local
+    fit without further starts (their basins were compared there)."""
+    n_est = sum(i.role == "estimation" for i in inputs)
+    sel = _Selection({}, {}, dict(prior.rows) if prior else {}, names[0], "")
+    if prior is not None:
+        sel.chosen = prior.chosen
+    order = [*sel.rows, *names]
+    for c in (BY_NAME[n] for n in names):
+        if reporter is not None:
+            reporter.note(f"structure {c.name}{suffix}: {c.description}")
+        label = f"{reporter.label if reporter is not None else 'battery'} [{c.name}{suffix}]"
+        own = candidate_options(options, c)
+        given = (parents or {}).get(c.name)
+        parent = given[1] if given else sel.fits.get(c.nested_in) if c.nested_in else None
+        starts = None
+        if parent is not None:
+            own, starts = nested_options(own, parent)
+        if given is not None:
+            own = replace(own, extra_starts=())
+        sub_reporter = Reporter(
+            label, n_est + int(own.joint and n_est >= 2), reporter.stream if reporter else None
+        )
+        folder = root / c.name
+        sel.fits[c.name] = fit_records(inputs, own, folder, paths, executor, sub_reporter, starts)
+        lost = (
+            None if not sel.rows else cannot_win(record_row(sel.fits[c.name]), sel.rows[sel.chosen])
+        )
+        if lost is not None and reporter is not None:
+            reporter.note(f"structure {c.name}{suffix} cannot be chosen ({lost}): no joint fit")
+        nest = given[0] if given else c.nested_in
+        nested = {"nested_start": nest} if parent is not None else {}
+        sel.results[c.name] = finish_stage(
+            sel.fits[c.name], folder, executor, workers, lost, nested
+        )
+        sel.rows[c.name] = {**compare(sel.results[c.name]), "stopped": lost}
+        sel.chosen, sel.why = choose(sel.rows, [n for n in order if n in sel.rows])
+    return sel
 
 
 def nested_options(

@@ -431,6 +431,61 @@ def test_selection_keeps_the_thesis_structure_on_thesis_truth(tmp_path) -> None:
         assert row["stopped"] is None or f"– (not needed: {row['stopped']})" in page
 
 
+@pytest.mark.parametrize("richer_wins", [False, True])
+def test_selection_on_500_hz_records_compares_on_half_of_the_samples(
+    tmp_path, monkeypatch, richer_wins
+) -> None:
+    """500 Hz records (1 kHz: 1 in 4): the simplest candidate is fitted at the records' rate,
+    then every candidate (it too, from that fit) on 1 in 2 samples in structures/screen/, where the
+    choice is made; a thesis choice keeps the full-rate thesis stage as the result, a richer
+    one is fitted again at the records' rate from its screen optimum (a local fit, no second
+    start) and must win there too (with the margins switched off it does)."""
+    from estimation import structure
+    from estimation.outputs import load_estimates
+
+    if richer_wins:
+        monkeypatch.setattr(structure, "AIC_MARGIN", -math.inf)
+        monkeypatch.setattr(structure, "HELD_OUT_GAIN", -math.inf)
+    files = make_records(tmp_path / "data", POINTS, sample_rate=500.0)
+    inputs = stage_inputs.prepare(files, "battery", 0.5)
+    options = stage_inputs.StageOptions(stage="battery", max_nfev=3, starts=2)
+    paths = {"fmu": artifacts.fmu_path("Battery").resolve()}
+    out = tmp_path / "out"
+    names = [c.name for c in structure.CANDIDATES]
+    result = structure.run_structure(inputs, options, out, paths, names)
+    sel = load_estimates(out)["structure_selection"]
+    screen = sel["screen"]
+    assert screen["decimation"] == 2 and set(sel["candidates"]) == set(names)
+    samples = {Path(r["file"]).stem: r["samples"] for r in result.records if "samples" in r}
+    for name in names:
+        kept = load_estimates(out / "structures" / "screen" / name)
+        for r in kept["records"]:
+            assert abs(r["samples"] - samples[Path(r["file"]).stem] / 2) <= 1, (name, r)
+    thesis = load_estimates(out / "structures" / "thesis")
+    assert [r["samples"] for r in thesis["records"]] == [
+        samples[Path(r["file"]).stem] for r in thesis["records"]
+    ]
+    assert load_estimates(out / "structures" / "screen" / "thesis")["nested_start"] == (
+        "thesis at the records' rate"
+    )
+    written = load(out / "parameters.json")["Battery"]
+    if not richer_wins:
+        assert sel["structure"] == screen["chosen"] == "thesis" and set(screen["full_rate"]) == {
+            "thesis"
+        }
+        assert not (out / "structures" / "kinetic").exists()
+        assert written == load(out / "structures" / "thesis" / "parameters.json")["Battery"]
+        return
+    assert sel["structure"] == screen["chosen"] == "kinetic+E_m0", sel["reason"]
+    assert set(screen["full_rate"]) == {"thesis", "kinetic+E_m0"}
+    again = out / "structures" / "kinetic+E_m0"
+    assert load_estimates(again)["nested_start"] == "kinetic+E_m0 at 1 in 2 samples"
+    assert not list((again / "checkpoints").glob("*.start1.evals"))
+    assert not (out / "structures" / "kinetic").exists()
+    assert written["charge_transfer"] is True
+    assert written == load(again / "parameters.json")["Battery"]
+
+
 KINETIC_TRUTH = {
     "Battery": {
         "charge_transfer": True,

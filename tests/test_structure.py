@@ -202,3 +202,15 @@ def test_current_noise_passed_on_by_the_simulation_is_no_misfit(tmp_path) -> Non
     assert f["input_noise_sigma_V"] == pytest.approx(0.02, rel=0.2)
     assert f["white_sigma_V"] == pytest.approx(0.02 * math.sqrt(2), rel=0.2)
     assert not f["misfit"], f
+
+
+def test_the_candidates_are_compared_on_a_quarter_of_a_1_khz_records_samples() -> None:
+    """1 in rate // 250 samples (1 kHz: 4, 500 Hz: 2); below 500 Hz all of them."""
+
+    def inputs(*rates):
+        return [SimpleNamespace(record=SimpleNamespace(sample_rate=r)) for r in rates]
+
+    assert structure.screen_factor(inputs(1000.0, 999.9999)) == 4
+    assert structure.screen_factor(inputs(1000.0, 500.0)) == 2
+    assert structure.screen_factor(inputs(499.0)) == 1
+    assert structure.screen_factor(inputs(250.0)) == 1
