@@ -219,3 +219,15 @@ def test_the_new_laws_move_in_their_own_units_from_the_thesis_value() -> None:
     w, floor = free_parameter("Battery.w_E", 1.0), free_parameter("Battery.R_1f", 0.0)
     assert (w.lower, w.upper, w.log, w.unit) == (0.0, 1.0, False, None)
     assert (floor.lower, floor.upper, floor.log, floor.unit) == (0.0, 0.05, False, 1e-3)
+
+
+def test_the_candidates_are_compared_on_a_quarter_of_a_1_khz_records_samples() -> None:
+    """1 in rate // 250 samples (1 kHz: 4, 500 Hz: 2); below 500 Hz all of them."""
+
+    def inputs(*rates):
+        return [SimpleNamespace(record=SimpleNamespace(sample_rate=r)) for r in rates]
+
+    assert structure.screen_factor(inputs(1000.0, 999.9999)) == 4
+    assert structure.screen_factor(inputs(1000.0, 500.0)) == 2
+    assert structure.screen_factor(inputs(499.0)) == 1
+    assert structure.screen_factor(inputs(250.0)) == 1
