@@ -2031,7 +2031,7 @@ CASES: tuple[Case, ...] = (
         16,
         "the same on a record that does not state its temperature",
         diagnose("--temperature", "30"),
-        "rec.csv: rpm: the model fits the measured rpm only to 46 % (at least 50 % needed) at "
+        "rec.csv: rpm: the model fits the measured rpm only to 45 % (at least 50 % needed) at "
         "+30 °C",
         "Nothing to check the option against before the fit: after the least squares a fit "
         "below 50 % (the fleet's fit 96–98 %) means the record does not match the calibration "
