@@ -307,12 +307,14 @@ def test_a_full_disk_names_the_target_not_its_temporary(tmp_path, named):
 
 
 def test_package_exports_load_on_first_use():
-    """``import orchestrator`` imports none of its modules (so that ``__main__`` can install
-    its stop-signal handlers first); each export still resolves, to the object of its module,
-    and an unknown name is an AttributeError."""
+    """``import orchestrator`` imports none of its modules but the loader itself,
+    ``lazy_exports`` (standard library only), so that ``__main__`` can install its
+    stop-signal handlers first; each export still resolves, to the object of its module, and
+    an unknown name is an AttributeError."""
     code = (
         "import sys, orchestrator\n"
-        "assert not [m for m in sys.modules if m.startswith('orchestrator.')], sys.modules\n"
+        "loaded = [m for m in sys.modules if m.startswith('orchestrator.')]\n"
+        "assert loaded == ['orchestrator.lazy_exports'], loaded\n"
         "assert 'numpy' not in sys.modules\n"
         "import importlib\n"
         "for name in orchestrator.__all__:\n"
