@@ -446,7 +446,7 @@ def test_selection_on_500_hz_records_compares_on_half_of_the_samples(
     if richer_wins:
         monkeypatch.setattr(structure, "AIC_MARGIN", -math.inf)
         monkeypatch.setattr(structure, "HELD_OUT_GAIN", -math.inf)
-    files = make_records(tmp_path / "data", POINTS, sample_rate=500.0)
+    files = make_records(tmp_path / "data", POINTS, sample_rate=500.0, dwell=0.6)
     inputs = stage_inputs.prepare(files, "battery", 0.5)
     options = stage_inputs.StageOptions(stage="battery", max_nfev=3, starts=2)
     paths = {"fmu": artifacts.fmu_path("Battery").resolve()}
@@ -507,7 +507,9 @@ def test_kinetic_final_set_fits_the_records_it_comes_from(tmp_path) -> None:
     fit of all estimation records."""
     from estimation import structure
 
-    files = make_records(tmp_path / "data", POINTS, truth=KINETIC_TRUTH, sample_rate=250.0)
+    files = make_records(
+        tmp_path / "data", POINTS, truth=KINETIC_TRUTH, sample_rate=250.0, dwell=0.6
+    )
     inputs = stage_inputs.prepare(files, "battery", 0.5)
     options = stage_inputs.StageOptions(stage="battery", max_nfev=15)
     paths = {"fmu": artifacts.fmu_path("Battery").resolve()}
