@@ -179,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
     options = structure.candidate_options(
         stage_inputs.StageOptions("battery"), structure.BY_NAME[args.structure]
     )
-    held = {f"Battery.{n}" for n in filter(None, args.hold.split(","))}
+    held = {f"Battery.{n.removeprefix('Battery.')}" for n in filter(None, args.hold.split(","))}
     if held - set(options.free):
         p.error(
             f"--hold {args.hold}: not free in {args.structure}: {sorted(held - set(options.free))}"
