@@ -49,7 +49,7 @@ def counts(out: Path) -> dict[str, int]:
     for checkpoints in sorted(out.rglob("checkpoints")):
         folder = checkpoints.parent
         rel = folder.relative_to(out).parts
-        # structures/<name> or structures/screen/<name> (estimation.structure.SCREEN_RATE)
+        # structures/<name> or structures/screen/<name> (estimation.stage_inputs.SCREEN_RATE)
         below = rel[rel.index("structures") + 1 :] if "structures" in rel else ()
         label = rel[0] + (f" [{'/'.join(below)}]" if below else "")
         for evals in sorted(checkpoints.glob("*.evals")):

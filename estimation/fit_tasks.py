@@ -48,6 +48,8 @@ class FitTask:
     seeds: tuple[tuple[str, np.ndarray], ...] = ()
     """Labelled scaled points the multi-start phase starts from after ``x0``, before its
     Sobol points (the joint fit's other candidates)."""
+    short_residuals: Any = None
+    """Cheaper residuals the multi-start's short fits descend on (``optimiser.fit``)."""
 
 
 def _fit_kwargs(options: StageOptions) -> dict[str, Any]:
@@ -55,7 +57,10 @@ def _fit_kwargs(options: StageOptions) -> dict[str, Any]:
         "max_nfev": options.max_nfev,
         "fd_step": options.fd_step,
         "multistart": MultiStart(
-            starts=options.starts, budget_s=options.budget_s, seed=options.seed
+            starts=options.starts,
+            budget_s=options.budget_s,
+            seed=options.seed,
+            short_nfev=options.short_nfev,
         ),
         "ftol": options.ftol,
     }
@@ -69,7 +74,7 @@ def run_task(
 
     Returns {"result": FitResult, "first_pass": FitResult | None, "fixed": [...]}.
     """
-    kwargs = _fit_kwargs(task.options)
+    kwargs = {**_fit_kwargs(task.options), "short_residuals": task.short_residuals}
     first = fit(
         task.residuals,
         x0=task.x0,
@@ -116,7 +121,7 @@ def refit_without_undetermined(task, first: FitResult, executor, progress) -> di
     fixed = [n for n in first.names if n in first.verdict.undetermined]
     if not fixed or not keep:
         return {"result": first, "first_pass": None, "fixed": []}
-    kwargs = {**_fit_kwargs(task.options), "multistart": None}
+    kwargs = {**_fit_kwargs(task.options), "multistart": None}  # no short fits either
     second = _refit(task, first, keep, ".refit.evals", kwargs, executor, progress)
     return {"result": second, "first_pass": first, "fixed": fixed}
 

@@ -9,7 +9,10 @@ and ours, started from the thesis's tables, stays in their basin.  So a fit firs
 2. **a short local fit from each** (the same trust-region least squares, ``short_nfev``
    evaluations): one start's fit is one task; the starts of a batch run side by side from
    threads of this process that send their simulations (trial points, Jacobian columns) to
-   the one executor, as the records of a stage do, so every worker has queued work;
+   the one executor, as the records of a stage do, so every worker has queued work.  A short
+   fit may descend on cheaper residuals than the refinement (``short``: a battery record's
+   every 4th sample) as long as the cost it reports, which ranks it, is the full one at its
+   end point;
 3. **the best few refined** (``refine`` per batch, up to the fit's ``max_nfev``): the first
    to convergence; once one has converged, each later refinement only until it *reaches the
    best* (below) and its last step gained less than the tolerance, which is all the stop rule
@@ -179,12 +182,14 @@ def search(
     ledger: Path | None = None,
     progress: Callable[[str], None] | None = None,
     seeds: Sequence[tuple[str, np.ndarray]] = (),
+    short: LocalFit | None = None,
 ) -> tuple[np.ndarray, dict[str, Any]]:
     """(the best end point, the phase's record for estimates.json); see the module.
 
     ``seeds``: (label, point) starts placed right after ``u0``, before the Sobol points (the
     joint fit's other candidate starts: the records' own end points, GLS, ...); at most
-    ``starts`` − 1 of them are used."""
+    ``starts`` − 1 of them are used.  ``short``: the short fits' local fit (default
+    ``local``), returning the cost of ``local``'s residuals at its end point."""
     t0 = time.perf_counter()
     book = Ledger(ledger)
     offset = book.elapsed
@@ -198,8 +203,10 @@ def search(
     def elapsed() -> float:
         return offset + time.perf_counter() - t0
 
-    def short(i: int) -> Run:
-        u, cost, nfev = local(points[i], settings.short_nfev, None)
+    short_fit = short or local
+
+    def short_run(i: int) -> Run:
+        u, cost, nfev = short_fit(points[i], settings.short_nfev, None)
         run = Run(i, origins[i], points[i], u, cost, nfev)
         book.add("short", run, elapsed())
         return run
@@ -225,7 +232,7 @@ def search(
     while n < settings.starts:
         batch = list(range(n, min(n + settings.batch, settings.starts)))
         n = batch[-1] + 1
-        _each(executor, short, [i for i in batch if i not in book.short])
+        _each(executor, short_run, [i for i in batch if i not in book.short])
         # the choice depends on the batches so far only, not on what a ledger holds beyond
         waiting = sorted(
             (i for i in range(n) if i not in chosen and math.isfinite(book.short[i].cost)),

@@ -401,6 +401,7 @@ def fit(
     corr_max: float = 0.95,
     fd_scheme: str = "forward",
     start_fit: bool = True,
+    short_residuals: Any | None = None,
 ) -> FitResult:
     """Fit ``residuals`` (``.evaluate(u)``, ``.fit(u)``, ``.space``) and return a FitResult.
 
@@ -416,6 +417,12 @@ def fit(
     after ``x0``).  ``checkpoint`` is the evaluation cache's file (and
     ``<checkpoint>.starts`` the phase's ledger); a rerun with the same files replays
     finished work.
+
+    ``short_residuals``: residuals over the same space that the multi-start's short fits
+    descend on instead (a battery record's screened samples, ``stage_inputs.short_residuals``:
+    a third of the simulation's cost); each short fit's end point is then simulated once on
+    ``residuals``, whose cost ranks it, and the refinements and the fit run on ``residuals``
+    only.  Their evaluations are cached in ``<checkpoint>.short``.
     """
     from scipy.optimize import least_squares
 
@@ -427,6 +434,9 @@ def fit(
     lower, upper = space.bounds
     u0 = space.x0() if x0 is None else np.clip(np.asarray(x0, float), lower, upper)
     cache = EvaluationCache(checkpoint)
+    short_cache = EvaluationCache(
+        None if checkpoint is None or short_residuals is None else checkpoint.with_suffix(".short")
+    )
     ev = Evaluator(residuals, executor, cache, progress)
     try:
 
@@ -496,6 +506,19 @@ def fit(
                 phase_stats.append((own.failures, own.too_stiff, own.last_error))
             return res.x, float(res.cost), own.nfev
 
+        def one_short_start(
+            u_start: np.ndarray, budget: int, target: tuple[float, float] | None
+        ) -> tuple[np.ndarray, float, int]:
+            """A short fit on ``short_residuals``, costed at its end on ``residuals``."""
+            thin = Evaluator(short_residuals, executor, short_cache, progress)
+            res = local_on(thin, last_jacobian=False)(u_start, budget, target)
+            full = Evaluator(residuals, executor, cache, progress)
+            r = full.one(res.x).r
+            with lock:
+                for e in (thin, full):
+                    phase_stats.append((e.failures, e.too_stiff, e.last_error))
+            return res.x, 0.5 * float(r @ r), thin.nfev + full.nfev
+
         local = local_on(ev)
         lock = threading.Lock()
         phase_stats: list[tuple[int, int, str | None]] = []
@@ -514,6 +537,7 @@ def fit(
                 ledger=None if checkpoint is None else checkpoint.with_suffix(".starts"),
                 progress=progress,
                 seeds=seeds,
+                short=None if short_residuals is None else one_short_start,
             )
         res = local(u0, max_nfev)
         u = res.x
@@ -592,6 +616,7 @@ def fit(
         )
     finally:
         cache.close()
+        short_cache.close()
 
 
 def _closing(ev: Evaluator, u: np.ndarray, u_start: np.ndarray | None) -> tuple[dict, dict, Any]:

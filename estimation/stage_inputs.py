@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import hashlib
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -102,6 +102,36 @@ class RecordInput:
         return self.file.stem
 
 
+SCREEN_RATE = 250.0
+"""[Hz] Battery fits that only compare or rank are made on every n-th sample of the records,
+n = rate // SCREEN_RATE (``screen_factor``): a battery simulation costs about the samples it
+steps through (1 kHz → 250 Hz: 0.080 → 0.024 CPU-s on ``crank_-20C_01``, U_b within 75 µV of
+the 1 kHz run on the kept samples).  Two users: the structure selection compares its
+candidates there (``estimation.structure``; the richer candidates, fitted only to be
+compared, were 45 % of the README job's CPU: benchmarks/README.md, issue 21), all on the same
+kept samples, so their AIC and held-out Fits compare like for like, and the simplest is also
+fitted at the records' rate (its result if it stays chosen), a richer winner fitted again
+there from its screen optimum; and each battery fit's multi-start phase descends its short
+fits there (``short_residuals``) and ranks them by their cost on every sample."""
+
+
+def screen_factor(inputs: Sequence[RecordInput]) -> int:
+    """Every how many samples the screened fits keep (1: all, below 2 × SCREEN_RATE)."""
+    rate = min(i.record.sample_rate for i in inputs)
+    return max(1, int(rate * (1 + 1e-6) // SCREEN_RATE))
+
+
+SHORT_NFEV = {"battery": 8, "cranking": MultiStart.short_nfev}
+"""Evaluations of each multi-start short fit, per stage.  The battery stage's are 8: with 4,
+the short fits of a PyBaMM record at −10 °C ranked the start that lay in the global basin
+fourth of eight (cost 15.06 after 4 evaluations, 1.54 once refined), the two refined ended
+in one basin at 6.89, "reached by 2" stopped the search, and the fit ended 11.0 Fit points
+below the best of 50 starts; with 8, every one of three such records ended within 0.002
+points of the best of 50 (benchmarks/README.md, issue 21, 25 Dec).  They descend on the
+screened samples (``SCREEN_RATE``), so at 1 kHz eight cost less than four did on every
+sample.  The cranking stage keeps 4: its co-simulation costs the same at any record rate."""
+
+
 @dataclass
 class StageOptions:
     stage: str
@@ -128,6 +158,8 @@ class StageOptions:
     step: float = 1e-3
     sensor_accuracy: dict[str, float] | None = None
     """--sensor-accuracy: 1σ offsets (SI) overriding the records' declared ones."""
+    short_nfev: int | None = None
+    """Evaluations of each multi-start short fit (None: the stage's ``SHORT_NFEV``)."""
     extra_starts: tuple[dict[str, float], ...] = ()
     """Further local starts of each record's fit ({"FMU.name": value} over the start set);
     the lowest-cost fit is the record's (``estimation.structure``: the kinetic term's I_k0
@@ -136,12 +168,15 @@ class StageOptions:
     def __post_init__(self) -> None:
         if not self.outputs:
             self.outputs = ("U_b",) if self.stage == "battery" else ("rpm",)
+        if self.short_nfev is None:
+            self.short_nfev = SHORT_NFEV.get(self.stage, MultiStart.short_nfev)
 
     def settings(self) -> dict[str, Any]:
         keys = (
             "verify_share",
             "max_nfev",
             "starts",
+            "short_nfev",
             "budget_s",
             "seed",
             "fd_step",
@@ -314,6 +349,17 @@ def components(options: StageOptions) -> tuple[str, ...]:
     if options.stage == "battery":
         return ("Battery",)
     return system(options.model).components
+
+
+def short_residuals(options: StageOptions, rec: RecordInput, space: ParameterSpace, paths):
+    """The residuals a battery fit's multi-start short fits descend on: the record's every
+    ``screen_factor``-th sample (``SCREEN_RATE``); None where that is every sample, or in the
+    cranking stage (a co-simulation's cost does not fall with the record's rate)."""
+    factor = screen_factor([rec])
+    if options.stage != "battery" or factor == 1:
+        return None
+    thinned = replace(rec, record=rec.record.decimate(factor, antialias=False))
+    return make_residuals(options, thinned, space, paths)
 
 
 def make_residuals(options: StageOptions, rec: RecordInput, space: ParameterSpace, paths):

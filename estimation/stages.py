@@ -41,7 +41,13 @@ from .joint import JointResiduals
 from .joint_fit import joint_fit
 from .progress import Reporter, outcome_summary
 from .space import ParameterSpace
-from .stage_inputs import RecordInput, StageOptions, base_parameters, make_residuals
+from .stage_inputs import (
+    RecordInput,
+    StageOptions,
+    base_parameters,
+    make_residuals,
+    short_residuals,
+)
 from .stage_result import StageResult, record_entry, stage_identifiability
 from .verification import simulate_at, tail_points, verification_entry, write_signals
 from .weighting import combine
@@ -115,6 +121,7 @@ def fit_records(
     entries: dict[str, dict[str, Any]] = {}
     outcomes: dict[str, dict[str, Any]] = {}
     residuals = {i.stem: make_residuals(options, i, space, paths) for i in inputs}
+    thinned = {i.stem: short_residuals(options, i, space, paths) for i in estimation}
 
     def task(i: RecordInput) -> FitTask:
         own = (record_starts or {}).get(i.stem)
@@ -131,6 +138,7 @@ def fit_records(
             options.fix_undetermined,
             x0,
             own_fit=True,
+            short_residuals=thinned[i.stem],
         )
 
     def finish(i: RecordInput, outcome, error, wall):

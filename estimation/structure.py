@@ -41,7 +41,7 @@ from fmus.parameters import merge
 
 from .model_error import diagnosis_error, widen
 from .progress import Reporter
-from .stage_inputs import RecordInput, StageOptions
+from .stage_inputs import RecordInput, StageOptions, screen_factor
 from .stage_result import StageResult
 from .stages import RecordFits, finish_stage, fit_records, run_stage
 
@@ -237,23 +237,6 @@ def run_structure(
     if screened is not None:
         selection["screen"] = screened
     return _finish(result, out_dir, selection, inputs, paths, executor)
-
-
-SCREEN_RATE = 250.0
-"""[Hz] The candidates are compared on every n-th sample of the records, n = rate // SCREEN_RATE
-(``screen_factor``): a battery simulation costs about the samples it steps through (1 kHz →
-250 Hz: 0.080 → 0.024 CPU-s on ``crank_-20C_01``, U_b within 75 µV of the 1 kHz run on the
-kept samples), and the richer candidates, fitted only to be compared, were 45 % of the README
-job's CPU (benchmarks/README.md, issue 21).  All candidates are fitted on the same kept
-samples, so their AIC and held-out Fits compare like for like; the simplest is also fitted
-at the records' rate (its result if it stays chosen), and a richer one that wins is fitted
-again at the records' rate from its screen optimum and must win there too."""
-
-
-def screen_factor(inputs: list[RecordInput]) -> int:
-    """Every how many samples the candidates are compared on (1: all, below 2 × SCREEN_RATE)."""
-    rate = min(i.record.sample_rate for i in inputs)
-    return max(1, int(rate * (1 + 1e-6) // SCREEN_RATE))
 
 
 @dataclass

@@ -527,3 +527,33 @@ def test_kinetic_final_set_fits_the_records_it_comes_from(tmp_path) -> None:
         assert at_final["fit_percent"] > 95.0, rec.stem
     assert result.joint["status"] == "ok"
     assert {v["source"].split(" (")[0] for v in result.final.values()} == {"joint fit"}
+
+
+def test_a_battery_fits_short_starts_descend_on_a_quarter_of_a_1_khz_records_samples(
+    tmp_path,
+) -> None:
+    """The battery stage's multi-start short fits (8 evaluations, ``SHORT_NFEV``) run on every
+    4th sample of a 1 kHz record, its every sample at 250 Hz and in the cranking stage (whose
+    co-simulation does not get cheaper with the record's rate): the thinned residuals
+    simulate U_b on the samples they keep within 1 mV of every sample's run (0.76 mV here, at
+    the end of the window: the capacity's current average sees every 4th noisy sample),
+    a twentieth of the voltage sensor's 20 mV noise."""
+    (fast,) = make_records(tmp_path / "k", [(10.0, 0.7)], sample_rate=1000.0)
+    (slow,) = make_records(tmp_path / "q", [(10.0, 0.7)], sample_rate=250.0)
+    options = stage_inputs.StageOptions(stage="battery")
+    assert options.short_nfev == 8
+    assert stage_inputs.StageOptions(stage="cranking", model=2).short_nfev == 4
+    paths = {"fmu": artifacts.fmu_path("Battery").resolve()}
+    (rec,) = stage_inputs.prepare([fast], "battery", 0.0)
+    (rec250,) = stage_inputs.prepare([slow], "battery", 0.0)
+    space = ParameterSpace.from_keys(
+        stage_inputs.BATTERY_FREE, stage_inputs.base_parameters(options, rec)
+    )
+    assert stage_inputs.short_residuals(options, rec250, space, paths) is None
+    thin = stage_inputs.short_residuals(options, rec, space, paths)
+    full = stage_inputs.make_residuals(options, rec, space, paths)
+    u = space.x0()
+    a, b = thin.simulate(u), full.simulate(u)
+    assert 3.9 < b["time"].size / a["time"].size < 4.1
+    on_kept = np.interp(a["time"], b["time"], b["U_b"])
+    assert np.max(np.abs(a["U_b"] - on_kept)) < 1e-3

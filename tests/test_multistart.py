@@ -459,3 +459,41 @@ def test_the_joint_fit_searches_the_joint_cost_from_sobol_starts_too(wave, tmp_p
     refined = [r for r in phase["runs"] if r["refined"] and r["index"] != phase["best_start"]]
     assert len(entry["equal_cost_minima"]["minima"]) == len(refined) >= 1
     assert (tmp_path / "joint.starts").is_file()  # its ledger: a stopped run resumes
+
+
+class _Thinned(_Wave):
+    """The wave on every 4th of its samples: the short fits' cheaper residuals (a battery
+    record's screened samples), counting the simulations made on it."""
+
+    def __init__(self, full: _Wave) -> None:
+        self.space = full.space
+        self.t, self.y = full.t[::4], full.y[::4]
+        self.calls = 0
+
+    def evaluate(self, u):
+        self.calls += 1
+        return super().evaluate(u)
+
+
+def test_short_fits_on_thinned_samples_are_ranked_by_their_full_cost(wave, tmp_path):
+    """With ``short_residuals`` the short fits descend on the thinned samples, each end point
+    is simulated once on every sample and that cost ranks it: every run's cost in the ledger
+    is the full residuals' at its end point, the search still finds the global basin, and a
+    rerun replays both caches without a simulation."""
+    thin = _Thinned(wave)
+    settings = MultiStart(starts=16, seed=0, short_nfev=8)
+    ckpt = tmp_path / "fit.evals"
+    found = fit(wave, max_nfev=50, multistart=settings, short_residuals=thin, checkpoint=ckpt)
+    assert found.values["Battery.tau_1"] == pytest.approx(3.0, abs=3 * found.std[1])
+    assert found.ssr == pytest.approx(400 * SIGMA**2, rel=0.2)
+    phase = found.global_phase
+    for run in phase["runs"]:
+        r = wave.evaluate(np.array(run["u_end"])).r
+        assert run["cost"] == pytest.approx(0.5 * float(r @ r), rel=1e-12)
+    shorts = [r for r in phase["runs"] if not r["refined"]]
+    assert shorts and thin.calls >= len(phase["runs"])  # the short fits ran on the thin ones
+    assert ckpt.with_suffix(".short").exists()
+    again = _Thinned(wave)
+    rerun = fit(wave, max_nfev=50, multistart=settings, short_residuals=again, checkpoint=ckpt)
+    assert again.calls == 0
+    np.testing.assert_array_equal(rerun.x, found.x)

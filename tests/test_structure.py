@@ -16,7 +16,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 
-from estimation import model_error, structure
+from estimation import model_error, stage_inputs, structure
 from estimation.space import free_parameter
 from estimation.stage_inputs import BATTERY_FREE, StageOptions
 
@@ -227,7 +227,7 @@ def test_the_candidates_are_compared_on_a_quarter_of_a_1_khz_records_samples() -
     def inputs(*rates):
         return [SimpleNamespace(record=SimpleNamespace(sample_rate=r)) for r in rates]
 
-    assert structure.screen_factor(inputs(1000.0, 999.9999)) == 4
-    assert structure.screen_factor(inputs(1000.0, 500.0)) == 2
-    assert structure.screen_factor(inputs(499.0)) == 1
-    assert structure.screen_factor(inputs(250.0)) == 1
+    assert stage_inputs.screen_factor(inputs(1000.0, 999.9999)) == 4
+    assert stage_inputs.screen_factor(inputs(1000.0, 500.0)) == 2
+    assert stage_inputs.screen_factor(inputs(499.0)) == 1
+    assert stage_inputs.screen_factor(inputs(250.0)) == 1
