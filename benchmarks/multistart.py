@@ -33,9 +33,10 @@
   ≥ 95 %.
 
 * **Part 6 — battery stage against 50 starts, reduced**: bundled records (``--battery-records``,
-  default three), each fitted as the battery stage fits it (the default ``MultiStart``) and
-  with 50 starts (all run: batches of 10, the 3 best of each refined to convergence): the
-  difference of their U_b Fit, target ≤ 0.5 Fit points.
+  default three), each fitted as the battery stage fits it (its ``MultiStart``: short fits of
+  ``stage_inputs.SHORT_NFEV`` evaluations on the screened samples) and with 50 starts (all
+  run: batches of 10, short fits of 8 evaluations on every sample, the 3 best of each batch
+  refined to convergence): the difference of their U_b Fit, target ≤ 0.5 Fit points.
 
 Nothing here asserts a time; the machine may be shared (the load is printed).
 """
@@ -180,6 +181,15 @@ def _battery_residuals(record: Path = RECORD):
 
         paths = {"fmu": artifacts.fmu_path("Battery").resolve()}
     return stage_inputs.make_residuals(options, rec, space, paths), paths
+
+
+def _battery_short_residuals(record: Path):
+    """The residuals the battery stage's short fits descend on (None: every sample)."""
+    (rec,) = stage_inputs.prepare([record], "battery", 0.0)
+    options = stage_inputs.StageOptions(stage="battery")
+    space = ParameterSpace.from_keys(options.free, stage_inputs.base_parameters(options, rec))
+    _, paths = _battery_residuals(record)
+    return stage_inputs.short_residuals(options, rec, space, paths)
 
 
 def part2() -> dict[str, Any]:
@@ -390,12 +400,18 @@ def part5(out: Path, n: int, records: int = 2, first: int = 0) -> dict[str, Any]
 def part6(names: list[str]) -> dict[str, Any]:
     rows = []
     paths = None
+    options = stage_inputs.StageOptions(stage="battery")
     for name in names:
-        residuals, paths = _battery_residuals(REPO / "data" / "default_campaign" / name)
-        warm = stage_inputs.warm_up(stage_inputs.StageOptions(stage="battery"), paths)
+        record = REPO / "data" / "default_campaign" / name
+        residuals, paths = _battery_residuals(record)
+        warm = stage_inputs.warm_up(options, paths)
         with execution.executor(2, None, warm) as ex:
-            default = fit(residuals, max_nfev=30, multistart=MultiStart(), executor=ex)
-            many = MultiStart(starts=50, batch=10, refine=3, hits=999, start_minimum_stops=False)
+            own = MultiStart(short_nfev=options.short_nfev)  # the stage's own phase
+            thin = _battery_short_residuals(record)
+            default = fit(residuals, max_nfev=30, multistart=own, short_residuals=thin, executor=ex)
+            many = MultiStart(
+                starts=50, batch=10, refine=3, hits=999, start_minimum_stops=False, short_nfev=8
+            )  # the reference: short fits on every sample
             best = fit(residuals, max_nfev=30, multistart=many, executor=ex)
         rows.append(
             {
