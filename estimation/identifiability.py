@@ -193,8 +193,13 @@ def assess(
             pairs.append((names[i], names[j], round(float(c), 4)))
             flag(i, f"|corr| {abs(c):.3f} with {names[j]}")
             flag(j, f"|corr| {abs(c):.3f} with {names[i]}")
-            if at_bound[i] or at_bound[j] or not np.all(np.isfinite(L[np.ix_([i, j], [i, j])])):
-                continue  # a pair pinned at bounds (a degenerate corner) determines nothing
+            # A pair pinned at both bounds (a degenerate corner) determines nothing.  One of
+            # them at its bound is the end of the pair's valley (R_10 slid to 1 Ω along
+            # R_10/tau_1 = const on a crank much shorter than tau_1): the other followed it
+            # there, and the data still fix their combination.
+            pinned = at_bound[i] and at_bound[j]
+            if pinned or not np.all(np.isfinite(L[np.ix_([i, j], [i, j])])):
+                continue
             k = _exponent(-L[i, j] / L[j, j])
             if k is None:
                 continue

@@ -438,6 +438,12 @@ def fit(
         None if checkpoint is None or short_residuals is None else checkpoint.with_suffix(".short")
     )
     ev = Evaluator(residuals, executor, cache, progress)
+
+    def thin_progress(message: str) -> None:
+        """The short fits' progress, whose costs are on fewer samples: said so."""
+        if progress is not None:
+            progress(f"short fits on the screened samples: {message}")
+
     try:
 
         def local_on(evaluator: Evaluator, last_jacobian: bool = True):
@@ -510,7 +516,7 @@ def fit(
             u_start: np.ndarray, budget: int, target: tuple[float, float] | None
         ) -> tuple[np.ndarray, float, int]:
             """A short fit on ``short_residuals``, costed at its end on ``residuals``."""
-            thin = Evaluator(short_residuals, executor, short_cache, progress)
+            thin = Evaluator(short_residuals, executor, short_cache, thin_progress)
             res = local_on(thin, last_jacobian=False)(u_start, budget, target)
             full = Evaluator(residuals, executor, cache, progress)
             r = full.one(res.x).r
