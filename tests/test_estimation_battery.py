@@ -193,6 +193,30 @@ def test_at_bound_parameter_is_undetermined() -> None:
     assert list(verdict.undetermined) == ["Battery.R_10"]
 
 
+@pytest.mark.parametrize("at_bound", [(True, False), (False, True), (True, True)])
+def test_a_ratio_at_its_valleys_end_is_reported_unless_both_are_pinned(at_bound) -> None:
+    """R_10 and tau_1 along R_10/tau_1 = const (ln-correlation 0.999): with one of them at its
+    bound the other followed it there, and the ratio is still the data's (its relative std
+    from the log covariance, √(σ²(2 − 2·0.999)) = 4.5 % for σ = 1 in ln); with both at bounds
+    the pair is a degenerate corner and reports nothing."""
+    base = {"Battery": {"R_10": 0.99, "tau_1": 2200.0}}
+    space = ParameterSpace.from_keys(["Battery.R_10", "Battery.tau_1"], base)
+    u = space.x0()
+    d_ln = space.dvalue_du(u) / space.unscale(u)  # d ln x / du
+    cov_ln = np.array([[1.0, 0.999], [0.999, 1.0]])
+    cov = cov_ln / np.outer(d_ln, d_ln)
+    corr = cov_ln.copy()
+    verdict = assess(space, u, cov, corr, np.array(at_bound), np.ones(2), np.ones(2), 0.1)
+    assert {"Battery.R_10", "Battery.tau_1"} <= set(verdict.undetermined)
+    ratios = {c["expression"]: c for c in verdict.combinations}
+    if all(at_bound):
+        assert ratios == {}
+    else:
+        ratio = ratios["Battery.R_10/Battery.tau_1"]
+        assert ratio["value"] == pytest.approx(0.99 / 2200.0, rel=1e-12)
+        assert ratio["rel_std"] == pytest.approx(np.sqrt(2 - 2 * 0.999), rel=1e-9)
+
+
 def test_fix_undetermined_refits_with_them_at_their_start_values(tmp_path) -> None:
     base = {"Battery": {"R_00": 0.004, "R_10": 0.01, "tau_1": 25.0}}
     space = ParameterSpace.from_keys(["Battery.R_00", "Battery.R_10", "Battery.tau_1"], base)
