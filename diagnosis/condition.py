@@ -118,6 +118,20 @@ the cost has many narrow valleys, and the start grid's best point can lie in the
 (fleet record R × 1.5, SOC 0.35 at −25 °C: cost 0.04 at SOC 0.95 against 0.0007 at the
 truth).  On 1.2 s, as a start that ignites, the grid finds the right valley; the whole
 window's fit then starts there."""
+ENGINE_RTOL = 1e-8
+"""Relative tolerance ``rtol`` of the engine FMU's embedded RK5(4) substeps in a diagnosis's
+co-simulations (its default is 1e-6).  σ comes from a central-difference Jacobian over
+``FD_STEP``, and along the SOC_0–R_00 valley's weakest direction the weighted residuals
+change over one step by only 3.6e-4 (its singular value 0.12 × 3e-3).  At 1e-6 the
+engine's accepted substeps change with the parameters, and each change makes the residuals
+jump: along the valley their part off a smooth cubic was 3.6e-5 RMS, a tenth of that
+signal, so the valley's column, and with it every term of σ, moved by ±10 % between
+points 0.1σ apart — σ(SOC_0) 8.2, 9.8 and 9.0 e-3 at the Gauss–Newton, TRF and a shifted
+start's end points of one 1 kHz speed-only record (benchmarks/README.md, issue 24, 25 Dec).
+At 1e-8 the jumps are 6e-6 (1.7 % of the signal) and the three σ 8.0, 8.4 and 8.0 e-3;
+1e-9 and 1e-10 gain little more (5.6e-6, 4.8e-6), the battery's own rtol and the master's
+loop tolerance do not move the jumps, and a run costs 2 % more CPU.  The start attempts of
+the forecast keep the FMUs' defaults (``diagnosis.forecast``)."""
 CAPACITY_PROBE = 0.7
 """The capacity change the C_0 column of the Jacobian is measured over (30 % fade)."""
 
@@ -535,8 +549,9 @@ def condition_space(
     battery_C: float | None = None,
 ) -> ParameterSpace:
     """The free battery-condition parameters over the calibration at the record's temperature
-    (oil and battery apart where given: ``cranking.systems.operating_point``), and the switch-on
-    instant ``Record.t_0`` when ``switch_on`` (start, bounds) is given."""
+    (oil and battery apart where given: ``cranking.systems.operating_point``), the engine's
+    integrator at ``ENGINE_RTOL``, and the switch-on instant ``Record.t_0`` when
+    ``switch_on`` (start, bounds) is given."""
     nb = cal.new_battery
     bounds = {
         "Battery.SOC_0": (*SOC_BOUNDS, False),
@@ -544,6 +559,7 @@ def condition_space(
         "Battery.C_0": (C_RATIO_BOUNDS[0] * nb["C_0"], C_RATIO_BOUNDS[1] * nb["C_0"], True),
     }
     base = merge(cal.parameters, operating_point(cal.model, temperature_C, 0.8, oil_C, battery_C))
+    base = merge(base, {system(cal.model).engine: {"rtol": ENGINE_RTOL}})
     free = []
     for key in NAMES:
         if key in keys and key in bounds:

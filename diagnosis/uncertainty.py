@@ -5,7 +5,10 @@
 forward step of 3e-3 in the scaled space picks up half the second derivative across it, which
 on a fleet record (R_00 × 1.5, −25 °C) doubled the smallest singular value (0.35 against
 0.15 from central steps of 1e-3, 3e-3 and 1e-2 alike) and so halved σ.  Four extra
-simulations, run in parallel.
+simulations, run in parallel.  A central difference along the valley measures little signal
+per step, so the co-simulation must be smooth in the parameters at that scale: the
+diagnosis runs the engine's substeps at ``condition.ENGINE_RTOL``, without which σ moved by
+±10 % with the fit's end point.
 
 The fit's own covariance (the Newey–West sandwich of ``condition.hac_covariance``) describes
 measurement noise.  The virtual fleet showed that it is not what limits a diagnosis: SOC_0
