@@ -88,21 +88,22 @@ def _trf(res, space, u0):
 
 def test_local_fit_reaches_the_floor_in_fewer_simulations(fleet_crank) -> None:
     """From the start grid's best point, as a diagnosis starts, the Gauss–Newton path ends
-    where scipy's TRF ended, within 0.5 of each estimate's noise σ and at a cost no more than
-    2e-4 of itself above TRF's, in at most 0.7 of TRF's simulations (here 23 against 44, the
-    cost 6e-5 of itself lower, 0.34σ apart: the fit stops where a step gains less than 1e-4
-    of the cost, about 0.1 in the deviance, i.e. a few tenths of σ along the flat valley);
+    where scipy's TRF ended, within 0.2 of each estimate's noise σ and at a cost no more than
+    2e-4 of itself above TRF's, in at most 0.8 of TRF's simulations (here 23 against 30, the
+    cost 5e-5 of itself lower, 0.07σ apart; with the engine's substeps at their default rtol,
+    before ``condition.ENGINE_RTOL``, 23 against 44 and 0.34σ: the jumps of the residuals
+    along the valley made TRF creep and both stop further apart);
     the result is the core's closing at that point: its central Jacobian, success and the
     simulations of both parts.  (From a start far off in
     the valley, SOC 0.55 and R_00 × 1.0 here, at 800 times the minimum's cost, the two took
-    57 and 58 simulations: the gain is where TRF creeps, near the floor.)"""
+    57 and 58 simulations at the default rtol: the gain is where TRF creeps, near the floor.)"""
     cal, space, res, _prep = fleet_crank
     u0, _ = _grid_start(res, space, cal, None)
     new, old = _local_fit(res, space, u0, None), _trf(res, space, u0)
     sigma = np.sqrt(np.diag(old.cov_noise))
-    assert np.all(np.abs(new.x - old.x)[:2] <= 0.5 * sigma[:2]), (new.x - old.x) / sigma
+    assert np.all(np.abs(new.x - old.x)[:2] <= 0.2 * sigma[:2]), (new.x - old.x) / sigma
     assert new.ssr <= old.ssr * (1 + 2e-4), (new.ssr, old.ssr)
-    assert new.nfev <= 0.7 * old.nfev, (new.nfev, old.nfev)
+    assert new.nfev <= 0.8 * old.nfev, (new.nfev, old.nfev)
     assert new.success and new.message.startswith("Gauss–Newton")
     assert new.jac.shape == old.jac.shape and np.all(np.isfinite(new.std))
 

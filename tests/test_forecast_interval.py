@@ -123,28 +123,23 @@ def test_eec1_fit_reaches_the_truth(eec1_diagnosis) -> None:
     _, _, d = eec1_diagnosis
     soc, r = d["estimates"]["SOC_0"], d["estimates"]["R_00_ratio"]
     assert abs(soc["value"] - 0.7) < 0.015  # the forward-difference fit stopped at 0.732
+    lo, hi = soc["interval_2sigma"]
+    assert lo <= 0.7 <= hi  # its upper end 0.6987 with the engine at rtol 1e-6
     assert abs(r["value"] / 1.5 - 1.0) < 0.02
     assert d["uncertainty"]["convergence"]["std"]["SOC_0"] < soc["std"]
 
 
-Z_99 = 2.5758
-"""z of a two-sided 99 % interval (the 95 % interval's 1.9600 widened by Z_99 / 1.96)."""
-
-
 def test_reference_with_the_true_battery_inside_the_forecast_interval(eec1_diagnosis) -> None:
-    """The reference with the true battery lies inside the forecast's interval, widened from
-    95 % to 99 %: this record's SOC_0 estimate lies about 2σ from the truth (0.6925 ± 0.0039
-    with scipy's path, 0.6918 ± 0.0033 with the Gauss–Newton path of issue 24), so the
-    −25 °C reference sat 0.01 rpm inside the 95 % interval before and 0.014 rpm outside it
-    now — a 5 % event either way, not a test of the propagation (benchmarks/README.md,
-    issue 24)."""
+    """The 95 % interval again (issue 24 had widened it to 99 %): with the engine's substeps
+    at ``diagnosis.condition.ENGINE_RTOL`` this record's SOC_0 is 0.6928 ± 0.0046 (1.6σ from
+    the truth), not 0.6918 ± 0.0033 (2.5σ), whose σ the substeps' jumps had shrunk; the
+    −25 °C reference lies 0.008 rpm inside the interval's upper end (0.012 rpm outside it
+    before)."""
     cal, truth, d = eec1_diagnosis
     for f in d["forecast"]:
         soc = soc_when_cooled(0.7, -20.0, f["temperature_C"], cal.new_battery)
         ref = simulate_start(2, truth, f["temperature_C"], soc, simulator="reference")
-        lo95, hi95 = f["mean_rpm_interval_95"]
-        middle, half = (lo95 + hi95) / 2, (hi95 - lo95) / 2 * Z_99 / 1.96
-        lo, hi = middle - half, middle + half
+        lo, hi = f["mean_rpm_interval_95"]
         assert lo <= ref.mean_rpm <= hi, (f["temperature_C"], ref.mean_rpm, lo, hi)
         assert f["starts"] == ref.starts
         assert 0.0 < hi - lo < 2.0  # a tenth of an rpm or so, not a vague band
