@@ -44,7 +44,7 @@ def test_residuals_are_smooth_along_the_valley_at_the_finite_difference_step() -
     """At the true battery of a fleet-like record (R_00 × 1.5, SOC 0.6, −10 °C, 1 kHz speed),
     21 simulations over SOC_0 ± 0.01: the residuals' component along the valley's weakest
     direction, less a cubic through them, is below 5 % of what one finite-difference step
-    changes there (at the engine's default rtol 1e-6: about 10 %)."""
+    changes there (at the engine's default rtol 1e-6: 15 %, 5.2e-5 against 3.4e-4)."""
     cal, prep = _record(1.5, -10.0, 0.6, 7)
     space = condition_space(cal, -10.0, ("Battery.SOC_0", "Battery.R_00"), prep.switch_on)
     res = CrankingResiduals(
