@@ -17,8 +17,10 @@ import numpy as np
 import pytest
 
 from estimation import model_error, structure
-from estimation.space import free_parameter
+from estimation.optimiser import FD_STEP
+from estimation.space import ParameterSpace, free_parameter
 from estimation.stage_inputs import BATTERY_FREE, StageOptions
+from fmus.parameters import physical_defaults
 
 
 def row(aic, held, failed=0, fit=99.0):
@@ -219,6 +221,19 @@ def test_the_new_laws_move_in_their_own_units_from_the_thesis_value() -> None:
     w, floor = free_parameter("Battery.w_E", 1.0), free_parameter("Battery.R_1f", 0.0)
     assert (w.lower, w.upper, w.log, w.unit) == (0.0, 1.0, False, None)
     assert (floor.lower, floor.upper, floor.log, floor.unit) == (0.0, 0.05, False, 1e-3)
+
+
+def test_a_k_starting_at_zero_moves_by_the_fits_difference_step() -> None:
+    """(B12)'s A_k starts at 0 in every kinetic candidate: its scale is 1 (``space.UNITS``),
+    so the fits' forward difference FD_STEP in the scaled space moves it by FD_STEP itself.
+    Scaled by its start (1e-12 for 0) the step moved A_k by 1e-16 and no fit moved it."""
+    base = physical_defaults()
+    assert base["Battery"]["A_k"] == 0.0
+    space = ParameterSpace.from_keys(["Battery.A_k"], base)
+    u = space.x0()
+    assert space.unscale(u + FD_STEP)[0] - space.unscale(u)[0] == pytest.approx(FD_STEP)
+    lo, hi = space.bounds
+    assert (space.unscale(lo)[0], space.unscale(hi)[0]) == (-5.0, 0.99)
 
 
 def test_the_candidates_are_compared_on_a_quarter_of_a_1_khz_records_samples() -> None:
