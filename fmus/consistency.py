@@ -39,9 +39,10 @@ def battery_problems(p: Any, SOC: float | None = None) -> Iterator[str]:
     if p.charge_transfer:
         I_k = battery.exchange_current(soc, p)
         if not I_k > 0.0:
+            power = f"·SOC^gamma_k, gamma_k = {p.gamma_k:g}" if p.gamma_k != 0.0 else ""
             yield (
                 f"parameters I_k0 = {p.I_k0:g} A, A_k = {p.A_k:g} at SOC = {soc:.4g}: exchange "
-                f"current I_k = I_k0·(1 - A_k·(1 - SOC)) = {I_k:.4g} A is not > 0 (B12)"
+                f"current I_k = I_k0·(1 - A_k·(1 - SOC)){power} = {I_k:.4g} A is not > 0 (B12)"
             )
 
 

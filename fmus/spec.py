@@ -194,6 +194,14 @@ BATTERY = FmuSpec(
             -100,
             1,
         ),
+        _fit(
+            "gamma_k",
+            "1",
+            "Acid-concentration exponent of the exchange current I_k = I_k0·(1 - A_k·(1 - "
+            "SOC))·SOC^gamma_k (B12', docs/battery.md); 0 = (B12)",
+            0,
+            10,
+        ),
         _par(
             "n_s",
             "1",

@@ -182,7 +182,7 @@ class Batch:
     ``I_k0`` > 0 switches the kinetic overpotential of docs/battery.md (B12) on (with ``A_k``);
     ``tau_avg`` is the capacity's own averaging time constant (B4'), TAU_1 by default;
     ``w_E`` the weight of the temperature in the EMF slope (B1'), ``R_1f`` the RC branch's
-    floor (B8').
+    floor (B8'), ``gamma_k`` the exchange current's power of the SOC (B12').
     """
 
     models: np.ndarray
@@ -193,14 +193,16 @@ class Batch:
     tau_avg: float = TAU_1
     w_E: float = 1.0
     R_1f: float = 0.0
+    gamma_k: float = 0.0
 
 
 def eta_ct(I: np.ndarray, SOC: np.ndarray, T_bat: np.ndarray, b: Batch | None) -> np.ndarray:
     """(B12): per cell the symmetric Butler–Volmer law I = 2·I_0·sinh(F·η/(2RT)) solved for η,
-    with I_k = 2·I_0, summed over N_CELLS cells: η = N_CELLS·(2RT/F)·asinh(I/I_k); 0 if off."""
+    with I_k = 2·I_0, summed over N_CELLS cells: η = N_CELLS·(2RT/F)·asinh(I/I_k); 0 if off.
+    (B12'): I_k = I_k0·(1 - A_k·(1 - SOC))·S^gamma_k, S = max(SOC, 1e-6)."""
     if b is None or b.I_k0 <= 0.0:
         return np.zeros_like(np.asarray(I, dtype=float))
-    I_k = b.I_k0 * (1.0 - b.A_k * (1.0 - SOC))
+    I_k = b.I_k0 * (1.0 - b.A_k * (1.0 - SOC)) * np.maximum(SOC, 1e-6) ** b.gamma_k
     return N_CELLS * 2.0 * R_GAS * T_bat / FARADAY_C * np.arcsinh(I / I_k)
 
 

@@ -361,6 +361,21 @@ def test_battery_emf_weight_and_rc_floor_through_fmi(fmus: dict[str, OpenedFmu])
         assert bat.get(s, "E_m")[0] == pytest.approx(25.6 - 0.0072 * 253.15 * 0.1, rel=1e-9)
 
 
+def test_battery_exchange_current_power_through_fmi(fmus: dict[str, OpenedFmu]) -> None:
+    """(B12') (docs/battery.md) as an importer sees it: gamma_k declared tunable with unit
+    and range, and eta_ct at 1000 A, SOC_0 0.64, 25 °C by hand: I_k = 200·0.64^1.5 =
+    102.4 A, eta = 12·2RT/F·asinh(1000/102.4) = 1.8342201 V."""
+    bat = fmus["Battery"]
+    g = {v.name: v for v in bat.md.modelVariables}["gamma_k"]
+    assert (g.variability, g.unit, float(g.min), float(g.max), float(g.start)) == (
+        "tunable", "1", 0.0, 10.0, 0.0
+    )  # fmt: skip
+    params = {"charge_transfer": True, "I_k0": 200.0, "SOC_0": 0.64, "T_amb": 298.15}
+    with running(bat, "b12p", gamma_k=1.5, **params) as s:
+        bat.set(s, I=1000.0)
+        assert bat.get(s, "eta_ct")[0] == pytest.approx(1.834220111478482, rel=1e-12)
+
+
 def test_starter2_feedthrough_without_step(fmus: dict[str, OpenedFmu]) -> None:
     sm = fmus["StarterMotor2"]
     kappa, k_g, r_em = 1.5e-4, 158.0 / 12.0, 0.008
@@ -389,6 +404,8 @@ BAD_PARAMETERS = [
     ("Battery", "w_E", 1.5),
     ("Battery", "w_E", -0.1),
     ("Battery", "R_1f", -0.001),
+    ("Battery", "gamma_k", -0.5),
+    ("Battery", "gamma_k", 11.0),
     ("Engine1", "J_e", 0.0),
     ("Engine2", "J", -5.0),
     ("StarterMotor1", "L_em", 0.0),
@@ -429,6 +446,7 @@ BAD_TUNABLES = [
     ("Battery", "tau_1", 0.0),
     ("Battery", "R_1f", -1e-3),
     ("Battery", "w_E", 2.0),
+    ("Battery", "gamma_k", -1.0),
     ("StarterMotor1", "L_em", 0.0),
     ("StarterMotor2", "R_em", 0.0),
     ("Engine2", "J", 0.0),

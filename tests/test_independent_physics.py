@@ -108,12 +108,14 @@ def test_monolithic_reference_matches_independent_model(
     assert_close_to_independent(ref.time, ref, independent[model, T], "reference", 1e-4, 3e-4, 3e-4)
 
 
-# (B12) kinetic overpotential, (B4') the capacity's own lag, (B1') the EMF's temperature
-# weight and (B8') the RC branch's floor (docs/battery.md), switched on
+# (B12) kinetic overpotential, (B12') its exchange current's power of the SOC, (B4') the
+# capacity's own lag, (B1') the EMF's temperature weight and (B8') the RC branch's floor
+# (docs/battery.md), switched on
 KINETIC = {
     "charge_transfer": True,
     "I_k0": 200.0,
     "A_k": 0.4,
+    "gamma_k": 1.2,
     "tau_avg": 5.0,
     "w_E": 0.3,
     "R_1f": 0.002,
@@ -136,6 +138,7 @@ def independent_kinetic() -> dict:
         tau_avg=KINETIC["tau_avg"],
         w_E=KINETIC["w_E"],
         R_1f=KINETIC["R_1f"],
+        gamma_k=KINETIC["gamma_k"],
     )
     r = im.crank(batch, 2.0, h=1e-3, every=1)
     return {key: {k: v[:, j] for k, v in r.items()} for j, key in enumerate(keys)}
@@ -249,6 +252,18 @@ def test_battery_and_starter_functions_match_independent_equations() -> None:
         dI = (U_b - im.R_EM * I - im.KAPPA_1 * omega * I) / im.L_EM
         assert starter.current_derivative_model1(I, U_b, omega, s1) == pytest.approx(dI, rel=1e-12)
         assert starter.torque_model1(I, s1) == pytest.approx(im.KAPPA_1 * I * I, rel=1e-12)
+
+
+def test_overpotential_with_the_soc_power_matches_independent_equation() -> None:
+    """(B12) with (B12')'s SOC^gamma_k in I_k, point by point against independent_model."""
+    p = SimpleNamespace(**full_parameters(2, operating_point(2, 0.0, 0.9))["Battery"])
+    p.charge_transfer, p.I_k0, p.A_k, p.gamma_k = True, 180.0, 0.3, 1.35
+    b = im.Batch(np.array([2]), np.array([0.0]), np.array([0.9]), I_k0=180.0, A_k=0.3, gamma_k=1.35)
+    rng = np.random.default_rng(12)
+    for _ in range(200):
+        soc, T, I = rng.uniform(0.02, 1.0), rng.uniform(240.0, 320.0), rng.uniform(-500.0, 2500.0)
+        ind = float(im.eta_ct(np.array(I), np.array(soc), np.array(T), b))
+        assert battery.overpotential(I, soc, T, p) == pytest.approx(ind, rel=1e-12, abs=1e-15)
 
 
 def test_physical_defaults_are_the_model_md_constants() -> None:

@@ -404,3 +404,54 @@ def test_temperature_free_emf_in_the_slave() -> None:
     assert rest[0.0, -20.0] == pytest.approx(rest[0.0, 25.0], rel=1e-14)
     assert rest[0.0, 25.0] == pytest.approx(25.6 - 0.0072 * 298.15 * 0.6, rel=1e-12)
     assert rest[1.0, -20.0] - rest[1.0, 25.0] == pytest.approx(0.0072 * 45.0 * 0.6, rel=1e-9)
+
+
+# --------------------------------------------------------------------------------------
+# (B12') the exchange current's power of the acid concentration (docs/battery.md)
+# --------------------------------------------------------------------------------------
+
+
+def test_default_exponent_computes_B12_with_its_own_operations(p: SimpleNamespace) -> None:
+    """gamma_k = 0: (B12)'s I_k = I_k0·(1 - A_k·(1 - SOC)) to the last bit, on 3000 random
+    operating points (the power SOC^0 = 1 would still round differently nowhere, but it is
+    not even computed)."""
+    assert p.gamma_k == 0.0
+    rng = random.Random(12)
+    for _ in range(3000):
+        soc, p.I_k0, p.A_k = rng.uniform(0.02, 1.0), rng.uniform(10, 3000), rng.uniform(-5, 1)
+        assert battery.exchange_current(soc, p) == p.I_k0 * (1.0 - p.A_k * (1.0 - soc))
+
+
+def test_exchange_current_power_hand_computed(p: SimpleNamespace) -> None:
+    """(B12'): I_k = I_k0·(1 - A_k·(1 - SOC))·SOC^gamma_k, and the overpotential with it."""
+    p.charge_transfer, p.I_k0, p.A_k, p.gamma_k = True, 200.0, 0.5, 1.5
+    # 200·(1 - 0.5·0.4)·0.6^1.5 = 160·0.4647580015 = 74.36128025 A
+    assert battery.exchange_current(0.6, p) == pytest.approx(74.3612802471824, rel=1e-13)
+    # eta = 0.6166219·asinh(1000/74.36128) = 2.0307496 V (without the power: 1.561329 V)
+    assert battery.overpotential(1000.0, 0.6, K(25.0), p) == pytest.approx(2.03074965, rel=1e-8)
+    assert battery.exchange_current(1.0, p) == 200.0  # full charge: I_k0 whatever gamma_k
+    # gamma_k = 1 with A_k = 0 is (B12) with A_k = 1: I_k = I_k0·SOC
+    p.A_k, p.gamma_k = 0.0, 1.0
+    assert battery.exchange_current(0.37, p) == pytest.approx(74.0, rel=1e-15)
+    # past empty the power takes DOC_MIN: 200·(1 - 0.5·1.1)·(1e-6)^1.5 = 9e-8 A, finite and > 0
+    p.A_k, p.gamma_k = 0.5, 1.5
+    assert battery.exchange_current(-0.1, p) == pytest.approx(9e-8, rel=1e-12)
+    assert not list(battery_problems(p, SOC=0.0))
+
+
+def test_exchange_current_power_in_the_slave() -> None:
+    """The Battery slave's eta_ct at SOC_0 0.64, 25 °C, 1000 A: I_k = 200·0.64^1.5 = 102.4 A,
+    eta = 0.6166219·asinh(1000/102.4) = 1.8342201 V; full charge is not changed."""
+    eta = {}
+    for soc_0 in (0.64, 1.0):
+        for g in (0.0, 1.5):
+            s = battery_slave(
+                f"g{g}{soc_0}", charge_transfer=True, I_k0=200.0, gamma_k=g, SOC_0=soc_0,
+                T_amb=K(25.0),
+            )  # fmt: skip
+            s.I = 1000.0
+            s.compute_outputs()
+            eta[soc_0, g] = s.eta_ct
+    assert eta[0.64, 1.5] == pytest.approx(1.834220111478482, rel=1e-12)
+    assert eta[0.64, 0.0] == pytest.approx(0.6166218989158494 * math.asinh(5.0), rel=1e-12)
+    assert eta[1.0, 1.5] == eta[1.0, 0.0]

@@ -21,6 +21,7 @@ cpdef double R_0(double SOC, object p)
 cpdef double R_1(double DOC, object p)
 
 cpdef double lag_time_constant(object p)
+@cython.locals(I_k=double)
 cpdef double exchange_current(double SOC, object p)
 cpdef double overpotential(double I, double SOC, double T_bat, object p)
 cpdef double tafel_slope(double T_bat, object p)

@@ -8,12 +8,13 @@ States: extracted charge ``Q_e`` [A·s], averaged current ``I_avg`` [A] (the cur
 capacity of (B6) sees), RC-branch voltage ``V_c`` [V] (only in the thesis form), electrolyte
 temperature ``T_bat`` [K] and the RC-branch current ``I_1`` [A] (only in the charge form).
 
-Four additions beyond MODEL.md §1, numbered in docs/battery.md (all off by default, so that
+Additions beyond MODEL.md §1, numbered in docs/battery.md (all off by default, so that
 the thesis structure is exact):
 
 * (B12) a charge-transfer (Butler–Volmer) overpotential ``eta_ct = n_s·(2RT/F)·asinh(I/I_k)``,
   ``I_k = I_k0·(1 − A_k·(1 − SOC))``, subtracted from the terminal voltage when
-  ``charge_transfer`` is set;
+  ``charge_transfer`` is set; (B12′) its exchange current also ∝ ``SOC^gamma_k`` (the acid
+  concentration's power in the exchange-current density; ``gamma_k = 0``, default: (B12));
 * (B4′) the averaging time constant ``tau_avg`` of ``I_avg`` separated from the RC branch's
   ``tau_1``: ``tau_avg = 0`` (default) is thesis eq. 3.4 (``I_avg`` lags with ``tau_1``), so a
   fitted fast RC branch can no longer shrink the capacity within a crank;
@@ -180,8 +181,19 @@ def lag_time_constant(p: Any) -> float:
 
 
 def exchange_current(SOC: float, p: Any) -> float:
-    """I_k = I_k0·(1 − A_k·(1 − SOC)) [A] of (B12): the string's exchange-current scale."""
-    return p.I_k0 * (1.0 - p.A_k * (1.0 - SOC))
+    """I_k = I_k0·(1 − A_k·(1 − SOC))·SOC^gamma_k [A] of (B12′): the string's
+    exchange-current scale.
+
+    The power is the exchange-current density's dependence on the acid concentration, which
+    falls in proportion to the charge drawn (docs/battery.md (B12′)).  With the default
+    ``gamma_k = 0`` it is not computed: (B12)'s I_k with its own operations.  Below DOC_MIN
+    (the battery counts as empty, the slave stops) the power takes DOC_MIN, so that a trial
+    state of the integrator past empty still gives a finite I_k > 0.
+    """
+    I_k = p.I_k0 * (1.0 - p.A_k * (1.0 - SOC))
+    if p.gamma_k != 0.0:
+        I_k *= math.pow(SOC if SOC > DOC_MIN else DOC_MIN, p.gamma_k)
+    return I_k
 
 
 def overpotential(I: float, SOC: float, T_bat: float, p: Any) -> float:
