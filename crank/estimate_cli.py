@@ -89,8 +89,9 @@ def add_parser(sub):
                 choices=("select", "thesis", "kinetic", "kinetic+E_m0"),
                 default="select",
                 help="battery structure (docs/battery.md): thesis (MODEL.md §1), kinetic "
-                "(+ charge-transfer overpotential B12), kinetic+E_m0 (and E_m0 and the EMF's "
-                "temperature weight w_E, B1', fitted), or "
+                "(+ charge-transfer overpotential B12), kinetic+E_m0 (and E_m0, the EMF's "
+                "temperature weight w_E, B1', and the exchange current's SOC power gamma_k, "
+                "B12', fitted), or "
                 "select: fit all three, compare AIC and held-out Fit, keep one (default)",
             )
         s.add_argument(

@@ -34,6 +34,7 @@ SENSIBLE: dict[str, tuple[float, float, bool]] = {
     "Battery.A_k": (-5.0, 0.99, False),
     "Battery.w_E": (0.0, 1.0, False),
     "Battery.R_1f": (0.0, 0.05, False),
+    "Battery.gamma_k": (0.0, 4.0, False),
     "StarterMotor1.kappa_em": (1e-5, 1.0, True),
     "StarterMotor1.R_em": (1e-4, 1.0, True),
     "StarterMotor1.L_em": (1e-7, 1e-2, True),
@@ -49,12 +50,13 @@ SENSIBLE: dict[str, tuple[float, float, bool]] = {
 (3.41)/(3.43) not listed here get [default/100, default·100] on a log scale around their
 physical default (MODEL.md §3.6), widened by a decade beyond a start value outside it."""
 
-UNITS: dict[str, float] = {"Battery.R_1f": 1e-3, "Battery.A_k": 1.0}
+UNITS: dict[str, float] = {"Battery.R_1f": 1e-3, "Battery.A_k": 1.0, "Battery.gamma_k": 1.0}
 """Scale ``FreeParameter.unit`` of a linear parameter whose start says nothing about the
 size of a change: the RC branch's floor (B8′) starts at 0 Ohm, the thesis structure, and
-moves by milliohms; (B12)'s A_k starts at 0 (no SOC law) and moves by O(1) within its
-[−5, 0.99].  Without a unit a start of 0 scales by 1e-12: the fits' difference step of 1e-4
-in u moved A_k by 1e-16 and every fit left it where it started (issue 20, round 12)."""
+moves by milliohms; (B12)'s A_k and (B12′)'s gamma_k start at 0 (no SOC law) and move by
+O(1) within [−5, 0.99] and [0, 4].  Without a unit a start of 0 scales by 1e-12: the fits'
+difference step of 1e-4 in u moved A_k by 1e-16 and every fit left it where it started
+(issue 20, round 12)."""
 
 DECADES = 2.0
 """Half-width in decades of the default log range of a positive parameter not in SENSIBLE."""

@@ -12,7 +12,10 @@ current–voltage characteristic.  The battery stage therefore fits candidate st
 * ``kinetic+E_m0``: as ``kinetic`` with the full-charge EMF E_m0 free (one value for all
   records: it is determined jointly by records of different SOC_0 and temperature), and the
   EMF's temperature weight ``w_E`` (B1′; 1 = thesis eq. 3.1, where it starts) free as well:
-  PyBaMM's rest voltage does not depend on temperature (benchmarks/README.md, issue 20).
+  PyBaMM's rest voltage does not depend on temperature (benchmarks/README.md, issue 20);
+  and the exchange current's power of the SOC ``gamma_k`` (B12′; starting at 0 = (B12)):
+  PyBaMM's I_k falls with the acid concentration faster than (B12)'s linear A_k law can
+  follow (its 0.99 bound), which cost the full-charge records their fit (issue 20, round 12).
   The RC branch's floor ``R_1f`` (B8′) is held at 0 in every candidate (``--free
   Battery.R_1f`` frees it): fitted on PyBaMM's records it went to 0 from 0 and from 1 mΩ,
   so it would cost each record's fit a Jacobian column for nothing (issue 20, round 11).
@@ -111,7 +114,7 @@ CANDIDATES = (
         "thesis",
         "MODEL.md §1 (B1–B11): linear R_0, one RC branch, I_avg lagging with tau_1",
         (),
-        {"charge_transfer": False, "tau_avg": 0.0, "w_E": 1.0, "R_1f": 0.0},
+        {"charge_transfer": False, "tau_avg": 0.0, "w_E": 1.0, "R_1f": 0.0, "gamma_k": 0.0},
     ),
     Candidate(
         "kinetic",
@@ -124,6 +127,7 @@ CANDIDATES = (
             "I_k0": KINETIC_START_I_K0,
             "w_E": 1.0,
             "R_1f": 0.0,
+            "gamma_k": 0.0,
         },
         KINETIC_OTHER_STARTS,
         joint=True,
@@ -131,15 +135,16 @@ CANDIDATES = (
     ),
     Candidate(
         "kinetic+E_m0",
-        "kinetic, and the full-charge EMF E_m0 and the EMF's temperature weight w_E (B1′) "
-        "fitted (one value each for all records)",
-        ("Battery.I_k0", "Battery.A_k", "Battery.E_m0", "Battery.w_E"),
+        "kinetic, and the full-charge EMF E_m0, the EMF's temperature weight w_E (B1′) and "
+        "the exchange current's SOC power gamma_k (B12′) fitted (one value each for all records)",
+        ("Battery.I_k0", "Battery.A_k", "Battery.E_m0", "Battery.w_E", "Battery.gamma_k"),
         {
             "charge_transfer": True,
             "tau_avg": TAU_AVG,
             "I_k0": KINETIC_START_I_K0,
             "w_E": 1.0,
             "R_1f": 0.0,
+            "gamma_k": 0.0,
         },
         joint=True,
         nested_in="kinetic",

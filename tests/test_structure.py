@@ -120,15 +120,16 @@ def test_a_nested_candidate_starts_each_record_at_its_parents_optimum() -> None:
 def test_candidate_options_free_the_extra_parameters_and_set_the_switches() -> None:
     base = StageOptions(stage="battery", start={"Battery": {"R_00": 0.007}})
     opts = structure.candidate_options(base, structure.BY_NAME["kinetic+E_m0"])
-    extra = ("Battery.I_k0", "Battery.A_k", "Battery.E_m0", "Battery.w_E")
+    extra = ("Battery.I_k0", "Battery.A_k", "Battery.E_m0", "Battery.w_E", "Battery.gamma_k")
     assert opts.free == (*BATTERY_FREE, *extra)
     assert opts.start["Battery"] == {
         "R_00": 0.007,
         "charge_transfer": True,
         "tau_avg": structure.TAU_AVG,
         "I_k0": structure.KINETIC_START_I_K0,
-        "w_E": 1.0,  # (B1′) starts at the thesis law, (B8′) held there: kinetic exactly
+        "w_E": 1.0,  # (B1′), (B12′) start at the thesis law, (B8′) held there: kinetic exactly
         "R_1f": 0.0,
+        "gamma_k": 0.0,
     }
     assert opts.extra_starts == ()  # it starts from the kinetic optimum, the better basin
     kinetic = structure.candidate_options(base, structure.BY_NAME["kinetic"])
@@ -138,10 +139,10 @@ def test_candidate_options_free_the_extra_parameters_and_set_the_switches() -> N
     thesis = structure.candidate_options(base, structure.BY_NAME["thesis"])
     assert thesis.free == BATTERY_FREE and thesis.extra_starts == ()
     # a start set from a richer calibration cannot leak its laws into the simpler candidates
-    richer = replace(base, start={"Battery": {"w_E": 0.0, "R_1f": 0.002}})
+    richer = replace(base, start={"Battery": {"w_E": 0.0, "R_1f": 0.002, "gamma_k": 1.4}})
     for name in ("thesis", "kinetic"):
         start = structure.candidate_options(richer, structure.BY_NAME[name]).start["Battery"]
-        assert (start["w_E"], start["R_1f"]) == (1.0, 0.0), name
+        assert (start["w_E"], start["R_1f"], start["gamma_k"]) == (1.0, 0.0, 0.0), name
     assert not thesis.joint  # the thesis's (4.1) combination, unless --joint asks
     assert structure.candidate_options(replace(base, joint=True), structure.BY_NAME["thesis"]).joint
     assert structure.structure_names("select") == ORDER
@@ -224,16 +225,18 @@ def test_the_new_laws_move_in_their_own_units_from_the_thesis_value() -> None:
 
 
 def test_a_k_starting_at_zero_moves_by_the_fits_difference_step() -> None:
-    """(B12)'s A_k starts at 0 in every kinetic candidate: its scale is 1 (``space.UNITS``),
-    so the fits' forward difference FD_STEP in the scaled space moves it by FD_STEP itself.
-    Scaled by its start (1e-12 for 0) the step moved A_k by 1e-16 and no fit moved it."""
+    """(B12)'s A_k and (B12′)'s gamma_k start at 0 in the kinetic candidates: their scale is 1
+    (``space.UNITS``), so the fits' forward difference FD_STEP in the scaled space moves them
+    by FD_STEP itself.  Scaled by its start (1e-12 for 0) the step moved A_k by 1e-16 and no
+    fit moved it."""
     base = physical_defaults()
-    assert base["Battery"]["A_k"] == 0.0
-    space = ParameterSpace.from_keys(["Battery.A_k"], base)
+    assert base["Battery"]["A_k"] == base["Battery"]["gamma_k"] == 0.0
+    space = ParameterSpace.from_keys(["Battery.A_k", "Battery.gamma_k"], base)
     u = space.x0()
-    assert space.unscale(u + FD_STEP)[0] - space.unscale(u)[0] == pytest.approx(FD_STEP)
+    assert space.unscale(u + FD_STEP) - space.unscale(u) == pytest.approx([FD_STEP, FD_STEP])
     lo, hi = space.bounds
-    assert (space.unscale(lo)[0], space.unscale(hi)[0]) == (-5.0, 0.99)
+    assert space.unscale(lo).tolist() == [-5.0, 0.0]
+    assert space.unscale(hi).tolist() == [0.99, 4.0]
 
 
 def test_the_candidates_are_compared_on_a_quarter_of_a_1_khz_records_samples() -> None:
