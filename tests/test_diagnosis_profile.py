@@ -15,9 +15,9 @@ import math
 import numpy as np
 import pytest
 
-from diagnosis import profile
 from diagnosis.condition import hac_dof
 from diagnosis.profile import METHOD_LINEAR, METHOD_PROFILE, coverage_factor, profile_intervals
+from estimation import profile_refit
 from estimation.residuals import Evaluation
 
 ALPHA, BETA = 1.0, 0.7
@@ -174,9 +174,9 @@ def test_secant_update_keeps_a_column_the_residuals_give() -> None:
         rng.normal(size=6),
     )
     J = J0.copy()
-    profile._secant(J, du, dr, {2: col})
+    profile_refit.secant(J, du, dr, {2: col})
     assert np.array_equal(J[:, 2], col)
     np.testing.assert_allclose(J @ du, dr, rtol=0, atol=1e-12)
     plain, broyden = J0.copy(), J0 + np.outer(dr - J0 @ du, du / float(du @ du))
-    profile._secant(plain, du, dr)
+    profile_refit.secant(plain, du, dr)
     assert np.array_equal(plain, broyden)
