@@ -123,6 +123,14 @@ def add_parser(sub):
             "(4.1) mixture of records' friction constants fits no record)",
         )
         s.add_argument(
+            "--profile-check",
+            action=argparse.BooleanOptionalAction,
+            default=True,
+            help="hold each parameter the final fit calls determined at ±max(10 %%, 2σ), "
+            "refit the others, and call it undetermined where that costs less than "
+            "χ²₁,0.95 (default on; --no-profile-check saves its 2 refits per parameter)",
+        )
+        s.add_argument(
             "--fix-undetermined",
             action="store_true",
             help="refit each record with its undetermined parameters fixed at the start values",
@@ -297,6 +305,7 @@ def run(args: argparse.Namespace) -> int:
         fd_step=1e-4 if stage == "battery" else 1e-2,
         joint=args.joint,
         fix_undetermined=args.fix_undetermined,
+        profile_check=args.profile_check,
         sensor_accuracy=_accuracy_option(args.sensor_accuracy),
     )
     components = stage_inputs.components(options) if stage == "cranking" else ("Battery",)

@@ -65,6 +65,13 @@ def add_parser(stages) -> None:
         help="the cranking stage's joint fit of its records, which parameters.json then "
         "holds (default on; --no-joint keeps the thesis's (4.1) weighting and saves its cost)",
     )
+    p.add_argument(
+        "--profile-check",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="both stages' profile check of the parameters the final fit calls determined "
+        "(default on; see crank estimate cranking --help)",
+    )
     add_workers(p, "--workers")
     p.set_defaults(func=run)
 
@@ -151,10 +158,13 @@ def run(args: argparse.Namespace) -> int:
         "start": args.start,
         "workers": args.workers,
         "joint": args.joint,
+        "profile_check": args.profile_check,
     }
     _check_out(args.out, settings)
     battery, cranking = args.out / "battery", args.out / "cranking"
     common = ["--workers", str(args.workers), "--no-report"]
+    if not args.profile_check:
+        common.append("--no-profile-check")
     if args.start is not None:
         common += ["--start", args.start]
     if args.starts is not None:

@@ -18,7 +18,7 @@ the cost has a curved, flat valley (the cranking stage's friction constants: a 1
 of C_1, compensated along the valley by the others, fits every record as well as the truth),
 the paraboloid at one point of the valley is narrow across it and says nothing along it, and
 the Jacobian calls a parameter determined with a σ of 0.5 % that the data cannot fix at all.
-Two checks that look at the cost away from the estimate catch what the Jacobian misses:
+Three checks that look at the cost away from the estimate catch what the Jacobian misses:
 
 * **equal-cost minima** (``valley_verdict``): fits of the same data from other starting points
   that end with a cost equal to the best within the χ² tolerance are equally good
@@ -31,9 +31,9 @@ Two checks that look at the cost away from the estimate catch what the Jacobian 
   χ²_{p,0.95} + g.  A parameter whose values across them differ
   from the best fit's by more than 2σ *and* by more than ``VALLEY_REL`` (10 %) is
   undetermined ("several equally good fits: values a…b"), and so is a combination
-  (R_10/tau_1, K_1·K_2) that differs between them.  A profile likelihood (a refit with each
-  parameter fixed at ±kσ) would test every parameter the same way but costs 2p refits; the
-  other minima come from starts the stage has already evaluated;
+  (R_10/tau_1, K_1·K_2) that differs between them.  The other minima come from starts the
+  stage has already evaluated, so the check is nearly free, but it sees a valley only where
+  two refined minima happen to lie at its two ends;
 * **per-record disagreement** (``record_disagreement``): the starter and engine parameters are
   constants of the machine, and records at the same temperature see the same valley (the oil
   viscosity μ(T) of (3.39) is the same), so two such records that each determine a parameter
@@ -42,8 +42,13 @@ Two checks that look at the cost away from the estimate catch what the Jacobian 
   it is steep.  Records at different temperatures may disagree: their valleys differ, and
   that is what lets the joint fit determine more than any record alone.
 
-Both only ever *add* undetermined verdicts to the Jacobian's; ``Verdict.methods`` says which
-check found each one.
+* **the profile check** (``estimation.profile_check``): each parameter still called
+  determined is held at θ̂·(1 ± max(10 %, 2σ/|θ̂|)) and the others refitted; a side whose
+  refit costs ΔSSR/s² < χ²_{1,0.95} is a value the data do not exclude, and the parameter is
+  undetermined ("profile flat").  It tests every parameter the same way, at 2 refits each.
+
+All three only ever *add* undetermined verdicts to the Jacobian's; ``Verdict.methods`` says
+which check found each one.
 """
 
 from __future__ import annotations
@@ -59,6 +64,7 @@ from .space import ParameterSpace
 JACOBIAN = "Jacobian at the estimate"
 EQUAL_COST = "equal-cost minima"
 RECORDS = "per-record disagreement"
+PROFILE = "profile refit at ±max(10 %, 2σ)"
 
 VALLEY_REL = 0.1
 """Smallest relative difference between equally good fits (or between records) that makes a
@@ -81,7 +87,7 @@ class Verdict:
     rel_std: dict[str, float | None] = field(default_factory=dict)
     methods: dict[str, list[str]] = field(default_factory=dict)
     """name -> the checks that found it undetermined (``JACOBIAN``, ``EQUAL_COST``,
-    ``RECORDS``)"""
+    ``RECORDS``, ``PROFILE``)"""
     rejected_combinations: dict[str, str] = field(default_factory=dict)
     """expression -> why a combination the Jacobian determines is not (``valley_verdict``)"""
 

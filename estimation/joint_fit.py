@@ -40,6 +40,7 @@ from .fit_tasks import (
 from .identifiability import RECORDS, floor_gap, record_disagreement, valley_verdict
 from .joint import choose_start
 from .optimiser import RANK_RCOND, EvaluationCache, FitResult
+from .profile_check import profile_check
 from .progress import outcome_summary
 from .stage_result import first_pass_entry
 
@@ -88,6 +89,10 @@ def joint_fit(joint, fitted, candidates, options, ckpt, executor, reporter, reco
     if saved is not None:
         outcome, wall, chosen, costs = saved
         reporter.finished("joint", "resumed from checkpoint")
+        if options.profile_check and "profile" not in outcome and outcome["first_pass"] is None:
+            # written before the profile check: add it (the fits stay as they were)
+            outcome["profile"] = _profile(joint, outcome, options, ckpt, executor, reporter)
+            done.write_bytes(pickle.dumps((outcome, wall, chosen, costs)))
     else:
         t0 = time.perf_counter()
         try:
@@ -108,6 +113,8 @@ def joint_fit(joint, fitted, candidates, options, ckpt, executor, reporter, reco
                 )
                 fits, minima = [(chosen, first, evals), *others], []
             outcome = _judge_joint(fits, records or ({}, {}), minima)
+            if options.profile_check:
+                outcome["profile"] = _profile(joint, outcome, options, ckpt, executor, reporter)
             if options.fix_undetermined:
                 outcome = _fix_joint(task, outcome, executor, reporter)
         except Exception as e:
@@ -121,6 +128,8 @@ def joint_fit(joint, fitted, candidates, options, ckpt, executor, reporter, reco
     nfev = res.nfev + (outcome["first_pass"].nfev if outcome["first_pass"] else 0)
     # the multi-start's minima are counted in its phase's nfev already, refits are not
     refits = outcome.get("refits_nfev", sum(m["nfev"] for m in outcome["valley"]["minima"]))
+    profile = outcome.get("profile")
+    refits += (profile or {}).get("simulations", 0)
     entry = {
         "status": "ok",
         "error": None,
@@ -137,6 +146,7 @@ def joint_fit(joint, fitted, candidates, options, ckpt, executor, reporter, reco
         "identifiability": d["identifiability"],
         "equal_cost_minima": outcome["valley"],
         "record_disagreement": outcome["records"],
+        "profile_check": profile,
     }
     entry.update(first_pass_entry(outcome))
     return entry
@@ -243,6 +253,30 @@ def _judge_joint(
         "records": disagree,
         "refits_nfev": refits_nfev,
     }
+
+
+def _profile(joint, outcome, options, ckpt, executor, reporter) -> dict[str, Any] | None:
+    """The profile check of the joint fit's determined parameters (``profile_check``), its
+    refits checkpointed in ``joint.profile/``; adds to the result's verdict."""
+    res: FitResult = outcome["result"]
+    cache = EvaluationCache(ckpt / "joint.evals")
+    ev = cache.get(res.u)
+    cache.close()
+    r_hat = ev.r if ev is not None and ev.error is None else None
+    reporter.note("joint fit: profile check of the parameters its verdict calls determined")
+    entry = profile_check(
+        joint,
+        res,
+        ckpt / "joint.profile",
+        options.fd_step,
+        executor,
+        r_hat,
+        outcome["valley"].get("floor_gap_over_s2"),
+    )
+    if entry is not None:
+        flat = ", ".join(entry["found"]) or "none"
+        reporter.note(f"profile check: {entry['simulations']} joint points; flat: {flat}")
+    return entry
 
 
 def _floor_gap(res: FitResult, checkpoint: Path) -> float:

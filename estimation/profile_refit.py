@@ -13,6 +13,7 @@ differences of ``scipy.optimize.least_squares``, in its docstring).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -31,6 +32,8 @@ REFIT_NFEV = 12
 REFIT_TOL = 1e-5
 """The refits must resolve the profile to a small fraction of one unit of D (1e-5 of SSR ≈
 0.02 in D at N ≈ 1000): tighter than the main fit's 1e-4."""
+DAMPING = 1e-3
+"""λ of a damped chain's first step (``Chain.damped``), relative to the columns' squared norms."""
 TRUSTED_STEP = 0.5
 """A Gauss–Newton step with the secant Jacobian is trusted when its SSR decrease is at least
 this share of the one it predicted; else the Jacobian is measured anew before the refit may
@@ -59,6 +62,16 @@ class Chain:
     iterations: int = REFIT_NFEV
     """Most Gauss–Newton iterations per offset (each one simulation, or one per free
     coordinate where the Jacobian is measured anew)."""
+    stop_below: float | None = None
+    """An SSR at which a refit may end at once (the profile check's tolerance: once a point
+    below it is found, the side is flat whatever the refit's minimum; None: to the end)."""
+    damped: bool = False
+    """Levenberg–Marquardt steps: min ‖J_f·s + r‖² + λ‖D·s‖² (D the columns' norms), λ
+    raised tenfold after a step that fails or raises the SSR and lowered tenfold after one
+    that lowers it (``DAMPING``).  For refits of many coordinates some of which the data
+    hardly see (the estimation stage's friction constants, singular values 10⁻⁶ of the
+    largest): an undamped step along such a direction lands on a bound.  Off (plain
+    Gauss–Newton) for the diagnosis's two or three well-seen coordinates."""
 
 
 def secant(
@@ -155,10 +168,18 @@ def refit_chain(chain: Chain) -> tuple[list[tuple[np.ndarray, float | None]], in
         r, ssr = ev.r, float(ev.r @ ev.r)
         known = ev.columns or {}
         fresh = False  # whether J's free columns were measured at u
-        for _ in range(chain.iterations if free.size else 0):
+        lam = DAMPING if chain.damped else 0.0
+        below = chain.stop_below if chain.stop_below is not None else -math.inf
+        for _ in range(chain.iterations if free.size and ssr >= below else 0):
             Jf = J[:, free]
             # the Gauss–Newton step within the bounds (t_0's are a few samples wide)
-            step = lsq_linear(Jf, -r, bounds=(lo[free] - u[free], hi[free] - u[free])).x
+            box = (lo[free] - u[free], hi[free] - u[free])
+            if lam > 0.0:
+                D = np.diag(np.sqrt(lam) * np.maximum(np.linalg.norm(Jf, axis=0), 1e-300))
+                step = lsq_linear(np.vstack([Jf, D]), np.concatenate([-r, np.zeros(free.size)]),
+                                  bounds=box).x  # fmt: skip
+            else:
+                step = lsq_linear(Jf, -r, bounds=box).x
             trial = u.copy()
             trial[free] = np.clip(u[free] + step, lo[free], hi[free])
             moved = trial[free] - u[free]
@@ -171,14 +192,19 @@ def refit_chain(chain: Chain) -> tuple[list[tuple[np.ndarray, float | None]], in
                 continue
             ev_t = evaluate(trial)  # (its secant update corrects J along the step)
             if ev_t.error is not None:  # the point before it stands
+                if chain.damped:  # a shorter step may simulate
+                    lam = max(10.0 * lam, DAMPING)
+                    continue
                 break
             ssr_t = float(ev_t.r @ ev_t.r)
+            if chain.damped:
+                lam = lam / 10.0 if ssr_t < ssr else max(10.0 * lam, DAMPING)
             if ssr_t < ssr:
                 gain = ssr - ssr_t
                 u, r, ssr = trial, ev_t.r, ssr_t
                 known = ev_t.columns or {}
                 trusted = gain >= TRUSTED_STEP * predicted
-                if gain <= REFIT_TOL * (ssr + gain) and (trusted or fresh):
+                if ssr < below or (gain <= REFIT_TOL * (ssr + gain) and (trusted or fresh)):
                     break
                 fresh = False
                 if trusted:

@@ -549,7 +549,61 @@ def _identifiability(est: dict[str, Any], folder: Path) -> str:
             f"so a change in one is compensated by the other.</p><ul>{items}</ul>"
         )
     out.append(_verdict_matrix(est))
+    out.append(_profile_check(ident.get("profile_check")))
     return "\n".join(out)
+
+
+def _profile_check(check: dict[str, Any] | None) -> str:
+    """The profile check's points (``estimation.profile_check``): each parameter the other
+    checks call determined, held at ±max(10 %, 2σ), the cost of the others' refit."""
+    if not check or not check.get("parameters"):
+        return ""
+    limit = number(check.get("tolerance_delta_ssr_over_s2"))
+    rows = []
+    for name, entry in check["parameters"].items():
+        cells = [
+            f"<code>{html.escape(name)}</code>",
+            _fmt(number(entry.get("value"))),
+            _fmt(number(entry.get("std")), 3),
+        ]
+        by_side = {p["side"]: p for p in entry.get("points") or []}
+        for side in (-1, 1):
+            p = by_side.get(side) or {}
+            cells.append(_fmt(number(p.get("value"))))
+            if "delta_ssr_over_s2" in p:
+                d = _fmt(number(p["delta_ssr_over_s2"]), 3)
+                cells.append(f'<span class="bad">{d}</span>' if p.get("flat") else d)
+            else:
+                cells.append(html.escape(str(p.get("skipped", "—"))))
+        flat = name in (check.get("found") or {})
+        cells.append('<span class="bad">undetermined</span>' if flat else "determined")
+        rows.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
+    head = ["parameter", "estimate", "σ", "held at (−)", "ΔSSR/s²", "held at (+)", "ΔSSR/s²"]
+    gap = number(check.get("floor_gap_over_s2"))
+    gap_text = (
+        f" (The Gauss–Newton model at the estimate puts the valley's floor {_fmt(gap, 3)} s² "
+        "below it: where that is large the estimate stopped on a slope, and a refit may end "
+        "below it.)"
+        if math.isfinite(gap)
+        else ""
+    )
+    found = check.get("found") or {}
+    verdict = (
+        "It finds undetermined what the other checks call determined: "
+        + ", ".join(f"<code>{html.escape(n)}</code>" for n in found)
+        + "."
+        if found
+        else "It changes no verdict."
+    )
+    return (
+        "<h3>Profile check</h3><p>Each parameter the checks above call determined, held at "
+        "its estimate·(1 ± max(10 %, 2σ/|estimate|)) with the other free parameters refitted "
+        f"({number(check.get('simulations')):.0f} simulations): where the refit costs "
+        f"ΔSSR/s² &lt; χ²<sub>1,0.95</sub> = {_fmt(limit, 3)} the data do not exclude that "
+        "value, a truth there fits as well, and the parameter's σ does not hold. A refit "
+        "that stops short of its minimum over-estimates ΔSSR, so the check errs towards "
+        f"\u201cdetermined\u201d.{gap_text} {verdict}</p>" + _table([*head, "verdict"], rows)
+    )
 
 
 def _correlated_pairs(est: dict[str, Any]) -> dict[tuple[str, str], tuple[float, float, int]]:

@@ -124,6 +124,10 @@ class StageOptions:
     """least_squares' relative cost tolerance (the joint fit uses ``joint_fit.JOINT_FTOL``)."""
     joint: bool = False
     fix_undetermined: bool = False
+    profile_check: bool = True
+    """Hold each parameter the final fit's verdict calls determined at ±max(10 %, 2σ) and
+    refit the others (``estimation.profile_check``): where the data do not exclude that value
+    it is undetermined.  Runs on the joint fit, or on the one estimation record's fit."""
     margins: tuple[float, float] = (0.1, 0.3)
     step: float = 1e-3
     sensor_accuracy: dict[str, float] | None = None
@@ -147,6 +151,7 @@ class StageOptions:
             "fd_step",
             "joint",
             "fix_undetermined",
+            "profile_check",
             "margins",
             "step",
             "start_label",

@@ -84,7 +84,8 @@ def stage_identifiability(space, entries, estimation, joint, refit=None) -> dict
     combination's value.  With a joint fit, which is then the final estimate, its own verdict
     counts (``source`` says so): the parameters it leaves undetermined (or fixed), the
     combinations it determines; the records' verdicts stay listed per record
-    (``undetermined_by_records``)."""
+    (``undetermined_by_records``).  The profile check (``profile_check``) of the fit whose
+    verdict is the stage's, the joint fit's or the one record's, is shown with it."""
     ok = [entries[i.stem] for i in estimation if entries.get(i.stem, {}).get("status") == "ok"]
     determined = {n for e in ok for n, p in e["parameters"].items() if p["identifiable"]}
     by_records = [n for n in space.names if n not in determined]
@@ -143,6 +144,10 @@ def stage_identifiability(space, entries, estimation, joint, refit=None) -> dict
         }
         ident["rejected_combinations"] = verdict.get("rejected_combinations") or {}
         ident["equal_cost_minima"] = joint.get("equal_cost_minima")
+        ident["profile_check"] = joint.get("profile_check")
+    elif len(ok) == 1 and ok[0].get("profile_check"):
+        ident["methods"] = ok[0]["identifiability"].get("methods") or {}
+        ident["profile_check"] = ok[0]["profile_check"]
     return ident
 
 

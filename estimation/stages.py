@@ -16,6 +16,7 @@ and the others finish.
 
 from __future__ import annotations
 
+import copy
 import pickle
 import time
 from concurrent.futures import Executor, ThreadPoolExecutor
@@ -39,6 +40,8 @@ from .final_estimate import (
 from .fit_tasks import FitTask, failure_line, saved_result, timed_task
 from .joint import JointResiduals
 from .joint_fit import joint_fit
+from .optimiser import EvaluationCache
+from .profile_check import profile_check
 from .progress import Reporter, outcome_summary
 from .space import ParameterSpace
 from .stage_inputs import RecordInput, StageOptions, base_parameters, make_residuals
@@ -236,6 +239,8 @@ def finish_stage(
     if len(fitted) == 1:
         # One record: its own estimate is the one coherent set; mixing in start values for
         # what it leaves undetermined (a far-off start such as the thesis preset) is not.
+        if options.profile_check and stopped is None:
+            _profile_record(fits, fitted[0], executor)
         final = own_fit(space, outcomes[fitted[0].stem]["result"])
     elif (joint_entry or {}).get("status") != "ok" and fitted and stopped is None:
         refit_entry = refit_undetermined(
@@ -265,6 +270,36 @@ def finish_stage(
     )
     result.write(out_dir)
     return result
+
+
+def _profile_record(fits: RecordFits, rec: RecordInput, executor: Executor | None) -> None:
+    """The profile check of the one estimation record's fit, the stage's verdict
+    (``profile_check``; refits checkpointed in ``<record>.profile/``): its entry updated."""
+    outcome = fits.outcomes[rec.stem]
+    res = outcome["result"]
+    if outcome["first_pass"] is not None:  # --fix-undetermined refitted a subset
+        return
+    cache = EvaluationCache(fits.ckpt / f"{rec.stem}.evals")
+    ev = cache.get(res.u)
+    cache.close()
+    fits.reporter.note(f"{rec.stem}: profile check of the parameters its verdict calls determined")
+    checked = copy.deepcopy(res)  # the record's fit as fitted stays in ``outcomes``' caller
+    entry = profile_check(
+        fits.residuals[rec.stem],
+        checked,
+        fits.ckpt / f"{rec.stem}.profile",
+        fits.options.fd_step,
+        executor,
+        ev.r if ev is not None and ev.error is None else None,
+    )
+    if entry is None:
+        return
+    fits.outcomes[rec.stem] = {**outcome, "result": checked}
+    record = record_entry(rec, fits.outcomes[rec.stem], None, fits.entries[rec.stem]["wall_time_s"])
+    record["nfev"] += entry["simulations"]
+    fits.entries[rec.stem] = {**record, "profile_check": entry}
+    flat = ", ".join(entry["found"]) or "none"
+    fits.reporter.note(f"profile check: {entry['simulations']} simulations; flat: {flat}")
 
 
 def _records_other_minima(
