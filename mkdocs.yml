@@ -128,6 +128,8 @@ nav:
           - optimiser: api/estimation.optimiser.md
           - outputs: api/estimation.outputs.md
           - pickle_log: api/estimation.pickle_log.md
+          - profile_check: api/estimation.profile_check.md
+          - profile_refit: api/estimation.profile_refit.md
           - progress: api/estimation.progress.md
           - record: api/estimation.record.md
           - record_columns: api/estimation.record_columns.md

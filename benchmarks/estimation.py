@@ -459,12 +459,19 @@ def cranking_files(data: Path, temperatures: tuple[int, ...]) -> list[Path]:
 
 
 def cranking_part(
-    folder: Path, model: int, files: list[Path], battery: Path, truth: dict[str, float], *extra
+    folder: Path,
+    model: int,
+    files: list[Path],
+    battery: Path,
+    truth: dict[str, float],
+    *extra: str,
+    workers: int = 2,
 ) -> dict[str, Any]:
     """``crank estimate cranking`` on ``files`` in a fresh ``folder``; its numbers."""
     wall, cpu = crank(
         "estimate", "cranking", "--model", str(model), "--data", *map(str, files),
-        "--battery", str(battery), "--out", str(fresh(folder)), "--workers", "2", *extra,
+        "--battery", str(battery), "--out", str(fresh(folder)), "--workers", str(workers),
+        *extra,
     )  # fmt: skip
     return {"wall_s": wall, "cpu_s": cpu, **cranking_summary(load_estimates(folder), truth)}
 

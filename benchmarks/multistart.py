@@ -275,12 +275,16 @@ def _campaign_and_battery(
     return files, battery, eb.flat_truth(folder)
 
 
+WORKERS = 2
+"""Worker processes of parts 4 and 5's cranking stages (``--workers``)."""
+
+
 def _cranking(out: Path, model: int, files, battery, truth, *extra) -> dict[str, Any]:
     """The cranking stage on ``files`` (``--joint`` with two or more fitted) and its numbers,
     with each multi-start phase's starts, stop, hits and simulations (the records', then the
-    joint fit's)."""
+    joint fit's), and its profile check (``identifiability.profile_check``)."""
     eb = script_module("estimation")
-    result = eb.cranking_part(out, model, files, battery, truth, *extra)
+    result = eb.cranking_part(out, model, files, battery, truth, *extra, workers=WORKERS)
     est = eb.load_estimates(out)
     phases = {
         Path(r["file"]).stem: r.get("global_phase") or {}
@@ -289,6 +293,15 @@ def _cranking(out: Path, model: int, files, battery, truth, *extra) -> dict[str,
     }
     phases["joint"] = (est.get("joint") or {}).get("global_phase") or {}
     result["truth_cost"] = _truth_cost(est, model, battery, truth)
+    check = (est.get("identifiability") or {}).get("profile_check") or {}
+    result["profile_check"] = {
+        "simulations": check.get("simulations"),
+        "found": sorted(check.get("found") or {}),
+        "points": {
+            n: [(q["side"], q.get("delta_ssr_over_s2")) for q in e["points"]]
+            for n, e in (check.get("parameters") or {}).items()
+        },
+    }
     keys = ("starts", "stopped", "hits", "nfev", "best_start")
     result["multistart"] = {k: {f: v.get(f) for f in keys} for k, v in phases.items() if v}
     if phases["joint"]:
@@ -418,6 +431,7 @@ def _noop(_: int) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
+    global WORKERS
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--out", type=Path, default=DEFAULT_OUT / "multistart")
     p.add_argument("--parts", default="1,2,3")
@@ -436,11 +450,15 @@ def main(argv: list[str] | None = None) -> int:
     )
     p.add_argument("--models", default="2,1", help="part 4: the models, in order")
     p.add_argument(
+        "--workers", type=int, default=WORKERS, help="parts 4, 5: worker processes (default 2)"
+    )
+    p.add_argument(
         "--battery-records",
         default="crank_-20C_01.csv,crank_+10C_01.csv,crank_+35C_02.csv",
         help="part 6: bundled records",
     )
     args = p.parse_args(argv)
+    WORKERS = args.workers
     parts = {int(x) for x in args.parts.split(",")}
     args.out.mkdir(parents=True, exist_ok=True)
     machine = machine_info()
@@ -490,7 +508,8 @@ def main(argv: list[str] | None = None) -> int:
         print(
             f"  thesis start, {model}: held-out rpm Fit {fits} %, multi-start {r['multistart']}, "
             f"determined but off (> 2σ and > 10 %): {r['determined_but_wrong'] or 'none'}, "
-            f"{r['cpu_s']:.0f} CPU-s, {_truth_line(r['truth_cost'])}"
+            f"{r['cpu_s']:.0f} CPU-s, {_truth_line(r['truth_cost'])}; profile check: "
+            f"{r['profile_check']['simulations']} points, flat {r['profile_check']['found']}"
         )
     if "random_starts" in results:
         runs = results["random_starts"]["runs"]

@@ -74,6 +74,13 @@ alike (``identifiability.VALLEY_REL``), and it is the acceptance's "within 10 %"
 SIGMAS = 2.0
 """A parameter with a σ wider than REL_STEP/2 is held at ±2σ: "within 2σ"."""
 
+HOPELESS = 10.0
+"""A refit ends once the Gauss–Newton model of a measured Jacobian puts the profile's floor
+more than this many tolerances (ΔSSR/s² > 38) above the estimate (``Chain.give_up_above``):
+the side is not flat by a wide margin.  On the README job's cranking stage the sides of
+kappa_em, R_em and J ended at ΔSSR/s² 426–3679 after 29–40 joint points each: 6 of its 14
+sides, 185 of its 296 points."""
+
 ITERATIONS = 6
 """Most Gauss–Newton iterations of one profile refit (``profile_refit.Chain.iterations``;
 the diagnosis's 12 resolve an interval's end, this only whether a point is below 3.84)."""
@@ -181,7 +188,8 @@ def profile_check(
             offset = float(space.scale(x)[k] - u_hat[k])
             chain = Chain(
                 residuals, u_hat, r_hat, result.jac, k, (offset,), slope, lower, upper,
-                fd_step, iterations, stop_below=ssr_hat + limit * s2, damped=True,
+                fd_step, iterations, stop_below=ssr_hat + limit * s2,
+                give_up_above=ssr_hat + HOPELESS * limit * s2, damped=True,
             )  # fmt: skip
             evals = None if folder is None else folder / (_file_name(name, side) + ".evals")
             sides[(k, side)] = _Side(chain, evals)

@@ -65,6 +65,10 @@ class Chain:
     stop_below: float | None = None
     """An SSR at which a refit may end at once (the profile check's tolerance: once a point
     below it is found, the side is flat whatever the refit's minimum; None: to the end)."""
+    give_up_above: float | None = None
+    """An SSR above which a refit ends once the Gauss–Newton model of a freshly measured
+    Jacobian puts its floor, ‖r‖² − ‖P_J r‖², higher still (the profile check: a side that
+    cannot come down to the tolerance; None: never)."""
     damped: bool = False
     """Levenberg–Marquardt steps: min ‖J_f·s + r‖² + λ‖D·s‖² (D the columns' norms), λ
     raised tenfold after a step that fails or raises the SSR and lowered tenfold after one
@@ -150,6 +154,14 @@ def refit_chain(chain: Chain) -> tuple[list[tuple[np.ndarray, float | None]], in
         last[:] = [u.copy(), r]
         return True
 
+    def hopeless(r: np.ndarray) -> bool:
+        """Whether the linear model of the measured J puts the floor above give_up_above."""
+        if chain.give_up_above is None:
+            return False
+        basis, sv, _ = np.linalg.svd(J[:, free], full_matrices=False)
+        seen = basis[:, sv > 1e-9 * (sv[0] if sv.size and sv[0] > 0 else 1.0)]
+        return float(r @ r) - float(np.sum((seen.T @ r) ** 2)) > chain.give_up_above
+
     out: list[tuple[np.ndarray, float | None]] = []
     ssr_hat = float(chain.r_hat @ chain.r_hat)
     prev, prev_off = chain.u_hat, 0.0
@@ -186,7 +198,7 @@ def refit_chain(chain: Chain) -> tuple[list[tuple[np.ndarray, float | None]], in
             predicted = ssr - float(np.sum((r + Jf @ moved) ** 2))
             small = np.linalg.norm(moved) <= REFIT_TOL * (REFIT_TOL + np.linalg.norm(u[free]))
             if small or predicted <= 0.1 * REFIT_TOL * ssr:  # not worth a simulation
-                if fresh or not measure_free(u, r):
+                if fresh or not measure_free(u, r) or hopeless(r):
                     break
                 fresh = True
                 continue
@@ -211,7 +223,7 @@ def refit_chain(chain: Chain) -> tuple[list[tuple[np.ndarray, float | None]], in
                     continue
             elif fresh:  # a measured Jacobian's step overshot: the updated J steps shorter
                 continue
-            if not measure_free(u, r):
+            if not measure_free(u, r) or hopeless(r):
                 break
             fresh = True
         out.append((u.copy(), ssr))
