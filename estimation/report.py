@@ -598,7 +598,8 @@ def _profile_check(check: dict[str, Any] | None) -> str:
     return (
         "<h3>Profile check</h3><p>Each parameter the checks above call determined, held at "
         "its estimate·(1 ± max(10 %, 2σ/|estimate|)) with the other free parameters refitted "
-        f"({number(check.get('simulations')):.0f} simulations): where the refit costs "
+        f"({number(check.get('simulations')):.0f} evaluations of the fit's residuals; one of the "
+        "joint fit's simulates every record): where the refit costs "
         f"ΔSSR/s² &lt; χ²<sub>1,0.95</sub> = {_fmt(limit, 3)} the data do not exclude that "
         "value, a truth there fits as well, and the parameter's σ does not hold. A refit "
         "that stops short of its minimum over-estimates ΔSSR, so the check errs towards "
