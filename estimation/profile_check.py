@@ -64,7 +64,7 @@ import numpy as np
 from .execution import completed_interruptibly
 from .identifiability import CHI2_LEVEL, PROFILE, VALLEY_REL
 from .optimiser import EvaluationCache, FitResult, covariance
-from .profile_refit import Chain, refit_chain
+from .profile_refit import REFIT_NFEV, Chain, refit_chain
 from .residuals import Evaluation
 
 REL_STEP = VALLEY_REL
@@ -81,9 +81,13 @@ the side is not flat by a wide margin.  On the README job's cranking stage the s
 kappa_em, R_em and J ended at ΔSSR/s² 426–3679 after 29–40 joint points each: 6 of its 14
 sides, 185 of its 296 points."""
 
-ITERATIONS = 6
-"""Most Gauss–Newton iterations of one profile refit (``profile_refit.Chain.iterations``;
-the diagnosis's 12 resolve an interval's end, this only whether a point is below 3.84)."""
+ITERATIONS = REFIT_NFEV
+"""Most Gauss–Newton iterations of one profile refit (``profile_refit.Chain.iterations``):
+the diagnosis's 12.  Measured on resumed runs (benchmarks/README.md, issue 21): with 6,
+random start 2's T_fric_em (+123 % off the truth) cost 6.3 and 9.0 s² at ∓10 % and stayed
+determined, with 12 5.6 and −1.2 (caught); the thesis start's T_fric_em at −10 % cost 68.4
+with 6, 20.8 with 12 and with 20; the README job's cranking stage took 238 joint points
+instead of 196, with the same verdicts."""
 
 
 def tolerance() -> float:
