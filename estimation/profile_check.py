@@ -17,8 +17,8 @@ a secant Jacobian that starts as the fit's own, here with Levenberg–Marquardt 
 valley's linear direction cov_ij/cov_jj and the undetermined ones where they are: their
 covariances are huge, and the linear step put K_2 and C_r on their bounds (measured on the
 thesis-start Model 2 trio: T_fric_em at −10 % then cost ΔSSR/s² = 1.7·10⁶, undamped and
-from that start, against 68 with both changes).  θ_j is undetermined ("profile flat") where
-a side's refit costs
+from that start, against 68 with both changes and 6 iterations, 20.8 with 12).  θ_j is
+undetermined ("profile flat") where a side's refit costs
 
     ΔSSR/s² = (SSR_profile − SSR̂)/s² < χ²_{1,0.95} = 3.84,   s² = SSR̂/(N − p),
 
@@ -79,7 +79,7 @@ HOPELESS = 10.0
 more than this many tolerances (ΔSSR/s² > 38) above the estimate (``Chain.give_up_above``):
 the side is not flat by a wide margin.  On the README job's cranking stage the sides of
 kappa_em, R_em and J ended at ΔSSR/s² 426–3679 after 29–40 joint points each: 6 of its 14
-sides, 185 of its 296 points."""
+sides, 185 of its 296 points (6 iterations; with the rule 196)."""
 
 ITERATIONS = REFIT_NFEV
 """Most Gauss–Newton iterations of one profile refit (``profile_refit.Chain.iterations``):
