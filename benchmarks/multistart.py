@@ -229,8 +229,10 @@ PART3_RUNS = {"pool 1": (1, None), "pool 2": (2, None), "dask 2": (2, "local")}
 
 def part3(rounds: int) -> dict[str, Any]:
     residuals, paths = _battery_residuals()
+    thin = _battery_short_residuals(RECORD)  # the stage's short fits, on the screened samples
     # all 16 starts: a fixed amount of work
-    settings = MultiStart(starts=16, batch=8, hits=99, start_minimum_stops=False)
+    short = stage_inputs.StageOptions(stage="battery").short_nfev
+    settings = MultiStart(starts=16, batch=8, hits=99, start_minimum_stops=False, short_nfev=short)
     walls: dict[str, list[float]] = {k: [] for k in PART3_RUNS}
     ends: dict[str, list[float]] = {}
     order = list(PART3_RUNS)
@@ -241,7 +243,9 @@ def part3(rounds: int) -> dict[str, Any]:
             with execution.executor(n, scheduler, warm) as ex:
                 if ex is not None:  # let the workers start before the timing
                     list(ex.map(_noop, range(n)))
-                res = fit(residuals, max_nfev=30, multistart=settings, executor=ex)
+                res = fit(
+                    residuals, max_nfev=30, multistart=settings, short_residuals=thin, executor=ex
+                )
             walls[label].append(res.global_phase["wall_time_s"])
             ends[label] = [*res.x.tolist(), res.ssr]
             log(f"part 3 round {r}: {label} {walls[label][-1]:.1f} s, SSR {res.ssr:.10g}")
