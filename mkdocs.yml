@@ -161,5 +161,6 @@ nav:
           - profile: api/diagnosis.profile.md
           - report: api/diagnosis.report.md
           - separability: api/diagnosis.separability.md
+          - start_margin: api/diagnosis.start_margin.md
           - trend: api/diagnosis.trend.md
           - uncertainty: api/diagnosis.uncertainty.md

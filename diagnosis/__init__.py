@@ -33,4 +33,6 @@ DEFAULT_SAMPLES = 8
 (``forecast.draw_conditions``) have no larger Monte-Carlo error than the 16 independent ones
 that were the default before (issue 24, benchmarks/README.md): p_start RMS error 0.05–0.10
 against 0.07–0.13 at p = 0.5–0.9, the spread's σ 16–17 % against 18 %; only p ≈ 0.97 is
-resolved worse (0.053 against 0.042: steps of 1/8).  Half the forecast's simulations."""
+resolved worse (0.053 against 0.042: steps of 1/8).  Half the forecast's simulations.
+They are cranked only at the temperatures where the start margin's surface through the axis
+runs cannot decide p_start (``start_margin``: the boundary within ≈ 2.6σ)."""

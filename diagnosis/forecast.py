@@ -23,6 +23,13 @@ Independently of the draws, the estimate is cranked ± 1σ along each principal 
 covariance (``axis_conditions``): the linearised σ of the forecast mean speed and its 95 %
 interval (``mean_rpm_interval_95``) — the state of function, which stays determined when the
 data cannot tell SOC_0 and R_00 apart (docs/onboard.md).
+
+**Draws only where they are needed** (issue 24: they were 44 % of a record's co-simulation
+steps).  Every attempt also gives its start margin [rpm] (``start_margin``), and the quadratic
+surface of the margin through the estimate's and the axis runs gives p_start without a draw
+where the start/no-start boundary lies beyond ≈ 2.6σ (``p_start_method`` "surface"; the spread
+then from the same runs' surfaces of the speeds); only the other temperatures are drawn
+("draws", as before).
 """
 
 from __future__ import annotations
@@ -45,6 +52,7 @@ from testcell.cell import CellSettings, attempt_start, start_speed
 
 from . import DEFAULT_FORECAST_TEMPERATURES_C as DEFAULT_TEMPERATURES_C
 from . import DEFAULT_SAMPLES
+from .start_margin import AxisSurface, band, decided_p_start, normal_points, start_margin_rpm
 
 SOC_RANGE = (0.02, 1.0)
 """Drawn SOC values are clipped to this range (the FMU accepts (0, 1])."""
@@ -102,6 +110,9 @@ class StartResult:
     start_speed_rpm: float
     time: np.ndarray | None = None
     rpm: np.ndarray | None = None
+    margin_rpm: float | None = None
+    """The start margin [rpm] (``start_margin.start_margin_rpm``): > 0 for an ignition, < 0
+    for a crank too slow, None for an exhausted battery or a failed run."""
 
     @property
     def starts(self) -> bool:
@@ -147,6 +158,9 @@ def simulate_start(
         start_speed_rpm=n_start,
         time=a.t if keep_trace else None,
         rpm=rpm if keep_trace else None,
+        margin_rpm=start_margin_rpm(
+            a.t, a.theta, a.firing_interval, a.omega_start, a.outcome, cell.dwell, cell.sample_rate
+        ),
     )
 
 
@@ -226,29 +240,106 @@ def forecast(
 
     ``base`` holds the calibrated engine and starter (and the new battery); ``names`` and
     ``cov`` are the estimated quantities and their covariance.  The run at the estimate itself
-    decides ``starts``; the draws give ``p_start`` and the spread.
+    decides ``starts``.  With ``samples`` > 0, ``p_start`` and the spread come from the start
+    margin's surface through the estimate and its ±1σ axis runs where it decides
+    (``start_margin``: the boundary beyond ≈ 2.6σ), else from ``samples`` draws as before.
     """
     draws = draw_conditions(estimate, names, cov, samples, seed)
     axes = axis_conditions(estimate, names, cov)
-    conditions = [estimate, *axes, *draws]
     tasks = []
     for T in temperatures_C:
-        for k, c in enumerate(conditions):
-            params = merge(base, {"Battery": c.parameters(new_battery)})
-            soc = soc_when_cooled(c.SOC_0, diagnosis_temperature_C, T, new_battery)
-            tasks.append((model, params, T, soc, "cosim", k == 0))
+        for k, c in enumerate([estimate, *axes]):
+            tasks.append(
+                (*_start_args(model, base, new_battery, c, diagnosis_temperature_C, T), k == 0)
+            )
             if k == 0 and axes:  # the estimate again at half the step: its step error
-                tasks.append((model, params, T, soc, "cosim", False, HALF_STEP))
+                tasks.append((*tasks[-1][:5], False, HALF_STEP))
     results = map_interruptible(executor, _start_task, tasks)
+    n, m = 1 + len(axes) + (1 if axes else 0), len(axes)
+    z = normal_points(len(names), seed) if draws and axes else None
+    runs, decided = [], []
+    for i in range(len(temperatures_C)):
+        central, half = results[i * n], results[i * n + 1] if axes else None
+        on_axes = results[i * n + n - m : (i + 1) * n]
+        runs.append((central, half, on_axes))
+        decided.append(None if z is None else _surface_p_start(central, on_axes, z))
+    undecided = [T for T, p in zip(temperatures_C, decided, strict=True) if p is None]
+    drawn = map_interruptible(
+        executor,
+        _start_task,
+        [
+            (*_start_args(model, base, new_battery, c, diagnosis_temperature_C, T), False)
+            for T in undecided
+            for c in draws
+        ],
+    )
     out = []
-    n, m = len(conditions) + (1 if axes else 0), len(axes)
-    for i, T in enumerate(temperatures_C):
-        central = results[i * n]
-        half = results[i * n + 1] if axes else None
-        on_axes = results[i * n + 2 : i * n + 2 + m]
-        spread = results[i * n + 2 + m : (i + 1) * n] if axes else results[i * n + 1 : (i + 1) * n]
-        out.append({**_summarise(T, central, spread), **_linearised(central, on_axes, half)})
+    for T, (central, half, on_axes), p in zip(temperatures_C, runs, decided, strict=True):
+        if p is None:
+            k = undecided.index(T) * len(draws)
+            entry = _summarise(T, central, drawn[k : k + len(draws)])
+            entry["p_start_method"] = "draws" if draws else None
+        else:
+            entry = _summarise_surface(T, central, on_axes, z, p)
+        entry.update(_linearised(central, on_axes, half))
+        out.append(entry)
     return out
+
+
+def _start_args(
+    model: int,
+    base: ParameterSet,
+    new_battery: dict[str, Any],
+    c: BatteryCondition,
+    diagnosis_temperature_C: float,
+    T: float,
+) -> tuple:
+    """``simulate_start``'s first five arguments for condition ``c`` cranked at ``T``."""
+    params = merge(base, {"Battery": c.parameters(new_battery)})
+    soc = soc_when_cooled(c.SOC_0, diagnosis_temperature_C, T, new_battery)
+    return (model, params, T, soc, "cosim")
+
+
+def _surface_p_start(
+    central: StartResult, on_axes: list[StartResult], z: np.ndarray
+) -> float | None:
+    """p_start from the start margin's surface, or None: draws needed (``start_margin``).
+    Every run must have a margin and agree with the estimate's outcome."""
+    runs = [central, *on_axes]
+    if any(r.margin_rpm is None or r.starts != central.starts for r in runs):
+        return None
+    margin = AxisSurface.through(
+        central.margin_rpm,
+        [r.margin_rpm for r in on_axes[0::2]],
+        [r.margin_rpm for r in on_axes[1::2]],
+    )
+    return decided_p_start(margin, z)
+
+
+def _summarise_surface(
+    T: float, central: StartResult, on_axes: list[StartResult], z: np.ndarray, p: float
+) -> dict[str, Any]:
+    """``_summarise``'s entry where the surface decided: no draws; the spread of the mean and
+    lowest speeds from their quadratic surfaces through the same runs, on the same points."""
+    spread = {}
+    for key in ("mean_rpm", "min_rpm"):
+        surface = AxisSurface.through(
+            getattr(central, key),
+            [getattr(r, key) for r in on_axes[0::2]],
+            [getattr(r, key) for r in on_axes[1::2]],
+        )
+        values = surface.at(z)
+        spread[key] = (float(np.std(values, ddof=1)), band(values))
+    entry = _summarise(T, central, [])
+    entry.update(
+        mean_rpm_std=spread["mean_rpm"][0],
+        min_rpm_std=spread["min_rpm"][0],
+        mean_rpm_band=spread["mean_rpm"][1],
+        min_rpm_band=spread["min_rpm"][1],
+        p_start=p,
+        p_start_method="surface",
+    )
+    return entry
 
 
 def axis_conditions(
@@ -334,6 +425,7 @@ def _summarise(T: float, central: StartResult, spread: list[StartResult]) -> dic
         "starts": central.starts,
         "outcome": central.outcome,
         "crank_time_s": central.crank_time_s,
+        "start_margin_rpm": central.margin_rpm,
         # A draw whose simulation failed is no evidence of a start or a failed start.
         "p_start": float(np.mean([r.starts for r in ran])) if ran else None,
         "samples": len(spread),
