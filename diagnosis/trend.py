@@ -24,12 +24,13 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from scipy.optimize import brentq
 
 from fmus.parameters import merge
 
 from .calibration import Calibration
 from .condition import R_RATIO_BOUNDS
-from .forecast import BatteryCondition, simulate_start, soc_when_cooled
+from .forecast import BatteryCondition, StartResult, simulate_start, soc_when_cooled
 
 SECONDS_PER_DAY = 86400.0
 SIGNIFICANCE = 0.05
@@ -37,7 +38,8 @@ SIGNIFICANCE = 0.05
 HORIZON_DAYS = 5 * 365.0
 """Farthest a replacement date is predicted: beyond it the straight line says nothing."""
 RATIO_TOLERANCE = 0.02
-"""Bisection tolerance of the critical R_00 ratio (about 8 start attempts)."""
+"""The critical R_00 ratio is found to within half of this (bisection: 8 start attempts over
+``R_RATIO_BOUNDS`` after its two ends; Brent's method on the start margin: 4–5)."""
 
 
 @dataclass(frozen=True)
@@ -137,23 +139,47 @@ def critical_ratio(
     cal: Calibration, temperature_C: float, SOC: float, tol: float = RATIO_TOLERANCE
 ) -> float:
     """R_00/R_00,new above which the engine no longer starts at ``temperature_C`` from ``SOC``
-    (the forecast's start attempt, bisection over the diagnosis's range of the ratio): inf if it
-    starts even at the top of the range, the bottom of the range if not even there."""
+    (the forecast's start attempt over the diagnosis's range of the ratio), to within tol/2:
+    inf if it starts even at the top of the range, the bottom of the range if not even there.
+
+    Between the two ends, Brent's method (``scipy.optimize.brentq``, xtol = tol/2) on the
+    attempts' start margin (``start_margin``: ≥ 0 exactly where the engine starts, nearly
+    linear in the ratio near the crossing, ≈ −27 rpm per unit at −20 °C): 6 start attempts in
+    all where bisection on the outcome took 10.  An attempt without a margin (an exhausted
+    battery) hands the search back to that bisection."""
     lo, hi = R_RATIO_BOUNDS
+    attempts: dict[float, StartResult] = {}
 
-    def starts(ratio: float) -> bool:
-        cond = BatteryCondition(SOC_0=SOC, R_00_ratio=ratio)
-        params = merge(cal.parameters, {"Battery": cond.parameters(cal.new_battery)})
-        return simulate_start(cal.model, params, temperature_C, SOC).starts
+    def attempt(ratio: float) -> StartResult:
+        if ratio not in attempts:
+            cond = BatteryCondition(SOC_0=SOC, R_00_ratio=ratio)
+            params = merge(cal.parameters, {"Battery": cond.parameters(cal.new_battery)})
+            attempts[ratio] = simulate_start(cal.model, params, temperature_C, SOC)
+        return attempts[ratio]
 
-    if starts(hi):
+    if attempt(hi).starts:
         return math.inf
-    if not starts(lo):
+    if not attempt(lo).starts:
         return lo
+
+    def margin(ratio: float) -> float:
+        m = attempt(ratio).margin_rpm
+        if m is None:
+            raise _NoMarginError
+        return m
+
+    try:
+        return float(brentq(margin, lo, hi, xtol=0.5 * tol))
+    except _NoMarginError:
+        pass
     while hi - lo > tol:
         mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if starts(mid) else (lo, mid)
+        lo, hi = (mid, hi) if attempt(mid).starts else (lo, mid)
     return 0.5 * (lo + hi)
+
+
+class _NoMarginError(Exception):
+    """A start attempt without a start margin (``critical_ratio`` then bisects)."""
 
 
 def design_soc(rows: Sequence[dict[str, Any]], cal: Calibration, design_C: float) -> float:
