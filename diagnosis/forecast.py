@@ -256,7 +256,7 @@ def forecast(
                 tasks.append((*tasks[-1][:5], False, HALF_STEP))
     results = map_interruptible(executor, _start_task, tasks)
     n, m = 1 + len(axes) + (1 if axes else 0), len(axes)
-    z = normal_points(len(names), seed) if draws and axes else None
+    z = normal_points(len(names), seed) if draws and axes_unclipped(estimate, names, cov) else None
     runs, decided = [], []
     for i in range(len(temperatures_C)):
         central, half = results[i * n], results[i * n + 1] if axes else None
@@ -365,6 +365,23 @@ def axis_conditions(
                 values[key] = float(np.clip(values.get(key, getattr(mean, key)), *RATIO_RANGE))
             out.append(BatteryCondition(**values))
     return out
+
+
+def axes_unclipped(mean: BatteryCondition, names: Sequence[str], cov: np.ndarray | None) -> bool:
+    """Whether every ±1σ axis condition lies inside the physical ranges, unclipped: the start
+    margin's surface through them (``start_margin``) assumes the runs at exactly ±1σ; a
+    clipped one (SOC_0 within 1σ of full) would flatten its slope, so the forecast draws."""
+    if cov is None or not len(names) or not np.all(np.isfinite(cov)):
+        return False
+    lam, vec = np.linalg.eigh(np.asarray(cov, float))
+    centre = np.array([getattr(mean, n) for n in names])
+    ranges = [SOC_RANGE if n == "SOC_0" else RATIO_RANGE for n in names]
+    for k in range(len(names)):
+        step = math.sqrt(max(lam[k], 0.0)) * vec[:, k]
+        for point in (centre + step, centre - step):
+            if any(not lo <= x <= hi for x, (lo, hi) in zip(point, ranges, strict=True)):
+                return False
+    return True
 
 
 INTERVAL_K = 1.96

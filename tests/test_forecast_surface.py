@@ -23,6 +23,7 @@ from diagnosis.forecast import (
     BatteryCondition,
     _start_args,
     _start_task,
+    axes_unclipped,
     draw_conditions,
     forecast,
 )
@@ -144,3 +145,11 @@ def test_estimate_on_the_boundary_still_draws() -> None:
     assert (f["p_start_method"], f["samples"]) == ("draws", 8)
     assert f["p_start"] == np.mean([r.starts for r in _draws(estimate, 8, seed=0)])
     assert 0.0 < f["p_start"] < 1.0
+
+
+def test_no_surface_where_an_axis_run_is_clipped() -> None:
+    """SOC_0 0.995 with σ 0.006: the +1σ run along the axes would be clipped to SOC 1, which
+    flattens the margin's slope, so the forecast draws there; at SOC_0 0.7 the axes are whole."""
+    assert axes_unclipped(BatteryCondition(0.7, 2.0), NAMES, COV)
+    assert not axes_unclipped(BatteryCondition(0.995, 1.0), NAMES, COV)
+    assert not axes_unclipped(BatteryCondition(0.7, 2.0), NAMES, None)
