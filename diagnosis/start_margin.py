@@ -23,11 +23,12 @@ the same a_i and b_i as the mean speed's interval (N5), docs/onboard.md):
 
 and p_start = P(M(z) > 0), evaluated on ``SURFACE_POINTS`` scrambled-Sobol normal points (no
 simulation).  It **decides** only where the boundary lies far out: all runs with one outcome and
-a margin, and both the linear p = Φ(M_0/‖a‖) and the quadratic's p within ``DECIDE_P`` of 0 or
-1 (a boundary beyond ≈ 2.6σ).  A strongly curved response makes the two disagree and the
-forecast draws; so does any p in between, where the draws' own estimate is what it was.  The
-mean and lowest speeds' spread (σ and the 5–95 % band) then come from the same quadratic
-surfaces through the same runs.
+a margin, none of them clipped to the physical range (``forecast.axes_unclipped``), and both
+the linear p = Φ(M_0/‖a‖) and the quadratic's p within ``DECIDE_P`` of 0 or 1 (a boundary
+beyond ≈ 2.6σ).  A strongly curved response makes the two disagree and the forecast draws; so
+does any p in between, where the draws' own estimate is what it was.  The mean and lowest
+speeds' spread (σ and the 5–95 % band) then come from the same quadratic surfaces through the
+same runs.
 """
 
 from __future__ import annotations
