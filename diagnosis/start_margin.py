@@ -38,8 +38,6 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.ndimage import minimum_filter1d
-from scipy.stats import norm, qmc
 
 from estimation.speed_sensor import angle_window_mean
 from fmus.physics.units import RPM_PER_RAD_S
@@ -72,7 +70,7 @@ def start_margin_rpm(
         return float(np.min(n[len(n) - 1 - m // 2 :]) - n_s)
     if outcome == "too slow" and len(n) > m:
         # the minimum over each full window [i − m, i], i = m … len − 1, and the best of them
-        lowest = minimum_filter1d(n, size=m + 1, origin=m // 2, mode="nearest")[m:]
+        lowest = np.lib.stride_tricks.sliding_window_view(n, m + 1).min(axis=1)
         return float(np.max(lowest) - n_s)
     return None
 
@@ -102,6 +100,8 @@ class AxisSurface:
 
 def normal_points(dimensions: int, seed: int = 0) -> np.ndarray:
     """``SURFACE_POINTS`` standard normal points in ``dimensions`` (scrambled Sobol)."""
+    from scipy.stats import norm, qmc  # here: scipy.stats takes ~1 s to import
+
     sobol = qmc.Sobol(dimensions, scramble=True, seed=seed)
     with warnings.catch_warnings():
         warnings.filterwarnings("ignore", "The balance properties", UserWarning)
@@ -110,6 +110,8 @@ def normal_points(dimensions: int, seed: int = 0) -> np.ndarray:
 
 def decided_p_start(margin: AxisSurface, z: np.ndarray) -> float | None:
     """p_start = P(M(z) > 0) on the surface, or None where it cannot decide (see above)."""
+    from scipy.stats import norm
+
     if not (np.all(np.isfinite(margin.a)) and np.all(np.isfinite(margin.b))):
         return None
     norm_a = float(np.linalg.norm(margin.a))

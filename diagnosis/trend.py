@@ -24,7 +24,6 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from scipy.optimize import brentq
 
 from fmus.parameters import merge
 
@@ -147,6 +146,8 @@ def critical_ratio(
     linear in the ratio near the crossing, ≈ −27 rpm per unit at −20 °C): 6 start attempts in
     all where bisection on the outcome took 10.  An attempt without a margin (an exhausted
     battery) hands the search back to that bisection."""
+    from scipy.optimize import brentq
+
     lo, hi = R_RATIO_BOUNDS
     attempts: dict[float, StartResult] = {}
 
