@@ -7,9 +7,11 @@ and ours, started from the thesis's tables, stays in their basin.  So a fit firs
 1. **starts**: the user's start plus scrambled-Sobol points (``scipy.stats.qmc``, seeded) in
    the scaled parameter space (``estimation.space``) within the bounds, drawn in batches;
 2. **a short local fit from each** (the same trust-region least squares, ``short_nfev``
-   evaluations): one start's fit is one task; the starts of a batch run side by side from
-   threads of this process that send their simulations (trial points, Jacobian columns) to
-   the one executor, as the records of a stage do, so every worker has queued work.  A short
+   evaluations): the starts of a batch run side by side from threads of this process, as the
+   records of a stage do; on an executor each short fit is one task run whole in a worker
+   (``optimiser.short_fit_task``: a round trip per simulation cost the main process as much
+   CPU as the workers lost to it), the refinements send their simulations (trial points,
+   Jacobian columns) one by one, so that every worker has queued work.  A short
    fit may descend on cheaper residuals than the refinement (``short``: a battery record's
    every 4th sample) as long as the cost it reports, which ranks it, is the full one at its
    end point;

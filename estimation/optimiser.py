@@ -11,7 +11,8 @@ not taken from scipy, and why:
   evaluations instantly and, the arithmetic being deterministic, ends with the same result;
 * the global phase (thesis failure: a local fit from round guesses stalls): short local fits
   from the start and from scrambled-Sobol starts within the bounds, the best refined, until
-  the best cost is reached twice (``estimation.multistart``);
+  the best cost is reached twice (``estimation.multistart``); on an executor a short fit is
+  one task, run whole in a worker (``short_fit_task``);
 * the covariance s²(JᵀJ)⁻¹, s² = SSR/(N − p), from the SVD of the scaled Jacobian, so that a
   rank-deficient direction shows as an infinite variance instead of a spuriously small one;
   plus, when the residuals declare their sensors' constant offsets (``offset_sensitivities``),
@@ -36,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from .execution import map_interruptible
+from .execution import completed_interruptibly, map_interruptible
 from .identifiability import Verdict, assess
 from .multistart import MultiStart, search
 from .pickle_log import read_records
@@ -124,8 +125,8 @@ class EvaluationCache:
 
 
 class _Reached(Exception):  # noqa: N818 (not an error: how a local fit ends at its target)
-    """A local fit with a target cost evaluated a point at or below it (``fit``'s
-    ``local_on``): the point and its cost, which end the fit there."""
+    """A local fit with a target cost evaluated a point at or below it (``LocalFit.run``):
+    the point and its cost, which end the fit there."""
 
     def __init__(self, x: np.ndarray, cost: float) -> None:
         super().__init__()
@@ -260,6 +261,129 @@ class Evaluator:
             for j, c in zip(todo, out, strict=True):
                 cols[j] = (c.r - r0.r) / steps[j]
         return np.column_stack([cols[j] for j in range(u.size)])
+
+
+@dataclass(frozen=True)
+class LocalFit:
+    """scipy's trust-region reflective least squares within the bounds, on an ``Evaluator``
+    (``fit``'s local fit: the multi-start's short fits and refinements, the fit after it).
+    Picklable, so that a short fit can run whole in a worker (``short_fit_task``)."""
+
+    lower: np.ndarray
+    upper: np.ndarray
+    fd_step: float
+    central: bool
+    ftol: float
+    xtol: float
+
+    def run(
+        self,
+        evaluator: Evaluator,
+        u_start: np.ndarray,
+        budget: int,
+        target: tuple[float, float] | None = None,
+        last_jacobian: bool = True,
+    ) -> Any:
+        """scipy's fit from ``u_start`` (its OptimizeResult, or ``_Reached``: x and cost).
+
+        With ``target`` (level, step) it ends at the first trial point below the current
+        cost (one scipy accepts) whose cost is at most ``level`` and lies at most ``step``
+        below the current one: a fit that reaches the level still descending faster goes
+        on, since it may be on its way to a lower minimum.
+
+        ``last_jacobian`` False: the Jacobian that scipy's loop computes after a step
+        accepted with the budget's last function evaluation is not simulated (zeros): the
+        loop ends before any step uses it, so x and cost are the same, only the returned
+        jac, grad and status are not.  A multi-start's fit uses only x and cost; one that is
+        refined, or the fit after the phase, computes the Jacobian at that point when it
+        starts (p simulations saved per start that ends there: 12 of a Model 2 short fit's
+        52)."""
+        from scipy.optimize import least_squares
+
+        calls = 0
+        current = math.inf
+
+        def residual(u: np.ndarray) -> np.ndarray:
+            nonlocal calls, current
+            calls += 1
+            r = evaluator.one(u).r
+            cost = 0.5 * float(r @ r)
+            if target is not None and cost < current:
+                level, step = target
+                if cost <= level and current - cost <= step:
+                    raise _Reached(u.copy(), cost)
+                current = cost
+            return r
+
+        def jacobian(u: np.ndarray) -> np.ndarray:
+            if not last_jacobian and calls >= budget:
+                return np.zeros((evaluator.one(u).r.size, u.size))
+            return evaluator.jacobian(u, self.lower, self.upper, self.fd_step, self.central)
+
+        try:
+            return least_squares(
+                residual,
+                u_start,
+                jac=jacobian,
+                bounds=(self.lower, self.upper),
+                method="trf",
+                x_scale=1.0,
+                max_nfev=budget,
+                ftol=self.ftol,
+                xtol=self.xtol,
+                gtol=1e-10,
+            )
+        except _Reached as reached:
+            return reached
+
+
+@dataclass
+class ShortFit:
+    """What a short fit run as one task returns (``short_fit_task``)."""
+
+    x: np.ndarray
+    cost: float
+    """½‖r‖² at ``x`` of the residuals that rank it."""
+    nfev: int
+    stats: tuple[int, int, str | None]
+    """(failed simulations, of them too stiff, the last error)."""
+    at_end: Evaluation
+    """The ranking residuals' evaluation at ``x``: the caller's cache gets it, so a
+    refinement that starts there simulates nothing new."""
+
+
+def short_fit_task(
+    local: LocalFit,
+    descend: Any,
+    u_start: np.ndarray,
+    budget: int,
+    target: tuple[float, float] | None = None,
+    rank_on: Any | None = None,
+) -> ShortFit:
+    """Worker entry point: one multi-start short fit whole, serially in this process.
+
+    A short fit is a chain of a few cheap simulations (a battery record's screened samples
+    cost a third of a full run); sent one by one, each simulation's round trip through the
+    process pool (≈ 1 ms of the main process's CPU, which on two cores the workers lose)
+    is a tenth of its own cost, and 1 → 2 workers gained only 1.73×.  One task per short
+    fit: the starts of a batch keep the workers busy instead, and the arithmetic is the
+    same as in the main process.  ``rank_on``: the residuals whose cost at the end point
+    ranks the fit (default: ``descend``'s own)."""
+    own = Evaluator(descend)
+    res = local.run(own, u_start, budget, target, last_jacobian=False)
+    x = np.asarray(res.x, float)
+    if rank_on is None:
+        return ShortFit(x, float(res.cost), own.nfev, _stats(own), own.one(x))
+    full = Evaluator(rank_on)
+    at_end = full.one(x)
+    failures, stiff, last = _stats(own)
+    f2, s2, l2 = _stats(full)
+    stats = (failures + f2, stiff + s2, last or l2)
+    return ShortFit(x, 0.5 * float(at_end.r @ at_end.r), own.nfev + full.nfev, stats, at_end)
+
+
+def _stats(evaluator: Evaluator) -> tuple[int, int, str | None]:
+    return evaluator.failures, evaluator.too_stiff, evaluator.last_error
 
 
 @dataclass
@@ -423,9 +547,13 @@ def fit(
     a third of the simulation's cost); each short fit's end point is then simulated once on
     ``residuals``, whose cost ranks it, and the refinements and the fit run on ``residuals``
     only.  Their evaluations are cached in ``<checkpoint>.short``.
-    """
-    from scipy.optimize import least_squares
 
+    On an ``executor`` each short fit runs whole as one task (``short_fit_task``) and only
+    its end point's evaluation comes back to the cache; a stopped run redoes the short fits
+    that had not finished (the ledger keeps those that had).  The refinements and the fit
+    after the phase send their simulations one by one, so that their Jacobian columns
+    spread over the workers.
+    """
     if fd_scheme not in ("forward", "central"):
         raise ValueError(f"fd_scheme {fd_scheme!r}: 'forward' or 'central'")
     central = fd_scheme == "central"
@@ -446,68 +574,12 @@ def fit(
 
     try:
 
-        def local_on(evaluator: Evaluator, last_jacobian: bool = True):
-            """A local fit on ``evaluator``.  ``last_jacobian`` False: the Jacobian that
-            scipy's trust-region loop computes after a step accepted with the budget's last
-            function evaluation is not simulated (zeros): the loop ends before any step uses
-            it, so x and cost are the same, only the returned jac, grad and status are not.
-            A multi-start's fit uses only x and cost; one that is refined, or the fit after
-            the phase, computes the Jacobian at that point when it starts (p simulations saved
-            per start that ends there: 12 of a Model 2 short fit's 52)."""
-
-            def run(u_start: np.ndarray, budget: int, target: tuple[float, float] | None = None):
-                """scipy's fit from ``u_start``.  With ``target`` (level, step) it ends at the
-                first trial point below the current cost (one scipy accepts) whose cost is at
-                most ``level`` and lies at most ``step`` below the current one: a fit that
-                reaches the level still descending faster goes on, since it may be on its way
-                to a lower minimum.  Returns (x, cost) there, scipy's own x and cost."""
-                calls = 0
-                current = math.inf
-
-                def residual(u: np.ndarray) -> np.ndarray:
-                    nonlocal calls, current
-                    calls += 1
-                    r = evaluator.one(u).r
-                    cost = 0.5 * float(r @ r)
-                    if target is not None and cost < current:
-                        level, step = target
-                        if cost <= level and current - cost <= step:
-                            raise _Reached(u.copy(), cost)
-                        current = cost
-                    return r
-
-                def jacobian(u: np.ndarray) -> np.ndarray:
-                    if not last_jacobian and calls >= budget:
-                        return np.zeros((evaluator.one(u).r.size, u.size))
-                    return evaluator.jacobian(u, lower, upper, fd_step, central)
-
-                try:
-                    return _least_squares(residual, u_start, jacobian, budget)
-                except _Reached as reached:
-                    return reached
-
-            return run
-
-        def _least_squares(residual, u_start, jacobian, budget: int):
-            return least_squares(
-                residual,
-                u_start,
-                jac=jacobian,
-                bounds=(lower, upper),
-                method="trf",
-                x_scale=1.0,
-                max_nfev=budget,
-                ftol=ftol,
-                xtol=xtol,
-                gtol=1e-10,
-            )
-
         def one_start(
             u_start: np.ndarray, budget: int, target: tuple[float, float] | None
         ) -> tuple[np.ndarray, float, int]:
             """One start of the multi-start phase, on its own evaluator over the shared cache."""
             own = Evaluator(residuals, executor, cache, progress)
-            res = local_on(own, last_jacobian=False)(u_start, budget, target)
+            res = descent.run(own, u_start, budget, target, last_jacobian=False)
             with lock:
                 phase_stats.append((own.failures, own.too_stiff, own.last_error))
             return res.x, float(res.cost), own.nfev
@@ -517,7 +589,7 @@ def fit(
         ) -> tuple[np.ndarray, float, int]:
             """A short fit on ``short_residuals``, costed at its end on ``residuals``."""
             thin = Evaluator(short_residuals, executor, short_cache, thin_progress)
-            res = local_on(thin, last_jacobian=False)(u_start, budget, target)
+            res = descent.run(thin, u_start, budget, target, last_jacobian=False)
             full = Evaluator(residuals, executor, cache, progress)
             r = full.one(res.x).r
             with lock:
@@ -525,7 +597,22 @@ def fit(
                     phase_stats.append((e.failures, e.too_stiff, e.last_error))
             return res.x, 0.5 * float(r @ r), thin.nfev + full.nfev
 
-        local = local_on(ev)
+        def short_in_worker(
+            u_start: np.ndarray, budget: int, target: tuple[float, float] | None
+        ) -> tuple[np.ndarray, float, int]:
+            """A short fit as one task on the executor (``short_fit_task``)."""
+            if short_residuals is None:
+                args = (residuals, u_start, budget, target)
+            else:
+                args = (short_residuals, u_start, budget, target, residuals)
+            task = executor.submit(short_fit_task, descent, *args)
+            out = next(completed_interruptibly([task])).result()
+            cache.put(out.x, out.at_end)
+            with lock:
+                phase_stats.append(out.stats)
+            return out.x, out.cost, out.nfev
+
+        descent = LocalFit(lower, upper, fd_step, central, ftol, xtol)
         lock = threading.Lock()
         phase_stats: list[tuple[int, int, str | None]] = []
         phase: dict[str, Any] = {}
@@ -543,9 +630,11 @@ def fit(
                 ledger=None if checkpoint is None else checkpoint.with_suffix(".starts"),
                 progress=progress,
                 seeds=seeds,
-                short=None if short_residuals is None else one_short_start,
+                short=short_in_worker
+                if executor is not None
+                else (None if short_residuals is None else one_short_start),
             )
-        res = local(u0, max_nfev)
+        res = descent.run(ev, u0, max_nfev)
         u = res.x
         J = ev.jacobian(u, lower, upper, fd_step, central)
         r = ev.one(u).r
