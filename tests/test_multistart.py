@@ -13,6 +13,8 @@ import json
 import re
 import subprocess
 import sys
+import threading
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
@@ -497,3 +499,38 @@ def test_short_fits_on_thinned_samples_are_ranked_by_their_full_cost(wave, tmp_p
     rerun = fit(wave, max_nfev=50, multistart=settings, short_residuals=again, checkpoint=ckpt)
     assert again.calls == 0
     np.testing.assert_array_equal(rerun.x, found.x)
+
+
+class _CountingExecutor(ThreadPoolExecutor):
+    """An in-process executor that records what it is given: each task's function name."""
+
+    def __init__(self) -> None:
+        super().__init__(2)
+        self.tasks: list[str] = []
+        self._lock = threading.Lock()
+
+    def submit(self, fn, /, *args, **kwargs):
+        with self._lock:
+            self.tasks.append(fn.__name__)
+        return super().submit(fn, *args, **kwargs)
+
+
+@pytest.mark.parametrize("thinned", [False, True])
+def test_on_an_executor_each_short_fit_is_one_task_with_the_serial_result(wave, thinned):
+    """On workers a short fit runs whole as one task (``optimiser.short_fit_task``), not as
+    one task per simulation (whose round trips cost the main process as much CPU as the
+    workers lost: 1 → 2 workers gained 1.73×); the refinements still send their simulations
+    one by one.  The result is the serial one to the last bit."""
+    thin = _Thinned(wave) if thinned else None
+    settings = MultiStart(starts=16, seed=0, short_nfev=8)
+    serial = fit(wave, max_nfev=50, multistart=settings, short_residuals=thin)
+    with _CountingExecutor() as ex:
+        pooled = fit(wave, max_nfev=50, multistart=settings, short_residuals=thin, executor=ex)
+    shorts = pooled.global_phase["starts"]
+    assert ex.tasks.count("short_fit_task") == shorts == serial.global_phase["starts"]
+    assert ex.tasks.count("_call") > 0  # the refinements' and the final fit's simulations
+    np.testing.assert_array_equal(pooled.x, serial.x)
+    assert pooled.ssr == serial.ssr and pooled.nfev == serial.nfev
+    assert [r["cost"] for r in pooled.global_phase["runs"]] == [
+        r["cost"] for r in serial.global_phase["runs"]
+    ]
