@@ -132,6 +132,10 @@ def executor(
                     # stopped with its nanny) are no message for the user: a task's failure
                     # reaches the caller as its exception, an interrupt as one line.
                     silence_logs=logging.CRITICAL,
+                    # The workers' own temporary files (extracted FMUs) go there too: a
+                    # worker its nanny stops in the middle of a task (a whole short fit,
+                    # ``optimiser.short_fit_task``) runs no clean-up of its own.
+                    env={"TMPDIR": scratch},
                 )
             )
             client = stack.enter_context(Client(cluster))
