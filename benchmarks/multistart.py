@@ -170,26 +170,27 @@ def part1(seeds: int) -> dict[str, Any]:
     return {"rows": rows}
 
 
-def _battery_residuals(record: Path = RECORD):
+def _battery_inputs(record: Path):
+    """(options, the prepared record, its space, the FMU paths) of a battery-stage fit."""
     (rec,) = stage_inputs.prepare([record], "battery", 0.0)
     options = stage_inputs.StageOptions(stage="battery")
-    base = stage_inputs.base_parameters(options, rec)
-    space = ParameterSpace.from_keys(options.free, base)
+    space = ParameterSpace.from_keys(options.free, stage_inputs.base_parameters(options, rec))
     paths = {"fmu": (REPO / "build" / "fmus" / "Battery.fmu").resolve()}
     if not paths["fmu"].exists():
         from cranking import artifacts
 
         paths = {"fmu": artifacts.fmu_path("Battery").resolve()}
+    return options, rec, space, paths
+
+
+def _battery_residuals(record: Path = RECORD):
+    options, rec, space, paths = _battery_inputs(record)
     return stage_inputs.make_residuals(options, rec, space, paths), paths
 
 
 def _battery_short_residuals(record: Path):
     """The residuals the battery stage's short fits descend on (None: every sample)."""
-    (rec,) = stage_inputs.prepare([record], "battery", 0.0)
-    options = stage_inputs.StageOptions(stage="battery")
-    space = ParameterSpace.from_keys(options.free, stage_inputs.base_parameters(options, rec))
-    _, paths = _battery_residuals(record)
-    return stage_inputs.short_residuals(options, rec, space, paths)
+    return stage_inputs.short_residuals(*_battery_inputs(record))
 
 
 def part2() -> dict[str, Any]:

@@ -358,10 +358,11 @@ def components(options: StageOptions) -> tuple[str, ...]:
 
 def short_residuals(options: StageOptions, rec: RecordInput, space: ParameterSpace, paths):
     """The residuals a battery fit's multi-start short fits descend on: the record's every
-    ``screen_factor``-th sample (``SCREEN_RATE``); None where that is every sample, or in the
-    cranking stage (a co-simulation's cost does not fall with the record's rate)."""
+    ``screen_factor``-th sample (``SCREEN_RATE``); None where that is every sample, in the
+    cranking stage (a co-simulation's cost does not fall with the record's rate), or without
+    a multi-start (``--starts 1``: no short fits to descend on them)."""
     factor = screen_factor([rec])
-    if options.stage != "battery" or factor == 1:
+    if options.stage != "battery" or factor == 1 or options.starts <= 1:
         return None
     thinned = replace(rec, record=rec.record.decimate(factor, antialias=False))
     return make_residuals(options, thinned, space, paths)

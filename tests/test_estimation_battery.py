@@ -9,6 +9,7 @@ their ratio is determined; the truth lies inside ±2σ of the identifiable estim
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from pathlib import Path
 
@@ -574,6 +575,8 @@ def test_a_battery_fits_short_starts_descend_on_a_quarter_of_a_1_khz_records_sam
         stage_inputs.BATTERY_FREE, stage_inputs.base_parameters(options, rec)
     )
     assert stage_inputs.short_residuals(options, rec250, space, paths) is None
+    one_start = dataclasses.replace(options, starts=1)  # no short fits to descend on them
+    assert stage_inputs.short_residuals(one_start, rec, space, paths) is None
     thin = stage_inputs.short_residuals(options, rec, space, paths)
     full = stage_inputs.make_residuals(options, rec, space, paths)
     u = space.x0()
