@@ -25,7 +25,16 @@ and ours, started from the thesis's tables, stays in their basin.  So a fit firs
    of the best cost, which is its own refined one and which no other start of the batches
    reached), or the starts (``starts``) or the wall time (``budget_s``) are spent ("start
    budget" / "time budget").  A best reached by one start only is reported as possibly not
-   global, whichever rule stopped the search.
+   global, whichever rule stopped the search;
+5. **the cut refinements finished** (``finish``): a refinement ends at its fit's
+   ``max_nfev``, which in a Model 1 cranking record's 14 parameters is not a minimum, so the
+   lowest of them need not lie in the lowest basin.  Where the start budget ended the search
+   with the best reached once, the ``finish`` lowest refinements that did not stop at a hit
+   are continued from their end points (another ``max_nfev``, side by side) and the best is
+   chosen among the continued ones (from ``--start thesis`` the lowest, 3.24e-4, went on to
+   a minimum 203 s² above the truth's cost, the second, 3.33e-4, to 16 s² above it:
+   benchmarks/README.md, issue 21, 25 Dec).  Not after "hits" or "start at its minimum"
+   (the best is confirmed or the start sits at it) nor the time budget (spent).
 
 Every finished short or refined fit is appended to a ledger next to the fit's evaluation
 cache (``<checkpoint>.starts``): a stopped run resumes with the finished starts skipped and
@@ -80,6 +89,9 @@ class MultiStart:
     start_minimum_stops: bool = True
     """Whether "start at its minimum" ends the search (off where every start must run: a
     benchmark's fixed amount of work, the reference of many starts)."""
+    finish: int = 2
+    """Refinements continued once more when the start budget ends the search with the best
+    reached once (the module's step 5); 0: none."""
 
     @property
     def active(self) -> bool:
@@ -102,6 +114,8 @@ class Run:
     at_hit: bool = False
     """A refinement stopped where it reached the best within the tolerance, not converged:
     its cost is an upper bound on its minimum's, and as low as the stop rule needs."""
+    finished: bool = False
+    """A refinement continued from its end point after the batches (the module's step 5)."""
 
     def to_dict(self) -> dict[str, Any]:
         return {
@@ -113,6 +127,7 @@ class Run:
             "nfev": self.nfev,
             "refined": self.refined,
             "at_hit": self.at_hit,
+            "finished": self.finished,
         }
 
 
@@ -129,19 +144,23 @@ class Ledger:
         self.path = path
         self.short: dict[int, Run] = {}
         self.refined: dict[int, Run] = {}
+        self.finished: dict[int, Run] = {}
         self.elapsed = 0.0
         self._lock = threading.Lock()
         self._good_end = 0
         if path is not None:
             records, self._good_end = read_records(path, 3)
             for kind, run, elapsed in records:
-                (self.refined if kind == "refined" else self.short)[run.index] = run
+                self._book(kind)[run.index] = run
                 self.elapsed = max(self.elapsed, elapsed)
-        self.resumed = len(self.short) + len(self.refined)
+        self.resumed = len(self.short) + len(self.refined) + len(self.finished)
+
+    def _book(self, kind: str) -> dict[int, Run]:
+        return {"refined": self.refined, "finished": self.finished}.get(kind, self.short)
 
     def add(self, kind: str, run: Run, elapsed: float) -> None:
         with self._lock:
-            (self.refined if kind == "refined" else self.short)[run.index] = run
+            self._book(kind)[run.index] = run
             if self.path is None:
                 return
             with self.path.open("r+b" if self.path.exists() else "wb") as f:
@@ -219,6 +238,13 @@ def search(
         book.add("refined", run, elapsed())
         return run
 
+    def finish(i: int) -> Run:
+        first = book.refined[i]
+        u, cost, nfev = local(first.u_end, max_nfev, None)
+        run = Run(i, first.origin, first.u_start, u, cost, first.nfev + nfev, True, False, True)
+        book.add("finished", run, elapsed())
+        return run
+
     def refine_all(indices: list[int], target: tuple[float, float] | None) -> None:
         todo = [i for i in indices if i not in book.refined]
         _each(executor, lambda i: refine(i, target), todo)
@@ -264,11 +290,25 @@ def search(
         if settings.budget_s is not None and elapsed() >= settings.budget_s and n < settings.starts:
             stopped = "time budget"
             break
-    runs = _final_runs(book, n, chosen)
+    finished: list[int] = []
+    if stopped == "start budget" and hits < settings.hits and settings.finish > 0:
+        cut = sorted(
+            (
+                i
+                for i in chosen
+                if not book.refined[i].at_hit and math.isfinite(book.refined[i].cost)
+            ),
+            key=lambda i: (book.refined[i].cost, i),
+        )
+        finished = cut[: settings.finish]
+        _each(executor, finish, [i for i in finished if i not in book.finished])
+    runs = _final_runs(book, n, chosen, finished)
     costs = [r.cost for r in runs]
     best_run = min(runs, key=lambda r: (r.cost, r.index))
     tol = tolerance(best_run.cost, n_residuals, p)
     hits = sum(c <= best_run.cost + tol for c in costs)
+    if progress is not None and finished:
+        progress(f"{len(finished)} refinements continued: best cost {best_run.cost:.6g}")
     info = {
         "method": "multi-start (scrambled Sobol, seeded) + short trust-region fits",
         "starts": len(runs),
@@ -276,6 +316,7 @@ def search(
         "budget_s": settings.budget_s,
         "short_nfev": settings.short_nfev,
         "stopped": stopped,
+        "finished": finished,
         "hits": int(hits),
         "hits_required": settings.hits,
         "possibly_not_global": bool(hits < 2),
@@ -316,11 +357,15 @@ def _start_at_its_minimum(
     )
 
 
-def _final_runs(book: Ledger, n: int, chosen: set[int]) -> list[Run]:
-    """Each of the first ``n`` starts' last word: its refined fit where the batches so far
-    refined it (``chosen``; a resumed ledger may hold refinements of later batches), else
-    its short fit."""
-    return [book.refined[i] if i in chosen else book.short[i] for i in range(n)]
+def _final_runs(book: Ledger, n: int, chosen: set[int], finished: Sequence[int] = ()) -> list[Run]:
+    """Each of the first ``n`` starts' last word: its continued refinement where the search
+    continued it (``finished``), else its refined fit where the batches so far refined it
+    (``chosen``; a resumed ledger may hold refinements of later batches), else its short
+    fit."""
+    return [
+        book.finished[i] if i in finished else book.refined[i] if i in chosen else book.short[i]
+        for i in range(n)
+    ]
 
 
 def _each(executor: Executor | None, fn: Callable[[int], Run], indices: list[int]) -> None:
