@@ -29,11 +29,11 @@ and ours, started from the thesis's tables, stays in their basin.  So a fit firs
 5. **the cut refinements finished** (``finish``): a refinement ends at its fit's
    ``max_nfev``, which in a Model 1 cranking record's 14 parameters is not a minimum, so the
    lowest of them need not lie in the lowest basin.  Where the start budget ended the search
-   with the best reached once, the ``finish`` lowest refinements that did not stop at a hit
-   are continued from their end points (another ``max_nfev``, side by side) and the best is
-   chosen among the continued ones (from ``--start thesis`` the lowest, 3.24e-4, went on to
-   a minimum 203 s² above the truth's cost, the second, 3.33e-4, to 16 s² above it:
-   benchmarks/README.md, issue 21, 25 Dec).  Not after "hits" or "start at its minimum"
+   with the best reached once, the ``finish`` lowest refinements are continued from their end
+   points (another ``max_nfev``, side by side) and the best is chosen among the continued
+   ones (from ``--start thesis`` the lowest, 3.24e-4, went on to a minimum 203 s² above the
+   truth's cost, the second, 3.33e-4, to 16 s² above it: benchmarks/README.md, issue 21,
+   25 Dec).  Not after "hits" or "start at its minimum"
    (the best is confirmed or the start sits at it) nor the time budget (spent).
 
 Every finished short or refined fit is appended to a ledger next to the fit's evaluation
@@ -292,15 +292,14 @@ def search(
             break
     finished: list[int] = []
     if stopped == "start budget" and hits < settings.hits and settings.finish > 0:
-        cut = sorted(
-            (
-                i
-                for i in chosen
-                if not book.refined[i].at_hit and math.isfinite(book.refined[i].cost)
-            ),
+        # ``at_hit`` ones too: a refinement ends "at a hit" once it is below the best so far
+        # and its step gains less than the tolerance, also far below that best and still
+        # descending (a random start's record: 3.1e-4 under a best of 2.0e-3)
+        lowest = sorted(
+            (i for i in chosen if math.isfinite(book.refined[i].cost)),
             key=lambda i: (book.refined[i].cost, i),
         )
-        finished = cut[: settings.finish]
+        finished = lowest[: settings.finish]
         _each(executor, finish, [i for i in finished if i not in book.finished])
     runs = _final_runs(book, n, chosen, finished)
     costs = [r.cost for r in runs]

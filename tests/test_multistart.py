@@ -396,13 +396,16 @@ def test_a_resumed_search_judges_each_batch_by_the_refinements_made_so_far(tmp_p
     assert (again["stopped"], again["starts"], again["resumed_runs"]) == ("hits", 8, 10)
 
 
-def test_the_refinements_cut_by_their_budget_are_continued_before_the_best_is_chosen(tmp_path):
+@pytest.mark.parametrize("cut", [1.2, 0.9])
+def test_the_refinements_cut_by_their_budget_are_continued_before_the_best_is_chosen(tmp_path, cut):
     """A refinement ends at the fit's ``max_nfev``, not at a minimum (a Model 1 cranking
     record from the thesis start: the lowest cut refinement's basin lay 203 s² above the
     truth's, the second's reached it).  Here start A's refinement converges at cost 1.0 and
-    the user's start's is cut at 1.2 on its way to 0.5: the search, ended by its start budget
-    with the best reached once, continues both and chooses the user's start's minimum; with
-    ``finish`` 0 it keeps A's.  A rerun on the ledger simulates nothing."""
+    the user's start's is cut at ``cut`` on its way to 0.5 (at 0.9 it is below A's, so it
+    stops "at a hit" of A's cost although still descending): the search, ended by its start
+    budget with the best reached once, continues both and chooses the user's start's
+    minimum; with ``finish`` 0 it keeps the lower cut point.  A rerun on the ledger
+    simulates nothing."""
     lo, hi = np.zeros(1), np.ones(1)
     settings = MultiStart(starts=4, batch=4, hits=2, refine=2, short_nfev=4, seed=2)
     a = multistart.design(settings, lo, hi, 3)[0]  # the first Sobol start: basin A
@@ -417,23 +420,23 @@ def test_the_refinements_cut_by_their_budget_are_continued_before_the_best_is_ch
             return np.array([0.25]), 1.0, nfev  # converged
         if np.array_equal(u, [0.9]) or np.array_equal(u, [0.75]):
             return np.array([0.75]), 0.5, nfev  # continued: its minimum
-        return np.array([0.9]), 1.2, nfev  # cut by the budget, still descending
+        return np.array([0.9]), cut, nfev  # cut by the budget, still descending
 
     start = np.array([0.8])
     ledger = tmp_path / "fit.starts"
     u, info = search(local, start, lo, hi, settings, 1000, 10, ledger=ledger)
     np.testing.assert_array_equal(u, [0.75])
     assert (info["best_start"], info["best_cost"]) == (0, 0.5)
-    assert info["stopped"] == "start budget" and info["finished"] == [1, 0]
+    assert info["stopped"] == "start budget" and sorted(info["finished"]) == [0, 1]
     assert [r["finished"] for r in info["runs"]] == [True, True, False, False]
     calls.clear()
     again_u, again = search(local, start, lo, hi, settings, 1000, 10, ledger=ledger)
     assert calls == [] and again["runs"] == info["runs"]
     np.testing.assert_array_equal(again_u, u)
-    # without the continuation the search keeps the lower cut refinement: A's minimum
+    # without the continuation the search keeps the lower cut point
     u, info = search(local, start, lo, hi, replace(settings, finish=0), 1000, 10)
-    np.testing.assert_array_equal(u, [0.25])
-    assert info["finished"] == [] and info["best_cost"] == 1.0
+    np.testing.assert_array_equal(u, [0.25] if cut > 1.0 else [0.9])
+    assert info["finished"] == [] and info["best_cost"] == min(cut, 1.0)
 
 
 class _DampedWave(_Wave):
