@@ -316,7 +316,7 @@ def _cranking(out: Path, model: int, files, battery, truth, *extra) -> dict[str,
             for n, e in (check.get("parameters") or {}).items()
         },
     }
-    keys = ("starts", "stopped", "hits", "nfev", "best_start")
+    keys = ("starts", "stopped", "hits", "finished", "nfev", "best_start")
     result["multistart"] = {k: {f: v.get(f) for f in keys} for k, v in phases.items() if v}
     if phases["joint"]:
         best = phases["joint"]["runs"][phases["joint"]["best_start"]]
