@@ -293,7 +293,10 @@ def search(
             stopped = "time budget"
             break
     finished: list[int] = []
-    if stopped == "start budget" and hits < settings.hits and settings.finish > 0:
+    # only where the best was reached once (the fit is then flagged possibly not global),
+    # not merely fewer times than ``hits`` asks: a fixed amount of work (``hits`` beyond the
+    # starts, ``benchmarks/multistart.py`` part 3) whose best 4 starts reach needs no more
+    if stopped == "start budget" and hits < 2 and settings.finish > 0:
         # ``at_hit`` ones too: a refinement ends "at a hit" once it is below the best so far
         # and its step gains less than the tolerance, also far below that best and still
         # descending (a random start's record: 3.1e-4 under a best of 2.0e-3)

@@ -578,3 +578,13 @@ def test_on_an_executor_each_short_fit_is_one_task_with_the_serial_result(wave, 
     assert [r["cost"] for r in pooled.global_phase["runs"]] == [
         r["cost"] for r in serial.global_phase["runs"]
     ]
+
+
+def test_no_refinement_is_continued_where_the_best_was_reached_more_than_once(wave):
+    """Step 5 continues the cut refinements only where the best was reached once: a search
+    that must run every start (``hits`` beyond the starts: a fixed amount of work) and whose
+    best two or more starts reach ends as it is."""
+    settings = MultiStart(starts=16, seed=0, hits=99, start_minimum_stops=False)
+    phase = fit(wave, max_nfev=50, multistart=settings).global_phase
+    assert phase["stopped"] == "start budget" and phase["hits"] >= 2
+    assert phase["finished"] == []
