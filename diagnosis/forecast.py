@@ -35,7 +35,6 @@ then from the same runs' surfaces of the speeds); only the other temperatures ar
 from __future__ import annotations
 
 import math
-import warnings
 from collections.abc import Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass
@@ -44,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from estimation.execution import map_interruptible
+from estimation.multistart import sobol_points
 from estimation.speed_sensor import angle_window_mean
 from fmus.parameters import ParameterSet, merge
 from fmus.physics import battery
@@ -200,7 +200,7 @@ def draw_conditions(
     draws (``DEFAULT_SAMPLES``)."""
     if cov is None or samples == 0:
         return []
-    from scipy.stats import norm, qmc
+    from scipy.stats import norm
 
     centre = np.array([getattr(mean, n) for n in names])
     cov = np.asarray(cov, dtype=float)
@@ -208,10 +208,7 @@ def draw_conditions(
         return []
     lam, vec = np.linalg.eigh(cov)
     root = vec * np.sqrt(np.clip(lam, 0.0, None))
-    sobol = qmc.Sobol(len(names), scramble=True, seed=seed)
-    with warnings.catch_warnings():  # a count that is no power of 2 is fine, if less even
-        warnings.filterwarnings("ignore", "The balance properties", UserWarning)
-        z = norm.ppf(sobol.random(samples))
+    z = norm.ppf(sobol_points(len(names), samples, seed))
     draws = centre + z @ root.T
     out = []
     for row in draws:

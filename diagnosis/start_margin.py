@@ -34,11 +34,11 @@ same runs.
 from __future__ import annotations
 
 import math
-import warnings
 from dataclasses import dataclass
 
 import numpy as np
 
+from estimation.multistart import sobol_points
 from estimation.speed_sensor import angle_window_mean
 from fmus.physics.units import RPM_PER_RAD_S
 
@@ -100,12 +100,9 @@ class AxisSurface:
 
 def normal_points(dimensions: int, seed: int = 0) -> np.ndarray:
     """``SURFACE_POINTS`` standard normal points in ``dimensions`` (scrambled Sobol)."""
-    from scipy.stats import norm, qmc  # here: scipy.stats takes ~1 s to import
+    from scipy.stats import norm  # here: scipy.stats takes ~1 s to import
 
-    sobol = qmc.Sobol(dimensions, scramble=True, seed=seed)
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", "The balance properties", UserWarning)
-        return norm.ppf(sobol.random(SURFACE_POINTS))
+    return norm.ppf(sobol_points(dimensions, SURFACE_POINTS, seed))
 
 
 def decided_p_start(margin: AxisSurface, z: np.ndarray) -> float | None:

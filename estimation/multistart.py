@@ -50,7 +50,6 @@ import math
 import pickle
 import threading
 import time
-import warnings
 from collections.abc import Callable, Sequence
 from concurrent.futures import Executor
 from dataclasses import dataclass
@@ -172,14 +171,23 @@ class Ledger:
                 self._good_end = f.tell()
 
 
-def design(settings: MultiStart, lower: np.ndarray, upper: np.ndarray, n: int) -> np.ndarray:
-    """The first ``n`` scrambled-Sobol points (seeded) in the box [lower, upper]."""
+def sobol_points(dimensions: int, n: int, seed: int) -> np.ndarray:
+    """The first ``n`` points of the scrambled Sobol sequence (seeded) in the unit cube.
+
+    Drawn as the smallest power of 2 that holds them and cut (the same points as
+    ``Sobol.random(n)``): scipy warns that a count other than 2^m loses the balance
+    properties, and ``warnings.catch_warnings`` cannot silence that reliably here, since it
+    swaps process-wide state while the records' fits draw their starts from threads (the
+    warning reached the user as a "warning:" line).  A prefix is still space-filling."""
     from scipy.stats import qmc
 
-    with warnings.catch_warnings():  # balance needs 2^m points; a prefix is still space-filling
-        warnings.simplefilter("ignore", UserWarning)
-        unit = qmc.Sobol(d=lower.size, scramble=True, seed=settings.seed).random(max(n, 1))
-    return lower + unit[:n] * (upper - lower)
+    m = max(n - 1, 0).bit_length()
+    return qmc.Sobol(d=dimensions, scramble=True, seed=seed).random_base2(m)[:n]
+
+
+def design(settings: MultiStart, lower: np.ndarray, upper: np.ndarray, n: int) -> np.ndarray:
+    """The first ``n`` scrambled-Sobol points (seeded) in the box [lower, upper]."""
+    return lower + sobol_points(lower.size, n, settings.seed) * (upper - lower)
 
 
 def tolerance(best_cost: float, n_residuals: int, p: int) -> float:

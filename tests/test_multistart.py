@@ -588,3 +588,21 @@ def test_no_refinement_is_continued_where_the_best_was_reached_more_than_once(wa
     phase = fit(wave, max_nfev=50, multistart=settings).global_phase
     assert phase["stopped"] == "start budget" and phase["hits"] >= 2
     assert phase["finished"] == []
+
+
+@pytest.mark.parametrize(("d", "n"), [(5, 7), (14, 15), (2, 16), (3, 1), (2, 0)])
+def test_sobol_points_are_scipys_first_n_without_a_warning(d, n):
+    """``sobol_points`` draws a power of 2 and cuts: the same points as ``Sobol.random(n)``,
+    and no "balance properties" warning, which a ``catch_warnings`` in threads let through
+    to the user as a ``crank estimate: warning:`` line."""
+    import warnings
+
+    from scipy.stats import qmc
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        reference = qmc.Sobol(d=d, scramble=True, seed=3).random(n)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        points = multistart.sobol_points(d, n, seed=3)
+    np.testing.assert_array_equal(points, reference)
