@@ -240,6 +240,7 @@ def run_command(prefix: str, func: Callable[[Any], int], args: Any, debug_variab
     """Run ``func(args)``; errors become one line on stderr (exit 2), Ctrl-C exit 130,
     SIGTERM 143, SIGHUP 129 (128 + the signal, as a shell reports a signal's end)."""
     _received.clear()
+    unraisable = sys.unraisablehook
     in_main = threading.current_thread() is threading.main_thread()  # where signals can go
     previous = {
         s: signal.signal(s, _raise_now) for s in STOP_SIGNALS[1:] if in_main and catchable(s)
@@ -256,6 +257,10 @@ def run_command(prefix: str, func: Callable[[Any], int], args: Any, debug_variab
             warnings.showwarning = show
             return func(args)
     except KeyboardInterrupt as e:
+        # An object the stop cut short in its constructor (a ZipFile opening the SSP) is
+        # freed when this handler lets go of the exception, and its __del__ may fail on the
+        # half-built state: Python's "Exception ignored" traceback is no news after the line.
+        sys.unraisablehook = _quiet_unraisable
         if not isinstance(e, Interrupted):
             e = Interrupted()
         print(f"{prefix}: {e}", file=sys.stderr)
@@ -275,6 +280,12 @@ def run_command(prefix: str, func: Callable[[Any], int], args: Any, debug_variab
     finally:
         for s, handler in previous.items():
             signal.signal(s, handler if handler is not None else signal.SIG_DFL)
+        sys.unraisablehook = unraisable
+
+
+def _quiet_unraisable(unraisable: Any) -> None:
+    """``sys.unraisablehook`` while a stop is reported: drops the clean-up errors of objects
+    the interrupt left half-built (``run_command``)."""
 
 
 class OneLineParser(argparse.ArgumentParser):

@@ -384,3 +384,36 @@ def test_bad_input_is_one_line_exit_2(typed_fmus, tmp_path, args, message):
         "notes.txt",
         "taken.csv",
     ]
+
+
+HALF_BUILT = """
+import sys
+from orchestrator.console import run_command
+
+class HalfBuilt:
+    '''Stands for a ZipFile whose __init__ the stop cut short (CI, 25 Dec): its __del__
+    fails on the attribute __init__ never set.'''
+    def __init__(self):
+        raise KeyboardInterrupt
+    def __del__(self):
+        self._writing
+
+def command(args):
+    HalfBuilt()
+    return 0
+
+sys.exit(run_command("demo", command, None, "DEMO_DEBUG"))
+"""
+
+
+def test_a_stop_inside_a_constructor_is_one_line_without_its_del_traceback(tmp_path):
+    """A Ctrl-C that lands inside a constructor leaves a half-built object, freed as the stop
+    is reported; its failing ``__del__`` printed Python's "Exception ignored … Traceback"
+    after the one line (test_stop_signal_while_starting_up_is_one_line, once in CI: a
+    ZipFile opening the SSP).  Now: exit 130, the one line, nothing else."""
+    env = dict(os.environ, PYTHONPATH=str(ROOT))
+    done = subprocess.run(
+        [sys.executable, "-c", HALF_BUILT], capture_output=True, text=True, env=env, timeout=60
+    )
+    assert done.returncode == 130, done.stderr
+    assert done.stderr.splitlines() == ["demo: interrupted"], done.stderr
