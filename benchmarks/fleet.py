@@ -1,14 +1,16 @@
 """A virtual fleet through ``crank diagnose --records`` (issue #24): ageing batteries, a season.
 
     .venv/bin/python benchmarks/fleet.py [--trucks 6] [--cranks 3] [--months 5] [--workers 2]
-        [--scheduler local] [--samples N] [--sensors speed] [--out out/benchmarks/fleet]
+        [--scheduler local] [--samples N] [--sensors speed] [--ageing uniform] [--out DIR]
         [--compare] [--kill-after N] [--profile] [--write-readme]
 
 The fleet: ``--trucks`` trucks, each cranked ``--cranks`` times on random days over
 ``--months`` months from 1 October 2026.  Every truck's battery ages at a known rate: the
-R_00 ratio grows linearly from its start value (every other truck fast, 0.8–1.6 per year,
-the others 0–0.05 per year) and the capacity fades (C_0 ratio −0.05 … −0.2 per year); each
-crank starts from a random charge (SOC_0 0.6–0.9) at the season's temperature (+10 °C on
+R_00 ratio grows linearly from its start value (``--ageing bimodal``, the default: every other
+truck fast, 0.8–1.6 per year, the others 0–0.05 per year; ``--ageing uniform``: every truck
+0–1.6 per year, so that many trucks cross the threshold near the end of the horizon, where
+the found/false-alarm split is hardest) and the capacity fades (C_0 ratio −0.05 … −0.2 per
+year); each crank starts from a random charge (SOC_0 0.6–0.9) at the season's temperature (+10 °C on
 1 October to −12 °C in mid-January, ±3 °C).  Records are the virtual test cell's
 (``testcell.cell.make_cranking``: the monolithic reference ODE, 1 kHz, the switch-on at a
 random phase between two samples, sensor noise, offsets, quantisation), i.e. not the
@@ -97,14 +99,20 @@ def season_temperature(day: float) -> float:
     return -1.0 + 11.0 * math.cos(math.pi * (day / coldest)) if day <= 2 * coldest else 10.0
 
 
-def trucks(n: int, rng: np.random.Generator) -> list[dict]:
+def trucks(n: int, rng: np.random.Generator, ageing: str = "bimodal") -> list[dict]:
+    """The fleet's trucks: start R_00 ratio, ageing rates, charge range (see the module)."""
     out = []
     for k in range(n):
         fast = k % 2 == 0
+        R0 = float(rng.uniform(1.0, 1.5))
+        if ageing == "uniform":
+            rate = rng.uniform(0.0, 1.6)
+        else:
+            rate = rng.uniform(0.8, 1.6) if fast else rng.uniform(0.0, 0.05)
         out.append({
             "vehicle": f"T{k + 1:03d}",
-            "R0": float(rng.uniform(1.0, 1.5)),
-            "R_per_year": float(rng.uniform(0.8, 1.6) if fast else rng.uniform(0.0, 0.05)),
+            "R0": R0,
+            "R_per_year": float(rate),
             "C_per_year": float(rng.uniform(0.05, 0.2)),
             "SOC": (0.6, 0.9),
         })  # fmt: skip
@@ -124,7 +132,7 @@ def make_fleet(args: argparse.Namespace, folder: Path) -> list[dict]:
         return json.loads(truth_file.read_text())
     rng = np.random.default_rng(args.seed)
     new = physical_defaults()["Battery"]
-    fleet = trucks(args.trucks, rng)
+    fleet = trucks(args.trucks, rng, args.ageing)
     period = 30.4 * args.months
     rows = []
     for truck in fleet:
@@ -648,6 +656,7 @@ def main() -> int:
     ap.add_argument("--samples", type=int, help="forecast draws (default: the command's)")
     ap.add_argument("--sensors", default="speed")
     ap.add_argument("--seed", type=int, default=24)
+    ap.add_argument("--ageing", choices=("bimodal", "uniform"), default="bimodal")
     ap.add_argument("--out", type=Path, default=DEFAULT_OUT / "fleet")
     ap.add_argument("--write-readme", action="store_true")
     ap.add_argument(
@@ -675,7 +684,8 @@ def main() -> int:
     from fmus.parameters import physical_defaults, save
 
     machine = machine_info()
-    folder = args.out / f"records_{args.trucks}x{args.cranks}"
+    ageing = "" if args.ageing == "bimodal" else f"_{args.ageing}"
+    folder = args.out / f"records_{args.trucks}x{args.cranks}{ageing}"
     fleet = make_fleet(args, folder)
     calibration = args.out / "calibration.json"
     defaults = physical_defaults()
@@ -691,7 +701,7 @@ def main() -> int:
             args.out / "profile.json", {"machine": machine, "record": str(first), "rows": rows}
         )
         return 0
-    name = f"batch_{args.trucks}x{args.cranks}"
+    name = f"batch_{args.trucks}x{args.cranks}{ageing}"
     results: dict[str, tuple] = {}
     if args.kill_after is not None:
         out = args.out / f"{name}_kill"
