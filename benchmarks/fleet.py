@@ -445,9 +445,17 @@ def accuracy(rows: list[dict], fleet: list[dict]) -> dict:
     }
 
 
+FLEET_HORIZONS_DAYS = (365.0, 730.0, 1095.0)
+"""Shorter horizons than the command's own (``diagnosis.trend.HORIZON_DAYS``, 5 years) at which
+the found/false-alarm counts are also given: a fleet plans its replacements a winter or two
+ahead, and a truck whose true crossing lies just beyond a horizon is the hard case there."""
+
+
 def trend_check(fleet: list[dict], trends: dict, cal) -> tuple[list[list], dict]:
     """Per truck the trend against its truth; the counts of the acceptance (found, missed,
-    false alarms) and of significant slopes among the fast-ageing and flat trucks."""
+    false alarms) and of significant slopes among the fast-ageing and flat trucks, and the
+    found/false-alarm counts at ``FLEET_HORIZONS_DAYS`` (a truck counts as flagged there when
+    its predicted replacement lies within the horizon)."""
     from diagnosis.trend import HORIZON_DAYS
 
     table, c = (
@@ -466,10 +474,22 @@ def trend_check(fleet: list[dict], trends: dict, cal) -> tuple[list[list], dict]
             0,
         ),
     )
+    by_horizon = {
+        f"{h:.0f}": dict.fromkeys(("at_risk", "at_risk_found", "not_at_risk", "false_alarms"), 0)
+        for h in FLEET_HORIZONS_DAYS
+    }
     for truck in fleet:
         v = trends.get(truck["vehicle"], {})
         truth = true_trend(truck, cal)
         last = max(x["day"] for x in truck["cranks"])
+        for h in FLEET_HORIZONS_DAYS:
+            risk = truth["day"] - last <= h
+            flag = v.get("replace_within_days") is not None and v["replace_within_days"] <= h
+            k = by_horizon[f"{h:.0f}"]
+            k["at_risk"] += risk
+            k["at_risk_found"] += risk and flag
+            k["not_at_risk"] += not risk
+            k["false_alarms"] += flag and not risk
         at_risk = truth["day"] - last <= HORIZON_DAYS  # the true battery stops starting
         flagged = v.get("replace_within_days") is not None
         c["at_risk"] += at_risk
@@ -497,6 +517,7 @@ def trend_check(fleet: list[dict], trends: dict, cal) -> tuple[list[list], dict]
         )
     c["found_fraction"] = c["at_risk_found"] / c["at_risk"] if c["at_risk"] else None
     c["false_alarm_fraction"] = c["false_alarms"] / c["not_at_risk"] if c["not_at_risk"] else None
+    c["by_horizon_days"] = by_horizon
     return table, c
 
 
