@@ -681,3 +681,19 @@ def test_on_an_executor_the_later_refinements_are_whole_tasks_with_the_serial_re
         )
     assert counted.calls == 0 and ex.tasks.count("refine_task") == 0
     np.testing.assert_array_equal(again.x, serial.x)
+
+
+def test_a_dask_cluster_takes_the_refinements_whole_with_the_serial_result(wave):
+    """On a Dask LocalCluster of 2 the executor counts 2 workers (``worker_count``), so the
+    second batch's pair of refinements runs as two whole tasks there, with the serial
+    result to the last bit."""
+    pytest.importorskip("distributed")
+    from estimation import execution
+
+    settings = MultiStart(starts=16, seed=0, short_nfev=8, hits=99, start_minimum_stops=False)
+    serial = fit(wave, max_nfev=50, multistart=settings)
+    with execution.executor(2, "local") as ex:
+        assert execution.worker_count(ex) == 2
+        dask = fit(wave, max_nfev=50, multistart=settings, executor=ex)
+    np.testing.assert_array_equal(dask.x, serial.x)
+    assert dask.ssr == serial.ssr and dask.global_phase["runs"] == serial.global_phase["runs"]
