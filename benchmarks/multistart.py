@@ -15,7 +15,9 @@
 * **Part 3 — 1 → 2 workers on the multi-start phase** (same record and fit, the phase's wall
   time from ``global_phase["wall_time_s"]``): process pool of 1 and 2 workers and a Dask
   LocalCluster of 2, side by side (rounds interleaved, the order reversed every other round),
-  and their estimates compared with the 1-worker run's.
+  and their estimates compared with the 1-worker run's; each run's CPU, and the 2-worker
+  runs' timelines (``timeline.py``: tasks in flight, CPU per worker, the 1 → 2 ratio the
+  tasks' CPU and dependencies support), the workers all started before the timing.
 * **Part 4 — thesis start, reduced** (``benchmarks/estimation.py`` part 6 on less): its
   perturbed-truth campaigns of Model 2 and Model 1, but only the two 0 °C records (one
   fitted, one held out) and the battery fixed at the campaign's true battery instead of a
@@ -38,12 +40,16 @@
   run: batches of 10, short fits of 8 evaluations on every sample, the 3 best of each batch
   refined to convergence): the difference of their U_b Fit, target ≤ 0.5 Fit points.
 
+* **Part 7 — a cranking record's phase on 2 workers** (``part7``): the timeline of part 3 on
+  the main job's Model 2 record, where the refinements are most of the work.
+
 Nothing here asserts a time; the machine may be shared (the load is printed).
 """
 
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 import time
 from pathlib import Path
@@ -54,6 +60,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tests"))
 sys.path.insert(0, str(Path(__file__).resolve().parent.parent))
 
+import timeline
 from benchlib import (
     DEFAULT_OUT,
     REPO,
@@ -235,24 +242,48 @@ def part3(rounds: int) -> dict[str, Any]:
     short = stage_inputs.StageOptions(stage="battery").short_nfev
     settings = MultiStart(starts=16, batch=8, hits=99, start_minimum_stops=False, short_nfev=short)
     walls: dict[str, list[float]] = {k: [] for k in PART3_RUNS}
+    timelines: dict[str, list[dict[str, Any]]] = {k: [] for k in PART3_RUNS}
     ends: dict[str, list[float]] = {}
     order = list(PART3_RUNS)
     for r in range(rounds):
         for label in order if r % 2 == 0 else order[::-1]:
             n, scheduler = PART3_RUNS[label]
             warm = stage_inputs.warm_up(stage_inputs.StageOptions(stage="battery"), paths)
-            with execution.executor(n, scheduler, warm) as ex:
-                if ex is not None:  # let the workers start before the timing
-                    list(ex.map(_noop, range(n)))
+            with execution.executor(n, scheduler, warm) as pool:
+                if scheduler is not None:  # the Dask workers cannot import benchmarks/
+                    import cloudpickle
+
+                    cloudpickle.register_pickle_by_value(timeline)
+                before = {} if pool is None else _all_started(pool, n)
+                ex = None if pool is None else timeline.TimedExecutor(pool)
+                c0, t0 = time.process_time(), time.perf_counter()
                 res = fit(
                     residuals, max_nfev=30, multistart=settings, short_residuals=thin, executor=ex
                 )
-            walls[label].append(res.global_phase["wall_time_s"])
+                main_cpu, t1 = time.process_time() - c0, time.perf_counter()
+                after = {} if pool is None else _all_started(pool, n)
+            phase = res.global_phase
+            walls[label].append(phase["wall_time_s"])
             ends[label] = [*res.x.tolist(), res.ssr]
-            log(f"part 3 round {r}: {label} {walls[label][-1]:.1f} s, SSR {res.ssr:.10g}")
+            seen: dict[str, Any] = {
+                "main_cpu_s": main_cpu,
+                "workers_cpu_s": sum(after[k] - before.get(k, 0.0) for k in after),
+                "simulations": res.nfev,
+            }
+            line = f"part 3 round {r}: {label} {walls[label][-1]:.1f} s, SSR {res.ssr:.10g}, "
+            line += f"CPU of this process {main_cpu:.2f} s, "
+            line += f"of the workers {seen['workers_cpu_s']:.2f} s"
+            if ex is not None:  # the start's evaluation, then the phase
+                start = min(t.submitted for t in ex.tasks)
+                seen["fit"] = timeline.summary(ex.tasks, t0, t1, 2)
+                seen["phase"] = timeline.summary(ex.tasks, start, start + phase["wall_time_s"], 2)
+                line += f"; phase {_timeline_line(seen['phase'])}"
+            timelines[label].append(seen)
+            log(line)
     ref = np.asarray(ends["pool 1"])
     return {
         "walls_s": walls,
+        "timelines": timelines,
         "speed_up": median(walls["pool 1"]) / median(walls["pool 2"]),
         "speed_up_dask": median(walls["pool 1"]) / median(walls["dask 2"]),
         "estimates": ends,
@@ -260,6 +291,18 @@ def part3(rounds: int) -> dict[str, Any]:
             k: float(np.max(np.abs(np.asarray(v) - ref) / np.abs(ref))) for k, v in ends.items()
         },
     }
+
+
+def _timeline_line(t: dict[str, Any]) -> str:
+    """One line of a window's timeline (``timeline.summary``)."""
+    flight = ", ".join(f"{k}: {v:.1f}" for k, v in t["in_flight_s"].items())
+    return (
+        f"{t['wall_s']:.1f} s wall, {t['tasks']} tasks, {t['task_cpu_s']:.1f} task CPU-s "
+        f"(per worker {[round(c, 1) for c in t['cpu_per_worker_s']]}), in flight [s] {flight}; "
+        f"{t['epochs']} epochs ({t['single_task_epochs']} of one task, "
+        f"{t['single_task_epochs_cpu_s']:.1f} CPU-s), main gaps {t['main_gaps_s']:.1f} s; "
+        f"supported 1 -> 2: {t['supported_speed_up']:.2f}x"
+    )
 
 
 def _campaign_and_battery(
@@ -447,8 +490,66 @@ def part6(names: list[str]) -> dict[str, Any]:
     return {"rows": rows}
 
 
-def _noop(_: int) -> None:
-    """A task that waits for a worker's start (and its FMU instances)."""
+def _pid(_: int) -> tuple[int, float]:
+    """A task that answers once its worker has started (and made its FMU instances): the
+    worker's pid and CPU time so far."""
+    time.sleep(0.05)  # so that one worker cannot answer them all while another starts
+    return os.getpid(), time.process_time()
+
+
+def _all_started(pool, n: int) -> dict[int, float]:
+    """Wait until each of the ``n`` workers has run a task, and return each one's CPU time so
+    far: a pool starts its workers one by one, and a phase timed while the second still
+    imports and makes its FMU instances counts its start-up (seen: the second worker's first
+    task 1.2 s into the phase, ``first_start_per_worker_s``).  Called again after a fit, the
+    difference is the workers' whole CPU over it, their tasks' and what the tasks' own
+    timing leaves out (arguments unpickled, results pickled, the pool's pipes)."""
+    seen: dict[int, float] = {}
+    while len(seen) < n:
+        seen.update(pool.map(_pid, range(n)))
+    return seen
+
+
+PART7_RECORD = REPO / "data" / "default_campaign" / "crank_-20C_02.csv"
+PART7_MAX_NFEV = 8
+"""Part 7's refinement budget: 8 evaluations instead of the stage's 30, so that a run costs
+about 150 CPU-s; the phase's shape (short fits, the first refinement alone, the rest side by
+side) is the stage's."""
+
+
+def part7() -> dict[str, Any]:
+    """Part 7 — where a cranking record's multi-start phase spends its time on 2 workers: the
+    main job's Model 2 record ``crank_-20C_02`` (physical defaults, the stage's 12 free
+    parameters), 16 starts all run, ``PART7_MAX_NFEV`` evaluations per refinement; a
+    refinement is 13 simulations an evaluation here, so unlike part 3's battery record the
+    refinements are a large share of the work."""
+    options = stage_inputs.StageOptions(stage="cranking", model=2)
+    (rec,) = stage_inputs.prepare([PART7_RECORD], "cranking", 0.0)
+    space = ParameterSpace.from_keys(options.free, stage_inputs.base_parameters(options, rec))
+    from cranking.artifacts import ssp_path
+
+    paths = {"ssp": ssp_path(2)}
+    residuals = stage_inputs.make_residuals(options, rec, space, paths)
+    settings = MultiStart(starts=16, batch=8, hits=99, start_minimum_stops=False)
+    with execution.executor(2, None, stage_inputs.warm_up(options, paths)) as pool:
+        _all_started(pool, 2)
+        ex = timeline.TimedExecutor(pool)
+        c0, t0 = time.process_time(), time.perf_counter()
+        res = fit(residuals, max_nfev=PART7_MAX_NFEV, multistart=settings, executor=ex)
+        main_cpu, t1 = time.process_time() - c0, time.perf_counter()
+    phase = res.global_phase
+    start = min(t.submitted for t in ex.tasks)
+    out = {
+        "fit": timeline.summary(ex.tasks, t0, t1, 2),
+        "phase": timeline.summary(ex.tasks, start, start + phase["wall_time_s"], 2),
+        "main_cpu_s": main_cpu,
+        "simulations": res.nfev,
+        "ssr": res.ssr,
+        "x": res.x.tolist(),
+        "finished": phase["finished"],
+    }
+    log(f"part 7: SSR {res.ssr:.10g}, {res.nfev} simulations; phase {_timeline_line(out['phase'])}")
+    return out
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -497,6 +598,8 @@ def main(argv: list[str] | None = None) -> int:
         results["random_starts"] = part5(args.out, args.random, args.records, args.first_random)
     if 6 in parts:
         results["battery_50"] = part6(args.battery_records.split(","))
+    if 7 in parts:
+        results["cranking_timeline"] = part7()
     print(f"multi-start benchmark, {machine['date']}; {load_note(machine)}")
     if "curve" in results:
         rows = results["curve"]["rows"]
@@ -524,6 +627,14 @@ def main(argv: list[str] | None = None) -> int:
             f"{walls['dask 2']:.1f} s, {w['speed_up_dask']:.2f}x; estimates and SSR against "
             f"pool 1, largest relative difference: {w['max_rel_difference']}"
         )
+        for label, runs in w["timelines"].items():
+            cpu = [r["main_cpu_s"] + r["workers_cpu_s"] for r in runs]
+            tasks = [r.get("fit", {}).get("task_cpu_s", 0.0) for r in runs]
+            line = f"    {label}: CPU of the fit (this process + workers) {median(cpu):.1f} s"
+            line += f", of it in the tasks {median(tasks):.1f} s"
+            if "phase" in runs[-1]:
+                line += f"; last round's phase {_timeline_line(runs[-1]['phase'])}"
+            print(line)
     for model, r in (results.get("thesis_start") or {}).items():
         fits = [h["final"] for h in r["held_out"]]
         print(
@@ -546,6 +657,9 @@ def main(argv: list[str] | None = None) -> int:
             f"{row['best_of_50_fit']:.3f} % (best of 50 starts, {row['best_of_50_simulations']}); "
             f"difference {row['best_of_50_fit'] - row['default_fit']:+.3f} points"
         )
+    if "cranking_timeline" in results:
+        t = results["cranking_timeline"]
+        print(f"  cranking record's phase on 2 workers: {_timeline_line(t['phase'])}")
     write_json(args.out / "multistart.json", results)
     return 0
 
