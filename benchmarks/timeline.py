@@ -26,7 +26,6 @@ from concurrent.futures import Executor, Future
 from dataclasses import dataclass
 from typing import Any
 
-from estimation.execution import worker_count
 
 
 def _timed(fn: Callable, args: tuple, kwargs: dict) -> tuple[Any, float, float, float, int]:
@@ -52,7 +51,6 @@ class TimedExecutor(Executor):
 
     def __init__(self, inner: Executor) -> None:
         self.inner = inner
-        self._max_workers = worker_count(inner)  # what ``worker_count`` reads of a pool
         self.tasks: list[Task] = []
         self._lock = threading.Lock()
 
@@ -93,15 +91,14 @@ def summary(tasks: list[Task], t0: float, t1: float, workers: int) -> dict[str, 
         level, last = level + step, when
     in_flight[0] = in_flight.get(0, 0.0) + t1 - last
     # epochs: a task is out from its submission to its result's arrival in the main process
-    out = sorted((t.submitted, t.received, t) for t in done)
     epochs: list[list[Task]] = []
     gaps, reach = 0.0, t0
-    for submitted, received, task in out:
-        if not epochs or submitted > reach:
-            gaps += max(submitted - reach, 0.0)
+    for task in sorted(done, key=lambda t: (t.submitted, t.received)):
+        if not epochs or task.submitted > reach:
+            gaps += max(task.submitted - reach, 0.0)
             epochs.append([])
         epochs[-1].append(task)
-        reach = max(reach, received)
+        reach = max(reach, task.received)
     gaps += max(t1 - reach, 0.0)
     cpu = [t.cpu for t in done]
     t_1 = sum(cpu) + gaps

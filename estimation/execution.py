@@ -52,22 +52,6 @@ def default_workers() -> int:
     return os.cpu_count() or 1
 
 
-def worker_count(executor: Executor | None) -> int:
-    """How many tasks ``executor`` runs at once: 1 without one (this process), a
-    ``concurrent.futures`` pool's ``max_workers``, a Dask client's worker threads; an executor
-    that says none of these counts as this machine's cores (``default_workers``).  The
-    multi-start phase sends its refinements as whole tasks only when they fill the workers."""
-    if executor is None:
-        return 1
-    pool = getattr(executor, "_max_workers", None)
-    if isinstance(pool, int):
-        return pool
-    client = getattr(executor, "_client", None)  # distributed.cfexecutor.ClientExecutor
-    if client is not None:
-        return max(sum(client.nthreads().values()), 1)
-    return default_workers()
-
-
 def _start_worker(parent: int, scratch: str, warm: Callable[[], None] | None) -> None:
     """Worker-process initializer: Ctrl-C / SIGHUP are the parent's, temporary files go under
     ``scratch``, the worker ends when the parent is gone (`orchestrator.console.start_worker`);

@@ -10,10 +10,8 @@ and ours, started from the thesis's tables, stays in their basin.  So a fit firs
    evaluations): the starts of a batch run side by side from threads of this process, as the
    records of a stage do; on an executor each short fit is one task run whole in a worker
    (``optimiser.short_fit_task``: a round trip per simulation cost the main process as much
-   CPU as the workers lost to it).  The refinements (step 3) and continuations (step 5) too
-   are whole tasks (``optimiser.refine_task``) where a group of them is at least as large
-   as the workers; a smaller group (the first refinement, alone) sends its simulations
-   (trial points, Jacobian columns) one by one, so that the workers share it.  A short
+   CPU as the workers lost to it), the refinements send their simulations (trial points,
+   Jacobian columns) one by one, so that every worker has queued work.  A short
    fit may descend on cheaper residuals than the refinement (``short``: a battery record's
    every 4th sample) as long as the cost it reports, which ranks it, is the full one at its
    end point;
@@ -214,18 +212,13 @@ def search(
     progress: Callable[[str], None] | None = None,
     seeds: Sequence[tuple[str, np.ndarray]] = (),
     short: LocalFit | None = None,
-    whole: LocalFit | None = None,
-    workers: int = 1,
 ) -> tuple[np.ndarray, dict[str, Any]]:
     """(the best end point, the phase's record for estimates.json); see the module.
 
     ``seeds``: (label, point) starts placed right after ``u0``, before the Sobol points (the
     joint fit's other candidate starts: the records' own end points, GLS, ...); at most
     ``starts`` − 1 of them are used.  ``short``: the short fits' local fit (default
-    ``local``), returning the cost of ``local``'s residuals at its end point.  ``whole``:
-    ``local`` run as one task on the executor's ``workers`` workers, which the refinements
-    and continuations take when they are at least as many as the workers (default: they
-    take ``local``, which spreads each fit's simulations over the workers)."""
+    ``local``), returning the cost of ``local``'s residuals at its end point."""
     t0 = time.perf_counter()
     book = Ledger(ledger)
     offset = book.elapsed
@@ -247,11 +240,7 @@ def search(
         book.add("short", run, elapsed())
         return run
 
-    def side_by_side(todo: list[int]) -> LocalFit:
-        """The local fit of ``todo``'s refinements: whole tasks where they fill the workers."""
-        return whole if whole is not None and len(todo) >= workers else local
-
-    def refine(i: int, target: tuple[float, float] | None, local: LocalFit) -> Run:
+    def refine(i: int, target: tuple[float, float] | None) -> Run:
         first = book.short[i]
         u, cost, nfev = local(first.u_end, max_nfev, target)
         at_hit = target is not None and cost <= target[0]
@@ -259,7 +248,7 @@ def search(
         book.add("refined", run, elapsed())
         return run
 
-    def finish(i: int, local: LocalFit) -> Run:
+    def finish(i: int) -> Run:
         first = book.refined[i]
         u, cost, nfev = local(first.u_end, max_nfev, None)
         run = Run(i, first.origin, first.u_start, u, cost, first.nfev + nfev, True, False, True)
@@ -268,8 +257,7 @@ def search(
 
     def refine_all(indices: list[int], target: tuple[float, float] | None) -> None:
         todo = [i for i in indices if i not in book.refined]
-        runner = side_by_side(todo)
-        _each(executor, lambda i: refine(i, target, runner), todo)
+        _each(executor, lambda i: refine(i, target), todo)
 
     stopped = "start budget"
     n = 0
@@ -325,9 +313,7 @@ def search(
             key=lambda i: (book.refined[i].cost, i),
         )
         finished = lowest[: settings.finish]
-        todo = [i for i in finished if i not in book.finished]
-        runner = side_by_side(todo)
-        _each(executor, lambda i: finish(i, runner), todo)
+        _each(executor, finish, [i for i in finished if i not in book.finished])
     runs = _final_runs(book, n, chosen, finished)
     costs = [r.cost for r in runs]
     best_run = min(runs, key=lambda r: (r.cost, r.index))

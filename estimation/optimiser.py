@@ -12,8 +12,7 @@ not taken from scipy, and why:
 * the global phase (thesis failure: a local fit from round guesses stalls): short local fits
   from the start and from scrambled-Sobol starts within the bounds, the best refined, until
   the best cost is reached twice (``estimation.multistart``); on an executor a short fit is
-  one task, run whole in a worker (``short_fit_task``), and so are refinements that fill the
-  workers (``refine_task``);
+  one task, run whole in a worker (``short_fit_task``);
 * the covariance s²(JᵀJ)⁻¹, s² = SSR/(N − p), from the SVD of the scaled Jacobian, so that a
   rank-deficient direction shows as an infinite variance instead of a spuriously small one;
   plus, when the residuals declare their sensors' constant offsets (``offset_sensitivities``),
@@ -38,7 +37,7 @@ from typing import Any
 
 import numpy as np
 
-from .execution import completed_interruptibly, map_interruptible, worker_count
+from .execution import completed_interruptibly, map_interruptible
 from .identifiability import Verdict, assess
 from .multistart import MultiStart, search
 from .pickle_log import read_records
@@ -114,15 +113,6 @@ class EvaluationCache:
                 self._file.flush()
             except OSError as e:  # a write to an open file names none: say which (disk full)
                 raise OSError(e.errno, e.strerror or str(e), str(self.path)) from e
-
-    def merge(self, entries: dict[bytes, Evaluation]) -> None:
-        """Another evaluator's evaluations (a worker's whole refinement, ``refine_task``),
-        the ones not held yet, in their order: the checkpoint then holds what the fit
-        simulated wherever it ran, and a later fit's Jacobian there is not simulated again."""
-        with self._lock:
-            for key, ev in entries.items():
-                if key not in self.entries:
-                    self._put(key, ev)
 
     def close(self) -> None:
         with self._lock:
@@ -362,9 +352,6 @@ class PhaseFit:
     """The ranking residuals' evaluation at ``x`` where the fit knows it apart from its
     descent's (``rank_on``), or a worker sends it back (``short_fit_task``): the caller's
     cache gets it, so a refinement that starts there simulates nothing new."""
-    evaluations: dict[bytes, Evaluation] | None = None
-    """Every evaluation a worker's whole refinement made (``refine_task``), for the caller's
-    cache and checkpoint."""
 
 
 def phase_fit(
@@ -415,31 +402,6 @@ def short_fit_task(
     out = phase_fit(local, own, u_start, budget, target, rank)
     if out.at_end is None:
         out.at_end = own.one(out.x)
-    return out
-
-
-def refine_task(
-    local: LocalFit,
-    residuals: Any,
-    u_start: np.ndarray,
-    budget: int,
-    target: tuple[float, float] | None,
-    at_start: Evaluation | None,
-) -> PhaseFit:
-    """Worker entry point: one multi-start refinement whole (``phase_fit``), serially in this
-    process, with every evaluation it made.
-
-    Refinements run side by side as tasks where there are at least as many as workers
-    (``multistart.search``): sent simulation by simulation instead, a refinement's trial
-    points go one at a time and its Jacobian's p columns in rounds of the workers, so part
-    of the pool waits; whole, each keeps one worker busy.  ``at_start``: the evaluation at
-    ``u_start`` the caller holds (its short fit's end point), not simulated again.  The
-    arithmetic is the main process's, so the result is the same to the last bit."""
-    own = Evaluator(residuals)
-    if at_start is not None:
-        own.cache.put(u_start, at_start)
-    out = phase_fit(local, own, u_start, budget, target)
-    out.evaluations = own.cache.entries
     return out
 
 
@@ -658,10 +620,9 @@ def fit(
 
     On an ``executor`` each short fit runs whole as one task (``short_fit_task``) and only
     its end point's evaluation comes back to the cache; a stopped run redoes the short fits
-    that had not finished (the ledger keeps those that had).  So do the refinements where
-    they are at least as many as the workers (``refine_task``; every evaluation comes back
-    to the cache and checkpoint); a lone refinement and the fit after the phase send their
-    simulations one by one, so that their Jacobian columns spread over the workers.
+    that had not finished (the ledger keeps those that had).  The refinements and the fit
+    after the phase send their simulations one by one, so that their Jacobian columns
+    spread over the workers.
     """
     if fd_scheme not in ("forward", "central"):
         raise ValueError(f"fd_scheme {fd_scheme!r}: 'forward' or 'central'")
@@ -717,16 +678,6 @@ def fit(
             cache.put(out.x, out.at_end)
             return booked(out)
 
-        def refine_in_worker(
-            u_start: np.ndarray, budget: int, target: tuple[float, float] | None
-        ) -> tuple[np.ndarray, float, int]:
-            """A refinement as one task on the executor (``refine_task``)."""
-            args = (descent, residuals, u_start, budget, target, cache.get(u_start))
-            task = executor.submit(refine_task, *args)
-            out = next(completed_interruptibly([task])).result()
-            cache.merge(out.evaluations)
-            return booked(out)
-
         descent = LocalFit(lower, upper, fd_step, central, ftol, xtol)
         lock = threading.Lock()
         phase_stats: list[tuple[int, int, str | None]] = []
@@ -748,8 +699,6 @@ def fit(
                 short=short_in_worker
                 if executor is not None
                 else (None if short_residuals is None else one_short_start),
-                whole=None if executor is None else refine_in_worker,
-                workers=worker_count(executor),
             )
         res = descent.run(ev, u0, max_nfev)
         u = res.x

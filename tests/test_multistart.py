@@ -548,8 +548,8 @@ def test_short_fits_on_thinned_samples_are_ranked_by_their_full_cost(wave, tmp_p
 class _CountingExecutor(ThreadPoolExecutor):
     """An in-process executor that records what it is given: each task's function name."""
 
-    def __init__(self, workers: int = 2) -> None:
-        super().__init__(workers)
+    def __init__(self) -> None:
+        super().__init__(2)
         self.tasks: list[str] = []
         self._lock = threading.Lock()
 
@@ -606,94 +606,3 @@ def test_sobol_points_are_scipys_first_n_without_a_warning(d, n):
         warnings.simplefilter("error")
         points = multistart.sobol_points(d, n, seed=3)
     np.testing.assert_array_equal(points, reference)
-
-
-def test_refinements_that_fill_the_workers_run_whole_the_first_alone_spreads():
-    """``search`` gives a group of refinements (step 3) or continuations (step 5) to
-    ``whole``, one task each, when the group is at least as large as the workers, and to
-    ``local`` (simulations spread over the workers) when it is smaller: the first refinement,
-    alone, and its batch's second; on 3 workers every group."""
-    lo, hi = np.zeros(1), np.ones(1)
-    settings = MultiStart(starts=8, batch=4, hits=99, refine=2, short_nfev=4, seed=2)
-    calls: list[str] = []
-    lock = threading.Lock()
-
-    def local_fit(kind: str):
-        def run(u, nfev, target=None):
-            if nfev != settings.short_nfev:
-                with lock:
-                    calls.append(kind)
-            return u.copy(), 1.0 + float(u[0]), nfev  # every start its own cost: hit once
-
-        return run
-
-    for workers, expected in [(2, ["local"] * 2 + ["whole"] * 4), (3, ["local"] * 6)]:
-        calls.clear()
-        with ThreadPoolExecutor(2) as ex:
-            _, info = search(
-                local_fit("local"), lo + 0.5, lo, hi, settings, 1000, 10, executor=ex,
-                whole=local_fit("whole"), workers=workers,
-            )  # fmt: skip
-        # 2 batches of 2 refinements, then 2 continued (the best reached once)
-        assert len(info["finished"]) == 2 and sum(r["refined"] for r in info["runs"]) == 4
-        assert calls == expected, workers
-
-
-class _CountedWave(_Wave):
-    """The wave with a count of its evaluations (from any thread)."""
-
-    def __init__(self, space: ParameterSpace) -> None:
-        super().__init__(space)
-        self.calls = 0
-
-    def evaluate(self, u):
-        self.calls += 1
-        return super().evaluate(u)
-
-
-def test_on_an_executor_the_later_refinements_are_whole_tasks_with_the_serial_result(
-    wave, tmp_path
-):
-    """On two workers the second batch's two refinements run as two whole tasks
-    (``optimiser.refine_task``), not simulation by simulation as on three (where two do
-    not fill the workers): the result is the serial one to the last bit, the checkpoint
-    holds the same evaluations as the three workers' (each task's come back), and a rerun
-    on it and the ledger simulates nothing."""
-    from estimation.pickle_log import read_records
-
-    settings = MultiStart(starts=16, seed=0, short_nfev=8, hits=99, start_minimum_stops=False)
-    serial = fit(wave, max_nfev=50, multistart=settings)
-    runs = {}
-    for workers in (2, 3):
-        with _CountingExecutor(workers) as ex:
-            ckpt = tmp_path / f"{workers}.evals"
-            pooled = fit(wave, max_nfev=50, multistart=settings, executor=ex, checkpoint=ckpt)
-        runs[workers] = ex.tasks.count("refine_task"), {k for k, *_ in read_records(ckpt, 3)[0]}
-        np.testing.assert_array_equal(pooled.x, serial.x)
-        assert pooled.ssr == serial.ssr and pooled.nfev == serial.nfev
-        assert pooled.global_phase["runs"] == serial.global_phase["runs"]
-    assert runs[2][0] == 2 and runs[3][0] == 0  # batch 2's pair; batch 1's first runs alone
-    assert runs[2][1] == runs[3][1]
-    counted = _CountedWave(wave.space)
-    with _CountingExecutor() as ex:
-        again = fit(
-            counted, max_nfev=50, multistart=settings, executor=ex, checkpoint=tmp_path / "2.evals"
-        )
-    assert counted.calls == 0 and ex.tasks.count("refine_task") == 0
-    np.testing.assert_array_equal(again.x, serial.x)
-
-
-def test_a_dask_cluster_takes_the_refinements_whole_with_the_serial_result(wave):
-    """On a Dask LocalCluster of 2 the executor counts 2 workers (``worker_count``), so the
-    second batch's pair of refinements runs as two whole tasks there, with the serial
-    result to the last bit."""
-    pytest.importorskip("distributed")
-    from estimation import execution
-
-    settings = MultiStart(starts=16, seed=0, short_nfev=8, hits=99, start_minimum_stops=False)
-    serial = fit(wave, max_nfev=50, multistart=settings)
-    with execution.executor(2, "local") as ex:
-        assert execution.worker_count(ex) == 2
-        dask = fit(wave, max_nfev=50, multistart=settings, executor=ex)
-    np.testing.assert_array_equal(dask.x, serial.x)
-    assert dask.ssr == serial.ssr and dask.global_phase["runs"] == serial.global_phase["runs"]
