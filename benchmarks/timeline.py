@@ -27,7 +27,6 @@ from dataclasses import dataclass
 from typing import Any
 
 
-
 def _timed(fn: Callable, args: tuple, kwargs: dict) -> tuple[Any, float, float, float, int]:
     """Worker side: (fn's result, start, end, CPU seconds, the worker's pid)."""
     c0, t0 = time.process_time(), time.perf_counter()
