@@ -512,9 +512,9 @@ def _all_started(pool, n: int) -> dict[int, float]:
 
 PART7_RECORD = REPO / "data" / "default_campaign" / "crank_-20C_02.csv"
 PART7_MAX_NFEV = 8
-"""Part 7's refinement budget: 8 evaluations instead of the stage's 30, so that a run costs
-about 150 CPU-s; the phase's shape (short fits, the first refinement alone, the rest side by
-side) is the stage's."""
+"""Part 7's refinement budget: 8 evaluations instead of the stage's 25, so that a run costs
+about 40 CPU-s (loaded); the phase's shape (short fits, the first refinement alone, the rest
+side by side) is the stage's."""
 
 
 def part7() -> dict[str, Any]:
