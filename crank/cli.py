@@ -34,7 +34,7 @@ from orchestrator.console import OneLineParser, refuse_nesting
 from testcell.campaign import CampaignOptions, run_campaign
 from testcell.cell import THESIS_TEMPERATURES_C, CellSettings
 
-from . import diagnose_cli, estimate_cli, pipeline_cli
+from . import capacity_cli, diagnose_cli, estimate_cli, pipeline_cli
 from .cli_errors import Interrupted, InterruptGuard, run_command
 from .options import (
     add_workers,
@@ -381,6 +381,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_campaign(sub)
     estimate_stages = estimate_cli.add_parser(sub)
     pipeline_cli.add_parser(estimate_stages)
+    capacity_cli.add_parser(estimate_stages)
     diagnose_cli.add_parser(sub)
     return parser
 

@@ -16,7 +16,14 @@ from pathlib import Path
 from typing import Any
 
 from cranking.systems import full_parameters, system
-from fmus.parameters import ParameterError, ParameterSet, load
+from fmus.parameters import (
+    KT_NAMES,
+    ParameterError,
+    ParameterSet,
+    kt_source,
+    load,
+    stated_kt_source,
+)
 
 from .uncertainty import CalibrationUncertainty, ModelError, calibration_uncertainty, model_error_of
 
@@ -32,7 +39,9 @@ class Calibration:
     parameters: ParameterSet
     """Complete parameters of the model's three FMUs (defaults < calibration < battery file)."""
     sources: dict[str, str]
-    """Where the engine, starter and new-battery values came from (file names or "defaults")."""
+    """Where the engine, starter and new-battery values came from (file names or "defaults"),
+    and ``K_t_table``: where the battery's cold-capacity law comes from, on which the
+    forecast's cooling rests (``fmus.parameters.kt_source``)."""
     uncertainty: CalibrationUncertainty = field(default_factory=CalibrationUncertainty)
     """σ (and correlation) of the calibrated engine/starter values (empty: taken as exact);
     they enter the diagnosis's uncertainty budget."""
@@ -78,6 +87,7 @@ def load_calibration(
     sources = {"engine": str(path), "starter": str(path) if cal.get(s.starter) else "defaults"}
     battery = dict(cal.get(s.battery, {}))
     sources["new_battery"] = str(path) if battery else "defaults"
+    bat: ParameterSet = {}
     if battery_path is not None:
         bat = load(battery_path)
         if not bat.get(s.battery):
@@ -90,8 +100,20 @@ def load_calibration(
         sources["new_battery"] = str(battery_path)
     for name in CONDITION_PARAMETERS:
         battery.pop(name, None)
+    sources["K_t_table"] = _kt_source(((path, cal), (battery_path, bat)), s.battery)
     overrides = {k: v for k, v in cal.items() if k in s.components and k != s.battery}
     parameters = full_parameters(model, overrides, {s.battery: battery})
     uncertainty = calibration_uncertainty(path, s.components)
     model_error = model_error_of(battery_path if battery_path is not None else path)
     return Calibration(model, parameters, sources, uncertainty, model_error)
+
+
+def _kt_source(files: tuple[tuple[Path | None, ParameterSet], ...], section: str) -> str:
+    """Where the K_t table comes from: the last of ``files`` that sets any of it (the battery
+    file overrides the calibration's), else the defaults."""
+    where, params = None, {}
+    for f, p in files:
+        if f is not None and any(k in p.get(section, {}) for k in KT_NAMES):
+            where, params = f, p
+    stated = stated_kt_source(where) if where is not None else None
+    return kt_source({"Battery": params.get(section, {})}, stated, str(where))

@@ -77,11 +77,15 @@ class BatteryCondition:
         }
 
 
+def relative_capacity(T_C: float, p_battery: dict[str, Any]) -> float:
+    """K_t at ``T_C`` [°C] from the battery's table (MODEL.md (B2), §1.5)."""
+    return battery.interpolate_kt(T_C + T_ZERO_CELSIUS, battery.kt_table(_Attrs(p_battery)))
+
+
 def soc_when_cooled(SOC_d: float, T_d_C: float, T_f_C: float, p_battery: dict[str, Any]) -> float:
     """SOC at T_f of a battery with SOC_d at T_d and the same extracted charge (see above)."""
-    table = battery.kt_table(_Attrs(p_battery))
-    K_d = battery.interpolate_kt(T_d_C + T_ZERO_CELSIUS, table)
-    K_f = battery.interpolate_kt(T_f_C + T_ZERO_CELSIUS, table)
+    K_d = relative_capacity(T_d_C, p_battery)
+    K_f = relative_capacity(T_f_C, p_battery)
     if K_f <= 0.0:
         raise ValueError(f"forecast temperature {T_f_C:g} °C: K_t = {K_f:.3g}, electrolyte frozen")
     return 1.0 - (1.0 - SOC_d) * K_d / K_f

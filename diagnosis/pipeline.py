@@ -17,7 +17,7 @@ import numpy as np
 from . import DEFAULT_SAMPLES, SENSOR_WORDS
 from .calibration import Calibration
 from .condition import ConditionFit, PreparedRecord, fit_condition
-from .forecast import DEFAULT_TEMPERATURES_C, BatteryCondition, forecast
+from .forecast import DEFAULT_TEMPERATURES_C, BatteryCondition, forecast, relative_capacity
 from .separability import separability
 
 
@@ -113,6 +113,16 @@ def diagnose(
         "estimates": estimates_entry(f),
         "separability": separability(f.names, f.value, f.cov, f.intervals),
         "forecast": fc,
+        "capacity_law": {
+            "source": cal.sources.get("K_t_table"),
+            "temperature_C": [prep.battery_C, *forecast_temperatures],
+            "K_t": [
+                relative_capacity(T, cal.new_battery)
+                for T in (prep.battery_C, *forecast_temperatures)
+            ],
+            "note": "the forecast keeps the charge drawn and cools the battery by this K_t "
+            "table (MODEL.md (B2), (B5)): SOC_f = 1 − (1 − SOC_d)·K_t(T_d)/K_t(T_f)",
+        },
         "interval_method": "std: Jacobian (linearised): Newey–West HAC covariance of the noise "
         f"(lag {f.hac_lag} samples, one firing interval) plus GUM type-B terms of the "
         "systematic sources propagated through the Jacobian (see 'uncertainty'); "

@@ -119,6 +119,7 @@ def summary_text(diagnosis: dict[str, Any]) -> str:
             f"expected mean cranking speed {f['mean_rpm']:.0f}{band} rpm, lowest "
             f"{f['min_rpm']:.0f} rpm, against the {f['start_speed_rpm']:.0f} rpm the engine needs. "
         )
+    text += _capacity_law(diagnosis)
     text += _dominant_source(diagnosis)
     if diagnosis.get("warnings"):
         text += "Note: " + " ".join(diagnosis["warnings"])
@@ -138,7 +139,26 @@ SOURCE_WORDS = {
     "convergence": "where the fit stopped",
     "calibration": "the engine and starter calibration's own uncertainty",
     "switch-on instant": "not knowing when the starter was switched on",
+    "model error": "the battery model's error on its calibration's records",
+    "extrapolation": "extrapolating the battery model beyond its calibration's SOC range",
 }
+
+
+def _capacity_law(diagnosis: dict[str, Any]) -> str:
+    """The sentence that says on which K_t table the forecast's cooling rests (where a forecast
+    is colder than the battery: the law does not enter otherwise)."""
+    law = diagnosis.get("capacity_law") or {}
+    temps, kts = law.get("temperature_C") or [], law.get("K_t") or []
+    if len(temps) < 2 or not law.get("source"):
+        return ""
+    colder = [(t, k) for t, k in zip(temps[1:], kts[1:], strict=True) if t < temps[0] - 0.5]
+    if not colder:
+        return ""
+    at = ", ".join(f"{k:.3g} at {t:+.0f} °C" for t, k in colder)
+    return (
+        f"The colder battery's capacity (relative {kts[0]:.3g} at {temps[0]:+.0f} °C, {at}) "
+        f"is that of its K_t table, from {law['source']}. "
+    )
 
 
 def _dominant_source(diagnosis: dict[str, Any]) -> str:

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from fmus.parameters import ParameterSet, save
+from fmus.parameters import KT_NAMES, ParameterSet, kt_source, save, stated_kt_source
 from orchestrator.console import json_ready
 
 from .optimiser import FitResult
@@ -240,14 +240,30 @@ class StageResult:
             counts[entry["source"]] = counts.get(entry["source"], 0) + 1
         return ", ".join(sorted(counts, key=lambda k: -counts[k]))
 
+    def _kt_source(self, params: ParameterSet) -> str | None:
+        """Where parameters.json's K_t table comes from (None without a Battery section): the
+        start set's (a capacity test's, through ``--start``; ``fmus.parameters.kt_source``), or
+        this stage's fit where it freed part of the table."""
+        if "Battery" not in params:
+            return None
+        label = self.options.start_label
+        stated = stated_kt_source(label) if Path(label).is_file() else None
+        source = kt_source(self.options.start, stated, label)
+        fitted = [n for n in self.space.names if n.partition(".")[2] in KT_NAMES]
+        if fitted:
+            return f"fitted by the {self.options.stage} stage ({', '.join(fitted)}) from {source}"
+        return source
+
     def write(self, out_dir: Path) -> list[Path]:
         est = out_dir / "estimates.json"
         est.write_text(json.dumps(json_ready(self.to_dict()), indent=2, allow_nan=False) + "\n")
         params = out_dir / "parameters.json"
+        values = self.parameters()
         save(
-            self.parameters(),
+            values,
             params,
             comment=f"{self.options.stage} stage estimate ({self._sources()}; "
             "estimates.json says which values the data determine)",
+            kt_source=self._kt_source(values),
         )
         return [est, params]

@@ -11,6 +11,11 @@ values are numbers in the variable's SI unit (booleans for Boolean parameters). 
 are allowed; unknown FMUs or names, non-parameters and out-of-range values are errors that name
 the file, the FMU, the parameter and the value.
 
+One more annotation, ``"_K_t_source"``: where the file's K_t table (``Battery.T_Kt_1..6``,
+``K_t_1..6``, the cold-capacity law of MODEL.md (B2)/§1.5) comes from — a capacity test
+(``crank estimate capacity``) or the defaults.  A diagnosis's forecast cools the battery by that
+table and says which one it was (``kt_source``).
+
 Two sets ship with the package: ``physical_defaults.json`` (complete; the start values of the
 built FMUs) and ``thesis_preset.json`` (Tables 4.2/4.4 as printed, not physically
 interpretable, see its ``_comment``).
@@ -35,6 +40,22 @@ MAX_PARAMETER_BYTES = 2**20
 """Largest parameter file read: a complete set of every FMU is about 3 KiB."""
 
 
+KT_SOURCE = "_K_t_source"
+"""Top-level key naming where a file's K_t table comes from (free text, module docstring)."""
+
+ANNOTATIONS = ("_comment", KT_SOURCE)
+"""Top-level keys that are text about the file, not FMU sections."""
+
+KT_NAMES = tuple(f"T_Kt_{i}" for i in range(1, 7)) + tuple(f"K_t_{i}" for i in range(1, 7))
+"""The Battery parameters of the K_t(T) table (MODEL.md §1.5: six breakpoints)."""
+
+DEFAULT_KT_SOURCE = (
+    "the defaults of MODEL.md §1.5 (ASSUMED typical relative capacities of a truck battery, "
+    "not measured on this one)"
+)
+"""What a table equal to the physical defaults' is said to come from."""
+
+
 class ParameterError(ValueError):
     """A parameter file or parameter value is not acceptable; the message says where and why."""
 
@@ -48,7 +69,9 @@ def validate(params: ParameterSet, source: str = "<parameters>") -> ParameterSet
         raise ParameterError(f"{source}: top level must be a JSON object keyed by FMU name")
     out: ParameterSet = {}
     for fmu, values in params.items():
-        if fmu == "_comment":
+        if fmu in ANNOTATIONS:
+            if not isinstance(values, str):
+                raise ParameterError(f"{source}: {fmu} = {values!r} must be text")
             continue
         spec = SPECS.get(fmu)
         if spec is None:
@@ -105,12 +128,40 @@ def load(path: str | Path) -> ParameterSet:
     return validate(raw, str(path))
 
 
-def save(params: ParameterSet, path: str | Path, comment: str | None = None) -> None:
-    """Write a parameter set in the package format (validated first, so files stay loadable)."""
+def save(
+    params: ParameterSet,
+    path: str | Path,
+    comment: str | None = None,
+    kt_source: str | None = None,
+) -> None:
+    """Write a parameter set in the package format (validated first, so files stay loadable);
+    ``kt_source``: where its K_t table comes from (``KT_SOURCE``)."""
     validate(params, str(path))
     doc: dict[str, Any] = {"_comment": comment} if comment else {}
+    if kt_source:
+        doc[KT_SOURCE] = kt_source
     doc.update(params)
     Path(path).write_text(json.dumps(doc, indent=2) + "\n", encoding="utf-8")
+
+
+def stated_kt_source(path: str | Path) -> str | None:
+    """The ``_K_t_source`` a parameter file states (None if it states none); the file is
+    assumed loadable (``load`` first: its errors name the file)."""
+    raw = read_json(Path(path), "parameter file", MAX_PARAMETER_BYTES)
+    return raw.get(KT_SOURCE) if isinstance(raw, dict) else None
+
+
+def kt_source(params: ParameterSet, stated: str | None, where: str) -> str:
+    """Where the K_t table of ``params`` comes from: what its file states; else the defaults'
+    if the table equals theirs (or ``params`` sets none of it); else ``where`` (the file),
+    source not stated."""
+    if stated:
+        return stated
+    battery = params.get("Battery", {})
+    defaults = physical_defaults()["Battery"]
+    if all(battery.get(k, defaults[k]) == defaults[k] for k in KT_NAMES):
+        return DEFAULT_KT_SOURCE
+    return f"{where} (which does not say where its K_t table comes from)"
 
 
 _DEFAULTS_TEXT = PHYSICAL_DEFAULTS.read_text(encoding="utf-8")
