@@ -25,7 +25,14 @@ from fmus.parameters import (
     stated_kt_source,
 )
 
-from .uncertainty import CalibrationUncertainty, ModelError, calibration_uncertainty, model_error_of
+from .uncertainty import (
+    CalibrationRange,
+    CalibrationUncertainty,
+    ModelError,
+    calibration_range_of,
+    calibration_uncertainty,
+    model_error_of,
+)
 
 CONDITION_PARAMETERS = ("SOC_0", "T_amb")
 """Battery values a diagnosis sets itself (the record's operating point and the fit)."""
@@ -48,6 +55,10 @@ class Calibration:
     model_error: ModelError | None = None
     """The model error the new battery's calibration declared (its estimates.json's
     ``model_error.diagnosis``), or None: a budget term of its own (``diagnosis.uncertainty``)."""
+    soc_range: CalibrationRange | None = None
+    """The SOC range of the records that model error was judged on and the error's trend
+    toward its edges: an estimate outside extrapolates the model (``diagnosis.uncertainty``,
+    ``extrapolation``); None for a battery file without that stage entry."""
 
     @property
     def new_battery(self) -> dict[str, Any]:
@@ -104,8 +115,10 @@ def load_calibration(
     overrides = {k: v for k, v in cal.items() if k in s.components and k != s.battery}
     parameters = full_parameters(model, overrides, {s.battery: battery})
     uncertainty = calibration_uncertainty(path, s.components)
-    model_error = model_error_of(battery_path if battery_path is not None else path)
-    return Calibration(model, parameters, sources, uncertainty, model_error)
+    stage_file = battery_path if battery_path is not None else path
+    model_error = model_error_of(stage_file)
+    soc_range = calibration_range_of(stage_file)
+    return Calibration(model, parameters, sources, uncertainty, model_error, soc_range)
 
 
 def _kt_source(files: tuple[tuple[Path | None, ParameterSet], ...], section: str) -> str:

@@ -115,6 +115,11 @@ TOLERANCE = 1e-4
 cost by about 1/N of itself (N ≈ 1000 samples per output), so a relative change below 1e-4
 is a tenth of that: further iterations along the SOC_0–R_00 valley buy nothing the reported
 uncertainty would show, and each costs three simulations."""
+
+MODEL_TERMS = ("model error", "extrapolation")
+"""The budget's terms that stand for the model's error (``diagnosis.uncertainty``): they widen
+the intervals with their own degrees of freedom (``profile.profile_intervals``)."""
+
 POOR_FIT_PERCENT = 90.0
 """Below this Fit % of any fitted output the diagnosis warns (the fleet's fits are 96–98 %)."""
 LONG_CRANK = 2.0
@@ -779,8 +784,32 @@ def model_error_widening(
     return out
 
 
-def widening_warning(widened: dict[str, dict[str, Any]], me: Any) -> str:
-    """The one line that says the model-error term widened the intervals, and by how much."""
+def range_warning(soc: float, rng: Any, term: dict[str, Any] | None) -> str | None:
+    """The line that says the estimate lies outside the SOC range of the calibration's records
+    (the model extrapolated), and whether the calibration gave a trend to widen σ by; None
+    inside."""
+    d, _ = rng.beyond(soc)
+    if d <= 0.0:
+        return None
+    lo, hi = rng.soc_range
+    side = "below" if soc < lo else "above"
+    text = (
+        f"SOC_0 {soc:.3f} lies {side} the SOC range of the records the new battery was "
+        f"calibrated on ({lo:.2f}–{hi:.2f}, {rng.source}): the model is extrapolated by {d:.2f}"
+    )
+    if term is None:
+        return text + "; the calibration has no error trend toward that edge, σ is not widened."
+    slope = term["slope"].get("SOC_0")
+    return text + (
+        f"; σ widened by the calibration's error trend toward that edge (SOC_0 error "
+        f"{slope:+.3g} per unit SOC, {term['records']} records) over that distance."
+    )
+
+
+def widening_warning(widened: dict[str, dict[str, Any]], details: dict[str, Any]) -> str:
+    """The one line that says the model-error terms (``MODEL_TERMS``: the calibration's
+    declared model error, the extrapolation beyond its SOC range) widened the intervals, and by
+    how much."""
     parts = []
     for name, w in widened.items():
         lo, hi = w["interval_2sigma"]
@@ -788,10 +817,17 @@ def widening_warning(widened: dict[str, dict[str, Any]], me: Any) -> str:
             f"{name} σ {w['std']:.3g} → {math.hypot(w['std'], w['std_model_error']):.3g} "
             f"(95 % interval without it [{lo:.3f}, {hi:.3f}])"
         )
-    return (
-        f"The new battery's model misfits its calibration's records ({me.records} of known "
-        f"state, {me.source}): its model error widened the intervals: " + "; ".join(parts) + "."
-    )
+    why = []
+    me = details.get("model error")
+    if me:
+        why.append(
+            f"The new battery's model misfits its calibration's records ({me['records']} of "
+            f"known state, {me['file']}): its model error"
+        )
+    if details.get("extrapolation"):
+        why.append("its extrapolation beyond the calibration's SOC range")
+    text = " and ".join(why)
+    return f"{text[0].upper()}{text[1:]} widened the intervals: " + "; ".join(parts) + "."
 
 
 def fit_condition(
@@ -928,15 +964,20 @@ def fit_condition(
         keep = [i for i in range(space.p) if i != k]
         known_t0 = np.zeros_like(cov_u)
         known_t0[np.ix_(keep, keep)] = hac_covariance(jac[:, keep], r, blocks, lag)
+    value = _reported_values(space, cal, final.u)
+    soc = float(value[names.index("SOC_0")])
     budget = uncertainty.budget(
-        res, final.u, r, jac, cov_u, accuracy, cal, executor, known_t0, at_half, (names, g)
+        res, final.u, r, jac, cov_u, accuracy, cal, executor, known_t0, at_half, (names, g), soc
     )
     nfev += budget.details["discretisation"].get("simulations", 1)
     nfev += budget.details["calibration"]["simulations"]
     cov = budget.total * np.outer(g, g)
     cov_noise = cov_u * np.outer(g, g)
-    std_model = np.sqrt(np.diag(budget.terms.get("model error", np.zeros_like(cov_u)))) * g
-    model_dof = cal.model_error.dof if cal.model_error is not None else math.inf
+    model_terms = [budget.terms[k] for k in MODEL_TERMS if k in budget.terms]
+    std_model = np.sqrt(np.diag(sum(model_terms, np.zeros_like(cov_u)))) * g
+    model_dof = min(
+        [budget.details[k]["dof"] for k in MODEL_TERMS if k in budget.terms], default=math.inf
+    )
     if progress:
         progress(f"{sensors}: profile-likelihood intervals")
     intervals = profile.profile_intervals(
@@ -946,7 +987,6 @@ def fit_condition(
         hac_dof(r.size // blocks, lag), executor, jac, std_model, model_dof,
     )  # fmt: skip
     nfev += sum(v.get("simulations", 0) for v in intervals.values())
-    value = _reported_values(space, cal, final.u)
     widened = model_error_widening(
         names, value, cov, cov_noise, std_model, intervals, hac_dof(r.size // blocks, lag)
     )
@@ -964,8 +1004,12 @@ def fit_condition(
                 f"The model fits the measured {output} only to {figures['fit_percent']:.0f} % "
                 "(NRMSE fit): the estimate and its uncertainty are not to be trusted."
             )
+    if cal.soc_range is not None:
+        outside = range_warning(soc, cal.soc_range, budget.details.get("extrapolation"))
+        if outside:
+            warnings.append(outside)
     if widened:
-        warnings.append(widening_warning(widened, cal.model_error))
+        warnings.append(widening_warning(widened, budget.details))
     failed = [k for k, v in budget.details.items() if v.get("failed")]
     failed += [
         f"calibration {k}"

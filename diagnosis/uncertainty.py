@@ -55,6 +55,17 @@ Sources (keys of ``Budget.terms``):
   makes on them (``estimation.model_error.diagnosis_error``: Σ_me, with the correlation of
   the two) — the bias a wrong battery model leaves and no residual of the diagnosed record
   shows; present only then (docs/estimation.md, "Model error in a diagnosis").
+* ``extrapolation``: where the estimated SOC_0 lies outside the SOC range of those records, the
+  model is extrapolated, and its error there was never measured.  The calibration's records
+  show how the diagnosis error e(s) = (SOC_0 − SOC_0,true, R_00 ratio − 1) changes with the
+  true SOC s toward the range's edge: the least-squares line e(s) = a + b·s through the
+  records of the half of the range nearest the edge that the estimate lies beyond
+  (``CalibrationRange``).  The error at the edge is the calibration's own (covered by
+  ``model error`` where it declared one); beyond it by d (the distance from the edge to the
+  estimate) the error changes by b·d, with b known to its standard error: the term is the mean
+  square of that change, d²·(b̂ b̂ᵀ + Cov(b̂)), a type-B term with the line's k − 2 degrees of
+  freedom (docs/estimation.md, "Outside the calibration's SOC range").  Inside the range it
+  is absent (d = 0), so an estimate inside is unchanged bit for bit.
 
 The bias-like terms (discretisation, convergence) are a single estimated error, not a spread:
 the estimate is not corrected by them (the step-halving estimate of the error is itself
@@ -320,6 +331,143 @@ class ModelError:
         return float(self.records)
 
 
+@dataclass(frozen=True)
+class ErrorTrend:
+    """How a diagnosis's error changes with the true SOC near one edge of the calibration's
+    range: the least-squares slope b̂ (per unit SOC, of ``CalibrationRange.names``) through
+    ``records`` records, and Cov(b̂) from their scatter about the line."""
+
+    slope: np.ndarray
+    covariance: np.ndarray
+    records: int
+
+    @property
+    def dof(self) -> float:
+        """k − 2: the line's two coefficients are estimated from k records."""
+        return float(self.records - 2)
+
+
+@dataclass(frozen=True)
+class CalibrationRange:
+    """The SOC range of the records on which the new battery's calibration measured a
+    diagnosis's error (``estimation.model_error.diagnosis_error``), and that error's trend
+    toward each edge (module docstring, ``extrapolation``)."""
+
+    names: tuple[str, ...]
+    soc_range: tuple[float, float]
+    below: ErrorTrend | None
+    above: ErrorTrend | None
+    source: str
+
+    def beyond(self, soc: float) -> tuple[float, ErrorTrend | None]:
+        """The distance d ≥ 0 of ``soc`` outside the range and the trend of that side."""
+        lo, hi = self.soc_range
+        if soc < lo:
+            return lo - soc, self.below
+        if soc > hi:
+            return soc - hi, self.above
+        return 0.0, None
+
+    def covariance(self, soc: float) -> np.ndarray | None:
+        """d²·(b̂ b̂ᵀ + Cov(b̂)) at ``soc`` (reported units); None inside the range or where the
+        side has no trend."""
+        d, trend = self.beyond(soc)
+        if d <= 0.0 or trend is None:
+            return None
+        return d * d * (np.outer(trend.slope, trend.slope) + trend.covariance)
+
+
+MIN_TREND_RECORDS = 4
+"""Fewest records for an error trend (a line with at least 2 degrees of freedom)."""
+
+
+def error_trend(soc: np.ndarray, errors: np.ndarray) -> ErrorTrend | None:
+    """The line e = a + b·s through records at true SOC ``soc`` with errors ``errors`` (k × m):
+    b̂ = Σ(s − s̄)(e − ē)/S_xx, Cov(b̂) = Σ_res/S_xx with Σ_res = RᵀR/(k − 2) the scatter about
+    the line (multivariate least squares); None for too few records or one SOC."""
+    k = soc.size
+    if k < MIN_TREND_RECORDS:
+        return None
+    ds = soc - soc.mean()
+    sxx = float(ds @ ds)
+    if sxx <= 0.0:
+        return None
+    de = errors - errors.mean(axis=0)
+    b = ds @ de / sxx
+    resid = de - np.outer(ds, b)
+    return ErrorTrend(b, resid.T @ resid / (k - 2) / sxx, k)
+
+
+def calibration_range_of(path: Path | None) -> CalibrationRange | None:
+    """The ``CalibrationRange`` of the records in the ``model_error.diagnosis`` entry of the
+    estimates.json beside the battery file ``path`` (declared model error or not); None where
+    there is none.  A record whose refit ended at a bound (SOC_0 = 1 on a full battery: its
+    error is cut off there) marks the range but is left out of the trends."""
+    if path is None:
+        return None
+    est = Path(path).with_name("estimates.json")
+    if not est.is_file():
+        return None
+    try:
+        entry = (json.loads(est.read_text(encoding="utf-8")).get("model_error") or {}).get(
+            "diagnosis"
+        ) or {}
+        rows = [r for r in (entry.get("records") or {}).values() if "error" in r]
+        if not rows:
+            return None
+        names = tuple(entry["names"])
+        soc = np.array([float(r["SOC_0"]) for r in rows])
+        errors = np.array([[float(x) for x in r["error"]] for r in rows])
+        free = np.array([not any(r.get("at_bound") or []) for r in rows])
+        if errors.shape != (len(rows), len(names)) or not np.all(np.isfinite(errors)):
+            raise ValueError(f"errors {errors.shape} for {len(names)} names")
+    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError, AttributeError) as e:
+        raise DataError(
+            f"{est}: model_error.diagnosis.records: not a battery stage's entry "
+            f"({type(e).__name__}: {e}); it lies beside the battery file {path}",
+            file=str(est),
+        ) from None
+    lo, hi = float(soc.min()), float(soc.max())
+    mid = 0.5 * (lo + hi)
+    low, high = free & (soc <= mid), free & (soc >= mid)
+    return CalibrationRange(
+        names,
+        (lo, hi),
+        error_trend(soc[low], errors[low]),
+        error_trend(soc[high], errors[high]),
+        str(est),
+    )
+
+
+def extrapolation_term(
+    names: list[str], g: np.ndarray, rng: CalibrationRange, soc: float
+) -> tuple[np.ndarray, dict[str, Any]] | None:
+    """Cov(u) of the extrapolation beyond the calibration's SOC range at the estimate ``soc``
+    (module docstring), in the scaled space as ``model_error_term``; None inside the range or
+    without a trend on that side."""
+    cov_rep = rng.covariance(soc)
+    if cov_rep is None:
+        return None
+    d, trend = rng.beyond(soc)
+    idx = [(i, rng.names.index(n)) for i, n in enumerate(names) if n in rng.names]
+    cov = np.zeros((len(names), len(names)))
+    for i, a in idx:
+        for j, b in idx:
+            cov[i, j] = cov_rep[a, b] / (g[i] * g[j])
+    return cov, {
+        "method": "the change of the diagnosis error over the distance beyond the "
+        "calibration's SOC range, from the error trend of its records toward that edge: "
+        "d²·(b bᵀ + Cov(b))",
+        "soc_range": list(rng.soc_range),
+        "distance": d,
+        "slope": dict(zip(rng.names, trend.slope.tolist(), strict=True)),
+        "slope_std": dict(zip(rng.names, np.sqrt(np.diag(trend.covariance)).tolist(), strict=True)),
+        "records": trend.records,
+        "dof": trend.dof,
+        "file": rng.source,
+    }
+
+
 def model_error_of(path: Path | None) -> ModelError | None:
     """The ``model_error.diagnosis`` entry of the estimates.json beside the battery file
     ``path`` where it declares a model error; None where there is none (no file, an older
@@ -454,6 +602,7 @@ def budget(
     cov_noise_known_t0: np.ndarray | None = None,
     half: Evaluation | None = None,
     reported: tuple[list[str], np.ndarray] | None = None,
+    soc: float | None = None,
 ) -> Budget:
     """Every source of the module docstring at the estimate ``u`` (residuals ``r``, Jacobian
     ``jac``, noise covariance ``cov_noise``; ``cal`` a ``diagnosis.calibration.Calibration``).
@@ -462,7 +611,8 @@ def budget(
     row and column zero); given, the noise term is split into it and the ``switch-on
     instant`` term, their difference.  ``half``: the residuals at ``u`` at half the step
     (``discretisation_term``), if already simulated.  ``reported``: the reported names of
-    u's coordinates and d(reported)/du, for the model-error term (given in reported units)."""
+    u's coordinates and d(reported)/du, for the model-error term (given in reported units);
+    ``soc``: the estimated SOC_0, for the extrapolation term."""
     terms = {"noise": cov_noise}
     details: dict[str, dict[str, Any]] = {"noise": {"method": "Newey–West HAC"}}
     if cov_noise_known_t0 is not None:
@@ -483,4 +633,8 @@ def budget(
     details["calibration"]["file"] = cal.uncertainty.source
     if cal.model_error is not None and reported is not None:
         terms["model error"], details["model error"] = model_error_term(*reported, cal.model_error)
+    if cal.soc_range is not None and reported is not None and soc is not None:
+        outside = extrapolation_term(*reported, cal.soc_range, soc)
+        if outside is not None:
+            terms["extrapolation"], details["extrapolation"] = outside
     return Budget(terms, details)
