@@ -111,6 +111,7 @@ nav:
       - estimation:
           - estimation (package): api/estimation.md
           - canlog: api/estimation.canlog.md
+          - capacity_test: api/estimation.capacity_test.md
           - checks: api/estimation.checks.md
           - csv_format: api/estimation.csv_format.md
           - execution: api/estimation.execution.md

@@ -32,7 +32,9 @@ Three parts, each through the real ``crank`` commands in subprocesses, read back
   and that campaign's true engine and starter; the truth is PyBaMM's own SOC and a direct
   in-loop PyBaMM start at each forecast temperature.  (c) ``--diagnosis pybamm_no_start``: a
   fleet of the same kind with true no-starts (``PYBAMM_NO_START``: 0 to −25 °C, PyBaMM SOC
-  0.75 to 0.25, forecast at −25 and −30 °C), diagnosed as (b).  Reported: SOC_0 and
+  0.75 to 0.25, forecast at −25 and −30 °C), diagnosed as (b) but with PyBaMM's own cold-capacity
+  law: the new battery carries the K_t table of PyBaMM's capacity test
+  (``testcell.pybamm_capacity`` → ``crank estimate capacity --battery``).  Reported: SOC_0 and
   R_00-ratio error, the share of truths inside the reported interval, forecast agreement
   (per class of the truth: true starts, true no-starts), and the coverage with and without
   the σ terms that stand for the calibration's and the model's error.
@@ -89,6 +91,7 @@ from testcell.campaign import (  # noqa: E402
     truth_parameters,
 )
 from testcell.cell import CellSettings  # noqa: E402
+from testcell.pybamm_capacity import capacity_test, write_csv  # noqa: E402
 
 bench_diagnosis = script_module("diagnosis")
 """benchmarks/diagnosis.py: its fleet records, diagnosis and forecast truth are reused."""
@@ -574,10 +577,28 @@ def make_no_start_fleet(folder: Path) -> float:
     return time.perf_counter() - t0
 
 
+def _capacity_tested_battery(out: Path) -> Path:
+    """The pybamm part's battery stage result with the K_t table of PyBaMM's capacity test put
+    in (``crank estimate capacity --battery``), its estimates.json beside it (made once)."""
+    stage, folder = out / "pybamm_fleet_battery", out / "pybamm_fleet_battery_kt"
+    battery = folder / "parameters.json"
+    if not battery.is_file():
+        fresh(folder).mkdir(parents=True)
+        data = write_csv(capacity_test(), folder / "pybamm_capacity.csv")
+        crank("estimate", "capacity", "--data", str(data), "--battery",
+              str(stage / "parameters.json"), "--out", str(battery))  # fmt: skip
+        shutil.copy(stage / "estimates.json", folder / "estimates.json")
+    return battery
+
+
 def pybamm_no_start_diagnosis(out: Path, samples: int, workers: int) -> dict[str, Any]:
     """(c) of the diagnosis part: ``PYBAMM_NO_START`` diagnosed as (b), forecast at
-    ``NO_START_FORECAST_C``; the forecast is judged per class of the truth."""
-    cal, _ = _pybamm_calibration(out)
+    ``NO_START_FORECAST_C``, with the capacity-tested new battery
+    (``_capacity_tested_battery``); the forecast is judged per class of the truth."""
+    _pybamm_calibration(out)  # the pybamm part's results are there
+    cal = load_calibration(
+        _truth_file(out / "pybamm_fleet", out, "calibration"), _capacity_tested_battery(out), 2
+    )
     data = out / "pybamm_no_start"
     wall_campaign = make_no_start_fleet(data)
     result = {
@@ -587,7 +608,7 @@ def pybamm_no_start_diagnosis(out: Path, samples: int, workers: int) -> dict[str
         "forecast_temperatures_C": NO_START_FORECAST_C,
     }
     result["cases"] = _pybamm_cases(
-        data, cal, out / "diagnosis_pybamm_no_start.jsonl", NO_START_FORECAST_C, samples, workers
+        data, cal, out / "diagnosis_pybamm_no_start_kt.jsonl", NO_START_FORECAST_C, samples, workers
     )
     return result
 
