@@ -929,6 +929,27 @@ CASES: tuple[Case, ...] = (
         "`window` firing intervals (or the instantaneous speed), in steps of `resolution`.",
         all_of(speed_only_record("r.csv"), write_file("cal.json", CALIBRATION)),
     ),
+    Case(
+        "capacity-one-temperature",
+        6,
+        "`crank estimate capacity` with a capacity test at one temperature",
+        ("estimate", "capacity", "--data", "cap.csv", "--out", "kt.json"),
+        "cap.csv: 1 test temperature(s)",
+        "K_t(T) is the charge at T relative to that at 25 °C (docs/battery.md): the test needs "
+        "25 °C and at least one other temperature.",
+        write_file("cap.csv", "temperature_C,charge_Ah\n25,100\n"),
+        absent=("kt.json",),
+    ),
+    Case(
+        "capacity-no-reference",
+        6,
+        "a capacity test that neither includes nor encloses 25 °C",
+        ("estimate", "capacity", "--data", "cap.csv", "--out", "kt.json"),
+        "which the test must include or enclose",
+        "The table is anchored at 25 °C, where C_0 is rated; test there too (or on both sides).",
+        write_file("cap.csv", "temperature_C,charge_Ah\n0,100\n-20,90\n"),
+        absent=("kt.json",),
+    ),
     # 7 -------------------------------------------------------------------------------------
     Case(
         "campaign-foreign-folder",
