@@ -36,7 +36,8 @@ the other coordinate(s) (start: the previous point moved along the valley's line
 cov_jk/cov_kk), run in parallel on the diagnosis's executor.  The refits are Gauss–Newton on
 a secant Jacobian that starts as the fit's own (``estimation.profile_refit.refit_chain``,
 shared with the estimation's profile check), and a side whose rises at 1σ and 2σ are a
-parabola's skips its 3σ point (``profile_refit.STRAIGHT_TOL``): 18–30 simulations per
+parabola's skips its 3σ point (``profile_refit.STRAIGHT_TOL``); each refit ends at the
+profile's resolution ``REFIT_D``: 18–30 simulations per
 profile on three fleet records (1 kHz speed) where the forward-difference refits of
 ``scipy.optimize.least_squares`` at all three points took 44–58, the intervals within
 0.04σ of theirs (benchmarks/README.md, issue 24).
@@ -64,6 +65,21 @@ one is skipped where the side is straight (``profile_refit.STRAIGHT_TOL``)."""
 COVERAGE = math.erf(2.0 / math.sqrt(2.0))
 """The level of a normal ±2σ interval (95.45 %), which ``interval_2sigma`` is meant to have."""
 
+REFIT_D = 0.2
+"""The profile's resolution in D: each refit ends once a step lowers D by less than this
+(``Chain.tol`` = REFIT_D / ((N − p)·σ²_white,k/σ²_HAC,k): the share of the SSR that is this
+much D).  What it can change: the interval's noise end lies where √D = k, so an error δ in
+D there moves it by δ/(2k) of the noise σ, at most 0.05σ at k ≥ 2 (a refit stops after a
+trusted step gaining less than δ, the rest of its way to the minimum no more than that gain
+for a Gauss–Newton contraction ≤ ½).  Why not finer: the estimation core's ``REFIT_TOL``
+(1e-5 of the SSR, 0.01–0.02 in D on a 1 kHz crank of 1 200 samples) resolved more than the
+interval reads, and what it resolved there was the sample grid: with t_0 free the refitted
+SSR is kinked at every sample instant, and a refit went on for 5–7 simulations per profile
+point with t_0 see-sawing by a fraction of a sample for gains of 1e-5 of the SSR (fleet
+record T003 14 Feb 2027: 16 simulations on one side where the other took 4).  Measured on
+three records of the 8 × 4 fleet: 53/55/51 simulations per diagnosis where they took
+58/60/63, the interval ends within 0.004σ of before (benchmarks/README.md, issue 24,
+25 Dec)."""
 PROFILED = ("SOC_0", "R_00_ratio")
 VALLEY_CORR = 0.99
 METHOD_PROFILE = (
@@ -218,9 +234,13 @@ def profile_intervals(
             continue
         sigma = math.sqrt(max(cov_noise_u[k, k], 0.0))
         slope = cov_white_u[:, k] / cov_white_u[k, k]
+        adjust = cov_white_u[k, k] / cov_noise_u[k, k] if cov_noise_u[k, k] > 0 else 1.0
+        tol = REFIT_D / (max(r_hat.size - p, 1) * adjust)  # a share of SSR: this much D
         for side in (-1, 1):
             offsets = tuple(side * m * sigma for m in STEPS_SIGMA)
-            chains.append(Chain(res, u_hat, r_hat, jac, k, offsets, slope, lower, upper, fd_step))
+            chains.append(
+                Chain(res, u_hat, r_hat, jac, k, offsets, slope, lower, upper, fd_step, tol=tol)
+            )
             owner.append((k, side))
     results = map_interruptible(executor, refit_chain, chains) if chains else []
     v_hat = to_reported(u_hat)

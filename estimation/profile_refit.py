@@ -69,6 +69,10 @@ class Chain:
     """An SSR above which a refit ends once the Gauss–Newton model of a freshly measured
     Jacobian puts its floor, ‖r‖² − ‖P_J r‖², higher still (the profile check: a side that
     cannot come down to the tolerance; None: never)."""
+    tol: float = REFIT_TOL
+    """A refit ends once a step lowers the SSR by less than this share of it (or is predicted
+    to): the resolution of the profile, ``REFIT_TOL`` unless the caller sets it from what it
+    reads off the profile (the diagnosis: ``diagnosis.profile.REFIT_D``)."""
     damped: bool = False
     """Levenberg–Marquardt steps: min ‖J_f·s + r‖² + λ‖D·s‖² (D the columns' norms), λ
     raised tenfold after a step that fails or raises the SSR and lowered tenfold after one
@@ -117,7 +121,7 @@ def refit_chain(chain: Chain) -> tuple[list[tuple[np.ndarray, float | None]], in
     fleet record, 1 kHz speed).  Where a secant step falls short of what it predicted
     (``TRUSTED_STEP``) or raises the SSR, the free columns are measured by forward
     differences before the refit may end, so it ends at a minimum of the true profile
-    (to ``REFIT_TOL``), not of the secant model."""
+    (to ``Chain.tol``), not of the secant model."""
     from scipy.optimize import lsq_linear
 
     k, h = chain.k, chain.fd_step
@@ -197,7 +201,7 @@ def refit_chain(chain: Chain) -> tuple[list[tuple[np.ndarray, float | None]], in
             moved = trial[free] - u[free]
             predicted = ssr - float(np.sum((r + Jf @ moved) ** 2))
             small = np.linalg.norm(moved) <= REFIT_TOL * (REFIT_TOL + np.linalg.norm(u[free]))
-            if small or predicted <= 0.1 * REFIT_TOL * ssr:  # not worth a simulation
+            if small or predicted <= 0.1 * chain.tol * ssr:  # not worth a simulation
                 if fresh or not measure_free(u, r) or hopeless(r):
                     break
                 fresh = True
@@ -216,7 +220,7 @@ def refit_chain(chain: Chain) -> tuple[list[tuple[np.ndarray, float | None]], in
                 u, r, ssr = trial, ev_t.r, ssr_t
                 known = ev_t.columns or {}
                 trusted = gain >= TRUSTED_STEP * predicted
-                if ssr < below or (gain <= REFIT_TOL * (ssr + gain) and (trusted or fresh)):
+                if ssr < below or (gain <= chain.tol * (ssr + gain) and (trusted or fresh)):
                     break
                 fresh = False
                 if trusted:

@@ -15,6 +15,7 @@ import math
 import numpy as np
 import pytest
 
+from diagnosis import profile as diagnosis_profile
 from diagnosis.condition import hac_dof
 from diagnosis.profile import METHOD_LINEAR, METHOD_PROFILE, coverage_factor, profile_intervals
 from estimation import profile_refit
@@ -69,7 +70,7 @@ def _intervals(
         res, u, r, bounds, cov, cov, lambda x: np.asarray(x, float), ["SOC_0", "R_00_ratio"],
         std, std, 1e-6, noise_dof, None, J if with_jac else None,
     )  # fmt: skip
-    out["calls"] = res.calls
+    out["calls"], out["std"] = res.calls, std
     return out, sigma
 
 
@@ -132,11 +133,18 @@ def test_linear_interval_where_the_profile_cannot_be_made() -> None:
     assert out["SOC_0"]["interval_2sigma"] == pytest.approx([u[0] - 2 * s[0], u[0] + 2 * s[0]])
 
 
-def test_secant_refits_reach_the_true_profile_with_fewer_evaluations() -> None:
+FULL_RESOLUTION = profile_refit.REFIT_TOL * 38
+"""``REFIT_D`` at which the refits of the 40 residuals here (38 degrees of freedom, white
+noise) end as the estimation core's ``REFIT_TOL`` ends them: 1e-5 of the SSR."""
+
+
+def test_secant_refits_reach_the_true_profile_with_fewer_evaluations(monkeypatch) -> None:
     """The refits start from the fit's Jacobian and update it by secants: on the curved
-    valley they reach the closed-form profile D(u₀) = g(u₀)²/σ² at every point to 0.01 of a
-    unit of D, with 61 evaluations for both quantities' profiles where the forward-difference
-    refits of least_squares took 105, and 28 for SOC_0's (38)."""
+    valley, refitted to the estimation core's resolution, they reach the closed-form profile
+    D(u₀) = g(u₀)²/σ² at every point to 0.01 of a unit of D, with 61 evaluations for both
+    quantities' profiles where the forward-difference refits of least_squares took 105, and
+    28 for SOC_0's (38)."""
+    monkeypatch.setattr(diagnosis_profile, "REFIT_D", FULL_RESOLUTION)
     out, sigma = _intervals(0.1, with_jac=True)
     assert out["calls"] <= 64
     assert out["SOC_0"]["simulations"] <= 30
@@ -147,6 +155,26 @@ def test_secant_refits_reach_the_true_profile_with_fewer_evaluations() -> None:
     assert without["SOC_0"]["interval_2sigma"] == pytest.approx(
         out["SOC_0"]["interval_2sigma"], abs=1e-3 * sigma
     )
+
+
+def test_refits_end_at_the_profiles_resolution(monkeypatch) -> None:
+    """At the diagnosis's ``REFIT_D`` the refits of the curved valley end once a step gains
+    less than that much D: each point within REFIT_D of the closed-form D, every interval end
+    within REFIT_D/(2k) of the noise σ (0.05σ: the bound the constant states) of the
+    full-resolution ends, in at most 0.6 of the evaluations (here 28 against 61)."""
+    resolution = diagnosis_profile.REFIT_D
+    out, sigma = _intervals(0.1, with_jac=True)
+    monkeypatch.setattr(diagnosis_profile, "REFIT_D", FULL_RESOLUTION)
+    full, _ = _intervals(0.1, with_jac=True)
+    assert out["calls"] <= 0.6 * full["calls"], (out["calls"], full["calls"])
+    soc = out["SOC_0"]["profile"]
+    for v, deviance in zip(soc["values"], soc["deviance"], strict=True):
+        assert deviance == pytest.approx((v + ALPHA * v * v) ** 2 / sigma**2, abs=resolution)
+    for k, name in enumerate(("SOC_0", "R_00_ratio")):
+        bound = resolution / (2 * out[name]["coverage_factor"]) * out["std"][k]
+        assert out[name]["interval_2sigma"] == pytest.approx(
+            full[name]["interval_2sigma"], abs=bound
+        ), name
 
 
 def test_straight_side_skips_its_3_sigma_point() -> None:
