@@ -211,8 +211,13 @@ def run_fleet(args: argparse.Namespace) -> int:
         rows = [r for r in rows if r["key"] in keys]
         trends = trends_of(rows, options, design_C, args.p_start_min, ex)
     write_text_atomic(args.out / "trends.json", json.dumps(trends, indent=1, default=str) + "\n")
+    battery = _path(options.battery)
+    laws = [
+        (t, p, load_calibration(Path(p), battery, options.model).sources["K_t_table"])
+        for t, p in options.calibrations
+    ]
     write_fleet_report(
-        rows, trends, design_C, args.p_start_min, args.records, args.out / "fleet.html"
+        rows, trends, design_C, args.p_start_min, args.records, args.out / "fleet.html", laws
     )
     ok = [r for r in rows if r["status"] == "ok"]
     cpu = [r["cpu_s"] for r in ok]

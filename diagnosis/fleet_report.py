@@ -5,8 +5,9 @@ so the page can be mailed or archived and needs nothing else.  What it shows, in
 operator asks: the vehicles sorted by risk (days to replacement, then p_start now) in a table
 that sorts on any column (a few lines of inline JavaScript); the fleet's distribution of SOC_0,
 R_00 ratio and p_start at the design temperature; the trend of the worst vehicles (their
-diagnoses with ±2σ, the weighted line with its band, the critical ratio); and every record or
-vehicle that was refused, with the reason.
+diagnoses with ±2σ, the weighted line with its band, the critical ratio); per vehicle type
+where its calibration's cold-capacity law K_t(T) comes from (every p_start at the design
+temperature rests on it); and every record or vehicle that was refused, with the reason.
 """
 
 from __future__ import annotations
@@ -167,8 +168,12 @@ def fleet_html(
     design_C: float,
     p_min: float,
     source: str,
+    calibrations: Sequence[tuple[str, str, str]] = (),
 ) -> str:
-    """The page (see the module docstring)."""
+    """The page (see the module docstring); ``calibrations``: per vehicle type its calibration
+    file and where that file's cold-capacity law K_t(T) comes from (every p_start at the
+    design temperature cools the battery by it, so a reader must see whether it was measured
+    or assumed)."""
     ok = [r for r in rows if r.get("status") == "ok"]
     failed = [r for r in rows if r.get("status") != "ok"]
     order = sorted(trends, key=lambda v: risk_key(trends[v]))
@@ -211,6 +216,15 @@ def fleet_html(
         for v in order
         if trends[v].get("R_00_line") is None
     ]
+    if calibrations:
+        sections.append("<h2>Calibrations</h2>")
+        sections.append(
+            _table(
+                ("vehicle type", "calibration", "cold-capacity law K_t(T) from"),
+                [[_cell(t or "(all)"), _cell(f), _cell(k)] for t, f, k in calibrations],
+                "calibrations",
+            )
+        )
     sections.append(f"<h2>Refused ({len(refused)})</h2>")
     sections.append(
         _table(("record", "vehicle", "why"), refused, "refused") if refused else "<p>None.</p>"
@@ -232,7 +246,8 @@ def write_fleet_report(
     p_min: float,
     source: str,
     path: Path,
+    calibrations: Sequence[tuple[str, str, str]] = (),
 ) -> Path:
     """fleet.html, written atomically."""
-    write_text_atomic(path, fleet_html(rows, trends, design_C, p_min, source))
+    write_text_atomic(path, fleet_html(rows, trends, design_C, p_min, source, calibrations))
     return path

@@ -333,6 +333,8 @@ def test_batch_survives_sigkill_and_resumes(fleet_inputs: dict[str, Path]) -> No
     assert len(csv_lines) == 5 and csv_lines[0].startswith("vehicle,vehicle_type,time,key")
     page = (out / "fleet.html").read_text()
     assert "data:image/png;base64," in page and "a_garbage.csv" in page
+    # the design-temperature p_start rests on the calibration's K_t table: the page says whose
+    assert "cold-capacity law K_t(T) from" in page and "ASSUMED" in page
     trends = json.loads((out / "trends.json").read_text())
     assert trends["T1"]["verdict"] == "1 usable record(s): a trend needs at least 3"
 
