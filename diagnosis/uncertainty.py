@@ -77,6 +77,7 @@ from __future__ import annotations
 import copy
 import json
 import math
+from collections.abc import Callable
 from concurrent.futures import Executor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -398,35 +399,57 @@ def error_trend(soc: np.ndarray, errors: np.ndarray) -> ErrorTrend | None:
     return ErrorTrend(b, resid.T @ resid / (k - 2) / sxx, k)
 
 
-def calibration_range_of(path: Path | None) -> CalibrationRange | None:
-    """The ``CalibrationRange`` of the records in the ``model_error.diagnosis`` entry of the
-    estimates.json beside the battery file ``path`` (declared model error or not); None where
-    there is none.  A record whose refit ended at a bound (SOC_0 = 1 on a full battery: its
-    error is cut off there) marks the range but is left out of the trends."""
+_ENTRY_ERRORS = (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError, AttributeError)
+"""What a malformed estimates.json entry raises while it is read (turned into a DataError)."""
+
+
+def _diagnosis_entry(
+    path: Path | None, field_name: str, parse: Callable[[dict[str, Any]], Any]
+) -> tuple[Path, Any] | None:
+    """``parse`` of the battery stage's ``model_error.diagnosis`` entry in the estimates.json
+    beside the battery file ``path``, with that file; None where there is no such file or
+    ``parse`` returns None.  A malformed entry (``parse`` raising): DataError naming the file
+    and ``field_name``, so a diagnosis never stops on a traceback from a calibration's file."""
     if path is None:
         return None
     est = Path(path).with_name("estimates.json")
     if not est.is_file():
         return None
     try:
-        entry = (json.loads(est.read_text(encoding="utf-8")).get("model_error") or {}).get(
-            "diagnosis"
-        ) or {}
-        rows = [r for r in (entry.get("records") or {}).values() if "error" in r]
-        if not rows:
-            return None
-        names = tuple(entry["names"])
-        soc = np.array([float(r["SOC_0"]) for r in rows])
-        errors = np.array([[float(x) for x in r["error"]] for r in rows])
-        free = np.array([not any(r.get("at_bound") or []) for r in rows])
-        if errors.shape != (len(rows), len(names)) or not np.all(np.isfinite(errors)):
-            raise ValueError(f"errors {errors.shape} for {len(names)} names")
-    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError, AttributeError) as e:
+        doc = json.loads(est.read_text(encoding="utf-8"))
+        out = parse((doc.get("model_error") or {}).get("diagnosis") or {})
+    except _ENTRY_ERRORS as e:
         raise DataError(
-            f"{est}: model_error.diagnosis.records: not a battery stage's entry "
+            f"{est}: {field_name}: not a battery stage's entry "
             f"({type(e).__name__}: {e}); it lies beside the battery file {path}",
             file=str(est),
         ) from None
+    return None if out is None else (est, out)
+
+
+def _records_of(entry: dict[str, Any]) -> tuple | None:
+    """The names, true SOC, errors and 'not at a bound' flags of an entry's records."""
+    rows = [r for r in (entry.get("records") or {}).values() if "error" in r]
+    if not rows:
+        return None
+    names = tuple(entry["names"])
+    soc = np.array([float(r["SOC_0"]) for r in rows])
+    errors = np.array([[float(x) for x in r["error"]] for r in rows])
+    free = np.array([not any(r.get("at_bound") or []) for r in rows])
+    if errors.shape != (len(rows), len(names)) or not np.all(np.isfinite(errors)):
+        raise ValueError(f"errors {errors.shape} for {len(names)} names")
+    return names, soc, errors, free
+
+
+def calibration_range_of(path: Path | None) -> CalibrationRange | None:
+    """The ``CalibrationRange`` of the records in the ``model_error.diagnosis`` entry of the
+    estimates.json beside the battery file ``path`` (declared model error or not); None where
+    there is none.  A record whose refit ended at a bound (SOC_0 = 1 on a full battery: its
+    error is cut off there) marks the range but is left out of the trends."""
+    got = _diagnosis_entry(path, "model_error.diagnosis.records", _records_of)
+    if got is None:
+        return None
+    est, (names, soc, errors, free) = got
     lo, hi = float(soc.min()), float(soc.max())
     mid = 0.5 * (lo + hi)
     low, high = free & (soc <= mid), free & (soc >= mid)
@@ -468,33 +491,27 @@ def extrapolation_term(
     }
 
 
+def _declared_error(entry: dict[str, Any]) -> tuple | None:
+    """The names, covariance, record count and note of an entry that declares a misfit."""
+    if not entry or not entry.get("misfit"):
+        return None
+    names = tuple(entry["names"])
+    cov = np.asarray(entry["covariance"], dtype=float)
+    records = int(entry["records_used"])
+    if cov.shape != (len(names), len(names)) or not np.all(np.isfinite(cov)) or records < 1:
+        raise ValueError(f"covariance {cov.shape} for {len(names)} names, {records} records")
+    return names, cov, records, str(entry.get("note", ""))
+
+
 def model_error_of(path: Path | None) -> ModelError | None:
     """The ``model_error.diagnosis`` entry of the estimates.json beside the battery file
     ``path`` where it declares a model error; None where there is none (no file, an older
     stage, no misfit).  A malformed entry: DataError naming the file."""
-    if path is None:
+    got = _diagnosis_entry(path, "model_error.diagnosis", _declared_error)
+    if got is None:
         return None
-    est = Path(path).with_name("estimates.json")
-    if not est.is_file():
-        return None
-    try:
-        entry = (json.loads(est.read_text(encoding="utf-8")).get("model_error") or {}).get(
-            "diagnosis"
-        )
-        if not entry or not entry.get("misfit"):
-            return None
-        names = tuple(entry["names"])
-        cov = np.asarray(entry["covariance"], dtype=float)
-        records = int(entry["records_used"])
-        if cov.shape != (len(names), len(names)) or not np.all(np.isfinite(cov)) or records < 1:
-            raise ValueError(f"covariance {cov.shape} for {len(names)} names, {records} records")
-    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError, AttributeError) as e:
-        raise DataError(
-            f"{est}: model_error.diagnosis: not a battery stage's entry "
-            f"({type(e).__name__}: {e}); it lies beside the battery file {path}",
-            file=str(est),
-        ) from None
-    return ModelError(names, cov, records, str(est), str(entry.get("note", "")))
+    est, (names, cov, records, note) = got
+    return ModelError(names, cov, records, str(est), note)
 
 
 def model_error_term(
